@@ -1,0 +1,38 @@
+# The two commands: `make demo` runs the main job, `make test` runs the test suite.
+# Both create .venv/ on first use (about a minute) and reuse it afterwards.
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+# Isolate DDS traffic to this machine so parallel runs and CI do not see each other.
+export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
+export ROS_PYTHON_CHECK_FIELDS := 1
+export RCUTILS_LOGGING_BUFFERED_STREAM := 1
+
+.PHONY: demo test lint bench bags venv clean
+
+venv: $(STAMP)
+
+$(STAMP): requirements.txt
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --disable-pip-version-check -r requirements.txt
+	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(PY) -m calib3d_ros demo
+
+test: $(STAMP)
+	$(PY) -m pytest -q -p no:cacheprovider test
+
+lint: $(STAMP)
+	$(PY) -m pytest -q -p no:cacheprovider test/test_flake8.py test/test_pep257.py
+
+bench: $(STAMP)
+	$(PY) bench/run_all.py
+
+bags: $(STAMP)
+	$(PY) -m calib3d_ros simulate --all-bags --output-dir bags
+
+clean:
+	rm -rf $(VENV) build install log

@@ -1,0 +1,1 @@
+"""Calibration estimators: ellipsoid fits, uncertainty, online calibrators (numpy/scipy only)."""

@@ -1,0 +1,1 @@
+"""Orientation filter, pedestrian dead reckoning, ZUPT INS and position-error metrics."""

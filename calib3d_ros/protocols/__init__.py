@@ -1,0 +1,1 @@
+"""Board wire protocols and chip count conversions (pure Python, no rclpy)."""

@@ -1,0 +1,1 @@
+"""Thin rclpy nodes and the message <-> array conversions they share."""

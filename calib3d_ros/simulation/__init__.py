@@ -1,0 +1,1 @@
+"""Person motion, sensor error models and board byte-stream simulation (numpy only)."""

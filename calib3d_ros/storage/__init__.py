@@ -1,0 +1,1 @@
+"""Calibration files and rosbag2 input/output."""

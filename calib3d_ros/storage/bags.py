@@ -1,0 +1,141 @@
+"""
+Read and write rosbag2 bags (sqlite3 or mcap; ROS 1 bags converted) as rclpy messages.
+
+rosbags does the file formats; rclpy's serializer turns the CDR bytes into the same message
+classes the nodes use, so replay runs the nodes' own code on them.
+"""
+from dataclasses import dataclass
+import importlib
+from pathlib import Path
+
+from rclpy.serialization import deserialize_message, serialize_message
+from rosbags.highlevel import AnyReader
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.typesys import get_typestore, Stores
+
+TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+
+
+class BagError(Exception):
+    """A bag that cannot be read or written, with a human reason."""
+
+
+@dataclass(frozen=True)
+class BagMessage:
+    """One message of a bag: topic, ROS type name, receive time (ns) and the rclpy message."""
+
+    topic: str
+    msgtype: str
+    log_time_ns: int
+    msg: object
+
+
+def message_class(msgtype):
+    """Return the rclpy message class of a type name such as ``sensor_msgs/msg/Imu``."""
+    package, _, name = msgtype.replace('/msg/', '/').partition('/')
+    try:
+        return getattr(importlib.import_module(package + '.msg'), name)
+    except (ImportError, AttributeError) as error:
+        raise BagError(f'message type {msgtype} is not available: {error}') from error
+
+
+def type_name(msg):
+    """Return the ROS type name (``pkg/msg/Name``) of an rclpy message instance."""
+    module = type(msg).__module__.split('.')
+    return f'{module[0]}/msg/{type(msg).__name__}'
+
+
+def list_topics(path):
+    """Return ``{topic: (msgtype, count)}`` of a bag."""
+    with _open_reader(path) as reader:
+        return {c.topic: (c.msgtype, c.msgcount) for c in reader.connections}
+
+
+def read_bag(path, topics=None):
+    """
+    Yield the messages of a bag in time order as ``BagMessage`` (rclpy messages).
+
+    ``topics`` limits the topics (names with or without the leading slash). Unknown types are
+    skipped. A truncated or corrupt file raises ``BagError`` at the point it breaks.
+    """
+    wanted = None if topics is None else {_absolute(t) for t in topics}
+    with _open_reader(path) as reader:
+        connections = [c for c in reader.connections
+                       if wanted is None or _absolute(c.topic) in wanted]
+        classes = {}
+        for connection in connections:
+            try:
+                classes[connection.id] = message_class(connection.msgtype)
+            except BagError:
+                continue
+        connections = [c for c in connections if c.id in classes]
+        if not connections:
+            return
+        is_ros1 = reader.is2 is False
+        try:
+            for connection, log_time_ns, rawdata in reader.messages(connections=connections):
+                if is_ros1:
+                    rawdata = TYPESTORE.ros1_to_cdr(rawdata, connection.msgtype)
+                msg = deserialize_message(bytes(rawdata), classes[connection.id])
+                yield BagMessage(_absolute(connection.topic), connection.msgtype,
+                                 int(log_time_ns), msg)
+        except BagError:
+            raise
+        except Exception as error:  # noqa: B902 - any decoder failure means a damaged bag
+            raise BagError(f'{path}: cannot read further: {error}') from error
+
+
+class BagWriter:
+    """Write rclpy messages into a new mcap rosbag2 bag; topics are added on first use."""
+
+    def __init__(self, path):
+        """Create the bag directory ``path`` (it must not exist yet)."""
+        self.path = Path(path)
+        if self.path.exists():
+            raise BagError(f'{self.path} exists already; choose a new output path')
+        self._writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
+        self._connections = {}
+
+    def __enter__(self):
+        """Open the bag for writing."""
+        self._writer.open()
+        return self
+
+    def __exit__(self, *exc_info):
+        """Close the bag, writing its metadata."""
+        self._writer.close()
+
+    def write(self, topic, msg, log_time_ns):
+        """Append ``msg`` on ``topic`` at receive time ``log_time_ns``."""
+        connection = self._connections.get(topic)
+        if connection is None:
+            connection = self._writer.add_connection(topic, type_name(msg), typestore=TYPESTORE)
+            self._connections[topic] = connection
+        self._writer.write(connection, int(log_time_ns), serialize_message(msg))
+
+
+def _open_reader(path):
+    path = Path(path)
+    if not path.exists():
+        raise BagError(f'{path}: no such bag')
+    try:
+        reader = AnyReader([path], default_typestore=TYPESTORE)
+        reader.open()
+    except Exception as error:  # noqa: B902 - rosbags raises several unrelated types
+        raise BagError(f'{path}: not a readable bag: {error}') from error
+    return _ClosingReader(reader)
+
+
+class _ClosingReader:
+    def __init__(self, reader):
+        self._reader = reader
+
+    def __enter__(self):
+        return self._reader
+
+    def __exit__(self, *exc_info):
+        self._reader.close()
+
+
+def _absolute(topic):
+    return topic if topic.startswith('/') else '/' + topic

@@ -1,0 +1,36 @@
+"""Shared pytest set-up: an isolated DDS domain per test run and an rclpy context fixture."""
+import os
+from pathlib import Path
+import random
+
+import pytest
+
+os.environ.setdefault('ROS_PYTHON_CHECK_FIELDS', '1')
+os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+# A random domain keeps two test runs on one machine from hearing each other.
+os.environ.setdefault('ROS_DOMAIN_ID', str(random.Random(os.getpid()).randint(10, 100)))
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+SHARED_DATA = REPO_ROOT.parent / 'shared' / 'data'
+BAGS_DIR = REPO_ROOT / 'bags'
+
+
+@pytest.fixture
+def rclpy_context():
+    """Yield an initialised rclpy context of its own, shut down after the test."""
+    import rclpy
+    from rclpy.context import Context
+    context = Context()
+    rclpy.init(context=context)
+    try:
+        yield context
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
+@pytest.fixture
+def shared_data():
+    """Return the folder of real recordings (../shared/data); skip when it is absent."""
+    if not SHARED_DATA.is_dir():
+        pytest.skip('../shared/data is not present')
+    return SHARED_DATA
