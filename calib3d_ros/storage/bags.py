@@ -107,11 +107,15 @@ class BagWriter:
 
     def write(self, topic, msg, log_time_ns):
         """Append ``msg`` on ``topic`` at receive time ``log_time_ns``."""
+        self.write_serialized(topic, type_name(msg), serialize_message(msg), log_time_ns)
+
+    def write_serialized(self, topic, msgtype, data, log_time_ns):
+        """Append already CDR-serialized ``data`` of type ``msgtype`` (``pkg/msg/Name``)."""
         connection = self._connections.get(topic)
         if connection is None:
-            connection = self._writer.add_connection(topic, type_name(msg), typestore=TYPESTORE)
+            connection = self._writer.add_connection(topic, msgtype, typestore=TYPESTORE)
             self._connections[topic] = connection
-        self._writer.write(connection, int(log_time_ns), serialize_message(msg))
+        self._writer.write(connection, int(log_time_ns), bytes(data))
 
 
 def _open_reader(path):
