@@ -16,7 +16,8 @@ venv: $(STAMP)
 $(STAMP): requirements.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --disable-pip-version-check -r requirements.txt
-	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
+	# The repository itself on the venv's path (what an editable install does, minus the build).
+	$(PY) -c 'import site, os; open(os.path.join(site.getsitepackages()[0], "calib3d_ros.pth"), "w").write(os.getcwd() + "\n")'
 	touch $(STAMP)
 
 demo: $(STAMP)
