@@ -1,0 +1,224 @@
+"""
+The calibration file: versioned YAML, one block per sensor, loaded safely, saved atomically.
+
+Layout (each sensor block is ``CalibrationEstimate.to_dict()``, the schema of ``fit``)::
+
+    version: 1
+    metadata: {saved_at: '2026-01-01T12:00:00Z', frame_id: imu_link, namespace: /wrist}
+    accel: {sensor: accel, model: full, offset: [...], matrix: [[...], ...], ...}
+    mag: {...}
+    complete: true
+
+``complete`` comes last so that a copy cut short anywhere (even inside a number of the last
+block) is refused instead of silently loading a different calibration.
+
+A robot may lose power at any instant, so ``save_calibration`` never overwrites the file in
+place: it writes a temporary file in the same directory, fsyncs it, renames it over the old
+one (atomic on POSIX) and fsyncs the directory. A reader sees the old file or the new one,
+never a mix.
+"""
+from datetime import datetime, timezone
+import math
+import os
+from pathlib import Path
+import tempfile
+import time
+
+import numpy as np
+import yaml
+
+from calib3d_ros.estimation.calibration_model import (
+    CalibrationError, CalibrationEstimate, SENSORS)
+
+FILE_VERSION = 1
+# A calibration file is a few kilobytes; anything far larger is not one, and reading it
+# whole would let a stray file exhaust memory.
+MAX_FILE_BYTES = 1_000_000
+# Beyond this condition number the matrix cannot be inverted meaningfully: the file was
+# hand-edited wrong or the fit was degenerate.
+MAX_MATRIX_CONDITION = 1e8
+_TOP_LEVEL_KEYS = ('version', 'metadata') + SENSORS + ('complete',)
+_TEMP_SUFFIX = '.tmp'
+# Temporary files older than this are leftovers of a killed save and may be removed.
+_STALE_TEMP_AGE_S = 60.0
+
+
+class CalibrationFileError(ValueError):
+    """A calibration file that is missing, unreadable or malformed; the message says why."""
+
+
+def load_calibration(path):
+    """
+    Read a calibration file and return ``{sensor: CalibrationEstimate}``.
+
+    Raise CalibrationFileError with a one-line reason when the file is missing, too large,
+    not YAML, of another version, has an unknown key, or holds a block that could not be
+    applied (non-finite numbers, singular matrix, rejected status, sensor name mismatch).
+    """
+    path = Path(path).expanduser()
+    try:
+        size = path.stat().st_size
+        if size > MAX_FILE_BYTES:
+            raise CalibrationFileError(
+                f'{path}: {size} bytes is too large for a calibration file')
+        text = path.read_text(encoding='utf-8')
+    except FileNotFoundError:
+        raise CalibrationFileError(f'{path}: no such file') from None
+    except (OSError, UnicodeDecodeError) as error:
+        raise CalibrationFileError(f'{path}: cannot read: {error}') from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as error:
+        reason = ' '.join(str(error).split())
+        raise CalibrationFileError(f'{path}: not valid YAML: {reason}') from None
+    return parse_calibration(data, source=str(path))
+
+
+def parse_calibration(data, source='calibration'):
+    """Validate an already-parsed YAML document; return ``{sensor: CalibrationEstimate}``."""
+    if not isinstance(data, dict):
+        kind = 'empty' if data is None else f'a {type(data).__name__}'
+        raise CalibrationFileError(f'{source}: expected a mapping with a version, got {kind}')
+    if 'version' not in data:
+        hint = ' (it looks like one `fit` output; put it under its sensor key)' \
+            if 'sensor' in data else ''
+        raise CalibrationFileError(f'{source}: no version key{hint}')
+    version = data['version']
+    if isinstance(version, bool) or version != FILE_VERSION:
+        raise CalibrationFileError(
+            f'{source}: version {version!r} is not supported (expected {FILE_VERSION})')
+    unknown = sorted(str(k) for k in data if k not in _TOP_LEVEL_KEYS)
+    if unknown:
+        raise CalibrationFileError(
+            f'{source}: unknown key {unknown[0]!r} (expected one of '
+            + ', '.join(_TOP_LEVEL_KEYS) + ')')
+    if data.get('complete') is not True:
+        raise CalibrationFileError(
+            f'{source}: no `complete: true` at the end (the file was cut short?)')
+    if 'metadata' in data and data['metadata'] is not None \
+            and not isinstance(data['metadata'], dict):
+        raise CalibrationFileError(f'{source}: metadata must be a mapping')
+    estimates = {}
+    for sensor in SENSORS:
+        if sensor not in data:
+            continue
+        try:
+            estimate = CalibrationEstimate.from_dict(data[sensor])
+        except CalibrationError as error:
+            raise CalibrationFileError(f'{source}: {sensor}: {error}') from None
+        _check_applicable(estimate, sensor, source)
+        estimates[sensor] = estimate
+    return estimates
+
+
+def read_metadata(path):
+    """Return the ``metadata`` mapping of a valid calibration file (empty if it has none)."""
+    path = Path(path).expanduser()
+    load_calibration(path)
+    data = yaml.safe_load(path.read_text(encoding='utf-8'))
+    return dict(data.get('metadata') or {})
+
+
+def save_calibration(path, estimates, metadata=None):
+    """
+    Write ``{sensor: CalibrationEstimate}`` to ``path`` atomically; return the path.
+
+    ``metadata`` (frame_id, namespace, ...) is stored with ``saved_at`` (UTC, ISO 8601).
+    The parent directory is created if needed. Raise CalibrationFileError when an estimate is
+    not applicable or the file cannot be written; the previous file is then left untouched.
+    """
+    path = Path(path).expanduser()
+    document = {'version': FILE_VERSION,
+                'metadata': _metadata_block(metadata)}
+    for sensor, estimate in sorted(estimates.items(), key=lambda item: SENSORS.index(item[0])):
+        _check_applicable(estimate, sensor, 'calibration to save')
+        document[sensor] = estimate.to_dict()
+    document['complete'] = True
+    text = yaml.safe_dump(document, sort_keys=False, default_flow_style=None)
+    # Parsing our own output back guarantees we never write a file we would refuse to load.
+    parse_calibration(yaml.safe_load(text), source='calibration to save')
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        _remove_stale_temporaries(path)
+        _write_atomically(path, text.encode('utf-8'))
+    except OSError as error:
+        raise CalibrationFileError(f'{path}: cannot write: {error}') from None
+    return path
+
+
+def _metadata_block(metadata):
+    block = {'saved_at': datetime.now(timezone.utc).strftime('%Y-%m-%dT%H:%M:%S.%fZ')}
+    for key, value in (metadata or {}).items():
+        if isinstance(value, (np.floating, np.integer)):
+            value = value.item()
+        block[str(key)] = value
+    return block
+
+
+def _check_applicable(estimate, sensor, source):
+    if not isinstance(estimate, CalibrationEstimate):
+        raise CalibrationFileError(
+            f'{source}: {sensor}: expected a CalibrationEstimate, got {type(estimate).__name__}')
+    if estimate.sensor != sensor:
+        raise CalibrationFileError(
+            f'{source}: block {sensor} holds a calibration of {estimate.sensor}')
+    if not estimate.accepted:
+        raise CalibrationFileError(
+            f'{source}: {sensor}: status {estimate.status!r} may not be applied')
+    for name in ('rms_residual',):
+        value = getattr(estimate, name)
+        if not math.isfinite(value) or value < 0.0:
+            raise CalibrationFileError(f'{source}: {sensor}: {name} must be finite and >= 0')
+    if estimate.samples_used < 0:
+        raise CalibrationFileError(f'{source}: {sensor}: samples_used must be >= 0')
+    stddev = estimate.offset_stddev
+    if np.any(np.isnan(stddev)) or np.any(stddev < 0.0):
+        raise CalibrationFileError(f'{source}: {sensor}: offset_stddev must be >= 0, not NaN')
+    condition = np.linalg.cond(estimate.matrix)
+    if not np.isfinite(condition) or condition > MAX_MATRIX_CONDITION:
+        raise CalibrationFileError(
+            f'{source}: {sensor}: matrix is singular (condition number {condition:.3g})')
+
+
+def _write_atomically(path, payload):
+    descriptor, temporary = tempfile.mkstemp(
+        dir=path.parent, prefix='.' + path.name + '.', suffix=_TEMP_SUFFIX)
+    try:
+        with os.fdopen(descriptor, 'wb') as stream:
+            stream.write(payload)
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.chmod(temporary, 0o644)
+        os.replace(temporary, path)
+    except BaseException:
+        # Whatever interrupted us, the old file is intact; only the temporary goes.
+        try:
+            os.unlink(temporary)
+        except FileNotFoundError:
+            pass
+        raise
+    _fsync_directory(path.parent)
+
+
+def _fsync_directory(directory):
+    # The rename is durable only once the directory entry is on disk.
+    try:
+        descriptor = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(descriptor)
+    except OSError:
+        pass
+    finally:
+        os.close(descriptor)
+
+
+def _remove_stale_temporaries(path):
+    now = time.time()
+    for leftover in path.parent.glob('.' + path.name + '.*' + _TEMP_SUFFIX):
+        try:
+            if now - leftover.stat().st_mtime > _STALE_TEMP_AGE_S:
+                leftover.unlink()
+        except OSError:
+            continue
