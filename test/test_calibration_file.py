@@ -161,8 +161,8 @@ def test_unwritable_directory_is_a_clear_error(tmp_path):
         save_calibration(blocker / 'calibration.yaml', _estimates())
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow,
-                                                                   HealthCheck.function_scoped_fixture])
+@settings(max_examples=150, deadline=None,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 @given(strategies.binary(max_size=400) | strategies.text(max_size=400).map(str.encode))
 def test_fuzzed_bytes_never_escape_as_another_error(tmp_path, content):
     path = tmp_path / 'fuzz.yaml'
@@ -174,7 +174,7 @@ def test_fuzzed_bytes_never_escape_as_another_error(tmp_path, content):
     assert isinstance(loaded, dict)
 
 
-_SAVER = textwrap.dedent('''
+_SAVER = textwrap.dedent("""
     import sys
     import numpy as np
     from calib3d_ros.estimation.calibration_model import CalibrationEstimate
@@ -189,7 +189,7 @@ _SAVER = textwrap.dedent('''
             matrix=np.eye(3) * (1.0 + counter * 1e-6), field=1.0, samples_used=counter)
             for s in ('accel', 'gyro', 'mag')}
         save_calibration(path, estimates, metadata={'counter': counter})
-''')
+""")
 
 
 def test_sigkill_during_saves_never_leaves_a_broken_file(tmp_path):

@@ -24,11 +24,10 @@ from pathlib import Path
 import tempfile
 import time
 
-import numpy as np
-import yaml
-
 from calib3d_ros.estimation.calibration_model import (
     CalibrationError, CalibrationEstimate, SENSORS)
+import numpy as np
+import yaml
 
 FILE_VERSION = 1
 # A calibration file is a few kilobytes; anything far larger is not one, and reading it

@@ -1,0 +1,646 @@
+"""
+The calibration node's whole logic, messages in and messages out, without an rclpy node.
+
+``CalibrationProcessor`` owns one online calibrator per sensor, applies the last accepted
+calibration to every message, screens bad input (skipped and counted, never published),
+builds the ``/diagnostics`` statuses and saves the calibration file. The node and ``replay``
+both drive it, so a bag replay runs exactly the code that runs on the robot.
+
+Learning is kept off the message path: a message is calibrated with the current snapshot
+of the accepted estimates and its raw sample is queued for the calibrators. With
+``background=False`` (replay, tests) the queue is drained right after each message, which
+is deterministic; with ``background=True`` (the live node) a worker thread drains it, so a
+refit never delays a message.
+"""
+from collections import deque
+from dataclasses import dataclass, fields, replace
+import math
+from pathlib import Path
+import threading
+
+from calib3d_ros.estimation.calibration_model import CalibrationEstimate, SENSORS
+from calib3d_ros.ros.conversions import (
+    all_finite, covariance_to_matrix, make_imu, make_magnetic_field, stamp_to_seconds,
+    vector3_to_array)
+from calib3d_ros.storage.calibration_file import (
+    CalibrationFileError, load_calibration, save_calibration)
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+import numpy as np
+
+DEFAULT_CALIBRATION_FILE = '~/.ros/calib3d_ros/calibration.yaml'
+LEVELS = {'OK': DiagnosticStatus.OK, 'WARN': DiagnosticStatus.WARN,
+          'ERROR': DiagnosticStatus.ERROR, 'STALE': DiagnosticStatus.STALE}
+# Per-axis readings at or beyond these are clipped by the chip (16 g, 2000 deg/s, 13 gauss
+# are the widest ranges of common MEMS parts); boards with smaller ranges set their own.
+DEFAULT_SATURATION = {'accel': 156.9, 'gyro': 34.9, 'mag': 1.3e-3}
+# Beyond this multiple of the saturation a value cannot come from the sensor at all.
+ABSURD_FACTOR = 2.0
+# A stamp more than this far behind the last one is a new time base (driver restart, bag
+# loop, sim clock reset): windows restart, the accepted calibration stays.
+TIME_JUMP_BACK_S = 1.0
+# The gyro calibrator may use a magnetometer reading this old as the rotating reference.
+MAG_REFERENCE_MAX_AGE_S = 0.2
+SKIP_REASONS = ('nonfinite', 'zero', 'absurd', 'stamp_backwards', 'stamp_repeated',
+                'frame_changed', 'dimension_changed')
+_PROCESSOR_KEYS = ('enabled', 'saturation')
+_DISPLAY_SAMPLES = 300
+_DISPLAY_DECIMATION = {'accel': 5, 'gyro': 5, 'mag': 1}
+_STATUS_REFRESH_S = 0.2
+
+
+class ProcessorConfigError(ValueError):
+    """Node parameters that cannot be used; the message says which and why."""
+
+
+@dataclass
+class SensorSettings:
+    """The processor's own per-sensor settings (the rest goes to the calibrator config)."""
+
+    enabled: bool = True
+    saturation: float = 0.0
+
+
+def load_calibrator_api():
+    """Return ``(CalibratorConfig, OnlineCalibrator, GyroCalibrator)`` of the estimator."""
+    from calib3d_ros.estimation.online_calibrator import (
+        CalibratorConfig, GyroCalibrator, OnlineCalibrator)
+    return CalibratorConfig, OnlineCalibrator, GyroCalibrator
+
+
+def default_parameters(api=None):
+    """Return the node's parameters as a nested dict with every default filled in."""
+    config_class, _, _ = api or load_calibrator_api()
+    params = {}
+    for sensor in SENSORS:
+        config = config_class.default(sensor)
+        block = {'enabled': True, 'saturation': DEFAULT_SATURATION[sensor]}
+        for item in fields(config):
+            if item.name != 'sensor':
+                block[item.name] = getattr(config, item.name)
+        params[sensor] = block
+    params.update(calibration_file=DEFAULT_CALIBRATION_FILE, save_min_interval_s=60.0,
+                  stale_timeout_s=2.0, markers={'enabled': False})
+    return params
+
+
+def build_sensor_config(sensor, block, api=None):
+    """
+    Split one sensor's parameter block into ``(SensorSettings, CalibratorConfig)``.
+
+    Raise ProcessorConfigError naming the parameter on an unknown key or a value the
+    calibrator refuses.
+    """
+    config_class, _, _ = api or load_calibrator_api()
+    block = dict(block or {})
+    settings = SensorSettings(enabled=bool(block.pop('enabled', True)),
+                              saturation=float(block.pop('saturation',
+                                                         DEFAULT_SATURATION[sensor])))
+    if not settings.saturation > 0.0 or not math.isfinite(settings.saturation):
+        raise ProcessorConfigError(f'{sensor}.saturation must be finite and > 0')
+    default = config_class.default(sensor)
+    known = {item.name for item in fields(default)} - {'sensor'}
+    unknown = sorted(set(block) - known)
+    if unknown:
+        raise ProcessorConfigError(
+            f'{sensor}.{unknown[0]} is not a parameter (known: '
+            + ', '.join(sorted(known | set(_PROCESSOR_KEYS))) + ')')
+    try:
+        config = replace(default, **block)
+        config.validate()
+    except (TypeError, ValueError) as error:
+        raise ProcessorConfigError(f'{sensor}: {error}') from None
+    return settings, config
+
+
+class _SensorChannel:
+    """One sensor's calibrator plus what the message path reads from it."""
+
+    def __init__(self, sensor, settings, config, calibrator):
+        self.sensor = sensor
+        self.settings = settings
+        self.config = config
+        self.calibrator = calibrator
+        # Read by the message path without a lock: replaced whole, never mutated.
+        self.applied = calibrator.estimate
+        self.skipped = dict.fromkeys(SKIP_REASONS, 0)
+        self.saturated = 0
+        self.skipped_reported = dict(self.skipped)
+        self.saturated_reported = 0
+        self.last_accept_t = None
+        self.status = None
+        self.status_t = None
+        self.display = deque(maxlen=_DISPLAY_SAMPLES)
+        self.display_counter = 0
+        self.warning = ''
+
+    def skip(self, reason):
+        self.skipped[reason] += 1
+
+
+class CalibrationProcessor:
+    """
+    Calibrate Imu and MagneticField messages and keep the calibration up to date.
+
+    ``params`` is the node's parameters as a nested dict (see ``default_parameters``);
+    missing keys take their defaults. ``calibration_file`` '' disables loading and saving.
+    Raise ProcessorConfigError on unusable parameters; a missing or corrupt calibration file
+    is not an error (a warning in the diagnostics, and a fresh start).
+    """
+
+    def __init__(self, params=None, background=False, api=None, load_file=True):
+        """Build the calibrators, load the calibration file and start the worker if asked."""
+        self._api = api or load_calibrator_api()
+        params = dict(params or {})
+        self.calibration_file = str(params.get('calibration_file', DEFAULT_CALIBRATION_FILE))
+        self.save_min_interval_s = float(params.get('save_min_interval_s', 60.0))
+        self.stale_timeout_s = float(params.get('stale_timeout_s', 2.0))
+        if not self.stale_timeout_s > 0.0 or not self.save_min_interval_s >= 0.0:
+            raise ProcessorConfigError('stale_timeout_s must be > 0, save_min_interval_s >= 0')
+        self.markers_enabled = bool((params.get('markers') or {}).get('enabled', False))
+        self.hardware_id = str(params.get('hardware_id', ''))
+        self.file_level = 'OK'
+        self.file_message = 'no calibration file configured'
+        self.last_save_s = None
+        self.saves = 0
+        self._save_pending = False
+        self._save_lock = threading.Lock()
+        self._calibrator_lock = threading.RLock()
+        self._queue = deque()
+        self._frozen = False
+        self._frames = {'imu': None, 'mag': None}
+        self._last_stamp = {'imu': None, 'mag': None}
+        self._mag_planar = None
+        self._last_mag = None
+        self._latest_t = None
+        initial = self._load_initial() if load_file else {}
+        self.channels = {}
+        for sensor in SENSORS:
+            settings, config = build_sensor_config(sensor, params.get(sensor), self._api)
+            self.channels[sensor] = _SensorChannel(
+                sensor, settings, config, self._new_calibrator(sensor, config, None))
+            if sensor in initial:
+                self._load_into(self.channels[sensor], initial[sensor])
+        self._worker = None
+        self._stop = threading.Event()
+        self._wake = threading.Event()
+        if background:
+            self._worker = threading.Thread(target=self._work, name='calib3d-refit', daemon=True)
+            self._worker.start()
+
+    # ----------------------------------------------------------------- message path
+
+    def on_imu(self, msg):
+        """Return the calibrated Imu for ``msg``, or None when the message is skipped."""
+        accel_channel, gyro_channel = self.channels['accel'], self.channels['gyro']
+        t = stamp_to_seconds(msg.header.stamp)
+        accel = vector3_to_array(msg.linear_acceleration)
+        gyro = vector3_to_array(msg.angular_velocity)
+        accel_cov = covariance_to_matrix(msg.linear_acceleration_covariance)
+        gyro_cov = covariance_to_matrix(msg.angular_velocity_covariance)
+        reason = self._screen_header('imu', msg.header, t)
+        if reason is None and not all_finite(accel, gyro, accel_cov, gyro_cov):
+            reason = 'nonfinite'
+        if reason is None and not np.any(accel):
+            reason = 'zero'
+        if reason is None and (_absurd(accel, accel_channel) or _absurd(gyro, gyro_channel)):
+            reason = 'absurd'
+        if reason is not None:
+            accel_channel.skip(reason)
+            gyro_channel.skip(reason)
+            return None
+        self._accept_header('imu', msg.header, t)
+        accel_estimate, gyro_estimate = accel_channel.applied, gyro_channel.applied
+        accel_out, accel_cov_out = _calibrate(accel_channel, accel_estimate, accel, accel_cov)
+        gyro_out, gyro_cov_out = _calibrate(gyro_channel, gyro_estimate, gyro, gyro_cov)
+        if not all_finite(accel_out, gyro_out, accel_cov_out, gyro_cov_out):
+            accel_channel.skip('nonfinite')
+            gyro_channel.skip('nonfinite')
+            return None
+        accel_ok = self._learnable(accel_channel, accel)
+        gyro_ok = self._learnable(gyro_channel, gyro)
+        if accel_ok:
+            self._queue.append(('accel', t, accel))
+        if gyro_ok:
+            mag_reference = None
+            if self._last_mag is not None and 0.0 <= t - self._last_mag[0] \
+                    <= MAG_REFERENCE_MAX_AGE_S:
+                mag_reference = self._last_mag[1]
+            self._queue.append(('gyro', t, gyro, accel_out if accel_ok else None,
+                                mag_reference))
+        self._after_message()
+        out = make_imu(msg.header, accel_out, gyro_out, accel_cov_out, gyro_cov_out)
+        orientation = msg.orientation
+        quaternion = np.array([orientation.x, orientation.y, orientation.z, orientation.w])
+        orientation_cov = np.asarray(msg.orientation_covariance, dtype=float)
+        if msg.orientation_covariance[0] != -1.0 and all_finite(quaternion, orientation_cov) \
+                and np.any(quaternion):
+            out.orientation = msg.orientation
+            out.orientation_covariance = msg.orientation_covariance
+        return out
+
+    def on_mag(self, msg):
+        """Return the calibrated MagneticField, or None when the message is skipped."""
+        channel = self.channels['mag']
+        t = stamp_to_seconds(msg.header.stamp)
+        field = vector3_to_array(msg.magnetic_field)
+        field_cov = covariance_to_matrix(msg.magnetic_field_covariance)
+        planar = bool(math.isnan(field[2]))
+        values = field[:2] if planar else field
+        cov = field_cov[:2, :2] if planar else field_cov
+        reason = self._screen_header('mag', msg.header, t)
+        if reason is None and not all_finite(values, cov):
+            reason = 'nonfinite'
+        if reason is None and self._mag_planar is not None and planar != self._mag_planar:
+            reason = 'dimension_changed'
+        if reason is None and not np.any(values):
+            reason = 'zero'
+        if reason is None and _absurd(values, channel):
+            reason = 'absurd'
+        if reason is not None:
+            channel.skip(reason)
+            return None
+        if self._mag_planar is None:
+            self._mag_planar = planar
+            if channel.applied.dim != values.size:
+                self._drop_incompatible(channel, values.size)
+        self._accept_header('mag', msg.header, t)
+        out_values, out_cov = _calibrate(channel, channel.applied, values, cov)
+        if not all_finite(out_values, out_cov):
+            channel.skip('nonfinite')
+            return None
+        if self._learnable(channel, values):
+            self._queue.append(('mag', t, field))
+        if not planar:
+            self._last_mag = (t, out_values)
+        self._after_message()
+        if planar:
+            full_cov = np.zeros((3, 3))
+            full_cov[:2, :2] = out_cov
+            return make_magnetic_field(msg.header, [out_values[0], out_values[1], math.nan],
+                                       full_cov)
+        return make_magnetic_field(msg.header, out_values, out_cov)
+
+    def _screen_header(self, topic, header, t):
+        if not math.isfinite(t):
+            return 'nonfinite'
+        frame = self._frames[topic]
+        if frame is not None and header.frame_id != frame:
+            return 'frame_changed'
+        last = self._last_stamp[topic]
+        if last is not None:
+            if t == last:
+                return 'stamp_repeated'
+            if last - TIME_JUMP_BACK_S <= t < last:
+                return 'stamp_backwards'
+        return None
+
+    def _accept_header(self, topic, header, t):
+        last = self._last_stamp[topic]
+        if last is not None and t < last:
+            self._restart_windows()
+        self._frames[topic] = header.frame_id
+        self._last_stamp[topic] = t
+        self._latest_t = t
+
+    def _learnable(self, channel, values):
+        if not channel.settings.enabled:
+            return False
+        if np.any(np.abs(values) >= channel.settings.saturation):
+            channel.saturated += 1
+            return False
+        if self.markers_enabled:
+            channel.display_counter += 1
+            if channel.display_counter % _DISPLAY_DECIMATION[channel.sensor] == 0:
+                channel.display.append(np.array(values, dtype=float))
+        return True
+
+    def _after_message(self):
+        if self._worker is None:
+            self._drain()
+        elif len(self._queue) >= 20:
+            self._wake.set()
+
+    # ----------------------------------------------------------------- learning
+
+    def _drain(self):
+        with self._calibrator_lock:
+            latest = {}
+            while self._queue:
+                item = self._queue.popleft()
+                sensor, t = item[0], item[1]
+                channel = self.channels[sensor]
+                if sensor == 'gyro':
+                    channel.calibrator.add_sample(t, item[2], accel_calibrated=item[3],
+                                                  mag_calibrated=item[4])
+                else:
+                    channel.calibrator.add_sample(t, item[2])
+                latest[sensor] = t
+            for sensor, t in latest.items():
+                channel = self.channels[sensor]
+                if channel.calibrator.update(t):
+                    self._publish_accepted(channel, t)
+                if self._worker is not None and (
+                        channel.status_t is None or t - channel.status_t >= _STATUS_REFRESH_S
+                        or t < channel.status_t):
+                    channel.status = channel.calibrator.status(t)
+                    channel.status_t = t
+
+    def _publish_accepted(self, channel, t):
+        estimate = channel.calibrator.estimate
+        if estimate.accepted and estimate.model != 'identity':
+            channel.applied = estimate
+            channel.last_accept_t = t
+            self._save_pending = True
+
+    def _work(self):
+        while not self._stop.is_set():
+            self._wake.wait(timeout=0.02)
+            self._wake.clear()
+            if self._queue:
+                self._drain()
+
+    def flush(self):
+        """Process every queued sample now (the background worker's work, done inline)."""
+        self._drain()
+
+    def close(self):
+        """Stop the background worker (if any) after it has processed what is queued."""
+        if self._worker is not None:
+            self._stop.set()
+            self._wake.set()
+            self._worker.join(timeout=5.0)
+            self._worker = None
+        self._drain()
+
+    # ----------------------------------------------------------------- commands
+
+    def reset(self):
+        """Forget every learned calibration and window; identity is applied until a new fit."""
+        with self._calibrator_lock:
+            self._queue.clear()
+            for channel in self.channels.values():
+                channel.calibrator.reset()
+                if self._frozen:
+                    channel.calibrator.freeze(True)
+                channel.applied = channel.calibrator.estimate
+                channel.last_accept_t = None
+                channel.status = None
+                channel.display.clear()
+            self._frames = {'imu': None, 'mag': None}
+            self._last_stamp = {'imu': None, 'mag': None}
+            self._mag_planar = None
+            self._last_mag = None
+            self._save_pending = False
+        return 'calibration reset to identity; the file keeps the last saved one until a ' \
+               'new fit is saved'
+
+    def freeze(self, frozen):
+        """Stop (True) or resume (False) adapting; the accepted calibration stays applied."""
+        with self._calibrator_lock:
+            self._frozen = bool(frozen)
+            for channel in self.channels.values():
+                channel.calibrator.freeze(self._frozen)
+                channel.status = None
+        return 'frozen: adapting stopped, calibration kept' if frozen else 'adapting again'
+
+    @property
+    def frozen(self):
+        """Return True while adapting is stopped."""
+        return self._frozen
+
+    def estimates(self):
+        """Return ``{sensor: CalibrationEstimate}`` currently applied."""
+        return {sensor: channel.applied for sensor, channel in self.channels.items()}
+
+    def load(self, estimates):
+        """Apply ``{sensor: CalibrationEstimate}`` (e.g. read from a file) to the calibrators."""
+        with self._calibrator_lock:
+            for sensor, estimate in estimates.items():
+                self._load_into(self.channels[sensor], estimate)
+
+    def save(self, path=None):
+        """
+        Write the applied calibrations (those learned or loaded) to the calibration file.
+
+        Return ``(ok, message)``; never raise on an I/O problem (it is reported instead).
+        """
+        path = path or self.calibration_file
+        if not path:
+            return False, 'no calibration_file configured'
+        estimates = {sensor: channel.applied for sensor, channel in self.channels.items()
+                     if channel.applied.model != 'identity' and channel.applied.accepted}
+        if not estimates:
+            return False, 'nothing calibrated yet; file left as it is'
+        metadata = {'frame_id': self._frames['imu'] or self._frames['mag'] or '',
+                    'hardware_id': self.hardware_id}
+        with self._save_lock:
+            try:
+                written = save_calibration(path, estimates, metadata)
+            except CalibrationFileError as error:
+                self.file_level, self.file_message = 'ERROR', f'save failed: {error}'
+                return False, self.file_message
+            self.saves += 1
+            self._save_pending = False
+            self.file_level = 'OK'
+            self.file_message = f'saved {", ".join(sorted(estimates))} to {written}'
+        return True, self.file_message
+
+    def maybe_save(self, now_s):
+        """Save if a fit was accepted since the last save and the rate limit allows it."""
+        if not self._save_pending or not self.calibration_file:
+            return None
+        if self.last_save_s is not None and 0.0 <= now_s - self.last_save_s \
+                < self.save_min_interval_s:
+            return None
+        self.last_save_s = now_s
+        return self.save()
+
+    # ----------------------------------------------------------------- status
+
+    def diagnostics(self, now_s, receive_times, stamp=None):
+        """
+        Return a DiagnosticArray: one status per sensor plus one for the calibration file.
+
+        ``receive_times`` maps a sensor (or 'imu' for accel and gyro) to when its last
+        message arrived, on the same clock as ``now_s``; None means never. A sensor silent
+        for longer than ``stale_timeout_s`` is STALE.
+        """
+        array = DiagnosticArray()
+        if stamp is not None:
+            array.header.stamp = stamp
+        with self._calibrator_lock if self._worker is None else _NoLock():
+            for sensor, channel in self.channels.items():
+                received = receive_times.get(sensor, receive_times.get(
+                    'mag' if sensor == 'mag' else 'imu'))
+                array.status.append(self._sensor_status(channel, now_s, received))
+        array.status.append(DiagnosticStatus(
+            level=LEVELS[self.file_level], name='calib3d: calibration file',
+            hardware_id=self.hardware_id, message=self.file_message,
+            values=[KeyValue(key='path', value=str(self.calibration_file)),
+                    KeyValue(key='saves', value=str(self.saves)),
+                    KeyValue(key='save_pending', value=str(self._save_pending).lower())]))
+        return array
+
+    def _sensor_status(self, channel, now_s, received):
+        status = DiagnosticStatus(name=f'calib3d: {channel.sensor}',
+                                  hardware_id=self.hardware_id)
+        calibrator = channel.calibrator
+        if self._worker is None and self._latest_t is not None:
+            channel.status = calibrator.status(self._latest_t)
+        report = channel.status
+        level = report.level if report is not None else 'OK'
+        message = report.message if report is not None else 'waiting for data'
+        values = dict(report.values) if report is not None else {}
+        state = calibrator.state if report is None else values.get('state', calibrator.state)
+        if not channel.settings.enabled:
+            level, message, state = 'OK', 'disabled: raw values passed through', 'disabled'
+        if channel.warning:
+            level = _worse(level, 'WARN')
+            message = f'{message}; {channel.warning}'
+        if received is None:
+            level, message = 'STALE', 'stale: no data received yet'
+        elif now_s - received > self.stale_timeout_s:
+            level = 'STALE'
+            message = f'stale: no data for {now_s - received:.1f} s'
+        skipped_now = {k: v - channel.skipped_reported[k] for k, v in channel.skipped.items()
+                       if v != channel.skipped_reported[k]}
+        saturated_now = channel.saturated - channel.saturated_reported
+        channel.skipped_reported = dict(channel.skipped)
+        channel.saturated_reported = channel.saturated
+        if skipped_now and level != 'STALE':
+            level = _worse(level, 'WARN')
+            message += '; skipped bad input: ' + ', '.join(
+                f'{count} {reason.replace("_", " ")}' for reason, count in
+                sorted(skipped_now.items()))
+        if saturated_now and level != 'STALE':
+            level = _worse(level, 'WARN')
+            message += f'; {saturated_now} saturated samples not used for learning'
+        applied = channel.applied
+        values.update({
+            'state': state,
+            'model': applied.model,
+            'offset': _format(applied.offset),
+            'matrix': _format(applied.matrix),
+            'field': _format(applied.field),
+            'rms_residual': _format(applied.rms_residual),
+            'coverage': _format(applied.coverage),
+            'offset_stddev': _format(applied.offset_stddev),
+            'samples': str(getattr(calibrator, 'samples_seen', 0)),
+            'time_since_accept': 'never' if channel.last_accept_t is None or
+            self._latest_t is None else f'{self._latest_t - channel.last_accept_t:.1f}',
+            'fits_accepted': str(getattr(calibrator, 'fits_accepted', 0)),
+            'fits_rejected': str(getattr(calibrator, 'fits_rejected', 0)),
+            'samples_saturated': str(channel.saturated),
+        })
+        for reason, count in channel.skipped.items():
+            values['skipped_' + reason] = str(count)
+        status.level = LEVELS[level]
+        status.message = message
+        status.values = [KeyValue(key=str(k), value=str(v)) for k, v in values.items()]
+        return status
+
+    def display_samples(self, sensor):
+        """Return recent raw samples (N, dim) kept for the RViz view (empty if disabled)."""
+        samples = list(self.channels[sensor].display)
+        if not samples:
+            return np.zeros((0, 3))
+        return np.vstack(samples)
+
+    # ----------------------------------------------------------------- helpers
+
+    def _new_calibrator(self, sensor, config, initial):
+        _, online_class, gyro_class = self._api
+        calibrator_class = gyro_class if sensor == 'gyro' else online_class
+        return calibrator_class(config, initial)
+
+    def _load_initial(self):
+        if not self.calibration_file:
+            return {}
+        path = Path(self.calibration_file).expanduser()
+        try:
+            estimates = load_calibration(path)
+        except CalibrationFileError as error:
+            missing = not path.exists()
+            self.file_level = 'OK' if missing else 'WARN'
+            self.file_message = (f'no calibration file yet at {path}; starting fresh'
+                                 if missing else f'{error}; starting fresh')
+            return {}
+        self.file_message = f'loaded {", ".join(sorted(estimates)) or "nothing"} from {path}'
+        return estimates
+
+    def _load_into(self, channel, estimate):
+        try:
+            channel.calibrator.load(estimate)
+        except ValueError as error:
+            channel.warning = f'loaded calibration refused: {error}'
+            self.file_level = 'WARN'
+            return
+        if self._frozen:
+            channel.calibrator.freeze(True)
+        channel.applied = estimate
+        channel.status = None
+
+    def _drop_incompatible(self, channel, dim):
+        with self._calibrator_lock:
+            if channel.applied.model != 'identity':
+                kind = 'planar' if dim == 2 else '3D'
+                channel.warning = (f'loaded {channel.applied.dim}D calibration does not fit '
+                                   f'the {kind} input; learning afresh')
+            channel.calibrator = self._new_calibrator(channel.sensor, channel.config, None)
+            if self._frozen:
+                channel.calibrator.freeze(True)
+            channel.applied = CalibrationEstimate.identity(channel.sensor, dim=dim)
+
+    def _restart_windows(self):
+        # Samples of the old time base would make the new refit schedule meaningless.
+        with self._calibrator_lock:
+            self._queue.clear()
+            for channel in self.channels.values():
+                kept = channel.applied
+                channel.calibrator.reset()
+                if kept.model != 'identity':
+                    channel.calibrator.load(kept)
+                if self._frozen:
+                    channel.calibrator.freeze(True)
+                channel.status = None
+            self._last_mag = None
+
+
+class _NoLock:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc_info):
+        return False
+
+
+def _absurd(values, channel):
+    return bool(np.any(np.abs(values) > ABSURD_FACTOR * channel.settings.saturation))
+
+
+def _calibrate(channel, estimate, values, cov):
+    """Return ``(calibrated values, covariance)`` including the calibration's uncertainty."""
+    if not channel.settings.enabled or estimate.dim != values.size:
+        return np.array(values, dtype=float), np.array(cov, dtype=float)
+    matrix = estimate.matrix
+    calibrated = matrix @ (values - estimate.offset)
+    out_cov = matrix @ cov @ matrix.T
+    stddev = estimate.offset_stddev
+    if np.all(np.isfinite(stddev)):
+        # The offset is subtracted from every reading, so its error adds to each one.
+        out_cov = out_cov + matrix @ np.diag(stddev ** 2) @ matrix.T
+    return calibrated, out_cov
+
+
+def _worse(level, other):
+    order = ('OK', 'WARN', 'ERROR', 'STALE')
+    return level if order.index(level) >= order.index(other) else other
+
+
+def _format(value):
+    array = np.asarray(value, dtype=float)
+    if array.ndim == 0:
+        return f'{float(array):.6g}'
+    if array.ndim == 1:
+        return '[' + ', '.join(f'{v:.6g}' for v in array) + ']'
+    return '[' + ', '.join(_format(row) for row in array) + ']'

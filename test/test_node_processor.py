@@ -1,0 +1,400 @@
+"""
+CalibrationProcessor without DDS: bad input, planar input, stale, persistence, commands.
+
+The calibrators are replaced by a small fake with the estimator's interface (an algebraic
+axis-aligned ellipsoid fit), so these tests pin the processor's own behaviour.
+"""
+from collections import deque
+from dataclasses import dataclass
+import math
+
+from calib3d_ros.estimation.calibration_model import CalibrationEstimate
+from calib3d_ros.ros.calibration_processor import (
+    CalibrationProcessor, ProcessorConfigError, SKIP_REASONS)
+from calib3d_ros.storage.calibration_file import load_calibration, save_calibration
+from diagnostic_msgs.msg import DiagnosticStatus
+import numpy as np
+import pytest
+from test_node_stream import (
+    default_truth, direction_error_deg, imu_message, mag_message, make_stream,
+    messages)
+
+
+@dataclass
+class FakeConfig:
+    """The estimator's configuration fields the processor passes through."""
+
+    sensor: str
+    model: str = 'auto'
+    window_size: int = 300
+    refit_period_s: float = 2.0
+    known_field: float = 0.0
+    min_samples: int = 100
+    min_coverage: float = 0.0
+    max_rms_residual: float = 0.05
+    disturbance_tolerance: float = 0.2
+
+    @classmethod
+    def default(cls, sensor):
+        """Return the defaults of one sensor."""
+        return cls(sensor=sensor, known_field=9.80665 if sensor == 'accel' else 0.0)
+
+    def validate(self):
+        """Raise ValueError on an unusable value."""
+        if self.window_size < 10:
+            raise ValueError('window_size must be >= 10')
+        if self.refit_period_s <= 0.0:
+            raise ValueError('refit_period_s must be > 0')
+
+
+@dataclass
+class FakeStatus:
+    """The estimator's status report."""
+
+    level: str
+    message: str
+    values: dict
+
+
+class FakeCalibrator:
+    """Window + axis-aligned ellipsoid fit every refit period; gyro: mean of the window."""
+
+    def __init__(self, config, initial=None):
+        """Start empty, or from ``initial``."""
+        self.config = config
+        self.reset()
+        if initial is not None:
+            self.load(initial)
+
+    def reset(self):
+        """Forget everything."""
+        self.window = deque(maxlen=self.config.window_size)
+        self.estimate = CalibrationEstimate.identity(self.config.sensor)
+        self.candidate = None
+        self.state = 'collecting'
+        self.frozen = False
+        self.last_fit_t = None
+        self.samples_seen = self.fits_accepted = self.fits_rejected = 0
+        self.samples_rejected_nonfinite = 0
+
+    def load(self, estimate):
+        """Apply a known calibration."""
+        self.estimate = estimate
+        self.state = 'converged'
+
+    def freeze(self, frozen):
+        """Stop or resume adapting."""
+        self.frozen = bool(frozen)
+        self.state = 'frozen' if frozen else ('converged' if self.fits_accepted
+                                              else 'collecting')
+
+    def add_sample(self, t, raw, gyro=None, accel_calibrated=None, mag_calibrated=None):
+        """Keep one raw sample."""
+        raw = np.asarray(raw, dtype=float)
+        self.samples_seen += 1
+        if self.frozen:
+            return False
+        self.window.append(raw[:2] if np.isnan(raw[2]) else raw)
+        return True
+
+    def update(self, t):
+        """Refit when due; return True on a new accepted estimate."""
+        if self.frozen or len(self.window) < self.config.min_samples:
+            return False
+        if self.last_fit_t is not None and t - self.last_fit_t < self.config.refit_period_s:
+            return False
+        self.last_fit_t = t
+        points = np.array(self.window)
+        if self.config.sensor == 'gyro':
+            self.estimate = CalibrationEstimate(
+                sensor='gyro', model='gyro', offset=points.mean(axis=0),
+                matrix=np.eye(3), field=0.0, offset_stddev=np.full(3, 1e-4), coverage=1.0)
+        else:
+            unit = float(np.mean(np.linalg.norm(points, axis=1)))
+            scaled = points / unit
+            design = np.column_stack([scaled ** 2, scaled])
+            solution = np.linalg.lstsq(design, np.ones(len(points)), rcond=None)[0]
+            dim = points.shape[1]
+            quadratic, linear = solution[:dim], solution[dim:]
+            if np.any(quadratic <= 0.0):
+                self.fits_rejected += 1
+                return False
+            center = -linear / (2.0 * quadratic)
+            radii = np.sqrt((1.0 + np.sum(quadratic * center ** 2)) / quadratic)
+            field = self.config.known_field or float(np.mean(radii)) * unit
+            self.estimate = CalibrationEstimate(
+                sensor=self.config.sensor, model='axis' if dim == 3 else 'ellipse',
+                offset=center * unit, matrix=np.diag(field / (radii * unit)), field=field,
+                samples_used=len(points), offset_stddev=np.full(dim, 1e-3 * field),
+                coverage=0.9)
+        self.fits_accepted += 1
+        self.state = 'converged'
+        return True
+
+    def status(self, t):
+        """Return the state as a report."""
+        level = 'OK' if self.state in ('converged', 'frozen') else 'WARN'
+        return FakeStatus(level, self.state, {'state': self.state})
+
+
+FAKE_API = (FakeConfig, FakeCalibrator, FakeCalibrator)
+
+
+def make_processor(tmp_path=None, background=False, **params):
+    """Return a processor on the fake calibrators; the file lives in ``tmp_path``."""
+    params.setdefault('calibration_file', str(tmp_path / 'calibration.yaml')
+                      if tmp_path is not None else '')
+    return CalibrationProcessor(params, background=background, api=FAKE_API)
+
+
+def feed(processor, stream):
+    """Run a stream through the processor; return (imu outputs, mag outputs)."""
+    imu_out, mag_out = [], []
+    for kind, msg in messages(stream):
+        if kind == 'imu':
+            imu_out.append(processor.on_imu(msg))
+        else:
+            mag_out.append(processor.on_mag(msg))
+    return imu_out, mag_out
+
+
+def statuses(processor, now_s, received):
+    """Return ``{name: DiagnosticStatus}`` of one diagnostics call."""
+    array = processor.diagnostics(now_s, received)
+    return {status.name: status for status in array.status}
+
+
+def values_of(status):
+    """Return the key-values of a status as a dict."""
+    return {item.key: item.value for item in status.values}
+
+
+def test_calibrated_output_converges_to_the_truth():
+    truth = default_truth()
+    stream = make_stream(truth, duration_s=30.0, seed=5)
+    processor = make_processor()
+    imu_out, mag_out = feed(processor, stream)
+    tail = slice(-100, None)
+    calibrated = np.array([[m.magnetic_field.x, m.magnetic_field.y, m.magnetic_field.z]
+                           for m in mag_out[tail]])
+    raw_error = np.median(direction_error_deg(stream.mag_raw[tail], stream.mag_true[tail]))
+    error = np.median(direction_error_deg(calibrated, stream.mag_true[tail]))
+    assert error < raw_error / 3.0
+    accel = np.array([[m.linear_acceleration.x, m.linear_acceleration.y,
+                       m.linear_acceleration.z] for m in imu_out[-500:]])
+    assert np.median(np.abs(np.linalg.norm(accel, axis=1) - 9.80665)) < 0.1
+
+
+def test_header_and_covariance_include_the_calibration_uncertainty():
+    processor = make_processor()
+    estimate = CalibrationEstimate(sensor='accel', model='full', offset=[0.1, 0.2, 0.3],
+                                   matrix=np.diag([2.0, 1.0, 1.0]), field=9.8,
+                                   offset_stddev=[0.1, 0.0, 0.0])
+    processor.load({'accel': estimate})
+    msg = imu_message(5.0, [1.0, 2.0, 9.0], [0.0, 0.0, 0.1], frame_id='board')
+    out = processor.on_imu(msg)
+    assert out.header == msg.header
+    assert out.orientation_covariance[0] == -1.0
+    assert np.allclose([out.linear_acceleration.x, out.linear_acceleration.y],
+                       [1.8, 1.8])
+    cov = np.asarray(out.linear_acceleration_covariance).reshape(3, 3)
+    assert cov[0, 0] == pytest.approx(4.0 * (1e-4 + 0.01))
+    assert cov[1, 1] == pytest.approx(1e-4)
+
+
+def _bad_imu_cases():
+    good_accel, good_gyro = [0.1, 0.2, 9.8], [0.01, 0.0, 0.0]
+    return {
+        'nan accel': (imu_message(10.1, [math.nan, 0, 9.8], good_gyro), 'nonfinite'),
+        'inf gyro': (imu_message(10.1, good_accel, [math.inf, 0, 0]), 'nonfinite'),
+        'zero accel': (imu_message(10.1, [0.0, 0.0, 0.0], good_gyro), 'zero'),
+        'absurd accel': (imu_message(10.1, [1e9, 0, 9.8], good_gyro), 'absurd'),
+        'absurd gyro': (imu_message(10.1, good_accel, [0, 1e6, 0]), 'absurd'),
+        'stamp repeated': (imu_message(10.0, good_accel, good_gyro), 'stamp_repeated'),
+        'stamp backwards': (imu_message(9.5, good_accel, good_gyro), 'stamp_backwards'),
+        'frame changed': (imu_message(10.1, good_accel, good_gyro, 'other'), 'frame_changed'),
+    }
+
+
+@pytest.mark.parametrize('case', sorted(_bad_imu_cases()))
+def test_bad_imu_input_is_skipped_counted_and_reported(case):
+    msg, reason = _bad_imu_cases()[case]
+    processor = make_processor()
+    assert processor.on_imu(imu_message(10.0, [0.1, 0.2, 9.8], [0.01, 0.0, 0.0])) is not None
+    processor.diagnostics(10.0, {'imu': 10.0, 'mag': 10.0})
+    assert processor.on_imu(msg) is None
+    found = statuses(processor, 10.2, {'imu': 10.2, 'mag': 10.2})
+    accel = found['calib3d: accel']
+    assert values_of(accel)['skipped_' + reason] == '1'
+    assert accel.level == DiagnosticStatus.WARN
+    assert reason.replace('_', ' ') in accel.message
+    # The warning is about recent input: it clears once the input is clean again.
+    assert processor.on_imu(imu_message(10.3, [0.1, 0.2, 9.8], [0.01, 0.0, 0.0])) is not None
+    assert 'skipped' not in statuses(processor, 10.4, {'imu': 10.4})['calib3d: accel'].message
+
+
+def test_nan_covariance_is_skipped():
+    processor = make_processor()
+    msg = imu_message(1.0, [0.1, 0.2, 9.8], [0.0, 0.0, 0.0])
+    msg.angular_velocity_covariance[4] = math.nan
+    assert processor.on_imu(msg) is None
+    assert processor.channels['gyro'].skipped['nonfinite'] == 1
+
+
+def test_saturated_samples_are_published_but_not_learned():
+    processor = make_processor(accel={'saturation': 19.6})
+    out = processor.on_imu(imu_message(1.0, [19.6, 0.0, 9.8], [0.0, 0.0, 0.0]))
+    assert out is not None and out.linear_acceleration.x == pytest.approx(19.6)
+    assert processor.channels['accel'].calibrator.samples_seen == 0
+    assert processor.channels['gyro'].calibrator.samples_seen == 1
+    status = statuses(processor, 1.0, {'imu': 1.0, 'mag': 1.0})['calib3d: accel']
+    assert 'saturated' in status.message and status.level == DiagnosticStatus.WARN
+
+
+@pytest.mark.parametrize('field, reason', [
+    ([math.nan, 1e-5, 2e-5], 'nonfinite'), ([0.0, 0.0, 0.0], 'zero'),
+    ([1.0, 0.0, 0.0], 'absurd'), ([1e-5, math.inf, 0.0], 'nonfinite')])
+def test_bad_mag_input_is_skipped(field, reason):
+    processor = make_processor()
+    assert processor.on_mag(mag_message(1.0, field)) is None
+    assert processor.channels['mag'].skipped[reason] == 1
+
+
+def test_planar_compass_keeps_nan_z_and_finite_xy():
+    truth = default_truth(planar=True)
+    stream = make_stream(truth, duration_s=20.0, seed=6, planar=True)
+    processor = make_processor()
+    _, mag_out = feed(processor, stream)
+    assert all(m is not None for m in mag_out)
+    xy = np.array([[m.magnetic_field.x, m.magnetic_field.y] for m in mag_out])
+    assert np.all(np.isfinite(xy))
+    assert all(math.isnan(m.magnetic_field.z) for m in mag_out)
+    assert processor.estimates()['mag'].planar
+    calibrated = np.column_stack([xy[-50:], np.zeros(50)])
+    true_values = np.column_stack([stream.mag_true[-50:, :2], np.zeros(50)])
+    raw_values = np.column_stack([stream.mag_raw[-50:, :2], np.zeros(50)])
+    assert np.median(direction_error_deg(calibrated, true_values)) < \
+        np.median(direction_error_deg(raw_values, true_values)) / 2.0
+    # A 3D reading in a planar stream is a different sensor: refused.
+    assert processor.on_mag(mag_message(100.0, [1e-5, 2e-5, 3e-5])) is None
+    assert processor.channels['mag'].skipped['dimension_changed'] == 1
+
+
+def test_diagnostics_go_stale_and_back():
+    processor = make_processor()
+    processor.on_imu(imu_message(1.0, [0.0, 0.0, 9.8], [0.0, 0.0, 0.0]))
+    fresh = statuses(processor, 51.0, {'imu': 50.0, 'mag': 50.5})
+    assert fresh['calib3d: accel'].level != DiagnosticStatus.STALE
+    stale = statuses(processor, 53.0, {'imu': 50.0, 'mag': 52.9})
+    assert stale['calib3d: accel'].level == DiagnosticStatus.STALE
+    assert stale['calib3d: gyro'].message.startswith('stale: no data for 3.0 s')
+    assert stale['calib3d: mag'].level != DiagnosticStatus.STALE
+    never = statuses(processor, 53.0, {'imu': 52.9, 'mag': None})['calib3d: mag']
+    assert never.level == DiagnosticStatus.STALE and 'no data received' in never.message
+    back = statuses(processor, 54.0, {'imu': 53.9, 'mag': 53.9})
+    assert all(s.level != DiagnosticStatus.STALE for s in back.values())
+
+
+def test_key_values_carry_the_numbers():
+    processor = make_processor()
+    keys = set(values_of(statuses(processor, 0.0, {})['calib3d: mag']))
+    assert {'state', 'offset', 'matrix', 'field', 'rms_residual', 'coverage', 'offset_stddev',
+            'samples', 'time_since_accept', 'fits_accepted', 'fits_rejected'} <= keys
+    assert {'skipped_' + reason for reason in SKIP_REASONS} <= keys
+
+
+def test_loaded_calibration_applies_from_the_first_message(tmp_path):
+    truth = default_truth()
+    save_calibration(tmp_path / 'calibration.yaml', {'mag': truth.mag, 'accel': truth.accel})
+    processor = make_processor(tmp_path)
+    stream = make_stream(truth, duration_s=1.0, seed=7)
+    out = processor.on_mag(mag_message(stream.mag_t[0], stream.mag_raw[0]))
+    calibrated = np.array([out.magnetic_field.x, out.magnetic_field.y, out.magnetic_field.z])
+    assert direction_error_deg(calibrated[None], stream.mag_true[:1])[0] < 1.0
+    assert 'loaded accel, mag' in statuses(processor, 0.0, {})['calib3d: calibration file'] \
+        .message
+
+
+@pytest.mark.parametrize('content, level', [
+    (None, DiagnosticStatus.OK), ('version: 7\n', DiagnosticStatus.WARN),
+    ('{{{{', DiagnosticStatus.WARN)])
+def test_missing_or_corrupt_file_gives_a_fresh_start(tmp_path, content, level):
+    if content is not None:
+        (tmp_path / 'calibration.yaml').write_text(content)
+    processor = make_processor(tmp_path)
+    status = statuses(processor, 0.0, {})['calib3d: calibration file']
+    assert status.level == level and 'starting fresh' in status.message
+    assert processor.estimates()['mag'].model == 'identity'
+
+
+def test_accepted_fits_trigger_a_rate_limited_save(tmp_path):
+    processor = make_processor(tmp_path, save_min_interval_s=60.0)
+    assert processor.maybe_save(0.0) is None
+    feed(processor, make_stream(default_truth(), duration_s=10.0, seed=8))
+    ok, message = processor.maybe_save(100.0)
+    assert ok, message
+    first = load_calibration(tmp_path / 'calibration.yaml')
+    assert sorted(first) == ['accel', 'gyro', 'mag']
+    feed(processor, make_stream(default_truth(), duration_s=10.0, seed=9, start_s=2000.0))
+    assert processor.maybe_save(130.0) is None
+    assert processor.maybe_save(161.0)[0]
+    assert processor.saves == 2
+
+
+def test_save_reset_freeze(tmp_path):
+    processor = make_processor(tmp_path)
+    assert processor.save() == (False, 'nothing calibrated yet; file left as it is')
+    feed(processor, make_stream(default_truth(), duration_s=8.0, seed=10))
+    ok, _ = processor.save()
+    assert ok and load_calibration(tmp_path / 'calibration.yaml')['mag'].model == 'axis'
+    processor.freeze(True)
+    frozen_mag = processor.estimates()['mag']
+    feed(processor, make_stream(default_truth(), duration_s=8.0, seed=11, start_s=3000.0))
+    assert processor.estimates()['mag'] is frozen_mag
+    processor.freeze(False)
+    processor.reset()
+    assert all(e.model == 'identity' for e in processor.estimates().values())
+    # The file is only replaced by the next save, so a reset is not a lost calibration.
+    assert load_calibration(tmp_path / 'calibration.yaml')['mag'].model == 'axis'
+
+
+def test_time_jump_back_keeps_calibration_and_restarts_windows():
+    processor = make_processor()
+    feed(processor, make_stream(default_truth(), duration_s=8.0, seed=12, start_s=500.0))
+    learned = processor.estimates()['mag']
+    assert learned.model == 'axis'
+    out = processor.on_imu(imu_message(10.0, [0.0, 0.0, 9.8], [0.0, 0.0, 0.0]))
+    assert out is not None
+    assert processor.estimates()['mag'] is learned
+    assert len(processor.channels['accel'].calibrator.window) == 1
+
+
+def test_unusable_parameters_are_refused_with_the_name():
+    with pytest.raises(ProcessorConfigError, match='mag.window_sise'):
+        make_processor(mag={'window_sise': 10})
+    with pytest.raises(ProcessorConfigError, match='window_size'):
+        make_processor(accel={'window_size': 2})
+    with pytest.raises(ProcessorConfigError, match='saturation'):
+        make_processor(gyro={'saturation': -1.0})
+    with pytest.raises(ProcessorConfigError, match='stale_timeout_s'):
+        make_processor(stale_timeout_s=0.0)
+
+
+def test_disabled_sensor_passes_raw_values_through():
+    processor = make_processor(mag={'enabled': False})
+    feed(processor, make_stream(default_truth(), duration_s=8.0, seed=13))
+    out = processor.on_mag(mag_message(5000.0, [1e-5, 2e-5, 3e-5]))
+    assert [out.magnetic_field.x, out.magnetic_field.y, out.magnetic_field.z] == \
+        [1e-5, 2e-5, 3e-5]
+    status = statuses(processor, 5000.0, {'imu': 5000.0, 'mag': 5000.0})['calib3d: mag']
+    assert status.message.startswith('disabled')
+
+
+def test_background_worker_learns_off_the_message_path():
+    processor = make_processor(background=True)
+    try:
+        feed(processor, make_stream(default_truth(), duration_s=8.0, seed=14))
+        processor.flush()
+        assert processor.estimates()['mag'].model == 'axis'
+    finally:
+        processor.close()
