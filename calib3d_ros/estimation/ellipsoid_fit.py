@@ -1,0 +1,667 @@
+"""
+Sphere and ellipsoid fits of raw sensor samples: ``calibrated = matrix @ (raw - offset)``.
+
+The pipeline, chosen so that it has no local-minimum problem and stays fast:
+
+1. Drop non-finite rows, normalise (centre and scale) so the fit is unit-agnostic.
+2. Closed-form algebraic start: the Kasa sphere fit and, for richer models, a linear
+   quadric fit with a fixed trace (no local minima), each with a trimming pass so that a
+   burst of disturbed samples does not bias the start.
+3. Geometric refinement: Gauss-Newton on the first-order orthogonal distance of each sample
+   to the surface ``|M (x - c)| = 1`` with analytic Jacobians, Huber weights first and a
+   3.5-sigma trimming at the end (robust, yet as efficient as least squares on clean data).
+4. Covariance ``sigma^2 (J^T J)^-1`` of the residuals of the inliers: the 1-sigma of the
+   offset, which matches the actual error (see test_estimation_cramer_rao.py).
+5. Coverage of the calibrated directions and acceptance gates with a human reason.
+
+``model='auto'`` picks the richest model whose parameters the samples identify, judged from
+the predicted covariance (Fisher information at the start) and the coverage.
+"""
+import numpy as np
+from scipy.optimize import least_squares
+
+from calib3d_ros.estimation.calibration_model import CalibrationEstimate, SENSORS
+from calib3d_ros.estimation.coverage import coverage_fraction, hint_from_cells, occupied_cells
+
+SPATIAL_MODELS = ('offset', 'sphere', 'axis', 'full')
+PLANAR_MODELS = ('offset', 'circle', 'ellipse')
+_PLANAR_ALIASES = {'sphere': 'circle', 'axis': 'ellipse', 'full': 'ellipse'}
+
+DEFAULT_GATES = {
+    'min_samples': None,          # None: 4 samples per free parameter, at least 10
+    'min_coverage': 0.0,          # fraction of sphere cells that must hold a sample
+    'max_rms_residual': 0.05,     # RMS orthogonal residual / fitted radius
+    'max_offset_ratio': 4.0,      # |offset| / fitted radius (ArduPilot allows ~3.6)
+    'max_matrix_ratio': 3.0,      # largest / smallest principal gain of the matrix
+    'field_range': None,          # (low, high) bounds of the fitted radius, input units
+}
+
+# Thresholds of the automatic model choice: a model is identifiable when the predicted
+# 1-sigma of its offset and of its gains stay below these fractions of the radius, and the
+# coverage reaches the listed minimum (so that a big sample count on a small cap does not
+# talk the fit into a full ellipsoid).
+AUTO_MAX_OFFSET_STD = 0.01
+AUTO_MAX_GAIN_STD = 0.01
+# With a known field a free radius must beat that prior clearly to be worth fitting.
+AUTO_MAX_GAIN_STD_KNOWN_FIELD = 0.002
+AUTO_MIN_COVERAGE = {'full': 0.35, 'axis': 0.2, 'ellipse': 0.5}
+
+_HUBER_K = 1.5
+_TRIM_K = 3.5
+_MAX_ITERATIONS = 25
+_STEP_TOLERANCE = 1e-4
+_HUBER_STEPS = 4
+
+
+class FitError(ValueError):
+    """A fit that cannot be computed from these samples (degenerate geometry)."""
+
+
+def fit_calibration(samples, sensor, model='auto', field=None, noise_sigma=None,
+                    planar=False, robust=True, gates=None, refine='gauss-newton'):
+    """
+    Fit a calibration to raw samples and say how far it can be trusted.
+
+    ``samples`` is (N, 3), or (N, 2) / (N, 3) with ``planar=True`` for a 2D compass (the
+    third column is ignored), in any consistent unit. ``model`` is 'auto', 'offset' (known
+    ``field``, offset only), 'sphere', 'axis', 'full', or planar 'circle' / 'ellipse'.
+    ``field`` is the known magnitude of the calibrated vectors (the output scale); when it is
+    also close to the raw radius it enables the offset-only model. ``noise_sigma`` (input
+    units, per axis) replaces the noise estimated from the residuals in the covariance.
+    ``gates`` overrides entries of ``DEFAULT_GATES``. ``refine`` is 'gauss-newton' (fast) or
+    'scipy' (scipy.optimize.least_squares with a soft-L1 loss, for comparison).
+
+    Returns a CalibrationEstimate; a fit that fails a gate has ``status='rejected'`` and a
+    human ``reason``. Raises ValueError on malformed arguments (shape, model, field).
+    """
+    points, dim, dropped = _clean_samples(samples, planar)
+    model = _check_model(model, dim)
+    if sensor not in SENSORS:
+        raise ValueError(f'sensor must be one of {SENSORS}, not {sensor!r}')
+    if field is not None:
+        field = float(field)
+        if not np.isfinite(field) or field <= 0.0:
+            raise ValueError(f'field must be a positive finite number, not {field}')
+    if noise_sigma is not None and not (np.isfinite(noise_sigma) and noise_sigma > 0.0):
+        raise ValueError(f'noise_sigma must be positive and finite, not {noise_sigma}')
+    if refine not in ('gauss-newton', 'scipy'):
+        raise ValueError(f"refine must be 'gauss-newton' or 'scipy', not {refine!r}")
+    gate_values = dict(DEFAULT_GATES)
+    unknown = set(gates or {}) - set(DEFAULT_GATES)
+    if unknown:
+        raise ValueError('unknown gates: ' + ', '.join(sorted(unknown)))
+    gate_values.update(gates or {})
+
+    count = len(points)
+    extra = {'dropped_nonfinite': dropped}
+    min_samples = gate_values['min_samples'] or max(10, 4 * _parameter_count(model, dim))
+    if count < min_samples:
+        return _rejected(sensor, dim, field, count,
+                         f'only {count} valid samples (need {min_samples})', 'min_samples',
+                         extra)
+    centre = points.mean(axis=0)
+    scale = float(np.sqrt(np.mean(np.sum((points - centre) ** 2, axis=1))))
+    if not scale > 1e-12 * max(1.0, float(np.max(np.abs(points)))):
+        return _rejected(sensor, dim, field, count, 'samples do not vary', 'degenerate', extra)
+    normalised = (points - centre) / scale
+
+    try:
+        result = _fit_normalised(normalised, dim, model, field, scale, noise_sigma, robust,
+                                 refine)
+    except FitError as error:
+        return _rejected(sensor, dim, field, count, str(error), 'degenerate', extra)
+    return _finish(result, sensor, dim, field, centre, scale, count, gate_values, extra)
+
+
+def _clean_samples(samples, planar):
+    array = np.asarray(samples, dtype=float)
+    if array.ndim != 2 or array.shape[1] not in (2, 3):
+        raise ValueError(f'samples must be an (N, 3) or (N, 2) array, not shape {array.shape}')
+    if array.shape[1] == 2:
+        planar = True
+    if planar:
+        array = array[:, :2]
+    finite = np.all(np.isfinite(array), axis=1)
+    return array[finite], array.shape[1], int(np.count_nonzero(~finite))
+
+
+def _check_model(model, dim):
+    if dim == 2:
+        model = _PLANAR_ALIASES.get(model, model)
+        allowed = ('auto',) + PLANAR_MODELS
+    else:
+        allowed = ('auto',) + SPATIAL_MODELS
+    if model not in allowed:
+        raise ValueError(f'model must be one of {allowed} for {dim}D samples, not {model!r}')
+    return model
+
+
+def _parameter_count(model, dim):
+    return dim + _GAIN_COUNT[model](dim) + (0 if model == 'offset' else 1)
+
+
+_GAIN_COUNT = {'offset': lambda d: 0, 'sphere': lambda d: 0, 'circle': lambda d: 0,
+               'auto': lambda d: 0, 'axis': lambda d: d - 1,
+               'full': lambda d: d * (d + 1) // 2 - 1, 'ellipse': lambda d: 2}
+
+
+def _shape_basis(model, dim):
+    """
+    Return T (dim*dim, P): ``M = I + reshape(T @ p)``, traceless symmetric directions.
+
+    The overall scale of M is carried by the radius, so the shape has no gauge freedom.
+    """
+    columns = []
+    if model in ('axis', 'full', 'ellipse'):
+        for j in range(dim - 1):
+            unit = np.zeros((dim, dim))
+            unit[j, j], unit[j + 1, j + 1] = 1.0, -1.0
+            columns.append(unit.reshape(-1))
+        if model in ('full', 'ellipse'):
+            for j in range(dim):
+                for k in range(j + 1, dim):
+                    unit = np.zeros((dim, dim))
+                    unit[j, k] = unit[k, j] = 1.0
+                    columns.append(unit.reshape(-1))
+    if not columns:
+        return np.zeros((dim * dim, 0))
+    return np.array(columns).T
+
+
+class _Model:
+    """One model's parametrisation: centre c, radius R (unless fixed) and shape p."""
+
+    def __init__(self, name, dim, known_radius=None):
+        self.name = name
+        self.dim = dim
+        self.basis = _shape_basis(name, dim)
+        self.fixed_radius = known_radius if name == 'offset' else None
+        self.size = dim + (0 if self.fixed_radius else 1) + self.basis.shape[1]
+
+    def pack(self, centre, unit_matrix):
+        """Return parameters for ``|unit_matrix (x - c)| = 1`` (a symmetric PD matrix)."""
+        scale = np.trace(unit_matrix) / self.dim
+        shape = unit_matrix / scale - np.eye(self.dim)
+        parts = [centre]
+        if self.fixed_radius is None:
+            parts.append([1.0 / scale])
+        if self.basis.shape[1]:
+            parts.append(np.linalg.lstsq(self.basis, shape.reshape(-1), rcond=None)[0])
+        return np.concatenate(parts)
+
+    def unpack(self, parameters):
+        """Return (centre, shape matrix M with trace dim, radius R)."""
+        dim = self.dim
+        centre = parameters[:dim]
+        if self.fixed_radius is None:
+            radius, shape = parameters[dim], parameters[dim + 1:]
+        else:
+            radius, shape = self.fixed_radius, parameters[dim:]
+        matrix = np.eye(dim)
+        if shape.size:
+            matrix = matrix + (self.basis @ shape).reshape(dim, dim)
+        return centre, matrix, radius
+
+    def unit_matrix(self, parameters):
+        """Return the matrix that maps ``x - c`` onto the unit sphere."""
+        _, matrix, radius = self.unpack(parameters)
+        return matrix / radius
+
+    def residual_and_jacobian(self, points, parameters):
+        """
+        Return r (N,) and J (N, size) of the first-order orthogonal distance.
+
+        ``r = (|M e| - R) / |M u|`` with ``e = x - c``, ``u = M e / |M e|``: for a sphere it is
+        exactly ``|x - c| - R``; for an ellipsoid the distance along the surface normal to
+        first order, so its noise has the variance of the raw per-axis noise. The gain
+        ``|M u|`` is held fixed in J (it changes the estimating equation only at second
+        order because the gain depends on the direction, not on the radial error).
+        """
+        dim = self.dim
+        centre, matrix, radius = self.unpack(parameters)
+        offsets = points - centre
+        transformed = offsets @ matrix
+        norms = _row_norms(transformed)
+        directions = transformed / np.maximum(norms, 1e-300)[:, None]
+        normals = directions @ matrix
+        inverse_gain = 1.0 / _row_norms(normals)
+        residual = (norms - radius) * inverse_gain
+        jacobian = np.empty((len(points), self.size))
+        jacobian[:, :dim] = -normals * inverse_gain[:, None]
+        column = dim
+        if self.fixed_radius is None:
+            jacobian[:, dim] = -inverse_gain
+            column += 1
+        if self.basis.shape[1]:
+            outer = (directions[:, :, None] * offsets[:, None, :]).reshape(len(points), -1)
+            jacobian[:, column:] = (outer @ self.basis) * inverse_gain[:, None]
+        return residual, jacobian
+
+    def radius_gradient(self, parameters):
+        """Return d(radius of the unit-sphere map, det-normalised)/d(parameters)."""
+        dim = self.dim
+        gradient = np.zeros(self.size)
+        if self.fixed_radius is not None:
+            return gradient
+        _, matrix, radius = self.unpack(parameters)
+        determinant_root = np.linalg.det(matrix) ** (-1.0 / dim)
+        gradient[dim] = determinant_root
+        inverse = np.linalg.inv(matrix)
+        for index in range(self.basis.shape[1]):
+            direction = self.basis[:, index].reshape(dim, dim)
+            gradient[dim + 1 + index] = (-radius * determinant_root / dim
+                                         * np.trace(inverse @ direction))
+        return gradient
+
+
+# --- closed-form starts --------------------------------------------------------------------
+
+def _kasa(points):
+    """Return the algebraic (Kasa) sphere centre and radius of normalised points."""
+    design = np.column_stack([2.0 * points, np.ones(len(points))])
+    target = np.einsum('ij,ij->i', points, points)
+    solution = _solve_normal(design, target)
+    centre = solution[:-1]
+    radius_sq = solution[-1] + centre @ centre
+    if not radius_sq > 0.0:
+        raise FitError('samples are degenerate: no sphere fits them')
+    return centre, float(np.sqrt(radius_sq))
+
+
+def _algebraic_quadric(points, model):
+    """Return centre and symmetric PD matrix of ``|M (x - c)| = 1`` from a linear fit."""
+    dim = points.shape[1]
+    x = points[:, 0]
+    y = points[:, 1]
+    ones = np.ones(len(points))
+    target = -np.einsum('ij,ij->i', points, points)
+    if dim == 3:
+        z = points[:, 2]
+        columns = [x * x - z * z, y * y - z * z]
+        if model == 'full':
+            columns += [2 * x * y, 2 * x * z, 2 * y * z]
+        columns += [x, y, z, ones]
+        p = _solve_normal(np.column_stack(columns), target)
+        a = np.diag([1.0 + p[0], 1.0 + p[1], 1.0 - p[0] - p[1]])
+        if model == 'full':
+            a[0, 1] = a[1, 0] = p[2]
+            a[0, 2] = a[2, 0] = p[3]
+            a[1, 2] = a[2, 1] = p[4]
+        linear, constant = p[-4:-1], p[-1]
+    else:
+        columns = [x * x - y * y, 2 * x * y, x, y, ones]
+        p = _solve_normal(np.column_stack(columns), target)
+        a = np.array([[1.0 + p[0], p[1]], [p[1], 1.0 - p[0]]])
+        linear, constant = p[2:4], p[4]
+    try:
+        centre = -0.5 * np.linalg.solve(a, linear)
+    except np.linalg.LinAlgError as error:
+        raise FitError('samples are degenerate: no ellipsoid fits them') from error
+    level = centre @ a @ centre - constant
+    if level == 0.0:
+        raise FitError('the algebraic fit is not an ellipsoid (samples do not span it)')
+    values, vectors = np.linalg.eigh(a / level)
+    if not np.all(values > 0.0):
+        raise FitError('the algebraic fit is not an ellipsoid (samples do not span it)')
+    return centre, (vectors * np.sqrt(values)) @ vectors.T
+
+
+def _solve_normal(design, target):
+    normal = design.T @ design
+    try:
+        return np.linalg.solve(normal, design.T @ target)
+    except np.linalg.LinAlgError as error:
+        raise FitError('samples are degenerate (they span too few dimensions)') from error
+
+
+def _sphere_starter(points):
+    centre, radius = _kasa(points)
+    return centre, np.eye(points.shape[1]) / radius
+
+
+def _trimmed_start(points, starter, robust):
+    """Run a closed-form start, then refit it on the samples within 5 robust sigma."""
+    inliers = np.ones(len(points), dtype=bool)
+    centre, matrix = starter(points)
+    if not robust:
+        return centre, matrix
+    for _ in range(2):
+        residual = _orthogonal_residual(points, centre, matrix)
+        deviation = np.abs(residual - np.median(residual))
+        keep = deviation <= 5.0 * _robust_sigma(deviation)
+        if keep.all() or np.count_nonzero(keep) < 0.5 * len(points) or np.array_equal(
+                keep, inliers):
+            break
+        inliers = keep
+        centre, matrix = starter(points[inliers])
+    return centre, matrix
+
+
+def _orthogonal_residual(points, centre, unit_matrix):
+    transformed = (points - centre) @ unit_matrix
+    norms = _row_norms(transformed)
+    directions = transformed / np.maximum(norms, 1e-300)[:, None]
+    gains = _row_norms(directions @ unit_matrix)
+    return (norms - 1.0) / gains
+
+
+def _row_norms(vectors):
+    return np.sqrt(np.einsum('ij,ij->i', vectors, vectors))
+
+
+def _robust_sigma(residual):
+    """Return 1.4826 * median |r| (the Gaussian sigma of residuals centred on zero)."""
+    return max(1.4826 * float(np.median(np.abs(residual))), 1e-15)
+
+
+# --- geometric refinement ------------------------------------------------------------------
+
+def _robust_weights(residual, sigma, trimming):
+    magnitude = np.abs(residual)
+    if trimming:
+        return (magnitude <= _TRIM_K * sigma).astype(float)
+    weights = np.ones_like(residual)
+    large = magnitude > _HUBER_K * sigma
+    weights[large] = _HUBER_K * sigma / magnitude[large]
+    return weights
+
+
+def _gauss_newton(points, model, parameters, robust):
+    """
+    Refine by Gauss-Newton; return parameters, residual, weights, jacobian, iterations.
+
+    Robust: Huber weights until the step is small, then hard trimming at 3.5 sigma for the
+    last iterations, so clean data get plain least squares (full efficiency).
+    """
+    residual, jacobian = model.residual_and_jacobian(points, parameters)
+    weights = np.ones(len(points))
+    trimming = not robust
+    huber_steps = 0
+    steps = 0
+    for steps in range(1, _MAX_ITERATIONS + 1):
+        sigma = _robust_sigma(residual)
+        if robust:
+            weights = _robust_weights(residual, sigma, trimming)
+        weighted = jacobian * weights[:, None]
+        try:
+            step = -np.linalg.solve(weighted.T @ jacobian, weighted.T @ residual)
+        except np.linalg.LinAlgError as error:
+            raise FitError(f'the {model.name} model is not identifiable from these '
+                           'samples') from error
+        cost = float(weights @ residual ** 2)
+        for _ in range(10):
+            trial = parameters + step
+            trial_residual, trial_jacobian = model.residual_and_jacobian(points, trial)
+            if float(weights @ trial_residual ** 2) <= cost * (1.0 + 1e-9):
+                break
+            step = 0.5 * step
+        parameters = trial
+        residual, jacobian = trial_residual, trial_jacobian
+        # Converged once the step is a tiny fraction of the noise: far below the 1-sigma
+        # of any parameter, so further iterations cannot change a reported figure.
+        step_size = float(np.max(np.abs(step)))
+        if trimming and step_size < _STEP_TOLERANCE * sigma:
+            break
+        if not trimming:
+            huber_steps += 1
+            if step_size < 100.0 * _STEP_TOLERANCE * sigma or huber_steps >= _HUBER_STEPS:
+                trimming = True
+    if not np.all(np.isfinite(parameters)):
+        raise FitError(f'the {model.name} fit diverged')
+    if robust:
+        weights = _robust_weights(residual, _robust_sigma(residual), trimming=True)
+    return parameters, residual, weights, jacobian, steps
+
+
+def _scipy_refine(points, model, parameters, robust):
+    """Refine with scipy.optimize.least_squares (soft-L1 loss); same outputs as GN."""
+    sigma = _robust_sigma(model.residual_and_jacobian(points, parameters)[0])
+    solution = least_squares(
+        lambda p: model.residual_and_jacobian(points, p)[0], parameters,
+        jac=lambda p: model.residual_and_jacobian(points, p)[1],
+        loss='soft_l1' if robust else 'linear', f_scale=3.0 * sigma, method='trf',
+        x_scale='jac')
+    residual, jacobian = model.residual_and_jacobian(points, solution.x)
+    weights = np.ones(len(points))
+    if robust:
+        weights = _robust_weights(residual, _robust_sigma(residual), trimming=True)
+    return solution.x, residual, weights, jacobian, int(solution.nfev)
+
+
+# --- model choice --------------------------------------------------------------------------
+
+class _Starts:
+    """Closed-form starts of the models, computed once per fit."""
+
+    def __init__(self, points, robust):
+        self.points = points
+        self.robust = robust
+        self._cache = {}
+
+    def get(self, name):
+        """Return (centre, unit matrix) of the model's closed-form start."""
+        key = 'sphere' if name in ('sphere', 'circle', 'offset') else name
+        if key not in self._cache:
+            if key == 'sphere':
+                starter = _sphere_starter
+            else:
+                def starter(p):
+                    return _algebraic_quadric(p, 'axis' if key == 'axis' else 'full')
+            try:
+                self._cache[key] = _trimmed_start(self.points, starter, self.robust)
+            except FitError as error:
+                self._cache[key] = error
+        start = self._cache[key]
+        if isinstance(start, FitError):
+            raise start
+        return start
+
+
+def _richer_models(dim, known_radius):
+    chain = ['full', 'axis', 'sphere'] if dim == 3 else ['ellipse', 'circle']
+    if known_radius is not None:
+        chain.append('offset')
+    return chain
+
+
+def _predicted_stddev(points, centre, radius, sigma, model):
+    """Return the predicted relative 1-sigma of (offset, gain) of a model at a sphere."""
+    dim = points.shape[1]
+    parameters = model.pack(centre, np.eye(dim) / radius)
+    _, jacobian = model.residual_and_jacobian(points, parameters)
+    try:
+        covariance = sigma ** 2 * np.linalg.inv(jacobian.T @ jacobian)
+    except np.linalg.LinAlgError:
+        return np.inf, np.inf
+    diagonal = np.diag(covariance)
+    if not np.all(np.isfinite(diagonal)) or np.any(diagonal < 0.0):
+        return np.inf, np.inf
+    offset_std = float(np.sqrt(np.max(np.linalg.eigvalsh(covariance[:dim, :dim])))) / radius
+    gain_std = 0.0
+    if model.fixed_radius is None:
+        gain_std = float(np.sqrt(np.max(diagonal[dim:]))) / radius
+    return offset_std, gain_std
+
+
+def _choose_model(starts, known_radius, noise_sigma):
+    """Return (model name, note): the richest identifiable model and why others were not."""
+    points = starts.points
+    dim = points.shape[1]
+    centre, unit_matrix = starts.get('sphere')
+    radius = 1.0 / unit_matrix[0, 0]
+    residual = _orthogonal_residual(points, centre, unit_matrix)
+    sigma = noise_sigma
+    if sigma is None:
+        try:
+            rich_centre, rich_matrix = starts.get('full' if dim == 3 else 'ellipse')
+            sigma = _robust_sigma(_orthogonal_residual(points, rich_centre, rich_matrix))
+        except FitError:
+            sigma = _robust_sigma(residual)
+    inliers = np.ones(len(points), dtype=bool)
+    if starts.robust:
+        deviation = np.abs(residual - np.median(residual))
+        inliers = deviation <= 5.0 * _robust_sigma(deviation)
+    coverage = coverage_fraction(points[inliers] - centre)
+    notes = []
+    for name in _richer_models(dim, known_radius):
+        if name == 'offset':
+            return name, '; '.join(notes)
+        needed = AUTO_MIN_COVERAGE.get(name, 0.0)
+        if coverage < needed:
+            notes.append(f'{name} needs {needed:.0%} coverage, have {coverage:.0%}')
+            continue
+        model = _Model(name, dim)
+        offset_std, gain_std = _predicted_stddev(points[inliers], centre, radius, sigma, model)
+        floor = name in ('sphere', 'circle') and known_radius is None
+        max_gain_std = AUTO_MAX_GAIN_STD
+        if name in ('sphere', 'circle'):
+            max_gain_std = AUTO_MAX_GAIN_STD_KNOWN_FIELD
+        if floor or (offset_std < AUTO_MAX_OFFSET_STD and gain_std < max_gain_std):
+            return name, '; '.join(notes)
+        notes.append(f'{name} not identifiable (predicted 1-sigma: offset {offset_std:.1%}, '
+                     f'gain {gain_std:.1%} of the field)')
+    return _richer_models(dim, known_radius)[-1], '; '.join(notes)
+
+
+def _fit_normalised(points, dim, model_name, field, scale, noise_sigma, robust, refine):
+    """Fit in normalised coordinates; return a dict of the solution and its diagnostics."""
+    starts = _Starts(points, robust)
+    known_radius = None
+    if field is not None:
+        centre0, unit0 = starts.get('sphere')
+        candidate = field / scale
+        if 1.0 / 1.5 < (1.0 / unit0[0, 0]) / candidate < 1.5:
+            known_radius = candidate
+    if model_name == 'offset' and known_radius is None:
+        if field is None:
+            raise ValueError("model 'offset' needs the known field magnitude")
+        known_radius = field / scale
+    note = ''
+    normalised_sigma = None if noise_sigma is None else noise_sigma / scale
+    if model_name == 'auto':
+        model_name, note = _choose_model(starts, known_radius, normalised_sigma)
+    chain = _richer_models(dim, known_radius)
+    chain = chain[chain.index(model_name):] if model_name in chain else [model_name]
+    failures = []
+    refiner = _gauss_newton if refine == 'gauss-newton' else _scipy_refine
+    for name in chain:
+        model = _Model(name, dim, known_radius)
+        try:
+            centre, unit_matrix = starts.get(name)
+            if name == 'offset':
+                unit_matrix = np.eye(dim) / known_radius
+            parameters, residual, weights, jacobian, steps = refiner(
+                points, model, model.pack(centre, unit_matrix), robust)
+            values = np.linalg.eigvalsh(model.unpack(parameters)[1])
+            if not np.all(np.isfinite(values)) or np.min(values) <= 0.0:
+                raise FitError(f'the {name} fit is not positive definite')
+        except FitError as error:
+            failures.append(str(error))
+            continue
+        if failures:
+            note = '; '.join([note] + failures if note else failures)
+        return {'model': model, 'parameters': parameters, 'residual': residual,
+                'weights': weights, 'jacobian': jacobian, 'steps': steps, 'note': note,
+                'noise_sigma': normalised_sigma, 'points': points}
+    raise FitError('; '.join(failures))
+
+
+# --- results and gates ---------------------------------------------------------------------
+
+def _finish(result, sensor, dim, field, centre_shift, scale, count, gates, extra):
+    model = result['model']
+    parameters = result['parameters']
+    inliers = result['weights'] > 0.0
+    inlier_count = int(np.count_nonzero(inliers))
+    residual = result['residual'][inliers]
+    jacobian = result['jacobian'][inliers]
+    dof = max(inlier_count - model.size, 1)
+    sigma = result['noise_sigma']
+    if sigma is None:
+        sigma = float(np.sqrt(residual @ residual / dof))
+    try:
+        covariance = sigma ** 2 * np.linalg.inv(jacobian.T @ jacobian)
+    except np.linalg.LinAlgError:
+        covariance = np.full((model.size, model.size), np.inf)
+    centre, _, _ = model.unpack(parameters)
+    unit_matrix = model.unit_matrix(parameters)
+    raw_matrix = unit_matrix / scale
+    offset = centre_shift + scale * centre
+    radius = float(np.linalg.det(raw_matrix) ** (-1.0 / dim))
+    output_field = field if field is not None else radius
+    output_matrix = output_field * raw_matrix
+    offset_covariance = scale ** 2 * covariance[:dim, :dim]
+    offset_stddev = np.sqrt(np.clip(np.diag(offset_covariance), 0.0, np.inf))
+    radius_gradient = model.radius_gradient(parameters)
+    radius_stddev = scale * float(np.sqrt(max(
+        radius_gradient @ covariance @ radius_gradient, 0.0)))
+    calibrated = (result['points'][inliers] - centre) @ unit_matrix
+    occupied = occupied_cells(calibrated)
+    coverage = float(np.mean(occupied))
+    hint = hint_from_cells(occupied)
+    relative_rms = float(np.sqrt(np.mean(residual ** 2))) * scale / radius
+    extra.update({
+        'radius': radius, 'radius_stddev': radius_stddev, 'noise_sigma': sigma * scale,
+        'inliers': inlier_count, 'outliers': count - inlier_count,
+        'iterations': int(result['steps']),
+    })
+    if hint:
+        extra['hint'] = hint
+    if result['note']:
+        extra['model_note'] = result['note']
+    reason, gate = _check_gates(gates, inlier_count, count, model.size, coverage,
+                                relative_rms, offset, radius, raw_matrix, hint)
+    if gate:
+        extra['gate'] = gate
+    elif result['note']:
+        reason = f'{model.name} chosen: {result["note"]}'
+    if not gate and coverage < 0.5:
+        reason = (reason + '; ' if reason else '') + f'low coverage {coverage:.0%}' + (
+            f', {hint}' if hint else '')
+    return CalibrationEstimate(
+        sensor=sensor, model=model.name, offset=offset, matrix=_symmetrise(output_matrix),
+        field=output_field, rms_residual=relative_rms * radius, samples_used=inlier_count,
+        offset_stddev=offset_stddev, coverage=coverage,
+        status='rejected' if gate else 'ok', reason=reason,
+        covariance=offset_covariance, extra=extra)
+
+
+def _symmetrise(matrix):
+    return 0.5 * (matrix + matrix.T)
+
+
+def _check_gates(gates, inlier_count, count, parameter_count, coverage, relative_rms,
+                 offset, radius, raw_matrix, hint):
+    """Return (reason, gate name) of the first failed gate, or ('', '') when all pass."""
+    min_samples = gates['min_samples'] or max(10, 4 * parameter_count)
+    if inlier_count < min_samples:
+        return (f'only {inlier_count} of {count} samples fit (need {min_samples})',
+                'min_samples')
+    if coverage < gates['min_coverage']:
+        return (f'coverage {coverage:.0%} < {gates["min_coverage"]:.0%}'
+                + (f', {hint}' if hint else ''), 'min_coverage')
+    if gates['max_rms_residual'] is not None and relative_rms > gates['max_rms_residual']:
+        return (f'residual {relative_rms:.1%} > {gates["max_rms_residual"]:.1%} of the field',
+                'max_rms_residual')
+    offset_ratio = float(np.linalg.norm(offset)) / radius
+    if gates['max_offset_ratio'] is not None and offset_ratio > gates['max_offset_ratio']:
+        return (f'offset {offset_ratio:.1f}x the field > {gates["max_offset_ratio"]:.1f}x',
+                'max_offset_ratio')
+    gains = np.linalg.eigvalsh(_symmetrise(raw_matrix))
+    matrix_ratio = float(gains[-1] / gains[0])
+    if gates['max_matrix_ratio'] is not None and matrix_ratio > gates['max_matrix_ratio']:
+        return (f'matrix gain ratio {matrix_ratio:.2f} > {gates["max_matrix_ratio"]:.2f}',
+                'max_matrix_ratio')
+    if gates['field_range'] is not None:
+        low, high = gates['field_range']
+        if not low <= radius <= high:
+            return (f'field {radius:.4g} outside {low:.4g}..{high:.4g}', 'field_range')
+    return '', ''
+
+
+def _rejected(sensor, dim, field, count, reason, gate, extra):
+    extra = dict(extra, gate=gate)
+    return CalibrationEstimate(
+        sensor=sensor, model='identity', offset=np.zeros(dim), matrix=np.eye(dim),
+        field=field or 0.0, samples_used=count, status='rejected', reason=reason,
+        extra=extra)

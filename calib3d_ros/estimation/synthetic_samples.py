@@ -1,0 +1,87 @@
+"""
+Raw samples with a known calibration, for tests and benchmarks of the estimators.
+
+Each scenario is a set of body-frame unit directions of a world-fixed vector (the earth
+field or gravity): full sphere, a walking band (yaw over 360 degrees, tilt within +-15),
+a wrist cap (roll, pitch, yaw within +-angle of a resting pose) and a planar circle. Raw
+samples are ``offset + field * inv(matrix) @ direction + noise``, so the true calibration
+maps them back onto the sphere of radius ``field``.
+"""
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from calib3d_ros.estimation.calibration_model import CalibrationEstimate
+
+# Earth field direction in ENU with a 60 degree inclination (central Europe).
+EARTH_FIELD_DIRECTION = np.array([0.0, np.cos(np.radians(60.0)), -np.sin(np.radians(60.0))])
+
+
+@dataclass
+class SyntheticSamples:
+    """Raw samples, the true directions and the true calibration that produced them."""
+
+    raw: np.ndarray
+    directions: np.ndarray
+    truth: CalibrationEstimate
+    noise_sigma: float
+
+
+def full_sphere_directions(count, rng):
+    """Return ``count`` unit vectors uniform on the sphere."""
+    vectors = rng.normal(size=(count, 3))
+    return vectors / np.linalg.norm(vectors, axis=1, keepdims=True)
+
+
+def walking_directions(count, rng, tilt_deg=15.0, world=EARTH_FIELD_DIRECTION):
+    """Return body directions of ``world`` for yaw over 360 degrees and roll/pitch +-tilt."""
+    yaw = rng.uniform(-np.pi, np.pi, count)
+    tilt = np.radians(tilt_deg)
+    roll = rng.uniform(-tilt, tilt, count)
+    pitch = rng.uniform(-tilt, tilt, count)
+    rotations = Rotation.from_euler('ZYX', np.column_stack([yaw, pitch, roll]))
+    return rotations.inv().apply(world)
+
+
+def wrist_directions(count, rng, angle_deg=15.0, world=EARTH_FIELD_DIRECTION):
+    """Return body directions of ``world`` for roll, pitch and yaw all within +-angle."""
+    angle = np.radians(angle_deg)
+    euler = rng.uniform(-angle, angle, size=(count, 3))
+    return Rotation.from_euler('ZYX', euler).inv().apply(world)
+
+
+def planar_directions(count, rng):
+    """Return ``count`` unit 2D vectors uniform on the circle."""
+    angles = rng.uniform(-np.pi, np.pi, count)
+    return np.column_stack([np.cos(angles), np.sin(angles)])
+
+
+def soft_iron_matrix(rng, strength=0.1, dim=3):
+    """Return a random symmetric positive definite matrix near identity (det 1)."""
+    perturbation = rng.uniform(-strength, strength, size=(dim, dim))
+    matrix = np.eye(dim) + 0.5 * (perturbation + perturbation.T)
+    return matrix / np.linalg.det(matrix) ** (1.0 / dim)
+
+
+def make_samples(directions, offset, matrix, field, noise_sigma, rng, sensor='mag',
+                 quantum=None):
+    """
+    Return SyntheticSamples of the given true calibration.
+
+    ``matrix`` is the calibration (``calibrated = matrix @ (raw - offset)``), so raw points
+    lie on ``offset + field * inv(matrix) @ u``. ``quantum`` rounds the raw values to that
+    step, as an ADC does.
+    """
+    directions = np.asarray(directions, dtype=float)
+    offset = np.asarray(offset, dtype=float)
+    matrix = np.asarray(matrix, dtype=float)
+    clean = offset + field * directions @ np.linalg.inv(matrix).T
+    raw = clean + rng.normal(scale=noise_sigma, size=clean.shape)
+    if quantum:
+        raw = np.round(raw / quantum) * quantum
+    model = 'full' if directions.shape[1] == 3 else 'ellipse'
+    truth = CalibrationEstimate(sensor=sensor, model=model, offset=offset, matrix=matrix,
+                                field=field)
+    return SyntheticSamples(raw=raw, directions=directions, truth=truth,
+                            noise_sigma=noise_sigma)
