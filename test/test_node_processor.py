@@ -398,3 +398,17 @@ def test_background_worker_learns_off_the_message_path():
         assert processor.estimates()['mag'].model == 'axis'
     finally:
         processor.close()
+
+
+def test_reconfigure_keeps_the_calibration_and_refuses_bad_values():
+    processor = make_processor()
+    feed(processor, make_stream(default_truth(), duration_s=8.0, seed=15))
+    learned = processor.estimates()['mag']
+    processor.reconfigure({'mag': {'window_size': 500}, 'stale_timeout_s': 5.0})
+    assert processor.channels['mag'].config.window_size == 500
+    assert processor.channels['mag'].calibrator.estimate is learned
+    assert processor.stale_timeout_s == 5.0
+    with pytest.raises(ProcessorConfigError):
+        processor.reconfigure({'mag': {'window_size': 1}, 'stale_timeout_s': 9.0})
+    assert processor.stale_timeout_s == 5.0
+    assert processor.channels['mag'].config.window_size == 500

@@ -112,6 +112,25 @@ def build_sensor_config(sensor, block, api=None):
     return settings, config
 
 
+def validate_parameters(params, api=None):
+    """
+    Check a nested parameter dict without building anything; return the sensor configs.
+
+    Raise ProcessorConfigError with the parameter's name and the reason on the first
+    unusable value.
+    """
+    api = api or load_calibrator_api()
+    stale_timeout_s = float(params.get('stale_timeout_s', 2.0))
+    save_min_interval_s = float(params.get('save_min_interval_s', 60.0))
+    if not stale_timeout_s > 0.0 or not math.isfinite(stale_timeout_s):
+        raise ProcessorConfigError(f'stale_timeout_s must be > 0, not {stale_timeout_s}')
+    if not save_min_interval_s >= 0.0:
+        raise ProcessorConfigError(
+            f'save_min_interval_s must be >= 0, not {save_min_interval_s}')
+    return {sensor: build_sensor_config(sensor, params[sensor], api)
+            for sensor in SENSORS if sensor in params}
+
+
 class _SensorChannel:
     """One sensor's calibrator plus what the message path reads from it."""
 
@@ -151,11 +170,11 @@ class CalibrationProcessor:
         """Build the calibrators, load the calibration file and start the worker if asked."""
         self._api = api or load_calibrator_api()
         params = dict(params or {})
+        configs = validate_parameters({sensor: params.get(sensor) for sensor in SENSORS}
+                                      | params, self._api)
         self.calibration_file = str(params.get('calibration_file', DEFAULT_CALIBRATION_FILE))
         self.save_min_interval_s = float(params.get('save_min_interval_s', 60.0))
         self.stale_timeout_s = float(params.get('stale_timeout_s', 2.0))
-        if not self.stale_timeout_s > 0.0 or not self.save_min_interval_s >= 0.0:
-            raise ProcessorConfigError('stale_timeout_s must be > 0, save_min_interval_s >= 0')
         self.markers_enabled = bool((params.get('markers') or {}).get('enabled', False))
         self.hardware_id = str(params.get('hardware_id', ''))
         self.file_level = 'OK'
@@ -175,7 +194,7 @@ class CalibrationProcessor:
         initial = self._load_initial() if load_file else {}
         self.channels = {}
         for sensor in SENSORS:
-            settings, config = build_sensor_config(sensor, params.get(sensor), self._api)
+            settings, config = configs[sensor]
             self.channels[sensor] = _SensorChannel(
                 sensor, settings, config, self._new_calibrator(sensor, config, None))
             if sensor in initial:
@@ -371,6 +390,37 @@ class CalibrationProcessor:
             self._worker.join(timeout=5.0)
             self._worker = None
         self._drain()
+
+    def reconfigure(self, params):
+        """
+        Apply changed parameters (same nested dict as the constructor's, partial is fine).
+
+        A sensor whose block changed gets a new calibrator with the new configuration that
+        starts from the calibration applied now. Raise ProcessorConfigError and change
+        nothing when any value is unusable.
+        """
+        stale_timeout_s = float(params.get('stale_timeout_s', self.stale_timeout_s))
+        save_min_interval_s = float(params.get('save_min_interval_s', self.save_min_interval_s))
+        rebuilt = validate_parameters(dict(params, stale_timeout_s=stale_timeout_s,
+                                           save_min_interval_s=save_min_interval_s),
+                                      self._api)
+        with self._calibrator_lock:
+            self.stale_timeout_s = stale_timeout_s
+            self.save_min_interval_s = save_min_interval_s
+            self.calibration_file = str(params.get('calibration_file', self.calibration_file))
+            if 'markers' in params:
+                self.markers_enabled = bool((params['markers'] or {}).get('enabled', False))
+            for sensor, (settings, config) in rebuilt.items():
+                channel = self.channels[sensor]
+                if settings == channel.settings and config == channel.config:
+                    continue
+                self._drain()
+                kept = channel.applied if channel.applied.model != 'identity' else None
+                channel.settings, channel.config = settings, config
+                channel.calibrator = self._new_calibrator(sensor, config, kept)
+                if self._frozen:
+                    channel.calibrator.freeze(True)
+                channel.status = None
 
     # ----------------------------------------------------------------- commands
 

@@ -1,0 +1,242 @@
+"""
+``calibration_node``: continuous accelerometer, gyroscope and magnetometer calibration.
+
+In ``imu/data_raw`` (Imu), ``imu/mag`` (MagneticField); out ``imu/data_calibrated``,
+``imu/mag_calibrated``, ``/diagnostics`` and, with ``markers.enabled``, ``~/markers``.
+Services ``~/save``, ``~/reset`` (std_srvs/Trigger) and ``~/freeze`` (std_srvs/SetBool).
+The logic lives in CalibrationProcessor; this node declares the parameters, wires topics,
+timers and services, and saves the calibration at shutdown.
+"""
+from calib3d_ros.estimation.calibration_model import SENSORS
+from calib3d_ros.ros.calibration_processor import (
+    CalibrationProcessor, default_parameters, load_calibrator_api, ProcessorConfigError,
+    validate_parameters)
+from calib3d_ros.ros.markers import calibration_markers
+from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.msg import (
+    FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult)
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import Imu, MagneticField
+from std_srvs.srv import SetBool, Trigger
+from visualization_msgs.msg import MarkerArray
+
+FLOAT_MAX = 1e300
+# What each per-sensor parameter means, with its allowed range (None: no range).
+SENSOR_PARAMETERS = {
+    'enabled': ('calibrate this sensor (false: raw values passed through)', None),
+    'model': ('model of the fit: auto, sphere, axis, full (planar: circle, ellipse), or '
+              'gyro for the gyroscope', None),
+    'window_size': ('samples kept in the sliding window that is fitted', (10, 1_000_000)),
+    'refit_period_s': ('seconds of data between two refits', (1e-3, 3600.0)),
+    'known_field': ('magnitude of the calibrated vectors (accel: local gravity in m/s^2, '
+                    'mag: local earth field in tesla, 0.0 = unknown, use the fitted radius)',
+                    (0.0, FLOAT_MAX)),
+    'min_samples': ('samples needed in the window before a fit is tried', (0, 1_000_000)),
+    'min_coverage': ('fraction 0..1 of directions that must be covered to accept a fit',
+                     (0.0, 1.0)),
+    'max_rms_residual': ('largest RMS residual / field of an accepted fit', (0.0, FLOAT_MAX)),
+    'disturbance_tolerance': ('relative field deviation flagged as a disturbance '
+                              '(magnet, steel, motion)', (0.0, FLOAT_MAX)),
+    'saturation': ('per-axis reading at which the chip clips (same unit as the topic); '
+                   'such samples are published but not learned from, and beyond twice '
+                   'this a message is dropped as absurd', (1e-12, FLOAT_MAX)),
+}
+NODE_PARAMETERS = {
+    'calibration_file': ('calibration YAML loaded at start and saved atomically; empty: '
+                         'no file', None, False),
+    'save_min_interval_s': ('least time between two saves triggered by accepted fits',
+                            (0.0, 1e9), False),
+    'stale_timeout_s': ('a sensor silent this long is reported STALE', (1e-3, 1e6), False),
+    'diagnostics_period_s': ('period of /diagnostics (and of ~/markers)', (1e-3, 3600.0),
+                             True),
+    'markers.enabled': ('publish ~/markers (window samples and fitted ellipsoid)', None,
+                        False),
+}
+
+
+class CalibrationNode(Node):
+    """Calibrate imu/data_raw and imu/mag continuously; report, persist, serve commands."""
+
+    def __init__(self, calibrator_api=None, **kwargs):
+        """
+        Declare parameters, build the processor, create topics, timers and services.
+
+        ``calibrator_api`` replaces the estimator's classes (tests); ``kwargs`` go to Node.
+        """
+        super().__init__('calibration_node', **kwargs)
+        self._api = calibrator_api or load_calibrator_api()
+        self._declare_parameters()
+        params = self._parameters_as_nested_dict()
+        params['hardware_id'] = self.get_namespace()
+        self.processor = CalibrationProcessor(params, background=True, api=self._api)
+        level = self.processor.file_level
+        log = self.get_logger().warning if level != 'OK' else self.get_logger().info
+        log(self.processor.file_message)
+        self._receive_times = {'imu': None, 'mag': None}
+        self._frame_id = 'imu_link'
+        reliable = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
+        self._imu_publisher = self.create_publisher(Imu, 'imu/data_calibrated', reliable)
+        self._mag_publisher = self.create_publisher(MagneticField, 'imu/mag_calibrated',
+                                                    reliable)
+        self._diagnostics_publisher = self.create_publisher(
+            DiagnosticArray, '/diagnostics', QoSProfile(depth=10))
+        self._markers_publisher = self.create_publisher(MarkerArray, '~/markers',
+                                                        QoSProfile(depth=2))
+        self.create_subscription(Imu, 'imu/data_raw', self._on_imu, qos_profile_sensor_data)
+        self.create_subscription(MagneticField, 'imu/mag', self._on_mag,
+                                 qos_profile_sensor_data)
+        self.create_service(Trigger, '~/save', self._on_save)
+        self.create_service(Trigger, '~/reset', self._on_reset)
+        self.create_service(SetBool, '~/freeze', self._on_freeze)
+        period = self.get_parameter('diagnostics_period_s').value
+        self.create_timer(period, self._on_diagnostics_timer)
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+
+    # ----------------------------------------------------------------- parameters
+
+    def _declare_parameters(self):
+        defaults = default_parameters(self._api)
+        for sensor in SENSORS:
+            for name, value in defaults[sensor].items():
+                if not isinstance(value, (bool, int, float, str)):
+                    continue
+                description, limits = SENSOR_PARAMETERS.get(
+                    name, (f'{name} of the {sensor} calibrator', None))
+                self.declare_parameter(f'{sensor}.{name}', value,
+                                       _descriptor(f'{sensor}: {description}', value, limits))
+        flat = {'calibration_file': defaults['calibration_file'],
+                'save_min_interval_s': defaults['save_min_interval_s'],
+                'stale_timeout_s': defaults['stale_timeout_s'],
+                'diagnostics_period_s': 1.0,
+                'markers.enabled': False}
+        for name, value in flat.items():
+            description, limits, read_only = NODE_PARAMETERS[name]
+            self.declare_parameter(name, value,
+                                   _descriptor(description, value, limits, read_only))
+
+    def _parameters_as_nested_dict(self, overrides=()):
+        names = self.list_parameters([], 0).names
+        values = {parameter.name: parameter.value for parameter in self.get_parameters(names)}
+        values.update({parameter.name: parameter.value for parameter in overrides})
+        return nest_parameters(values)
+
+    def _validate_parameters(self, parameters):
+        # Judge the whole set as it would be after the change: limits can depend on others.
+        try:
+            validate_parameters(self._parameters_as_nested_dict(parameters), self._api)
+        except ProcessorConfigError as error:
+            return SetParametersResult(successful=False, reason=str(error))
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, parameters):
+        try:
+            self.processor.reconfigure(self._parameters_as_nested_dict())
+        except ProcessorConfigError as error:
+            self.get_logger().error(f'parameters not applied: {error}')
+
+    # ----------------------------------------------------------------- topics
+
+    def _now_s(self):
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _on_imu(self, msg):
+        self._receive_times['imu'] = self._now_s()
+        out = self.processor.on_imu(msg)
+        if out is not None:
+            self._frame_id = out.header.frame_id or self._frame_id
+            self._imu_publisher.publish(out)
+
+    def _on_mag(self, msg):
+        self._receive_times['mag'] = self._now_s()
+        out = self.processor.on_mag(msg)
+        if out is not None:
+            self._mag_publisher.publish(out)
+
+    def _on_diagnostics_timer(self):
+        now = self.get_clock().now()
+        now_s = now.nanoseconds * 1e-9
+        self._diagnostics_publisher.publish(
+            self.processor.diagnostics(now_s, self._receive_times, stamp=now.to_msg()))
+        result = self.processor.maybe_save(now_s)
+        if result is not None:
+            (self.get_logger().info if result[0] else self.get_logger().error)(result[1])
+        if self.processor.markers_enabled:
+            self._markers_publisher.publish(
+                calibration_markers(self.processor, self._frame_id, now.nanoseconds))
+
+    # ----------------------------------------------------------------- services
+
+    def _on_save(self, request, response):
+        self.processor.flush()
+        response.success, response.message = self.processor.save()
+        return response
+
+    def _on_reset(self, request, response):
+        response.message = self.processor.reset()
+        response.success = True
+        return response
+
+    def _on_freeze(self, request, response):
+        response.message = self.processor.freeze(request.data)
+        response.success = True
+        return response
+
+    def destroy_node(self):
+        """Stop learning, save what was calibrated, then destroy the node."""
+        processor = getattr(self, 'processor', None)
+        if processor is not None:
+            processor.close()
+            ok, message = processor.save()
+            (self.get_logger().info if ok else self.get_logger().warning)(
+                f'at shutdown: {message}')
+        return super().destroy_node()
+
+
+def nest_parameters(flat):
+    """Return ``{'a.b': v}`` parameter names as nested dicts ``{'a': {'b': v}}``."""
+    nested = {}
+    for name, value in flat.items():
+        if name in ('use_sim_time', 'start_type_description_service'):
+            continue
+        node = nested
+        parts = name.split('.')
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+        node[parts[-1]] = value
+    return nested
+
+
+def _descriptor(description, value, limits, read_only=False):
+    descriptor = ParameterDescriptor(description=description, read_only=read_only)
+    if limits is None or isinstance(value, (bool, str)):
+        return descriptor
+    low, high = limits
+    if isinstance(value, int):
+        descriptor.integer_range = [IntegerRange(from_value=int(low), to_value=int(high))]
+    else:
+        descriptor.floating_point_range = [FloatingPointRange(from_value=float(low),
+                                                              to_value=float(high))]
+    return descriptor
+
+
+def main(args=None):
+    """Run the calibration node until shutdown."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = CalibrationNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()

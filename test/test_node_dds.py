@@ -1,0 +1,277 @@
+"""
+calibration_node over real DDS, in-process: convergence, diagnostics, services, restart.
+
+Messages are published in small batches and the test waits for their calibrated echo
+before sending more, so nothing is lost to the sensor-data QoS depth whatever the speed of
+the machine; every wait has a timeout.
+"""
+import math
+import time
+
+from calib3d_ros.ros.calibration_node import CalibrationNode
+from calib3d_ros.storage.calibration_file import load_calibration
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+import numpy as np
+import pytest
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import Imu, MagneticField
+from std_srvs.srv import SetBool, Trigger
+from test_node_stream import (
+    default_truth, direction_error_deg, imu_message, mag_message, make_stream, messages)
+
+# Small windows and frequent refits so that a few hundred samples converge.
+FAST_PARAMETERS = {
+    'accel.window_size': 400, 'accel.refit_period_s': 2.0,
+    'gyro.window_size': 400, 'gyro.refit_period_s': 2.0,
+    'mag.window_size': 400, 'mag.refit_period_s': 2.0,
+    'diagnostics_period_s': 0.2, 'stale_timeout_s': 0.6, 'save_min_interval_s': 0.0,
+}
+BATCH = 4
+WAIT_S = 10.0
+
+
+class Harness:
+    """A calibration node plus a test node that feeds it and records what comes out."""
+
+    def __init__(self, context, calibration_file, namespace='/board', **overrides):
+        """Start both nodes on one executor."""
+        values = dict(FAST_PARAMETERS, calibration_file=str(calibration_file), **overrides)
+        parameters = [Parameter(name, value=value) for name, value in values.items()]
+        self.context = context
+        self.node = CalibrationNode(context=context, namespace=namespace,
+                                    parameter_overrides=parameters,
+                                    calibrator_api=CALIBRATOR_API)
+        from rclpy.node import Node
+        self.peer = Node('calibration_test_peer', context=context, namespace=namespace)
+        self.imu_publisher = self.peer.create_publisher(Imu, 'imu/data_raw', 10)
+        self.mag_publisher = self.peer.create_publisher(MagneticField, 'imu/mag', 10)
+        self.imu_out, self.mag_out, self.diagnostics = [], [], []
+        self.peer.create_subscription(Imu, 'imu/data_calibrated', self.imu_out.append, 100)
+        self.peer.create_subscription(MagneticField, 'imu/mag_calibrated',
+                                      self.mag_out.append, 100)
+        self.peer.create_subscription(DiagnosticArray, '/diagnostics', self.diagnostics.append,
+                                      qos_profile_sensor_data)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        self.executor.add_node(self.peer)
+        self.wait_for(lambda: self.imu_publisher.get_subscription_count() > 0
+                      and self.mag_publisher.get_subscription_count() > 0
+                      and self.peer.count_publishers('/diagnostics') > 0)
+
+    def wait_for(self, predicate, timeout_s=WAIT_S):
+        """Spin until ``predicate()`` holds; fail the test on timeout."""
+        deadline = time.monotonic() + timeout_s
+        while not predicate():
+            assert time.monotonic() < deadline, 'timed out waiting over DDS'
+            self.executor.spin_once(timeout_sec=0.01)
+
+    def spin_for(self, seconds):
+        """Spin for ``seconds`` of wall time."""
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.01)
+
+    def publish(self, items, expect_echo=True):
+        """Publish ``(kind, msg)`` items in batches, waiting for each batch's echo."""
+        batch = []
+        for item in items:
+            batch.append(item)
+            if len(batch) == BATCH:
+                self._send(batch, expect_echo)
+                batch = []
+        if batch:
+            self._send(batch, expect_echo)
+
+    def _send(self, batch, expect_echo):
+        imu_target = len(self.imu_out) + sum(kind == 'imu' for kind, _ in batch)
+        mag_target = len(self.mag_out) + sum(kind == 'mag' for kind, _ in batch)
+        for kind, msg in batch:
+            (self.imu_publisher if kind == 'imu' else self.mag_publisher).publish(msg)
+        if expect_echo:
+            self.wait_for(lambda: len(self.imu_out) >= imu_target
+                          and len(self.mag_out) >= mag_target)
+        else:
+            self.spin_for(0.02)
+
+    def call(self, service_type, name, request):
+        """Call one of the node's services and return the response."""
+        client = self.peer.create_client(service_type, name)
+        assert client.wait_for_service(timeout_sec=WAIT_S)
+        future = client.call_async(request)
+        self.wait_for(future.done)
+        self.peer.destroy_client(client)
+        return future.result()
+
+    def status(self, sensor, after=0):
+        """Return the latest status of ``sensor`` among diagnostics received after ``after``."""
+        found = [s for array in self.diagnostics[after:] for s in array.status
+                 if s.name == f'calib3d: {sensor}']
+        return found[-1] if found else None
+
+    def close(self):
+        """Destroy both nodes (the calibration node saves at that point)."""
+        self.executor.remove_node(self.node)
+        self.executor.remove_node(self.peer)
+        self.node.destroy_node()
+        self.peer.destroy_node()
+        self.executor.shutdown(timeout_sec=1.0)
+
+
+def _real_api():
+    from calib3d_ros.ros.calibration_processor import load_calibrator_api
+    try:
+        return load_calibrator_api()
+    except ImportError:
+        from test_node_processor import FAKE_API
+        return FAKE_API
+
+
+CALIBRATOR_API = _real_api()
+
+
+def _mag_array(msgs):
+    return np.array([[m.magnetic_field.x, m.magnetic_field.y, m.magnetic_field.z]
+                     for m in msgs])
+
+
+@pytest.fixture
+def harness(rclpy_context, tmp_path):
+    """Yield a running harness whose calibration file lives in tmp_path."""
+    running = Harness(rclpy_context, tmp_path / 'calibration.yaml')
+    yield running
+    running.close()
+
+
+def test_output_converges_and_diagnostics_go_collecting_converged_stale(harness):
+    truth = default_truth()
+    stream = make_stream(truth, duration_s=40.0, imu_rate=50.0, mag_rate=20.0, seed=21)
+    harness.spin_for(0.3)
+    first = harness.status('mag')
+    assert first is not None and first.level == DiagnosticStatus.STALE
+    items = list(messages(stream))
+    harness.publish(items[:60])
+    harness.spin_for(0.3)
+    early = harness.status('mag')
+    assert early.level != DiagnosticStatus.STALE
+    assert {v.key: v.value for v in early.values}['state'] == 'collecting'
+    harness.publish(items[60:])
+    harness.wait_for(lambda: harness.node.processor.estimates()['mag'].model != 'identity')
+    tail = slice(-80, None)
+    error = direction_error_deg(_mag_array(harness.mag_out)[tail], stream.mag_true[tail])
+    raw_error = direction_error_deg(stream.mag_raw[tail], stream.mag_true[tail])
+    assert np.median(error) < min(2.0, np.median(raw_error) / 5.0)
+    for out in harness.imu_out[-40:]:
+        assert out.header.frame_id == 'imu_link'
+    accel = np.array([[m.linear_acceleration.x, m.linear_acceleration.y,
+                       m.linear_acceleration.z] for m in harness.imu_out[-200:]])
+    assert np.median(np.abs(np.linalg.norm(accel, axis=1) - 9.80665)) < 0.1
+    mark = len(harness.diagnostics)
+    harness.wait_for(lambda: (harness.status('mag', mark) is not None and
+                              harness.status('mag', mark).level != DiagnosticStatus.STALE))
+    assert harness.status('mag', mark).message.startswith('converged')
+    # No more input: every sensor goes stale, with the reason in the message.
+    mark = len(harness.diagnostics)
+    harness.wait_for(lambda: harness.status('accel', mark) is not None and
+                     harness.status('accel', mark).level == DiagnosticStatus.STALE)
+    assert 'no data for' in harness.status('accel', mark).message
+    # ... and back when data flows again.
+    harness.publish(list(messages(make_stream(truth, duration_s=0.5, seed=22,
+                                              start_s=2000.0))))
+    mark = len(harness.diagnostics)
+    harness.wait_for(lambda: harness.status('accel', mark) is not None)
+    assert harness.status('accel', mark).level != DiagnosticStatus.STALE
+
+
+def test_services_save_reset_freeze_and_restart_restores(rclpy_context, tmp_path):
+    path = tmp_path / 'calibration.yaml'
+    harness = Harness(rclpy_context, path)
+    try:
+        response = harness.call(Trigger, '/board/calibration_node/save', Trigger.Request())
+        assert not response.success and 'nothing calibrated' in response.message
+        truth = default_truth()
+        harness.publish(list(messages(make_stream(truth, duration_s=30.0, imu_rate=50.0,
+                                                  seed=23))))
+        harness.wait_for(lambda: harness.node.processor.estimates()['mag'].model
+                         != 'identity')
+        response = harness.call(Trigger, '/board/calibration_node/save', Trigger.Request())
+        assert response.success, response.message
+        saved = load_calibration(path)
+        assert 'mag' in saved
+        response = harness.call(SetBool, '/board/calibration_node/freeze',
+                                SetBool.Request(data=True))
+        assert response.success and 'frozen' in response.message
+        frozen = harness.node.processor.estimates()['mag']
+        harness.publish(list(messages(make_stream(truth, duration_s=10.0, imu_rate=50.0,
+                                                  seed=24, start_s=3000.0))))
+        assert harness.node.processor.estimates()['mag'] is frozen
+        harness.call(SetBool, '/board/calibration_node/freeze', SetBool.Request(data=False))
+        response = harness.call(Trigger, '/board/calibration_node/reset', Trigger.Request())
+        assert response.success
+        assert harness.node.processor.estimates()['mag'].model == 'identity'
+        raw = make_stream(truth, duration_s=1.0, seed=25, start_s=4000.0)
+        harness.publish([('mag', mag_message(raw.mag_t[0], raw.mag_raw[0]))])
+        echoed = _mag_array(harness.mag_out[-1:])[0]
+        assert np.allclose(echoed, raw.mag_raw[0])
+    finally:
+        harness.close()
+    # A new node on the same file is calibrated from its first message.
+    restarted = Harness(rclpy_context, path, namespace='/board2')
+    try:
+        probe = make_stream(default_truth(), duration_s=1.0, seed=26, start_s=5000.0)
+        restarted.publish([('mag', mag_message(probe.mag_t[0], probe.mag_raw[0]))])
+        calibrated = _mag_array(restarted.mag_out[-1:])
+        assert np.allclose(calibrated[0], saved['mag'].apply(probe.mag_raw[0]))
+        assert direction_error_deg(calibrated, probe.mag_true[:1])[0] < 2.0
+    finally:
+        restarted.close()
+
+
+def test_bad_input_on_topics_never_reaches_the_output(harness):
+    good = ('imu', imu_message(10.0, [0.1, 0.2, 9.8], [0.0, 0.0, 0.0]))
+    harness.publish([good])
+    bad = [('imu', imu_message(10.1, [math.nan, 0.0, 9.8], [0.0, 0.0, 0.0])),
+           ('imu', imu_message(10.2, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])),
+           ('imu', imu_message(9.9, [0.1, 0.2, 9.8], [0.0, 0.0, 0.0])),
+           ('imu', imu_message(10.3, [math.inf, 0.0, 9.8], [0.0, 0.0, 0.0])),
+           ('mag', mag_message(10.0, [math.nan, math.nan, math.nan])),
+           ('mag', mag_message(10.1, [0.0, 0.0, 0.0]))]
+    mark = len(harness.diagnostics)
+    harness.publish(bad, expect_echo=False)
+    harness.publish([('imu', imu_message(10.4, [0.1, 0.2, 9.8], [0.0, 0.0, 0.0])),
+                     ('mag', mag_message(10.4, [2e-5, 1e-5, -4e-5]))])
+    assert len(harness.imu_out) == 2 and len(harness.mag_out) == 1
+    for msg in harness.imu_out:
+        assert all(math.isfinite(v) for v in (msg.linear_acceleration.x,
+                                              msg.linear_acceleration.y,
+                                              msg.linear_acceleration.z))
+    harness.wait_for(lambda: harness.status('accel', mark) is not None)
+    status = harness.status('accel', mark)
+    assert status.level == DiagnosticStatus.WARN and 'skipped bad input' in status.message
+    values = {v.key: v.value for v in status.values}
+    assert values['skipped_nonfinite'] == '2' and values['skipped_zero'] == '1'
+    assert values['skipped_stamp_backwards'] == '1'
+
+
+@pytest.mark.parametrize('name, value, reason', [
+    ('mag.window_size', 2, 'window_size'),
+    ('accel.min_coverage', 1.5, ''),
+    ('stale_timeout_s', -1.0, ''),
+    ('mag.saturation', 0.0, ''),
+])
+def test_out_of_range_parameters_are_rejected_with_a_reason(harness, name, value, reason):
+    before = harness.node.get_parameter(name).value
+    result = harness.node.set_parameters([Parameter(name, value=value)])[0]
+    assert not result.successful and result.reason
+    assert reason in result.reason
+    assert harness.node.get_parameter(name).value == before
+
+
+def test_valid_parameter_change_applies_and_keeps_the_calibration(harness):
+    result = harness.node.set_parameters([Parameter('mag.window_size', value=800)])[0]
+    assert result.successful, result.reason
+    assert harness.node.processor.channels['mag'].config.window_size == 800
+    assert harness.node.get_parameter('diagnostics_period_s').value == 0.2
+    result = harness.node.set_parameters([Parameter('diagnostics_period_s', value=2.0)])[0]
+    assert not result.successful
