@@ -442,3 +442,140 @@ class CommandParser:
             frames.append(Frame(control, message_id, bytes(self._buffer[3:size])))
             del self._buffer[:size]
         return frames
+
+
+@dataclass
+class SessionConfig:
+    """What the host asks the board for: output mode and the accelerometer full scale."""
+
+    rate_hz: int = 100
+    sensors: int = SELECT_ALL_SENSORS
+    accel_range_g: int = 2
+    reply_timeout_s: float = 0.5
+    retry_backoff_s: float = 0.5
+    max_backoff_s: float = 5.0
+
+
+ACCEL_FS_CODES = {2: 0, 4: 1, 8: 3}
+
+
+@dataclass
+class HostSession:
+    """
+    The host side of UM1017: connect, configure, start, then stream; stop on request.
+
+    ``poll(now)`` returns the bytes to send (a command, a retry after a timeout or NACK);
+    ``handle(frame, now)`` consumes a received frame and returns a DataSample for data
+    frames while streaming. States: 'idle', 'stopping', 'connecting', 'configuring_range',
+    'configuring_mode', 'starting', 'streaming', 'closed'. Counts NACKs and timeouts.
+    """
+
+    config: SessionConfig = dataclass_field(default_factory=SessionConfig)
+
+    def __post_init__(self):
+        """Start idle."""
+        self.state = 'idle'
+        self.mode = OutMode(self.config.sensors, True, self.config.rate_hz)
+        self.nacks = 0
+        self.timeouts = 0
+        self.last_error = ''
+        self._pending = None
+        self._sent_at = 0.0
+        self._retry_at = 0.0
+        self._backoff = self.config.retry_backoff_s
+        if self.config.accel_range_g not in ACCEL_FS_CODES:
+            raise ProtocolError(f'accel range must be one of {sorted(ACCEL_FS_CODES)} g')
+        set_out_mode_command(self.config.rate_hz, self.config.sensors)  # validates the rate
+
+    def restart(self, now=0.0):
+        """Begin the handshake again (a reopened port)."""
+        self.state = 'idle'
+        self._pending = None
+        self._retry_at = now
+
+    def _command_for(self, state):
+        if state == 'stopping':
+            return MSG_STOP_ACQUISITION, stop_command()
+        if state == 'connecting':
+            return MSG_CONNECT, connect_command()
+        if state == 'configuring_range':
+            return MSG_SET_SENSOR_PARAMETER, set_sensor_parameter_command(
+                SENSOR_ACCEL, PARAM_FULL_SCALE, ACCEL_FS_CODES[self.config.accel_range_g])
+        if state == 'configuring_mode':
+            return MSG_SET_OUT_MODE, set_out_mode_command(self.config.rate_hz,
+                                                          self.config.sensors)
+        if state == 'starting':
+            return MSG_START_ACQUISITION, start_command()
+        return None, b''
+
+    _NEXT = {'stopping': 'connecting', 'connecting': 'configuring_range',
+             'configuring_range': 'configuring_mode', 'configuring_mode': 'starting',
+             'starting': 'streaming'}
+
+    def poll(self, now):
+        """Return the bytes to send now (empty when nothing is due)."""
+        if self.state == 'idle':
+            if now < self._retry_at:
+                return b''
+            # A board left streaming by an earlier run must stop before it will listen.
+            self.state = 'stopping'
+        if self.state in self._NEXT:
+            if self._pending is None:
+                if now < self._retry_at:
+                    return b''
+                message_id, data = self._command_for(self.state)
+                self._pending = message_id
+                self._sent_at = now
+                return data
+            if now - self._sent_at > self.config.reply_timeout_s:
+                self.timeouts += 1
+                self.last_error = f'no reply to command 0x{self._pending:02x}'
+                if self.state == 'stopping':
+                    self._advance(now)  # a silent board is not streaming either
+                    return self.poll(now)
+                self._fail(now)
+        return b''
+
+    def _advance(self, now):
+        self.state = self._NEXT[self.state]
+        self._pending = None
+        self._retry_at = now
+        if self.state == 'streaming':
+            self._backoff = self.config.retry_backoff_s
+
+    def _fail(self, now):
+        self._pending = None
+        self._retry_at = now + self._backoff
+        self._backoff = min(self.config.max_backoff_s, 2.0 * self._backoff)
+        self.state = 'idle' if self.state == 'connecting' else self.state
+
+    def handle(self, frame, now):
+        """Consume a board frame; return a DataSample for a data frame while streaming."""
+        if frame.kind == 'data':
+            if self.state == 'streaming' and len(frame.payload) + 1 == self.mode.data_length:
+                return decode_data_payload(frame.payload, self.mode)
+            return None
+        if self._pending is None or frame.message_id != self._pending:
+            return None
+        if frame.kind == 'ack':
+            self._advance(now)
+        elif frame.kind == 'nack':
+            self.nacks += 1
+            code = frame.payload[0] if frame.payload else 0
+            self.last_error = (f'command 0x{frame.message_id:02x} refused: '
+                               f'{ERROR_NAMES.get(code, "unknown error")}')
+            if self.state == 'stopping':
+                self._advance(now)  # "not connected": nothing was streaming
+            elif code == ERROR_NOT_CONNECTED:
+                self._pending = None
+                self.state = 'connecting'
+                self._retry_at = now + self._backoff
+            else:
+                self._fail(now)
+        return None
+
+    def stop(self):
+        """Return the Stop command to send on shutdown and close the session."""
+        self.state = 'closed'
+        self._pending = None
+        return stop_command()

@@ -1,0 +1,123 @@
+"""
+Pieces both board drivers share: parameter declaration, covariances, rate meter, diagnostics.
+
+Message types only (no node classes), so the drivers stay thin and these parts are tested
+without DDS.
+"""
+from dataclasses import dataclass
+
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+import numpy as np
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+
+
+@dataclass(frozen=True)
+class ParameterSpec:
+    """A parameter to declare: name, default, description, read-only flag, numeric range."""
+
+    name: str
+    default: object
+    description: str
+    read_only: bool = True
+    low: float = None
+    high: float = None
+    choices: tuple = None
+
+
+def declare_parameters(node, specs):
+    """Declare every ParameterSpec on ``node``; return ``{name: value}``."""
+    values = {}
+    for spec in specs:
+        descriptor = ParameterDescriptor(description=spec.description,
+                                         read_only=spec.read_only)
+        if spec.choices:
+            descriptor.additional_constraints = 'one of ' + ', '.join(map(str, spec.choices))
+        if spec.low is not None and isinstance(spec.default, float):
+            descriptor.floating_point_range = [FloatingPointRange(
+                from_value=float(spec.low), to_value=float(spec.high))]
+        elif spec.low is not None and isinstance(spec.default, int):
+            descriptor.integer_range = [IntegerRange(from_value=int(spec.low),
+                                                     to_value=int(spec.high), step=1)]
+        node.declare_parameter(spec.name, spec.default, descriptor)
+        values[spec.name] = node.get_parameter(spec.name).value
+    return values
+
+
+def validate_values(specs, values):
+    """Return '' when ``values`` ({name: value}) satisfy the specs, else a reason."""
+    by_name = {spec.name: spec for spec in specs}
+    for name, value in values.items():
+        spec = by_name.get(name)
+        if spec is None:
+            continue
+        if spec.choices and value not in spec.choices:
+            return f'{name} must be one of {list(spec.choices)}, not {value}'
+        if spec.low is not None and not (spec.low <= value <= spec.high):
+            return f'{name} must be within [{spec.low}, {spec.high}], not {value}'
+        if isinstance(spec.default, str) and name.endswith('frame_id') and not value:
+            return f'{name} must not be empty'
+    return ''
+
+
+def parameters_callback(specs):
+    """Return a set-parameters callback that rejects values outside the specs."""
+    def callback(parameters):
+        reason = validate_values(specs, {p.name: p.value for p in parameters})
+        return SetParametersResult(successful=not reason, reason=reason)
+    return callback
+
+
+def diagonal_covariance(std):
+    """Return the 3x3 covariance of independent axes with standard deviations ``std``."""
+    std = np.broadcast_to(np.asarray(std, dtype=float), (3,))
+    return np.diag(std ** 2)
+
+
+class RateMeter:
+    """Count events and report their rate over the time since the last report."""
+
+    def __init__(self):
+        """Start at zero."""
+        self.count = 0
+        self.total = 0
+        self._since = None
+
+    def tick(self, count=1):
+        """Count ``count`` events."""
+        self.count += count
+        self.total += count
+
+    def rate(self, now):
+        """Return events per second since the previous call (0.0 on the first) and restart."""
+        if self._since is None or now <= self._since:
+            self._since = now
+            self.count = 0
+            return 0.0
+        value = self.count / (now - self._since)
+        self._since = now
+        self.count = 0
+        return value
+
+
+def diagnostic_status(name, hardware_id, level, message, values):
+    """Return a DiagnosticStatus with ``values`` ({key: value}) as key-value pairs."""
+    status = DiagnosticStatus()
+    status.name = name
+    status.hardware_id = hardware_id
+    status.level = level
+    status.message = message
+    status.values = [KeyValue(key=str(k), value=_format(v)) for k, v in values.items()]
+    return status
+
+
+def _format(value):
+    if isinstance(value, float):
+        return f'{value:.6g}'
+    return str(value)
+
+
+OK = DiagnosticStatus.OK
+WARN = DiagnosticStatus.WARN
+ERROR = DiagnosticStatus.ERROR
+STALE = DiagnosticStatus.STALE
