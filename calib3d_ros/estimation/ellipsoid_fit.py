@@ -17,11 +17,10 @@ The pipeline, chosen so that it has no local-minimum problem and stays fast:
 ``model='auto'`` picks the richest model whose parameters the samples identify, judged from
 the predicted covariance (Fisher information at the start) and the coverage.
 """
-import numpy as np
-from scipy.optimize import least_squares
-
 from calib3d_ros.estimation.calibration_model import CalibrationEstimate, SENSORS
 from calib3d_ros.estimation.coverage import coverage_fraction, hint_from_cells, occupied_cells
+import numpy as np
+from scipy.optimize import least_squares
 
 SPATIAL_MODELS = ('offset', 'sphere', 'axis', 'full')
 PLANAR_MODELS = ('offset', 'circle', 'ellipse')
@@ -111,6 +110,25 @@ def fit_calibration(samples, sensor, model='auto', field=None, noise_sigma=None,
     except FitError as error:
         return _rejected(sensor, dim, field, count, str(error), 'degenerate', extra)
     return _finish(result, sensor, dim, field, centre, scale, count, gate_values, extra)
+
+
+def algebraic_sphere(samples):
+    """
+    Return the closed-form (Kasa) sphere ``(centre, radius)`` of (N, dim) samples.
+
+    A cheap centre for coverage feedback before any full fit; raises FitError when the
+    samples do not determine a sphere.
+    """
+    points = np.asarray(samples, dtype=float)
+    points = points[np.all(np.isfinite(points), axis=1)]
+    if len(points) < points.shape[1] + 1:
+        raise FitError('too few samples for a sphere')
+    centre = points.mean(axis=0)
+    scale = float(np.sqrt(np.mean(np.sum((points - centre) ** 2, axis=1))))
+    if not scale > 0.0:
+        raise FitError('samples do not vary')
+    unit_centre, unit_radius = _kasa((points - centre) / scale)
+    return centre + scale * unit_centre, scale * unit_radius
 
 
 def _clean_samples(samples, planar):

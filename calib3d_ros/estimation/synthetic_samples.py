@@ -9,10 +9,9 @@ maps them back onto the sphere of radius ``field``.
 """
 from dataclasses import dataclass
 
+from calib3d_ros.estimation.calibration_model import CalibrationEstimate
 import numpy as np
 from scipy.spatial.transform import Rotation
-
-from calib3d_ros.estimation.calibration_model import CalibrationEstimate
 
 # Earth field direction in ENU with a 60 degree inclination (central Europe).
 EARTH_FIELD_DIRECTION = np.array([0.0, np.cos(np.radians(60.0)), -np.sin(np.radians(60.0))])

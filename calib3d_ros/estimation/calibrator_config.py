@@ -1,0 +1,126 @@
+"""
+Settings and status report shared by the online calibrators (accel, mag and gyro).
+
+Every field is a plain bool / int / float / str so the calibration node can declare each
+one as a ROS parameter (``mag.window_size``); ``known_field = 0.0`` means "not known".
+Units are those of the raw samples the node feeds in: m/s^2, rad/s, tesla.
+"""
+from dataclasses import dataclass, fields
+import math
+
+from calib3d_ros.estimation.calibration_model import SENSORS
+
+MODEL_CHOICES = ('auto', 'offset', 'sphere', 'axis', 'full', 'gyro')
+STATES = ('collecting', 'converged', 'disturbed', 'rejected', 'frozen')
+STANDARD_GRAVITY = 9.80665
+
+
+@dataclass
+class CalibratorConfig:
+    """
+    Configuration of one sensor's online calibrator.
+
+    ``min_separation`` is the diversity gate of the sample window as a fraction of the
+    field; ``refresh_age_s`` lets a sample replace a close stored one that is older;
+    ``disturbance_tolerance`` is the relative deviation of a calibrated magnitude from the
+    field beyond which a sample counts as disturbed; a disturbance that stays consistent
+    for ``relearn_after_s`` triggers a refit on the samples since it began (a bias step).
+    ``static_*`` gate the accelerometer (and the gyro bias) on quasi-static samples.
+    ``max_rms_residual`` is relative to the field.
+    """
+
+    sensor: str
+    model: str = 'auto'
+    window_size: int = 1500
+    refit_period_s: float = 1.0
+    known_field: float = 0.0
+    min_samples: int = 100
+    min_coverage: float = 0.1
+    max_rms_residual: float = 0.03
+    disturbance_tolerance: float = 0.15
+    min_separation: float = 0.02
+    refresh_age_s: float = 60.0
+    relearn_after_s: float = 20.0
+    min_new_samples: int = 10
+    static_accel_std: float = 0.2
+    static_gyro_std: float = 0.05
+    static_window_s: float = 0.3
+    display_unit: str = 'uT'
+    display_scale: float = 1e6
+
+    @classmethod
+    def default(cls, sensor):
+        """Return sensible defaults for 'accel', 'mag' or 'gyro'."""
+        if sensor == 'accel':
+            return cls(sensor='accel', window_size=600, refit_period_s=2.0,
+                       known_field=STANDARD_GRAVITY, min_samples=50, min_coverage=0.0,
+                       max_rms_residual=0.02, disturbance_tolerance=0.1,
+                       min_separation=0.03, relearn_after_s=30.0,
+                       display_unit='m/s^2', display_scale=1.0)
+        if sensor == 'mag':
+            return cls(sensor='mag')
+        if sensor == 'gyro':
+            return cls(sensor='gyro', model='gyro', window_size=600, refit_period_s=1.0,
+                       min_samples=200, min_coverage=0.0, max_rms_residual=0.0,
+                       disturbance_tolerance=0.0, min_separation=0.0,
+                       relearn_after_s=0.0, static_gyro_std=0.01,
+                       display_unit='rad/s', display_scale=1.0)
+        raise ValueError(f'sensor must be one of {SENSORS}, not {sensor!r}')
+
+    def validate(self):
+        """Raise ValueError with a reason on an unusable value; return self."""
+        if self.sensor not in SENSORS:
+            raise ValueError(f'sensor must be one of {SENSORS}, not {self.sensor!r}')
+        if self.model not in MODEL_CHOICES:
+            raise ValueError(f'model must be one of {MODEL_CHOICES}, not {self.model!r}')
+        if (self.model == 'gyro') != (self.sensor == 'gyro'):
+            raise ValueError(f"model 'gyro' belongs to the gyro only, not {self.sensor}")
+        if self.model == 'offset' and not self.known_field > 0.0:
+            raise ValueError("model 'offset' needs known_field > 0")
+        for item in fields(self):
+            value = getattr(self, item.name)
+            if isinstance(value, float) and not math.isfinite(value):
+                raise ValueError(f'{item.name} must be finite, not {value}')
+        _check(self.window_size >= 10, f'window_size must be >= 10, not {self.window_size}')
+        _check(self.refit_period_s > 0.0,
+               f'refit_period_s must be > 0, not {self.refit_period_s}')
+        _check(self.known_field >= 0.0,
+               f'known_field must be >= 0 (0 = unknown), not {self.known_field}')
+        _check(10 <= self.min_samples <= self.window_size,
+               f'min_samples must be within 10..window_size, not {self.min_samples}')
+        _check(0.0 <= self.min_coverage <= 1.0,
+               f'min_coverage must be within 0..1, not {self.min_coverage}')
+        _check(self.max_rms_residual >= 0.0,
+               f'max_rms_residual must be >= 0, not {self.max_rms_residual}')
+        _check(self.sensor == 'gyro' or 0.0 < self.disturbance_tolerance < 1.0,
+               f'disturbance_tolerance must be within 0..1, not {self.disturbance_tolerance}')
+        _check(0.0 <= self.min_separation < 1.0,
+               f'min_separation must be within 0..1, not {self.min_separation}')
+        _check(self.refresh_age_s > 0.0, f'refresh_age_s must be > 0, not {self.refresh_age_s}')
+        _check(self.relearn_after_s >= 0.0,
+               f'relearn_after_s must be >= 0, not {self.relearn_after_s}')
+        _check(self.min_new_samples >= 1,
+               f'min_new_samples must be >= 1, not {self.min_new_samples}')
+        for name in ('static_accel_std', 'static_gyro_std', 'static_window_s',
+                     'display_scale'):
+            _check(getattr(self, name) > 0.0, f'{name} must be > 0, not {getattr(self, name)}')
+        return self
+
+    @property
+    def field_or_none(self):
+        """Return the known field magnitude, or None when it is not known."""
+        return self.known_field if self.known_field > 0.0 else None
+
+
+def _check(condition, reason):
+    if not condition:
+        raise ValueError(reason)
+
+
+@dataclass
+class CalibratorStatus:
+    """One status report: level 'OK' / 'WARN' / 'ERROR', why, and the numbers."""
+
+    level: str
+    message: str
+    values: dict

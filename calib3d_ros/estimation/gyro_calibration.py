@@ -1,0 +1,415 @@
+"""
+Gyroscope bias at rest, and bias plus per-axis scale from motion.
+
+A plain ellipsoid of angular velocity (what the source paper tried) says nothing about a
+gyroscope: its samples need not lie on any sphere. What does constrain it:
+
+- at rest the true rate is zero, so the mean reading is the bias;
+- a vector fixed in the world (gravity seen by the calibrated accelerometer while
+  quasi-static, the earth field seen by the calibrated magnetometer) rotates in the body
+  frame as ``dv/dt = -w x v``. Over a short interval with integrated reading ``G`` and
+  duration ``T`` the true rotation is ``S G - S b T`` (scale S = diag(s), bias b), and the
+  unit vector moves by ``du = u x (S G - S b T)`` to first order. Both kinds of equation
+  are linear in ``(s, d = S b)``, so the calibration is one weighted least-squares solve
+  over a window of intervals, with its covariance.
+
+With rest data only the bias is estimated (scale kept); once the motion equations
+determine the scale to better than ``_MAX_SCALE_STD``, bias and scale are estimated together.
+"""
+from collections import deque
+import math
+
+from calib3d_ros.estimation.calibration_model import CalibrationEstimate
+from calib3d_ros.estimation.calibrator_config import CalibratorStatus
+from calib3d_ros.estimation.coverage import coverage_fraction
+from calib3d_ros.estimation.static_detector import StaticDetector
+import numpy as np
+
+_MAX_INTERVAL_ANGLE = 0.1        # rad: keeps the first-order rotation model within 0.1 %
+_MAX_INTERVAL_S = 0.5
+_MIN_REST_S = 1.0
+_MAX_SCALE_STD = 0.005
+_SCALE_BOUNDS = (0.8, 1.25)
+_REFERENCE_NOISE = 0.005         # assumed 1-sigma of a calibrated unit vector
+_ACCEL_STILL_TOLERANCE = 0.03    # |a| within 3 % of its median counts as quasi-static
+
+
+class GyroCalibrator:
+    """Online gyroscope calibration with the OnlineCalibrator surface."""
+
+    def __init__(self, config, initial=None):
+        """Create a gyro calibrator from a CalibratorConfig with sensor 'gyro'."""
+        config.validate()
+        if config.sensor != 'gyro':
+            raise ValueError(f'GyroCalibrator calibrates the gyro, not {config.sensor}')
+        self.config = config
+        self.samples_seen = 0
+        self.samples_rejected_nonfinite = 0
+        self.fits_accepted = 0
+        self.fits_rejected = 0
+        self._static = StaticDetector(accel_std=config.static_accel_std,
+                                      gyro_std=config.static_gyro_std,
+                                      window_s=config.static_window_s,
+                                      min_duration_s=config.static_window_s)
+        self.reset()
+        if initial is not None:
+            self.load(initial)
+
+    # ----------------------------------------------------------------- control
+
+    def reset(self):
+        """Forget all equations and the calibration (counters are kept)."""
+        self._estimate = CalibrationEstimate.identity('gyro')
+        self._candidate = None
+        self._frozen = False
+        self._loaded = False
+        self._rows = deque(maxlen=self.config.window_size)
+        self._rest = deque(maxlen=50)
+        self._rest_sum = np.zeros(3)
+        self._rest_sq = 0.0
+        self._rest_count = 0
+        self._rest_start = None
+        self._intervals = {}
+        self._axes = deque(maxlen=self.config.window_size)
+        self._last_t = None
+        self._last_gyro = None
+        self._last_fit_t = None
+        self._last_accept_t = None
+        self._new_rows = 0
+        self._accel_norm = None
+        self._static.reset()
+
+    def freeze(self, frozen):
+        """Stop (True) or resume (False) adapting; the calibration stays applied."""
+        self._frozen = bool(frozen)
+
+    def load(self, estimate):
+        """Apply an accepted gyro calibration."""
+        if not isinstance(estimate, CalibrationEstimate) or estimate.sensor != 'gyro':
+            raise ValueError('load needs a gyro CalibrationEstimate')
+        if not estimate.accepted or estimate.dim != 3:
+            raise ValueError('cannot load a rejected or planar gyro calibration')
+        self._estimate = estimate
+        self._loaded = estimate.model != 'identity'
+
+    # ----------------------------------------------------------------- samples
+
+    def add_sample(self, t, gyro_raw, accel_calibrated=None, mag_calibrated=None):
+        """
+        Offer one gyro sample with the latest calibrated accel / mag vectors (or None).
+
+        Return True when the sample was usable (finite, time going forward).
+        """
+        self.samples_seen += 1
+        gyro = np.asarray(gyro_raw, dtype=float).reshape(-1)
+        if gyro.size != 3 or not np.all(np.isfinite(gyro)):
+            self.samples_rejected_nonfinite += 1
+            return False
+        accel = _finite_or_none(accel_calibrated)
+        mag = _finite_or_none(mag_calibrated)
+        if self._last_t is not None and t <= self._last_t:
+            if t < self._last_t:
+                self._restart_segments()
+            return False
+        dt = 0.0 if self._last_t is None else t - self._last_t
+        previous_gyro = self._last_gyro
+        self._last_t, self._last_gyro = t, gyro
+        if self._frozen:
+            return True
+        static = self._static.update(t, accel, gyro)
+        self._track_rest(t, dt, gyro, static)
+        if dt <= 0.0 or dt > _MAX_INTERVAL_S or previous_gyro is None:
+            self._intervals.clear()
+            self._start_intervals(accel, mag)
+            return True
+        increment = 0.5 * (gyro + previous_gyro) * dt
+        if accel is not None:
+            self._track_accel_norm(accel)
+        for name, vector in (('accel', accel), ('mag', mag)):
+            self._extend_interval(name, vector, increment, dt)
+        return True
+
+    def update(self, t):
+        """Re-solve when due; return True when a new calibration was accepted."""
+        if self._frozen:
+            return False
+        if self._last_fit_t is not None and t < self._last_fit_t:
+            self._last_fit_t = None
+        if self._last_fit_t is not None and t - self._last_fit_t < self.config.refit_period_s:
+            return False
+        self._close_rest_segment(force=True)
+        if not self._rest and self._new_rows < self.config.min_new_samples:
+            return False
+        if not self._rest and len(self._rows) < self.config.min_samples // 10:
+            return False
+        self._last_fit_t = t
+        self._new_rows = 0
+        candidate = self._solve()
+        self._candidate = candidate
+        if candidate.accepted:
+            self._estimate = candidate
+            self._loaded = False
+            self._last_accept_t = t
+            self.fits_accepted += 1
+            return True
+        self.fits_rejected += 1
+        return False
+
+    # ----------------------------------------------------------------- outputs
+
+    @property
+    def estimate(self):
+        """Return the last accepted calibration (identity before any)."""
+        return self._estimate
+
+    @property
+    def candidate(self):
+        """Return the last solution attempted (may be rejected), or None."""
+        return self._candidate
+
+    @property
+    def state(self):
+        """Return one of 'collecting', 'converged', 'rejected', 'frozen'."""
+        if self._frozen:
+            return 'frozen'
+        if self._candidate is not None and not self._candidate.accepted:
+            return 'rejected'
+        if self._estimate.model != 'identity':
+            return 'converged'
+        return 'collecting'
+
+    def apply(self, raw):
+        """Return ``matrix @ (raw - bias)`` with the last accepted calibration."""
+        raw = np.asarray(raw, dtype=float)
+        if self._estimate.model == 'identity':
+            return raw.copy()
+        return self._estimate.apply(raw)
+
+    def calibrated_covariance(self, raw_cov):
+        """Return the rate covariance: noise through the scale plus the bias uncertainty."""
+        raw_cov = np.asarray(raw_cov, dtype=float).reshape(3, 3)
+        estimate = self._estimate
+        if estimate.model == 'identity':
+            return raw_cov.copy()
+        bias_cov = estimate.covariance
+        if bias_cov is None or np.shape(bias_cov) != (3, 3):
+            stddev = np.where(np.isfinite(estimate.offset_stddev), estimate.offset_stddev, 0.0)
+            bias_cov = np.diag(stddev ** 2)
+        result = estimate.matrix @ (raw_cov + bias_cov) @ estimate.matrix.T
+        return 0.5 * (result + result.T)
+
+    def status(self, t):
+        """Return a CalibratorStatus saying what the gyro calibration rests on."""
+        state = self.state
+        estimate = self._estimate
+        unit, scale = self.config.display_unit, self.config.display_scale
+        rest_s = sum(segment[3] for segment in self._rest)
+        if state == 'frozen':
+            level, message = 'OK', 'frozen: adaptation stopped, calibration kept'
+        elif state == 'rejected':
+            level = 'WARN' if estimate.model != 'identity' else 'ERROR'
+            message = 'rejected: ' + self._candidate.reason
+        elif state == 'collecting':
+            level = 'WARN'
+            message = (f'collecting: {rest_s:.1f} s at rest, {len(self._rows)} motion '
+                       'intervals; hold still for a second or turn the sensor')
+        else:
+            level = 'OK'
+            message = 'converged: ' + (estimate.reason or 'bias from rest')
+            if self._loaded:
+                message = 'converged: loaded calibration, not yet refitted'
+        values = {
+            'state': state,
+            'model': estimate.model,
+            'offset': _format(estimate.offset * scale),
+            'matrix': _format(estimate.matrix),
+            'unit': unit,
+            'offset_stddev': _format(estimate.offset_stddev * scale),
+            'coverage': f'{estimate.coverage:.3f}',
+            'rest_seconds': f'{rest_s:.1f}',
+            'motion_intervals': str(len(self._rows)),
+            'samples': str(self.samples_seen),
+            'samples_seen': str(self.samples_seen),
+            'samples_rejected_nonfinite': str(self.samples_rejected_nonfinite),
+            'fits_accepted': str(self.fits_accepted),
+            'fits_rejected': str(self.fits_rejected),
+            'time_since_accept': ('never' if self._last_accept_t is None
+                                  else f'{t - self._last_accept_t:.1f}'),
+        }
+        return CalibratorStatus(level=level, message=message, values=values)
+
+    # ----------------------------------------------------------------- rest
+
+    def _track_rest(self, t, dt, gyro, static):
+        if static:
+            if self._rest_start is None:
+                self._rest_start = t
+                self._rest_sum = np.zeros(3)
+                self._rest_sq = 0.0
+                self._rest_count = 0
+            self._rest_sum += gyro
+            self._rest_sq += float(gyro @ gyro)
+            self._rest_count += 1
+        else:
+            self._close_rest_segment()
+
+    def _close_rest_segment(self, force=False):
+        """Store the current still segment (mean, spread, count, duration) if long enough."""
+        if self._rest_start is None or self._last_t is None:
+            return
+        duration = self._last_t - self._rest_start
+        if duration >= _MIN_REST_S and self._rest_count >= 10:
+            mean = self._rest_sum / self._rest_count
+            spread = max(self._rest_sq / self._rest_count - float(mean @ mean), 0.0) / 3.0
+            self._rest.append((mean, math.sqrt(spread), self._rest_count, duration))
+            self._new_rows += 1
+        if not force or duration >= _MIN_REST_S:
+            self._rest_start = None if not force else self._last_t
+            self._rest_sum = np.zeros(3)
+            self._rest_sq = 0.0
+            self._rest_count = 0
+
+    def _restart_segments(self):
+        self._rest_start = None
+        self._intervals.clear()
+        self._last_t = None
+        self._last_gyro = None
+        self._static.reset()
+
+    # ----------------------------------------------------------------- motion
+
+    def _start_intervals(self, accel, mag):
+        for name, vector in (('accel', accel), ('mag', mag)):
+            if vector is not None and np.linalg.norm(vector) > 0.0:
+                self._intervals[name] = [vector / np.linalg.norm(vector), np.zeros(3), 0.0,
+                                         True]
+
+    def _track_accel_norm(self, accel):
+        norm = float(np.linalg.norm(accel))
+        self._accel_norm = norm if self._accel_norm is None else (
+            self._accel_norm + 0.01 * (norm - self._accel_norm))
+
+    def _extend_interval(self, name, vector, increment, dt):
+        interval = self._intervals.get(name)
+        if vector is None or not np.linalg.norm(vector) > 0.0:
+            self._intervals.pop(name, None)
+            return
+        unit = vector / np.linalg.norm(vector)
+        if interval is None:
+            self._intervals[name] = [unit, np.zeros(3), 0.0, True]
+            return
+        interval[1] = interval[1] + increment
+        interval[2] += dt
+        if name == 'accel':
+            still = abs(np.linalg.norm(vector) - self._accel_norm) <= (
+                _ACCEL_STILL_TOLERANCE * self._accel_norm)
+            interval[3] = interval[3] and still
+        if np.linalg.norm(interval[1]) >= _MAX_INTERVAL_ANGLE or interval[2] >= _MAX_INTERVAL_S:
+            if interval[3]:
+                self._add_motion_rows(interval[0], unit, interval[1], interval[2])
+            self._intervals[name] = [unit, np.zeros(3), 0.0, True]
+
+    def _add_motion_rows(self, start, end, integrated, duration):
+        """Append the 3 equations ``du = u x (diag(G) s - d T)`` of one interval."""
+        middle = 0.5 * (start + end)
+        cross = _skew(middle)
+        design = np.hstack([cross @ np.diag(integrated), -cross * duration])
+        self._rows.append((design, end - start))
+        self._axes.append(integrated / max(np.linalg.norm(integrated), 1e-12))
+        self._new_rows += 1
+
+    # ----------------------------------------------------------------- solve
+
+    def _solve(self):
+        """Return a CalibrationEstimate from the rest segments and motion equations."""
+        blocks, targets, weights = [], [], []
+        for design, change in self._rows:
+            blocks.append(design)
+            targets.append(change)
+            weights.append(np.full(3, 1.0 / (2.0 * _REFERENCE_NOISE ** 2)))
+        for mean, spread, count, duration in self._rest:
+            # Zero true rotation over the segment: diag(mean T) s - d T = 0, weighted by the
+            # uncertainty of the mean rate times T.
+            sigma = max(spread, 1e-9) / math.sqrt(count) * duration
+            blocks.append(np.hstack([np.diag(mean * duration), -np.eye(3) * duration]))
+            targets.append(np.zeros(3))
+            weights.append(np.full(3, 1.0 / sigma ** 2))
+        if not blocks:
+            return self._rejected('no rest and no motion data yet')
+        design = np.vstack(blocks)
+        target = np.concatenate(targets)
+        weight = np.concatenate(weights)
+        current_scale = np.diag(self._estimate.matrix).copy()
+        information = design.T @ (design * weight[:, None])
+        scale_std = np.full(3, np.inf)
+        solve_scale = False
+        if self._rows:
+            try:
+                covariance = np.linalg.inv(information)
+                scale_std = np.sqrt(np.clip(np.diag(covariance)[:3], 0.0, np.inf))
+                solve_scale = bool(np.all(scale_std < _MAX_SCALE_STD))
+            except np.linalg.LinAlgError:
+                solve_scale = False
+        if solve_scale:
+            covariance = np.linalg.inv(information)
+            solution = covariance @ (design.T @ (weight * target))
+            scale, scaled_bias = solution[:3], solution[3:]
+            bias = scaled_bias / scale
+            jacobian = np.hstack([np.diag(-scaled_bias / scale ** 2), np.diag(1.0 / scale)])
+            bias_cov = jacobian @ covariance @ jacobian.T
+            reason = 'bias and scale from motion' + (' and rest' if self._rest else '')
+        else:
+            if not self._rest:
+                return self._rejected(
+                    'motion does not determine the scale yet (1-sigma '
+                    f'{np.max(scale_std):.1%}) and no rest seen: hold still for a second')
+            # Scale fixed at its current value: the bias part of the equations alone.
+            reduced = design[:, 3:]
+            reduced_target = target - design[:, :3] @ current_scale
+            reduced_info = reduced.T @ (reduced * weight[:, None])
+            scaled_cov = np.linalg.inv(reduced_info)
+            scaled_bias = scaled_cov @ (reduced.T @ (weight * reduced_target))
+            scale = current_scale
+            bias = scaled_bias / scale
+            bias_cov = scaled_cov / np.outer(scale, scale)
+            reason = 'bias from rest'
+        bias_std = np.sqrt(np.clip(np.diag(bias_cov), 0.0, np.inf))
+        coverage = coverage_fraction(np.vstack([np.array(self._axes), -np.array(self._axes)])
+                                     ) if self._axes else 0.0
+        estimate = CalibrationEstimate(
+            sensor='gyro', model='gyro', offset=bias, matrix=np.diag(scale), field=0.0,
+            samples_used=len(self._rows) + sum(segment[2] for segment in self._rest),
+            offset_stddev=bias_std, coverage=coverage, reason=reason, covariance=bias_cov,
+            extra={'scale_stddev': [float(v) for v in scale_std],
+                   'rest_segments': len(self._rest), 'motion_intervals': len(self._rows)})
+        if not (np.all(scale > _SCALE_BOUNDS[0]) and np.all(scale < _SCALE_BOUNDS[1])):
+            estimate.status = 'rejected'
+            estimate.reason = (f'scale {_format(scale)} outside {_SCALE_BOUNDS[0]}..'
+                               f'{_SCALE_BOUNDS[1]}')
+        return estimate
+
+    def _rejected(self, reason):
+        return CalibrationEstimate(sensor='gyro', model='identity', offset=np.zeros(3),
+                                   matrix=np.eye(3), field=0.0, status='rejected',
+                                   reason=reason)
+
+
+def _skew(vector):
+    x, y, z = vector
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def _finite_or_none(vector):
+    if vector is None:
+        return None
+    vector = np.asarray(vector, dtype=float).reshape(-1)
+    if vector.size != 3 or not np.all(np.isfinite(vector)):
+        return None
+    return vector
+
+
+def _format(value):
+    array = np.asarray(value, dtype=float)
+    if array.ndim == 0:
+        return f'{float(array):.6g}'
+    return '[' + ', '.join(_format(v) for v in array) + ']'

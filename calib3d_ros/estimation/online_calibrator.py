@@ -1,0 +1,418 @@
+"""
+Online calibration of one accelerometer or magnetometer from natural motion.
+
+``OnlineCalibrator`` keeps a diverse sliding window of raw samples (sample_window.py),
+refits it every ``refit_period_s`` with ``fit_calibration`` and applies the last accepted
+fit. Its state says what it is doing:
+
+- ``collecting``: not enough samples or coverage yet (the status names the axis to turn);
+- ``converged``: a calibration is applied and the data agree with it;
+- ``disturbed``: live magnitudes after calibration leave the field by more than
+  ``disturbance_tolerance`` (a magnet nearby, a jolt); those samples stay out of the window
+  and the calibration is kept;
+- ``rejected``: the newest fit failed a gate (the reason is in the status); the last good
+  calibration stays applied;
+- ``frozen``: adaptation stopped on request, the calibration is still applied.
+
+A bias step (a temperature jump, a new magnet fixed to the board) first looks like a
+disturbance. All samples since the disturbance began are kept apart; once it has lasted
+``relearn_after_s`` and those samples alone give a fit that passes every gate (a moving
+magnet or a changing field does not), that fit is accepted and they become the window.
+So a step is relearned ``relearn_after_s`` (20 s for the magnetometer, 30 s for the
+accelerometer by default) after it began, provided the motion covers enough of the sphere.
+"""
+import math
+
+from calib3d_ros.estimation.calibration_model import CalibrationEstimate
+from calib3d_ros.estimation.calibrator_config import (
+    CalibratorConfig, CalibratorStatus, STATES)
+from calib3d_ros.estimation.coverage import coverage_fraction, rotation_hint
+from calib3d_ros.estimation.ellipsoid_fit import algebraic_sphere, fit_calibration, FitError
+from calib3d_ros.estimation.gyro_calibration import GyroCalibrator
+from calib3d_ros.estimation.sample_window import SampleWindow
+from calib3d_ros.estimation.static_detector import StaticDetector
+import numpy as np
+
+__all__ = ['CalibratorConfig', 'CalibratorStatus', 'GyroCalibrator', 'OnlineCalibrator',
+           'STATES', 'make_calibrator']
+
+# Time constant of the running fraction of disturbed samples, and its thresholds.
+_DISTURBANCE_TAU_S = 1.0
+_DISTURBED_ABOVE = 0.5
+_CLEAR_BELOW = 0.1
+_COLLECTING_GATES = ('min_samples', 'min_coverage', 'degenerate')
+
+
+def make_calibrator(config, initial=None):
+    """Return the calibrator class that fits ``config.sensor``, constructed."""
+    if config.sensor == 'gyro':
+        return GyroCalibrator(config, initial)
+    return OnlineCalibrator(config, initial)
+
+
+class OnlineCalibrator:
+    """Continuous calibration of an accelerometer or magnetometer (3D or planar)."""
+
+    def __init__(self, config, initial=None):
+        """Create a calibrator; ``initial`` is an accepted calibration to start from."""
+        config.validate()
+        if config.sensor == 'gyro':
+            raise ValueError('use GyroCalibrator for the gyroscope')
+        self.config = config
+        self.samples_seen = 0
+        self.samples_rejected_nonfinite = 0
+        self.samples_rejected_motion = 0
+        self.samples_disturbed = 0
+        self.fits_accepted = 0
+        self.fits_rejected = 0
+        self._static = StaticDetector(accel_std=config.static_accel_std,
+                                      gyro_std=config.static_gyro_std,
+                                      window_s=config.static_window_s)
+        self.reset()
+        if initial is not None:
+            self.load(initial)
+
+    # ----------------------------------------------------------------- control
+
+    def reset(self):
+        """Forget the window, the calibration and the disturbance history (not counters)."""
+        self._dim = None
+        self._window = None
+        self._relearn = None
+        self._estimate = CalibrationEstimate.identity(self.config.sensor)
+        self._candidate = None
+        self._loaded = False
+        self._frozen = False
+        self._last_fit_t = None
+        self._last_accept_t = None
+        self._new_since_fit = 0
+        self._last_t = None
+        self._disturbed_level = 0.0
+        self._episode_start_t = None
+        self._disturbed_magnitude = None
+        self._static.reset()
+
+    def freeze(self, frozen):
+        """Stop (True) or resume (False) adapting; the calibration stays applied."""
+        self._frozen = bool(frozen)
+
+    def load(self, estimate):
+        """Apply an accepted calibration of this sensor (e.g. from the calibration file)."""
+        if not isinstance(estimate, CalibrationEstimate):
+            raise ValueError('load needs a CalibrationEstimate')
+        if estimate.sensor != self.config.sensor:
+            raise ValueError(f'cannot load a {estimate.sensor} calibration into the '
+                             f'{self.config.sensor} calibrator')
+        if not estimate.accepted:
+            raise ValueError(f'cannot load a rejected calibration: {estimate.reason}')
+        if self._dim is not None and estimate.dim != self._dim:
+            raise ValueError(f'cannot load a {estimate.dim}D calibration: the samples are '
+                             f'{self._dim}D')
+        self._estimate = estimate
+        self._loaded = estimate.model != 'identity'
+        if self._dim is None and estimate.model != 'identity':
+            self._set_dim(estimate.dim)
+
+    # ----------------------------------------------------------------- samples
+
+    def add_sample(self, t, raw, gyro=None):
+        """
+        Offer one raw sample at time ``t`` (s); return True when it was usable.
+
+        ``raw`` is (3,), or (3,) with NaN z / (2,) for a planar compass. Non-finite samples
+        are counted and refused; accelerometer samples are used only while quasi-static
+        (``gyro`` helps to tell); disturbed samples are counted and kept out of the window.
+        """
+        self.samples_seen += 1
+        values = np.asarray(raw, dtype=float).reshape(-1)
+        if values.size not in (2, 3):
+            raise ValueError(f'a raw sample has 2 or 3 components, not {values.size}')
+        planar = values.size == 2 or (np.isnan(values[2]) and np.all(np.isfinite(values[:2])))
+        if planar:
+            values = values[:2]
+        if not np.all(np.isfinite(values)) or (self._dim is not None
+                                               and values.size != self._dim):
+            self.samples_rejected_nonfinite += 1
+            return False
+        if self._dim is None:
+            self._set_dim(values.size)
+        if self._last_t is not None and t < self._last_t:
+            self._static.reset()
+        if self.config.sensor == 'accel':
+            gyro_values = None
+            if gyro is not None:
+                gyro_values = np.asarray(gyro, dtype=float).reshape(-1)
+                if gyro_values.size != 3 or not np.all(np.isfinite(gyro_values)):
+                    gyro_values = None
+            if not self._static.update(t, values, gyro_values):
+                self.samples_rejected_motion += 1
+                self._last_t = t
+                return False
+        dt = 0.0 if self._last_t is None else max(t - self._last_t, 0.0)
+        self._last_t = t
+        if self._frozen:
+            return False
+        separation = self.config.min_separation * self._raw_radius(values)
+        if self._calibrated():
+            magnitude = float(np.linalg.norm(self._estimate.apply(values)))
+            field = self._estimate.field
+            disturbed = abs(magnitude - field) > self.config.disturbance_tolerance * field
+            self._track_disturbance(t, dt, disturbed, magnitude)
+            if self._episode_start_t is not None:
+                self._relearn.offer(t, values, separation)
+            if disturbed:
+                self.samples_disturbed += 1
+                return False
+        if self._window.offer(t, values, separation):
+            self._new_since_fit += 1
+        return True
+
+    def update(self, t):
+        """Refit when due; return True when a new fit was accepted (deterministic)."""
+        if self._frozen or self._window is None:
+            return False
+        if self._last_fit_t is not None and t < self._last_fit_t:
+            self._last_fit_t = None
+        due = self._last_fit_t is None or t - self._last_fit_t >= self.config.refit_period_s
+        if not due:
+            return False
+        if (self._episode_start_t is not None
+                and t - self._episode_start_t >= self.config.relearn_after_s
+                and len(self._relearn) >= self.config.min_samples):
+            self._last_fit_t = t
+            candidate = self._fit(self._relearn.samples)
+            if candidate.accepted:
+                self._window.replace_all(self._relearn.times, self._relearn.samples)
+                self._end_episode()
+                self._disturbed_level = 0.0
+                return self._accept(candidate, t)
+            self._candidate = candidate
+            self.fits_rejected += 1
+            return False
+        if len(self._window) < self.config.min_samples:
+            return False
+        if self._new_since_fit < self.config.min_new_samples:
+            return False
+        self._last_fit_t = t
+        self._new_since_fit = 0
+        candidate = self._fit(self._window.samples)
+        if candidate.accepted:
+            return self._accept(candidate, t)
+        self._candidate = candidate
+        self.fits_rejected += 1
+        return False
+
+    # ----------------------------------------------------------------- outputs
+
+    @property
+    def estimate(self):
+        """Return the last accepted calibration (identity before any)."""
+        return self._estimate
+
+    @property
+    def candidate(self):
+        """Return the last fit attempted (may be rejected), or None."""
+        return self._candidate
+
+    @property
+    def window_samples(self):
+        """Return a copy of the raw samples in the window (N, dim)."""
+        if self._window is None:
+            return np.zeros((0, 3))
+        return self._window.samples
+
+    @property
+    def state(self):
+        """Return one of 'collecting', 'converged', 'disturbed', 'rejected', 'frozen'."""
+        if self._frozen:
+            return 'frozen'
+        if self._disturbed_level > _DISTURBED_ABOVE:
+            return 'disturbed'
+        candidate = self._candidate
+        if candidate is not None and not candidate.accepted:
+            if candidate.extra.get('gate') in _COLLECTING_GATES and not self._calibrated():
+                return 'collecting'
+            return 'rejected'
+        if self._calibrated():
+            return 'converged'
+        return 'collecting'
+
+    def apply(self, raw):
+        """Return the raw vector(s) calibrated with the last accepted fit (planar keeps z)."""
+        raw = np.asarray(raw, dtype=float)
+        result = raw.copy()
+        estimate = self._estimate
+        if estimate.model == 'identity':
+            return result
+        if estimate.planar:
+            result[..., :2] = estimate.apply(raw[..., :2])
+        elif raw.shape[-1] == 3:
+            result = estimate.apply(raw)
+        return result
+
+    def calibrated_covariance(self, raw_cov):
+        """
+        Return the 3x3 covariance of a calibrated vector.
+
+        The sensor noise ``raw_cov`` goes through the matrix, and the calibration's own
+        offset uncertainty adds ``M cov(offset) M^T``. A planar calibration maps the x-y
+        block and keeps the z row and column.
+        """
+        raw_cov = np.asarray(raw_cov, dtype=float).reshape(3, 3)
+        estimate = self._estimate
+        dim = estimate.dim
+        matrix = estimate.matrix
+        offset_cov = estimate.covariance
+        if offset_cov is None or np.shape(offset_cov) != (dim, dim):
+            stddev = np.where(np.isfinite(estimate.offset_stddev), estimate.offset_stddev, 0.0)
+            offset_cov = np.diag(stddev ** 2)
+        if estimate.model == 'identity':
+            offset_cov = np.zeros((dim, dim))
+        result = raw_cov.copy()
+        block = raw_cov[:dim, :dim] + offset_cov
+        result[:dim, :dim] = matrix @ block @ matrix.T
+        if dim == 2:
+            result[:2, 2] = matrix @ raw_cov[:2, 2]
+            result[2, :2] = result[:2, 2]
+        return 0.5 * (result + result.T)
+
+    def status(self, t):
+        """Return a CalibratorStatus whose message says why the state is what it is."""
+        state = self.state
+        estimate = self._estimate
+        calibrated = self._calibrated()
+        unit, scale = self.config.display_unit, self.config.display_scale
+        since = '' if self._last_accept_t is None else f'{t - self._last_accept_t:.0f} s ago'
+        coverage, hint = self._window_coverage()
+        if state == 'frozen':
+            level, message = 'OK', 'frozen: adaptation stopped, calibration kept'
+        elif state == 'disturbed':
+            magnitude = self._disturbed_magnitude or 0.0
+            level = 'WARN'
+            message = (f'disturbed: field {magnitude * scale:.3g} {unit} vs '
+                       f'{estimate.field * scale:.3g} expected; calibration kept')
+        elif state == 'rejected':
+            level = 'WARN' if calibrated else 'ERROR'
+            message = 'rejected: ' + (self._candidate.reason if self._candidate else '?')
+            message += (f'; keeping calibration from {since}' if since else
+                        '; keeping the loaded calibration' if calibrated else
+                        '; no calibration applied')
+        elif state == 'collecting':
+            level = 'OK' if calibrated else 'WARN'
+            count = 0 if self._window is None else len(self._window)
+            message = (f'collecting: {coverage:.0%} coverage, {count}/'
+                       f'{self.config.min_samples} samples')
+            if hint:
+                message += ', ' + hint
+        else:
+            level = 'OK'
+            message = 'converged' if since or not self._loaded else (
+                'converged: loaded calibration, not yet refitted')
+            if hint and coverage < 0.5:
+                message += f' ({coverage:.0%} coverage, {hint} to improve)'
+        values = {
+            'state': state,
+            'model': estimate.model,
+            'offset': _format(estimate.offset * scale),
+            'matrix': _format(estimate.matrix),
+            'field': _format(estimate.field * scale),
+            'unit': unit,
+            'rms_residual': _format(estimate.rms_residual * scale),
+            'coverage': f'{estimate.coverage:.3f}',
+            'window_coverage': f'{coverage:.3f}',
+            'offset_stddev': _format(estimate.offset_stddev * scale),
+            'samples': str(0 if self._window is None else len(self._window)),
+            'samples_seen': str(self.samples_seen),
+            'samples_rejected_nonfinite': str(self.samples_rejected_nonfinite),
+            'samples_disturbed': str(self.samples_disturbed),
+            'fits_accepted': str(self.fits_accepted),
+            'fits_rejected': str(self.fits_rejected),
+            'time_since_accept': ('never' if self._last_accept_t is None
+                                  else f'{t - self._last_accept_t:.1f}'),
+        }
+        if self.config.sensor == 'accel':
+            values['samples_rejected_motion'] = str(self.samples_rejected_motion)
+        if self._candidate is not None and not self._candidate.accepted:
+            values['last_rejection'] = self._candidate.reason
+        return CalibratorStatus(level=level, message=message, values=values)
+
+    # ----------------------------------------------------------------- internals
+
+    def _set_dim(self, dim):
+        self._dim = dim
+        self._window = SampleWindow(self.config.window_size, dim, self.config.refresh_age_s)
+        self._relearn = SampleWindow(self.config.window_size, dim, self.config.refresh_age_s)
+        if self._estimate.model == 'identity' and self._estimate.dim != dim:
+            self._estimate = CalibrationEstimate.identity(self.config.sensor, dim=dim)
+
+    def _calibrated(self):
+        return self._estimate.model != 'identity' and self._estimate.field > 0.0
+
+    def _raw_radius(self, values):
+        """Return the field radius in raw units (for the diversity separation)."""
+        estimate = self._estimate
+        if self._calibrated():
+            gains = np.abs(np.linalg.eigvals(estimate.matrix))
+            return estimate.field / float(np.exp(np.mean(np.log(gains))))
+        if self.config.known_field > 0.0:
+            return self.config.known_field
+        if self._window is not None and len(self._window):
+            return float(np.linalg.norm(values))
+        return float(np.linalg.norm(values))
+
+    def _fit(self, samples):
+        gates = {'min_samples': self.config.min_samples,
+                 'min_coverage': self.config.min_coverage,
+                 'max_rms_residual': self.config.max_rms_residual or None}
+        return fit_calibration(samples, self.config.sensor, model=self.config.model,
+                               field=self.config.field_or_none, planar=self._dim == 2,
+                               gates=gates)
+
+    def _accept(self, candidate, t):
+        self._candidate = candidate
+        self._estimate = candidate
+        self._loaded = False
+        self._last_accept_t = t
+        self.fits_accepted += 1
+        return True
+
+    def _track_disturbance(self, t, dt, disturbed, magnitude):
+        alpha = 1.0 - math.exp(-dt / _DISTURBANCE_TAU_S) if dt > 0.0 else 0.05
+        self._disturbed_level += alpha * (float(disturbed) - self._disturbed_level)
+        if disturbed:
+            if self._disturbed_magnitude is None:
+                self._disturbed_magnitude = magnitude
+            self._disturbed_magnitude += 0.2 * (magnitude - self._disturbed_magnitude)
+            if self._episode_start_t is None:
+                self._episode_start_t = t
+                self._relearn.clear()
+        elif self._episode_start_t is not None and self._disturbed_level < _CLEAR_BELOW:
+            self._end_episode()
+
+    def _end_episode(self):
+        self._episode_start_t = None
+        self._disturbed_magnitude = None
+        if self._relearn is not None:
+            self._relearn.clear()
+
+    def _window_coverage(self):
+        """Return (coverage 0..1, hint) of the window seen through the best known centre."""
+        if self._window is None or len(self._window) < self._dim + 2:
+            return 0.0, 'move the sensor'
+        samples = self._window.samples
+        if self._calibrated():
+            directions = self._estimate.apply(samples)
+        else:
+            try:
+                centre, _ = algebraic_sphere(samples)
+            except FitError:
+                return 0.0, 'move the sensor'
+            directions = samples - centre
+        return coverage_fraction(directions), rotation_hint(directions)
+
+
+def _format(value):
+    array = np.asarray(value, dtype=float)
+    if array.ndim == 0:
+        return f'{float(array):.6g}'
+    return '[' + ', '.join(_format(v) for v in array) + ']'

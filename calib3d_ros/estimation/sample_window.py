@@ -1,0 +1,91 @@
+"""
+A bounded window of raw samples that keeps them diverse.
+
+As in ArduPilot's CompassCalibrator and the Android hub's diversity checker, a new sample
+enters only if it is at least ``separation`` away from every stored one, so minutes at
+one orientation add a few dozen samples, not thousands. Unlike those fixed buffers the
+window also stays recent: when full, a diverse sample replaces the oldest one, and a sample
+close to a stored one replaces that neighbour once the neighbour is older than
+``refresh_age`` (so a slowly changing offset is followed without losing diversity).
+One ``offer`` costs one vectorised distance computation over the window.
+"""
+import numpy as np
+
+
+class SampleWindow:
+    """Fixed-capacity store of diverse samples with their times."""
+
+    def __init__(self, capacity, dim=3, refresh_age=np.inf):
+        """Create an empty window of ``capacity`` samples of dimension ``dim``."""
+        if int(capacity) < 1:
+            raise ValueError(f'window capacity must be >= 1, not {capacity}')
+        if dim not in (2, 3):
+            raise ValueError(f'window samples must have 2 or 3 components, not {dim}')
+        self.capacity = int(capacity)
+        self.dim = dim
+        self.refresh_age = float(refresh_age)
+        self._samples = np.empty((self.capacity, dim))
+        self._times = np.empty(self.capacity)
+        self._count = 0
+        self.offered = 0
+        self.entered = 0
+
+    def __len__(self):
+        """Return the number of stored samples."""
+        return self._count
+
+    @property
+    def samples(self):
+        """Return a copy of the stored samples, shape (count, dim), in no particular order."""
+        return self._samples[:self._count].copy()
+
+    @property
+    def times(self):
+        """Return a copy of the stored sample times, matching ``samples``."""
+        return self._times[:self._count].copy()
+
+    def clear(self):
+        """Forget every stored sample."""
+        self._count = 0
+
+    def offer(self, t, sample, separation):
+        """
+        Store ``sample`` taken at ``t`` if it adds diversity; return True when stored.
+
+        ``separation`` is the minimum distance to every stored sample, in sample units.
+        """
+        sample = np.asarray(sample, dtype=float)[:self.dim]
+        self.offered += 1
+        count = self._count
+        if count == 0:
+            self._store(0, t, sample)
+            self._count = 1
+            return True
+        difference = self._samples[:count] - sample
+        distance_sq = np.einsum('ij,ij->i', difference, difference)
+        nearest = int(np.argmin(distance_sq))
+        if distance_sq[nearest] >= separation * separation:
+            if count < self.capacity:
+                self._store(count, t, sample)
+                self._count = count + 1
+            else:
+                self._store(int(np.argmin(self._times[:count])), t, sample)
+            return True
+        if t - self._times[nearest] >= self.refresh_age:
+            self._store(nearest, t, sample)
+            return True
+        return False
+
+    def replace_all(self, times, samples):
+        """Replace the content by ``samples`` (the newest ``capacity`` of them)."""
+        samples = np.asarray(samples, dtype=float).reshape(-1, self.dim)
+        times = np.asarray(times, dtype=float).reshape(-1)
+        order = np.argsort(times)[-self.capacity:]
+        self._count = len(order)
+        self._samples[:self._count] = samples[order]
+        self._times[:self._count] = times[order]
+
+    def _store(self, index, t, sample):
+        self._samples[index] = sample
+        self._times[index] = t
+        self.entered += 1
