@@ -1,0 +1,293 @@
+"""
+DeadReckoning: one interface over pedestrian dead reckoning and the foot-mounted ZUPT INS.
+
+The node, ``replay --dead-reckoning`` and ``evaluate`` all run this class. ``PARAMETERS``
+lists its settings with their node parameter names, defaults, ranges and descriptions, so the
+node's descriptors, the YAML file and ``DeadReckoningConfig.from_parameters`` stay in step.
+"""
+from dataclasses import dataclass, fields
+import math
+
+from calib3d_ros.navigation.orientation_filter import OrientationFilterConfig
+from calib3d_ros.navigation.pedestrian_dead_reckoning import PdrConfig, PedestrianDeadReckoning
+from calib3d_ros.navigation.step_detection import StepDetectorConfig
+from calib3d_ros.navigation.zupt_ins import ZuptConfig, ZuptIns
+import numpy as np
+
+MODES = ('pdr', 'zupt')
+
+
+class DeadReckoningError(ValueError):
+    """A dead-reckoning setting that is malformed or out of range."""
+
+
+@dataclass(frozen=True)
+class ParameterSpec:
+    """One setting: node parameter name, config field, default, range and description."""
+
+    name: str
+    field: str
+    default: object
+    description: str
+    minimum: float = None
+    maximum: float = None
+
+
+PARAMETERS = (
+    ParameterSpec('mode', 'mode', 'pdr',
+                  'pdr: steps x heading (hip, trunk, wrist); zupt: foot-mounted INS'),
+    ParameterSpec('step_length', 'step_length', 0.0,
+                  'fixed step length in m; 0 = estimate it from the acceleration (Weinberg)',
+                  0.0, 3.0),
+    ParameterSpec('step_length_constant', 'step_length_constant', 0.48,
+                  'Weinberg constant K of L = K * (a_max - a_min)^0.25 (a in m/s^2)',
+                  0.05, 2.0),
+    ParameterSpec('declination', 'declination_rad', 0.0,
+                  'magnetic declination in rad, positive when magnetic north is east of true',
+                  -math.pi, math.pi),
+    ParameterSpec('heading_offset', 'heading_offset', 0.0,
+                  'walking direction minus the board x-axis heading (rad), for PDR', -math.pi,
+                  math.pi),
+    ParameterSpec('filter.estimate_gyro_bias', 'estimate_gyro_bias', False,
+                  'let the attitude filter estimate a residual gyro bias'),
+    ParameterSpec('filter.gyro_noise', 'gyro_noise', 0.003,
+                  'gyro noise density (rad/s/sqrt(Hz)) of the attitude filter', 1e-5, 1.0),
+    ParameterSpec('filter.gyro_bias_walk', 'gyro_bias_walk', 2e-5,
+                  'gyro bias random walk (rad/s^2/sqrt(Hz))', 0.0, 0.01),
+    ParameterSpec('filter.accel_noise', 'accel_noise', 0.02,
+                  '1-sigma tilt (rad) of one averaged gravity observation', 1e-4, 1.0),
+    ParameterSpec('filter.accel_gate', 'accel_gate', 0.4,
+                  'skip the tilt correction when the averaged |a| is off g by more (m/s^2)',
+                  0.01, 10.0),
+    ParameterSpec('filter.mag_heading_noise', 'mag_heading_noise', 0.05,
+                  '1-sigma heading (rad) of one magnetometer observation', 1e-4, 3.0),
+    ParameterSpec('filter.mag_magnitude_gate', 'mag_magnitude_gate', 0.08,
+                  'reject the magnetometer when |B| is off its reference by this fraction',
+                  0.001, 1.0),
+    ParameterSpec('filter.mag_inclination_gate', 'mag_inclination_gate', 0.07,
+                  'reject the magnetometer when its inclination is off by more (rad)',
+                  0.001, 1.5),
+    ParameterSpec('filter.planar_mag_inclination', 'planar_mag_inclination', 1.183,
+                  'field inclination (rad, + down) assumed to tilt-compensate a 2D compass',
+                  -1.5, 1.5),
+    ParameterSpec('step.peak_threshold', 'step_peak_threshold', 1.0,
+                  'step peak of the filtered |a| above its mean (m/s^2)', 0.05, 20.0),
+    ParameterSpec('step.valley_threshold', 'step_valley_threshold', 0.0,
+                  'the filtered |a| must fall below this (m/s^2) to end a step', -20.0, 20.0),
+    ParameterSpec('zupt.detector_threshold', 'zupt_detector_threshold', 3.0e4,
+                  'SHOE stance detector threshold (smaller = stricter)', 1.0, 1e9),
+    ParameterSpec('zupt.noise', 'zupt_noise', 0.01,
+                  '1-sigma of the zero-velocity pseudo-measurement (m/s)', 1e-4, 1.0),
+)
+
+
+@dataclass
+class DeadReckoningConfig:
+    """All dead-reckoning settings (SI, radians); see ``PARAMETERS`` for their meaning."""
+
+    mode: str = 'pdr'
+    step_length: float = 0.0
+    step_length_constant: float = 0.48
+    declination_rad: float = 0.0
+    heading_offset: float = 0.0
+    estimate_gyro_bias: bool = False
+    gyro_noise: float = 0.003
+    gyro_bias_walk: float = 2e-5
+    accel_noise: float = 0.02
+    accel_gate: float = 0.4
+    mag_heading_noise: float = 0.05
+    mag_magnitude_gate: float = 0.08
+    mag_inclination_gate: float = 0.07
+    planar_mag_inclination: float = 1.183
+    step_peak_threshold: float = 1.0
+    step_valley_threshold: float = 0.0
+    zupt_detector_threshold: float = 3.0e4
+    zupt_noise: float = 0.01
+
+    def validate(self):
+        """Raise DeadReckoningError for a bad mode or an out-of-range value."""
+        if self.mode not in MODES:
+            raise DeadReckoningError(f'mode must be one of {MODES}, not {self.mode!r}')
+        for spec in PARAMETERS:
+            value = getattr(self, spec.field)
+            if spec.minimum is None:
+                continue
+            if not (isinstance(value, (int, float)) and math.isfinite(value)
+                    and spec.minimum <= value <= spec.maximum):
+                raise DeadReckoningError(
+                    f'{spec.name} must be within [{spec.minimum}, {spec.maximum}], not {value}')
+        try:
+            self.pdr_config().validate()
+            self.zupt_config().validate()
+        except ValueError as error:
+            raise DeadReckoningError(str(error)) from error
+
+    @classmethod
+    def from_parameters(cls, parameters):
+        """Build from ``{parameter name or field name: value}``; unknown names are an error."""
+        by_name = {spec.name: spec.field for spec in PARAMETERS}
+        field_names = {f.name for f in fields(cls)}
+        values = {}
+        for name, value in (parameters or {}).items():
+            field_name = by_name.get(name, name)
+            if field_name not in field_names:
+                raise DeadReckoningError(f'unknown dead-reckoning parameter {name!r}')
+            values[field_name] = value
+        config = cls(**values)
+        config.validate()
+        return config
+
+    def orientation_config(self):
+        """Return the attitude filter settings."""
+        return OrientationFilterConfig(
+            gyro_noise=self.gyro_noise, gyro_bias_walk=self.gyro_bias_walk,
+            estimate_gyro_bias=bool(self.estimate_gyro_bias), accel_noise=self.accel_noise,
+            accel_gate=self.accel_gate, mag_heading_noise=self.mag_heading_noise,
+            mag_magnitude_gate=self.mag_magnitude_gate,
+            mag_inclination_gate=self.mag_inclination_gate,
+            planar_mag_inclination=self.planar_mag_inclination,
+            declination=self.declination_rad)
+
+    def pdr_config(self):
+        """Return the pedestrian dead-reckoning settings."""
+        steps = StepDetectorConfig(
+            peak_threshold=self.step_peak_threshold, valley_threshold=self.step_valley_threshold,
+            step_length=self.step_length, step_length_constant=self.step_length_constant)
+        return PdrConfig(orientation=self.orientation_config(), steps=steps,
+                         heading_offset=self.heading_offset)
+
+    def zupt_config(self):
+        """Return the foot-mounted INS settings."""
+        return ZuptConfig(detector_threshold=self.zupt_detector_threshold,
+                          zupt_noise=self.zupt_noise, declination=self.declination_rad)
+
+
+class DeadReckoning:
+    """
+    Position, velocity and attitude from calibrated IMU (and magnetometer) samples.
+
+    ``mode='pdr'`` runs PedestrianDeadReckoning, ``mode='zupt'`` the foot-mounted ZuptIns.
+    Bad samples (NaN, time going backwards) are skipped and counted in ``rejected_inputs``.
+    """
+
+    def __init__(self, config=None):
+        """Create the estimator for ``config.mode`` at the origin."""
+        self.config = config or DeadReckoningConfig()
+        self.config.validate()
+        if self.config.mode == 'pdr':
+            self._engine = PedestrianDeadReckoning(self.config.pdr_config())
+        else:
+            self._engine = ZuptIns(self.config.zupt_config())
+        self.imu_samples = 0
+
+    def reset(self):
+        """Return to the origin and forget every filter state."""
+        self._engine.reset()
+        self.imu_samples = 0
+
+    def update_imu(self, t, accel, gyro):
+        """Process one IMU sample (t s, accel m/s^2 specific force, gyro rad/s); True if used."""
+        if self.config.mode == 'pdr':
+            before = self._engine.orientation_filter.rejected_inputs
+            self._engine.update_imu(t, accel, gyro)
+            used = self._engine.orientation_filter.rejected_inputs == before
+        else:
+            used = self._engine.update_imu(t, accel, gyro)
+        if used:
+            self.imu_samples += 1
+        return used
+
+    def update_mag(self, t, field):
+        """Process one magnetometer reading (any unit; z NaN for a 2D compass)."""
+        return self._engine.update_mag(t, field)
+
+    @property
+    def ready(self):
+        """Return True once the attitude is initialised and outputs mean something."""
+        if self.config.mode == 'pdr':
+            return self._engine.orientation_filter.initialized
+        return self._engine.aligned
+
+    @property
+    def position(self):
+        """Return the ENU position from the start in metres, shape (3,)."""
+        return self._engine.position
+
+    @property
+    def velocity(self):
+        """Return the ENU velocity in m/s, shape (3,)."""
+        return self._engine.velocity
+
+    @property
+    def orientation(self):
+        """Return the attitude body to ENU (scipy Rotation)."""
+        return self._engine.orientation
+
+    @property
+    def position_covariance(self):
+        """Return the 3x3 position covariance (m^2)."""
+        return self._engine.position_covariance
+
+    @property
+    def orientation_covariance(self):
+        """Return the 3x3 attitude covariance (rad^2, world-frame error)."""
+        if self.config.mode == 'pdr':
+            return self._engine.orientation_filter.attitude_covariance
+        return self._engine.attitude_covariance
+
+    @property
+    def distance_travelled(self):
+        """Return the horizontal path length so far (m)."""
+        return self._engine.distance_travelled
+
+    @property
+    def step_count(self):
+        """Return the steps taken (PDR) or stance phases after motion (ZUPT)."""
+        return self._engine.step_count
+
+    @property
+    def rejected_inputs(self):
+        """Return how many input samples were skipped as unusable."""
+        if self.config.mode == 'pdr':
+            return (self._engine.orientation_filter.rejected_inputs
+                    + self._engine.step_detector.rejected_inputs)
+        return self._engine.rejected_inputs
+
+    @property
+    def gyro_bias(self):
+        """Return the residual gyro bias the estimator removes itself (rad/s)."""
+        if self.config.mode == 'pdr':
+            return self._engine.orientation_filter.gyro_bias
+        return self._engine.gyro_bias
+
+    @property
+    def engine(self):
+        """Return the underlying PedestrianDeadReckoning or ZuptIns (for diagnostics)."""
+        return self._engine
+
+
+def run_dead_reckoning(t, accel, gyro, mag_t=None, mag=None, config=None):
+    """
+    Run DeadReckoning over whole arrays; return ``(positions (N,3), headings (N,), dr)``.
+
+    ``headings`` are the ENU yaw of the body x axis. Magnetometer readings are merged in time
+    order (a reading is used before the IMU sample with the same or a later stamp).
+    """
+    dr = DeadReckoning(config)
+    t = np.asarray(t, dtype=float)
+    accel = np.asarray(accel, dtype=float)
+    gyro = np.asarray(gyro, dtype=float)
+    positions = np.zeros((t.size, 3))
+    headings = np.zeros(t.size)
+    mag_index = 0
+    mag_count = 0 if mag_t is None else len(mag_t)
+    for k in range(t.size):
+        while mag_index < mag_count and mag_t[mag_index] <= t[k]:
+            dr.update_mag(float(mag_t[mag_index]), mag[mag_index])
+            mag_index += 1
+        dr.update_imu(float(t[k]), accel[k], gyro[k])
+        positions[k] = dr.position
+        matrix = dr.engine.rotation_matrix if dr.config.mode == 'zupt' else \
+            dr.engine.orientation_filter.rotation_matrix
+        headings[k] = math.atan2(matrix[1, 0], matrix[0, 0])
+    return positions, headings, dr

@@ -1,0 +1,444 @@
+"""
+Attitude filter: gyro integration corrected by gravity and magnetic heading, with gating.
+
+An error-state Kalman filter (filterpy's ``predict`` / ``update`` on the error state) keeps
+the attitude as a unit quaternion (body to ENU) and, optionally, a residual gyro bias.
+
+* Gyro: integrated at the IMU rate; the covariance grows with the gyro noise.
+* Accelerometer: each sample is rotated into the world frame with the current attitude and
+  averaged (exponential, ``accel_time_constant``). During steady walking the gait
+  accelerations average out in the world frame while gravity stays, so the averaged vector
+  measures tilt far better than any single sample. The update is skipped (gated) while the
+  averaged magnitude deviates from g (sustained linear acceleration, jolts) or the body is
+  turning (centripetal acceleration).
+* Magnetometer: the field is rotated into the world frame and only its horizontal direction
+  is used, so a magnetic disturbance can only pull the heading, never the tilt. The update
+  is gated when the field magnitude or its inclination deviates from the learned reference
+  (disturbance rejection). A 2D compass (z = NaN) is completed from the filter's tilt and the
+  expected inclination.
+
+What it estimates itself: attitude and, with ``estimate_gyro_bias``, a residual gyro bias
+(observable about the vertical only from the magnetometer). Turn it off to see the raw cost
+of an uncalibrated gyro.
+"""
+from dataclasses import dataclass
+import math
+
+from filterpy.kalman import predict as kalman_predict, update as kalman_update
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+STANDARD_GRAVITY = 9.80665
+UP = np.array([0.0, 0.0, 1.0])
+
+
+class OrientationFilterError(ValueError):
+    """A configuration or input the orientation filter cannot use."""
+
+
+@dataclass
+class OrientationFilterConfig:
+    """
+    Gains and gates of the orientation filter (SI units: rad, s, m/s^2).
+
+    Noise figures are continuous-time densities (per sqrt(Hz)); the ``*_noise`` of the
+    measurements are 1-sigma angles.
+    """
+
+    gyro_noise: float = 0.003
+    gyro_bias_walk: float = 2e-5
+    initial_gyro_bias_stddev: float = 0.01
+    estimate_gyro_bias: bool = False
+    gravity: float = STANDARD_GRAVITY
+    accel_time_constant: float = 1.0
+    accel_noise: float = 0.02
+    accel_gate: float = 0.4
+    accel_max_turn_rate: float = 0.3
+    mag_time_constant: float = 0.3
+    mag_heading_noise: float = 0.05
+    mag_magnitude_gate: float = 0.08
+    mag_inclination_gate: float = 0.07
+    mag_reference_time_constant: float = 60.0
+    planar_mag_inclination: float = 1.183
+    declination: float = 0.0
+    correction_rate: float = 10.0
+
+    def validate(self):
+        """Raise OrientationFilterError when a value is out of range."""
+        positive = ('gyro_noise', 'gravity', 'accel_time_constant', 'accel_noise', 'accel_gate',
+                    'accel_max_turn_rate', 'mag_time_constant', 'mag_heading_noise',
+                    'mag_magnitude_gate', 'mag_inclination_gate',
+                    'mag_reference_time_constant', 'correction_rate')
+        for name in positive:
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise OrientationFilterError(f'{name} must be finite and > 0, not {value}')
+        for name in ('gyro_bias_walk', 'initial_gyro_bias_stddev'):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise OrientationFilterError(f'{name} must be finite and >= 0, not {value}')
+        if not abs(self.planar_mag_inclination) < math.pi / 2:
+            raise OrientationFilterError('planar_mag_inclination must be within (-pi/2, pi/2)')
+        if not math.isfinite(self.declination):
+            raise OrientationFilterError('declination must be finite')
+
+
+def quaternion_multiply(q1, q2):
+    """Return the Hamilton product ``q1 * q2`` of quaternions in scipy order (x, y, z, w)."""
+    x1, y1, z1, w1 = q1
+    x2, y2, z2, w2 = q2
+    return np.array([
+        w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+        w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+        w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+    ])
+
+
+def rotation_vector_to_quaternion(rotation_vector):
+    """Return the unit quaternion (x, y, z, w) of a rotation vector (rad)."""
+    angle = math.sqrt(float(np.dot(rotation_vector, rotation_vector)))
+    if angle < 1e-12:
+        half = 0.5 * np.asarray(rotation_vector, dtype=float)
+        return np.array([half[0], half[1], half[2], 1.0])
+    axis = np.asarray(rotation_vector, dtype=float) / angle
+    s = math.sin(0.5 * angle)
+    return np.array([axis[0] * s, axis[1] * s, axis[2] * s, math.cos(0.5 * angle)])
+
+
+def quaternion_to_matrix(q):
+    """Return the 3x3 rotation matrix of a unit quaternion (x, y, z, w)."""
+    x, y, z, w = q
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def rotation_vector_to_quaternion_matrix(rotation_vector):
+    """Return the 3x3 rotation matrix of a rotation vector (rad)."""
+    return quaternion_to_matrix(rotation_vector_to_quaternion(rotation_vector))
+
+
+def skew(v):
+    """Return the cross-product matrix ``[v]x`` of v: its product with u is the cross product."""
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def wrap_angle(angle):
+    """Return ``angle`` wrapped into [-pi, pi)."""
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def tilt_quaternion_from_accel(accel):
+    """Return the quaternion (x, y, z, w) with zero yaw whose body up matches ``accel``."""
+    up_body = np.asarray(accel, dtype=float) / np.linalg.norm(accel)
+    # The rotation that takes the measured body 'up' onto world up, shortest arc.
+    axis = np.cross(up_body, UP)
+    sin_angle = np.linalg.norm(axis)
+    cos_angle = float(np.dot(up_body, UP))
+    if sin_angle < 1e-9:
+        if cos_angle > 0:
+            return np.array([0.0, 0.0, 0.0, 1.0])
+        return np.array([1.0, 0.0, 0.0, 0.0])
+    return rotation_vector_to_quaternion(axis / sin_angle * math.atan2(sin_angle, cos_angle))
+
+
+def heading_of(rotation_matrix):
+    """Return the ENU heading (rad, counter-clockwise from east) of the body x axis."""
+    return math.atan2(rotation_matrix[1, 0], rotation_matrix[0, 0])
+
+
+class OrientationFilter:
+    """
+    Error-state Kalman attitude filter; feed ``update_imu`` and ``update_mag`` in time order.
+
+    The state is the attitude error (3, world frame, ``R_true = Exp(e) R``) and, with
+    ``estimate_gyro_bias``, the gyro bias error (3).
+    """
+
+    def __init__(self, config=None):
+        """Create an uninitialised filter; the first IMU sample sets the tilt."""
+        self.config = config or OrientationFilterConfig()
+        self.config.validate()
+        self._dim = 6 if self.config.estimate_gyro_bias else 3
+        self.reset()
+
+    def reset(self):
+        """Forget the attitude, the bias and every reference."""
+        self._q = np.array([0.0, 0.0, 0.0, 1.0])
+        self._matrix = np.eye(3)
+        self._gyro_bias = np.zeros(3)
+        self._P = np.zeros((self._dim, self._dim))
+        self._t = None
+        self._last_rate = np.zeros(3)
+        self._initialized = False
+        self._heading_initialized = False
+        self._accel_average = None
+        self._turn_rate_average = 0.0
+        self._mag_average = None
+        self._mag_t = None
+        self._mag_reference = None
+        self._next_accel_correction = -math.inf
+        self._next_mag_correction = -math.inf
+        self.accel_updates = 0
+        self.accel_rejections = 0
+        self.mag_updates = 0
+        self.mag_rejections = 0
+        self.rejected_inputs = 0
+
+    @property
+    def initialized(self):
+        """Return True once the tilt is known (after the first usable IMU sample)."""
+        return self._initialized
+
+    @property
+    def heading_initialized(self):
+        """Return True once a magnetometer reading has set the absolute heading."""
+        return self._heading_initialized
+
+    @property
+    def orientation(self):
+        """Return the attitude body to ENU as a scipy Rotation."""
+        return Rotation.from_quat(self._q)
+
+    @property
+    def rotation_matrix(self):
+        """Return the attitude body to ENU as a 3x3 matrix."""
+        return self._matrix.copy()
+
+    @property
+    def heading(self):
+        """Return the ENU heading of the body x axis (rad, counter-clockwise from east)."""
+        return heading_of(self._matrix)
+
+    @property
+    def gyro_bias(self):
+        """Return the residual gyro bias the filter has estimated (rad/s; zeros if disabled)."""
+        return self._gyro_bias.copy()
+
+    @property
+    def attitude_covariance(self):
+        """Return the 3x3 covariance of the world-frame attitude error (rad^2)."""
+        return self._P[:3, :3].copy()
+
+    @property
+    def turn_rate(self):
+        """Return the averaged world-frame yaw rate (rad/s)."""
+        return self._turn_rate_average
+
+    def set_heading(self, heading):
+        """Rotate the attitude about the vertical so the body x axis points at ``heading``."""
+        delta = wrap_angle(heading - self.heading)
+        self._inject(np.array([0.0, 0.0, delta]))
+
+    def update_imu(self, t, accel, gyro):
+        """
+        Propagate with one gyro sample and correct with the accelerometer; return False if skipped.
+
+        ``accel`` is specific force (m/s^2), ``gyro`` rad/s, ``t`` seconds. Samples with
+        non-finite values, a zero accelerometer vector or a time that goes backwards are
+        skipped and counted in ``rejected_inputs``.
+        """
+        accel = np.asarray(accel, dtype=float)
+        gyro = np.asarray(gyro, dtype=float)
+        if not (np.all(np.isfinite(accel)) and np.all(np.isfinite(gyro)) and math.isfinite(t)):
+            self.rejected_inputs += 1
+            return False
+        if self._t is not None and t <= self._t:
+            self.rejected_inputs += 1
+            return False
+        accel_norm = math.sqrt(float(accel @ accel))
+        if accel_norm < 1e-6:
+            self.rejected_inputs += 1
+            return False
+        if not self._initialized:
+            self._initialize(t, accel)
+            return True
+        dt = min(t - self._t, 0.5)
+        self._t = t
+        self._propagate(gyro, dt)
+        self._average_accel(accel, gyro, dt)
+        if t >= self._next_accel_correction:
+            self._next_accel_correction = t + 1.0 / self.config.correction_rate
+            self._correct_tilt()
+        return True
+
+    def update_mag(self, t, field):
+        """
+        Correct the heading with one magnetometer reading (any unit); return True if used.
+
+        A 2D compass passes z = NaN. Readings are ignored before the first IMU sample.
+        """
+        field = np.asarray(field, dtype=float).reshape(3)
+        if not self._initialized or not math.isfinite(t):
+            return False
+        if not (math.isfinite(field[0]) and math.isfinite(field[1])):
+            self.rejected_inputs += 1
+            return False
+        planar = not math.isfinite(field[2])
+        field_body = self._complete_planar_field(field) if planar else field
+        if field_body is None or not np.all(np.isfinite(field_body)):
+            self.rejected_inputs += 1
+            return False
+        # The reading is stamped a little before or after the attitude; turn it by the body's
+        # rotation over that gap, or a fast turn shows up as a heading error.
+        gap = max(-0.1, min(0.1, t - self._t))
+        field_body = rotation_vector_to_quaternion_matrix(self._last_rate * gap) @ field_body
+        field_world = self._matrix @ field_body
+        dt = 0.0 if self._mag_t is None else max(0.0, t - self._mag_t)
+        self._mag_t = t
+        if self._mag_average is None or dt > 1.0:
+            self._mag_average = field_world
+        else:
+            alpha = min(1.0, dt / self.config.mag_time_constant)
+            self._mag_average = self._mag_average + alpha * (field_world - self._mag_average)
+        if not self._heading_initialized:
+            self._initialize_heading(field_world, planar)
+            return True
+        if t < self._next_mag_correction:
+            return False
+        self._next_mag_correction = t + 1.0 / self.config.correction_rate
+        return self._correct_heading(self._mag_average, planar, dt)
+
+    def _initialize(self, t, accel):
+        self._t = t
+        self._q = tilt_quaternion_from_accel(accel)
+        self._matrix = quaternion_to_matrix(self._q)
+        self._accel_average = self._matrix @ accel
+        tilt_var = 0.05 ** 2
+        self._P = np.zeros((self._dim, self._dim))
+        self._P[:3, :3] = np.diag([tilt_var, tilt_var, math.pi ** 2])
+        if self._dim == 6:
+            self._P[3:, 3:] = np.eye(3) * self.config.initial_gyro_bias_stddev ** 2
+        self._initialized = True
+
+    def _propagate(self, gyro, dt):
+        rate = gyro - self._gyro_bias
+        self._last_rate = rate
+        self._q = quaternion_multiply(self._q, rotation_vector_to_quaternion(rate * dt))
+        self._q /= math.sqrt(float(self._q @ self._q))
+        self._matrix = quaternion_to_matrix(self._q)
+        cfg = self.config
+        F = np.eye(self._dim)
+        Q = np.zeros((self._dim, self._dim))
+        Q[:3, :3] = np.eye(3) * (cfg.gyro_noise ** 2 * dt)
+        if self._dim == 6:
+            F[:3, 3:] = -self._matrix * dt
+            Q[3:, 3:] = np.eye(3) * (cfg.gyro_bias_walk ** 2 * dt)
+        _, self._P = kalman_predict(np.zeros(self._dim), self._P, F=F, Q=Q)
+        yaw_rate = float(self._matrix[2] @ rate)
+        alpha = min(1.0, dt / cfg.accel_time_constant)
+        self._turn_rate_average += alpha * (yaw_rate - self._turn_rate_average)
+
+    def _average_accel(self, accel, gyro, dt):
+        alpha = min(1.0, dt / self.config.accel_time_constant)
+        self._accel_average = self._accel_average + alpha * (self._matrix @ accel
+                                                             - self._accel_average)
+
+    def _correct_tilt(self):
+        cfg = self.config
+        average = self._accel_average
+        magnitude = math.sqrt(float(average @ average))
+        if (abs(magnitude - cfg.gravity) > cfg.accel_gate
+                or abs(self._turn_rate_average) > cfg.accel_max_turn_rate):
+            self.accel_rejections += 1
+            return
+        direction = average / magnitude
+        # R_true = Exp(e) R: the true world vector is up, so up ~ d + e x d and, to first order,
+        # (up - d)[:2] = (e_y, -e_x).
+        residual = (UP - direction)[:2]
+        H = np.zeros((2, self._dim))
+        H[0, 1] = 1.0
+        H[1, 0] = -1.0
+        R = np.eye(2) * cfg.accel_noise ** 2
+        error, self._P = kalman_update(np.zeros(self._dim), self._P, residual, R, H)
+        self._inject(error)
+        self.accel_updates += 1
+
+    def _expected_north_angle(self):
+        # Magnetic north in ENU, declination positive east of true north.
+        return math.atan2(math.cos(self.config.declination), math.sin(self.config.declination))
+
+    def _initialize_heading(self, field_world, planar):
+        angle = math.atan2(field_world[1], field_world[0])
+        self._inject(np.array([0.0, 0.0, wrap_angle(self._expected_north_angle() - angle)]))
+        self._P[:, 2] = 0.0
+        self._P[2, :] = 0.0
+        self._P[2, 2] = self.config.mag_heading_noise ** 2
+        self._mag_average = None
+        self._heading_initialized = True
+
+    def _correct_heading(self, field_world, planar, dt):
+        cfg = self.config
+        magnitude = math.sqrt(float(field_world @ field_world))
+        horizontal = math.hypot(field_world[0], field_world[1])
+        if magnitude <= 0.0 or horizontal <= 1e-3 * magnitude:
+            self.mag_rejections += 1
+            return False
+        inclination = math.atan2(-field_world[2], horizontal)
+        if not self._mag_is_undisturbed(magnitude, inclination, planar, dt):
+            self.mag_rejections += 1
+            return False
+        residual = wrap_angle(self._expected_north_angle()
+                              - math.atan2(field_world[1], field_world[0]))
+        H = np.zeros((1, self._dim))
+        H[0, 2] = 1.0
+        R = np.array([[cfg.mag_heading_noise ** 2]])
+        error, self._P = kalman_update(np.zeros(self._dim), self._P, np.array([residual]), R, H)
+        self._inject(error)
+        self.mag_updates += 1
+        return True
+
+    def _mag_is_undisturbed(self, magnitude, inclination, planar, dt):
+        cfg = self.config
+        if self._mag_reference is None:
+            self._mag_reference = np.array([magnitude, inclination])
+            return True
+        ref_magnitude, ref_inclination = self._mag_reference
+        magnitude_ok = abs(magnitude - ref_magnitude) <= cfg.mag_magnitude_gate * ref_magnitude
+        # A completed 2D reading has the assumed inclination by construction.
+        inclination_ok = planar or abs(inclination - ref_inclination) <= cfg.mag_inclination_gate
+        if magnitude_ok and inclination_ok:
+            # Follow slow, genuine changes (temperature, walking into another building).
+            alpha = min(1.0, max(dt, 1.0 / cfg.correction_rate) / cfg.mag_reference_time_constant)
+            self._mag_reference += alpha * (np.array([magnitude, inclination])
+                                            - self._mag_reference)
+            return True
+        return False
+
+    def _complete_planar_field(self, field):
+        """Return the body field of a 2D compass with z chosen to match the inclination."""
+        mx, my = field[0], field[1]
+        c = self._matrix[2, 0] * mx + self._matrix[2, 1] * my
+        s = self._matrix[2, 2]
+        tan_sq = math.tan(self.config.planar_mag_inclination) ** 2
+        horizontal_sq = mx * mx + my * my
+        # World vertical component (c + s*z) must equal -tan(I) * horizontal magnitude:
+        # (c + s z)^2 (1 + T) = T (mx^2 + my^2 + z^2), a quadratic in z.
+        a = (1.0 + tan_sq) * s * s - tan_sq
+        b = 2.0 * c * s * (1.0 + tan_sq)
+        k = (1.0 + tan_sq) * c * c - tan_sq * horizontal_sq
+        if abs(a) < 1e-12:
+            roots = [-k / b] if abs(b) > 1e-12 else []
+        else:
+            disc = b * b - 4.0 * a * k
+            if disc < 0.0:
+                return None
+            root = math.sqrt(disc)
+            roots = [(-b + root) / (2.0 * a), (-b - root) / (2.0 * a)]
+        sign = -1.0 if self.config.planar_mag_inclination >= 0.0 else 1.0
+        candidates = [z for z in roots if sign * (c + s * z) >= -1e-12]
+        if not candidates:
+            return None
+        z = min(candidates, key=abs)
+        return np.array([mx, my, z])
+
+    def _inject(self, error):
+        rotation = rotation_vector_to_quaternion(error[:3])
+        self._q = quaternion_multiply(rotation, self._q)
+        self._q /= math.sqrt(float(self._q @ self._q))
+        self._matrix = quaternion_to_matrix(self._q)
+        if self._dim == 6 and len(error) == 6:
+            self._gyro_bias = self._gyro_bias + error[3:]

@@ -1,0 +1,132 @@
+"""
+Pedestrian dead reckoning for a hip-, trunk- or wrist-worn board: steps times heading.
+
+Each detected step moves the position by its length along the heading the orientation filter
+gives for the board's x axis (plus a fixed ``heading_offset`` for a board not mounted facing
+forward), averaged over the step so the hip's yaw sway cancels. The position is 2D (z = 0):
+step models carry no height.
+"""
+from dataclasses import dataclass, field as dataclass_field
+import math
+
+from calib3d_ros.navigation.orientation_filter import (
+    OrientationFilter, OrientationFilterConfig, wrap_angle)
+from calib3d_ros.navigation.step_detection import StepDetector, StepDetectorConfig
+import numpy as np
+
+
+@dataclass
+class PdrConfig:
+    """Orientation filter, step detector and the uncertainty model of a step."""
+
+    orientation: OrientationFilterConfig = dataclass_field(
+        default_factory=OrientationFilterConfig)
+    steps: StepDetectorConfig = dataclass_field(default_factory=StepDetectorConfig)
+    heading_offset: float = 0.0
+    step_length_stddev: float = 0.05
+
+    def validate(self):
+        """Raise ValueError when a value is out of range."""
+        self.orientation.validate()
+        self.steps.validate()
+        if not math.isfinite(self.heading_offset):
+            raise ValueError('heading_offset must be finite')
+        if not (math.isfinite(self.step_length_stddev) and self.step_length_stddev >= 0.0):
+            raise ValueError('step_length_stddev must be finite and >= 0 (fraction of a step)')
+
+
+class PedestrianDeadReckoning:
+    """Streaming PDR; feed ``update_imu`` and ``update_mag`` in time order."""
+
+    def __init__(self, config=None):
+        """Create a PDR at the origin, heading unknown until the first magnetometer reading."""
+        self.config = config or PdrConfig()
+        self.config.validate()
+        self.orientation_filter = OrientationFilter(self.config.orientation)
+        self.step_detector = StepDetector(self.config.steps)
+        self.reset()
+
+    def reset(self):
+        """Return to the origin and forget the filters' state."""
+        self.orientation_filter.reset()
+        self.step_detector.reset()
+        self._position = np.zeros(3)
+        self._velocity = np.zeros(3)
+        self._covariance = np.zeros((3, 3))
+        self._heading_sum = np.zeros(2)
+        self._last_step_time = None
+        self._t = None
+        self.distance_travelled = 0.0
+        self.steps = []
+
+    @property
+    def position(self):
+        """Return the ENU position in metres; z stays 0."""
+        return self._position.copy()
+
+    @property
+    def velocity(self):
+        """Return the ENU velocity in m/s: the last step's length over its duration."""
+        return self._velocity.copy()
+
+    @property
+    def orientation(self):
+        """Return the attitude body to ENU (scipy Rotation)."""
+        return self.orientation_filter.orientation
+
+    @property
+    def position_covariance(self):
+        """Return the 3x3 position covariance (m^2) accumulated from step and heading errors."""
+        return self._covariance.copy()
+
+    @property
+    def step_count(self):
+        """Return the number of steps taken."""
+        return len(self.steps)
+
+    @property
+    def walking_heading(self):
+        """Return the ENU heading of travel (rad): the board's x axis plus the offset."""
+        return wrap_angle(self.orientation_filter.heading + self.config.heading_offset)
+
+    def update_mag(self, t, field):
+        """Pass one magnetometer reading (z NaN for a 2D compass) to the orientation filter."""
+        return self.orientation_filter.update_mag(t, field)
+
+    def update_imu(self, t, accel, gyro):
+        """Process one IMU sample; return the Step it completed, if any (None otherwise)."""
+        if not self.orientation_filter.update_imu(t, accel, gyro):
+            return None
+        self._t = t
+        heading = self.walking_heading
+        self._heading_sum += (math.cos(heading), math.sin(heading))
+        step = self.step_detector.update(t, accel)
+        if step is None:
+            if (self._last_step_time is not None
+                    and t - self._last_step_time > self.config.steps.max_step_interval):
+                self._velocity[:] = 0.0
+            return None
+        self._take_step(step)
+        return step
+
+    def _take_step(self, step):
+        if np.any(self._heading_sum):
+            heading = math.atan2(self._heading_sum[1], self._heading_sum[0])
+        else:
+            heading = self.walking_heading
+        self._heading_sum[:] = 0.0
+        direction = np.array([math.cos(heading), math.sin(heading), 0.0])
+        self._position = self._position + step.length * direction
+        duration = None if self._last_step_time is None else step.t - self._last_step_time
+        if duration is not None and 0.0 < duration <= self.config.steps.max_step_interval:
+            self._velocity = step.length / duration * direction
+        self._last_step_time = step.t
+        self.distance_travelled += step.length
+        self.steps.append(step)
+        # Error of one step: along-track from its length, cross-track from the heading.
+        heading_var = float(self.orientation_filter.attitude_covariance[2, 2])
+        along = (self.config.step_length_stddev * step.length) ** 2
+        across = step.length ** 2 * heading_var
+        normal = np.array([-direction[1], direction[0], 0.0])
+        self._covariance = (self._covariance + along * np.outer(direction, direction)
+                            + across * np.outer(normal, normal))

@@ -1,0 +1,335 @@
+"""
+Zero-velocity-aided inertial navigation for a foot-mounted IMU.
+
+A strapdown mechanisation in the ENU frame (position, velocity, attitude) with an error-state
+Kalman filter (filterpy's ``predict`` / ``update``) on 15 states: position, velocity, attitude,
+accelerometer bias and gyro bias errors (9 states with ``estimate_biases``
+off).
+The vertical accelerometer bias is what the stance phases observe best: without it the height
+drifts a few millimetres per step. Every time the foot is flat on the ground (stance),
+detected by the SHOE generalised likelihood ratio test of Skog et al. (2010), a zero-velocity pseudo-measurement
+corrects velocity and, through the correlations the filter has built, position and tilt.
+
+Yaw is not observable from zero-velocity updates; it drifts with the residual gyro bias. The
+first second at rest (if there is one) gives the gyro bias, the local gravity magnitude and the
+tilt; a magnetometer reading during that time, if any, sets the absolute heading (later
+readings are ignored: the field near a floor is rarely clean). Without a magnetometer the
+frame's x axis is the initial forward direction of the board.
+"""
+from collections import deque
+from dataclasses import dataclass
+import math
+
+from calib3d_ros.navigation.orientation_filter import (
+    quaternion_multiply, quaternion_to_matrix, rotation_vector_to_quaternion, skew,
+    STANDARD_GRAVITY, tilt_quaternion_from_accel, wrap_angle)
+from filterpy.kalman import predict as kalman_predict, update as kalman_update
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+
+class ZuptError(ValueError):
+    """A configuration the zero-velocity INS cannot use."""
+
+
+@dataclass
+class ZuptConfig:
+    """
+    Noise figures and stance detector settings (SI units).
+
+    ``accel_noise`` and ``gyro_noise`` are per-sample process noise standard deviations of
+    the specific force (m/s^2) and the angular rate (rad/s); the detector follows Skog et al.:
+    statistic over ``detector_window`` samples with the sensor noise ``detector_accel_stddev``
+    / ``detector_gyro_stddev``, stance when below ``detector_threshold``.
+    """
+
+    accel_noise: float = 1.0
+    gyro_noise: float = 0.0087
+    zupt_noise: float = 0.01
+    detector_window: int = 3
+    detector_threshold: float = 3.0e4
+    detector_accel_stddev: float = 0.01
+    detector_gyro_stddev: float = 0.1 * math.pi / 180.0
+    estimate_biases: bool = True
+    accel_bias_stddev: float = 0.05
+    accel_bias_walk: float = 1e-4
+    gyro_bias_stddev: float = 1e-4
+    gyro_bias_walk: float = 1e-6
+    alignment_duration: float = 1.0
+    alignment_max_accel_stddev: float = 0.1
+    gravity: float = STANDARD_GRAVITY
+    declination: float = 0.0
+
+    def validate(self):
+        """Raise ZuptError when a value is out of range."""
+        for name in ('accel_bias_stddev', 'accel_bias_walk', 'gyro_bias_stddev',
+                     'gyro_bias_walk'):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ZuptError(f'{name} must be finite and >= 0, not {value}')
+        for name in ('accel_noise', 'gyro_noise', 'zupt_noise', 'detector_threshold',
+                     'detector_accel_stddev', 'detector_gyro_stddev', 'gravity',
+                     'alignment_max_accel_stddev'):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ZuptError(f'{name} must be finite and > 0, not {value}')
+        if int(self.detector_window) < 1:
+            raise ZuptError('detector_window must be at least 1 sample')
+        if not (math.isfinite(self.alignment_duration) and self.alignment_duration >= 0.0):
+            raise ZuptError('alignment_duration must be finite and >= 0')
+        if not math.isfinite(self.declination):
+            raise ZuptError('declination must be finite')
+
+
+def shoe_statistic(accel, gyro, gravity, accel_stddev, gyro_stddev):
+    """
+    Return the SHOE test statistic of a window of samples (small = foot at rest).
+
+    ``accel`` and ``gyro`` are (W, 3) arrays in m/s^2 and rad/s.
+    """
+    accel = np.asarray(accel, dtype=float)
+    gyro = np.asarray(gyro, dtype=float)
+    mean = accel.mean(axis=0)
+    direction = mean / np.linalg.norm(mean)
+    accel_term = np.sum((accel - gravity * direction) ** 2) / accel_stddev ** 2
+    gyro_term = np.sum(gyro ** 2) / gyro_stddev ** 2
+    return float(accel_term + gyro_term) / accel.shape[0]
+
+
+class ZuptIns:
+    """
+    Foot-mounted strapdown INS with zero-velocity updates; feed samples in time order.
+
+    Outputs: ``position`` and ``velocity`` (ENU, m and m/s, origin at the start),
+    ``orientation`` (body to ENU), ``position_covariance``, ``stance``, ``step_count``
+    (stance phases after motion) and ``distance_travelled`` (horizontal path length).
+    """
+
+    def __init__(self, config=None):
+        """Create an INS waiting for its alignment at rest."""
+        self.config = config or ZuptConfig()
+        self.config.validate()
+        self.reset()
+
+    def reset(self):
+        """Forget the state and start a new alignment."""
+        self._t = None
+        self._aligned = False
+        self._alignment_accel = []
+        self._alignment_gyro = []
+        self._alignment_start = None
+        self._pending_mag = []
+        self._heading_from_mag = False
+        self._gravity = self.config.gravity
+        self._gyro_bias = np.zeros(3)
+        self._accel_bias = np.zeros(3)
+        self._dim = 15 if self.config.estimate_biases else 9
+        self._q = np.array([0.0, 0.0, 0.0, 1.0])
+        self._matrix = np.eye(3)
+        self._p = np.zeros(3)
+        self._v = np.zeros(3)
+        self._P = np.zeros((self._dim, self._dim))
+        window = int(self.config.detector_window)
+        self._window_accel = deque(maxlen=window)
+        self._window_gyro = deque(maxlen=window)
+        self._stance = True
+        self._moved_since_stance = False
+        self.step_count = 0
+        self.distance_travelled = 0.0
+        self.zupt_updates = 0
+        self.rejected_inputs = 0
+        self._last_stance_position = np.zeros(3)
+
+    @property
+    def aligned(self):
+        """Return True once the initial alignment is done and navigation runs."""
+        return self._aligned
+
+    @property
+    def position(self):
+        """Return the ENU position in metres relative to the start."""
+        return self._p.copy()
+
+    @property
+    def velocity(self):
+        """Return the ENU velocity in m/s."""
+        return self._v.copy()
+
+    @property
+    def orientation(self):
+        """Return the attitude body to ENU as a scipy Rotation."""
+        return Rotation.from_quat(self._q)
+
+    @property
+    def rotation_matrix(self):
+        """Return the attitude body to ENU as a 3x3 matrix."""
+        return self._matrix.copy()
+
+    @property
+    def position_covariance(self):
+        """Return the 3x3 position covariance (m^2)."""
+        return self._P[:3, :3].copy()
+
+    @property
+    def velocity_covariance(self):
+        """Return the 3x3 velocity covariance (m^2/s^2)."""
+        return self._P[3:6, 3:6].copy()
+
+    @property
+    def attitude_covariance(self):
+        """Return the 3x3 world-frame attitude error covariance (rad^2)."""
+        return self._P[6:, 6:].copy()
+
+    @property
+    def stance(self):
+        """Return True while the detector says the foot is at rest."""
+        return self._stance
+
+    @property
+    def gyro_bias(self):
+        """Return the gyro bias: the alignment's at rest plus the filter's estimate (rad/s)."""
+        return self._gyro_bias.copy()
+
+    @property
+    def accel_bias(self):
+        """Return the accelerometer bias the filter estimated (body frame, m/s^2)."""
+        return self._accel_bias.copy()
+
+    @property
+    def gravity(self):
+        """Return the gravity magnitude used (measured during the alignment if at rest)."""
+        return self._gravity
+
+    def update_mag(self, t, field):
+        """Use a magnetometer reading (any unit; z may be NaN) for the initial heading only."""
+        field = np.asarray(field, dtype=float).reshape(3)
+        if self._heading_from_mag or not np.all(np.isfinite(field)):
+            return False
+        if not self._aligned:
+            self._pending_mag.append(field)
+            return True
+        return False
+
+    def update_imu(self, t, accel, gyro):
+        """
+        Process one sample (specific force m/s^2, rate rad/s); return False if it was skipped.
+
+        Non-finite samples and times that do not increase are skipped and counted.
+        """
+        accel = np.asarray(accel, dtype=float)
+        gyro = np.asarray(gyro, dtype=float)
+        if not (math.isfinite(t) and np.all(np.isfinite(accel)) and np.all(np.isfinite(gyro))):
+            self.rejected_inputs += 1
+            return False
+        if self._t is not None and t <= self._t:
+            self.rejected_inputs += 1
+            return False
+        if float(accel @ accel) < 1e-12:
+            self.rejected_inputs += 1
+            return False
+        dt = 0.0 if self._t is None else min(t - self._t, 0.5)
+        self._t = t
+        if not self._aligned:
+            self._collect_alignment(t, accel, gyro)
+            return True
+        self._window_accel.append(accel)
+        self._window_gyro.append(gyro)
+        self._propagate(accel, gyro, dt)
+        stance = self._detect_stance()
+        if stance:
+            self._zero_velocity_update()
+            if self._moved_since_stance:
+                self.step_count += 1
+                self._moved_since_stance = False
+            self._last_stance_position = self._p.copy()
+        elif self._stance:
+            self._moved_since_stance = True
+        self._stance = stance
+        return True
+
+    def _collect_alignment(self, t, accel, gyro):
+        if self._alignment_start is None:
+            self._alignment_start = t
+        self._alignment_accel.append(accel)
+        self._alignment_gyro.append(gyro)
+        if t - self._alignment_start >= self.config.alignment_duration:
+            self._align()
+
+    def _align(self):
+        cfg = self.config
+        accel = np.array(self._alignment_accel)
+        gyro = np.array(self._alignment_gyro)
+        mean_accel = accel.mean(axis=0)
+        at_rest = (len(accel) >= 2
+                   and float(np.max(np.std(accel, axis=0))) <= cfg.alignment_max_accel_stddev)
+        if at_rest:
+            # The rest period is the best gravity and gyro-bias reference this walk will get.
+            self._gravity = float(np.linalg.norm(mean_accel))
+            self._gyro_bias = gyro.mean(axis=0)
+        self._q = tilt_quaternion_from_accel(mean_accel)
+        self._matrix = quaternion_to_matrix(self._q)
+        if self._pending_mag:
+            field_world = self._matrix @ np.mean(self._pending_mag, axis=0)
+            north = math.atan2(math.cos(cfg.declination), math.sin(cfg.declination))
+            yaw = wrap_angle(north - math.atan2(field_world[1], field_world[0]))
+            self._q = quaternion_multiply(rotation_vector_to_quaternion([0.0, 0.0, yaw]), self._q)
+            self._matrix = quaternion_to_matrix(self._q)
+            self._heading_from_mag = True
+        variances = [1e-8] * 3 + [1e-6] * 3 + [1e-4, 1e-4, 1e-6]
+        if self._dim == 15:
+            variances += [cfg.accel_bias_stddev ** 2] * 3 + [cfg.gyro_bias_stddev ** 2] * 3
+        self._P = np.diag(variances)
+        self._aligned = True
+        self._alignment_accel = []
+        self._alignment_gyro = []
+
+    def _propagate(self, accel, gyro, dt):
+        cfg = self.config
+        rate = gyro - self._gyro_bias
+        self._q = quaternion_multiply(self._q, rotation_vector_to_quaternion(rate * dt))
+        self._q /= math.sqrt(float(self._q @ self._q))
+        self._matrix = quaternion_to_matrix(self._q)
+        force_world = self._matrix @ (accel - self._accel_bias)
+        acceleration = force_world - np.array([0.0, 0.0, self._gravity])
+        previous = self._p.copy()
+        self._p = self._p + self._v * dt + 0.5 * acceleration * dt * dt
+        self._v = self._v + acceleration * dt
+        self.distance_travelled += math.hypot(self._p[0] - previous[0], self._p[1] - previous[1])
+        n = self._dim
+        F = np.eye(n)
+        F[0:3, 3:6] = np.eye(3) * dt
+        F[3:6, 6:9] = -skew(force_world) * dt
+        Q = np.zeros((n, n))
+        Q[3:6, 3:6] = np.eye(3) * (cfg.accel_noise * dt) ** 2
+        Q[6:9, 6:9] = np.eye(3) * (cfg.gyro_noise * dt) ** 2
+        if n == 15:
+            F[3:6, 9:12] = -self._matrix * dt
+            F[6:9, 12:15] = -self._matrix * dt
+            Q[9:12, 9:12] = np.eye(3) * cfg.accel_bias_walk ** 2 * dt
+            Q[12:15, 12:15] = np.eye(3) * cfg.gyro_bias_walk ** 2 * dt
+        _, self._P = kalman_predict(np.zeros(n), self._P, F=F, Q=Q)
+
+    def _detect_stance(self):
+        if len(self._window_accel) < self._window_accel.maxlen:
+            return False
+        cfg = self.config
+        statistic = shoe_statistic(self._window_accel, np.array(self._window_gyro)
+                                   - self._gyro_bias, self._gravity,
+                                   cfg.detector_accel_stddev, cfg.detector_gyro_stddev)
+        return statistic < cfg.detector_threshold
+
+    def _zero_velocity_update(self):
+        H = np.zeros((3, self._dim))
+        H[:, 3:6] = np.eye(3)
+        R = np.eye(3) * self.config.zupt_noise ** 2
+        error, P = kalman_update(np.zeros(self._dim), self._P, -self._v, R, H)
+        self._P = 0.5 * (P + P.T)
+        self._p = self._p + error[0:3]
+        self._v = self._v + error[3:6]
+        self._q = quaternion_multiply(rotation_vector_to_quaternion(error[6:9]), self._q)
+        self._q /= math.sqrt(float(self._q @ self._q))
+        self._matrix = quaternion_to_matrix(self._q)
+        if self._dim == 15:
+            self._accel_bias = self._accel_bias + error[9:12]
+            self._gyro_bias = self._gyro_bias + error[12:15]
+        self.zupt_updates += 1
