@@ -3,12 +3,12 @@ Zero-velocity-aided inertial navigation for a foot-mounted IMU.
 
 A strapdown mechanisation in the ENU frame (position, velocity, attitude) with an error-state
 Kalman filter (filterpy's ``predict`` / ``update``) on 15 states: position, velocity, attitude,
-accelerometer bias and gyro bias errors (9 states with ``estimate_biases``
-off).
-The vertical accelerometer bias is what the stance phases observe best: without it the height
-drifts a few millimetres per step. Every time the foot is flat on the ground (stance),
-detected by the SHOE generalised likelihood ratio test of Skog et al. (2010), a zero-velocity pseudo-measurement
-corrects velocity and, through the correlations the filter has built, position and tilt.
+accelerometer bias and gyro bias errors (9 states with ``estimate_biases`` off). Every time
+the foot is flat on the ground (stance), detected by the SHOE generalised likelihood ratio
+test of Skog et al. (2010), a zero-velocity pseudo-measurement corrects velocity and, through
+the correlations the filter has built, position, tilt and the biases. The vertical
+accelerometer bias is what the stance phases observe best: without it the height drifts a few
+millimetres per step.
 
 Yaw is not observable from zero-velocity updates; it drifts with the residual gyro bias. The
 first second at rest (if there is one) gives the gyro bias, the local gravity magnitude and the
