@@ -25,10 +25,11 @@ class SampleClock:
             raise ValueError(f'sample rate must be positive, not {self.rate_hz}')
         self._t0 = None
         self._count = 0
+        self._last = None
         self.reanchors = 0
 
     def reset(self):
-        """Forget the anchor (a new acquisition)."""
+        """Forget the anchor (a new acquisition); stamps still never go back."""
         self._t0 = None
         self._count = 0
 
@@ -41,7 +42,7 @@ class SampleClock:
         if self._t0 is None:
             self._t0 = received_s
             self._count = 0
-            return received_s
+            return self._monotonic(received_s)
         self._count += max(1, int(frames_advanced))
         predicted = self._t0 + self._count / self.rate_hz
         error = received_s - predicted
@@ -49,9 +50,16 @@ class SampleClock:
             self.reanchors += 1
             self._t0 = received_s
             self._count = 0
-            return received_s
+            return self._monotonic(received_s)
         if error < 0.0:
             self._t0 += error
         else:
             self._t0 += self.creep * error
-        return self._t0 + self._count / self.rate_hz
+        return self._monotonic(self._t0 + self._count / self.rate_hz)
+
+    def _monotonic(self, stamp):
+        # Right after an anchor a burst pulls t0 down; never let a stamp repeat or go back.
+        if self._last is not None and stamp <= self._last:
+            stamp = self._last + 0.25 / self.rate_hz
+        self._last = stamp
+        return stamp

@@ -120,6 +120,8 @@ class PtyBoardRunner:
         deadline = self._clock() + duration_s / self.speed
         while not self._stop.is_set() and self._clock() < deadline:
             time.sleep(0.005)
+        # Frames due while unplugged went nowhere: a free-running board lost them.
+        self.board.advance(self.elapsed())
         power_cycle = getattr(self.board, 'power_cycle', None)
         if power_cycle is not None:
             power_cycle()
