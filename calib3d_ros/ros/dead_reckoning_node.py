@@ -1,0 +1,116 @@
+"""
+dead_reckoning_node: calibrated IMU and magnetometer in, ``odom`` and ``path`` out.
+
+Subscribes ``imu/data_calibrated`` (sensor_msgs/Imu) and ``imu/mag_calibrated``
+(sensor_msgs/MagneticField) with the sensor-data QoS, publishes ``odom`` (nav_msgs/Odometry,
+frame ``odom`` = ENU, at the IMU rate, input stamps) and ``path`` (nav_msgs/Path, reliable).
+The logic is DeadReckoningProcessor; this module only wires it to ROS.
+"""
+from calib3d_ros.navigation.dead_reckoning import DeadReckoningError, PARAMETERS
+from calib3d_ros.ros.dead_reckoning_processor import (
+    DEFAULT_CHILD_FRAME_ID, DEFAULT_FRAME_ID, DeadReckoningProcessor)
+from nav_msgs.msg import Odometry, Path
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rcl_interfaces.msg import (
+    FloatingPointRange, ParameterDescriptor, ParameterType, SetParametersResult)
+from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import Imu, MagneticField
+
+PATH_PERIOD_S = 1.0
+# Settings that rebuild the estimator: changing them restarts the walk at the origin.
+RESTARTING = {spec.name for spec in PARAMETERS} | {'child_frame_id', 'frame_id'}
+
+
+class DeadReckoningNode(Node):
+    """Thin rclpy wrapper around DeadReckoningProcessor."""
+
+    def __init__(self, **kwargs):
+        """Declare parameters, build the processor, create the topics."""
+        super().__init__('dead_reckoning_node', **kwargs)
+        for spec in PARAMETERS:
+            self.declare_parameter(spec.name, spec.default, _descriptor(spec))
+        self.declare_parameter('frame_id', DEFAULT_FRAME_ID, ParameterDescriptor(
+            description='frame of the odometry (ENU, origin at the start)'))
+        self.declare_parameter('child_frame_id', DEFAULT_CHILD_FRAME_ID, ParameterDescriptor(
+            description='child frame of the odometry: the body carrying the board'))
+        self.declare_parameter('path.min_distance', 0.2, ParameterDescriptor(
+            description='minimum distance (m) between two poses of the published path',
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=100.0)]))
+        self.processor = DeadReckoningProcessor(self._current_parameters())
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        reliable = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
+        self.odom_publisher = self.create_publisher(Odometry, 'odom', reliable)
+        self.path_publisher = self.create_publisher(Path, 'path', QoSProfile(depth=2))
+        self.create_subscription(Imu, 'imu/data_calibrated', self._on_imu,
+                                 qos_profile_sensor_data)
+        self.create_subscription(MagneticField, 'imu/mag_calibrated', self._on_mag,
+                                 qos_profile_sensor_data)
+        self.create_timer(PATH_PERIOD_S, self._publish_path)
+
+    def _current_parameters(self, overrides=None):
+        names = [spec.name for spec in PARAMETERS] + ['frame_id', 'child_frame_id',
+                                                      'path.min_distance']
+        values = {name: self.get_parameter(name).value for name in names}
+        values.update(overrides or {})
+        return values
+
+    def _on_set_parameters(self, parameters):
+        overrides = {p.name: p.value for p in parameters}
+        try:
+            processor = DeadReckoningProcessor(self._current_parameters(overrides))
+        except (DeadReckoningError, ValueError, TypeError) as error:
+            return SetParametersResult(successful=False, reason=str(error))
+        if RESTARTING & set(overrides):
+            self.get_logger().info('dead-reckoning settings changed: restarting at the origin')
+        self.processor = processor
+        return SetParametersResult(successful=True)
+
+    def _on_imu(self, msg):
+        odom = self.processor.on_imu(msg)
+        if odom is not None:
+            self.odom_publisher.publish(odom)
+
+    def _on_mag(self, msg):
+        self.processor.on_mag(msg)
+
+    def _publish_path(self):
+        path = self.processor.path()
+        if path.poses:
+            self.path_publisher.publish(path)
+
+
+def _descriptor(spec):
+    descriptor = ParameterDescriptor(description=spec.description)
+    if isinstance(spec.default, bool):
+        descriptor.type = ParameterType.PARAMETER_BOOL
+    elif isinstance(spec.default, float):
+        descriptor.type = ParameterType.PARAMETER_DOUBLE
+        if spec.minimum is not None:
+            descriptor.floating_point_range = [FloatingPointRange(
+                from_value=float(spec.minimum), to_value=float(spec.maximum))]
+    else:
+        descriptor.type = ParameterType.PARAMETER_STRING
+        if spec.name == 'mode':
+            descriptor.additional_constraints = 'one of: pdr, zupt'
+    return descriptor
+
+
+def main(args=None):
+    """Run the node until shutdown."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = DeadReckoningNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()

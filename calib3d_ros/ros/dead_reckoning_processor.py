@@ -1,0 +1,182 @@
+"""
+The dead-reckoning node's logic without rclpy: calibrated Imu / MagneticField in, Odometry out.
+
+``dead_reckoning_node`` and ``replay --dead-reckoning`` both run this class, so a bag replay
+produces exactly what the live node would. Frames: ``odom`` is ENU (x east, y north, origin
+at the start), the orientation is body to ENU, the twist is in the child (body) frame as
+nav_msgs/Odometry defines it. Every output is stamped with its input's stamp.
+"""
+import math
+
+from calib3d_ros.navigation.dead_reckoning import (
+    DeadReckoning, DeadReckoningConfig, DeadReckoningError, PARAMETERS)
+from calib3d_ros.ros.conversions import all_finite, imu_to_arrays, magnetic_field_to_arrays
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Odometry, Path
+import numpy as np
+
+DEFAULT_FRAME_ID = 'odom'
+DEFAULT_CHILD_FRAME_ID = 'base_link'
+OUTPUT_KEYS = ('frame_id', 'child_frame_id', 'path.min_distance', 'path.max_poses')
+# Used when the estimator has no velocity uncertainty of its own (PDR): about a tenth of
+# walking speed, 1-sigma.
+PDR_VELOCITY_VARIANCE = 0.15 ** 2
+
+
+def flatten_parameters(params, prefix=''):
+    """Return a nested parameter dict as ``{'a.b': value}`` (flat dicts pass through)."""
+    flat = {}
+    for key, value in (params or {}).items():
+        name = f'{prefix}{key}'
+        if isinstance(value, dict):
+            flat.update(flatten_parameters(value, name + '.'))
+        else:
+            flat[name] = value
+    return flat
+
+
+class DeadReckoningProcessor:
+    """
+    Turn calibrated IMU and magnetometer messages into odometry and a path.
+
+    ``params``: the node's parameters, nested (``{'filter': {'gyro_noise': ...}}``) or with
+    dotted names; keys of ``PARAMETERS`` plus ``frame_id``, ``child_frame_id``,
+    ``path.min_distance`` (m between path poses) and ``path.max_poses``. A bad value raises
+    DeadReckoningError (a ValueError) with the reason.
+    """
+
+    def __init__(self, params=None):
+        """Create the estimator from ``params`` (None = defaults)."""
+        flat = flatten_parameters(params)
+        known = {spec.name for spec in PARAMETERS} | set(OUTPUT_KEYS)
+        unknown = sorted(set(flat) - known)
+        if unknown:
+            raise DeadReckoningError('unknown dead-reckoning parameters: ' + ', '.join(unknown))
+        self.frame_id = str(flat.pop('frame_id', DEFAULT_FRAME_ID))
+        self.child_frame_id = str(flat.pop('child_frame_id', DEFAULT_CHILD_FRAME_ID))
+        self.path_min_distance = float(flat.pop('path.min_distance', 0.2))
+        self.path_max_poses = int(flat.pop('path.max_poses', 20000))
+        if not self.frame_id or not self.child_frame_id:
+            raise DeadReckoningError('frame_id and child_frame_id must not be empty')
+        if not (math.isfinite(self.path_min_distance) and self.path_min_distance >= 0.0):
+            raise DeadReckoningError('path.min_distance must be finite and >= 0')
+        if self.path_max_poses < 2:
+            raise DeadReckoningError('path.max_poses must be at least 2')
+        self.config = DeadReckoningConfig.from_parameters(flat)
+        self.dead_reckoning = DeadReckoning(self.config)
+        self._path_poses = []
+        self._last_path_position = None
+        self._last_stamp = None
+        self.counts = dict.fromkeys(('imu_in', 'odom_out', 'imu_skipped_bad_value',
+                                     'imu_skipped_time', 'mag_in', 'mag_skipped'), 0)
+
+    def reset(self):
+        """Restart at the origin (a new walk), keeping the configuration."""
+        self.dead_reckoning.reset()
+        self._path_poses = []
+        self._last_path_position = None
+        self._last_stamp = None
+
+    def on_imu(self, msg):
+        """Process a calibrated Imu; return the Odometry at its stamp, or None if skipped."""
+        self.counts['imu_in'] += 1
+        t, accel, gyro, _, gyro_cov = imu_to_arrays(msg)
+        if not all_finite(accel, gyro) or not math.isfinite(t):
+            self.counts['imu_skipped_bad_value'] += 1
+            return None
+        if self._last_stamp is not None and t <= self._last_stamp:
+            self.counts['imu_skipped_time'] += 1
+            return None
+        if not self.dead_reckoning.update_imu(t, accel, gyro):
+            self.counts['imu_skipped_bad_value'] += 1
+            return None
+        self._last_stamp = t
+        if not self.dead_reckoning.ready:
+            return None
+        odom = self._odometry(msg.header.stamp, gyro, gyro_cov)
+        if odom is None:
+            self.counts['imu_skipped_bad_value'] += 1
+            return None
+        self._extend_path(odom)
+        self.counts['odom_out'] += 1
+        return odom
+
+    def on_mag(self, msg):
+        """Process a calibrated MagneticField (z NaN for a 2D compass); return True if used."""
+        self.counts['mag_in'] += 1
+        t, field, _ = magnetic_field_to_arrays(msg)
+        if not (math.isfinite(t) and math.isfinite(field[0]) and math.isfinite(field[1])):
+            self.counts['mag_skipped'] += 1
+            return False
+        if not np.isfinite(field[2]) and not math.isnan(field[2]):
+            self.counts['mag_skipped'] += 1
+            return False
+        used = bool(self.dead_reckoning.update_mag(t, field))
+        return used
+
+    def path(self):
+        """Return the decimated nav_msgs/Path of the walk so far (frame ``frame_id``)."""
+        path = Path()
+        path.header.frame_id = self.frame_id
+        if self._path_poses:
+            path.header.stamp = self._path_poses[-1].header.stamp
+        path.poses = list(self._path_poses)
+        return path
+
+    def _odometry(self, stamp, gyro, gyro_cov):
+        dr = self.dead_reckoning
+        position = dr.position
+        velocity_world = dr.velocity
+        rotation = dr.orientation
+        quaternion = rotation.as_quat()
+        velocity_body = rotation.inv().apply(velocity_world)
+        position_cov = dr.position_covariance
+        attitude_cov = dr.orientation_covariance
+        if not all_finite(position, velocity_body, quaternion, position_cov, attitude_cov):
+            return None
+        odom = Odometry()
+        odom.header.stamp = stamp
+        odom.header.frame_id = self.frame_id
+        odom.child_frame_id = self.child_frame_id
+        pose = odom.pose.pose
+        pose.position.x, pose.position.y, pose.position.z = (float(v) for v in position)
+        (pose.orientation.x, pose.orientation.y, pose.orientation.z,
+         pose.orientation.w) = (float(v) for v in quaternion)
+        pose_cov = np.zeros((6, 6))
+        pose_cov[:3, :3] = position_cov
+        pose_cov[3:, 3:] = attitude_cov
+        odom.pose.covariance = _covariance_field(pose_cov)
+        twist = odom.twist.twist
+        twist.linear.x, twist.linear.y, twist.linear.z = (float(v) for v in velocity_body)
+        twist.angular.x, twist.angular.y, twist.angular.z = (float(v) for v in gyro)
+        twist_cov = np.zeros((6, 6))
+        if self.config.mode == 'zupt':
+            world_cov = dr.engine.velocity_covariance
+            matrix = rotation.as_matrix()
+            twist_cov[:3, :3] = matrix.T @ world_cov @ matrix
+        else:
+            twist_cov[:3, :3] = np.eye(3) * PDR_VELOCITY_VARIANCE
+        twist_cov[3:, 3:] = gyro_cov if all_finite(gyro_cov) else 0.0
+        odom.twist.covariance = _covariance_field(twist_cov)
+        return odom
+
+    def _extend_path(self, odom):
+        position = odom.pose.pose.position
+        current = np.array([position.x, position.y, position.z])
+        if (self._last_path_position is not None
+                and np.linalg.norm(current - self._last_path_position) < self.path_min_distance):
+            return
+        self._last_path_position = current
+        pose = PoseStamped()
+        pose.header = odom.header
+        pose.pose = odom.pose.pose
+        self._path_poses.append(pose)
+        if len(self._path_poses) > self.path_max_poses:
+            # Keep the start and thin the rest: a long walk stays a whole, coarser path.
+            self._path_poses = self._path_poses[:1] + self._path_poses[1::2]
+
+
+def _covariance_field(matrix):
+    values = np.ascontiguousarray(np.asarray(matrix, dtype=float).reshape(36))
+    values[~np.isfinite(values)] = 0.0
+    return values
