@@ -8,6 +8,7 @@ the machine; every wait has a timeout.
 import math
 import time
 
+from calib3d_ros.estimation.calibration_model import SENSORS
 from calib3d_ros.ros.calibration_node import CalibrationNode
 from calib3d_ros.storage.calibration_file import load_calibration
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -21,9 +22,11 @@ from std_srvs.srv import SetBool, Trigger
 from test_node_stream import (
     default_truth, direction_error_deg, imu_message, mag_message, make_stream, messages)
 
-# Small windows and frequent refits so that a few hundred samples converge.
+# Small windows and frequent refits so that a minute of motion converges; the static
+# detector forgets a turn faster, so that 1.5 s holds give quasi-static accel samples.
 FAST_PARAMETERS = {
-    'accel.window_size': 400, 'accel.refit_period_s': 2.0,
+    'accel.window_size': 400, 'accel.refit_period_s': 2.0, 'accel.min_samples': 15,
+    'accel.static_window_s': 0.1,
     'gyro.window_size': 400, 'gyro.refit_period_s': 2.0,
     'mag.window_size': 400, 'mag.refit_period_s': 2.0,
     'diagnostics_period_s': 0.2, 'stale_timeout_s': 0.6, 'save_min_interval_s': 0.0,
@@ -146,7 +149,8 @@ def harness(rclpy_context, tmp_path):
 
 def test_output_converges_and_diagnostics_go_collecting_converged_stale(harness):
     truth = default_truth()
-    stream = make_stream(truth, duration_s=40.0, imu_rate=50.0, mag_rate=20.0, seed=21)
+    stream = make_stream(truth, duration_s=60.0, imu_rate=50.0, mag_rate=20.0, seed=21,
+                         hold_s=1.5, turn_s=0.5)
     harness.spin_for(0.3)
     first = harness.status('mag')
     assert first is not None and first.level == DiagnosticStatus.STALE
@@ -157,16 +161,22 @@ def test_output_converges_and_diagnostics_go_collecting_converged_stale(harness)
     assert early.level != DiagnosticStatus.STALE
     assert {v.key: v.value for v in early.values}['state'] == 'collecting'
     harness.publish(items[60:])
-    harness.wait_for(lambda: harness.node.processor.estimates()['mag'].model != 'identity')
-    tail = slice(-80, None)
-    error = direction_error_deg(_mag_array(harness.mag_out)[tail], stream.mag_true[tail])
-    raw_error = direction_error_deg(stream.mag_raw[tail], stream.mag_true[tail])
+    estimates = harness.node.processor.estimates
+    harness.wait_for(lambda: all(estimates()[s].model != 'identity' for s in SENSORS))
+    # A fresh stretch of motion, calibrated with what was learned.
+    probe = make_stream(truth, duration_s=4.0, imu_rate=50.0, seed=27, start_s=1100.0)
+    first_imu, first_mag = len(harness.imu_out), len(harness.mag_out)
+    harness.publish(list(messages(probe)))
+    error = direction_error_deg(_mag_array(harness.mag_out[first_mag:]), probe.mag_true)
+    raw_error = direction_error_deg(probe.mag_raw, probe.mag_true)
     assert np.median(error) < min(2.0, np.median(raw_error) / 5.0)
-    for out in harness.imu_out[-40:]:
+    for out in harness.imu_out[first_imu:]:
         assert out.header.frame_id == 'imu_link'
     accel = np.array([[m.linear_acceleration.x, m.linear_acceleration.y,
-                       m.linear_acceleration.z] for m in harness.imu_out[-200:]])
-    assert np.median(np.abs(np.linalg.norm(accel, axis=1) - 9.80665)) < 0.1
+                       m.linear_acceleration.z] for m in harness.imu_out[first_imu:]])
+    accel_raw_error = np.linalg.norm(probe.accel_raw - probe.accel_true, axis=1)
+    accel_error = np.linalg.norm(accel - probe.accel_true, axis=1)
+    assert np.median(accel_error) < min(0.1, np.median(accel_raw_error) / 3.0)
     mark = len(harness.diagnostics)
     harness.wait_for(lambda: (harness.status('mag', mark) is not None and
                               harness.status('mag', mark).level != DiagnosticStatus.STALE))

@@ -131,6 +131,24 @@ class FakeCalibrator:
         self.state = 'converged'
         return True
 
+    def apply(self, raw):
+        """Calibrate a (3,) vector; a planar estimate maps x-y and keeps z."""
+        raw = np.asarray(raw, dtype=float)
+        if self.estimate.model == 'identity':
+            return raw.copy()
+        if self.estimate.planar:
+            return np.array([*self.estimate.apply(raw[:2]), raw[2]])
+        return self.estimate.apply(raw)
+
+    def calibrated_covariance(self, raw_cov):
+        """Propagate the raw covariance and add the offset uncertainty."""
+        estimate, cov = self.estimate, np.array(raw_cov, dtype=float)
+        dim = estimate.dim
+        stddev = np.where(np.isfinite(estimate.offset_stddev), estimate.offset_stddev, 0.0)
+        cov[:dim, :dim] = estimate.matrix @ (cov[:dim, :dim] + np.diag(stddev ** 2)) \
+            @ estimate.matrix.T
+        return cov
+
     def status(self, t):
         """Return the state as a report."""
         level = 'OK' if self.state in ('converged', 'frozen') else 'WARN'

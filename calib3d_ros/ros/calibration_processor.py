@@ -18,7 +18,7 @@ import math
 from pathlib import Path
 import threading
 
-from calib3d_ros.estimation.calibration_model import CalibrationEstimate, SENSORS
+from calib3d_ros.estimation.calibration_model import SENSORS
 from calib3d_ros.ros.conversions import (
     all_finite, covariance_to_matrix, make_imu, make_magnetic_field, stamp_to_seconds,
     vector3_to_array)
@@ -139,8 +139,6 @@ class _SensorChannel:
         self.settings = settings
         self.config = config
         self.calibrator = calibrator
-        # Read by the message path without a lock: replaced whole, never mutated.
-        self.applied = calibrator.estimate
         self.skipped = dict.fromkeys(SKIP_REASONS, 0)
         self.saturated = 0
         self.skipped_reported = dict(self.skipped)
@@ -151,6 +149,18 @@ class _SensorChannel:
         self.display = deque(maxlen=_DISPLAY_SAMPLES)
         self.display_counter = 0
         self.warning = ''
+
+    @property
+    def applied(self):
+        # The calibrator rebinds its estimate whole on accept, so reading it from the
+        # message thread while the worker refits is safe without a lock.
+        return self.calibrator.estimate
+
+    def calibrate(self, values, cov):
+        """Return calibrated ``(values (3,), covariance 3x3)``; raw when disabled."""
+        if not self.settings.enabled:
+            return np.array(values, dtype=float), np.array(cov, dtype=float)
+        return self.calibrator.apply(values), self.calibrator.calibrated_covariance(cov)
 
     def skip(self, reason):
         self.skipped[reason] += 1
@@ -166,9 +176,17 @@ class CalibrationProcessor:
     is not an error (a warning in the diagnostics, and a fresh start).
     """
 
-    def __init__(self, params=None, background=False, api=None, load_file=True):
-        """Build the calibrators, load the calibration file and start the worker if asked."""
+    def __init__(self, params=None, background=False, api=None, load_file=True,
+                 learn_batch=1):
+        """
+        Build the calibrators, load the calibration file and start the worker if asked.
+
+        Without the worker, queued samples are learned every ``learn_batch`` messages (1:
+        after each message); larger batches make an offline replay faster and stay
+        deterministic.
+        """
         self._api = api or load_calibrator_api()
+        self._learn_batch = max(1, int(learn_batch))
         params = dict(params or {})
         configs = validate_parameters({sensor: params.get(sensor) for sensor in SENSORS}
                                       | params, self._api)
@@ -228,9 +246,8 @@ class CalibrationProcessor:
             gyro_channel.skip(reason)
             return None
         self._accept_header('imu', msg.header, t)
-        accel_estimate, gyro_estimate = accel_channel.applied, gyro_channel.applied
-        accel_out, accel_cov_out = _calibrate(accel_channel, accel_estimate, accel, accel_cov)
-        gyro_out, gyro_cov_out = _calibrate(gyro_channel, gyro_estimate, gyro, gyro_cov)
+        accel_out, accel_cov_out = accel_channel.calibrate(accel, accel_cov)
+        gyro_out, gyro_cov_out = gyro_channel.calibrate(gyro, gyro_cov)
         if not all_finite(accel_out, gyro_out, accel_cov_out, gyro_cov_out):
             accel_channel.skip('nonfinite')
             gyro_channel.skip('nonfinite')
@@ -238,7 +255,8 @@ class CalibrationProcessor:
         accel_ok = self._learnable(accel_channel, accel)
         gyro_ok = self._learnable(gyro_channel, gyro)
         if accel_ok:
-            self._queue.append(('accel', t, accel))
+            # The gyro tells the accelerometer's static detector when the board turns.
+            self._queue.append(('accel', t, accel, gyro_out))
         if gyro_ok:
             mag_reference = None
             if self._last_mag is not None and 0.0 <= t - self._last_mag[0] \
@@ -262,12 +280,14 @@ class CalibrationProcessor:
         channel = self.channels['mag']
         t = stamp_to_seconds(msg.header.stamp)
         field = vector3_to_array(msg.magnetic_field)
-        field_cov = covariance_to_matrix(msg.magnetic_field_covariance)
+        field_cov = covariance_to_matrix(msg.magnetic_field_covariance).copy()
         planar = bool(math.isnan(field[2]))
         values = field[:2] if planar else field
-        cov = field_cov[:2, :2] if planar else field_cov
+        if planar:
+            # A 2D compass has no z: its covariance row says nothing, keep it out of the way.
+            field_cov[2, :] = field_cov[:, 2] = 0.0
         reason = self._screen_header('mag', msg.header, t)
-        if reason is None and not all_finite(values, cov):
+        if reason is None and not all_finite(values, field_cov):
             reason = 'nonfinite'
         if reason is None and self._mag_planar is not None and planar != self._mag_planar:
             reason = 'dimension_changed'
@@ -280,24 +300,21 @@ class CalibrationProcessor:
             return None
         if self._mag_planar is None:
             self._mag_planar = planar
-            if channel.applied.dim != values.size:
+            if channel.applied.model != 'identity' and channel.applied.dim != values.size:
                 self._drop_incompatible(channel, values.size)
         self._accept_header('mag', msg.header, t)
-        out_values, out_cov = _calibrate(channel, channel.applied, values, cov)
-        if not all_finite(out_values, out_cov):
+        out_field, out_cov = channel.calibrate(field, field_cov)
+        if not all_finite(out_field[:values.size], out_cov):
             channel.skip('nonfinite')
             return None
+        if planar:
+            out_field[2] = math.nan
         if self._learnable(channel, values):
             self._queue.append(('mag', t, field))
         if not planar:
-            self._last_mag = (t, out_values)
+            self._last_mag = (t, out_field)
         self._after_message()
-        if planar:
-            full_cov = np.zeros((3, 3))
-            full_cov[:2, :2] = out_cov
-            return make_magnetic_field(msg.header, [out_values[0], out_values[1], math.nan],
-                                       full_cov)
-        return make_magnetic_field(msg.header, out_values, out_cov)
+        return make_magnetic_field(msg.header, out_field, out_cov)
 
     def _screen_header(self, topic, header, t):
         if not math.isfinite(t):
@@ -335,7 +352,8 @@ class CalibrationProcessor:
 
     def _after_message(self):
         if self._worker is None:
-            self._drain()
+            if len(self._queue) >= self._learn_batch:
+                self._drain()
         elif len(self._queue) >= 20:
             self._wake.set()
 
@@ -351,6 +369,8 @@ class CalibrationProcessor:
                 if sensor == 'gyro':
                     channel.calibrator.add_sample(t, item[2], accel_calibrated=item[3],
                                                   mag_calibrated=item[4])
+                elif sensor == 'accel':
+                    channel.calibrator.add_sample(t, item[2], gyro=item[3])
                 else:
                     channel.calibrator.add_sample(t, item[2])
                 latest[sensor] = t
@@ -367,7 +387,6 @@ class CalibrationProcessor:
     def _publish_accepted(self, channel, t):
         estimate = channel.calibrator.estimate
         if estimate.accepted and estimate.model != 'identity':
-            channel.applied = estimate
             channel.last_accept_t = t
             self._save_pending = True
 
@@ -432,7 +451,6 @@ class CalibrationProcessor:
                 channel.calibrator.reset()
                 if self._frozen:
                     channel.calibrator.freeze(True)
-                channel.applied = channel.calibrator.estimate
                 channel.last_accept_t = None
                 channel.status = None
                 channel.display.clear()
@@ -566,7 +584,8 @@ class CalibrationProcessor:
             level = _worse(level, 'WARN')
             message += f'; {saturated_now} saturated samples not used for learning'
         applied = channel.applied
-        values.update({
+        # The calibrator's own numbers (in its display unit) win; these fill what it lacks.
+        for key, value in {
             'state': state,
             'model': applied.model,
             'offset': _format(applied.offset),
@@ -580,8 +599,10 @@ class CalibrationProcessor:
             self._latest_t is None else f'{self._latest_t - channel.last_accept_t:.1f}',
             'fits_accepted': str(getattr(calibrator, 'fits_accepted', 0)),
             'fits_rejected': str(getattr(calibrator, 'fits_rejected', 0)),
-            'samples_saturated': str(channel.saturated),
-        })
+        }.items():
+            values.setdefault(key, value)
+        values['state'] = state
+        values['samples_saturated'] = str(channel.saturated)
         for reason, count in channel.skipped.items():
             values['skipped_' + reason] = str(count)
         status.level = LEVELS[level]
@@ -627,7 +648,6 @@ class CalibrationProcessor:
             return
         if self._frozen:
             channel.calibrator.freeze(True)
-        channel.applied = estimate
         channel.status = None
 
     def _drop_incompatible(self, channel, dim):
@@ -639,7 +659,6 @@ class CalibrationProcessor:
             channel.calibrator = self._new_calibrator(channel.sensor, channel.config, None)
             if self._frozen:
                 channel.calibrator.freeze(True)
-            channel.applied = CalibrationEstimate.identity(channel.sensor, dim=dim)
 
     def _restart_windows(self):
         # Samples of the old time base would make the new refit schedule meaningless.
@@ -666,20 +685,6 @@ class _NoLock:
 
 def _absurd(values, channel):
     return bool(np.any(np.abs(values) > ABSURD_FACTOR * channel.settings.saturation))
-
-
-def _calibrate(channel, estimate, values, cov):
-    """Return ``(calibrated values, covariance)`` including the calibration's uncertainty."""
-    if not channel.settings.enabled or estimate.dim != values.size:
-        return np.array(values, dtype=float), np.array(cov, dtype=float)
-    matrix = estimate.matrix
-    calibrated = matrix @ (values - estimate.offset)
-    out_cov = matrix @ cov @ matrix.T
-    stddev = estimate.offset_stddev
-    if np.all(np.isfinite(stddev)):
-        # The offset is subtracted from every reading, so its error adds to each one.
-        out_cov = out_cov + matrix @ np.diag(stddev ** 2) @ matrix.T
-    return calibrated, out_cov
 
 
 def _worse(level, other):

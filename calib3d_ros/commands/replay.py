@@ -1,0 +1,81 @@
+"""
+``replay INPUT_BAG --output OUTPUT_BAG [--params PARAMS.yaml] [--dead-reckoning]``.
+
+Runs the calibration node's code over a bag as fast as the CPU allows and writes the
+calibrated topics, ``/diagnostics`` and (optionally) ``/odom`` into a new mcap bag, then
+prints the final calibration of each sensor, its state and the speed versus real time.
+"""
+import sys
+
+import numpy as np
+
+NAME = 'replay'
+HELP = ('run the calibration node over a rosbag2 (sqlite3 / mcap) or ROS 1 bag and write '
+        'the calibrated topics into an mcap bag')
+
+
+def add_arguments(parser):
+    """Add the replay options to ``parser``."""
+    parser.add_argument('input_bag', metavar='INPUT_BAG', help='bag to read')
+    parser.add_argument('--output', required=True, metavar='OUTPUT_BAG',
+                        help='mcap bag directory to create (must not exist)')
+    parser.add_argument('--params', metavar='PARAMS.yaml',
+                        help='calibration node parameters (/**: ros__parameters: ...)')
+    parser.add_argument('--dead-reckoning', action='store_true',
+                        help='also run dead reckoning on the calibrated data and write /odom')
+    parser.add_argument('--variant', choices=('continuous', 'one-off', 'raw'),
+                        default='continuous',
+                        help='continuous calibration (default), one-off (adapt, then freeze) '
+                             'or raw (no calibration applied)')
+    parser.add_argument('--one-off-duration', type=float, default=60.0, metavar='S',
+                        help='seconds of bag time to adapt before freezing (one-off)')
+
+
+def run(args):
+    """Replay, print the summary; return 0, or 1 with a one-line reason on failure."""
+    from calib3d_ros.ros.bag_replay import parse_parameters_file, replay_bag, ReplayError
+    try:
+        params = parse_parameters_file(args.params) if args.params else None
+        result = replay_bag(args.input_bag, args.output, params=params,
+                            dead_reckoning=args.dead_reckoning, variant=args.variant,
+                            one_off_duration_s=args.one_off_duration, keep_messages=False)
+    except ReplayError as error:
+        print(f'replay: {error}', file=sys.stderr)
+        return 1
+    print(format_summary(result))
+    if result.error:
+        print(f'replay: stopped early: {result.error}', file=sys.stderr)
+        return 1
+    return 0
+
+
+def format_summary(result):
+    """Return the human summary of a ReplayResult."""
+    counts = result.counts
+    lines = [
+        f'{result.input_bag} -> {result.output_bag or "(no output)"} '
+        f'[{result.variant}]',
+        f'  imu {counts["imu_out"]}/{counts["imu_in"]} messages, '
+        f'mag {counts["mag_out"]}/{counts["mag_in"]}, odom {counts["odom_out"]}, '
+        f'diagnostics {counts["diagnostics_out"]}',
+        f'  {result.bag_duration_s:.1f} s of bag in {result.wall_time_s:.2f} s: '
+        f'{result.speed_factor:.0f}x real time',
+    ]
+    for sensor, estimate in result.estimates.items():
+        lines.append(f'  {sensor}: {result.states.get(sensor, "?")}, model {estimate.model}, '
+                     f'offset {_vector(estimate.offset)}, field {estimate.field:.6g}, '
+                     f'rms {estimate.rms_residual:.3g}, coverage {estimate.coverage:.2f}')
+        if estimate.model != 'identity':
+            lines.append(f'    matrix {_vector(estimate.matrix)}')
+        skipped = counts.get('skipped', {}).get(sensor)
+        if skipped:
+            lines.append('    skipped: ' + ', '.join(f'{n} {k}' for k, n in
+                                                     sorted(skipped.items())))
+    return '\n'.join(lines)
+
+
+def _vector(values):
+    array = np.asarray(values, dtype=float)
+    if array.ndim == 2:
+        return '[' + ', '.join(_vector(row) for row in array) + ']'
+    return '[' + ', '.join(f'{v:.6g}' for v in array) + ']'
