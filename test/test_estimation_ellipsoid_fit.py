@@ -1,0 +1,229 @@
+"""Ellipsoid fit on synthetic samples with a known calibration, against the Cramer-Rao bound."""
+import numpy as np
+import pytest
+
+from calib3d_ros.estimation import synthetic_samples as synthetic
+from calib3d_ros.estimation.cramer_rao import cramer_rao_bound
+from calib3d_ros.estimation.ellipsoid_fit import fit_calibration
+
+FIELD = 50.0
+NOISE = 0.005 * FIELD
+OFFSET = np.array([12.0, -7.0, 25.0])
+SEEDS = range(24)
+
+
+def _directions(scenario, rng, count):
+    if scenario == 'full':
+        return synthetic.full_sphere_directions(count, rng)
+    if scenario == 'walking':
+        return synthetic.walking_directions(count, rng, tilt_deg=15.0)
+    if scenario == 'wrist15':
+        return synthetic.wrist_directions(count, rng, angle_deg=15.0)
+    if scenario == 'wrist45':
+        return synthetic.wrist_directions(count, rng, angle_deg=45.0)
+    raise AssertionError(scenario)
+
+
+def _error_statistics(scenario, model, field, soft_iron, count=2000, quantum=None):
+    """Return (offset RMSE / CRB RMS, RMS of error / reported sigma, radius errors)."""
+    errors, normalised, bounds, radius_errors = [], [], [], []
+    for seed in SEEDS:
+        rng = np.random.default_rng(seed)
+        matrix = synthetic.soft_iron_matrix(rng, 0.1) if soft_iron else np.eye(3)
+        samples = synthetic.make_samples(_directions(scenario, rng, count), OFFSET, matrix,
+                                         FIELD, NOISE, rng, quantum=quantum)
+        estimate = fit_calibration(samples.raw, 'mag', model=model, field=field)
+        assert estimate.status == 'ok', estimate.reason
+        assert estimate.model == model
+        error = estimate.offset - OFFSET
+        errors.append(error)
+        normalised.append(error / estimate.offset_stddev)
+        effective_noise = np.sqrt(NOISE ** 2 + (quantum or 0.0) ** 2 / 12.0)
+        bounds.append(cramer_rao_bound(OFFSET, matrix, FIELD, samples.directions,
+                                       effective_noise, model).offset_rms)
+        radius_errors.append(estimate.extra['radius'] / FIELD - 1.0)
+    rmse = np.sqrt(np.mean(np.sum(np.square(errors), axis=1)))
+    return (rmse / np.mean(bounds), float(np.sqrt(np.mean(np.square(normalised)))),
+            np.array(radius_errors))
+
+
+def test_full_coverage_with_soft_iron_reaches_the_bound():
+    ratio, sigma_honesty, _ = _error_statistics('full', 'full', None, soft_iron=True)
+    assert ratio < 1.2
+    assert 0.7 < sigma_honesty < 1.5
+
+
+@pytest.mark.parametrize('scenario,model,field', [
+    ('walking', 'sphere', None),
+    ('wrist15', 'sphere', None),
+    ('wrist15', 'offset', FIELD),
+    ('wrist45', 'sphere', None),
+    ('wrist45', 'offset', FIELD),
+])
+def test_partial_coverage_reaches_the_bound(scenario, model, field):
+    ratio, sigma_honesty, _ = _error_statistics(scenario, model, field, soft_iron=False)
+    assert ratio < 1.5
+    assert 0.7 < sigma_honesty < 1.5
+
+
+def test_wrist_cap_bounds_the_radius_to_about_one_percent():
+    # The paper's figure for +-15 degrees of wrist motion was 6 % (later 2 %).
+    _, _, radius_errors = _error_statistics('wrist15', 'sphere', None, soft_iron=False,
+                                            count=3000)
+    assert np.sqrt(np.mean(radius_errors ** 2)) < 0.012
+
+
+def test_quantised_samples_stay_near_the_bound_and_honest():
+    ratio, sigma_honesty, _ = _error_statistics('full', 'sphere', None, soft_iron=False,
+                                                quantum=2.0 * NOISE)
+    assert ratio < 1.3
+    assert 0.7 < sigma_honesty < 1.5
+
+
+@pytest.mark.parametrize('scenario,field,expected', [
+    ('full', None, {'full'}),
+    ('walking', None, {'sphere', 'axis'}),
+    ('wrist15', None, {'sphere'}),
+    ('wrist15', FIELD, {'offset'}),
+])
+def test_auto_picks_an_identifiable_model(scenario, field, expected):
+    rng = np.random.default_rng(5)
+    matrix = synthetic.soft_iron_matrix(rng, 0.1) if scenario == 'full' else np.eye(3)
+    samples = synthetic.make_samples(_directions(scenario, rng, 3000), OFFSET, matrix, FIELD,
+                                     NOISE, rng)
+    estimate = fit_calibration(samples.raw, 'mag', field=field)
+    assert estimate.model in expected
+    assert estimate.accepted
+    if scenario != 'full':
+        assert estimate.coverage < 0.5
+        assert 'coverage' in estimate.reason
+
+
+def test_full_fit_returns_symmetric_positive_definite_matrix_and_field():
+    rng = np.random.default_rng(11)
+    matrix = synthetic.soft_iron_matrix(rng, 0.2)
+    samples = synthetic.make_samples(synthetic.full_sphere_directions(3000, rng), OFFSET,
+                                     matrix, FIELD, NOISE, rng)
+    estimate = fit_calibration(samples.raw, 'mag', model='full')
+    assert np.allclose(estimate.matrix, estimate.matrix.T)
+    assert np.all(np.linalg.eigvalsh(estimate.matrix) > 0.0)
+    assert estimate.field == pytest.approx(FIELD, rel=2e-3)
+    assert np.allclose(estimate.matrix, matrix, atol=5e-3)
+    magnitudes = np.linalg.norm(estimate.apply(samples.raw), axis=1)
+    assert np.std(magnitudes) / FIELD < 0.007
+    assert estimate.coverage > 0.95
+    known = fit_calibration(samples.raw, 'mag', model='full', field=2.0 * FIELD)
+    assert known.field == 2.0 * FIELD
+    # A known field only sets the output scale: the same ellipsoid, mapped onto radius 2F.
+    assert np.allclose(known.matrix, 2.0 * FIELD / estimate.field * estimate.matrix, rtol=1e-6)
+
+
+def test_disturbance_burst_does_not_move_the_result():
+    rng = np.random.default_rng(21)
+    matrix = synthetic.soft_iron_matrix(rng, 0.1)
+    samples = synthetic.make_samples(synthetic.full_sphere_directions(3000, rng), OFFSET,
+                                     matrix, FIELD, NOISE, rng)
+    clean = fit_calibration(samples.raw, 'mag', model='full')
+    disturbed = samples.raw.copy()
+    # A magnet passing by: 15 % of the samples, in one burst, shifted by up to 0.6 field.
+    burst = slice(1000, 1450)
+    disturbed[burst] += np.outer(np.sin(np.linspace(0, np.pi, 450)), [0.6 * FIELD, 0, 0])
+    robust = fit_calibration(disturbed, 'mag', model='full')
+    assert np.all(np.abs(robust.offset - clean.offset) < 4.0 * clean.offset_stddev)
+    assert np.all(np.abs(robust.offset - OFFSET) < 5.0 * robust.offset_stddev)
+    assert robust.extra['outliers'] > 300
+    naive = fit_calibration(disturbed, 'mag', model='full', robust=False)
+    assert np.linalg.norm(naive.offset - OFFSET) > 10 * np.linalg.norm(robust.offset - OFFSET)
+
+
+def test_planar_circle_and_ellipse():
+    rng = np.random.default_rng(4)
+    matrix = synthetic.soft_iron_matrix(rng, 0.1, dim=2)
+    offset = np.array([3.0, -9.0])
+    samples = synthetic.make_samples(synthetic.planar_directions(1000, rng), offset, matrix,
+                                     20.0, 0.1, rng)
+    with_z = np.column_stack([samples.raw, np.full(len(samples.raw), np.nan)])
+    estimate = fit_calibration(with_z, 'mag', planar=True)
+    assert estimate.model == 'ellipse'
+    assert estimate.planar
+    assert np.all(np.abs(estimate.offset - offset) < 4.0 * estimate.offset_stddev)
+    assert np.allclose(estimate.matrix, matrix, atol=0.01)
+    assert estimate.coverage > 0.95
+    circle = fit_calibration(samples.raw, 'mag', model='sphere')
+    assert circle.model == 'circle'
+    offset_only = fit_calibration(samples.raw, 'mag', model='offset', field=20.0)
+    assert offset_only.model == 'offset'
+    assert np.allclose(offset_only.matrix, np.eye(2))
+
+
+def test_unit_agnostic():
+    rng = np.random.default_rng(8)
+    samples = synthetic.make_samples(synthetic.wrist_directions(1500, rng, 45.0), OFFSET,
+                                     np.eye(3), FIELD, NOISE, rng)
+    reference = fit_calibration(samples.raw, 'mag', model='sphere')
+    for unit in (1e-6, 1e4):
+        scaled = fit_calibration(samples.raw * unit, 'mag', model='sphere')
+        assert np.allclose(scaled.offset / unit, reference.offset, rtol=1e-6, atol=1e-6)
+        assert scaled.field / unit == pytest.approx(reference.field, rel=1e-6)
+
+
+def test_scipy_refinement_agrees_with_gauss_newton():
+    rng = np.random.default_rng(9)
+    matrix = synthetic.soft_iron_matrix(rng, 0.1)
+    samples = synthetic.make_samples(synthetic.full_sphere_directions(2000, rng), OFFSET,
+                                     matrix, FIELD, NOISE, rng)
+    ours = fit_calibration(samples.raw, 'mag', model='full')
+    reference = fit_calibration(samples.raw, 'mag', model='full', refine='scipy')
+    assert np.all(np.abs(ours.offset - reference.offset) < 0.2 * ours.offset_stddev)
+
+
+def test_malformed_input():
+    rng = np.random.default_rng(1)
+    samples = synthetic.make_samples(synthetic.full_sphere_directions(200, rng), OFFSET,
+                                     np.eye(3), FIELD, NOISE, rng).raw
+    samples[::10] = np.nan
+    samples[5, 1] = np.inf
+    estimate = fit_calibration(samples, 'mag')
+    assert estimate.accepted
+    assert estimate.extra['dropped_nonfinite'] == 21
+    few = fit_calibration(samples[:8], 'mag')
+    assert few.status == 'rejected'
+    assert 'valid samples' in few.reason
+    constant = fit_calibration(np.ones((100, 3)), 'mag')
+    assert constant.status == 'rejected'
+    assert 'vary' in constant.reason
+    line = fit_calibration(np.outer(np.linspace(0, 1, 100), [1.0, 2.0, 3.0]), 'mag')
+    assert line.status == 'rejected'
+    with pytest.raises(ValueError):
+        fit_calibration(np.zeros((10, 4)), 'mag')
+    with pytest.raises(ValueError):
+        fit_calibration(np.zeros(30), 'mag')
+    with pytest.raises(ValueError):
+        fit_calibration(samples, 'mag', model='torus')
+    with pytest.raises(ValueError):
+        fit_calibration(samples, 'compass')
+    with pytest.raises(ValueError):
+        fit_calibration(samples, 'mag', field=-1.0)
+    with pytest.raises(ValueError):
+        fit_calibration(samples, 'mag', gates={'max_fun': 1})
+
+
+def test_gates_give_a_reason():
+    rng = np.random.default_rng(2)
+    noisy = synthetic.make_samples(synthetic.full_sphere_directions(500, rng), OFFSET,
+                                   np.eye(3), FIELD, 0.1 * FIELD, rng)
+    rejected = fit_calibration(noisy.raw, 'mag', model='sphere')
+    assert rejected.status == 'rejected'
+    assert rejected.reason.startswith('residual')
+    assert rejected.extra['gate'] == 'max_rms_residual'
+    cap = synthetic.make_samples(synthetic.wrist_directions(500, rng, 15.0), OFFSET, np.eye(3),
+                                 FIELD, NOISE, rng)
+    low = fit_calibration(cap.raw, 'mag', gates={'min_coverage': 0.3})
+    assert low.status == 'rejected'
+    assert 'coverage' in low.reason and 'rotate about' in low.reason
+    out_of_range = fit_calibration(cap.raw, 'mag', gates={'field_range': (20.0, 40.0)})
+    assert out_of_range.status == 'rejected'
+    assert out_of_range.reason.startswith('field')
+    far = synthetic.make_samples(synthetic.full_sphere_directions(500, rng),
+                                 [300.0, 0.0, 0.0], np.eye(3), FIELD, NOISE, rng)
+    assert fit_calibration(far.raw, 'mag').reason.startswith('offset')
