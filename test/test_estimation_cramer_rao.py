@@ -1,10 +1,9 @@
 """Cramer-Rao bounds: closed-form cases, and the paper's baseline fit against them."""
-import numpy as np
-import pytest
-
 from calib3d_ros.estimation import synthetic_samples as synthetic
 from calib3d_ros.estimation.cramer_rao import cramer_rao_bound
 from calib3d_ros.estimation.paper_sphere_fit import paper_sphere_fit
+import numpy as np
+import pytest
 
 FIELD = 50.0
 NOISE = 0.25

@@ -1,10 +1,9 @@
 """Ellipsoid fit on synthetic samples with a known calibration, against the Cramer-Rao bound."""
-import numpy as np
-import pytest
-
 from calib3d_ros.estimation import synthetic_samples as synthetic
 from calib3d_ros.estimation.cramer_rao import cramer_rao_bound
 from calib3d_ros.estimation.ellipsoid_fit import fit_calibration
+import numpy as np
+import pytest
 
 FIELD = 50.0
 NOISE = 0.005 * FIELD

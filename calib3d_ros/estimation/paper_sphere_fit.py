@@ -13,11 +13,10 @@ What the paper's description leaves open (start value of ``r_min``, step factor)
 here to the obvious choices: the largest sample spread, lowered by 10 % per stage. No
 robust loss, no model choice, no coverage gate: that is the point of the comparison.
 """
-import numpy as np
-from scipy.optimize import least_squares
-
 from calib3d_ros.estimation.calibration_model import CalibrationEstimate
 from calib3d_ros.estimation.coverage import coverage_fraction
+import numpy as np
+from scipy.optimize import least_squares
 
 _STEP = 0.9
 _MAX_STAGES = 40
