@@ -1,0 +1,353 @@
+"""
+``evaluate``: the paper's position-error test on a bag, for raw, one-off and continuous.
+
+Each variant replays the bag through the calibration node's code and the dead-reckoning
+node's code (``replay_bag``) and compares the odometry with ``/ground_truth/odom``, or, with
+``--closed-loop``, with the start point of a walk that returned to it. Prints the table with
+the paper's figures beside it and writes PNG plots.
+"""
+from dataclasses import dataclass, field as dataclass_field
+import json
+import math
+from pathlib import Path
+import re
+
+from calib3d_ros.estimation.calibration_model import CalibrationEstimate
+from calib3d_ros.navigation.dead_reckoning import MODES
+from calib3d_ros.navigation.evaluation import (
+    closed_loop_error, error_against_distance, evaluate_trajectory, EvaluationError)
+from calib3d_ros.ros.bag_replay import replay_bag, ReplayError
+from calib3d_ros.ros.conversions import (
+    make_imu, make_magnetic_field, seconds_to_stamp, stamp_to_seconds)
+from calib3d_ros.storage.bags import BagError, BagWriter, read_bag
+import numpy as np
+import yaml
+
+NAME = 'evaluate'
+HELP = ('position-error test of a bag (ground truth or closed loop) for raw, one-off and '
+        'continuous calibration')
+VARIANTS = ('raw', 'one-off', 'continuous')
+PAPER_FIGURES = {'raw': '10 %', 'one-off': '3 %', 'continuous': '1.5-2 %'}
+TRUTH_ODOM_TOPIC = '/ground_truth/odom'
+TRUTH_CALIBRATION_TOPIC = '/ground_truth/calibration'
+# Units the calibrator's diagnostics may show offsets in, to compare them with SI truth.
+DISPLAY_UNITS = {'T': 1.0, 'tesla': 1.0, 'uT': 1e-6, 'µT': 1e-6, 'G': 1e-4, 'gauss': 1e-4,
+                 'mG': 1e-7, 'm/s^2': 1.0, 'm/s2': 1.0, 'g': 9.80665, 'rad/s': 1.0,
+                 'deg/s': math.pi / 180.0, 'dps': math.pi / 180.0}
+
+
+@dataclass
+class VariantResult:
+    """One variant: its trajectory, metrics and the calibration it ended with."""
+
+    variant: str
+    t: np.ndarray
+    positions: np.ndarray
+    headings: np.ndarray
+    metrics: object
+    estimates: dict = dataclass_field(default_factory=dict)
+    calibration_history: dict = dataclass_field(default_factory=dict)
+
+
+@dataclass
+class EvaluationReport:
+    """The three variants of one bag, the ground truth used and the plots written."""
+
+    bag: str
+    mode: str
+    closed_loop: bool
+    variants: dict
+    true_calibration: dict = dataclass_field(default_factory=dict)
+    truth_t: np.ndarray = None
+    truth_positions: np.ndarray = None
+    plots: list = dataclass_field(default_factory=list)
+
+    def format_table(self):
+        """Return the paper-style table as text."""
+        reference = 'closed loop' if self.closed_loop else 'ground truth'
+        lines = [f'Position error, {self.mode.upper()}, {Path(self.bag).name} ({reference})',
+                 f'{"variant":<12}{"distance m":>11}{"final m":>9}{"% dist":>8}{"ATE m":>8}'
+                 f'{"heading RMSE deg":>18}{"paper":>10}']
+        for name in VARIANTS:
+            if name not in self.variants:
+                continue
+            m = self.variants[name].metrics
+            lines.append(f'{name:<12}{m.distance_m:>11.1f}{m.final_error_m:>9.2f}'
+                         f'{m.final_error_percent:>8.2f}{_fmt(m.ate_m):>8}'
+                         f'{_fmt(m.heading_rmse_deg):>18}{PAPER_FIGURES[name]:>10}')
+        lines.append('paper: Bachmann-style iNEMO walks, % of distance travelled; ATE without '
+                     'rotation alignment (the odom frame is ENU from the start point).')
+        return '\n'.join(lines)
+
+    def to_dict(self):
+        """Return the report as JSON-ready plain data."""
+        return {
+            'bag': self.bag, 'mode': self.mode, 'closed_loop': self.closed_loop,
+            'variants': {name: {'metrics': v.metrics.to_dict(),
+                                'estimates': {s: e.to_dict() for s, e in v.estimates.items()}}
+                         for name, v in self.variants.items()},
+            'true_calibration': {s: e.to_dict() for s, e in self.true_calibration.items()},
+            'plots': [str(p) for p in self.plots],
+        }
+
+
+def read_ground_truth(bag_path):
+    """Return ``(t, positions (N,3), headings (N,), {sensor: CalibrationEstimate})`` of a bag."""
+    t, positions, headings, calibration = [], [], [], {}
+    for item in read_bag(bag_path, topics=[TRUTH_ODOM_TOPIC, TRUTH_CALIBRATION_TOPIC]):
+        if item.topic == TRUTH_ODOM_TOPIC:
+            pose = item.msg.pose.pose
+            t.append(stamp_to_seconds(item.msg.header.stamp))
+            positions.append((pose.position.x, pose.position.y, pose.position.z))
+            headings.append(_yaw_of_x_axis(pose.orientation))
+        elif not calibration:
+            calibration = _parse_calibration(item.msg.data)
+    return np.array(t), np.array(positions).reshape(-1, 3), np.array(headings), calibration
+
+
+def evaluate_bag(bag_path, mode='pdr', plots_dir=None, one_off_duration_s=60.0,
+                 closed_loop=False, dead_reckoning_params=None, calibration_params=None):
+    """
+    Run the three variants on ``bag_path`` and return an EvaluationReport.
+
+    ``dead_reckoning_params`` are dead_reckoning_node parameters (``mode`` is set from
+    ``mode``); ``calibration_params`` the calibration node's. Raise EvaluationError when the
+    bag has no ground truth (and ``closed_loop`` is False) or gives no odometry.
+    """
+    if mode not in MODES:
+        raise EvaluationError(f'mode must be one of {MODES}, not {mode!r}')
+    truth_t, truth_positions, truth_headings, true_calibration = read_ground_truth(bag_path)
+    if not closed_loop and truth_t.size < 2:
+        raise EvaluationError(f'{bag_path}: no {TRUTH_ODOM_TOPIC}; use --closed-loop for a '
+                              'walk that returns to its start')
+    params = dict(dead_reckoning_params or {})
+    params['mode'] = mode
+    variants = {}
+    for variant in VARIANTS:
+        result = replay_bag(bag_path, params=calibration_params, dead_reckoning=True,
+                            variant=variant, one_off_duration_s=one_off_duration_s,
+                            dead_reckoning_params=params)
+        if not result.odom:
+            raise EvaluationError(f'{bag_path}: the {variant} replay gave no odometry')
+        t = np.array([stamp_to_seconds(o.header.stamp) for o in result.odom])
+        positions = np.array([(o.pose.pose.position.x, o.pose.pose.position.y,
+                               o.pose.pose.position.z) for o in result.odom])
+        headings = np.array([_yaw_of_x_axis(o.pose.pose.orientation) for o in result.odom])
+        if closed_loop:
+            metrics = closed_loop_error(positions, horizontal=(mode == 'pdr'))
+        else:
+            metrics = evaluate_trajectory(t, positions, truth_t, truth_positions,
+                                          headings, truth_headings)
+        variants[variant] = VariantResult(
+            variant=variant, t=t, positions=positions, headings=headings, metrics=metrics,
+            estimates=dict(result.estimates),
+            calibration_history=_calibration_history(result.diagnostics))
+    report = EvaluationReport(bag=str(bag_path), mode=mode, closed_loop=closed_loop,
+                              variants=variants, true_calibration=true_calibration,
+                              truth_t=truth_t if truth_t.size else None,
+                              truth_positions=truth_positions if truth_t.size else None)
+    if plots_dir is not None:
+        report.plots = write_plots(report, plots_dir)
+    return report
+
+
+def write_plots(report, plots_dir):
+    """Write trajectories.png, error_vs_distance.png and calibration.png; return the paths."""
+    import matplotlib
+    matplotlib.use('Agg')
+    from matplotlib import pyplot
+
+    plots_dir = Path(plots_dir)
+    plots_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    colors = {'raw': 'tab:red', 'one-off': 'tab:orange', 'continuous': 'tab:green'}
+
+    figure, axes = pyplot.subplots(figsize=(7, 6))
+    if report.truth_positions is not None:
+        truth = report.truth_positions - report.truth_positions[0]
+        axes.plot(truth[:, 0], truth[:, 1], 'k-', linewidth=2, label='ground truth')
+    for name, variant in report.variants.items():
+        axes.plot(variant.positions[:, 0], variant.positions[:, 1], color=colors[name],
+                  label=f'{name} ({variant.metrics.final_error_percent:.2f} %)')
+    axes.plot([0.0], [0.0], 'ko', label='start')
+    axes.set_xlabel('east (m)')
+    axes.set_ylabel('north (m)')
+    axes.set_aspect('equal', adjustable='datalim')
+    axes.grid(True)
+    axes.legend()
+    axes.set_title(f'Dead reckoning ({report.mode}): {Path(report.bag).name}')
+    written.append(_save(figure, plots_dir / 'trajectories.png', pyplot))
+
+    if report.truth_positions is not None:
+        figure, axes = pyplot.subplots(figsize=(7, 4))
+        for name, variant in report.variants.items():
+            distance, errors = error_against_distance(variant.t, variant.positions,
+                                                      report.truth_t, report.truth_positions)
+            axes.plot(distance, errors, color=colors[name], label=name)
+        axes.set_xlabel('distance travelled (m)')
+        axes.set_ylabel('position error (m)')
+        axes.grid(True)
+        axes.legend()
+        written.append(_save(figure, plots_dir / 'error_vs_distance.png', pyplot))
+
+    history = report.variants.get('continuous')
+    if history is not None and history.calibration_history:
+        sensors = sorted(history.calibration_history)
+        figure, axes_list = pyplot.subplots(len(sensors), 1, figsize=(7, 2.6 * len(sensors)),
+                                            squeeze=False)
+        for axes, sensor in zip(axes_list[:, 0], sensors):
+            t, offsets = history.calibration_history[sensor]
+            for k in range(offsets.shape[1]):
+                line, = axes.plot(t - t[0], offsets[:, k], label=f'offset {"xyz"[k]}')
+                truth = report.true_calibration.get(sensor)
+                if truth is not None and k < truth.offset.size:
+                    axes.axhline(truth.offset[k], color=line.get_color(), linestyle='--')
+            axes.set_ylabel(f'{sensor} (SI)')
+            axes.grid(True)
+            axes.legend(fontsize='small', ncol=3)
+        axes_list[-1, 0].set_xlabel('time (s); dashed: simulator truth')
+        figure.suptitle('Continuous calibration: offsets converging')
+        written.append(_save(figure, plots_dir / 'calibration.png', pyplot))
+    return written
+
+
+def write_recording_bag(recording, path):
+    """
+    Write a SimulatedRecording as a bag: raw topics, ground-truth odom and calibration.
+
+    Topics: ``/imu/data_raw``, ``/imu/mag``, ``/ground_truth/odom`` (every IMU sample),
+    ``/ground_truth/calibration`` (std_msgs/String, YAML, first). For tests and the bench.
+    """
+    from nav_msgs.msg import Odometry
+    from std_msgs.msg import Header, String
+
+    truth = recording.truth
+    quaternions = truth.rotation.as_quat()
+    start = truth.position[0]
+    events = [(float(t), 0, k) for k, t in enumerate(recording.imu_t)]
+    events += [(float(t), 1, k) for k, t in enumerate(recording.mag_t)]
+    events.sort()
+    offset_ns = 1_000_000_000
+    with BagWriter(path) as writer:
+        calibration = {s: e.to_dict() for s, e in recording.true_calibration.items()}
+        writer.write(TRUTH_CALIBRATION_TOPIC, String(data=yaml.safe_dump(calibration)),
+                     offset_ns)
+        for t, kind, k in events:
+            stamp = seconds_to_stamp(t + 1.0)
+            log_ns = offset_ns + int(round(t * 1e9))
+            header = Header(stamp=stamp, frame_id='imu_link')
+            if kind == 1:
+                writer.write('/imu/mag', make_magnetic_field(header, recording.mag[k]), log_ns)
+                continue
+            writer.write('/imu/data_raw', make_imu(header, recording.accel[k],
+                                                   recording.gyro[k]), log_ns)
+            odom = Odometry()
+            odom.header = Header(stamp=stamp, frame_id='odom')
+            odom.child_frame_id = 'base_link'
+            p = truth.position[k] - start
+            odom.pose.pose.position.x, odom.pose.pose.position.y, odom.pose.pose.position.z = (
+                float(p[0]), float(p[1]), float(p[2]))
+            q = quaternions[k]
+            (odom.pose.pose.orientation.x, odom.pose.pose.orientation.y,
+             odom.pose.pose.orientation.z, odom.pose.pose.orientation.w) = (float(v) for v in q)
+            writer.write(TRUTH_ODOM_TOPIC, odom, log_ns)
+
+
+def add_arguments(parser):
+    """Add the command's arguments."""
+    parser.add_argument('bag', help='rosbag2 bag with /imu/data_raw, /imu/mag and '
+                        '/ground_truth/odom (or a closed-loop walk)')
+    parser.add_argument('--mode', choices=MODES, default='pdr',
+                        help='pdr (hip, trunk, wrist) or zupt (foot-mounted)')
+    parser.add_argument('--one-off-duration', type=float, default=60.0, metavar='S',
+                        help='seconds of calibration before the one-off variant freezes')
+    parser.add_argument('--closed-loop', action='store_true',
+                        help='no ground truth: the walk ends where it started')
+    parser.add_argument('--params', metavar='YAML',
+                        help='dead_reckoning_node parameters file (/**: ros__parameters:)')
+    parser.add_argument('--plots', metavar='DIR', help='write PNG plots into DIR')
+    parser.add_argument('--json', metavar='OUT', help='write the report as JSON')
+
+
+def run(args):
+    """Run the evaluation; return the exit code."""
+    try:
+        params = _load_params(args.params) if args.params else None
+        report = evaluate_bag(args.bag, mode=args.mode, plots_dir=args.plots,
+                              one_off_duration_s=args.one_off_duration,
+                              closed_loop=args.closed_loop, dead_reckoning_params=params)
+    except (EvaluationError, ReplayError, BagError, OSError, ValueError) as error:
+        print(f'evaluate: {error}')
+        return 1
+    print(report.format_table())
+    for path in report.plots:
+        print(f'plot: {path}')
+    if args.json:
+        Path(args.json).write_text(json.dumps(report.to_dict(), indent=2))
+        print(f'report: {args.json}')
+    return 0
+
+
+def _load_params(path):
+    with open(path) as stream:
+        data = yaml.safe_load(stream) or {}
+    for value in data.values():
+        if isinstance(value, dict) and 'ros__parameters' in value:
+            return value['ros__parameters']
+    raise ValueError(f'{path}: no ros__parameters block')
+
+
+def _yaw_of_x_axis(q):
+    # Heading of the body x axis in ENU, from the quaternion (x, y, z, w).
+    x, y, z, w = q.x, q.y, q.z, q.w
+    return math.atan2(2.0 * (x * y + z * w), 1.0 - 2.0 * (y * y + z * z))
+
+
+def _parse_calibration(text):
+    try:
+        data = yaml.safe_load(text) or {}
+    except yaml.YAMLError:
+        return {}
+    calibration = {}
+    for sensor, block in (data.items() if isinstance(data, dict) else ()):
+        try:
+            calibration[sensor] = CalibrationEstimate.from_dict(block)
+        except ValueError:
+            continue
+    return calibration
+
+
+def _calibration_history(diagnostics):
+    """Return ``{sensor: (t, offsets (N, dim) in SI)}`` from the calibrator's diagnostics."""
+    history = {}
+    for array in diagnostics:
+        t = stamp_to_seconds(array.header.stamp)
+        for status in array.status:
+            if not status.name.startswith('calib3d: '):
+                continue
+            sensor = status.name[len('calib3d: '):]
+            values = {kv.key: kv.value for kv in status.values}
+            if 'offset' not in values:
+                continue
+            scale = DISPLAY_UNITS.get(values.get('unit', ''), 1.0)
+            numbers = [float(v) for v in re.findall(r'[-+]?\d*\.?\d+(?:[eE][-+]?\d+)?',
+                                                    values['offset'])]
+            if len(numbers) in (2, 3):
+                history.setdefault(sensor, []).append((t, np.array(numbers) * scale))
+    result = {}
+    for sensor, rows in history.items():
+        dims = {r[1].size for r in rows}
+        if len(dims) == 1:
+            result[sensor] = (np.array([r[0] for r in rows]), np.array([r[1] for r in rows]))
+    return result
+
+
+def _save(figure, path, pyplot):
+    figure.tight_layout()
+    figure.savefig(path, dpi=100)
+    pyplot.close(figure)
+    return path
+
+
+def _fmt(value):
+    return f'{value:.2f}' if value is not None and math.isfinite(value) else '-'
