@@ -53,9 +53,9 @@ class CalibratorConfig:
         """Return sensible defaults for 'accel', 'mag' or 'gyro'."""
         if sensor == 'accel':
             return cls(sensor='accel', window_size=600, refit_period_s=2.0,
-                       known_field=STANDARD_GRAVITY, min_samples=50, min_coverage=0.0,
+                       known_field=STANDARD_GRAVITY, min_samples=20, min_coverage=0.0,
                        max_rms_residual=0.02, disturbance_tolerance=0.1,
-                       min_separation=0.03, relearn_after_s=30.0,
+                       min_separation=0.003, min_new_samples=3, relearn_after_s=30.0,
                        display_unit='m/s^2', display_scale=1.0)
         if sensor == 'mag':
             return cls(sensor='mag')

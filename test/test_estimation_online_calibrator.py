@@ -1,0 +1,250 @@
+"""Online calibrator: window, refits, disturbance, bias-step relearning, status, controls."""
+from dataclasses import replace
+
+from calib3d_ros.estimation import synthetic_samples as synthetic
+from calib3d_ros.estimation.calibration_model import CalibrationEstimate
+from calib3d_ros.estimation.online_calibrator import (
+    CalibratorConfig, GyroCalibrator, make_calibrator, OnlineCalibrator)
+import numpy as np
+import pytest
+
+FIELD = 50e-6
+OFFSET = np.array([20e-6, -10e-6, 5e-6])
+RATE = 100.0
+
+
+def _stream(rng, count, directions=None, matrix=None, offset=OFFSET):
+    directions = (synthetic.full_sphere_directions(count, rng) if directions is None
+                  else directions)
+    matrix = np.eye(3) if matrix is None else matrix
+    return synthetic.make_samples(directions, offset, matrix, FIELD, 0.005 * FIELD, rng).raw
+
+
+def _feed(calibrator, samples, start_t, accepted_times=None):
+    t = start_t
+    for index, sample in enumerate(samples):
+        t = start_t + index / RATE
+        calibrator.add_sample(t, sample)
+        if calibrator.update(t) and accepted_times is not None:
+            accepted_times.append(t)
+    return t
+
+
+def _converged_mag(seed=0):
+    rng = np.random.default_rng(seed)
+    calibrator = OnlineCalibrator(CalibratorConfig.default('mag'))
+    matrix = synthetic.soft_iron_matrix(rng, 0.05)
+    t = _feed(calibrator, _stream(rng, 3000, matrix=matrix), 0.0)
+    return calibrator, matrix, t, rng
+
+
+def test_converges_from_a_stream_in_tesla():
+    calibrator, matrix, t, _ = _converged_mag()
+    estimate = calibrator.estimate
+    assert calibrator.state == 'converged'
+    assert estimate.model == 'full'
+    assert np.all(np.abs(estimate.offset - OFFSET) < 5 * estimate.offset_stddev)
+    assert np.allclose(estimate.matrix, matrix, atol=0.01)
+    status = calibrator.status(t)
+    assert status.level == 'OK'
+    assert status.message.startswith('converged')
+    for key in ('state', 'offset', 'matrix', 'field', 'rms_residual', 'coverage',
+                'offset_stddev', 'samples', 'time_since_accept'):
+        assert key in status.values
+    assert status.values['unit'] == 'uT'
+    assert float(status.values['field']) == pytest.approx(50.0, rel=0.01)
+    assert calibrator.fits_accepted > 0
+    assert calibrator.samples_seen == 3000
+
+
+def test_collecting_says_how_far_and_where_to_turn():
+    rng = np.random.default_rng(1)
+    calibrator = OnlineCalibrator(CalibratorConfig.default('mag'))
+    t = _feed(calibrator, _stream(rng, 400, synthetic.wrist_directions(400, rng, 10.0)), 0.0)
+    assert calibrator.state == 'collecting'
+    assert calibrator.estimate.model == 'identity'
+    status = calibrator.status(t)
+    assert status.level == 'WARN'
+    assert status.message.startswith('collecting:')
+    assert '% coverage' in status.message and 'rotate about' in status.message
+    assert np.allclose(calibrator.apply([1.0, 2.0, 3.0]), [1.0, 2.0, 3.0])
+
+
+def test_disturbance_burst_is_flagged_and_kept_out():
+    calibrator, _, t, rng = _converged_mag(2)
+    before = calibrator.estimate
+    burst = _stream(rng, 300) + np.array([30e-6, 0.0, 0.0])
+    states = []
+    for index, sample in enumerate(burst):
+        now = t + (index + 1) / RATE
+        calibrator.add_sample(now, sample)
+        calibrator.update(now)
+        states.append(calibrator.state)
+    assert states[-1] == 'disturbed'
+    status = calibrator.status(now)
+    assert status.level == 'WARN'
+    assert status.message.startswith('disturbed: field')
+    assert 'uT vs 50 expected' in status.message
+    assert np.allclose(calibrator.estimate.offset, before.offset, atol=0.05e-6)
+    assert calibrator.samples_disturbed > 150
+    _feed(calibrator, _stream(rng, 500), now + 0.01)
+    assert calibrator.state == 'converged'
+    assert np.allclose(calibrator.estimate.offset, OFFSET, atol=0.1e-6)
+
+
+def test_bias_step_is_relearned_after_the_documented_time():
+    calibrator, _, t, rng = _converged_mag(3)
+    step = np.array([15e-6, 0.0, 0.0])
+    accepted = []
+    _feed(calibrator, _stream(rng, 4000, offset=OFFSET + step), t + 0.01, accepted)
+    relearned = [a for a in accepted
+                 if abs(calibrator.estimate.offset[0] - (OFFSET + step)[0]) < 0.5e-6]
+    assert relearned
+    assert calibrator.state == 'converged'
+    assert np.allclose(calibrator.estimate.offset, OFFSET + step, atol=0.3e-6)
+    # The step is taken over once the disturbance lasted relearn_after_s (20 s).
+    first_good = min(a for a in accepted if a > t + calibrator.config.relearn_after_s - 1.0)
+    assert first_good - t <= calibrator.config.relearn_after_s + 3.0
+
+
+def test_rejected_fit_is_never_applied():
+    calibrator, _, t, rng = _converged_mag(4)
+    good = calibrator.estimate
+    noisy = synthetic.make_samples(synthetic.full_sphere_directions(3000, rng), OFFSET,
+                                   np.eye(3), FIELD, 0.06 * FIELD, rng).raw
+    strict = OnlineCalibrator(replace(calibrator.config, disturbance_tolerance=0.9), good)
+    _feed(strict, noisy, t)
+    assert strict.fits_rejected > 0
+    assert strict.candidate is not None and not strict.candidate.accepted
+    assert strict.estimate is good
+    assert strict.state == 'rejected'
+    status = strict.status(t + 30.0)
+    assert status.level == 'WARN'
+    assert status.message.startswith('rejected: residual')
+    assert 'keeping' in status.message
+
+
+def test_non_finite_samples_are_counted_and_refused():
+    calibrator = OnlineCalibrator(CalibratorConfig.default('mag'))
+    assert calibrator.add_sample(0.0, [np.nan, 1.0, 2.0]) is False
+    assert calibrator.add_sample(0.01, [np.inf, 1.0, 2.0]) is False
+    assert calibrator.add_sample(0.02, [1e-5, 2e-5, 3e-5]) is True
+    assert calibrator.samples_rejected_nonfinite == 2
+    assert calibrator.samples_seen == 3
+    # Once 3D, a planar sample does not fit the window.
+    assert calibrator.add_sample(0.03, [1e-5, 2e-5, np.nan]) is False
+    with pytest.raises(ValueError):
+        calibrator.add_sample(0.04, [1.0, 2.0, 3.0, 4.0])
+
+
+def test_planar_compass_keeps_nan_z():
+    rng = np.random.default_rng(6)
+    offset = np.array([8e-6, -3e-6])
+    planar = synthetic.make_samples(synthetic.planar_directions(2000, rng), offset, np.eye(2),
+                                    20e-6, 0.1e-6, rng).raw
+    samples = np.column_stack([planar, np.full(len(planar), np.nan)])
+    config = replace(CalibratorConfig.default('mag'), min_coverage=0.5)
+    calibrator = OnlineCalibrator(config)
+    t = _feed(calibrator, samples, 0.0)
+    assert calibrator.state == 'converged'
+    assert calibrator.estimate.planar
+    assert np.allclose(calibrator.estimate.offset, offset, atol=0.05e-6)
+    calibrated = calibrator.apply(samples[:5])
+    assert np.all(np.isnan(calibrated[:, 2]))
+    assert np.allclose(np.linalg.norm(calibrated[:, :2], axis=1), 20e-6, rtol=0.03)
+    covariance = calibrator.calibrated_covariance(np.diag([1e-14, 1e-14, 5e-14]))
+    assert covariance.shape == (3, 3)
+    assert covariance[2, 2] == 5e-14
+    assert calibrator.status(t).level == 'OK'
+
+
+def test_window_stays_diverse_when_the_sensor_does_not_move():
+    calibrator = OnlineCalibrator(CalibratorConfig.default('mag'))
+    rng = np.random.default_rng(7)
+    still = _stream(rng, 5000, np.tile([[0.0, 0.6, -0.8]], (5000, 1)))
+    _feed(calibrator, still, 0.0)
+    assert len(calibrator.window_samples) < 80
+    assert calibrator.state == 'collecting'
+
+
+def test_accelerometer_learns_only_while_still():
+    rng = np.random.default_rng(8)
+    gravity = 9.80665
+    offset = np.array([0.3, -0.2, 0.15])
+    calibrator = OnlineCalibrator(CalibratorConfig.default('accel'))
+    poses = synthetic.full_sphere_directions(14, rng)
+    t = 0.0
+    for pose in poses:
+        for _ in range(300):  # 3 s still
+            raw = offset + gravity * pose + rng.normal(scale=0.02, size=3)
+            calibrator.add_sample(t, raw, gyro=rng.normal(scale=0.005, size=3))
+            calibrator.update(t)
+            t += 0.01
+        for _ in range(100):  # 1 s of shaking to the next pose
+            raw = offset + gravity * pose + rng.normal(scale=3.0, size=3)
+            calibrator.add_sample(t, raw, gyro=rng.normal(scale=1.0, size=3))
+            calibrator.update(t)
+            t += 0.01
+    assert calibrator.samples_rejected_motion >= 14 * 100
+    estimate = calibrator.estimate
+    assert estimate.accepted and estimate.model != 'identity'
+    assert estimate.field == gravity
+    assert np.allclose(estimate.offset, offset, atol=0.03)
+    assert 'samples_rejected_motion' in calibrator.status(t).values
+
+
+def test_freeze_reset_load_and_covariance():
+    calibrator, _, t, rng = _converged_mag(9)
+    good = calibrator.estimate
+    calibrator.freeze(True)
+    assert calibrator.state == 'frozen'
+    accepted = calibrator.fits_accepted
+    _feed(calibrator, _stream(rng, 300, offset=OFFSET * 2), t)
+    assert calibrator.fits_accepted == accepted
+    assert calibrator.estimate is good
+    assert calibrator.status(t).message.startswith('frozen')
+    calibrator.freeze(False)
+    raw_cov = np.eye(3) * 1e-14
+    covariance = calibrator.calibrated_covariance(raw_cov)
+    matrix = good.matrix
+    expected = matrix @ (raw_cov + good.covariance) @ matrix.T
+    assert np.allclose(covariance, expected)
+    calibrator.reset()
+    assert calibrator.estimate.model == 'identity'
+    assert calibrator.state == 'collecting'
+    assert np.allclose(calibrator.calibrated_covariance(raw_cov), raw_cov)
+    calibrator.load(good)
+    assert calibrator.estimate is good
+    assert calibrator.state == 'converged'
+    with pytest.raises(ValueError):
+        calibrator.load(CalibrationEstimate.identity('accel'))
+    rejected = CalibrationEstimate(sensor='mag', model='sphere', offset=np.zeros(3),
+                                   matrix=np.eye(3), field=1.0, status='rejected')
+    with pytest.raises(ValueError):
+        calibrator.load(rejected)
+
+
+def test_refits_are_deterministic():
+    first, _, _, _ = _converged_mag(10)
+    second, _, _, _ = _converged_mag(10)
+    assert np.array_equal(first.estimate.offset, second.estimate.offset)
+    assert np.array_equal(first.estimate.matrix, second.estimate.matrix)
+
+
+def test_config_defaults_and_validation():
+    for sensor in ('accel', 'mag', 'gyro'):
+        config = CalibratorConfig.default(sensor).validate()
+        assert config.sensor == sensor
+    assert CalibratorConfig.default('accel').known_field == pytest.approx(9.80665)
+    assert isinstance(make_calibrator(CalibratorConfig.default('gyro')), GyroCalibrator)
+    assert isinstance(make_calibrator(CalibratorConfig.default('mag')), OnlineCalibrator)
+    with pytest.raises(ValueError):
+        CalibratorConfig.default('baro')
+    bad = [dict(window_size=5), dict(refit_period_s=0.0), dict(min_coverage=1.5),
+           dict(model='torus'), dict(model='offset'), dict(disturbance_tolerance=0.0),
+           dict(min_samples=5000), dict(known_field=float('nan'))]
+    for change in bad:
+        with pytest.raises(ValueError):
+            replace(CalibratorConfig.default('mag'), **change).validate()
+    with pytest.raises(ValueError):
+        OnlineCalibrator(CalibratorConfig.default('gyro'))
