@@ -240,9 +240,9 @@ def test_config_defaults_and_validation():
     assert isinstance(make_calibrator(CalibratorConfig.default('mag')), OnlineCalibrator)
     with pytest.raises(ValueError):
         CalibratorConfig.default('baro')
-    bad = [dict(window_size=5), dict(refit_period_s=0.0), dict(min_coverage=1.5),
-           dict(model='torus'), dict(model='offset'), dict(disturbance_tolerance=0.0),
-           dict(min_samples=5000), dict(known_field=float('nan'))]
+    bad = [{'window_size': 5}, {'refit_period_s': 0.0}, {'min_coverage': 1.5},
+           {'model': 'torus'}, {'model': 'offset'}, {'disturbance_tolerance': 0.0},
+           {'min_samples': 5000}, {'known_field': float('nan')}]
     for change in bad:
         with pytest.raises(ValueError):
             replace(CalibratorConfig.default('mag'), **change).validate()
