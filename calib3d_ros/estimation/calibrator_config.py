@@ -60,7 +60,7 @@ class CalibratorConfig:
         if sensor == 'mag':
             return cls(sensor='mag')
         if sensor == 'gyro':
-            return cls(sensor='gyro', model='gyro', window_size=600, refit_period_s=1.0,
+            return cls(sensor='gyro', model='gyro', window_size=3000, refit_period_s=1.0,
                        min_samples=200, min_coverage=0.0, max_rms_residual=0.0,
                        disturbance_tolerance=0.0, min_separation=0.0,
                        relearn_after_s=0.0, static_gyro_std=0.01,

@@ -1,0 +1,100 @@
+"""Gyro calibration: bias at rest, bias and scale from world-fixed vectors in motion."""
+from calib3d_ros.estimation.calibration_model import CalibrationEstimate
+from calib3d_ros.estimation.online_calibrator import CalibratorConfig, GyroCalibrator
+from calib3d_ros.estimation.synthetic_samples import EARTH_FIELD_DIRECTION
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+BIAS = np.array([0.02, -0.015, 0.01])
+SCALE = np.array([1.03, 0.98, 1.01])
+DT = 0.01
+
+
+def _motion(duration, rest_s, seed):
+    """Return times, raw gyro, calibrated accel and mag of a smoothly tumbling sensor."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(int(duration / DT)) * DT
+    omega = np.column_stack([
+        1.2 * np.sin(0.7 * t + 0.3) + 0.5 * np.sin(2.3 * t),
+        1.0 * np.sin(0.5 * t + 1.0) + 0.4 * np.sin(1.7 * t + 2.0),
+        0.9 * np.sin(0.3 * t + 2.0) + 0.6 * np.sin(1.1 * t)])
+    omega[t < rest_s] = 0.0
+    steps = Rotation.from_rotvec(omega * DT)
+    orientations = [Rotation.identity()]
+    for step in steps[:-1]:
+        orientations.append(orientations[-1] * step)
+    body_from_world = Rotation.concatenate(orientations).inv()
+    mag = body_from_world.apply(EARTH_FIELD_DIRECTION * 50e-6)
+    mag += rng.normal(scale=0.25e-6, size=mag.shape)
+    accel = body_from_world.apply([0.0, 0.0, 9.81]) + rng.normal(scale=0.05, size=mag.shape)
+    gyro = omega / SCALE + BIAS + rng.normal(scale=0.005, size=mag.shape)
+    return t, gyro, accel, mag
+
+
+def _run(t, gyro, accel, mag):
+    calibrator = GyroCalibrator(CalibratorConfig.default('gyro'))
+    for index in range(len(t)):
+        calibrator.add_sample(t[index], gyro[index],
+                              accel_calibrated=None if accel is None else accel[index],
+                              mag_calibrated=None if mag is None else mag[index])
+        calibrator.update(t[index])
+    return calibrator
+
+
+def test_bias_from_rest():
+    t, gyro, accel, mag = _motion(8.0, 8.0, 0)
+    calibrator = _run(t, gyro, accel, mag)
+    estimate = calibrator.estimate
+    assert calibrator.state == 'converged'
+    assert estimate.model == 'gyro'
+    assert np.all(np.abs(estimate.offset - BIAS) < 4 * estimate.offset_stddev)
+    assert np.all(estimate.offset_stddev < 1e-3)
+    assert np.allclose(estimate.matrix, np.eye(3))
+    assert estimate.reason == 'bias from rest'
+    assert np.allclose(calibrator.apply(BIAS), 0.0, atol=4e-4)
+
+
+def test_bias_and_scale_from_motion_and_rest():
+    t, gyro, accel, mag = _motion(90.0, 5.0, 1)
+    calibrator = _run(t, gyro, accel, mag)
+    estimate = calibrator.estimate
+    scale_stddev = np.array(estimate.extra['scale_stddev'])
+    assert 'scale' in estimate.reason
+    assert np.all(np.abs(np.diag(estimate.matrix) - SCALE) < 4 * scale_stddev)
+    assert np.all(scale_stddev < 0.005)
+    assert np.all(np.abs(estimate.offset - BIAS) < 4 * estimate.offset_stddev)
+    status = calibrator.status(t[-1])
+    assert status.level == 'OK' and status.message.startswith('converged')
+
+
+def test_motion_alone_with_the_magnetometer():
+    t, gyro, _, mag = _motion(90.0, 0.0, 2)
+    calibrator = _run(t, gyro, None, mag)
+    estimate = calibrator.estimate
+    assert estimate.reason == 'bias and scale from motion'
+    assert np.all(np.abs(estimate.offset - BIAS) < 4 * estimate.offset_stddev + 1e-4)
+    assert np.all(np.abs(np.diag(estimate.matrix) - SCALE) < 0.012)
+
+
+def test_collecting_rejects_and_controls():
+    calibrator = GyroCalibrator(CalibratorConfig.default('gyro'))
+    assert calibrator.state == 'collecting'
+    assert calibrator.status(0.0).level == 'WARN'
+    assert calibrator.add_sample(0.0, [np.nan, 0.0, 0.0]) is False
+    assert calibrator.samples_rejected_nonfinite == 1
+    assert np.allclose(calibrator.apply([0.1, 0.2, 0.3]), [0.1, 0.2, 0.3])
+    known = CalibrationEstimate(sensor='gyro', model='gyro', offset=BIAS, matrix=np.eye(3),
+                                field=0.0, offset_stddev=np.full(3, 1e-3))
+    calibrator.load(known)
+    assert calibrator.state == 'converged'
+    covariance = calibrator.calibrated_covariance(np.eye(3) * 1e-4)
+    assert np.allclose(covariance, np.eye(3) * (1e-4 + 1e-6))
+    calibrator.freeze(True)
+    assert calibrator.state == 'frozen'
+    calibrator.reset()
+    assert calibrator.estimate.model == 'identity'
+    with pytest.raises(ValueError):
+        calibrator.load(CalibrationEstimate.identity('mag'))
+    with pytest.raises(ValueError):
+        GyroCalibrator(CalibratorConfig.default('mag'))
