@@ -10,7 +10,8 @@ the attitude as a unit quaternion (body to ENU) and, optionally, a residual gyro
   accelerations average out in the world frame while gravity stays, so the averaged vector
   measures tilt far better than any single sample. The update is skipped (gated) while the
   averaged magnitude deviates from g (sustained linear acceleration, jolts) or the body is
-  turning (centripetal acceleration).
+  turning (centripetal acceleration) or the tilt it implies is an outlier (Mahalanobis
+  distance above ``accel_innovation_gate``): a sideways acceleration hardly changes |a|.
 * Magnetometer: the field is rotated into the world frame and only its horizontal direction
   is used, so a magnetic disturbance can only pull the heading, never the tilt. The update
   is gated when the field magnitude or its inclination deviates from the learned reference
@@ -54,6 +55,8 @@ class OrientationFilterConfig:
     accel_noise: float = 0.02
     accel_gate: float = 0.4
     accel_max_turn_rate: float = 0.3
+    accel_innovation_gate: float = 4.0
+    accel_outlier_patience: float = 5.0
     mag_time_constant: float = 0.3
     mag_heading_noise: float = 0.05
     mag_magnitude_gate: float = 0.08
@@ -66,7 +69,8 @@ class OrientationFilterConfig:
     def validate(self):
         """Raise OrientationFilterError when a value is out of range."""
         positive = ('gyro_noise', 'gravity', 'accel_time_constant', 'accel_noise', 'accel_gate',
-                    'accel_max_turn_rate', 'mag_time_constant', 'mag_heading_noise',
+                    'accel_max_turn_rate', 'accel_innovation_gate', 'accel_outlier_patience',
+                    'mag_time_constant', 'mag_heading_noise',
                     'mag_magnitude_gate', 'mag_inclination_gate',
                     'mag_reference_time_constant', 'correction_rate')
         for name in positive:
@@ -176,6 +180,7 @@ class OrientationFilter:
         self._initialized = False
         self._heading_initialized = False
         self._accel_average = None
+        self._tilt_outliers = 0
         self._turn_rate_average = 0.0
         self._mag_average = None
         self._mag_t = None
@@ -353,6 +358,17 @@ class OrientationFilter:
         H[0, 1] = 1.0
         H[1, 0] = -1.0
         R = np.eye(2) * cfg.accel_noise ** 2
+        # A sideways acceleration barely changes |a| (second order), so the magnitude gate
+        # misses it; its tilt 'innovation' is large and sudden, so test that too. A
+        # disagreement that persists (a wrong start) is accepted after a few seconds.
+        S = H @ self._P @ H.T + R
+        distance_sq = float(residual @ np.linalg.solve(S, residual))
+        if (distance_sq > cfg.accel_innovation_gate ** 2
+                and self._tilt_outliers < cfg.correction_rate * cfg.accel_outlier_patience):
+            self._tilt_outliers += 1
+            self.accel_rejections += 1
+            return
+        self._tilt_outliers = 0
         error, self._P = kalman_update(np.zeros(self._dim), self._P, residual, R, H)
         self._inject(error)
         self.accel_updates += 1

@@ -1,0 +1,147 @@
+"""Orientation filter on synthetic rotations with known truth, gating and bad input."""
+import math
+
+from calib3d_ros.navigation.orientation_filter import (
+    OrientationFilter, OrientationFilterConfig, OrientationFilterError)
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+RATE_HZ = 100.0
+GRAVITY = np.array([0.0, 0.0, 9.80665])
+# Berlin-like field (T): 67.8 deg inclination, no declination.
+FIELD = np.array([0.0, 18.66e-6, -45.79e-6])
+
+
+def tumbling_truth(duration_s, seed, start_yaw_deg=40.0):
+    """Return t, rotations (body to ENU) and body rates of a smooth random tumble."""
+    n = int(duration_s * RATE_HZ)
+    t = np.arange(n) / RATE_HZ
+    rng = np.random.default_rng(seed)
+    phases = rng.uniform(0, 2 * np.pi, 3)
+    rates = np.stack([0.5 * np.sin(0.3 * t + phases[0]), 0.4 * np.cos(0.23 * t + phases[1]),
+                      0.6 * np.sin(0.11 * t + phases[2])], axis=1)
+    rotations = [Rotation.from_euler('z', start_yaw_deg, degrees=True)]
+    for k in range(n - 1):
+        rotations.append(rotations[-1] * Rotation.from_rotvec(rates[k] / RATE_HZ))
+    return t, Rotation.concatenate(rotations), rates
+
+
+def run_filter(config, t, accel, gyro, mag):
+    orientation_filter = OrientationFilter(config)
+    errors = np.zeros(t.size)
+    estimates = []
+    for k in range(t.size):
+        orientation_filter.update_imu(t[k], accel[k], gyro[k])
+        if mag is not None and k % 2 == 0:
+            orientation_filter.update_mag(t[k], mag[k])
+        estimates.append(orientation_filter.orientation)
+    return orientation_filter, Rotation.concatenate(estimates)
+
+
+def test_tracks_tumbling_board_and_learns_gyro_bias():
+    t, truth, rates = tumbling_truth(90.0, seed=1)
+    rng = np.random.default_rng(2)
+    bias = np.array([0.01, -0.005, 0.008])
+    accel = truth.inv().apply(GRAVITY) + rng.normal(0, 0.02, (t.size, 3))
+    gyro = rates + bias + rng.normal(0, 0.003, (t.size, 3))
+    mag = truth.inv().apply(FIELD) + rng.normal(0, 0.1e-6, (t.size, 3))
+    config = OrientationFilterConfig(estimate_gyro_bias=True, accel_max_turn_rate=10.0)
+    orientation_filter, estimates = run_filter(config, t, accel, gyro, mag)
+    errors = np.degrees((estimates * truth.inv()).magnitude())
+    assert errors[int(10 * RATE_HZ):].max() < 1.5
+    assert np.sqrt(np.mean(errors[-int(30 * RATE_HZ):] ** 2)) < 0.5
+    np.testing.assert_allclose(orientation_filter.gyro_bias, bias, atol=1.5e-3)
+
+
+def test_without_bias_estimation_a_biased_gyro_costs_accuracy():
+    t, truth, rates = tumbling_truth(60.0, seed=3)
+    accel = truth.inv().apply(GRAVITY)
+    gyro = rates + np.array([0.0, 0.0, 0.02])
+    config = OrientationFilterConfig(estimate_gyro_bias=False, accel_max_turn_rate=10.0)
+    _, estimates = run_filter(config, t, accel, gyro, None)
+    # Without magnetometer and bias state, the yaw drifts with the bias (0.02 rad/s).
+    errors = np.degrees((estimates * truth.inv()).magnitude())
+    assert errors[-1] > 20.0
+    config = OrientationFilterConfig(estimate_gyro_bias=True, accel_max_turn_rate=10.0)
+    mag = truth.inv().apply(FIELD)
+    _, estimates = run_filter(config, t, accel, gyro, mag)
+    assert np.degrees((estimates[-1] * truth[-1].inv()).magnitude()) < 1.5
+
+
+def test_declination_sets_the_heading_about_true_north():
+    t, truth, rates = tumbling_truth(20.0, seed=4)
+    declination = math.radians(10.0)
+    field_enu = Rotation.from_euler('z', -declination).apply(FIELD)
+    accel = truth.inv().apply(GRAVITY)
+    config = OrientationFilterConfig(declination=declination, accel_max_turn_rate=10.0)
+    _, estimates = run_filter(config, t, accel, rates, truth.inv().apply(field_enu))
+    assert np.degrees((estimates[-1] * truth[-1].inv()).magnitude()) < 0.5
+
+
+def test_sustained_acceleration_is_gated_and_does_not_tilt():
+    n = int(30 * RATE_HZ)
+    t = np.arange(n) / RATE_HZ
+    accel = np.tile(GRAVITY, (n, 1))
+    # 4 s of a 3 m/s^2 forward push (a vehicle): gravity plus a linear acceleration.
+    push = (t > 10.0) & (t < 14.0)
+    accel[push, 0] += 3.0
+    gyro = np.zeros((n, 3))
+    orientation_filter = OrientationFilter(OrientationFilterConfig(accel_gate=0.2))
+    tilts = []
+    for k in range(n):
+        orientation_filter.update_imu(t[k], accel[k], gyro[k])
+        tilts.append(math.degrees(math.acos(min(1.0, orientation_filter.rotation_matrix[2, 2]))))
+    assert max(tilts) < 1.0
+    assert orientation_filter.accel_rejections > 0
+
+
+def test_magnetic_disturbance_is_rejected():
+    t, truth, rates = tumbling_truth(60.0, seed=5)
+    accel = truth.inv().apply(GRAVITY)
+    mag = truth.inv().apply(FIELD)
+    disturbed = (t > 20.0) & (t < 35.0)
+    mag[disturbed] += np.array([30e-6, -20e-6, 10e-6])
+    config = OrientationFilterConfig(accel_max_turn_rate=10.0)
+    _, estimates = run_filter(config, t, accel, rates, mag)
+    errors = np.degrees((estimates * truth.inv()).magnitude())
+    assert errors[disturbed].max() < 1.0
+    # The same disturbance, with the gates wide open, pulls the heading.
+    loose = OrientationFilterConfig(accel_max_turn_rate=10.0, mag_magnitude_gate=1.0,
+                                    mag_inclination_gate=1.5)
+    _, estimates = run_filter(loose, t, accel, rates, mag)
+    assert np.degrees((estimates * truth.inv()).magnitude())[disturbed].max() > 5.0
+
+
+def test_planar_compass_heading_with_tilt():
+    n = int(40 * RATE_HZ)
+    t = np.arange(n) / RATE_HZ
+    # A board tilted 8 deg while turning slowly about the vertical.
+    yaw_rate = 0.15
+    truth = Rotation.from_euler('z', (yaw_rate * t)[:, None]) * Rotation.from_euler(
+        'x', 8.0, degrees=True)
+    rates = np.tile([0.0, 0.0, 0.0], (n, 1))
+    rates[:] = Rotation.from_euler('x', 8.0, degrees=True).inv().apply([0.0, 0.0, yaw_rate])
+    accel = truth.inv().apply(GRAVITY)
+    mag = truth.inv().apply(FIELD)
+    mag[:, 2] = np.nan
+    config = OrientationFilterConfig(planar_mag_inclination=math.radians(67.8))
+    _, estimates = run_filter(config, t, accel, rates, mag)
+    errors = np.degrees((estimates * truth.inv()).magnitude())
+    assert errors[int(5 * RATE_HZ):].max() < 1.0
+
+
+def test_bad_input_is_skipped_and_counted():
+    orientation_filter = OrientationFilter()
+    assert orientation_filter.update_imu(0.0, GRAVITY, np.zeros(3))
+    assert not orientation_filter.update_imu(0.01, [np.nan, 0, 9.8], np.zeros(3))
+    assert not orientation_filter.update_imu(0.0, GRAVITY, np.zeros(3))
+    assert not orientation_filter.update_imu(0.02, np.zeros(3), np.zeros(3))
+    assert not orientation_filter.update_mag(0.02, [np.inf, 1.0, 1.0])
+    assert orientation_filter.rejected_inputs == 4
+    assert np.all(np.isfinite(orientation_filter.orientation.as_quat()))
+
+
+def test_invalid_configuration_is_refused():
+    with pytest.raises(OrientationFilterError):
+        OrientationFilter(OrientationFilterConfig(accel_noise=0.0))
