@@ -116,7 +116,6 @@ class InemoV2Board:
         self.accel_chip = chip_models.Lsm303dlhAccel(range_g=2)
         self.counter = 0
         self.row = 0
-        self._next_frame_s = None
         self.frames_sent = 0
         self.finished = False
 
@@ -175,7 +174,8 @@ class InemoV2Board:
                 return _nack(message_id, inemo_v2.ERROR_UNSUPPORTED)
             self.streaming = True
             self.counter = 0
-            self._next_frame_s = elapsed_s + 1.0 / self.mode.rate_hz
+            # The wearer has been moving since power-up: stream from the sample due next.
+            self.row = int(np.searchsorted(self.recording.imu_t, elapsed_s, side='right'))
             return _ack(message_id)
         if message_id == inemo_v2.MSG_STOP_ACQUISITION:
             self.streaming = False
@@ -206,16 +206,14 @@ class InemoV2Board:
             return b''
         out = b''
         period = 1.0 / self.mode.rate_hz
-        while self._next_frame_s <= elapsed_s:
-            if self.row >= self.recording.imu_t.size:
-                self.finished = True
-                break
+        times = self.recording.imu_t
+        while self.row < times.size and times[self.row] <= elapsed_s:
             self.counter = (self.counter + 1) & 0xFFFF
             frame = self.data_frame(self.row, self.counter)
             out += self.faults.mangle(frame, period, protected=0)
             self.frames_sent += 1
             self.row += 1
-            self._next_frame_s += period
+        self.finished = self.row >= times.size
         return out
 
     def data_frame(self, row, counter):
@@ -286,10 +284,7 @@ class BodyguardBoard:
         out = b''
         period = 1.0 / self.imu_rate_hz
         protect = len(bodyguard.SYNC)  # corrupting the sync word would only hide a frame
-        while not self.finished and (self.row + 1) * period <= elapsed_s:
-            if self.row >= recording.imu_t.size:
-                self.finished = True
-                break
+        while self.row < recording.imu_t.size and recording.imu_t[self.row] <= elapsed_s:
             sample_time = recording.imu_t[self.row]
             if sample_time >= self._next_status_s:
                 frame = bodyguard.encode_status(
@@ -314,6 +309,7 @@ class BodyguardBoard:
                 self.frames_sent += 1
                 self._compass_row += 1
             self.row += 1
+        self.finished = self.row >= recording.imu_t.size
         return out
 
 

@@ -1,0 +1,21 @@
+# inemo_driver parameters: ST iNEMO V2 (STEVAL-MKI062V2) over its USB CDC port (UM1017).
+# Factors are the datasheet ones (SENSORS.md): the calibration node corrects the rest.
+/**:
+  ros__parameters:
+    port: /dev/ttyACM0
+    baud: 115200              # USB CDC ignores it
+    frame_id: imu_link
+    rate_hz: 100              # SetOutMode frequency: 10, 25, 30, 50, 100 or 400
+    accel:
+      range_g: 2              # LSM303DLH full scale, set at connect: 2, 4 or 8 (wrist 4, foot 8)
+    gyro:
+      range_dps: 300.0        # LPR430AL 4x output (300) or 1x output (1200); LY330ALH stays 300
+      adc_bits: 12            # STM32F103 ADC
+      adc_reference_v: 3.3
+    mag:
+      gain_code: 1            # LSM303DLH GN: 1 = +-1.3 G (1055 / 950 LSB/G)
+      odr_hz: 30.0            # iNEMO firmware default; the 100 Hz frames repeat it
+    poll_period_s: 0.005
+    reopen:
+      max_backoff_s: 5.0
+    diagnostics_period_s: 1.0
