@@ -1,0 +1,64 @@
+"""
+Step detection on the Oxford step-counter validation recordings and the Weinberg length.
+
+Data: Oxford Step Counter DataSet (https://github.com/Oxford-step-counter/DataSet,
+validation/), CC-BY-4.0; used unchanged from ../shared/data/oxford_step_counter.
+"""
+from calib3d_ros.navigation.step_detection import (
+    count_steps, StepDetectionError, StepDetector, StepDetectorConfig, weinberg_step_length)
+import numpy as np
+import pytest
+
+# File, true step count (the dataset's ground-truth column at the end).
+OXFORD = [('user1_hand_1506421989895.csv', 326), ('user1_frontpocket_1506422223341.csv', 327),
+          ('user2_backpocket_1506422483834.csv', 337)]
+
+
+@pytest.mark.parametrize('name, true_steps', OXFORD)
+def test_counts_steps_of_real_phone_walks(shared_data, name, true_steps):
+    data = np.loadtxt(shared_data / 'oxford_step_counter' / name, delimiter=',')
+    assert int(data[-1, 5]) == true_steps
+    t = (data[:, 0] - data[0, 0]) * 1e-9
+    steps = count_steps(t, data[:, 1:4])
+    # Within 2 %: better than the phone's own hardware counter on these walks (column 7).
+    assert abs(len(steps) - true_steps) <= 0.02 * true_steps
+    assert all(np.diff([s.t for s in steps]) >= StepDetectorConfig().min_step_interval)
+
+
+def test_synthetic_bounce_gives_one_step_per_cycle_and_weinberg_length():
+    rate = 100.0
+    t = np.arange(int(60 * rate)) / rate
+    frequency = 1.9
+    amplitude = 3.0
+    accel = np.zeros((t.size, 3))
+    accel[:, 2] = 9.80665 + amplitude * np.sin(2 * np.pi * frequency * t)
+    config = StepDetectorConfig(step_length_constant=0.5)
+    steps = count_steps(t, accel, config)
+    assert abs(len(steps) - 60 * frequency) <= 2
+    # The filter attenuates the 1.9 Hz bounce a little; the length follows the range.
+    lengths = np.array([s.length for s in steps[2:]])
+    ranges = np.array([s.acceleration_range for s in steps[2:]])
+    np.testing.assert_allclose(lengths, 0.5 * ranges ** 0.25)
+    assert 1.2 * amplitude < np.median(ranges) < 2.0 * amplitude
+
+
+def test_fixed_step_length_and_standing_still():
+    t = np.arange(1000) / 100.0
+    still = np.tile([0.0, 0.0, 9.80665], (t.size, 1))
+    assert count_steps(t, still) == []
+    detector = StepDetector(StepDetectorConfig(step_length=0.7))
+    accel = np.zeros((t.size, 3))
+    accel[:, 2] = 9.80665 + 3.0 * np.sin(2 * np.pi * 2.0 * t)
+    lengths = {s.length for s in (detector.update(a, b) for a, b in zip(t, accel)) if s}
+    assert lengths == {0.7}
+
+
+def test_bad_input_and_configuration():
+    detector = StepDetector()
+    assert detector.update(0.0, [np.nan, 0.0, 9.8]) is None
+    assert detector.update(0.1, [0.0, 0.0, 9.8]) is None
+    assert detector.update(0.05, [0.0, 0.0, 9.8]) is None
+    assert detector.rejected_inputs == 2
+    assert weinberg_step_length(-1.0, 0.5) == 0.0
+    with pytest.raises(StepDetectionError):
+        StepDetectorConfig(peak_threshold=0.0, valley_threshold=0.5).validate()
