@@ -84,3 +84,21 @@ def make_samples(directions, offset, matrix, field, noise_sigma, rng, sensor='ma
                                 field=field)
     return SyntheticSamples(raw=raw, directions=directions, truth=truth,
                             noise_sigma=noise_sigma)
+
+
+def wrist_path_directions(count, rng, angle_deg=15.0, rate_hz=100.0, world=EARTH_FIELD_DIRECTION):
+    """
+    Return body directions of ``world`` along a smooth wrist motion sampled at ``rate_hz``.
+
+    Roll, pitch and yaw are each a sum of three sinusoids (0.05 to 0.6 Hz, random phases)
+    scaled to stay within +-angle, so the first seconds cover only part of the cap, as in a
+    real recording.
+    """
+    t = np.arange(count) / rate_hz
+    angles = np.zeros((count, 3))
+    for axis in range(3):
+        frequencies = rng.uniform(0.05, 0.6, 3)
+        phases = rng.uniform(0.0, 2.0 * np.pi, 3)
+        wave = np.sum(np.sin(2.0 * np.pi * frequencies * t[:, None] + phases), axis=1)
+        angles[:, axis] = np.radians(angle_deg) * wave / 3.0
+    return Rotation.from_euler('ZYX', angles).inv().apply(world)

@@ -1,0 +1,177 @@
+"""
+``fit``: one calibration from a recording, written as YAML (the calibration-file schema).
+
+``fit --sensor {accel,gyro,mag} INPUT --output OUT.yaml [--model ...] [--field F]
+[--planar]``. INPUT is a CSV with a header ``t,x,y,z`` (``t,x,y`` with ``--planar``) in
+any consistent unit, or a rosbag2 bag with ``--topic`` (Imu: linear acceleration for
+accel, angular velocity for gyro; MagneticField for mag). Exit 0 on an accepted fit; on
+bad input or a rejected fit, exit 1 (2 for usage errors) with a one-line reason on stderr;
+a rejected fit is still written so the reason is kept with the numbers.
+"""
+import csv
+from pathlib import Path
+import sys
+
+from calib3d_ros.estimation.calibration_model import SENSORS
+from calib3d_ros.estimation.ellipsoid_fit import fit_calibration
+from calib3d_ros.estimation.paper_sphere_fit import paper_sphere_fit
+import numpy as np
+import yaml
+
+NAME = 'fit'
+HELP = 'fit a calibration (offset, matrix, uncertainty) to a CSV or bag of raw samples'
+
+
+class InputError(ValueError):
+    """An input file that cannot be read as samples, with a one-line reason."""
+
+
+def add_arguments(parser):
+    """Add the command's options to ``parser``."""
+    parser.add_argument('input', help='CSV with header t,x,y,z (t,x,y with --planar) or bag')
+    parser.add_argument('--sensor', required=True, choices=SENSORS)
+    parser.add_argument('--output', required=True, help='YAML file to write')
+    parser.add_argument('--model', default='auto',
+                        choices=('auto', 'offset', 'sphere', 'axis', 'full'),
+                        help='calibration model (default auto: the richest the data support;'
+                        ' planar data use circle / ellipse)')
+    parser.add_argument('--field', type=float,
+                        help='known magnitude of the calibrated vectors (e.g. 9.80665); '
+                        'default: the fitted radius, in input units')
+    parser.add_argument('--planar', action='store_true', help='2D compass: x and y only')
+    parser.add_argument('--topic', help='topic to read when INPUT is a bag')
+    parser.add_argument('--noise', type=float,
+                        help='per-axis noise sigma of the samples, input units '
+                        '(default: estimated from the residuals)')
+    parser.add_argument('--method', default='ours', choices=('ours', 'paper'),
+                        help="'paper': the source paper's iterative sphere fit (baseline)")
+
+
+def run(args):
+    """Run the command; return the exit code."""
+    try:
+        samples = read_samples(args.input, args.sensor, topic=args.topic, planar=args.planar)
+    except InputError as error:
+        print(f'fit: {error}', file=sys.stderr)
+        return 1
+    try:
+        estimate = _fit(samples, args)
+    except ValueError as error:
+        print(f'fit: {error}', file=sys.stderr)
+        return 1
+    try:
+        Path(args.output).write_text(yaml.safe_dump(estimate.to_dict(), sort_keys=False))
+    except OSError as error:
+        print(f'fit: cannot write {args.output}: {error}', file=sys.stderr)
+        return 1
+    if not estimate.accepted:
+        print(f'fit: rejected: {estimate.reason}', file=sys.stderr)
+        return 1
+    print(f'fit: {estimate.model} fit of {estimate.samples_used} samples, offset '
+          f'{np.array2string(estimate.offset, precision=5)} +- '
+          f'{np.array2string(estimate.offset_stddev, precision=2)}, coverage '
+          f'{estimate.coverage:.0%}' + (f' ({estimate.reason})' if estimate.reason else ''))
+    return 0
+
+
+def _fit(samples, args):
+    if args.sensor == 'gyro':
+        # A gyro's rates lie on no sphere; at rest its mean is the bias (see gyro_calibration).
+        return _gyro_rest_bias(samples)
+    if args.method == 'paper':
+        if args.planar:
+            raise ValueError("the paper's method is 3D only")
+        return paper_sphere_fit(samples, args.sensor, asymmetric=args.model in ('axis', 'full'),
+                                field=args.field)
+    return fit_calibration(samples, args.sensor, model=args.model, field=args.field,
+                           noise_sigma=args.noise, planar=args.planar)
+
+
+def _gyro_rest_bias(samples):
+    from calib3d_ros.estimation.calibration_model import CalibrationEstimate
+    if samples.shape[1] != 3:
+        raise ValueError('a gyro fit needs 3 axes')
+    finite = samples[np.all(np.isfinite(samples), axis=1)]
+    if len(finite) < 10:
+        raise ValueError(f'only {len(finite)} valid gyro samples (need 10)')
+    spread = finite.std(axis=0)
+    estimate = CalibrationEstimate(
+        sensor='gyro', model='gyro', offset=finite.mean(axis=0), matrix=np.eye(3), field=0.0,
+        samples_used=len(finite), offset_stddev=spread / np.sqrt(len(finite)),
+        reason='bias = mean of a recording at rest')
+    peak = float(np.max(np.abs(finite - estimate.offset)))
+    if peak > 10.0 * max(float(np.max(spread)), 1e-12) and float(np.max(spread)) > 0.05:
+        estimate.status = 'rejected'
+        estimate.reason = 'the gyro recording is not at rest (use the calibration node)'
+    return estimate
+
+
+def read_samples(path, sensor, topic=None, planar=False):
+    """
+    Return the (N, 3) or (N, 2) raw samples of a CSV or a bag; raise InputError.
+
+    CSV: a header row naming ``t,x,y,z`` (``t,x,y`` when planar); rows with missing or
+    non-numeric values become NaN rows (the fit drops and counts them).
+    """
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f'{path} does not exist')
+    if path.is_dir() or path.suffix in ('.mcap', '.db3', '.bag'):
+        if not topic:
+            raise InputError('reading a bag needs --topic')
+        return _read_bag(path, sensor, topic, planar)
+    return _read_csv(path, planar)
+
+
+def _read_csv(path, planar):
+    columns = ['x', 'y'] if planar else ['x', 'y', 'z']
+    try:
+        with open(path, newline='') as stream:
+            reader = csv.reader(stream)
+            header = next(reader, None)
+            if header is None:
+                raise InputError(f'{path} is empty')
+            names = [name.strip().lower() for name in header]
+            missing = [name for name in ['t'] + columns if name not in names]
+            if missing:
+                raise InputError(f'{path}: header lacks {",".join(missing)} (need '
+                                 f'{",".join(["t"] + columns)})')
+            indices = [names.index(name) for name in columns]
+            rows = []
+            for row in reader:
+                if not row:
+                    continue
+                rows.append([_number(row, index) for index in indices])
+    except (OSError, UnicodeDecodeError, csv.Error) as error:
+        raise InputError(f'cannot read {path}: {error}') from error
+    if not rows:
+        raise InputError(f'{path} has no data rows')
+    return np.array(rows, dtype=float)
+
+
+def _number(row, index):
+    try:
+        return float(row[index])
+    except (IndexError, ValueError):
+        return float('nan')
+
+
+def _read_bag(path, sensor, topic, planar):
+    from calib3d_ros.ros.conversions import imu_to_arrays, magnetic_field_to_arrays
+    from calib3d_ros.storage.bags import BagError, read_bag
+    rows = []
+    try:
+        for message in read_bag(path, topics=[topic]):
+            if message.msgtype.endswith('MagneticField'):
+                rows.append(magnetic_field_to_arrays(message.msg)[1])
+            elif message.msgtype.endswith('Imu'):
+                _, accel, gyro, _, _ = imu_to_arrays(message.msg)
+                rows.append(gyro if sensor == 'gyro' else accel)
+            else:
+                raise InputError(f'{topic} carries {message.msgtype}, not Imu or MagneticField')
+    except BagError as error:
+        raise InputError(str(error)) from error
+    if not rows:
+        raise InputError(f'no messages on {topic} in {path}')
+    samples = np.array(rows, dtype=float)
+    return samples[:, :2] if planar else samples

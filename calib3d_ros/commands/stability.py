@@ -1,0 +1,59 @@
+"""
+``stability``: the source paper's Table I for a recording (estimates from the first N samples).
+
+``stability --sensor {accel,mag} INPUT [--topic T] [--counts 200,600,...] [--model sphere]
+[--field F] [--method ours|paper] [--output TABLE.md]`` prints a Markdown table of the
+estimates for each N and the spread of the confident ones; estimates from too little
+motion are marked as such. INPUT is read as by ``fit`` (CSV or bag).
+"""
+from pathlib import Path
+import sys
+
+from calib3d_ros.commands.fit import InputError, read_samples
+from calib3d_ros.estimation.stability import PAPER_COUNTS, stability_table
+
+NAME = 'stability'
+HELP = "the paper's Table I: fits from the first N samples for growing N, and their spread"
+
+
+def add_arguments(parser):
+    """Add the command's options to ``parser``."""
+    parser.add_argument('input', help='CSV with header t,x,y,z (t,x,y with --planar) or bag')
+    parser.add_argument('--sensor', required=True, choices=('accel', 'mag'))
+    parser.add_argument('--topic', help='topic to read when INPUT is a bag')
+    parser.add_argument('--planar', action='store_true', help='2D compass: x and y only')
+    parser.add_argument('--counts', default=','.join(str(c) for c in PAPER_COUNTS),
+                        help='comma-separated sample counts (default: the paper\'s 200..5800)')
+    parser.add_argument('--model', default='sphere',
+                        choices=('auto', 'offset', 'sphere', 'axis', 'full'),
+                        help="model (default sphere, the paper's symmetric model)")
+    parser.add_argument('--field', type=float, help='known field magnitude (input units)')
+    parser.add_argument('--method', default='ours', choices=('ours', 'paper'))
+    parser.add_argument('--unit', default='', help='unit label for the table')
+    parser.add_argument('--output', help='write the Markdown table here (default: stdout)')
+
+
+def run(args):
+    """Run the command; return the exit code."""
+    try:
+        counts = [int(c) for c in args.counts.split(',') if c.strip()]
+    except ValueError:
+        print(f'stability: --counts must be integers, not {args.counts!r}', file=sys.stderr)
+        return 2
+    try:
+        samples = read_samples(args.input, args.sensor, topic=args.topic, planar=args.planar)
+        table = stability_table(samples, args.sensor, counts=counts, model=args.model,
+                                field=args.field, method=args.method)
+    except (InputError, ValueError) as error:
+        print(f'stability: {error}', file=sys.stderr)
+        return 1
+    text = table.to_markdown(args.unit) + '\n'
+    if args.output:
+        try:
+            Path(args.output).write_text(text)
+        except OSError as error:
+            print(f'stability: cannot write {args.output}: {error}', file=sys.stderr)
+            return 1
+    else:
+        sys.stdout.write(text)
+    return 0

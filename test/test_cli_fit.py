@@ -1,0 +1,141 @@
+"""The ``fit`` and ``stability`` commands: CSV and bag input, YAML schema, exit codes."""
+import os
+from pathlib import Path
+import subprocess
+import sys
+
+from calib3d_ros.__main__ import main
+from calib3d_ros.estimation import synthetic_samples as synthetic
+from calib3d_ros.estimation.calibration_model import CalibrationEstimate
+import numpy as np
+import pytest
+import yaml
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+OFFSET = np.array([0.2, -0.1, 0.3])
+SCHEMA_KEYS = {'sensor', 'model', 'offset', 'matrix', 'field', 'rms_residual', 'samples_used',
+               'offset_stddev', 'coverage', 'status', 'reason'}
+
+
+def _write_csv(path, samples, planar=False):
+    header = 't,x,y' if planar else 't,x,y,z'
+    rows = [header] + [','.join([f'{0.01 * i:.2f}'] + [repr(float(v)) for v in row])
+                       for i, row in enumerate(samples)]
+    path.write_text('\n'.join(rows) + '\n')
+    return path
+
+
+def _full_sphere(count=1500, seed=0, noise=0.02):
+    rng = np.random.default_rng(seed)
+    matrix = synthetic.soft_iron_matrix(rng, 0.05)
+    return synthetic.make_samples(synthetic.full_sphere_directions(count, rng), OFFSET, matrix,
+                                  9.80665, noise, rng)
+
+
+def test_fit_csv_writes_the_schema(tmp_path, capsys):
+    samples = _full_sphere()
+    source = _write_csv(tmp_path / 'accel.csv', samples.raw)
+    output = tmp_path / 'accel.yaml'
+    assert main(['fit', '--sensor', 'accel', str(source), '--output', str(output),
+                 '--field', '9.80665']) == 0
+    data = yaml.safe_load(output.read_text())
+    assert SCHEMA_KEYS <= set(data)
+    assert data['status'] == 'ok' and data['model'] == 'full'
+    estimate = CalibrationEstimate.from_dict(data)
+    assert np.allclose(estimate.offset, OFFSET, atol=0.01)
+    assert estimate.field == pytest.approx(9.80665)
+    assert np.allclose(estimate.matrix, estimate.matrix.T)
+    assert 'full fit' in capsys.readouterr().out
+
+
+def test_fit_planar_and_model_choice(tmp_path):
+    rng = np.random.default_rng(1)
+    planar = synthetic.make_samples(synthetic.planar_directions(800, rng), [5.0, -2.0],
+                                    np.eye(2), 20.0, 0.1, rng).raw
+    source = _write_csv(tmp_path / 'compass.csv', planar, planar=True)
+    output = tmp_path / 'compass.yaml'
+    assert main(['fit', '--sensor', 'mag', str(source), '--output', str(output), '--planar',
+                 '--model', 'sphere']) == 0
+    data = yaml.safe_load(output.read_text())
+    assert data['model'] == 'circle'
+    assert len(data['offset']) == 2
+    paper = tmp_path / 'paper.yaml'
+    sphere = _write_csv(tmp_path / 'mag.csv', _full_sphere().raw)
+    assert main(['fit', '--sensor', 'mag', str(sphere), '--output', str(paper),
+                 '--method', 'paper']) == 0
+    assert yaml.safe_load(paper.read_text())['reason'] == 'paper method'
+
+
+def test_fit_bad_input_and_rejected_fit(tmp_path, capsys):
+    output = tmp_path / 'out.yaml'
+    assert main(['fit', '--sensor', 'mag', str(tmp_path / 'missing.csv'),
+                 '--output', str(output)]) == 1
+    assert 'does not exist' in capsys.readouterr().err
+    bad_header = tmp_path / 'bad.csv'
+    bad_header.write_text('time,a,b,c\n0,1,2,3\n')
+    assert main(['fit', '--sensor', 'mag', str(bad_header), '--output', str(output)]) == 1
+    error = capsys.readouterr().err
+    assert 'header lacks' in error and error.count('\n') == 1
+    few = _write_csv(tmp_path / 'few.csv', _full_sphere().raw[:5])
+    assert main(['fit', '--sensor', 'mag', str(few), '--output', str(output)]) == 1
+    assert 'rejected: only 5 valid samples' in capsys.readouterr().err
+    assert yaml.safe_load(output.read_text())['status'] == 'rejected'
+    garbage = tmp_path / 'garbage.csv'
+    garbage.write_text('t,x,y,z\n' + '0,nan,oops,1\n' * 50)
+    assert main(['fit', '--sensor', 'mag', str(garbage), '--output', str(output)]) == 1
+    assert capsys.readouterr().err.startswith('fit: rejected')
+
+
+def test_fit_reads_a_bag(tmp_path):
+    from calib3d_ros.ros.conversions import make_magnetic_field, seconds_to_stamp
+    from calib3d_ros.storage.bags import BagWriter
+    from std_msgs.msg import Header
+    samples = _full_sphere(800).raw * 1e-6
+    bag = tmp_path / 'mag_bag'
+    with BagWriter(bag) as writer:
+        for index, sample in enumerate(samples):
+            header = Header(frame_id='imu_link', stamp=seconds_to_stamp(0.01 * index))
+            writer.write('/imu/mag', make_magnetic_field(header, sample), 10_000_000 * index)
+    output = tmp_path / 'mag.yaml'
+    assert main(['fit', '--sensor', 'mag', str(bag), '--topic', 'imu/mag',
+                 '--output', str(output)]) == 0
+    data = yaml.safe_load(output.read_text())
+    assert data['samples_used'] == 800
+    assert np.allclose(data['offset'], OFFSET * 1e-6, atol=1e-8)
+    assert main(['fit', '--sensor', 'mag', str(bag), '--output', str(output)]) == 1
+
+
+def test_fit_gyro_at_rest(tmp_path):
+    rng = np.random.default_rng(3)
+    rest = np.array([0.01, -0.02, 0.005]) + rng.normal(scale=0.002, size=(500, 3))
+    source = _write_csv(tmp_path / 'gyro.csv', rest)
+    output = tmp_path / 'gyro.yaml'
+    assert main(['fit', '--sensor', 'gyro', str(source), '--output', str(output)]) == 0
+    data = yaml.safe_load(output.read_text())
+    assert data['model'] == 'gyro'
+    assert np.allclose(data['offset'], [0.01, -0.02, 0.005], atol=5e-4)
+
+
+def test_stability_command(tmp_path):
+    rng = np.random.default_rng(4)
+    raw = synthetic.make_samples(synthetic.wrist_path_directions(3000, rng, 15.0),
+                                 [10.0, -5.0, 20.0], np.eye(3), 50.0, 0.25, rng).raw
+    source = _write_csv(tmp_path / 'wrist.csv', raw)
+    table = tmp_path / 'table.md'
+    assert main(['stability', '--sensor', 'mag', str(source), '--counts', '200,1000,3000',
+                 '--output', str(table)]) == 0
+    text = table.read_text()
+    assert '| 200 |' in text and 'Spread of the confident estimates' in text
+    assert main(['stability', '--sensor', 'mag', str(source), '--counts', 'x']) == 2
+
+
+def test_fit_runs_as_a_module(tmp_path):
+    source = _write_csv(tmp_path / 'accel.csv', _full_sphere(600).raw)
+    output = tmp_path / 'out.yaml'
+    environment = dict(os.environ, PYTHONPATH=str(REPO_ROOT))
+    result = subprocess.run(
+        [sys.executable, '-m', 'calib3d_ros', 'fit', '--sensor', 'accel', str(source),
+         '--output', str(output)], capture_output=True, text=True, timeout=60,
+        env=environment, cwd=str(tmp_path))
+    assert result.returncode == 0, result.stderr
+    assert yaml.safe_load(output.read_text())['status'] == 'ok'
