@@ -23,7 +23,7 @@ def add_arguments(parser):
     parser.add_argument('--topic', help='topic to read when INPUT is a bag')
     parser.add_argument('--planar', action='store_true', help='2D compass: x and y only')
     parser.add_argument('--counts', default=','.join(str(c) for c in PAPER_COUNTS),
-                        help='comma-separated sample counts (default: the paper\'s 200..5800)')
+                        help="comma-separated sample counts (default: the paper's 200..5800)")
     parser.add_argument('--model', default='sphere',
                         choices=('auto', 'offset', 'sphere', 'axis', 'full'),
                         help="model (default sphere, the paper's symmetric model)")
