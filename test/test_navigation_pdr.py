@@ -1,0 +1,57 @@
+"""Pedestrian dead reckoning on simulated hip walks: perfect sensors, calibrated, raw."""
+from calib3d_ros.navigation.dead_reckoning import (
+    DeadReckoningConfig, DeadReckoningError, run_dead_reckoning)
+from calib3d_ros.navigation.evaluation import evaluate_trajectory
+from calib3d_ros.simulation.scenarios import heading_of, simulate_scenario
+import numpy as np
+import pytest
+
+
+@pytest.fixture(scope='module')
+def walk():
+    return simulate_scenario('hip_out_and_back', 1)
+
+
+def run(recording, accel, gyro, mag_t, mag, **overrides):
+    truth = recording.truth
+    config = DeadReckoningConfig(
+        declination_rad=np.radians(recording.metadata['declination_deg']),
+        step_length=recording.path_length_m / truth.step_times.size, **overrides)
+    positions, headings, dr = run_dead_reckoning(recording.imu_t, accel, gyro,
+                                                 mag_t, mag, config)
+    metrics = evaluate_trajectory(recording.imu_t, positions, truth.t, truth.position,
+                                  headings, heading_of(truth))
+    return metrics, dr
+
+
+def test_perfect_sensors_walk_out_and_back(walk):
+    truth = walk.truth
+    field = truth.rotation.inv().apply(walk.earth_field_enu)
+    metrics, dr = run(walk, truth.specific_force_body, truth.angular_velocity_body, truth.t,
+                      field)
+    assert dr.step_count == truth.step_times.size
+    # Measured 1.8 %: the fixed step length, not the attitude (heading RMSE ~1.3 deg), is
+    # what remains (steps while turning on the spot count full length).
+    assert metrics.final_error_percent < 2.5
+    assert metrics.heading_rmse_deg < 2.0
+
+
+def test_calibrated_sensors_beat_raw_ones(walk):
+    cal = walk.true_calibration
+    mag = walk.mag.copy()
+    mag[:, :cal['mag'].dim] = cal['mag'].apply(walk.mag[:, :cal['mag'].dim])
+    calibrated, _ = run(walk, cal['accel'].apply(walk.accel), cal['gyro'].apply(walk.gyro),
+                        walk.mag_t, mag)
+    raw, _ = run(walk, walk.accel, walk.gyro, walk.mag_t, walk.mag)
+    assert calibrated.final_error_percent < 3.5
+    assert calibrated.heading_rmse_deg < 3.0
+    assert raw.heading_rmse_deg > 2.0 * calibrated.heading_rmse_deg
+
+
+def test_unknown_mode_or_parameter_is_refused():
+    with pytest.raises(DeadReckoningError):
+        DeadReckoningConfig(mode='wheel').validate()
+    with pytest.raises(DeadReckoningError):
+        DeadReckoningConfig.from_parameters({'filter.no_such_gain': 1.0})
+    with pytest.raises(DeadReckoningError):
+        DeadReckoningConfig.from_parameters({'step_length': -1.0})
