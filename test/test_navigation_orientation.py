@@ -29,7 +29,6 @@ def tumbling_truth(duration_s, seed, start_yaw_deg=40.0):
 
 def run_filter(config, t, accel, gyro, mag):
     orientation_filter = OrientationFilter(config)
-    errors = np.zeros(t.size)
     estimates = []
     for k in range(t.size):
         orientation_filter.update_imu(t[k], accel[k], gyro[k])
