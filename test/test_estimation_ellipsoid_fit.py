@@ -225,4 +225,6 @@ def test_gates_give_a_reason():
     assert out_of_range.reason.startswith('field')
     far = synthetic.make_samples(synthetic.full_sphere_directions(500, rng),
                                  [300.0, 0.0, 0.0], np.eye(3), FIELD, NOISE, rng)
-    assert fit_calibration(far.raw, 'mag').reason.startswith('offset')
+    far_fit = fit_calibration(far.raw, 'mag', gates={'max_offset_ratio': 4.0})
+    assert far_fit.reason.startswith('offset')
+    assert fit_calibration(far.raw, 'mag').accepted

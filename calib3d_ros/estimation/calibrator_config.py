@@ -26,7 +26,8 @@ class CalibratorConfig:
     field beyond which a sample counts as disturbed; a disturbance that stays consistent
     for ``relearn_after_s`` triggers a refit on the samples since it began (a bias step).
     ``static_*`` gate the accelerometer (and the gyro bias) on quasi-static samples.
-    ``max_rms_residual`` is relative to the field.
+    ``max_rms_residual`` (relative to the field) and ``max_offset_ratio`` (offset / field)
+    are acceptance gates; 0 disables them.
     """
 
     sensor: str
@@ -37,6 +38,7 @@ class CalibratorConfig:
     min_samples: int = 100
     min_coverage: float = 0.1
     max_rms_residual: float = 0.03
+    max_offset_ratio: float = 4.0
     disturbance_tolerance: float = 0.15
     min_separation: float = 0.02
     refresh_age_s: float = 60.0
@@ -54,7 +56,8 @@ class CalibratorConfig:
         if sensor == 'accel':
             return cls(sensor='accel', window_size=600, refit_period_s=2.0,
                        known_field=STANDARD_GRAVITY, min_samples=20, min_coverage=0.0,
-                       max_rms_residual=0.02, disturbance_tolerance=0.1,
+                       max_rms_residual=0.02, max_offset_ratio=0.2,
+                       disturbance_tolerance=0.1,
                        min_separation=0.003, min_new_samples=3, relearn_after_s=30.0,
                        display_unit='m/s^2', display_scale=1.0)
         if sensor == 'mag':
@@ -62,6 +65,7 @@ class CalibratorConfig:
         if sensor == 'gyro':
             return cls(sensor='gyro', model='gyro', window_size=3000, refit_period_s=1.0,
                        min_samples=200, min_coverage=0.0, max_rms_residual=0.0,
+                       max_offset_ratio=0.0,
                        disturbance_tolerance=0.0, min_separation=0.0,
                        relearn_after_s=0.0, static_gyro_std=0.01,
                        display_unit='rad/s', display_scale=1.0)
@@ -90,6 +94,8 @@ class CalibratorConfig:
                f'min_samples must be within 10..window_size, not {self.min_samples}')
         _check(0.0 <= self.min_coverage <= 1.0,
                f'min_coverage must be within 0..1, not {self.min_coverage}')
+        _check(self.max_offset_ratio >= 0.0,
+               f'max_offset_ratio must be >= 0 (0 = no gate), not {self.max_offset_ratio}')
         _check(self.max_rms_residual >= 0.0,
                f'max_rms_residual must be >= 0, not {self.max_rms_residual}')
         _check(self.sensor == 'gyro' or 0.0 < self.disturbance_tolerance < 1.0,

@@ -30,7 +30,8 @@ DEFAULT_GATES = {
     'min_samples': None,          # None: 4 samples per free parameter, at least 10
     'min_coverage': 0.0,          # fraction of sphere cells that must hold a sample
     'max_rms_residual': 0.05,     # RMS orthogonal residual / fitted radius
-    'max_offset_ratio': 4.0,      # |offset| / fitted radius (ArduPilot allows ~3.6)
+    'max_offset_ratio': None,     # |offset| / fitted radius (None: raw counts may sit
+                                  # on an ADC mid-scale far larger than the field)
     'max_matrix_ratio': 3.0,      # largest / smallest principal gain of the matrix
     'field_range': None,          # (low, high) bounds of the fitted radius, input units
 }
@@ -43,7 +44,7 @@ AUTO_MAX_OFFSET_STD = 0.01
 AUTO_MAX_GAIN_STD = 0.01
 # With a known field a free radius must beat that prior clearly to be worth fitting.
 AUTO_MAX_GAIN_STD_KNOWN_FIELD = 0.002
-AUTO_MIN_COVERAGE = {'full': 0.35, 'axis': 0.2, 'ellipse': 0.5}
+AUTO_MIN_COVERAGE = {'full': 0.2, 'ellipse': 0.5}
 
 _HUBER_K = 1.5
 _TRIM_K = 3.5

@@ -363,7 +363,8 @@ class OnlineCalibrator:
     def _fit(self, samples):
         gates = {'min_samples': self.config.min_samples,
                  'min_coverage': self.config.min_coverage,
-                 'max_rms_residual': self.config.max_rms_residual or None}
+                 'max_rms_residual': self.config.max_rms_residual or None,
+                 'max_offset_ratio': self.config.max_offset_ratio or None}
         return fit_calibration(samples, self.config.sensor, model=self.config.model,
                                field=self.config.field_or_none, planar=self._dim == 2,
                                gates=gates)
