@@ -23,6 +23,8 @@ GRAVITY = 9.81
 STEP_FREQUENCY_HZ = 1.9
 WALK_SPEED_M_S = 1.35
 PLACEMENTS = ('hip', 'wrist', 'foot', 'hand')
+# max of 256 tau^4 (1 - tau)^4 (1 - 2 tau), at tau = 0.3333
+SIGNED_BUMP_PEAK = 0.20809836
 
 
 class MotionError(ValueError):
@@ -149,23 +151,39 @@ def min_jerk(t, start, duration):
     return Jet(value, np.where(inside, rate, 0.0), np.where(inside, accel, 0.0))
 
 
+def smooth_ramp(t, start, duration):
+    """
+    Return the C3 ramp 0 -> 1 (35 tau^4 - 84 tau^5 + 70 tau^6 - 20 tau^7) as a jet.
+
+    Its jerk is continuous too, so a 100 Hz strapdown integration of fast foot swings
+    stays accurate (a minimum-jerk ramp has jerk steps at its ends).
+    """
+    if duration <= 0.0:
+        raise MotionError(f'a ramp needs a positive duration, not {duration}')
+    tau = np.clip((np.asarray(t, float) - start) / duration, 0.0, 1.0)
+    value = tau ** 4 * (35.0 - 84.0 * tau + 70.0 * tau ** 2 - 20.0 * tau ** 3)
+    rate = 140.0 * tau ** 3 * (1.0 - tau) ** 3 / duration
+    accel = 420.0 * tau ** 2 * (1.0 - tau) ** 2 * (1.0 - 2.0 * tau) / duration ** 2
+    return Jet(value, rate, accel)
+
+
 def bump(t, start, duration):
-    """Return the C2 bump 64 tau^3 (1 - tau)^3 (peak 1 at mid-interval) as a jet."""
+    """Return the C3 bump 256 tau^4 (1 - tau)^4 (peak 1 at mid-interval) as a jet."""
     tau = np.clip((np.asarray(t, float) - start) / duration, 0.0, 1.0)
     u = tau * (1.0 - tau)
     du = (1.0 - 2.0 * tau) / duration
-    value = 64.0 * u ** 3
-    rate = 192.0 * u ** 2 * du
-    accel = 384.0 * u * du ** 2 - 384.0 * u ** 2 / duration ** 2
+    value = 256.0 * u ** 4
+    rate = 1024.0 * u ** 3 * du
+    accel = 3072.0 * u ** 2 * du ** 2 - 2048.0 * u ** 3 / duration ** 2
     return Jet(value, rate, accel)
 
 
 def signed_bump(t, start, duration):
-    """Return a C2 wave, positive in the first half and negative in the second, peak 1."""
+    """Return a C3 wave, positive in the first half and negative in the second, peak 1."""
     tau = np.clip((np.asarray(t, float) - start) / duration, 0.0, 1.0)
     b = bump(t, start, duration)
     line = Jet(1.0 - 2.0 * tau, np.where((tau > 0) & (tau < 1), -2.0 / duration, 0.0))
-    return (b * line) * (1.0 / 0.23801844)  # normalises the peak at tau = 0.311 to 1
+    return (b * line) * (1.0 / SIGNED_BUMP_PEAK)
 
 
 # ----------------------------------------------------------------------------------- plans
@@ -411,7 +429,7 @@ def foot_motion(t, plan, speed=WALK_SPEED_M_S, step_frequency=STEP_FREQUENCY_HZ,
     yaw = Jet(np.full_like(t, math.radians(initial_heading_deg)))
     pitch = Jet(zero.copy())
     for start, dx, dy, dyaw in strides:
-        progress = min_jerk(t, start, swing_time)
+        progress = smooth_ramp(t, start, swing_time)
         x = x + dx * progress
         y = y + dy * progress
         yaw = yaw + dyaw * progress
