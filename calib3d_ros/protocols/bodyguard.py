@@ -177,8 +177,17 @@ class StreamParser:
 
     def feed(self, data):
         """Add received bytes; return the samples of the frames they complete."""
+        data = bytes(data or b'')
+        # Large reads are parsed in slices, so the buffer stays bounded and nothing is lost.
+        step = max(1, self.max_buffer // 2)
+        samples = []
+        for start in range(0, max(1, len(data)), step):
+            samples += self._feed_slice(data[start:start + step])
+        return samples
+
+    def _feed_slice(self, data):
         if data:
-            self._buffer.extend(bytes(data))
+            self._buffer.extend(data)
         if len(self._buffer) > self.max_buffer:
             excess = len(self._buffer) - self.max_buffer
             del self._buffer[:excess]

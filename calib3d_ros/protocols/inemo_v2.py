@@ -282,8 +282,17 @@ class StreamParser:
 
     def feed(self, data):
         """Add received bytes; return the list of Frame objects completed by them."""
+        data = bytes(data or b'')
+        # Large reads are parsed in slices, so the buffer stays bounded and nothing is lost.
+        step = max(1, self.max_buffer // 2)
+        frames = []
+        for start in range(0, max(1, len(data)), step):
+            frames += self._feed_slice(data[start:start + step])
+        return frames
+
+    def _feed_slice(self, data):
         if data:
-            self._buffer.extend(bytes(data))
+            self._buffer.extend(data)
         if len(self._buffer) > self.max_buffer:
             excess = len(self._buffer) - self.max_buffer
             del self._buffer[:excess]
