@@ -1,0 +1,326 @@
+"""
+``demo``: the main job on the built-in default, end to end through the real nodes.
+
+A simulated iNEMO V2 board on a walking person serves its UM1017 byte stream on a
+pseudo-terminal; the real ``inemo_driver`` reads it, ``calibration_node`` calibrates
+continuously and ``dead_reckoning_node`` walks the path, all as separate processes over DDS,
+on simulated time (``/clock`` from the simulator) so the walk runs faster than real time.
+Everything is recorded into a bag; the report then compares the calibration found with the
+simulator's truth and runs the paper's three-variant position-error test on the recording.
+"""
+import math
+import os
+from pathlib import Path
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+from calib3d_ros.estimation.calibration_model import CalibrationEstimate
+from calib3d_ros.navigation.evaluation import evaluate_trajectory
+from calib3d_ros.storage.bags import BagError, read_bag
+from calib3d_ros.storage.calibration_file import CalibrationFileError, load_calibration
+import numpy as np
+
+NAME = 'demo'
+HELP = ('simulated iNEMO board on a walking person -> driver -> calibration -> dead '
+        'reckoning over DDS, then the calibration and position-error report')
+
+RECORDED_TOPICS = {
+    '/imu/data_raw': 'sensor_msgs/msg/Imu',
+    '/imu/mag': 'sensor_msgs/msg/MagneticField',
+    '/imu/data_calibrated': 'sensor_msgs/msg/Imu',
+    '/imu/mag_calibrated': 'sensor_msgs/msg/MagneticField',
+    '/odom': 'nav_msgs/msg/Odometry',
+    '/ground_truth/odom': 'nav_msgs/msg/Odometry',
+    '/ground_truth/calibration': 'std_msgs/msg/String',
+    '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
+}
+LATCHED_TOPICS = ('/ground_truth/calibration',)
+SENSOR_UNITS = {'accel': (1.0, 'm/s^2'), 'gyro': (180.0 / math.pi, 'deg/s'),
+                'mag': (1e6, 'uT')}
+
+
+def add_arguments(parser):
+    """Add the demo's options."""
+    parser.add_argument('--scenario', default='hip_walk_loop',
+                        help='simulated scenario (default: hip_walk_loop, ~180 m indoor loop)')
+    parser.add_argument('--seed', type=int, default=1, help='seed of the walk and the board')
+    parser.add_argument('--speed', type=float, default=4.0,
+                        help='simulated seconds per wall second (default 4)')
+    parser.add_argument('--duration', type=float, default=0.0,
+                        help='cut the scenario to this many seconds (0 = whole scenario)')
+    parser.add_argument('--output-dir', default='demo_output',
+                        help='where the bag, calibration file, report and plots go')
+    parser.add_argument('--skip-variants', action='store_true',
+                        help='skip the offline three-variant position-error table')
+
+
+def run(args):
+    """Run the live pipeline, then the report; return 0 on success."""
+    output = Path(args.output_dir).resolve()
+    if args.speed <= 0.0 or not math.isfinite(args.speed):
+        print('demo: --speed must be a positive number', file=sys.stderr)
+        return 2
+    output.mkdir(parents=True, exist_ok=True)
+    bag_path = output / 'recorded'
+    if bag_path.exists():
+        shutil.rmtree(bag_path)
+    calibration_file = output / 'calibration.yaml'
+    if calibration_file.exists():
+        calibration_file.unlink()
+    environment = _isolated_environment()
+    print(f'calib3d_ros demo: {args.scenario} (seed {args.seed}) at {args.speed:g}x real time, '
+          f'ROS_DOMAIN_ID={environment["ROS_DOMAIN_ID"]}, output in {output}', flush=True)
+    try:
+        live = _run_live_pipeline(args, output, bag_path, calibration_file, environment)
+    except DemoError as error:
+        print(f'demo: {error}', file=sys.stderr)
+        return 1
+    report_lines = _report(args, bag_path, calibration_file, output, live)
+    report_path = output / 'report.md'
+    report_path.write_text('\n'.join(report_lines) + '\n')
+    print(f'\nreport written to {report_path}')
+    return 0
+
+
+class DemoError(RuntimeError):
+    """A part of the live pipeline failed; the message says which and why."""
+
+
+def _isolated_environment():
+    environment = dict(os.environ)
+    environment.setdefault('ROS_DOMAIN_ID', str(random.randint(110, 160)))
+    environment.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    environment['PYTHONUNBUFFERED'] = '1'
+    os.environ.update({k: environment[k] for k in ('ROS_DOMAIN_ID',
+                                                   'ROS_AUTOMATIC_DISCOVERY_RANGE')})
+    return environment
+
+
+def _node_command(module, parameters):
+    command = [sys.executable, '-m', f'calib3d_ros.ros.{module}', '--ros-args']
+    for name, value in parameters.items():
+        command += ['-p', f'{name}:={_parameter_text(value)}']
+    return command
+
+
+def _parameter_text(value):
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    return str(value)
+
+
+def _run_live_pipeline(args, output, bag_path, calibration_file, environment):
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    from calib3d_ros.ros.bag_recorder_node import BagRecorderNode
+    from calib3d_ros.ros.demo_monitor_node import DemoMonitorNode
+
+    port = output / 'board_port'
+    logs = output / 'logs'
+    logs.mkdir(exist_ok=True)
+    simulator = {'scenario': args.scenario, 'seed': args.seed, 'mode': 'pty',
+                 'port': str(port), 'speed': float(args.speed), 'publish_clock': True,
+                 'exit_at_end': True, 'duration_s': float(args.duration)}
+    sim_time = {'use_sim_time': True}
+    commands = {
+        'sim_board': _node_command('sim_board_node', simulator),
+        'inemo_driver': _node_command('inemo_driver_node', dict(sim_time, port=str(port))),
+        'calibration_node': _node_command('calibration_node', dict(
+            sim_time, calibration_file=str(calibration_file))),
+        'dead_reckoning_node': _node_command('dead_reckoning_node', sim_time),
+    }
+    rclpy.init(args=['--ros-args', '-p', 'use_sim_time:=true'])
+    recorder = BagRecorderNode(bag_path, RECORDED_TOPICS, latched_topics=LATCHED_TOPICS)
+    monitor = DemoMonitorNode()
+    executor = SingleThreadedExecutor()
+    executor.add_node(recorder)
+    executor.add_node(monitor)
+    processes = {}
+    try:
+        for name in ('calibration_node', 'dead_reckoning_node', 'sim_board'):
+            processes[name] = _start(name, commands[name], logs, environment)
+        _wait_for_path(port, processes['sim_board'], logs, timeout_s=60.0)
+        processes['inemo_driver'] = _start('inemo_driver', commands['inemo_driver'], logs,
+                                           environment)
+        started = time.monotonic()
+        last_print = 0.0
+        while processes['sim_board'].poll() is None:
+            executor.spin_once(timeout_sec=0.05)
+            for name, process in processes.items():
+                if name != 'sim_board' and process.poll() is not None:
+                    raise DemoError(f'{name} exited with {process.returncode}; see '
+                                    f'{logs / (name + ".log")}:\n{_tail(logs, name)}')
+            if time.monotonic() - last_print > 2.0:
+                last_print = time.monotonic()
+                print(monitor.progress_line(time.monotonic() - started, recorder.counts),
+                      flush=True)
+        if processes['sim_board'].returncode != 0:
+            raise DemoError(f'sim_board exited with {processes["sim_board"].returncode}:\n'
+                            f'{_tail(logs, "sim_board")}')
+        drain_until = time.monotonic() + 3.0
+        while time.monotonic() < drain_until:
+            executor.spin_once(timeout_sec=0.05)
+        print(monitor.progress_line(time.monotonic() - started, recorder.counts), flush=True)
+    finally:
+        for name, process in processes.items():
+            _stop(name, process)
+        recorder.close()
+        executor.shutdown()
+        recorder.destroy_node()
+        monitor.destroy_node()
+        rclpy.try_shutdown()
+    if recorder.counts.get('/imu/data_raw', 0) == 0:
+        raise DemoError('no imu/data_raw was recorded: the driver never published; see '
+                        f'{logs}')
+    return {'counts': dict(recorder.counts), 'wall_s': time.monotonic() - started,
+            'last_status': monitor.last_status_lines()}
+
+
+def _start(name, command, logs, environment):
+    log = open(logs / f'{name}.log', 'w')
+    return subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=environment,
+                            start_new_session=True)
+
+
+def _stop(name, process):
+    if process.poll() is not None:
+        return
+    process.send_signal(signal.SIGINT)
+    try:
+        process.wait(timeout=15.0)
+    except subprocess.TimeoutExpired:
+        print(f'demo: {name} did not stop on SIGINT, killing it', file=sys.stderr)
+        process.kill()
+        process.wait()
+
+
+def _wait_for_path(path, process, logs, timeout_s):
+    deadline = time.monotonic() + timeout_s
+    while not os.path.exists(path):
+        if process.poll() is not None:
+            raise DemoError(f'sim_board exited with {process.returncode} before serving '
+                            f'{path}:\n{_tail(logs, "sim_board")}')
+        if time.monotonic() > deadline:
+            raise DemoError(f'sim_board did not create {path} within {timeout_s:.0f} s')
+        time.sleep(0.1)
+
+
+def _tail(logs, name, lines=15):
+    try:
+        return '\n'.join((logs / f'{name}.log').read_text().splitlines()[-lines:])
+    except OSError:
+        return '(no log)'
+
+
+def _report(args, bag_path, calibration_file, output, live):
+    lines = [f'# calib3d_ros demo: {args.scenario}, seed {args.seed}', '']
+    counts = live['counts']
+    lines.append(f'Live run: {live["wall_s"]:.0f} s wall; messages recorded: '
+                 + ', '.join(f'{topic} {count}' for topic, count in sorted(counts.items())))
+    lines += ['', "## Calibration found by calibration_node vs the simulator's truth", '']
+    truth, odom, truth_odom = _read_recording(bag_path)
+    try:
+        found = load_calibration(calibration_file)
+    except CalibrationFileError as error:
+        found = {}
+        lines.append(f'(no saved calibration: {error})')
+    lines += _calibration_table(found, truth)
+    lines += ['', 'Last diagnostics:'] + [f'- {line}' for line in live['last_status']]
+    lines += ['', '## Dead reckoning of the live pipeline (continuous calibration)', '']
+    if len(odom[0]) > 1 and len(truth_odom[0]) > 1:
+        metrics = evaluate_trajectory(np.array(odom[0]), np.array(odom[1]),
+                                      np.array(truth_odom[0]), np.array(truth_odom[1]))
+        lines.append(f'distance {metrics.distance_m:.1f} m, final error '
+                     f'{metrics.final_error_m:.2f} m = {metrics.final_error_percent:.2f} % of '
+                     f'distance, ATE {metrics.ate_m:.2f} m')
+    else:
+        lines.append('(no odometry recorded)')
+    if not args.skip_variants:
+        from calib3d_ros.commands.evaluate import evaluate_bag
+        from calib3d_ros.navigation.evaluation import EvaluationError
+
+        lines += ['', "## Position error: raw / one-off / continuous (the paper's test)", '']
+        print('\nreplaying the recording for the three variants ...', flush=True)
+        try:
+            report = evaluate_bag(bag_path, mode='pdr', plots_dir=output / 'plots')
+            lines += ['```', report.format_table(), '```', '']
+            lines += [f'- plot: {path}' for path in report.plots]
+        except (EvaluationError, BagError) as error:
+            lines.append(f'(evaluation failed: {error})')
+    print('\n'.join(lines))
+    return lines
+
+
+def _read_recording(bag_path):
+    truth = {}
+    odom = ([], [])
+    truth_odom = ([], [])
+    topics = ['/ground_truth/calibration', '/odom', '/ground_truth/odom']
+    for item in read_bag(bag_path, topics=topics):
+        if item.topic == '/ground_truth/calibration' and not truth:
+            truth = _parse_truth(item.msg.data)
+            continue
+        target = odom if item.topic == '/odom' else truth_odom
+        stamp = item.msg.header.stamp
+        position = item.msg.pose.pose.position
+        target[0].append(stamp.sec + stamp.nanosec * 1e-9)
+        target[1].append((position.x, position.y, position.z))
+    return truth, odom, truth_odom
+
+
+def _parse_truth(text):
+    import yaml
+    try:
+        data = yaml.safe_load(text) or {}
+        return {sensor: CalibrationEstimate.from_dict(block) for sensor, block in data.items()
+                if isinstance(block, dict) and 'offset' in block}
+    except (yaml.YAMLError, ValueError):
+        return {}
+
+
+def _calibration_table(found, truth):
+    header = ('| sensor | model | offset found | offset true | offset error | 1-sigma | '
+              'scale error RMS |')
+    lines = [header, '|' + '---|' * 7]
+    for sensor in ('accel', 'gyro', 'mag'):
+        estimate = found.get(sensor)
+        true = truth.get(sensor)
+        if estimate is None or true is None:
+            lines.append(f'| {sensor} | {"-" if estimate is None else estimate.model} | '
+                         + ' | '.join(['-'] * 5) + ' |')
+            continue
+        factor, unit = SENSOR_UNITS[sensor]
+        dim = min(estimate.dim, true.dim)
+        error = np.linalg.norm(estimate.offset[:dim] - true.offset[:dim]) * factor
+        sigma = np.linalg.norm(np.where(np.isfinite(estimate.offset_stddev[:dim]),
+                                        estimate.offset_stddev[:dim], np.nan)) * factor
+        lines.append(
+            f'| {sensor} | {estimate.model} | {_vector(estimate.offset[:dim] * factor)} | '
+            f'{_vector(true.offset[:dim] * factor)} | {error:.3g} {unit} | {sigma:.2g} {unit} '
+            f'| {100.0 * _scale_error(estimate, true):.2f} % |')
+    return lines
+
+
+def _scale_error(estimate, true):
+    """
+    Return the RMS relative length error of calibrated vectors over all directions.
+
+    For each unit direction u the raw vector that the truth maps to u is calibrated with the
+    found calibration; the length of the result should be 1. A rotation between the two
+    (which a symmetric matrix cannot represent) does not count, scale and shear do.
+    """
+    dim = min(estimate.dim, true.dim)
+    directions = np.random.default_rng(0).normal(size=(500, dim))
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    raw_minus_offset = np.linalg.solve(true.matrix[:dim, :dim], directions.T).T
+    lengths = np.linalg.norm(raw_minus_offset @ estimate.matrix[:dim, :dim].T, axis=1)
+    return float(np.sqrt(np.mean((lengths - 1.0) ** 2)))
+
+
+def _vector(values):
+    return '(' + ', '.join(f'{v:.3g}' for v in values) + ')'
