@@ -9,11 +9,18 @@ replay is the bag's: receive times are the recorded log times, never the wall cl
 same bag always gives the same bytes.
 """
 from dataclasses import dataclass, field as dataclass_field
+from pathlib import Path
+import struct
 import time
 
-from calib3d_ros.ros.calibration_processor import CalibrationProcessor
+from calib3d_ros.ros.calibration_processor import (
+    CalibrationProcessor, orientation_passed_through)
 from calib3d_ros.ros.conversions import nanoseconds_to_stamp
-from calib3d_ros.storage.bags import BagError, BagWriter, list_topics, read_bag
+from calib3d_ros.storage.bags import BagError, BagWriter, list_topics, type_name, TYPESTORE
+import numpy as np
+from rclpy.serialization import deserialize_message, serialize_message
+from rosbags.highlevel import AnyReader
+from sensor_msgs.msg import Imu, MagneticField
 import yaml
 
 VARIANTS = ('continuous', 'one-off', 'raw')
@@ -28,6 +35,17 @@ CALIBRATION_KEYS = ('accel', 'gyro', 'mag', 'calibration_file', 'save_min_interv
 # In a replay the queued samples are learned in batches of this many messages: the
 # calibration applied lags by at most this many samples, and the replay runs faster.
 REPLAY_LEARN_BATCH = 16
+
+
+# Messages laid out as a Header, then ``n`` more strings, then only float64 fields.
+_STRINGS_BEFORE_FLOATS = {'sensor_msgs/msg/Imu': 0, 'sensor_msgs/msg/MagneticField': 0,
+                          'nav_msgs/msg/Odometry': 1}
+
+
+# Float64 fields after the Header: orientation 4 + 9, gyro 3 + 9, accel 3 + 9; mag 3 + 9.
+_IMU_FLOATS = 37
+_MAG_FLOATS = 12
+_NO_ORIENTATION = (np.array([0.0, 0.0, 0.0, 1.0]), np.array([-1.0] + [0.0] * 8))
 
 
 class ReplayError(Exception):
@@ -178,7 +196,7 @@ def replay_bag(input_bag, output_bag=None, params=None, dead_reckoning=False,
                   'mag': prefix['mag'] + 'imu/mag_calibrated',
                   'odom': (prefix['imu'] or '/') + 'odom'}
     try:
-        writer = BagWriter(output_bag).__enter__() if output_bag else None
+        writer = _DeterministicBagWriter(output_bag).__enter__() if output_bag else None
     except BagError as error:
         raise ReplayError(str(error)) from None
     except OSError as error:
@@ -200,51 +218,58 @@ def replay_bag(input_bag, output_bag=None, params=None, dead_reckoning=False,
             result.diagnostics.append(array)
         emit('/diagnostics', array, log_time_ns)
 
-    topics = [t for t in (imu_topic, mag_topic) if t]
+    def handle_imu(data, log_ns):
+        counts['imu_in'] += 1
+        receive_times['imu'] = log_ns * 1e-9
+        out = calibrate_imu_cdr(processor, data)
+        if out is None:
+            return
+        counts['imu_out'] += 1
+        if writer is not None:
+            writer.write_cdr(out_topics['imu'], IMU_TYPE, out, log_ns)
+        if keep_messages or navigator is not None:
+            msg = deserialize_message(out, Imu)
+            if keep_messages:
+                result.imu.append(msg)
+            odom = navigator.on_imu(msg) if navigator is not None else None
+            if odom is not None:
+                counts['odom_out'] += 1
+                if keep_messages:
+                    result.odom.append(odom)
+                emit(out_topics['odom'], odom, log_ns)
+
+    def handle_mag(data, log_ns):
+        counts['mag_in'] += 1
+        receive_times['mag'] = log_ns * 1e-9
+        out = calibrate_mag_cdr(processor, data)
+        if out is None:
+            return
+        counts['mag_out'] += 1
+        if writer is not None:
+            writer.write_cdr(out_topics['mag'], MAG_TYPE, out, log_ns)
+        if keep_messages or navigator is not None:
+            msg = deserialize_message(out, MagneticField)
+            if keep_messages:
+                result.mag.append(msg)
+            if navigator is not None:
+                navigator.on_mag(msg)
+
+    handlers = {imu_topic: handle_imu, mag_topic: handle_mag}
     try:
-        for item in read_bag(input_bag, topics=topics):
-            log_ns = item.log_time_ns
+        for topic, log_ns, data in _raw_records(input_bag, [t for t in handlers if t]):
             if first_ns is None:
                 first_ns = log_ns
                 next_diagnostics_ns = log_ns + DIAGNOSTICS_PERIOD_NS
                 if variant == 'one-off':
                     frozen_at_ns = first_ns + int(one_off_duration_s * 1e9)
-            last_ns = max(last_ns or log_ns, log_ns)
+            last_ns = log_ns if last_ns is None else max(last_ns, log_ns)
             while log_ns >= next_diagnostics_ns:
                 emit_diagnostics(next_diagnostics_ns)
                 next_diagnostics_ns += DIAGNOSTICS_PERIOD_NS
             if frozen_at_ns is not None and log_ns >= frozen_at_ns and not processor.frozen:
                 processor.flush()
                 processor.freeze(True)
-            if item.topic == imu_topic:
-                counts['imu_in'] += 1
-                receive_times['imu'] = log_ns * 1e-9
-                out = processor.on_imu(item.msg)
-                if out is None:
-                    continue
-                counts['imu_out'] += 1
-                if keep_messages:
-                    result.imu.append(out)
-                emit(out_topics['imu'], out, log_ns)
-                if navigator is not None:
-                    odom = navigator.on_imu(out)
-                    if odom is not None:
-                        counts['odom_out'] += 1
-                        if keep_messages:
-                            result.odom.append(odom)
-                        emit(out_topics['odom'], odom, log_ns)
-            else:
-                counts['mag_in'] += 1
-                receive_times['mag'] = log_ns * 1e-9
-                out = processor.on_mag(item.msg)
-                if out is None:
-                    continue
-                counts['mag_out'] += 1
-                if keep_messages:
-                    result.mag.append(out)
-                emit(out_topics['mag'], out, log_ns)
-                if navigator is not None:
-                    navigator.on_mag(out)
+            handlers[topic](data, log_ns)
     except BagError as error:
         result.error = str(error)
     finally:
@@ -262,6 +287,140 @@ def replay_bag(input_bag, output_bag=None, params=None, dead_reckoning=False,
                          for sensor, channel in processor.channels.items()}
     result.counts = counts
     return result
+
+
+def calibrate_imu_cdr(processor, data):
+    """
+    Return the calibrated Imu as CDR bytes for raw Imu CDR ``data``, or None if skipped.
+
+    Byte for byte what ``deterministic_cdr(processor.on_imu(msg))`` gives, without building
+    message objects (the replay's hot path).
+    """
+    layout = _float_layout(data, _IMU_FLOATS)
+    if layout is None:
+        return _calibrate_via_message(processor.on_imu, data, Imu)
+    t, frame_id, frame_end, offset = layout
+    floats = np.frombuffer(data, dtype='<f8', count=_IMU_FLOATS, offset=offset)
+    result = processor.calibrate_imu(t, frame_id, floats[25:28].copy(), floats[13:16].copy(),
+                                     floats[28:37].reshape(3, 3), floats[16:25].reshape(3, 3))
+    if result is None:
+        return None
+    accel, gyro, accel_cov, gyro_cov = result
+    quaternion, orientation_cov = orientation_passed_through(floats[0:4], floats[4:13])
+    if quaternion is None:
+        quaternion, orientation_cov = _NO_ORIENTATION
+    body = np.concatenate([quaternion, orientation_cov, gyro, np.ravel(gyro_cov), accel,
+                           np.ravel(accel_cov)]).astype('<f8')
+    return bytes(data[:frame_end]) + bytes(offset - frame_end) + body.tobytes()
+
+
+def calibrate_mag_cdr(processor, data):
+    """Return the calibrated MagneticField as CDR bytes for raw CDR ``data``, or None."""
+    layout = _float_layout(data, _MAG_FLOATS)
+    if layout is None:
+        return _calibrate_via_message(processor.on_mag, data, MagneticField)
+    t, frame_id, frame_end, offset = layout
+    floats = np.frombuffer(data, dtype='<f8', count=_MAG_FLOATS, offset=offset)
+    result = processor.calibrate_mag(t, frame_id, floats[0:3].copy(),
+                                     floats[3:12].reshape(3, 3))
+    if result is None:
+        return None
+    body = np.concatenate([result[0], np.ravel(result[1])]).astype('<f8')
+    return bytes(data[:frame_end]) + bytes(offset - frame_end) + body.tobytes()
+
+
+def _float_layout(data, float_count):
+    """Return ``(t, frame_id, frame_end, float_offset)`` of Header + floats CDR, or None."""
+    if len(data) < 20 or data[:2] != b'\x00\x01':
+        return None
+    sec, nanosec, length = struct.unpack_from('<iII', data, 4)
+    frame_end = 16 + length
+    offset = 4 + -(-(frame_end - 4) // 8) * 8
+    if length < 1 or offset + 8 * float_count > len(data) or data[frame_end - 1] != 0:
+        return None
+    try:
+        frame_id = bytes(data[16:frame_end - 1]).decode('utf-8')
+    except UnicodeDecodeError:
+        return None
+    return float(sec) + float(nanosec) * 1e-9, frame_id, frame_end, offset
+
+
+def _calibrate_via_message(handler, data, message_type):
+    # Big-endian or odd encodings are rare: the general path handles them.
+    try:
+        msg = deserialize_message(bytes(data), message_type)
+    except Exception:  # noqa: B902 - rclpy raises several types on malformed bytes
+        return None
+    out = handler(msg)
+    return None if out is None else deterministic_cdr(out)
+
+
+def _raw_records(path, topics):
+    """Yield ``(topic, log_time_ns, cdr_bytes)`` of ``topics`` in time order (ROS 1 converted)."""
+    try:
+        reader = AnyReader([Path(path)], default_typestore=TYPESTORE)
+        reader.open()
+    except Exception as error:  # noqa: B902 - rosbags raises several unrelated types
+        raise BagError(f'{path}: not a readable bag: {error}') from None
+    try:
+        connections = [c for c in reader.connections if c.topic in topics]
+        is_ros1 = reader.is2 is False
+        try:
+            for connection, log_time_ns, rawdata in reader.messages(connections=connections):
+                if is_ros1:
+                    rawdata = TYPESTORE.ros1_to_cdr(rawdata, connection.msgtype)
+                yield connection.topic, int(log_time_ns), rawdata
+        except Exception as error:  # noqa: B902 - any decoder failure means a damaged bag
+            raise BagError(f'{path}: cannot read further: {error}') from None
+    finally:
+        reader.close()
+
+
+def deterministic_cdr(msg):
+    """
+    Return the CDR bytes of an rclpy message with every alignment padding byte zeroed.
+
+    rclpy's serializer leaves padding bytes as whatever the fresh buffer held, so the same
+    message can serialize to different bytes. For the hot types the few padding bytes
+    (after the strings) are zeroed in place; other types go through the rosbags
+    serializer, which writes zeros.
+    """
+    name = type_name(msg)
+    data = bytearray(serialize_message(msg))
+    strings = _STRINGS_BEFORE_FLOATS.get(name)
+    if strings is None or data[:2] != b'\x00\x01':
+        return bytes(TYPESTORE.serialize_cdr(TYPESTORE.deserialize_cdr(bytes(data), name),
+                                             name))
+    # Offsets count from the CDR body, after the 4-byte encapsulation header.
+    position = 4 + 8
+    for _ in range(1 + strings):
+        position = _zero_to_alignment(data, position, 4)
+        length = int.from_bytes(data[position:position + 4], 'little')
+        position += 4 + length
+    _zero_to_alignment(data, position, 8)
+    return bytes(data)
+
+
+def _zero_to_alignment(data, position, alignment):
+    aligned = 4 + -(-(position - 4) // alignment) * alignment
+    data[position:aligned] = bytes(aligned - position)
+    return aligned
+
+
+class _DeterministicBagWriter(BagWriter):
+    """BagWriter whose records are byte-for-byte reproducible (zeroed CDR padding)."""
+
+    def write(self, topic, msg, log_time_ns):
+        """Append ``msg`` on ``topic`` at receive time ``log_time_ns``."""
+        self.write_cdr(topic, type_name(msg), deterministic_cdr(msg), log_time_ns)
+
+    def write_cdr(self, topic, msgtype, data, log_time_ns):
+        """Append already serialized ``data`` of type ``msgtype`` on ``topic``."""
+        connection = self._connections.get(topic)
+        if connection is None:
+            connection = self._writer.add_connection(topic, msgtype, typestore=TYPESTORE)
+            self._connections[topic] = connection
+        self._writer.write(connection, int(log_time_ns), data)
 
 
 def _namespace(topic, suffix):

@@ -20,7 +20,7 @@ import threading
 
 from calib3d_ros.estimation.calibration_model import SENSORS
 from calib3d_ros.ros.conversions import (
-    all_finite, covariance_to_matrix, make_imu, make_magnetic_field, stamp_to_seconds,
+    covariance_to_matrix, make_imu, make_magnetic_field, stamp_to_seconds,
     vector3_to_array)
 from calib3d_ros.storage.calibration_file import (
     CalibrationFileError, load_calibration, save_calibration)
@@ -228,16 +228,36 @@ class CalibrationProcessor:
 
     def on_imu(self, msg):
         """Return the calibrated Imu for ``msg``, or None when the message is skipped."""
+        result = self.calibrate_imu(
+            stamp_to_seconds(msg.header.stamp), msg.header.frame_id,
+            vector3_to_array(msg.linear_acceleration), vector3_to_array(msg.angular_velocity),
+            covariance_to_matrix(msg.linear_acceleration_covariance),
+            covariance_to_matrix(msg.angular_velocity_covariance))
+        if result is None:
+            return None
+        accel_out, gyro_out, accel_cov_out, gyro_cov_out = result
+        out = make_imu(msg.header, accel_out, gyro_out, accel_cov_out, gyro_cov_out)
+        orientation = msg.orientation
+        quaternion, orientation_cov = orientation_passed_through(
+            np.array([orientation.x, orientation.y, orientation.z, orientation.w]),
+            np.asarray(msg.orientation_covariance, dtype=float))
+        if quaternion is not None:
+            out.orientation = orientation
+            out.orientation_covariance = msg.orientation_covariance
+        return out
+
+    def calibrate_imu(self, t, frame_id, accel, gyro, accel_cov, gyro_cov):
+        """
+        Screen and calibrate one IMU sample given as arrays (what ``on_imu`` does).
+
+        Return ``(accel, gyro, accel_cov, gyro_cov)`` calibrated (3,), (3,), 3x3, 3x3, or
+        None when the sample is skipped (the reason is counted for the diagnostics).
+        """
         accel_channel, gyro_channel = self.channels['accel'], self.channels['gyro']
-        t = stamp_to_seconds(msg.header.stamp)
-        accel = vector3_to_array(msg.linear_acceleration)
-        gyro = vector3_to_array(msg.angular_velocity)
-        accel_cov = covariance_to_matrix(msg.linear_acceleration_covariance)
-        gyro_cov = covariance_to_matrix(msg.angular_velocity_covariance)
-        reason = self._screen_header('imu', msg.header, t)
+        reason = self._screen_header('imu', frame_id, t)
         if reason is None and not all_finite(accel, gyro, accel_cov, gyro_cov):
             reason = 'nonfinite'
-        if reason is None and not np.any(accel):
+        if reason is None and not accel.any():
             reason = 'zero'
         if reason is None and (_absurd(accel, accel_channel) or _absurd(gyro, gyro_channel)):
             reason = 'absurd'
@@ -245,7 +265,7 @@ class CalibrationProcessor:
             accel_channel.skip(reason)
             gyro_channel.skip(reason)
             return None
-        self._accept_header('imu', msg.header, t)
+        self._accept_header('imu', frame_id, t)
         accel_out, accel_cov_out = accel_channel.calibrate(accel, accel_cov)
         gyro_out, gyro_cov_out = gyro_channel.calibrate(gyro, gyro_cov)
         if not all_finite(accel_out, gyro_out, accel_cov_out, gyro_cov_out):
@@ -265,33 +285,38 @@ class CalibrationProcessor:
             self._queue.append(('gyro', t, gyro, accel_out if accel_ok else None,
                                 mag_reference))
         self._after_message()
-        out = make_imu(msg.header, accel_out, gyro_out, accel_cov_out, gyro_cov_out)
-        orientation = msg.orientation
-        quaternion = np.array([orientation.x, orientation.y, orientation.z, orientation.w])
-        orientation_cov = np.asarray(msg.orientation_covariance, dtype=float)
-        if msg.orientation_covariance[0] != -1.0 and all_finite(quaternion, orientation_cov) \
-                and np.any(quaternion):
-            out.orientation = msg.orientation
-            out.orientation_covariance = msg.orientation_covariance
-        return out
+        return accel_out, gyro_out, accel_cov_out, gyro_cov_out
 
     def on_mag(self, msg):
         """Return the calibrated MagneticField, or None when the message is skipped."""
+        result = self.calibrate_mag(
+            stamp_to_seconds(msg.header.stamp), msg.header.frame_id,
+            vector3_to_array(msg.magnetic_field),
+            covariance_to_matrix(msg.magnetic_field_covariance))
+        if result is None:
+            return None
+        return make_magnetic_field(msg.header, result[0], result[1])
+
+    def calibrate_mag(self, t, frame_id, field, field_cov):
+        """
+        Screen and calibrate one magnetometer sample given as arrays (what ``on_mag`` does).
+
+        Return ``(field (3,), covariance 3x3)`` (a planar compass keeps z NaN, x and y are
+        always finite), or None when the sample is skipped.
+        """
         channel = self.channels['mag']
-        t = stamp_to_seconds(msg.header.stamp)
-        field = vector3_to_array(msg.magnetic_field)
-        field_cov = covariance_to_matrix(msg.magnetic_field_covariance).copy()
         planar = bool(math.isnan(field[2]))
         values = field[:2] if planar else field
         if planar:
             # A 2D compass has no z: its covariance row says nothing, keep it out of the way.
+            field_cov = field_cov.copy()
             field_cov[2, :] = field_cov[:, 2] = 0.0
-        reason = self._screen_header('mag', msg.header, t)
+        reason = self._screen_header('mag', frame_id, t)
         if reason is None and not all_finite(values, field_cov):
             reason = 'nonfinite'
         if reason is None and self._mag_planar is not None and planar != self._mag_planar:
             reason = 'dimension_changed'
-        if reason is None and not np.any(values):
+        if reason is None and not values.any():
             reason = 'zero'
         if reason is None and _absurd(values, channel):
             reason = 'absurd'
@@ -302,7 +327,7 @@ class CalibrationProcessor:
             self._mag_planar = planar
             if channel.applied.model != 'identity' and channel.applied.dim != values.size:
                 self._drop_incompatible(channel, values.size)
-        self._accept_header('mag', msg.header, t)
+        self._accept_header('mag', frame_id, t)
         out_field, out_cov = channel.calibrate(field, field_cov)
         if not all_finite(out_field[:values.size], out_cov):
             channel.skip('nonfinite')
@@ -314,13 +339,13 @@ class CalibrationProcessor:
         if not planar:
             self._last_mag = (t, out_field)
         self._after_message()
-        return make_magnetic_field(msg.header, out_field, out_cov)
+        return out_field, out_cov
 
-    def _screen_header(self, topic, header, t):
+    def _screen_header(self, topic, frame_id, t):
         if not math.isfinite(t):
             return 'nonfinite'
         frame = self._frames[topic]
-        if frame is not None and header.frame_id != frame:
+        if frame is not None and frame_id != frame:
             return 'frame_changed'
         last = self._last_stamp[topic]
         if last is not None:
@@ -330,18 +355,18 @@ class CalibrationProcessor:
                 return 'stamp_backwards'
         return None
 
-    def _accept_header(self, topic, header, t):
+    def _accept_header(self, topic, frame_id, t):
         last = self._last_stamp[topic]
         if last is not None and t < last:
             self._restart_windows()
-        self._frames[topic] = header.frame_id
+        self._frames[topic] = frame_id
         self._last_stamp[topic] = t
         self._latest_t = t
 
     def _learnable(self, channel, values):
         if not channel.settings.enabled:
             return False
-        if np.any(np.abs(values) >= channel.settings.saturation):
+        if abs(values).max() >= channel.settings.saturation:
             channel.saturated += 1
             return False
         if self.markers_enabled:
@@ -683,8 +708,28 @@ class _NoLock:
         return False
 
 
+def orientation_passed_through(quaternion, covariance):
+    """
+    Return ``(quaternion, covariance)`` of an input orientation worth passing on, else None.
+
+    The raw topic normally carries none (``covariance[0] = -1``); one given by the chip is
+    kept when it is finite and not all zeros.
+    """
+    if covariance[0] == -1.0 or not quaternion.any() or \
+            not all_finite(quaternion, covariance):
+        return None, None
+    return quaternion, covariance
+
+
+def all_finite(*arrays):
+    """Return True when every value of the arrays is finite (one reduction per array)."""
+    # A sum is NaN or infinite as soon as one term is; values so large that the sum
+    # overflows are refused too, which is right for anything a sensor can measure.
+    return math.isfinite(sum(float(np.add.reduce(a, axis=None)) for a in arrays))
+
+
 def _absurd(values, channel):
-    return bool(np.any(np.abs(values) > ABSURD_FACTOR * channel.settings.saturation))
+    return bool(abs(values).max() > ABSURD_FACTOR * channel.settings.saturation)
 
 
 def _worse(level, other):

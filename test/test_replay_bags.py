@@ -1,0 +1,322 @@
+"""
+Replay: the node's code over bags, deterministic, every storage format, broken bags, CLI.
+
+Synthetic bags are written from the known-truth stream of test_node_stream.py; every bag
+found in bags/ is replayed too (none there: those tests skip).
+"""
+import io
+import math
+from pathlib import Path
+
+from calib3d_ros.__main__ import main as cli_main
+from calib3d_ros.ros.bag_replay import (
+    parse_parameters_file, replay_bag, ReplayError, VARIANTS)
+from calib3d_ros.ros.conversions import stamp_to_nanoseconds
+from calib3d_ros.storage.bags import BagWriter, read_bag, type_name, TYPESTORE
+import numpy as np
+import pytest
+from rclpy.serialization import serialize_message
+from rosbags.rosbag1 import Writer as Ros1Writer
+from rosbags.rosbag2 import StoragePlugin, Writer as Ros2Writer
+from sensor_msgs.msg import Imu
+from test_node_stream import default_truth, direction_error_deg, make_stream, messages
+
+BAGS_DIR = Path(__file__).resolve().parents[1] / 'bags'
+TOPICS = {'imu': '/imu/data_raw', 'mag': '/imu/mag'}
+# Parameters that converge on a one-minute synthetic stream (see test_node_dds.py).
+FAST_PARAMS = {'accel': {'window_size': 400, 'refit_period_s': 2.0, 'min_samples': 15,
+                         'static_window_s': 0.1},
+               'mag': {'window_size': 400, 'refit_period_s': 2.0}}
+
+
+def _stream_items(seed=31, duration_s=60.0, namespace=''):
+    stream = make_stream(default_truth(), duration_s=duration_s, imu_rate=100.0,
+                         mag_rate=20.0, seed=seed, hold_s=1.5, turn_s=0.5)
+    items = [(namespace + TOPICS[kind], msg) for kind, msg in messages(stream)]
+    return stream, items
+
+
+def write_mcap(path, items):
+    """Write ``(topic, msg)`` items, logged at their header stamps, into an mcap bag."""
+    with BagWriter(path) as writer:
+        for topic, msg in items:
+            writer.write(topic, msg, stamp_to_nanoseconds(msg.header.stamp))
+    return path
+
+
+def write_sqlite3(path, items):
+    """Write the items into a sqlite3 rosbag2 bag."""
+    writer = Ros2Writer(path, version=8, storage_plugin=StoragePlugin.SQLITE3)
+    writer.open()
+    connections = {}
+    for topic, msg in items:
+        if topic not in connections:
+            connections[topic] = writer.add_connection(topic, type_name(msg),
+                                                       typestore=TYPESTORE)
+        writer.write(connections[topic], stamp_to_nanoseconds(msg.header.stamp),
+                     serialize_message(msg))
+    writer.close()
+    return path
+
+
+def write_ros1(path, items):
+    """Write the items into a ROS 1 bag (CDR converted to ROS 1 serialization)."""
+    writer = Ros1Writer(path)
+    writer.open()
+    connections = {}
+    for topic, msg in items:
+        msgtype = type_name(msg)
+        if topic not in connections:
+            connections[topic] = writer.add_connection(topic, msgtype, typestore=TYPESTORE)
+        writer.write(connections[topic], stamp_to_nanoseconds(msg.header.stamp),
+                     TYPESTORE.cdr_to_ros1(serialize_message(msg), msgtype))
+    writer.close()
+    return path
+
+
+@pytest.fixture(scope='module')
+def synthetic_bag(tmp_path_factory):
+    """Return ``(stream, path)`` of a one-minute 100 Hz mcap bag with known truth."""
+    stream, items = _stream_items()
+    path = tmp_path_factory.mktemp('bags') / 'synthetic'
+    return stream, write_mcap(path, items)
+
+
+def _bag_records(path):
+    return [(m.topic, m.log_time_ns, m.msg) for m in read_bag(path)]
+
+
+def _mag_array(msgs):
+    return np.array([[m.magnetic_field.x, m.magnetic_field.y, m.magnetic_field.z]
+                     for m in msgs])
+
+
+def test_replay_calibrates_and_writes_every_topic(synthetic_bag, tmp_path):
+    stream, path = synthetic_bag
+    result = replay_bag(path, tmp_path / 'out', params=FAST_PARAMS)
+    assert result.complete and result.counts['imu_in'] == len(stream.imu_t)
+    assert result.counts['imu_out'] == len(stream.imu_t)
+    assert result.states['mag'] == 'converged' and result.states['accel'] == 'converged'
+    tail = slice(-100, None)
+    error = direction_error_deg(_mag_array(result.mag[tail]), stream.mag_true[tail])
+    assert np.median(error) < 1.0
+    records = _bag_records(tmp_path / 'out')
+    topics = {topic for topic, _, _ in records}
+    assert topics == {'/imu/data_calibrated', '/imu/mag_calibrated', '/diagnostics'}
+    diagnostics_times = [t for topic, t, _ in records if topic == '/diagnostics']
+    # One per second of bag time plus a final one at the end.
+    assert len(diagnostics_times) == int(result.bag_duration_s) + 1
+    imu_stamps = [stamp_to_nanoseconds(m.header.stamp) for m in result.imu]
+    assert imu_stamps == [int(round(t * 1e9)) for t in stream.imu_t]
+
+
+def test_replay_twice_gives_identical_bytes(synthetic_bag, tmp_path):
+    _, path = synthetic_bag
+    # Same bag name in two folders: the name is written into the mcap's metadata.
+    outputs = [tmp_path / 'first' / 'out', tmp_path / 'second' / 'out']
+    for output in outputs:
+        output.parent.mkdir()
+        assert replay_bag(path, output, params=FAST_PARAMS, keep_messages=False).complete
+    assert _bag_records(outputs[0]) == _bag_records(outputs[1])
+    assert (outputs[0] / 'out.mcap').read_bytes() == (outputs[1] / 'out.mcap').read_bytes()
+
+
+@pytest.mark.parametrize('writer', [write_sqlite3, write_ros1])
+def test_sqlite3_and_ros1_bags_give_the_same_output_as_mcap(tmp_path, writer):
+    _, items = _stream_items(seed=32, duration_s=12.0)
+    reference = replay_bag(write_mcap(tmp_path / 'mcap', items), params=FAST_PARAMS)
+    name = 'input.bag' if writer is write_ros1 else 'sqlite'
+    other = replay_bag(writer(tmp_path / name, items), params=FAST_PARAMS)
+    assert other.complete and len(other.imu) == len(reference.imu) > 0
+    assert [serialize_message(m) for m in other.imu] == \
+        [serialize_message(m) for m in reference.imu]
+    assert [serialize_message(m) for m in other.mag] == \
+        [serialize_message(m) for m in reference.mag]
+
+
+def test_namespaced_topics_keep_their_namespace(tmp_path):
+    _, items = _stream_items(seed=33, duration_s=3.0, namespace='/wrist')
+    result = replay_bag(write_mcap(tmp_path / 'in', items), tmp_path / 'out')
+    assert result.topics == {'imu': '/wrist/imu/data_raw', 'mag': '/wrist/imu/mag'}
+    topics = {topic for topic, _, _ in _bag_records(tmp_path / 'out')}
+    assert '/wrist/imu/data_calibrated' in topics and '/wrist/imu/mag_calibrated' in topics
+
+
+def test_truncated_bag_is_processed_up_to_the_break(tmp_path):
+    _, items = _stream_items(seed=34, duration_s=20.0)
+    path = write_mcap(tmp_path / 'in', items)
+    mcap = sorted(path.glob('*.mcap'))[0]
+    data = mcap.read_bytes()
+    mcap.write_bytes(data[:len(data) // 2])
+    try:
+        result = replay_bag(path, tmp_path / 'out')
+    except ReplayError as error:
+        # The summary section is gone too: refusing with a reason is also acceptable.
+        assert str(error)
+        return
+    assert not result.complete and 'cannot read further' in result.error
+    assert 0 < result.counts['imu_in'] < sum(1 for t, _ in items if t == TOPICS['imu'])
+    assert sum(1 for topic, _, _ in _bag_records(tmp_path / 'out')
+               if topic == '/imu/data_calibrated') == result.counts['imu_out']
+
+
+def test_bag_with_bad_values_never_gives_nan(tmp_path):
+    stream, items = _stream_items(seed=35, duration_s=5.0)
+    for index in range(0, len(items), 7):
+        topic, msg = items[index]
+        if topic == TOPICS['imu']:
+            msg.linear_acceleration.y = math.nan if index % 2 else math.inf
+        else:
+            msg.magnetic_field.x = math.nan
+    result = replay_bag(write_mcap(tmp_path / 'in', items))
+    values = [v for m in result.imu for v in (m.linear_acceleration.x, m.linear_acceleration.y,
+                                              m.linear_acceleration.z, m.angular_velocity.x)]
+    values += [v for m in result.mag for v in (m.magnetic_field.x, m.magnetic_field.z)]
+    assert values and all(math.isfinite(v) for v in values)
+    skipped = result.counts['skipped']
+    assert skipped['accel']['nonfinite'] + skipped['mag']['nonfinite'] == \
+        len(range(0, len(items), 7))
+
+
+def test_variants_raw_and_one_off(synthetic_bag):
+    stream, path = synthetic_bag
+    raw = replay_bag(path, variant='raw')
+    assert np.allclose(_mag_array(raw.mag), stream.mag_raw)
+    one_off = replay_bag(path, params=FAST_PARAMS, variant='one-off', one_off_duration_s=30.0)
+    assert one_off.states['mag'] == 'frozen'
+    frozen_from = next(i for i, t in enumerate(stream.mag_t) if t - stream.mag_t[0] >= 30.5)
+    tail = _mag_array(one_off.mag[frozen_from:])
+    assert np.allclose(tail, one_off.estimates['mag'].apply(stream.mag_raw[frozen_from:]))
+    with pytest.raises(ReplayError, match='variant'):
+        replay_bag(path, variant='sometimes')
+    assert set(VARIANTS) == {'continuous', 'one-off', 'raw'}
+
+
+def test_replay_refuses_what_it_cannot_start(tmp_path, synthetic_bag):
+    with pytest.raises(ReplayError, match='no such bag'):
+        replay_bag(tmp_path / 'absent')
+    (tmp_path / 'junk').mkdir()
+    (tmp_path / 'junk' / 'x.mcap').write_bytes(b'\x00garbage')
+    with pytest.raises(ReplayError):
+        replay_bag(tmp_path / 'junk')
+    _, path = synthetic_bag
+    with pytest.raises(ReplayError, match='exists already'):
+        replay_bag(path, output_bag=path)
+    with pytest.raises(ReplayError, match='window_size'):
+        replay_bag(path, params={'mag': {'window_size': 1}})
+
+
+def test_parameters_file_both_forms(tmp_path):
+    path = tmp_path / 'params.yaml'
+    path.write_text('/**:\n  ros__parameters:\n    mag:\n      window_size: 300\n'
+                    '    stale_timeout_s: 3.0\n'
+                    'board/calibration_node:\n  ros__parameters:\n'
+                    '    accel.known_field: 9.81\n'
+                    'dead_reckoning_node:\n  ros__parameters:\n    mode: foot\n')
+    assert parse_parameters_file(path) == {
+        'mag': {'window_size': 300}, 'stale_timeout_s': 3.0, 'accel': {'known_field': 9.81}}
+    path.write_text('/**: [1, 2]\n')
+    with pytest.raises(ReplayError, match='ros__parameters'):
+        parse_parameters_file(path)
+    path.write_text('{{{')
+    with pytest.raises(ReplayError, match='YAML'):
+        parse_parameters_file(path)
+
+
+def test_command_line_replay(synthetic_bag, tmp_path, capsys):
+    _, path = synthetic_bag
+    params = tmp_path / 'params.yaml'
+    params.write_text('/**:\n  ros__parameters:\n    mag:\n      window_size: 400\n'
+                      '      refit_period_s: 2.0\n')
+    code = cli_main(['replay', str(path), '--output', str(tmp_path / 'out'),
+                     '--params', str(params)])
+    out = capsys.readouterr().out
+    assert code == 0, out
+    assert 'x real time' in out and 'mag: converged' in out
+    assert (tmp_path / 'out' / 'metadata.yaml').exists()
+    code = cli_main(['replay', str(tmp_path / 'absent'), '--output', str(tmp_path / 'o2')])
+    assert code == 1 and 'no such bag' in capsys.readouterr().err
+
+
+def test_dead_reckoning_writes_odom_or_says_why(synthetic_bag, tmp_path):
+    _, path = synthetic_bag
+    try:
+        result = replay_bag(path, tmp_path / 'out', dead_reckoning=True)
+    except ReplayError as error:
+        assert 'dead_reckoning_processor' in str(error)
+        return
+    assert result.counts['odom_out'] > 0
+    assert '/odom' in {topic for topic, _, _ in _bag_records(tmp_path / 'out')}
+
+
+def _bags_in_repository():
+    if not BAGS_DIR.is_dir():
+        return []
+    return sorted(p for p in BAGS_DIR.iterdir()
+                  if (p / 'metadata.yaml').is_file() or p.suffix == '.bag')
+
+
+@pytest.mark.parametrize('bag', _bags_in_repository() or [None],
+                         ids=lambda p: p.name if p else 'no-bags')
+def test_every_repository_bag_replays(bag, tmp_path):
+    if bag is None:
+        pytest.skip('bags/ holds no bag yet')
+    result = replay_bag(bag, tmp_path / 'out', keep_messages=True)
+    assert result.complete, result.error
+    assert result.counts['imu_in'] + result.counts['mag_in'] > 0
+    for msg in result.imu:
+        assert all(math.isfinite(v) for v in (
+            msg.linear_acceleration.x, msg.linear_acceleration.y, msg.linear_acceleration.z,
+            msg.angular_velocity.x, msg.angular_velocity.y, msg.angular_velocity.z))
+    for msg in result.mag:
+        assert math.isfinite(msg.magnetic_field.x) and math.isfinite(msg.magnetic_field.y)
+    assert result.diagnostics
+    for status in result.diagnostics[-1].status:
+        assert status.message
+    summary = io.StringIO()
+    from calib3d_ros.commands.replay import format_summary
+    summary.write(format_summary(result))
+    assert 'real time' in summary.getvalue()
+
+
+def test_fast_path_gives_the_bytes_of_the_message_path():
+    from calib3d_ros.ros.bag_replay import (
+        calibrate_imu_cdr, calibrate_mag_cdr, deterministic_cdr)
+    from calib3d_ros.ros.calibration_processor import CalibrationProcessor
+    from test_node_stream import imu_message, mag_message
+    stream, items = _stream_items(seed=37, duration_s=20.0)
+    extra = [imu_message(2000.0, [math.nan, 0.0, 9.8], [0.0, 0.0, 0.0], 'a_longer_frame'),
+             mag_message(2000.0, [1e-5, 2e-5, math.nan], 'x')]
+    with_orientation = imu_message(2001.0, [0.1, 0.2, 9.7], [0.0, 0.0, 0.0])
+    with_orientation.orientation.w, with_orientation.orientation.x = 0.6, 0.8
+    with_orientation.orientation_covariance[0] = 0.01
+    by_message = CalibrationProcessor({'calibration_file': '', **FAST_PARAMS})
+    by_bytes = CalibrationProcessor({'calibration_file': '', **FAST_PARAMS})
+    for msg in [m for _, m in items] + extra + [with_orientation]:
+        data = serialize_message(msg)
+        if isinstance(msg, Imu):
+            expected, got = by_message.on_imu(msg), calibrate_imu_cdr(by_bytes, data)
+        else:
+            expected, got = by_message.on_mag(msg), calibrate_mag_cdr(by_bytes, data)
+        assert (got is None) == (expected is None)
+        if expected is not None:
+            assert got == deterministic_cdr(expected)
+    assert by_bytes.estimates()['mag'].model != 'identity'
+
+
+def test_deterministic_cdr_round_trips_and_zeroes_padding():
+    from calib3d_ros.ros.bag_replay import deterministic_cdr
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import MagneticField
+    _, items = _stream_items(seed=36, duration_s=0.2)
+    for _, msg in items:
+        data = deterministic_cdr(msg)
+        assert deserialize_message(data, type(msg)) == msg
+        assert isinstance(msg, (Imu, MagneticField))
+        frame_end = 16 + len(msg.header.frame_id) + 1
+        aligned = 4 + -(-(frame_end - 4) // 8) * 8
+        assert data[frame_end:aligned] == bytes(aligned - frame_end)
+    array = DiagnosticArray(status=[DiagnosticStatus(name='n', message='m')] * 3)
+    assert deserialize_message(deterministic_cdr(array), DiagnosticArray) == array
+    assert len({deterministic_cdr(array) for _ in range(200)}) == 1
