@@ -3,9 +3,12 @@ Pedestrian dead reckoning for a hip-, trunk- or wrist-worn board: steps times he
 
 Each detected step moves the position by its length along the heading the orientation filter
 gives for the board's x axis (plus a fixed ``heading_offset`` for a board not mounted facing
-forward), averaged over the step so the hip's yaw sway cancels. The position is 2D (z = 0):
+forward), averaged over the step so the hip's yaw sway cancels. The average covers the step itself,
+from the previous step's peak to this one's, at most ``heading_window`` seconds: after standing and turning on the spot, the first
+step goes the new way, not the mean of the turn. The position is 2D (z = 0):
 step models carry no height.
 """
+from collections import deque
 from dataclasses import dataclass, field as dataclass_field
 import math
 
@@ -24,6 +27,7 @@ class PdrConfig:
     steps: StepDetectorConfig = dataclass_field(default_factory=StepDetectorConfig)
     heading_offset: float = 0.0
     step_length_stddev: float = 0.05
+    heading_window: float = 0.8
 
     def validate(self):
         """Raise ValueError when a value is out of range."""
@@ -31,6 +35,8 @@ class PdrConfig:
         self.steps.validate()
         if not math.isfinite(self.heading_offset):
             raise ValueError('heading_offset must be finite')
+        if not (math.isfinite(self.heading_window) and self.heading_window > 0.0):
+            raise ValueError('heading_window must be finite and > 0 (s)')
         if not (math.isfinite(self.step_length_stddev) and self.step_length_stddev >= 0.0):
             raise ValueError('step_length_stddev must be finite and >= 0 (fraction of a step)')
 
@@ -53,7 +59,7 @@ class PedestrianDeadReckoning:
         self._position = np.zeros(3)
         self._velocity = np.zeros(3)
         self._covariance = np.zeros((3, 3))
-        self._heading_sum = np.zeros(2)
+        self._headings = deque()
         self._last_step_time = None
         self._t = None
         self.distance_travelled = 0.0
@@ -99,7 +105,10 @@ class PedestrianDeadReckoning:
             return None
         self._t = t
         heading = self.walking_heading
-        self._heading_sum += (math.cos(heading), math.sin(heading))
+        self._headings.append((t, math.cos(heading), math.sin(heading)))
+        # Steps are reported a little after their peak: keep enough history to look back.
+        while self._headings and self._headings[0][0] < t - 3.0 * self.config.heading_window:
+            self._headings.popleft()
         step = self.step_detector.update(t, accel)
         if step is None:
             if (self._last_step_time is not None
@@ -110,11 +119,16 @@ class PedestrianDeadReckoning:
         return step
 
     def _take_step(self, step):
-        if np.any(self._heading_sum):
-            heading = math.atan2(self._heading_sum[1], self._heading_sum[0])
+        oldest = step.t - self.config.heading_window
+        if self._last_step_time is not None:
+            oldest = max(oldest, self._last_step_time)
+        window = [h for h in self._headings if oldest <= h[0] <= step.t]
+        cos_sum = sum(h[1] for h in window)
+        sin_sum = sum(h[2] for h in window)
+        if cos_sum or sin_sum:
+            heading = math.atan2(sin_sum, cos_sum)
         else:
             heading = self.walking_heading
-        self._heading_sum[:] = 0.0
         direction = np.array([math.cos(heading), math.sin(heading), 0.0])
         self._position = self._position + step.length * direction
         duration = None if self._last_step_time is None else step.t - self._last_step_time
