@@ -3,10 +3,10 @@ Pedestrian dead reckoning for a hip-, trunk- or wrist-worn board: steps times he
 
 Each detected step moves the position by its length along the heading the orientation filter
 gives for the board's x axis (plus a fixed ``heading_offset`` for a board not mounted facing
-forward), averaged over the step so the hip's yaw sway cancels. The average covers the step itself,
-from the previous step's peak to this one's, at most ``heading_window`` seconds: after standing and turning on the spot, the first
-step goes the new way, not the mean of the turn. The position is 2D (z = 0):
-step models carry no height.
+forward), averaged over the step so the hip's yaw sway cancels. The average covers the step
+itself, from the previous step's peak to this one's, at most ``heading_window`` seconds:
+after standing and turning on the spot, the first step goes the new way, not the mean of the
+turn. The position is 2D (z = 0): step models carry no height.
 """
 from collections import deque
 from dataclasses import dataclass, field as dataclass_field
