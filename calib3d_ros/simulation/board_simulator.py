@@ -116,6 +116,7 @@ class InemoV2Board:
         self.accel_chip = chip_models.Lsm303dlhAccel(range_g=2)
         self.counter = 0
         self.row = 0
+        self.start_row = 0
         self.frames_sent = 0
         self.finished = False
 
@@ -176,6 +177,7 @@ class InemoV2Board:
             self.counter = 0
             # The wearer has been moving since power-up: stream from the sample due next.
             self.row = int(np.searchsorted(self.recording.imu_t, elapsed_s, side='right'))
+            self.start_row = self.row
             return _ack(message_id)
         if message_id == inemo_v2.MSG_STOP_ACQUISITION:
             self.streaming = False

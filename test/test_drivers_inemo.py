@@ -1,0 +1,145 @@
+"""inemo_driver against the simulated iNEMO V2 board through a pseudo-terminal, over DDS."""
+import time
+
+from calib3d_ros.ros.conversions import stamp_to_seconds
+from calib3d_ros.ros.inemo_driver_node import InemoDriverNode
+from calib3d_ros.simulation.board_simulator import FaultPlan, InemoV2Board
+from calib3d_ros.simulation.pty_link import PtyBoardRunner
+from calib3d_ros.simulation.scenarios import simulate_scenario
+from diagnostic_msgs.msg import DiagnosticArray
+import numpy as np
+import pytest
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import FluidPressure, Imu, MagneticField, Temperature
+
+TIMEOUT_S = 30.0
+
+
+@pytest.fixture(scope='module')
+def recording():
+    return simulate_scenario('hip_walk_loop', 4, duration_s=4.0)
+
+
+class Harness:
+    """A board behind a pty, the driver node and a subscriber node in one executor."""
+
+    def __init__(self, context, recording, faults=None, link_path=None, **parameters):
+        self.board = InemoV2Board(recording, faults)
+        self.runner = PtyBoardRunner(self.board, link_path=link_path)
+        port = self.runner.start()
+        overrides = [Parameter('port', value=port), Parameter('reopen.max_backoff_s', value=0.2)]
+        overrides += [Parameter(k.replace('__', '.'), value=v) for k, v in parameters.items()]
+        self.driver = InemoDriverNode(context=context, parameter_overrides=overrides)
+        self.sink = self.driver.__class__.__mro__[1]('sink', context=context)
+        self.received = {name: [] for name in ('imu', 'mag', 'temperature', 'pressure',
+                                                'diagnostics')}
+        for name, kind, topic in (('imu', Imu, 'imu/data_raw'), ('mag', MagneticField, 'imu/mag'),
+                                  ('temperature', Temperature, 'imu/temperature'),
+                                  ('pressure', FluidPressure, 'imu/pressure'),
+                                  ('diagnostics', DiagnosticArray, '/diagnostics')):
+            self.sink.create_subscription(kind, topic, self.received[name].append, 2000)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.driver)
+        self.executor.add_node(self.sink)
+
+    def spin_until(self, condition, timeout_s=TIMEOUT_S):
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and not condition():
+            self.executor.spin_once(timeout_sec=0.005)
+        return condition()
+
+    def run_to_end(self):
+        assert self.spin_until(lambda: self.runner.finished), 'the board never finished'
+        sent = self.board.frames_sent
+        self.spin_until(lambda: len(self.received['imu']) >= sent, timeout_s=2.0)
+        self.spin_until(lambda: False, timeout_s=0.3)  # let the last messages arrive
+
+    def close(self):
+        self.driver.shutdown()
+        self.runner.stop()
+        self.executor.shutdown()
+        self.driver.destroy_node()
+        self.sink.destroy_node()
+
+
+def imu_values(messages):
+    """Return (N, 6) accel and gyro of Imu messages."""
+    return np.array([[m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z,
+                      m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z]
+                     for m in messages])
+
+
+def all_from_recording(recording, messages):
+    """Return True when every message carries the values of some recording sample."""
+    known = {tuple(row) for row in np.round(np.hstack([recording.accel, recording.gyro]), 9)}
+    return all(tuple(v) in known for v in np.round(imu_values(messages), 9))
+
+
+def test_clean_stream_reproduces_the_recording(rclpy_context, recording):
+    harness = Harness(rclpy_context, recording)
+    try:
+        harness.run_to_end()
+        imu = harness.received['imu']
+        assert len(imu) == harness.board.frames_sent > 300
+        rows = harness.board.start_row + np.arange(len(imu))
+        values = imu_values(imu)
+        # The same counts and the same nominal factors: identical to the last bit.
+        assert np.abs(values[:, :3] - recording.accel[rows]).max() < 1e-12
+        assert np.abs(values[:, 3:] - recording.gyro[rows]).max() < 1e-12
+        first = imu[0]
+        assert first.orientation_covariance[0] == -1.0
+        assert first.header.frame_id == 'imu_link'
+        accel_std = harness.driver.accel_chip.noise_std_si
+        assert first.linear_acceleration_covariance[0] == pytest.approx(accel_std ** 2)
+        stamps = np.array([stamp_to_seconds(m.header.stamp) for m in imu])
+        assert (np.diff(stamps) > 0).all()
+        assert np.median(np.diff(stamps)) == pytest.approx(0.01, abs=5e-4)
+        mags = harness.received['mag']
+        assert 25 <= len(mags) / (len(imu) / 100.0) <= 36  # the 30 Hz chip, held in frames
+        mag_values = np.array([[m.magnetic_field.x, m.magnetic_field.y, m.magnetic_field.z]
+                               for m in mags])
+        expected = recording.mag[recording.mag_index[rows]]
+        assert all(np.abs(expected - value).max(axis=1).min() < 1e-12 for value in mag_values)
+        temperature = harness.received['temperature'][-1].temperature
+        assert temperature == pytest.approx(recording.temperature_c[rows[-1]], abs=0.26)
+        pressure = harness.received['pressure'][-1].fluid_pressure
+        assert pressure == pytest.approx(recording.pressure_pa[rows[-1]], abs=10.0)
+        statuses = [s for array in harness.received['diagnostics'] for s in array.status]
+        assert any(s.message == 'streaming' for s in statuses)
+        assert harness.driver.counter.lost == 0 and harness.driver.parser.stats.resyncs == 0
+    finally:
+        harness.close()
+
+
+def test_faults_are_survived_and_counted(rclpy_context, recording, tmp_path):
+    faults = FaultPlan(garbage_rate_hz=8.0, truncate_probability=0.02, drop_probability=0.02,
+                       nack_commands=2, vanish_at_s=1.5, vanish_for_s=0.4, seed=5)
+    harness = Harness(rclpy_context, recording, faults, link_path=str(tmp_path / 'inemo'))
+    try:
+        harness.run_to_end()
+        driver, injected = harness.driver, harness.board.injected
+        assert harness.runner.vanished == 1
+        assert driver.link.losses >= 1 and driver.link.opens >= 2
+        assert driver.session.nacks >= injected.nacks == 2
+        assert driver.parser.stats.discarded_bytes >= 0.5 * injected.garbage_bytes
+        assert driver.counter.lost >= injected.dropped
+        imu = harness.received['imu']
+        assert all_from_recording(recording, imu), 'a damaged frame reached imu/data_raw'
+        assert harness.board.start_row > 150  # restarted after the unplug at 1.5 s ...
+        last = imu_values(imu[-1:])[0, :3]
+        tail = recording.accel[-10:]
+        assert np.abs(tail - last).max(axis=1).min() < 1e-12  # ... and ran to the end
+        assert len(imu) > 0.6 * recording.imu_t.size
+        statuses = [s for array in harness.received['diagnostics'] for s in array.status]
+        values = {kv.key: kv.value for kv in statuses[-1].values}
+        assert int(values['port_losses']) >= 1 and int(values['discarded_bytes']) > 0
+        assert int(values['lost_frames']) == driver.counter.lost
+    finally:
+        harness.close()
+
+
+def test_invalid_parameters_are_refused(rclpy_context):
+    with pytest.raises(Exception):
+        InemoDriverNode(context=rclpy_context, parameter_overrides=[
+            Parameter('accel.range_g', value=3)])
