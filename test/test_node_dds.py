@@ -285,3 +285,18 @@ def test_valid_parameter_change_applies_and_keeps_the_calibration(harness):
     assert harness.node.get_parameter('diagnostics_period_s').value == 0.2
     result = harness.node.set_parameters([Parameter('diagnostics_period_s', value=2.0)])[0]
     assert not result.successful
+
+
+def test_markers_are_published_when_enabled(rclpy_context, tmp_path):
+    from visualization_msgs.msg import MarkerArray
+    harness = Harness(rclpy_context, tmp_path / 'calibration.yaml', **{'markers.enabled': True})
+    try:
+        received = []
+        harness.peer.create_subscription(MarkerArray, '/board/calibration_node/markers',
+                                         received.append, 10)
+        harness.publish(list(messages(make_stream(default_truth(), duration_s=2.0,
+                                                  imu_rate=50.0, seed=28))))
+        harness.wait_for(lambda: received)
+        assert {m.ns for m in received[-1].markers} == {'calib3d/accel', 'calib3d/mag'}
+    finally:
+        harness.close()

@@ -1,0 +1,71 @@
+"""
+Start one board: its driver, the calibration node and the dead-reckoning node.
+
+    ros2 launch calib3d_ros calib3d.launch.py board:=inemo port:=/dev/ttyACM0 namespace:=wrist
+    ros2 launch calib3d_ros calib3d.launch.py board:=sim use_sim_time:=true
+
+Every node runs in ``namespace`` (one namespace per board) with the config/*.yaml files
+of the package share directory; ``use_sim_time`` makes them follow /clock (bag replay).
+"""
+import os
+
+from ament_index_python.packages import get_package_share_directory
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, OpaqueFunction
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+PACKAGE = 'calib3d_ros'
+# board: (driver executable, driver config, calibration config on top of calibration.yaml)
+BOARDS = {
+    'inemo': ('inemo_driver', 'inemo.yaml', 'calibration_inemo.yaml'),
+    'bodyguard': ('bodyguard_driver', 'bodyguard.yaml', 'calibration_bodyguard.yaml'),
+    'sim': ('sim_board', 'sim_board.yaml', 'calibration_sim.yaml'),
+}
+ARGUMENTS = {
+    'board': ('inemo', 'inemo, bodyguard or sim'),
+    'namespace': ('', 'namespace of every node of this board, e.g. wrist'),
+    'port': ('', "serial device of the board ('' = the driver config's port)"),
+    'use_sim_time': ('false', 'true: follow /clock (bag replay, simulator with clock)'),
+    'calibration_file': ('', "calibration YAML ('' = the config's default)"),
+}
+
+
+def generate_launch_description():
+    """Return the launch description: the arguments, then the three nodes of the board."""
+    actions = [DeclareLaunchArgument(name, default_value=default, description=description)
+               for name, (default, description) in ARGUMENTS.items()]
+    actions.append(OpaqueFunction(function=_board_nodes))
+    return LaunchDescription(actions)
+
+
+def _board_nodes(context):
+    def argument(name):
+        return LaunchConfiguration(name).perform(context)
+
+    board = argument('board')
+    if board not in BOARDS:
+        raise RuntimeError(f'board must be one of {sorted(BOARDS)}, not {board!r}')
+    driver, driver_config, calibration_config = BOARDS[board]
+    config_dir = os.path.join(get_package_share_directory(PACKAGE), 'config')
+    namespace = argument('namespace')
+    common = {'use_sim_time': argument('use_sim_time').lower() in ('true', '1', 'yes')}
+    driver_overrides = dict(common)
+    if argument('port'):
+        driver_overrides['port'] = argument('port')
+    calibration_overrides = dict(common)
+    if argument('calibration_file'):
+        calibration_overrides['calibration_file'] = argument('calibration_file')
+    return [
+        Node(package=PACKAGE, executable=driver, name=driver, namespace=namespace,
+             output='screen',
+             parameters=[os.path.join(config_dir, driver_config), driver_overrides]),
+        Node(package=PACKAGE, executable='calibration_node', name='calibration_node',
+             namespace=namespace, output='screen',
+             parameters=[os.path.join(config_dir, 'calibration.yaml'),
+                         os.path.join(config_dir, calibration_config),
+                         calibration_overrides]),
+        Node(package=PACKAGE, executable='dead_reckoning_node', name='dead_reckoning_node',
+             namespace=namespace, output='screen',
+             parameters=[os.path.join(config_dir, 'dead_reckoning.yaml'), common]),
+    ]

@@ -1,0 +1,72 @@
+"""The launch file parses and names real executables; config/calibration*.yaml load as is."""
+import ast
+import importlib.util
+from pathlib import Path
+
+from calib3d_ros.ros.bag_replay import parse_parameters_file
+from calib3d_ros.ros.calibration_node import CalibrationNode
+from calib3d_ros.ros.calibration_processor import validate_parameters
+import pytest
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+LAUNCH_FILE = REPO_ROOT / 'launch' / 'calib3d.launch.py'
+CALIBRATION_CONFIGS = sorted((REPO_ROOT / 'config').glob('calibration*.yaml'))
+
+
+def _launch_constant(name):
+    tree = ast.parse(LAUNCH_FILE.read_text(), filename=str(LAUNCH_FILE))
+    for node in tree.body:
+        if isinstance(node, ast.Assign) and node.targets[0].id == name:
+            return ast.literal_eval(node.value)
+    raise AssertionError(f'{name} not found in {LAUNCH_FILE}')
+
+
+def _console_scripts():
+    tree = ast.parse((REPO_ROOT / 'setup.py').read_text())
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Dict):
+            for key, value in zip(node.keys, node.values):
+                if isinstance(key, ast.Constant) and key.value == 'console_scripts':
+                    return {entry.split('=')[0].strip() for entry in ast.literal_eval(value)}
+    raise AssertionError('no console_scripts in setup.py')
+
+
+def test_launch_file_compiles_and_names_existing_executables_and_configs():
+    compile(LAUNCH_FILE.read_text(), str(LAUNCH_FILE), 'exec')
+    scripts = _console_scripts()
+    boards = _launch_constant('BOARDS')
+    assert set(boards) == {'inemo', 'bodyguard', 'sim'}
+    for driver, driver_config, calibration_config in boards.values():
+        assert driver in scripts
+        assert (REPO_ROOT / 'config' / driver_config).is_file()
+        assert (REPO_ROOT / 'config' / calibration_config).is_file()
+    assert {'calibration_node', 'dead_reckoning_node'} <= scripts
+    assert set(_launch_constant('ARGUMENTS')) == {
+        'board', 'namespace', 'port', 'use_sim_time', 'calibration_file'}
+
+
+@pytest.mark.skipif(importlib.util.find_spec('launch_ros') is None,
+                    reason='launch / launch_ros are not installable from PyPI here')
+def test_launch_description_builds():
+    spec = importlib.util.spec_from_file_location('calib3d_launch', LAUNCH_FILE)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    assert module.generate_launch_description().entities
+
+
+@pytest.mark.parametrize('config', CALIBRATION_CONFIGS, ids=lambda p: p.name)
+def test_calibration_config_is_accepted_by_the_node(config, rclpy_context, tmp_path):
+    params = parse_parameters_file(config)
+    validate_parameters(params)
+    # Loaded the way ros2 run / launch loads it: a wrong type (1 for 1.0) fails here.
+    node = CalibrationNode(context=rclpy_context, cli_args=[
+        '--ros-args', '--params-file', str(REPO_ROOT / 'config' / 'calibration.yaml'),
+        '--params-file', str(config), '-p', f'calibration_file:={tmp_path / "c.yaml"}'])
+    try:
+        for sensor, block in params.items():
+            if not isinstance(block, dict):
+                continue
+            for name, value in block.items():
+                assert node.get_parameter(f'{sensor}.{name}').value == value
+    finally:
+        node.destroy_node()
