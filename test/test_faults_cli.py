@@ -1,0 +1,144 @@
+"""
+The command-line tool on bad input: a one-line reason and a non-zero exit, never a traceback.
+
+Every command that reads a file is given the broken versions a user produces by accident:
+missing files, empty or non-CSV files, wrong columns, rows of NaN, a directory that is not a
+bag, a bag cut in half, unusable parameters. Most cases run ``main()`` in-process (fast); two
+run ``python -m calib3d_ros`` as a real process, where a traceback would be visible.
+"""
+from pathlib import Path
+import shutil
+import subprocess
+import sys
+
+from calib3d_ros.__main__ import main
+import numpy as np
+import pytest
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+SMALL_BAG = REPO_ROOT / 'bags' / 'wrist_small_motion'
+
+
+@pytest.fixture(scope='module')
+def broken(tmp_path_factory):
+    """Return a folder of broken inputs, named by what is wrong with them."""
+    root = tmp_path_factory.mktemp('broken')
+    rng = np.random.default_rng(3)
+    (root / 'empty.csv').write_text('')
+    (root / 'header_only.csv').write_text('t,x,y,z\n')
+    (root / 'wrong_columns.csv').write_text('t,a,b\n0,1,2\n1,2,3\n')
+    (root / 'nan_rows.csv').write_text('t,x,y,z\n' + ''.join(
+        f'{i},nan,nan,nan\n' for i in range(100)))
+    (root / 'inf_rows.csv').write_text('t,x,y,z\n' + ''.join(
+        f'{i},inf,1,2\n' for i in range(100)))
+    (root / 'short_rows.csv').write_text('t,x,y,z\n' + ''.join(f'{i},1,2\n' for i in range(100)))
+    (root / 'prose.csv').write_text('Dear user,\nthis is a letter, not a table.\n')
+    (root / 'random.csv').write_bytes(rng.integers(0, 256, 4000, dtype=np.uint8).tobytes())
+    (root / 'plain.txt').write_text('not a bag\n')
+    (root / 'not_a_bag').mkdir()
+    (root / 'not_a_bag' / 'notes.txt').write_text('hello\n')
+    (root / 'random_mcap').mkdir()
+    (root / 'random_mcap' / 'x.mcap').write_bytes(
+        rng.integers(0, 256, 4000, dtype=np.uint8).tobytes())
+    truncated = root / 'truncated_bag'
+    shutil.copytree(SMALL_BAG, truncated)
+    mcap = next(truncated.glob('*.mcap'))
+    data = mcap.read_bytes()
+    mcap.write_bytes(data[:len(data) // 2])
+    (root / 'bad_yaml.yaml').write_text('{{{ not yaml\n')
+    (root / 'out_of_range.yaml').write_text(
+        '/**:\n  ros__parameters:\n    mag.window_size: 1\n')
+    return root
+
+
+FIT = ['fit', '--sensor', 'mag']
+CASES = [
+    # (case id, argv with {d} for the broken folder and {bag} for a good bag, reason part)
+    ('fit-missing-file', FIT + ['{d}/absent.csv', '--output', '{d}/o.yaml'], 'does not exist'),
+    ('fit-empty-file', FIT + ['{d}/empty.csv', '--output', '{d}/o.yaml'], 'is empty'),
+    ('fit-header-only', FIT + ['{d}/header_only.csv', '--output', '{d}/o.yaml'], 'no data'),
+    ('fit-wrong-columns', FIT + ['{d}/wrong_columns.csv', '--output', '{d}/o.yaml'],
+     'header lacks'),
+    ('fit-nan-rows', FIT + ['{d}/nan_rows.csv', '--output', '{d}/o.yaml'], 'valid samples'),
+    ('fit-inf-rows', FIT + ['{d}/inf_rows.csv', '--output', '{d}/o.yaml'], 'valid samples'),
+    ('fit-short-rows', FIT + ['{d}/short_rows.csv', '--output', '{d}/o.yaml'],
+     'valid samples'),
+    ('fit-prose', FIT + ['{d}/prose.csv', '--output', '{d}/o.yaml'], 'header lacks'),
+    ('fit-random-bytes', FIT + ['{d}/random.csv', '--output', '{d}/o.yaml'], 'cannot read'),
+    ('fit-not-a-bag', FIT + ['{d}/not_a_bag', '--topic', '/imu/mag', '--output',
+                             '{d}/o.yaml'], 'not a readable bag'),
+    ('fit-truncated-bag', FIT + ['{d}/truncated_bag', '--topic', '/imu/mag', '--output',
+                                 '{d}/o.yaml'], 'not a readable bag'),
+    ('fit-absent-topic', FIT + ['{bag}', '--topic', '/nosuch', '--output', '{d}/o.yaml'],
+     'no messages on /nosuch'),
+    ('fit-negative-field', FIT + ['{bag}', '--topic', '/imu/mag', '--field', '-1',
+                                  '--output', '{d}/o.yaml'], 'field must be'),
+    ('fit-unwritable-output', FIT + ['{bag}', '--topic', '/imu/mag', '--output',
+                                     '/proc/absent/o.yaml'], 'cannot write'),
+    ('replay-missing-bag', ['replay', '{d}/absent', '--output', '{d}/r1'], 'no such bag'),
+    ('replay-plain-file', ['replay', '{d}/plain.txt', '--output', '{d}/r2'],
+     'not a readable bag'),
+    ('replay-not-a-bag', ['replay', '{d}/not_a_bag', '--output', '{d}/r3'],
+     'not a readable bag'),
+    ('replay-random-mcap', ['replay', '{d}/random_mcap', '--output', '{d}/r4'],
+     'not a readable bag'),
+    ('replay-truncated-bag', ['replay', '{d}/truncated_bag', '--output', '{d}/r5'], 'bag'),
+    ('replay-output-exists', ['replay', '{bag}', '--output', '{bag}'], 'exists already'),
+    ('replay-missing-params', ['replay', '{bag}', '--output', '{d}/r6', '--params',
+                               '{d}/absent.yaml'], 'cannot read'),
+    ('replay-bad-yaml-params', ['replay', '{bag}', '--output', '{d}/r7', '--params',
+                                '{d}/bad_yaml.yaml'], 'not valid YAML'),
+    ('replay-out-of-range-params', ['replay', '{bag}', '--output', '{d}/r8', '--params',
+                                    '{d}/out_of_range.yaml'], 'window_size'),
+    ('evaluate-missing-bag', ['evaluate', '{d}/absent'], 'no such bag'),
+    ('evaluate-truncated-bag', ['evaluate', '{d}/truncated_bag'], 'not a readable bag'),
+    ('stability-wrong-columns', ['stability', '{d}/wrong_columns.csv', '--sensor', 'mag'],
+     'header lacks'),
+    ('simulate-unknown-scenario', ['simulate', 'nosuch', '--output', '{d}/s1'],
+     'unknown scenario'),
+    ('simulate-negative-duration', ['simulate', 'hip_walk_loop', '--duration', '-5',
+                                    '--output', '{d}/s2'], 'duration must be'),
+]
+
+
+def _fill(argv, broken):
+    return [a.replace('{d}', str(broken)).replace('{bag}', str(SMALL_BAG)) for a in argv]
+
+
+def _one_line_reason(err, out):
+    """Return the single line that explains the failure (stderr first)."""
+    text = err.strip() or out.strip()
+    assert 'Traceback' not in err + out
+    lines = [line for line in text.splitlines() if line.strip()]
+    assert len(lines) == 1, f'expected one line of reason, got: {text!r}'
+    return lines[0]
+
+
+@pytest.mark.parametrize('case, argv, reason', CASES, ids=[c[0] for c in CASES])
+def test_bad_input_gives_one_line_and_a_non_zero_exit(broken, capsys, case, argv, reason):
+    code = main(_fill(argv, broken))
+    captured = capsys.readouterr()
+    assert code != 0, f'{case}: exit 0 on bad input'
+    line = _one_line_reason(captured.err, captured.out)
+    assert reason in line, line
+    assert line.split(':', 1)[0] == argv[0], f'the reason should name the command: {line}'
+
+
+@pytest.mark.parametrize('argv, reason', [
+    (['replay', '{d}/truncated_bag', '--output', '{d}/p1'], 'bag'),
+    (FIT + ['{d}/random.csv', '--output', '{d}/p.yaml'], 'cannot read'),
+])
+def test_as_a_process_the_reason_is_on_stderr_without_traceback(broken, argv, reason):
+    result = subprocess.run([sys.executable, '-m', 'calib3d_ros'] + _fill(argv, broken),
+                            capture_output=True, text=True, timeout=120, cwd=REPO_ROOT)
+    assert result.returncode != 0
+    assert 'Traceback' not in result.stderr + result.stdout
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and reason in lines[0], result.stderr
+
+
+def test_an_unknown_command_is_a_usage_error(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(['nosuchcommand'])
+    assert exit_info.value.code == 2
+    assert "invalid choice: 'nosuchcommand'" in capsys.readouterr().err
