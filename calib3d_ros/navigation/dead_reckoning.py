@@ -224,6 +224,28 @@ class DeadReckoning:
         return self._engine.orientation
 
     @property
+    def quaternion(self):
+        """Return the body-to-ENU unit quaternion in scipy order x, y, z, w (no scipy call)."""
+        return self._attitude_source.quaternion
+
+    @property
+    def rotation_matrix(self):
+        """Return the attitude body to ENU as a 3x3 matrix."""
+        return self._attitude_source.rotation_matrix
+
+    @property
+    def heading(self):
+        """Return the ENU heading of the body x axis (rad, counter-clockwise from east)."""
+        matrix = self._attitude_source.rotation_matrix
+        return math.atan2(matrix[1, 0], matrix[0, 0])
+
+    @property
+    def _attitude_source(self):
+        if self.config.mode == 'pdr':
+            return self._engine.orientation_filter
+        return self._engine
+
+    @property
     def position_covariance(self):
         """Return the 3x3 position covariance (m^2)."""
         return self._engine.position_covariance
@@ -287,7 +309,5 @@ def run_dead_reckoning(t, accel, gyro, mag_t=None, mag=None, config=None):
             mag_index += 1
         dr.update_imu(float(t[k]), accel[k], gyro[k])
         positions[k] = dr.position
-        matrix = dr.engine.rotation_matrix if dr.config.mode == 'zupt' else \
-            dr.engine.orientation_filter.rotation_matrix
-        headings[k] = math.atan2(matrix[1, 0], matrix[0, 0])
+        headings[k] = dr.heading
     return positions, headings, dr

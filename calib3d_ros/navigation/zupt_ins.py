@@ -161,6 +161,11 @@ class ZuptIns:
         return Rotation.from_quat(self._q)
 
     @property
+    def quaternion(self):
+        """Return the body-to-ENU unit quaternion in scipy order x, y, z, w."""
+        return self._q.copy()
+
+    @property
     def rotation_matrix(self):
         """Return the attitude body to ENU as a 3x3 matrix."""
         return self._matrix.copy()

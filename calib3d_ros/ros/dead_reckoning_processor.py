@@ -10,7 +10,7 @@ import math
 
 from calib3d_ros.navigation.dead_reckoning import (
     DeadReckoning, DeadReckoningConfig, DeadReckoningError, PARAMETERS)
-from calib3d_ros.ros.conversions import all_finite, imu_to_arrays, magnetic_field_to_arrays
+from calib3d_ros.ros.conversions import imu_to_arrays, magnetic_field_to_arrays
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry, Path
 import numpy as np
@@ -81,7 +81,7 @@ class DeadReckoningProcessor:
         """Process a calibrated Imu; return the Odometry at its stamp, or None if skipped."""
         self.counts['imu_in'] += 1
         t, accel, gyro, _, gyro_cov = imu_to_arrays(msg)
-        if not all_finite(accel, gyro) or not math.isfinite(t):
+        if not math.isfinite(float(accel.sum() + gyro.sum() + t)):
             self.counts['imu_skipped_bad_value'] += 1
             return None
         if self._last_stamp is not None and t <= self._last_stamp:
@@ -126,13 +126,15 @@ class DeadReckoningProcessor:
     def _odometry(self, stamp, gyro, gyro_cov):
         dr = self.dead_reckoning
         position = dr.position
-        velocity_world = dr.velocity
-        rotation = dr.orientation
-        quaternion = rotation.as_quat()
-        velocity_body = rotation.inv().apply(velocity_world)
+        quaternion = dr.quaternion
+        matrix = dr.rotation_matrix
+        # The twist of nav_msgs/Odometry is in the child (body) frame.
+        velocity_body = matrix.T @ dr.velocity
         position_cov = dr.position_covariance
         attitude_cov = dr.orientation_covariance
-        if not all_finite(position, velocity_body, quaternion, position_cov, attitude_cov):
+        # One sum is finite exactly when every term is (NaN and inf propagate).
+        if not math.isfinite(float(position.sum() + velocity_body.sum() + quaternion.sum()
+                                   + position_cov.sum() + attitude_cov.sum())):
             return None
         odom = Odometry()
         odom.header.stamp = stamp
@@ -152,11 +154,10 @@ class DeadReckoningProcessor:
         twist_cov = np.zeros((6, 6))
         if self.config.mode == 'zupt':
             world_cov = dr.engine.velocity_covariance
-            matrix = rotation.as_matrix()
             twist_cov[:3, :3] = matrix.T @ world_cov @ matrix
         else:
             twist_cov[:3, :3] = np.eye(3) * PDR_VELOCITY_VARIANCE
-        twist_cov[3:, 3:] = gyro_cov if all_finite(gyro_cov) else 0.0
+        twist_cov[3:, 3:] = gyro_cov if math.isfinite(float(gyro_cov.sum())) else 0.0
         odom.twist.covariance = _covariance_field(twist_cov)
         return odom
 

@@ -1,0 +1,69 @@
+"""The evaluate command on a short simulated bag: three variants via replay, table, plots."""
+import json
+
+from calib3d_ros.__main__ import main
+from calib3d_ros.commands.evaluate import (
+    evaluate_bag, PAPER_FIGURES, read_ground_truth, VARIANTS, write_recording_bag)
+from calib3d_ros.simulation.scenarios import simulate_scenario
+import numpy as np
+import pytest
+
+
+def make_bag(tmp_path_factory, duration_s):
+    recording = simulate_scenario('hip_walk_loop', 3, duration_s=duration_s)
+    path = tmp_path_factory.mktemp('evaluate') / 'walk'
+    write_recording_bag(recording, path)
+    return path, recording
+
+
+@pytest.fixture(scope='module')
+def short_walk_bag(tmp_path_factory):
+    return make_bag(tmp_path_factory, 20.0)
+
+
+@pytest.fixture(scope='module')
+def tiny_walk_bag(tmp_path_factory):
+    return make_bag(tmp_path_factory, 8.0)
+
+
+def test_ground_truth_round_trips_through_the_bag(short_walk_bag):
+    path, recording = short_walk_bag
+    t, positions, headings, calibration = read_ground_truth(path)
+    assert t.size == recording.imu_t.size
+    np.testing.assert_allclose(positions[-1], recording.truth.position[-1]
+                               - recording.truth.position[0], atol=1e-9)
+    assert set(calibration) == {'accel', 'gyro', 'mag'}
+    np.testing.assert_allclose(calibration['mag'].offset,
+                               recording.true_calibration['mag'].offset)
+
+
+def test_three_variants_table_plots_and_json(short_walk_bag, tmp_path):
+    path, _ = short_walk_bag
+    report = evaluate_bag(path, plots_dir=tmp_path / 'plots', one_off_duration_s=8.0,
+                          dead_reckoning_params={'declination': 0.0524})
+    assert list(report.variants) == list(VARIANTS)
+    for variant in report.variants.values():
+        metrics = variant.metrics
+        assert np.isfinite(metrics.final_error_m) and np.isfinite(metrics.ate_m)
+        assert 8.0 < metrics.distance_m < 30.0
+        assert np.isfinite(metrics.heading_rmse_deg)
+    table = report.format_table()
+    for name in VARIANTS:
+        assert name in table and PAPER_FIGURES[name] in table
+    names = {p.name for p in report.plots}
+    assert {'trajectories.png', 'error_vs_distance.png'} <= names
+    assert all(p.stat().st_size > 1000 for p in report.plots)
+    data = report.to_dict()
+    json.dumps(data)
+    assert data['variants']['raw']['metrics']['final_error_m'] >= 0.0
+
+
+def test_command_line_closed_loop_and_errors(tiny_walk_bag, tmp_path, capsys):
+    path, _ = tiny_walk_bag
+    out = tmp_path / 'report.json'
+    assert main(['evaluate', str(path), '--closed-loop', '--json', str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert 'closed loop' in printed and 'continuous' in printed
+    assert json.loads(out.read_text())['closed_loop'] is True
+    assert main(['evaluate', str(tmp_path / 'missing_bag')]) == 1
+    assert 'evaluate:' in capsys.readouterr().out
