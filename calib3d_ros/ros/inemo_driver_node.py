@@ -19,6 +19,7 @@ from calib3d_ros.ros.serial_port import SerialLink
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
 import rclpy
+from rclpy.clock import Clock as RosClock, ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -103,8 +104,12 @@ class InemoDriverNode(Node):
         self.temperature_pub = self.create_publisher(Temperature, 'imu/temperature', qos)
         self.pressure_pub = self.create_publisher(FluidPressure, 'imu/pressure', qos)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.create_timer(values['poll_period_s'], self._poll)
-        self.create_timer(values['diagnostics_period_s'], self._publish_diagnostics)
+        # Port I/O runs on the host's steady clock even under use_sim_time: a /clock that
+        # pauses must not stop the reading. Stamps still come from the node's clock.
+        steady = RosClock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(values['poll_period_s'], self._poll, clock=steady)
+        self.create_timer(values['diagnostics_period_s'], self._publish_diagnostics,
+                          clock=steady)
 
     def _now(self):
         return self.get_clock().now().nanoseconds * 1e-9

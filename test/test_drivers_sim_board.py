@@ -1,0 +1,148 @@
+"""sim_board (direct and pty modes), the simulated bag writer and the simulate command."""
+import time
+
+from calib3d_ros.__main__ import main as calib3d_main
+from calib3d_ros.estimation.calibration_model import CalibrationEstimate
+from calib3d_ros.ros.conversions import stamp_to_seconds
+from calib3d_ros.ros.inemo_driver_node import InemoDriverNode
+from calib3d_ros.ros.sim_board_node import SimBoardNode
+from calib3d_ros.ros.simulated_bag import STAMP_OFFSET_S, write_simulated_bag
+from calib3d_ros.simulation.scenarios import simulate_scenario
+from calib3d_ros.storage.bags import list_topics, read_bag
+from nav_msgs.msg import Odometry
+import numpy as np
+import pytest
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import Imu, MagneticField
+from std_msgs.msg import String
+import yaml
+
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def spin(executor, condition, timeout_s=30.0):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and not condition():
+        executor.spin_once(timeout_sec=0.005)
+    return condition()
+
+
+def subscribe(node):
+    received = {'imu': [], 'mag': [], 'odom': [], 'calibration': [], 'clock': []}
+    node.create_subscription(Imu, 'imu/data_raw', received['imu'].append, 5000)
+    node.create_subscription(MagneticField, 'imu/mag', received['mag'].append, 5000)
+    node.create_subscription(Odometry, 'ground_truth/odom', received['odom'].append, 5000)
+    node.create_subscription(String, 'ground_truth/calibration',
+                             received['calibration'].append, LATCHED)
+    node.create_subscription(Clock, '/clock', received['clock'].append, 100)
+    return received
+
+
+def test_direct_mode_publishes_raw_topics_truth_and_clock_sped_up(rclpy_context):
+    sim = SimBoardNode(context=rclpy_context, parameter_overrides=[
+        Parameter('scenario', value='compass_2d_walk'), Parameter('duration_s', value=6.0),
+        Parameter('speed', value=10.0), Parameter('publish_clock', value=True)])
+    sink = Node('sink', context=rclpy_context)
+    received = subscribe(sink)
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    executor.add_node(sim)
+    executor.add_node(sink)
+    try:
+        assert spin(executor, lambda: sim.finished and len(received['odom']) >= 600)
+        spin(executor, lambda: len(received['imu']) >= 600, timeout_s=2.0)
+        assert len(received['imu']) == 600 and len(received['mag']) == 60
+        assert np.isnan(received['mag'][0].magnetic_field.z)
+        (calibration,) = received['calibration']
+        blocks = yaml.safe_load(calibration.data)
+        assert CalibrationEstimate.from_dict(blocks['mag']).planar
+        odom = received['odom'][-1]
+        assert odom.header.frame_id == 'odom' and odom.child_frame_id == 'base_link'
+        last_truth = sim.recording.truth.position[-1] - sim.recording.truth.position[0]
+        assert odom.pose.pose.position.x == pytest.approx(last_truth[0])
+        stamps = [stamp_to_seconds(m.header.stamp) for m in received['imu']]
+        assert stamps[0] == pytest.approx(STAMP_OFFSET_S)
+        clock = [stamp_to_seconds(m.clock) for m in received['clock']]
+        assert np.all(np.diff(clock) >= 0) and clock[-1] == pytest.approx(stamps[-1], abs=0.02)
+    finally:
+        executor.shutdown()
+        sim.destroy_node()
+        sink.destroy_node()
+
+
+def test_pty_mode_feeds_the_driver_under_sim_time(rclpy_context, tmp_path):
+    port = str(tmp_path / 'sim_inemo')
+    sim = SimBoardNode(context=rclpy_context, parameter_overrides=[
+        Parameter('scenario', value='full_rotations'), Parameter('duration_s', value=8.0),
+        Parameter('mode', value='pty'), Parameter('port', value=port),
+        Parameter('speed', value=2.0), Parameter('publish_clock', value=True)])
+    driver = InemoDriverNode(context=rclpy_context, parameter_overrides=[
+        Parameter('port', value=port), Parameter('use_sim_time', value=True)])
+    sink = Node('sink', context=rclpy_context)
+    imu = []
+    sink.create_subscription(Imu, 'imu/data_raw', imu.append, 5000)
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    for node in (sim, driver, sink):
+        executor.add_node(node)
+    try:
+        assert spin(executor, lambda: sim.runner.finished)
+        sent = sim.runner.board.frames_sent
+        spin(executor, lambda: len(imu) >= sent, timeout_s=5.0)
+        # However long the handshake took, every frame sent after Start arrives.
+        assert len(imu) == sim.runner.board.frames_sent > 100
+        # Driver stamps (receive time on /clock, counter-smoothed) line up with the truth.
+        recording = sim.recording
+        stamps = np.array([stamp_to_seconds(m.header.stamp) for m in imu]) - STAMP_OFFSET_S
+        rows = sim.runner.board.start_row + np.arange(len(imu))
+        assert np.median(np.abs(stamps - recording.imu_t[rows])) < 0.05
+        accel = np.array([[m.linear_acceleration.x, m.linear_acceleration.y,
+                           m.linear_acceleration.z] for m in imu])
+        assert np.abs(accel - recording.accel[rows]).max() < 1e-12
+    finally:
+        driver.shutdown()
+        sim.shutdown()
+        executor.shutdown()
+        for node in (sim, driver, sink):
+            node.destroy_node()
+
+
+def test_simulated_bag_has_truth_first_and_the_raw_topics(tmp_path):
+    recording = simulate_scenario('wrist_small_motion', 2, duration_s=5.0)
+    counts = write_simulated_bag(recording, tmp_path / 'bag', odom_every=2)
+    assert counts['/imu/data_raw'] == 500 and counts['/ground_truth/odom'] == 250
+    assert counts['/imu/mag'] == recording.mag_t.size
+    first = next(read_bag(tmp_path / 'bag'))
+    assert first.topic == '/ground_truth/calibration'
+    blocks = yaml.safe_load(first.msg.data)
+    accel = CalibrationEstimate.from_dict(blocks['accel'])
+    assert np.allclose(accel.offset, recording.true_calibration['accel'].offset)
+    imu = [m.msg for m in read_bag(tmp_path / 'bag', ['/imu/data_raw'])]
+    assert imu[10].linear_acceleration.x == recording.accel[10, 0]
+    assert stamp_to_seconds(imu[10].header.stamp) == pytest.approx(STAMP_OFFSET_S + 0.1)
+
+
+def test_simulate_command_writes_a_bag_and_reports_bad_input(tmp_path, capsys):
+    output = tmp_path / 'cli'
+    code = calib3d_main(['simulate', 'full_rotations', '--seed', '3', '--duration', '3',
+                         '--output', str(output)])
+    assert code == 0
+    topics = list_topics(output)
+    assert topics['/imu/data_raw'] == ('sensor_msgs/msg/Imu', 300)
+    assert calib3d_main(['simulate', 'nonsense', '--output', str(tmp_path / 'x')]) == 2
+    assert 'unknown scenario' in capsys.readouterr().err
+    assert calib3d_main(['simulate', 'full_rotations', '--output', str(output)]) == 2
+
+
+def test_real_recording_conversion_keeps_its_licence(tmp_path, shared_data):
+    output = tmp_path / 'real'
+    code = calib3d_main(['simulate', '--from-recording', 'xio_fusion_sensor_data',
+                         '--output', str(output), '--data-dir', str(shared_data)])
+    assert code == 0
+    assert (tmp_path / 'licenses' / 'xio_fusion_sensor_data' / 'LICENSE.md').is_file()
+    first = next(read_bag(output, ['/imu/data_raw'])).msg
+    assert first.linear_acceleration.z == pytest.approx(0.9970807 * 9.80665)
+    assert first.angular_velocity.y == pytest.approx(np.radians(-0.1517251))
