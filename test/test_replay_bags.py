@@ -317,6 +317,13 @@ def test_deterministic_cdr_round_trips_and_zeroes_padding():
         frame_end = 16 + len(msg.header.frame_id) + 1
         aligned = 4 + -(-(frame_end - 4) // 8) * 8
         assert data[frame_end:aligned] == bytes(aligned - frame_end)
-    array = DiagnosticArray(status=[DiagnosticStatus(name='n', message='m')] * 3)
-    assert deserialize_message(deterministic_cdr(array), DiagnosticArray) == array
-    assert len({deterministic_cdr(array) for _ in range(200)}) == 1
+    from diagnostic_msgs.msg import KeyValue
+    array = DiagnosticArray(status=[DiagnosticStatus(
+        level=DiagnosticStatus.WARN, name='calib3d: mag', message='disturbed: 71 \u00b5T',
+        hardware_id='/wrist', values=[KeyValue(key='state', value='disturbed')] * 3)] * 3)
+    array.header.stamp.sec, array.header.stamp.nanosec = 12, 345
+    data = deterministic_cdr(array)
+    assert deserialize_message(data, DiagnosticArray) == array
+    assert data == bytes(TYPESTORE.serialize_cdr(TYPESTORE.deserialize_cdr(
+        bytes(serialize_message(array)), 'diagnostic_msgs/msg/DiagnosticArray'),
+        'diagnostic_msgs/msg/DiagnosticArray'))

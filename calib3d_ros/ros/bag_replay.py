@@ -386,6 +386,8 @@ def deterministic_cdr(msg):
     serializer, which writes zeros.
     """
     name = type_name(msg)
+    if name == 'diagnostic_msgs/msg/DiagnosticArray':
+        return _diagnostic_array_cdr(msg)
     data = bytearray(serialize_message(msg))
     strings = _STRINGS_BEFORE_FLOATS.get(name)
     if strings is None or data[:2] != b'\x00\x01':
@@ -399,6 +401,40 @@ def deterministic_cdr(msg):
         position += 4 + length
     _zero_to_alignment(data, position, 8)
     return bytes(data)
+
+
+def _diagnostic_array_cdr(array):
+    """Encode a DiagnosticArray as little-endian CDR with zero padding (1 Hz, many strings)."""
+    writer = _CdrWriter()
+    writer.uint32(array.header.stamp.sec & 0xFFFFFFFF)
+    writer.uint32(array.header.stamp.nanosec)
+    writer.string(array.header.frame_id)
+    writer.uint32(len(array.status))
+    for status in array.status:
+        writer.buffer += bytes(status.level)
+        for text in (status.name, status.message, status.hardware_id):
+            writer.string(text)
+        writer.uint32(len(status.values))
+        for item in status.values:
+            writer.string(item.key)
+            writer.string(item.value)
+    return bytes(writer.buffer)
+
+
+class _CdrWriter:
+    """The few CDR primitives a DiagnosticArray needs; padding is always zero."""
+
+    def __init__(self):
+        self.buffer = bytearray(b'\x00\x01\x00\x00')
+
+    def uint32(self, value):
+        self.buffer += bytes(-(len(self.buffer) - 4) % 4)
+        self.buffer += struct.pack('<I', value)
+
+    def string(self, text):
+        data = text.encode('utf-8') + b'\x00'
+        self.uint32(len(data))
+        self.buffer += data
 
 
 def _zero_to_alignment(data, position, alignment):

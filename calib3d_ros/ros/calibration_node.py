@@ -7,6 +7,8 @@ Services ``~/save``, ``~/reset`` (std_srvs/Trigger) and ``~/freeze`` (std_srvs/S
 The logic lives in CalibrationProcessor; this node declares the parameters, wires topics,
 timers and services, and saves the calibration at shutdown.
 """
+import sys
+
 from calib3d_ros.estimation.calibration_model import SENSORS
 from calib3d_ros.ros.calibration_processor import (
     CalibrationProcessor, default_parameters, load_calibrator_api, ProcessorConfigError,
@@ -24,6 +26,7 @@ from std_srvs.srv import SetBool, Trigger
 from visualization_msgs.msg import MarkerArray
 
 FLOAT_MAX = 1e300
+REFIT_SWITCH_INTERVAL_S = 0.0005
 # What each per-sensor parameter means, with its allowed range (None: no range).
 SENSOR_PARAMETERS = {
     'enabled': ('calibrate this sensor (false: raw values passed through)', None),
@@ -225,6 +228,9 @@ def _descriptor(description, value, limits, read_only=False):
 
 def main(args=None):
     """Run the calibration node until shutdown."""
+    # Refits run in a worker thread; a shorter GIL switch interval bounds how long a
+    # message callback can wait for it (5 ms by default, far above the latency budget).
+    sys.setswitchinterval(REFIT_SWITCH_INTERVAL_S)
     rclpy.init(args=args)
     node = None
     try:
