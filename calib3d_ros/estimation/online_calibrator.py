@@ -90,6 +90,9 @@ class OnlineCalibrator:
         self._disturbed_level = 0.0
         self._episode_start_t = None
         self._disturbed_magnitude = None
+        self._radius_of = None
+        self._radius = None
+        self._first_norm = None
         self._static.reset()
 
     def freeze(self, frozen):
@@ -154,7 +157,8 @@ class OnlineCalibrator:
             return False
         separation = self.config.min_separation * self._raw_radius(values)
         if self._calibrated():
-            magnitude = float(np.linalg.norm(self._estimate.apply(values)))
+            calibrated = self._estimate.matrix @ (values - self._estimate.offset)
+            magnitude = math.sqrt(float(calibrated @ calibrated))
             field = self._estimate.field
             disturbed = abs(magnitude - field) > self.config.disturbance_tolerance * field
             self._track_disturbance(t, dt, disturbed, magnitude)
@@ -352,13 +356,18 @@ class OnlineCalibrator:
         """Return the field radius in raw units (for the diversity separation)."""
         estimate = self._estimate
         if self._calibrated():
-            gains = np.abs(np.linalg.eigvals(estimate.matrix))
-            return estimate.field / float(np.exp(np.mean(np.log(gains))))
+            if self._radius_of is not estimate:
+                # Cached per estimate: the determinant is the product of the gains.
+                determinant = abs(float(np.linalg.det(estimate.matrix)))
+                self._radius = estimate.field / determinant ** (1.0 / estimate.dim)
+                self._radius_of = estimate
+            return self._radius
         if self.config.known_field > 0.0:
             return self.config.known_field
-        if self._window is not None and len(self._window):
-            return float(np.linalg.norm(values))
-        return float(np.linalg.norm(values))
+        # Before any fit the first sample's magnitude is the only scale there is.
+        if self._first_norm is None:
+            self._first_norm = float(np.linalg.norm(values))
+        return self._first_norm
 
     def _fit(self, samples):
         gates = {'min_samples': self.config.min_samples,
