@@ -430,3 +430,12 @@ def test_reconfigure_keeps_the_calibration_and_refuses_bad_values():
         processor.reconfigure({'mag': {'window_size': 1}, 'stale_timeout_s': 9.0})
     assert processor.stale_timeout_s == 5.0
     assert processor.channels['mag'].config.window_size == 500
+
+
+def test_gap_in_stamps_is_accepted():
+    processor = make_processor()
+    assert processor.on_imu(imu_message(10.0, [0.1, 0.2, 9.8], [0.0, 0.0, 0.0])) is not None
+    assert processor.on_imu(imu_message(500.0, [0.1, 0.2, 9.8], [0.0, 0.0, 0.0])) is not None
+    assert processor.on_mag(mag_message(10.0, [1e-5, 2e-5, 3e-5])) is not None
+    assert processor.on_mag(mag_message(900.0, [1e-5, 2e-5, 3e-5])) is not None
+    assert not any(processor.channels['accel'].skipped.values())

@@ -327,3 +327,20 @@ def test_deterministic_cdr_round_trips_and_zeroes_padding():
     assert data == bytes(TYPESTORE.serialize_cdr(TYPESTORE.deserialize_cdr(
         bytes(serialize_message(array)), 'diagnostic_msgs/msg/DiagnosticArray'),
         'diagnostic_msgs/msg/DiagnosticArray'))
+
+
+def test_command_line_refuses_bad_parameters_and_existing_output(synthetic_bag, tmp_path,
+                                                                 capsys):
+    _, path = synthetic_bag
+    params = tmp_path / 'params.yaml'
+    params.write_text('/**:\n  ros__parameters:\n    mag:\n      window_size: 3\n')
+    assert cli_main(['replay', str(path), '--output', str(tmp_path / 'o1'),
+                     '--params', str(params)]) == 1
+    error = capsys.readouterr().err.strip()
+    assert error.startswith('replay: parameters:') and 'window_size' in error
+    assert '\n' not in error
+    assert cli_main(['replay', str(path), '--output', str(path)]) == 1
+    assert 'exists already' in capsys.readouterr().err
+    assert cli_main(['replay', str(path), '--output', str(tmp_path / 'o2'),
+                     '--params', str(tmp_path / 'absent.yaml')]) == 1
+    assert 'cannot read' in capsys.readouterr().err
