@@ -14,9 +14,11 @@ import yaml
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
 
 
-@pytest.mark.parametrize('node_class, name', [(InemoDriverNode, 'inemo'),
-                                               (BodyguardDriverNode, 'bodyguard'),
-                                               (SimBoardNode, 'sim_board')])
+NODES = [(InemoDriverNode, 'inemo'), (BodyguardDriverNode, 'bodyguard'),
+         (SimBoardNode, 'sim_board')]
+
+
+@pytest.mark.parametrize('node_class, name', NODES)
 def test_parameter_file_matches_the_declared_parameters(node_class, name):
     path = CONFIG / f'{name}.yaml'
     context = Context()

@@ -10,6 +10,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
 import pytest
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import FluidPressure, Imu, MagneticField, Temperature
 
@@ -31,9 +32,9 @@ class Harness:
         overrides = [Parameter('port', value=port), Parameter('reopen.max_backoff_s', value=0.2)]
         overrides += [Parameter(k.replace('__', '.'), value=v) for k, v in parameters.items()]
         self.driver = InemoDriverNode(context=context, parameter_overrides=overrides)
-        self.sink = self.driver.__class__.__mro__[1]('sink', context=context)
-        self.received = {name: [] for name in ('imu', 'mag', 'temperature', 'pressure',
-                                                'diagnostics')}
+        self.sink = Node('sink', context=context)
+        names = ('imu', 'mag', 'temperature', 'pressure', 'diagnostics')
+        self.received = {name: [] for name in names}
         for name, kind, topic in (('imu', Imu, 'imu/data_raw'), ('mag', MagneticField, 'imu/mag'),
                                   ('temperature', Temperature, 'imu/temperature'),
                                   ('pressure', FluidPressure, 'imu/pressure'),
