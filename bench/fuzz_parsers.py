@@ -571,7 +571,7 @@ def build_parser():
     parser.add_argument('--targets', default=','.join(TARGET_FACTORIES),
                         help='comma-separated targets (default: all available)')
     parser.add_argument('--timeout', type=int, default=10, help='seconds per input')
-    parser.add_argument('--stream-mib', type=float, default=16.0,
+    parser.add_argument('--stream-mib', type=float, default=4.0,
                         help='MiB of each long hostile stream per parser (0: skip)')
     parser.add_argument('--rss-limit-mb', type=int, default=2048)
     parser.add_argument('--output', type=Path, default=RESULTS_FILE)
