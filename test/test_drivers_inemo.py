@@ -109,6 +109,11 @@ def test_clean_stream_reproduces_the_recording(rclpy_context, recording):
         statuses = [s for array in harness.received['diagnostics'] for s in array.status]
         assert any(s.message == 'streaming' for s in statuses)
         assert harness.driver.counter.lost == 0 and harness.driver.parser.stats.resyncs == 0
+        harness.driver.shutdown()  # sends Stop acquisition
+        deadline = time.monotonic() + 5.0
+        while harness.board.streaming and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert not harness.board.streaming
     finally:
         harness.close()
 
