@@ -300,3 +300,54 @@ def test_markers_are_published_when_enabled(rclpy_context, tmp_path):
         assert {m.ns for m in received[-1].markers} == {'calib3d/accel', 'calib3d/mag'}
     finally:
         harness.close()
+
+
+def test_node_process_saves_at_ctrl_c(rclpy_context, tmp_path):
+    import os
+    from pathlib import Path
+    import signal
+    import subprocess
+    import sys
+    from rclpy.node import Node
+    path = tmp_path / 'calibration.yaml'
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    process = subprocess.Popen(
+        [sys.executable, '-m', 'calib3d_ros.ros.calibration_node', '--ros-args',
+         '-r', '__ns:=/shutdown', '-p', f'calibration_file:={path}',
+         '-p', 'save_min_interval_s:=1000.0', '-p', 'mag.refit_period_s:=2.0',
+         '-p', 'mag.window_size:=400'],
+        env=env, stderr=subprocess.PIPE, text=True)
+    feeder = Node('shutdown_feeder', context=rclpy_context, namespace='/shutdown')
+    try:
+        executor = SingleThreadedExecutor(context=rclpy_context)
+        executor.add_node(feeder)
+        imu = feeder.create_publisher(Imu, 'imu/data_raw', 10)
+        mag = feeder.create_publisher(MagneticField, 'imu/mag', 10)
+        echoes = []
+        feeder.create_subscription(MagneticField, 'imu/mag_calibrated', echoes.append, 100)
+        deadline = time.monotonic() + 30.0
+        while imu.get_subscription_count() == 0 or mag.get_subscription_count() == 0:
+            assert time.monotonic() < deadline, 'node process never subscribed'
+            executor.spin_once(timeout_sec=0.05)
+        for kind, msg in messages(make_stream(default_truth(), duration_s=20.0,
+                                              imu_rate=50.0, seed=29)):
+            (imu if kind == 'imu' else mag).publish(msg)
+            if kind == 'mag':
+                # Lock-step on the magnetometer echo so the best-effort queue never drops.
+                target, wait_until = len(echoes) + 1, time.monotonic() + 5.0
+                while len(echoes) < target and time.monotonic() < wait_until:
+                    executor.spin_once(timeout_sec=0.01)
+        # The first accepted fit saves at once; the rate limit holds every later one back
+        # until the shutdown save.
+        before = path.stat().st_mtime_ns if path.exists() else None
+        process.send_signal(signal.SIGINT)
+        _, stderr = process.communicate(timeout=30)
+        assert process.returncode == 0, stderr
+        assert 'at shutdown: saved' in stderr
+        assert path.stat().st_mtime_ns != before
+        assert load_calibration(path)['mag'].model != 'identity'
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.communicate()
+        feeder.destroy_node()

@@ -194,8 +194,12 @@ class CalibrationNode(Node):
         if processor is not None:
             processor.close()
             ok, message = processor.save()
-            (self.get_logger().info if ok else self.get_logger().warning)(
-                f'at shutdown: {message}')
+            if self.context.ok():
+                (self.get_logger().info if ok else self.get_logger().warning)(
+                    f'at shutdown: {message}')
+            else:
+                # After Ctrl-C the context is gone and /rosout with it: say it plainly.
+                print(f'[calibration_node] at shutdown: {message}', file=sys.stderr)
         return super().destroy_node()
 
 
