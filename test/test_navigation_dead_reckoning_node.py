@@ -37,7 +37,9 @@ def test_processor_outputs_enu_odometry_and_skips_bad_input():
     assert processor.counts['imu_skipped_time'] == 1
     assert processor.counts['imu_skipped_bad_value'] == 1
     odom = [o for o in outputs if o is not None]
-    assert len(odom) >= 299
+    # Nothing before the first magnetometer reading after the tilt (k = 3): no made-up heading.
+    assert len(odom) == 297
+    assert odom[0].header.stamp == seconds_to_stamp(10.03)
     last = odom[-1]
     assert (last.header.frame_id, last.child_frame_id) == ('odom', 'hip')
     assert last.header.stamp == seconds_to_stamp(10.0 + 299 * 0.01)

@@ -15,6 +15,9 @@ from calib3d_ros.navigation.zupt_ins import ZuptConfig, ZuptIns
 import numpy as np
 
 MODES = ('pdr', 'zupt')
+# How long PDR waits for a first magnetometer reading before it reports a pose with an
+# arbitrary heading (a board without a magnetometer).
+MAG_WAIT_S = 1.0
 
 
 class DeadReckoningError(ValueError):
@@ -179,11 +182,15 @@ class DeadReckoning:
         else:
             self._engine = ZuptIns(self.config.zupt_config())
         self.imu_samples = 0
+        self._first_t = None
+        self._last_t = None
 
     def reset(self):
         """Return to the origin and forget every filter state."""
         self._engine.reset()
         self.imu_samples = 0
+        self._first_t = None
+        self._last_t = None
 
     def update_imu(self, t, accel, gyro):
         """Process one IMU sample (t s, accel m/s^2 specific force, gyro rad/s); True if used."""
@@ -195,6 +202,8 @@ class DeadReckoning:
             used = self._engine.update_imu(t, accel, gyro)
         if used:
             self.imu_samples += 1
+            self._first_t = t if self._first_t is None else self._first_t
+            self._last_t = t
         return used
 
     def update_mag(self, t, field):
@@ -203,10 +212,19 @@ class DeadReckoning:
 
     @property
     def ready(self):
-        """Return True once the attitude is initialised and outputs mean something."""
-        if self.config.mode == 'pdr':
-            return self._engine.orientation_filter.initialized
-        return self._engine.aligned
+        """
+        Return True once the attitude is initialised and outputs mean something.
+
+        PDR: tilt known and heading set by the magnetometer, or no magnetometer reading
+        within MAG_WAIT_S of the first sample. ZUPT: the alignment at rest is done.
+        """
+        if self.config.mode == 'zupt':
+            return self._engine.aligned
+        orientation_filter = self._engine.orientation_filter
+        if not orientation_filter.initialized:
+            return False
+        return (orientation_filter.heading_initialized
+                or self._last_t - self._first_t >= MAG_WAIT_S)
 
     @property
     def position(self):
@@ -292,15 +310,17 @@ def run_dead_reckoning(t, accel, gyro, mag_t=None, mag=None, config=None):
     """
     Run DeadReckoning over whole arrays; return ``(positions (N,3), headings (N,), dr)``.
 
-    ``headings`` are the ENU yaw of the body x axis. Magnetometer readings are merged in time
-    order (a reading is used before the IMU sample with the same or a later stamp).
+    ``headings`` are the ENU yaw of the body x axis. Rows before the estimator is ready
+    (``DeadReckoning.ready``) are NaN, as the node publishes nothing then. Magnetometer
+    readings are merged in time order (a reading is used before the IMU sample with the same
+    or a later stamp).
     """
     dr = DeadReckoning(config)
     t = np.asarray(t, dtype=float)
     accel = np.asarray(accel, dtype=float)
     gyro = np.asarray(gyro, dtype=float)
-    positions = np.zeros((t.size, 3))
-    headings = np.zeros(t.size)
+    positions = np.full((t.size, 3), np.nan)
+    headings = np.full(t.size, np.nan)
     mag_index = 0
     mag_count = 0 if mag_t is None else len(mag_t)
     for k in range(t.size):
@@ -308,6 +328,7 @@ def run_dead_reckoning(t, accel, gyro, mag_t=None, mag=None, config=None):
             dr.update_mag(float(mag_t[mag_index]), mag[mag_index])
             mag_index += 1
         dr.update_imu(float(t[k]), accel[k], gyro[k])
-        positions[k] = dr.position
-        headings[k] = dr.heading
+        if dr.ready:
+            positions[k] = dr.position
+            headings[k] = dr.heading
     return positions, headings, dr
