@@ -149,6 +149,7 @@ class _SensorChannel:
         self.display = deque(maxlen=_DISPLAY_SAMPLES)
         self.display_counter = 0
         self.warning = ''
+        self._cov_estimate = self._cov_key = self._cov_out = None
 
     @property
     def applied(self):
@@ -160,7 +161,13 @@ class _SensorChannel:
         """Return calibrated ``(values (3,), covariance 3x3)``; raw when disabled."""
         if not self.settings.enabled:
             return np.array(values, dtype=float), np.array(cov, dtype=float)
-        return self.calibrator.apply(values), self.calibrator.calibrated_covariance(cov)
+        # A driver sends the same noise covariance every time and the estimate changes at
+        # most once per refit, so the propagated covariance is nearly always the last one.
+        estimate, cov_key = self.calibrator.estimate, cov.tobytes()
+        if estimate is not self._cov_estimate or cov_key != self._cov_key:
+            self._cov_out = self.calibrator.calibrated_covariance(cov)
+            self._cov_estimate, self._cov_key = estimate, cov_key
+        return self.calibrator.apply(values), self._cov_out.copy()
 
     def skip(self, reason):
         self.skipped[reason] += 1
