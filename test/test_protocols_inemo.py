@@ -159,3 +159,12 @@ def test_payload_helpers_reject_bad_input():
         inemo_v2.encode_frame(0x20, 0x00, b'\x00' * 300)
     with pytest.raises(inemo_v2.ProtocolError):
         inemo_v2.decode_out_mode(b'\x3f')
+
+
+def test_trace_frames_are_not_sensor_data():
+    session = inemo_v2.HostSession()
+    session.state = 'streaming'
+    trace = inemo_v2.encode_frame(inemo_v2.CONTROL_TRACE, 0x13, b'x' * (MODE.data_length - 1))
+    frames = inemo_v2.StreamParser(mode=MODE).feed(trace + data_frame(1) + data_frame(2))
+    assert [f.kind for f in frames] == ['trace', 'data', 'data']
+    assert [session.handle(f, 0.0) is None for f in frames] == [True, False, False]

@@ -85,7 +85,9 @@ class Frame:
 
     @property
     def kind(self):
-        """Return 'control', 'data', 'ack' or 'nack' from the type bits."""
+        """Return 'control', 'data', 'trace', 'ack' or 'nack' (type bits; 0x41 is a trace)."""
+        if self.control == CONTROL_TRACE:
+            return 'trace'  # type bits say data, but it carries firmware text, not samples
         return ('control', 'data', 'ack', 'nack')[self.control >> 6]
 
     def encode(self):
@@ -560,8 +562,11 @@ class HostSession:
 
     def handle(self, frame, now):
         """Consume a board frame; return a DataSample for a data frame while streaming."""
+        if frame.kind == 'trace':
+            return None
         if frame.kind == 'data':
-            if self.state == 'streaming' and len(frame.payload) + 1 == self.mode.data_length:
+            if (self.state == 'streaming' and frame.control == CONTROL_DATA
+                    and len(frame.payload) + 1 == self.mode.data_length):
                 return decode_data_payload(frame.payload, self.mode)
             return None
         if self._pending is None or frame.message_id != self._pending:
