@@ -4,8 +4,9 @@ Both serial stream parsers under long hostile streams: bounded memory, nothing f
 B's protocol tests cover garbage, truncation and CRC errors frame by frame; these feed
 megabytes of what a broken or hostile serial peer sends (random bytes, frame starts that
 never finish, bit errors) in random read sizes and check that the buffer stays within its
-bound and that the traced allocations do not grow with the length of the stream. A known
-defect (trace frames decoded as data) is pinned as an xfail that passes once fixed.
+bound and that the traced allocations do not grow with the length of the stream; and two
+defects the fuzzing run found stay fixed (trace frames taken for data, large reads losing
+frames).
 """
 import tracemalloc
 
@@ -91,13 +92,9 @@ def test_a_trace_frame_is_never_taken_for_sensor_data():
         range(100, 100 + MODE.data_length - 1))
     frames = parser.feed(trace + inemo_frames(1)[0])
     samples = [session.handle(frame, 0.0) for frame in frames]
-    decoded_trace = [s for frame, s in zip(frames, samples)
-                     if frame.control == inemo_v2.CONTROL_TRACE and s is not None]
-    if decoded_trace:
-        pytest.xfail('known defect: HostSession.handle decodes any frame of kind "data" '
-                     '(control 0x40 and the 0x41 trace frames) as sensor data')
-    assert all(s is None or frame.control == inemo_v2.CONTROL_DATA
-               for frame, s in zip(frames, samples))
+    assert len(frames) == 2 and frames[0].control == inemo_v2.CONTROL_TRACE
+    assert samples[0] is None
+    assert isinstance(samples[1], inemo_v2.DataSample)
 
 
 @pytest.mark.parametrize('parser_name', ['inemo_v2', 'bodyguard'])
