@@ -90,11 +90,11 @@ def test_a_trace_frame_is_never_taken_for_sensor_data():
     parser = inemo_v2.StreamParser(mode=MODE)
     trace = bytes([inemo_v2.CONTROL_TRACE, MODE.data_length, 0x13]) + bytes(
         range(100, 100 + MODE.data_length - 1))
-    frames = parser.feed(trace + inemo_frames(1)[0])
+    # Two data frames: the first after garbage is confirmed by the start of the next.
+    frames = parser.feed(trace + b''.join(inemo_frames(2)))
     samples = [session.handle(frame, 0.0) for frame in frames]
-    assert len(frames) == 2 and frames[0].control == inemo_v2.CONTROL_TRACE
-    assert samples[0] is None
-    assert isinstance(samples[1], inemo_v2.DataSample)
+    assert frames[0].control == inemo_v2.CONTROL_TRACE and samples[0] is None
+    assert samples[1:] and all(isinstance(s, inemo_v2.DataSample) for s in samples[1:])
 
 
 @pytest.mark.parametrize('parser_name', ['inemo_v2', 'bodyguard'])
