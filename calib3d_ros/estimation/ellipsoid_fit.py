@@ -40,8 +40,8 @@ DEFAULT_GATES = {
 # 1-sigma of its offset and of its gains stay below these fractions of the radius, and the
 # coverage reaches the listed minimum (so that a big sample count on a small cap does not
 # talk the fit into a full ellipsoid).
-AUTO_MAX_OFFSET_STD = 0.01
-AUTO_MAX_GAIN_STD = 0.01
+AUTO_MAX_OFFSET_STD = 0.002
+AUTO_MAX_GAIN_STD = 0.002
 # With a known field a free radius must beat that prior clearly to be worth fitting.
 AUTO_MAX_GAIN_STD_KNOWN_FIELD = 0.002
 AUTO_MIN_COVERAGE = {'full': 0.2, 'ellipse': 0.5}
@@ -49,7 +49,8 @@ AUTO_MIN_COVERAGE = {'full': 0.2, 'ellipse': 0.5}
 _HUBER_K = 1.5
 _TRIM_K = 3.5
 _MAX_ITERATIONS = 25
-_STEP_TOLERANCE = 1e-4
+_STEP_TOLERANCE = 0.01
+_SUBSAMPLE = 500
 _HUBER_STEPS = 4
 
 
@@ -187,6 +188,23 @@ def _shape_basis(model, dim):
     return np.array(columns).T
 
 
+def _shape_columns(name, u, e, count):
+    """
+    Return d|M e|/dp (N, count) for the traceless basis of ``_shape_basis``.
+
+    ``d|M e| / dM = u e^T``, so each column is a short combination of products ``u_j e_k``;
+    written out it avoids an (N, dim, dim) intermediate (this is the hot loop of the fit).
+    """
+    dim = u.shape[1]
+    products = [u[:, j] * e[:, j] for j in range(dim)]
+    columns = [products[j] - products[j + 1] for j in range(dim - 1)]
+    if name in ('full', 'ellipse'):
+        for j in range(dim):
+            for k in range(j + 1, dim):
+                columns.append(u[:, j] * e[:, k] + u[:, k] * e[:, j])
+    return np.column_stack(columns[:count])
+
+
 class _Model:
     """One model's parametrisation: centre c, radius R (unless fixed) and shape p."""
 
@@ -252,8 +270,9 @@ class _Model:
             jacobian[:, dim] = -inverse_gain
             column += 1
         if self.basis.shape[1]:
-            outer = (directions[:, :, None] * offsets[:, None, :]).reshape(len(points), -1)
-            jacobian[:, column:] = (outer @ self.basis) * inverse_gain[:, None]
+            jacobian[:, column:] = _shape_columns(self.name, directions, offsets,
+                                                  self.basis.shape[1])
+            jacobian[:, column:] *= inverse_gain[:, None]
         return residual, jacobian
 
     def radius_gradient(self, parameters):
@@ -390,11 +409,27 @@ def _gauss_newton(points, model, parameters, robust):
     Refine by Gauss-Newton; return parameters, residual, weights, jacobian, iterations.
 
     Robust: Huber weights until the step is small, then hard trimming at 3.5 sigma for the
-    last iterations, so clean data get plain least squares (full efficiency).
+    last iterations, so clean data get plain least squares (full efficiency). A large set
+    is first solved on a regular subsample (same optimum up to noise, a fraction of the
+    cost), so that the full set needs only one or two iterations from a start that is
+    already within its 1-sigma.
     """
+    count = len(points)
+    huber = robust
+    steps = 0
+    if count > 3 * _SUBSAMPLE:
+        subsample = points[::count // _SUBSAMPLE]
+        parameters, _, _, _, steps = _iterate(subsample, model, parameters, robust, huber)
+        huber = False
+    parameters, residual, weights, jacobian, more = _iterate(points, model, parameters,
+                                                             robust, huber)
+    return parameters, residual, weights, jacobian, steps + more
+
+
+def _iterate(points, model, parameters, robust, huber):
     residual, jacobian = model.residual_and_jacobian(points, parameters)
     weights = np.ones(len(points))
-    trimming = not robust
+    trimming = not (robust and huber)
     huber_steps = 0
     steps = 0
     for steps in range(1, _MAX_ITERATIONS + 1):
@@ -402,8 +437,10 @@ def _gauss_newton(points, model, parameters, robust):
         if robust:
             weights = _robust_weights(residual, sigma, trimming)
         weighted = jacobian * weights[:, None]
+        normal = weighted.T @ jacobian
         try:
-            step = -np.linalg.solve(weighted.T @ jacobian, weighted.T @ residual)
+            step = -np.linalg.solve(normal, weighted.T @ residual)
+            spread = sigma * np.sqrt(np.abs(np.diag(np.linalg.inv(normal))))
         except np.linalg.LinAlgError as error:
             raise FitError(f'the {model.name} model is not identifiable from these '
                            'samples') from error
@@ -416,14 +453,14 @@ def _gauss_newton(points, model, parameters, robust):
             step = 0.5 * step
         parameters = trial
         residual, jacobian = trial_residual, trial_jacobian
-        # Converged once the step is a tiny fraction of the noise: far below the 1-sigma
-        # of any parameter, so further iterations cannot change a reported figure.
-        step_size = float(np.max(np.abs(step)))
-        if trimming and step_size < _STEP_TOLERANCE * sigma:
+        # Converged once every step is a small fraction of that parameter's 1-sigma: more
+        # iterations could not change a reported figure.
+        relative_step = float(np.max(np.abs(step) / np.maximum(spread, 1e-300)))
+        if trimming and relative_step < _STEP_TOLERANCE:
             break
         if not trimming:
             huber_steps += 1
-            if step_size < 100.0 * _STEP_TOLERANCE * sigma or huber_steps >= _HUBER_STEPS:
+            if relative_step < 10.0 * _STEP_TOLERANCE or huber_steps >= _HUBER_STEPS:
                 trimming = True
     if not np.all(np.isfinite(parameters)):
         raise FitError(f'the {model.name} fit diverged')
@@ -483,27 +520,26 @@ def _richer_models(dim, known_radius):
     return chain
 
 
-def _predicted_stddev(points, centre, radius, sigma, model):
-    """Return the predicted relative 1-sigma of (offset, gain) of a model at a sphere."""
-    dim = points.shape[1]
-    parameters = model.pack(centre, np.eye(dim) / radius)
-    _, jacobian = model.residual_and_jacobian(points, parameters)
-    try:
-        covariance = sigma ** 2 * np.linalg.inv(jacobian.T @ jacobian)
-    except np.linalg.LinAlgError:
+def _nested_stddev(covariance_of, dim, size):
+    """Return the predicted relative 1-sigma of (offset, gain) from a parameter block."""
+    covariance = covariance_of(size)
+    if covariance is None:
         return np.inf, np.inf
     diagonal = np.diag(covariance)
     if not np.all(np.isfinite(diagonal)) or np.any(diagonal < 0.0):
         return np.inf, np.inf
-    offset_std = float(np.sqrt(np.max(np.linalg.eigvalsh(covariance[:dim, :dim])))) / radius
-    gain_std = 0.0
-    if model.fixed_radius is None:
-        gain_std = float(np.sqrt(np.max(diagonal[dim:]))) / radius
-    return offset_std, gain_std
+    offset_std = float(np.sqrt(np.max(np.linalg.eigvalsh(covariance[:dim, :dim]))))
+    return offset_std, float(np.sqrt(np.max(diagonal[dim:]))) if size > dim else 0.0
 
 
 def _choose_model(starts, known_radius, noise_sigma):
-    """Return (model name, note): the richest identifiable model and why others were not."""
+    """
+    Return (model name, note): the richest identifiable model and why others were not.
+
+    The models are nested (sphere: c, R; axis adds the traceless diagonal; full adds the
+    off-diagonal terms), so one Jacobian of the richest model at the sphere start gives
+    every model's Fisher information as a leading block.
+    """
     points = starts.points
     dim = points.shape[1]
     centre, unit_matrix = starts.get('sphere')
@@ -521,6 +557,22 @@ def _choose_model(starts, known_radius, noise_sigma):
         deviation = np.abs(residual - np.median(residual))
         inliers = deviation <= 5.0 * _robust_sigma(deviation)
     coverage = coverage_fraction(points[inliers] - centre)
+    richest = _Model('full' if dim == 3 else 'ellipse', dim)
+    # The information is a sum over samples: a regular subsample, scaled up, predicts it.
+    used = points[inliers]
+    stride = max(len(used) // _SUBSAMPLE, 1)
+    _, jacobian = richest.residual_and_jacobian(used[::stride],
+                                                richest.pack(centre, unit_matrix))
+    # Scale so that offset and radius are relative to the radius and gains dimensionless.
+    jacobian[:, :dim + 1] *= radius
+    information = jacobian.T @ jacobian * (len(used) / len(jacobian)) / sigma ** 2
+
+    def covariance_of(size):
+        try:
+            return np.linalg.inv(information[:size, :size])
+        except np.linalg.LinAlgError:
+            return None
+
     notes = []
     for name in _richer_models(dim, known_radius):
         if name == 'offset':
@@ -529,8 +581,7 @@ def _choose_model(starts, known_radius, noise_sigma):
         if coverage < needed:
             notes.append(f'{name} needs {needed:.0%} coverage, have {coverage:.0%}')
             continue
-        model = _Model(name, dim)
-        offset_std, gain_std = _predicted_stddev(points[inliers], centre, radius, sigma, model)
+        offset_std, gain_std = _nested_stddev(covariance_of, dim, _Model(name, dim).size)
         floor = name in ('sphere', 'circle') and known_radius is None
         max_gain_std = AUTO_MAX_GAIN_STD
         if name in ('sphere', 'circle'):
