@@ -101,3 +101,14 @@ def test_node_publishes_odometry_over_dds(rclpy_context):
         executor.shutdown()
         peer.destroy_node()
         node.destroy_node()
+
+
+def test_processor_zupt_mode_aligns_at_rest_then_reports():
+    processor = DeadReckoningProcessor({'mode': 'zupt'})
+    outputs = [processor.on_imu(imu_message(1.0 + k / 200.0)) for k in range(400)]
+    # The first second is the alignment at rest: no pose yet, then one per sample.
+    assert outputs[100] is None
+    assert all(o is not None for o in outputs[201:])
+    last = outputs[-1]
+    assert abs(last.pose.pose.position.x) < 1e-6 and abs(last.twist.twist.linear.z) < 1e-3
+    assert last.twist.covariance[0] > 0.0

@@ -183,7 +183,7 @@ class ZuptIns:
     @property
     def attitude_covariance(self):
         """Return the 3x3 world-frame attitude error covariance (rad^2)."""
-        return self._P[6:, 6:].copy()
+        return self._P[6:9, 6:9].copy()
 
     @property
     def stance(self):
