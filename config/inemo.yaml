@@ -8,6 +8,7 @@
     rate_hz: 100              # SetOutMode frequency: 10, 25, 30, 50, 100 or 400
     accel:
       range_g: 2              # LSM303DLH full scale, set at connect: 2, 4 or 8 (wrist 4, foot 8)
+      odr_hz: 100             # set at connect: 50 (firmware default), 100, 400 or 1000
     gyro:
       range_dps: 300.0        # LPR430AL 4x output (300) or 1x output (1200); LY330ALH stays 300
       adc_bits: 12            # STM32F103 ADC

@@ -142,6 +142,8 @@ def test_session_handshake_retries_after_nack_and_timeout():
     assert session.poll(now) == b''
     assert session.poll(now + 1.0) == inemo_v2.set_sensor_parameter_command(0, 1, 1)
     session.handle(reply(bytes.fromhex('800120')), now + 1.0)
+    assert session.poll(now + 1.0) == inemo_v2.set_sensor_parameter_command(0, 0, 1)  # 100 Hz
+    session.handle(reply(bytes.fromhex('800120')), now + 1.0)
     assert session.poll(now + 1.0) == inemo_v2.set_out_mode_command(100)
     session.handle(reply(bytes.fromhex('800150')), now + 1.0)
     assert session.poll(now + 1.0) == inemo_v2.start_command()

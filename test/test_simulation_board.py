@@ -30,8 +30,8 @@ def test_inemo_refuses_everything_before_connect(inemo_recording):
 
 def test_inemo_streams_the_recording_from_the_current_sample(inemo_recording):
     board = InemoV2Board(inemo_recording)
-    for command in (inemo_v2.connect_command(), inemo_v2.set_out_mode_command(100),
-                    inemo_v2.start_command()):
+    for command in (inemo_v2.connect_command(), inemo_v2.set_sensor_parameter_command(0, 0, 1),
+                    inemo_v2.set_out_mode_command(100), inemo_v2.start_command()):
         assert replies(board, command, 1.0)[0].kind == 'ack'
     parser = inemo_v2.StreamParser(mode=MODE)
     frames = parser.feed(board.advance(2.0))
@@ -45,11 +45,24 @@ def test_inemo_streams_the_recording_from_the_current_sample(inemo_recording):
     assert board.advance(3.0) == b''
 
 
+def test_inemo_at_the_default_50_hz_accel_rate_repeats_every_sample(inemo_recording):
+    board = InemoV2Board(inemo_recording)
+    for command in (inemo_v2.connect_command(), inemo_v2.set_out_mode_command(100),
+                    inemo_v2.start_command()):
+        replies(board, command)
+    frames = inemo_v2.StreamParser(mode=MODE).feed(board.advance(0.5))
+    accel = [inemo_v2.decode_data_payload(f.payload, MODE).accel for f in frames]
+    first = board.start_row % 2  # the chip samples on even rows; frames begin anywhere
+    assert all(accel[k] == accel[k + 1] for k in range(first, 40, 2))
+    assert len({accel[k] for k in range(first, 40, 2)}) > 5
+
+
 def test_inemo_range_command_requantises_the_accelerometer(inemo_recording):
     board = InemoV2Board(inemo_recording)
     replies(board, inemo_v2.connect_command())
     assert replies(board, inemo_v2.set_sensor_parameter_command(0, 1, 1))[0].kind == 'ack'
     assert replies(board, inemo_v2.set_sensor_parameter_command(0, 1, 2))[0].kind == 'nack'
+    replies(board, inemo_v2.set_sensor_parameter_command(0, 0, 1))
     replies(board, inemo_v2.set_out_mode_command(100))
     replies(board, inemo_v2.start_command())
     (frame,) = inemo_v2.StreamParser(mode=MODE).feed(board.advance(0.01) + board.advance(0.02))[:1]

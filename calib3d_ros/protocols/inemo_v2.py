@@ -457,17 +457,21 @@ class CommandParser:
 
 @dataclass
 class SessionConfig:
-    """What the host asks the board for: output mode and the accelerometer full scale."""
+    """What the host asks the board for: output mode, accelerometer full scale and data rate."""
 
     rate_hz: int = 100
     sensors: int = SELECT_ALL_SENSORS
     accel_range_g: int = 2
+    accel_odr_hz: int = 100
     reply_timeout_s: float = 0.5
     retry_backoff_s: float = 0.5
     max_backoff_s: float = 5.0
 
 
 ACCEL_FS_CODES = {2: 0, 4: 1, 8: 3}
+# Set_Sensor_Parameter accel ODR codes [V]; the firmware default is 50 Hz, which a 100 Hz
+# stream would show as every sample twice.
+ACCEL_ODR_CODES = {50: 0, 100: 1, 400: 2, 1000: 3}
 
 
 @dataclass
@@ -478,7 +482,8 @@ class HostSession:
     ``poll(now)`` returns the bytes to send (a command, a retry after a timeout or NACK);
     ``handle(frame, now)`` consumes a received frame and returns a DataSample for data
     frames while streaming. States: 'idle', 'stopping', 'connecting', 'configuring_range',
-    'configuring_mode', 'starting', 'streaming', 'closed'. Counts NACKs and timeouts.
+    'configuring_odr', 'configuring_mode', 'starting', 'streaming', 'closed'. Counts NACKs
+    and timeouts.
     """
 
     config: SessionConfig = dataclass_field(default_factory=SessionConfig)
@@ -496,6 +501,8 @@ class HostSession:
         self._backoff = self.config.retry_backoff_s
         if self.config.accel_range_g not in ACCEL_FS_CODES:
             raise ProtocolError(f'accel range must be one of {sorted(ACCEL_FS_CODES)} g')
+        if self.config.accel_odr_hz not in ACCEL_ODR_CODES:
+            raise ProtocolError(f'accel ODR must be one of {sorted(ACCEL_ODR_CODES)} Hz')
         set_out_mode_command(self.config.rate_hz, self.config.sensors)  # validates the rate
 
     def restart(self, now=0.0):
@@ -512,6 +519,9 @@ class HostSession:
         if state == 'configuring_range':
             return MSG_SET_SENSOR_PARAMETER, set_sensor_parameter_command(
                 SENSOR_ACCEL, PARAM_FULL_SCALE, ACCEL_FS_CODES[self.config.accel_range_g])
+        if state == 'configuring_odr':
+            return MSG_SET_SENSOR_PARAMETER, set_sensor_parameter_command(
+                SENSOR_ACCEL, PARAM_ODR, ACCEL_ODR_CODES[self.config.accel_odr_hz])
         if state == 'configuring_mode':
             return MSG_SET_OUT_MODE, set_out_mode_command(self.config.rate_hz,
                                                           self.config.sensors)
@@ -520,7 +530,8 @@ class HostSession:
         return None, b''
 
     _NEXT = {'stopping': 'connecting', 'connecting': 'configuring_range',
-             'configuring_range': 'configuring_mode', 'configuring_mode': 'starting',
+             'configuring_range': 'configuring_odr', 'configuring_odr': 'configuring_mode',
+             'configuring_mode': 'starting',
              'starting': 'streaming'}
 
     def poll(self, now):

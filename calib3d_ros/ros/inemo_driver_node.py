@@ -41,6 +41,9 @@ PARAMETERS = (
                          choices=(10, 25, 30, 50, 100, 400)),
     common.ParameterSpec('accel.range_g', 2, 'LSM303DLH accelerometer full scale, g',
                          choices=(2, 4, 8)),
+    common.ParameterSpec('accel.odr_hz', 100, 'LSM303DLH accelerometer data rate set at '
+                         'connect (the firmware default 50 Hz repeats samples at 100 Hz)',
+                         choices=(50, 100, 400, 1000)),
     common.ParameterSpec('gyro.range_dps', 300.0,
                          'LPR430AL output used: 300 (4x) or 1200 (1x) deg/s',
                          choices=(300.0, 1200.0)),
@@ -74,7 +77,7 @@ class InemoDriverNode(Node):
         if reason:
             raise ValueError(reason)
         self.accel_chip = chip_models.Lsm303dlhAccel(range_g=values['accel.range_g'],
-                                                     odr_hz=100.0)
+                                                     odr_hz=float(values['accel.odr_hz']))
         self.gyro_chip = chip_models.StAnalogGyro(
             range_dps=values['gyro.range_dps'], adc_bits=values['gyro.adc_bits'],
             adc_reference_v=values['gyro.adc_reference_v'])
@@ -89,7 +92,8 @@ class InemoDriverNode(Node):
         self.link = SerialLink(values['port'], values['baud'],
                                max_backoff_s=values['reopen.max_backoff_s'])
         self.session = inemo_v2.HostSession(inemo_v2.SessionConfig(
-            rate_hz=self.rate_hz, accel_range_g=values['accel.range_g']))
+            rate_hz=self.rate_hz, accel_range_g=values['accel.range_g'],
+            accel_odr_hz=values['accel.odr_hz']))
         self.parser = inemo_v2.StreamParser(mode=self.session.mode)
         self.counter = SequenceCounter()
         self.clock = SampleClock(float(self.rate_hz))

@@ -114,6 +114,7 @@ class InemoV2Board:
         self.streaming = False
         self.mode = inemo_v2.OutMode(inemo_v2.SELECT_ALL_SENSORS, False, 50)
         self.accel_chip = chip_models.Lsm303dlhAccel(range_g=2)
+        self.accel_odr_hz = 50  # firmware default [V]
         self.counter = 0
         self.row = 0
         self.start_row = 0
@@ -131,6 +132,7 @@ class InemoV2Board:
         self.commands = inemo_v2.CommandParser()
         self.mode = inemo_v2.OutMode(inemo_v2.SELECT_ALL_SENSORS, False, 50)
         self.accel_chip = chip_models.Lsm303dlhAccel(range_g=2)
+        self.accel_odr_hz = 50
 
     def receive(self, data, elapsed_s=0.0):
         """Handle host bytes; return the reply bytes."""
@@ -200,6 +202,12 @@ class InemoV2Board:
                 return _nack(message_id, inemo_v2.ERROR_OUT_OF_RANGE)
             self.accel_chip = chip_models.Lsm303dlhAccel(range_g=ranges[value])
             return _ack(message_id)
+        if sensor == inemo_v2.SENSOR_ACCEL and parameter == inemo_v2.PARAM_ODR:
+            rates = {code: hz for hz, code in inemo_v2.ACCEL_ODR_CODES.items()}
+            if value not in rates:
+                return _nack(message_id, inemo_v2.ERROR_OUT_OF_RANGE)
+            self.accel_odr_hz = rates[value]
+            return _ack(message_id)
         return _nack(message_id, inemo_v2.ERROR_UNSUPPORTED)
 
     def advance(self, elapsed_s):
@@ -221,10 +229,13 @@ class InemoV2Board:
     def data_frame(self, row, counter):
         """Return the data frame of recording row ``row`` with ``counter``."""
         recording = self.recording
+        # A chip slower than the frames repeats its last sample (50 Hz ODR: each one twice).
+        hold = max(1, int(round(self.mode.rate_hz / self.accel_odr_hz)))
+        accel_row = row - row % hold
         if self.accel_chip == recording.chips['accel']:
-            accel = recording.accel_counts[row]
+            accel = recording.accel_counts[accel_row]
         else:
-            accel = self.accel_chip.to_counts(recording.accel[row])
+            accel = self.accel_chip.to_counts(recording.accel[accel_row])
         mag_row = max(0, int(recording.mag_index[row]))
         mag = recording.mag_counts[mag_row] if recording.mag_counts.size else (0, 0, 0)
         pressure = int(round(recording.pressure_pa[row] * PRESSURE_COUNTS_PER_PA))
