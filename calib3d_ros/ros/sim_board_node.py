@@ -114,6 +114,11 @@ class SimBoardNode(Node):
             port_pub = self.create_publisher(String, '~/port', LATCHED)
             port_pub.publish(String(data=port))
             self.get_logger().info(f'{self.recording.board} board on {port}')
+            accel_chip = self.recording.chips['accel']
+            if self.recording.board == 'inemo' and accel_chip.range_g != 2:
+                # The board re-quantises at the range the driver selects; 2 g would clip.
+                self.get_logger().info(
+                    f'this scenario needs the driver at accel.range_g:={accel_chip.range_g}')
         else:
             self.imu_pub = self.create_publisher(Imu, 'imu/data_raw', qos)
             self.mag_pub = self.create_publisher(MagneticField, 'imu/mag', qos)
