@@ -75,8 +75,8 @@ class EvaluationReport:
             lines.append(f'{name:<12}{m.distance_m:>11.1f}{m.final_error_m:>9.2f}'
                          f'{m.final_error_percent:>8.2f}{_fmt(m.ate_m):>8}'
                          f'{_fmt(m.heading_rmse_deg):>18}{PAPER_FIGURES[name]:>10}')
-        lines.append('paper: Bachmann-style iNEMO walks, % of distance travelled; ATE without '
-                     'rotation alignment (the odom frame is ENU from the start point).')
+        lines.append('paper: % of distance travelled on its walks; ATE without rotation '
+                     'alignment (the odom frame is ENU from the start point).')
         return '\n'.join(lines)
 
     def to_dict(self):
@@ -111,7 +111,8 @@ def evaluate_bag(bag_path, mode='pdr', plots_dir=None, one_off_duration_s=60.0,
     Run the three variants on ``bag_path`` and return an EvaluationReport.
 
     ``dead_reckoning_params`` are dead_reckoning_node parameters (``mode`` is set from
-    ``mode``); ``calibration_params`` the calibration node's. Raise EvaluationError when the
+    ``mode``; None = the package's config/dead_reckoning.yaml, e.g. its declination);
+    ``calibration_params`` the calibration node's. Raise EvaluationError when the
     bag has no ground truth (and ``closed_loop`` is False) or gives no odometry.
     """
     if mode not in MODES:
@@ -120,7 +121,9 @@ def evaluate_bag(bag_path, mode='pdr', plots_dir=None, one_off_duration_s=60.0,
     if not closed_loop and truth_t.size < 2:
         raise EvaluationError(f'{bag_path}: no {TRUTH_ODOM_TOPIC}; use --closed-loop for a '
                               'walk that returns to its start')
-    params = dict(dead_reckoning_params or {})
+    if dead_reckoning_params is None:
+        dead_reckoning_params = default_dead_reckoning_params()
+    params = dict(dead_reckoning_params)
     params['mode'] = mode
     variants = {}
     for variant in VARIANTS:
@@ -264,7 +267,8 @@ def add_arguments(parser):
     parser.add_argument('--closed-loop', action='store_true',
                         help='no ground truth: the walk ends where it started')
     parser.add_argument('--params', metavar='YAML',
-                        help='dead_reckoning_node parameters file (/**: ros__parameters:)')
+                        help='dead_reckoning_node parameters file (/**: ros__parameters:); '
+                        'default: the package config/dead_reckoning.yaml')
     parser.add_argument('--plots', metavar='DIR', help='write PNG plots into DIR')
     parser.add_argument('--json', metavar='OUT', help='write the report as JSON')
 
@@ -286,6 +290,21 @@ def run(args):
         Path(args.json).write_text(json.dumps(report.to_dict(), indent=2))
         print(f'report: {args.json}')
     return 0
+
+
+def default_dead_reckoning_params():
+    """Return the parameters of config/dead_reckoning.yaml (source tree or install), or {}."""
+    candidates = [Path(__file__).resolve().parents[2] / 'config' / 'dead_reckoning.yaml']
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        candidates.append(Path(get_package_share_directory('calib3d_ros')) / 'config'
+                          / 'dead_reckoning.yaml')
+    except (ImportError, LookupError, ValueError, OSError):
+        pass
+    for path in candidates:
+        if path.is_file():
+            return _load_params(path)
+    return {}
 
 
 def _load_params(path):
