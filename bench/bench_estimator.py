@@ -15,20 +15,27 @@ import contextlib
 import csv
 import io
 import json
+import os
 from pathlib import Path
 import platform
 import time
 
-from calib3d_ros.estimation import synthetic_samples as synthetic
-from calib3d_ros.estimation.calibrator_config import CalibratorConfig
-from calib3d_ros.estimation.cramer_rao import cramer_rao_bound
-from calib3d_ros.estimation.ellipsoid_fit import fit_calibration
-from calib3d_ros.estimation.online_calibrator import OnlineCalibrator
-from calib3d_ros.estimation.paper_sphere_fit import paper_sphere_fit
-from calib3d_ros.estimation.stability import stability_table
-import numpy as np
-import scipy
-from scipy.optimize import least_squares
+# Single-threaded BLAS (set before numpy loads): the products here are small, and on a
+# shared machine a threaded BLAS contending with other processes slows every method by a
+# random factor.
+os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
+os.environ.setdefault('OMP_NUM_THREADS', '1')
+
+from calib3d_ros.estimation import synthetic_samples as synthetic  # noqa: E402
+from calib3d_ros.estimation.calibrator_config import CalibratorConfig  # noqa: E402
+from calib3d_ros.estimation.cramer_rao import cramer_rao_bound  # noqa: E402
+from calib3d_ros.estimation.ellipsoid_fit import fit_calibration  # noqa: E402
+from calib3d_ros.estimation.online_calibrator import OnlineCalibrator  # noqa: E402
+from calib3d_ros.estimation.paper_sphere_fit import paper_sphere_fit  # noqa: E402
+from calib3d_ros.estimation.stability import stability_table  # noqa: E402
+import numpy as np  # noqa: E402
+import scipy  # noqa: E402
+from scipy.optimize import least_squares  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO.parent / 'shared' / 'data'
@@ -321,9 +328,8 @@ def imucal_section():
     reference = json.loads((folder / 'reference_cal_annotated_session.json').read_text())
     static = np.array([[float(r[f'acc_{a}']) for a in 'xyz'] for r in rows
                        if r['part'].endswith(('_p', '_a'))])
-    start = time.perf_counter()
     ours = fit_calibration(static, 'accel', field=9.81)
-    ours_ms = 1e3 * (time.perf_counter() - start)
+    ours_ms = median_ms(lambda: fit_calibration(static, 'accel', field=9.81), 10)
     lines = ['| imucal annotated session (accelerometer) | offset b_a [a.u.] | gains x K_a | '
              'time |', '|---|---|---|---|']
     reference_gains = np.diag(reference['K_a'])
@@ -339,10 +345,13 @@ def imucal_section():
     frame = pd.DataFrame(rows)
     frame = frame.set_index('part')[['acc_x', 'acc_y', 'acc_z', 'gyr_x', 'gyr_y',
                                      'gyr_z']].astype(float)
-    start = time.perf_counter()
-    info = FerrarisCalibration().compute(ferraris_regions_from_df(frame), 204.8, 'a.u.',
-                                         'a.u.')
-    imucal_ms = 1e3 * (time.perf_counter() - start)
+
+    def imucal_fit():
+        return FerrarisCalibration().compute(ferraris_regions_from_df(frame), 204.8, 'a.u.',
+                                             'a.u.')
+
+    info = imucal_fit()
+    imucal_ms = median_ms(imucal_fit, 10)
     lines.append(f'| imucal FerrarisCalibration (poses + rotations) | {_vector(info.b_a)} | '
                  f'{_vector(reference_gains / np.diag(info.K_a), 4)} | {imucal_ms:.1f} ms |')
     return lines

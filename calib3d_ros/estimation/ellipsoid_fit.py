@@ -49,7 +49,7 @@ AUTO_MIN_COVERAGE = {'full': 0.2, 'ellipse': 0.5}
 _HUBER_K = 1.5
 _TRIM_K = 3.5
 _MAX_ITERATIONS = 25
-_STEP_TOLERANCE = 0.01
+_STEP_TOLERANCE = 0.05
 _SUBSAMPLE = 500
 _HUBER_STEPS = 4
 
@@ -433,9 +433,12 @@ def _iterate(points, model, parameters, robust, huber):
     huber_steps = 0
     steps = 0
     for steps in range(1, _MAX_ITERATIONS + 1):
-        sigma = _robust_sigma(residual)
-        if robust:
-            weights = _robust_weights(residual, sigma, trimming)
+        # The trimmed set is settled after two passes; freezing it stops samples at the
+        # 3.5-sigma edge from flipping in and out and costing extra iterations.
+        if steps <= 2 or not trimming:
+            sigma = _robust_sigma(residual)
+            if robust:
+                weights = _robust_weights(residual, sigma, trimming)
         weighted = jacobian * weights[:, None]
         normal = weighted.T @ jacobian
         try:
