@@ -118,79 +118,101 @@ def bench_processor_background(duration_s=20.0):
     return durations, fits, late / len(messages)
 
 
-def bench_dds(duration_s):
-    """Return the DDS end-to-end figures through a calibration_node process."""
+def dds_run(duration_s, through_node):
+    """
+    Publish 1 kHz IMU + 100 Hz mag for ``duration_s``; return per-topic latency records.
+
+    ``through_node``: a calibration_node process sits between publisher and subscriber
+    (the subscriber takes the calibrated topics); else the subscriber takes the raw topics
+    straight from the publisher (the baseline of the same machine and moment).
+    """
     import rclpy
+    from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
-    from rclpy.qos import qos_profile_sensor_data, QoSProfile
+    from rclpy.qos import QoSProfile
     from sensor_msgs.msg import Imu, MagneticField
 
     env = dict(os.environ, ROS_DOMAIN_ID=str(random.Random().randint(120, 200)),
                ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONPATH=str(REPO))
-    os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE')})
     workdir = tempfile.mkdtemp(prefix='bench_node_')
-    node_process = subprocess.Popen(
-        [sys.executable, '-m', 'calib3d_ros.ros.calibration_node', '--ros-args',
-         '-r', '__ns:=/bench', '-p', f'calibration_file:={workdir}/calibration.yaml'],
-        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    rclpy.init()
-    node = Node('bench_node_io', namespace='/bench')
-    received = {'raw_imu': {}, 'cal_imu': {}, 'raw_mag': {}, 'cal_mag': {}}
+    node_process = None
+    if through_node:
+        node_process = subprocess.Popen(
+            [sys.executable, '-m', 'calib3d_ros.ros.calibration_node', '--ros-args',
+             '-r', '__ns:=/bench', '-p', f'calibration_file:={workdir}/calibration.yaml'],
+            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    context = Context()
+    rclpy.init(context=context, domain_id=int(env['ROS_DOMAIN_ID']))
+    node = Node('bench_node_io', namespace='/bench', context=context)
+    received = {'imu': {}, 'mag': {}}
 
-    def recorder(key):
+    def recorder(kind):
         def record(msg):
             stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-            received[key][stamp] = time.time_ns()
+            received[kind][stamp] = time.time_ns()
         return record
 
-    node.create_subscription(Imu, 'imu/data_raw', recorder('raw_imu'), qos_profile_sensor_data)
-    node.create_subscription(Imu, 'imu/data_calibrated', recorder('cal_imu'),
-                             QoSProfile(depth=1000))
-    node.create_subscription(MagneticField, 'imu/mag', recorder('raw_mag'),
-                             qos_profile_sensor_data)
-    node.create_subscription(MagneticField, 'imu/mag_calibrated', recorder('cal_mag'),
-                             QoSProfile(depth=1000))
+    sink_qos = QoSProfile(depth=1000)
+    if through_node:
+        node.create_subscription(Imu, 'imu/data_calibrated', recorder('imu'), sink_qos)
+        node.create_subscription(MagneticField, 'imu/mag_calibrated', recorder('mag'),
+                                 sink_qos)
+    else:
+        node.create_subscription(Imu, 'imu/data_raw', recorder('imu'), sink_qos)
+        node.create_subscription(MagneticField, 'imu/mag', recorder('mag'), sink_qos)
     imu_publisher = node.create_publisher(Imu, 'imu/data_raw', QoSProfile(depth=100))
     mag_publisher = node.create_publisher(MagneticField, 'imu/mag', QoSProfile(depth=100))
-    executor = SingleThreadedExecutor()
+    executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     spinner = threading.Thread(target=executor.spin, daemon=True)
     spinner.start()
     deadline = time.monotonic() + 30.0
-    while imu_publisher.get_subscription_count() < 2 and time.monotonic() < deadline:
+    while imu_publisher.get_subscription_count() < 1 and time.monotonic() < deadline:
         time.sleep(0.05)
+    time.sleep(1.0)
     items = stream_items(duration_s, seed=3)
-    sent = {'imu': 0, 'mag': 0}
+    sent = {'imu': [], 'mag': []}
     start = time.perf_counter()
     for kind, t, values in items:
         delay = start + t - time.perf_counter()
         if delay > 0.0:
             time.sleep(delay)
-        header_stamp = nanoseconds_to_stamp(time.time_ns())
+        stamp_ns = time.time_ns()
         msg = message_for(kind, 0.0, values)
-        msg.header.stamp = header_stamp
+        msg.header.stamp = nanoseconds_to_stamp(stamp_ns)
         (imu_publisher if kind == 'imu' else mag_publisher).publish(msg)
-        sent[kind] += 1
+        sent[kind].append(stamp_ns)
     time.sleep(1.0)
     executor.shutdown(timeout_sec=1.0)
     node.destroy_node()
-    rclpy.try_shutdown()
-    node_process.terminate()
-    node_process.wait(timeout=20)
+    rclpy.try_shutdown(context=context)
+    if node_process is not None:
+        node_process.terminate()
+        node_process.wait(timeout=20)
+    return sent, received
+
+
+def bench_dds(duration_s):
+    """Return per-topic DDS figures: direct and through the node, same machine and load."""
+    direct_sent, direct = dds_run(duration_s, through_node=False)
+    node_sent, through = dds_run(duration_s, through_node=True)
     figures = {}
     for kind in ('imu', 'mag'):
-        raw, calibrated = received[f'raw_{kind}'], received[f'cal_{kind}']
-        common = sorted(set(raw) & set(calibrated))
-        # The first seconds include discovery and imports: measure the steady state.
-        common = common[len(common) // 10:]
-        added = [(calibrated[s] - raw[s]) * 1e-9 for s in common]
-        end_to_end = [(calibrated[s] - s) * 1e-9 for s in common]
-        direct = [(raw[s] - s) * 1e-9 for s in common]
-        figures[kind] = {'sent': sent[kind], 'raw_received': len(raw),
-                         'calibrated_received': len(calibrated),
-                         'added': percentiles(added), 'end_to_end': percentiles(end_to_end),
-                         'direct': percentiles(direct)}
+        # The first tenth includes discovery and warm-up: measure the steady state.
+        def latencies(sent, received):
+            kept = sent[len(sent) // 10:]
+            return [(received[s] - s) * 1e-9 for s in kept if s in received]
+        direct_latency = latencies(direct_sent[kind], direct[kind])
+        node_latency = latencies(node_sent[kind], through[kind])
+        direct_p = percentiles(direct_latency)
+        node_p = percentiles(node_latency)
+        figures[kind] = {
+            'sent': len(node_sent[kind]),
+            'lost_direct': len(direct_sent[kind]) - len(direct[kind]),
+            'lost_node': len(node_sent[kind]) - len(through[kind]),
+            'direct': direct_p, 'node': node_p,
+            'added': (node_p[0] - direct_p[0], node_p[1] - direct_p[1])}
     return figures
 
 
@@ -225,10 +247,15 @@ def angle_deg(a, b):
     return np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0)))
 
 
+# Walking covers about a tenth of the sphere, right at the default coverage gate.
+ACCURACY_VARIANTS = {'defaults': None, 'mag.min_coverage 0.05': {'mag': {'min_coverage': 0.05}}}
+
+
 def bench_accuracy():
-    """Return one row per simulated bag: online and offline mag direction errors."""
+    """Return one row per simulated bag and variant: online and offline mag direction errors."""
     rows = []
-    for bag in sorted(p for p in BAGS.iterdir() if (p / 'metadata.yaml').is_file()):
+    bags = sorted(p for p in BAGS.iterdir() if (p / 'metadata.yaml').is_file())
+    for (variant, params), bag in ((v, b) for v in ACCURACY_VARIANTS.items() for b in bags):
         truth = ground_truth(bag)
         if truth is None:
             continue
@@ -236,7 +263,7 @@ def bench_accuracy():
                          m.msg.magnetic_field.z] for m in read_bag(bag, topics=['/imu/mag'])])
         dim = truth.dim
         raw = raw[:, :dim]
-        result = replay_bag(bag, keep_messages=True)
+        result = replay_bag(bag, params=params, keep_messages=True)
         online = np.array([[m.magnetic_field.x, m.magnetic_field.y, m.magnetic_field.z]
                            for m in result.mag])[:, :dim]
         if len(online) != len(raw):
@@ -247,7 +274,7 @@ def bench_accuracy():
         online_error = angle_deg(online[half], true_values)
         offline_error = angle_deg(offline.apply(raw[half]), true_values)
         uncalibrated = angle_deg(raw[half], true_values)
-        rows.append((bag.name, result.states['mag'], float(np.median(uncalibrated)),
+        rows.append((bag.name, variant, result.states['mag'], float(np.median(uncalibrated)),
                      float(np.median(online_error)), float(np.median(offline_error)),
                      float(np.percentile(online_error, 95)),
                      float(np.percentile(offline_error, 95)), offline.status))
@@ -279,17 +306,20 @@ def write_results(inline, background, dds, replay, accuracy, elapsed_s):
     lines += ['', f'Background run: {background[2]:.1%} of the messages were sent late by the '
               'pacing loop (the machine was busy).', '']
     lines += ['## 2. Over DDS: calibration_node in its own process', '',
-              '| topic | sent | raw received | calibrated received | added p50 ms | '
-              'added p99 ms | end-to-end p50 / p99 ms | direct p50 / p99 ms |',
-              '|---|---|---|---|---|---|---|---|']
+              '| topic | sent per run | lost direct | lost through node | direct p50 / p99 ms '
+              '| through node p50 / p99 ms | added p50 / p99 ms |',
+              '|---|---|---|---|---|---|---|']
     for kind, row in dds.items():
         lines.append(
-            f'| {kind} | {row["sent"]} | {row["raw_received"]} | {row["calibrated_received"]} '
-            f'| {row["added"][0]:.3f} | {row["added"][1]:.3f} | '
-            f'{row["end_to_end"][0]:.3f} / {row["end_to_end"][1]:.3f} | '
-            f'{row["direct"][0]:.3f} / {row["direct"][1]:.3f} |')
-    lines += ['', 'Added = (arrival of the calibrated message) - (arrival of the same raw '
-              'message straight from the publisher), per message; goal p99 < 2 ms.', '']
+            f'| {kind} | {row["sent"]} | {row["lost_direct"]} | {row["lost_node"]} | '
+            f'{row["direct"][0]:.3f} / {row["direct"][1]:.3f} | '
+            f'{row["node"][0]:.3f} / {row["node"][1]:.3f} | '
+            f'{row["added"][0]:.3f} / {row["added"][1]:.3f} |')
+    lines += ['', 'Two runs of the same publisher (this process, reliable QoS, stamps = send '
+              'time): straight to a subscriber, then through `calibration_node` (refits '
+              'running in its worker thread). Added = difference of the percentiles; goal '
+              'p99 < 2 ms. "Lost" counts messages that never arrived (the node subscribes '
+              'best effort, depth 5, as sensor data).', '']
     lines += ['## 3. replay speed (bag time / wall time), goal >= 100x', '',
               '| bag | bag s | wall s | speed | messages |', '|---|---|---|---|---|']
     for name, duration, wall, speed, count in replay:
@@ -298,13 +328,16 @@ def write_results(inline, background, dds, replay, accuracy, elapsed_s):
     if speeds:
         lines += ['', f'Median speed factor: {np.median(speeds):.0f}x.', '']
     lines += ['## 4. Magnetometer direction error after convergence (second half of each bag)',
-              '', '| bag | final state | raw median deg | online median deg | offline fit '
-              'median deg | online / offline | online p95 | offline p95 | offline status |',
-              '|---|---|---|---|---|---|---|---|---|']
-    for name, state, raw_error, online, offline, online95, offline95, status in accuracy:
+              '', '| bag | node parameters | final state | raw median deg | online median deg '
+              '| offline fit median deg | online / offline | online p95 | offline p95 | '
+              'offline status |',
+              '|---|---|---|---|---|---|---|---|---|---|']
+    for (name, variant, state, raw_error, online, offline, online95, offline95,
+         status) in accuracy:
         ratio = online / offline if offline > 0 else float('inf')
-        lines.append(f'| {name} | {state} | {raw_error:.2f} | {online:.3f} | {offline:.3f} | '
-                     f'{ratio:.2f} | {online95:.3f} | {offline95:.3f} | {status} |')
+        lines.append(f'| {name} | {variant} | {state} | {raw_error:.2f} | {online:.3f} | '
+                     f'{offline:.3f} | {ratio:.2f} | {online95:.3f} | {offline95:.3f} | '
+                     f'{status} |')
     lines += ['', 'Goal: online within 1.2x of the offline fit on the same samples. Truth is '
               "the bag's ground-truth calibration with its symmetric matrix (a field fit "
               'cannot see the misalignment rotation).', '']

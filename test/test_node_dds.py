@@ -351,3 +351,24 @@ def test_node_process_saves_at_ctrl_c(rclpy_context, tmp_path):
             process.kill()
             process.communicate()
         feeder.destroy_node()
+
+
+@pytest.mark.parametrize('override, reason', [
+    ('mag.window_size:=2', 'out of range'),
+    ('mag.window_size:=2.5', "expecting type 'INTEGER'"),
+    ('mag.min_samples:=5000', 'min_samples must be within'),
+])
+def test_node_refuses_to_start_on_bad_parameters_with_one_line(tmp_path, override, reason):
+    import os
+    from pathlib import Path
+    import subprocess
+    import sys
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    done = subprocess.run(
+        [sys.executable, '-m', 'calib3d_ros.ros.calibration_node', '--ros-args',
+         '-p', override, '-p', f'calibration_file:={tmp_path / "c.yaml"}'],
+        env=env, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 1
+    lines = [line for line in done.stderr.splitlines() if 'refusing to start' in line]
+    assert len(lines) == 1 and reason in lines[0], done.stderr
+    assert 'Traceback' not in done.stderr

@@ -18,6 +18,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import (
     FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult)
 import rclpy
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
@@ -30,8 +31,8 @@ REFIT_SWITCH_INTERVAL_S = 0.0005
 # What each per-sensor parameter means, with its allowed range (None: no range).
 SENSOR_PARAMETERS = {
     'enabled': ('calibrate this sensor (false: raw values passed through)', None),
-    'model': ('model of the fit: auto, sphere, axis, full (planar: circle, ellipse), or '
-              'gyro for the gyroscope', None),
+    'model': ('model of the fit: auto, offset, sphere, axis or full (a planar compass gets '
+              'the 2D counterpart); gyro for the gyroscope', None),
     'window_size': ('samples kept in the sliding window that is fitted', (10, 1_000_000)),
     'refit_period_s': ('seconds of data between two refits', (1e-3, 3600.0)),
     'known_field': ('magnitude of the calibrated vectors (accel: local gravity in m/s^2, '
@@ -242,11 +243,17 @@ def main(args=None):
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except (ProcessorConfigError, InvalidParameterTypeException,
+            InvalidParameterValueException) as error:
+        # Unusable parameters at start: one line that names them, not a traceback.
+        print(f'[calibration_node] refusing to start: {error}', file=sys.stderr)
+        return 1
     finally:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+    return 0
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())
