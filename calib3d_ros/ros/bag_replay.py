@@ -7,6 +7,11 @@ optionally writes an mcap bag with the calibrated topics, ``/diagnostics`` once 
 of bag time and, with dead reckoning, ``/odom``, all with the input stamps. Time inside the
 replay is the bag's: receive times are the recorded log times, never the wall clock, so the
 same bag always gives the same bytes.
+
+For speed the Imu and MagneticField messages stay CDR bytes: their fixed layout (a Header,
+then float64 fields) is read with numpy, handed to the processor's array methods
+(``calibrate_imu`` / ``calibrate_mag``, what ``on_imu`` / ``on_mag`` call) and written back
+into a copy of the input bytes. A test pins that this gives the bytes of the message path.
 """
 from dataclasses import dataclass, field as dataclass_field
 from pathlib import Path
@@ -35,13 +40,9 @@ CALIBRATION_KEYS = ('accel', 'gyro', 'mag', 'calibration_file', 'save_min_interv
 # In a replay the queued samples are learned in batches of this many messages: the
 # calibration applied lags by at most this many samples, and the replay runs faster.
 REPLAY_LEARN_BATCH = 16
-
-
 # Messages laid out as a Header, then ``n`` more strings, then only float64 fields.
 _STRINGS_BEFORE_FLOATS = {'sensor_msgs/msg/Imu': 0, 'sensor_msgs/msg/MagneticField': 0,
                           'nav_msgs/msg/Odometry': 1}
-
-
 # Float64 fields after the Header: orientation 4 + 9, gyro 3 + 9, accel 3 + 9; mag 3 + 9.
 _IMU_FLOATS = 37
 _MAG_FLOATS = 12
