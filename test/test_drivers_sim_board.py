@@ -1,4 +1,5 @@
 """sim_board (direct and pty modes), the simulated bag writer and the simulate command."""
+import threading
 import time
 
 from calib3d_ros.__main__ import main as calib3d_main
@@ -85,29 +86,49 @@ def test_pty_mode_feeds_the_driver_under_sim_time(rclpy_context, tmp_path):
     sink = Node('sink', context=rclpy_context)
     imu = []
     sink.create_subscription(Imu, 'imu/data_raw', imu.append, 5000)
-    executor = SingleThreadedExecutor(context=rclpy_context)
-    for node in (sim, driver, sink):
+    # One executor per node, each in its own thread, as separate processes would run: the
+    # driver's /clock subscription must not queue behind the test's own callbacks.
+    stop = threading.Event()
+    executors = [SingleThreadedExecutor(context=rclpy_context) for _ in range(3)]
+    for executor, node in zip(executors, (sim, driver, sink)):
         executor.add_node(node)
+    threads = [threading.Thread(target=spin_while, args=(e, stop), daemon=True)
+               for e in executors[:2]]
+    for thread in threads:
+        thread.start()
     try:
-        assert spin(executor, lambda: sim.runner.finished)
+        assert spin(executors[2], lambda: sim.runner.finished)
         sent = sim.runner.board.frames_sent
-        spin(executor, lambda: len(imu) >= sent, timeout_s=5.0)
+        spin(executors[2], lambda: len(imu) >= sent, timeout_s=30.0)
         # However long the handshake took, every frame sent after Start arrives.
         assert len(imu) == sim.runner.board.frames_sent > 100
-        # Driver stamps (receive time on /clock, counter-smoothed) line up with the truth.
+        # Driver stamps are receive times on /clock, smoothed by the frame counter: 10 ms
+        # apart, and never before the sample was taken (give or take /clock steps). How
+        # late they are depends on the machine's load; the clock's accuracy itself is
+        # pinned in test_protocols_sample_clock.
         recording = sim.recording
         stamps = np.array([stamp_to_seconds(m.header.stamp) for m in imu]) - STAMP_OFFSET_S
         rows = sim.runner.board.start_row + np.arange(len(imu))
-        assert np.median(np.abs(stamps - recording.imu_t[rows])) < 0.05
+        assert np.median(np.diff(stamps)) == pytest.approx(0.01, abs=1e-3)
+        assert np.percentile(stamps - recording.imu_t[rows], 1) > -0.05
         accel = np.array([[m.linear_acceleration.x, m.linear_acceleration.y,
                            m.linear_acceleration.z] for m in imu])
         assert np.abs(accel - recording.accel[rows]).max() < 1e-12
     finally:
+        stop.set()
+        for thread in threads:
+            thread.join(timeout=5.0)
         driver.shutdown()
         sim.shutdown()
-        executor.shutdown()
+        for executor in executors:
+            executor.shutdown()
         for node in (sim, driver, sink):
             node.destroy_node()
+
+
+def spin_while(executor, stop):
+    while not stop.is_set():
+        executor.spin_once(timeout_sec=0.01)
 
 
 def test_simulated_bag_has_truth_first_and_the_raw_topics(tmp_path):

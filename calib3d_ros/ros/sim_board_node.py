@@ -97,6 +97,8 @@ class SimBoardNode(Node):
         self.clock_pub = self.create_publisher(Clock, '/clock', 10) \
             if values['publish_clock'] else None
         self.runner = None
+        self._published_s = 0.0
+        self._started = time.monotonic()
         self.imu_pub = self.mag_pub = None
         if values['mode'] == 'pty':
             faults = FaultPlan(
@@ -108,8 +110,12 @@ class SimBoardNode(Node):
                 vanish_at_s=None if values['fault.vanish_at_s'] < 0 else
                 values['fault.vanish_at_s'],
                 vanish_for_s=values['fault.vanish_for_s'], seed=values['seed'])
+            # Under /clock the board follows the published time, so a receiver never sees a
+            # frame before the time it was sampled, however late this node's timer runs.
+            time_source = (lambda: self._published_s) if values['publish_clock'] else None
             self.runner = PtyBoardRunner(make_board(self.recording, faults), speed=self.speed,
-                                         link_path=values['port'] or None)
+                                         link_path=values['port'] or None,
+                                         time_source=time_source)
             port = self.runner.start()
             port_pub = self.create_publisher(String, '~/port', LATCHED)
             port_pub.publish(String(data=port))
@@ -125,7 +131,6 @@ class SimBoardNode(Node):
         self.finished = False
         self._row = 0
         self._mag_row = 0
-        self._started = time.monotonic()
         self.get_logger().info(
             f'{self.recording.name} seed {self.recording.seed}: {self.recording.duration_s:.1f}'
             f' s, {self.recording.path_length_m:.1f} m, at {self.speed:g}x real time')
@@ -134,8 +139,6 @@ class SimBoardNode(Node):
 
     def elapsed(self):
         """Return the simulated seconds since start."""
-        if self.runner is not None:
-            return self.runner.elapsed()
         return (time.monotonic() - self._started) * self.speed
 
     def _tick(self):
@@ -146,6 +149,7 @@ class SimBoardNode(Node):
             clock.clock = seconds_to_stamp(
                 min(elapsed, recording.imu_t[-1]) + simulated_bag.STAMP_OFFSET_S)
             self.clock_pub.publish(clock)
+            self._published_s = elapsed
         frame_id = self.values['frame_id']
         while self._row < recording.imu_t.size and recording.imu_t[self._row] <= elapsed:
             row = self._row

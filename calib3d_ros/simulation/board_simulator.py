@@ -100,10 +100,13 @@ class InemoV2Board:
 
     ``receive(data, elapsed_s)`` takes host bytes and returns the replies;
     ``advance(elapsed_s)`` returns the data frames due by then. The accelerometer range
-    the host selects re-quantises the recorded values, as the chip would.
+    the host selects re-quantises the recorded values, as the chip would. By default the
+    wearer has been moving since power-up, so Start streams the sample due now;
+    ``from_first_sample`` makes the first Start begin at the recording's first sample
+    (tests that must not depend on how long the handshake took).
     """
 
-    def __init__(self, recording, faults=None):
+    def __init__(self, recording, faults=None, from_first_sample=False):
         """Wrap a recording; the board powers up disconnected with firmware defaults."""
         if recording.board != 'inemo':
             raise ValueError(f'an iNEMO board cannot play a {recording.board} recording')
@@ -120,6 +123,7 @@ class InemoV2Board:
         self.start_row = 0
         self.frames_sent = 0
         self.finished = False
+        self._time_shift = None if from_first_sample else 0.0
 
     @property
     def injected(self):
@@ -177,8 +181,11 @@ class InemoV2Board:
                 return _nack(message_id, inemo_v2.ERROR_UNSUPPORTED)
             self.streaming = True
             self.counter = 0
+            if self._time_shift is None:
+                self._time_shift = elapsed_s - self.recording.imu_t[0] + 1e-6
             # The wearer has been moving since power-up: stream from the sample due next.
-            self.row = int(np.searchsorted(self.recording.imu_t, elapsed_s, side='right'))
+            self.row = int(np.searchsorted(self.recording.imu_t, elapsed_s - self._time_shift,
+                                           side='right'))
             self.start_row = self.row
             return _ack(message_id)
         if message_id == inemo_v2.MSG_STOP_ACQUISITION:
@@ -217,6 +224,7 @@ class InemoV2Board:
         out = b''
         period = 1.0 / self.mode.rate_hz
         times = self.recording.imu_t
+        elapsed_s -= self._time_shift or 0.0
         while self.row < times.size and times[self.row] <= elapsed_s:
             self.counter = (self.counter + 1) & 0xFFFF
             frame = self.data_frame(self.row, self.counter)

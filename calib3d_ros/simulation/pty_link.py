@@ -18,20 +18,30 @@ import tty
 class PtyBoardRunner:
     """Run ``board`` (InemoV2Board / BodyguardBoard) behind a pseudo-terminal."""
 
-    def __init__(self, board, speed=1.0, link_path=None, clock=time.monotonic):
-        """Prepare the runner; ``start()`` opens the pty and starts the thread."""
+    def __init__(self, board, speed=1.0, link_path=None, clock=time.monotonic,
+                 time_source=None):
+        """
+        Prepare the runner; ``start()`` opens the pty and starts the thread.
+
+        ``time_source`` (a callable returning simulated seconds) replaces the runner's own
+        paced clock, e.g. the last /clock time a simulator published, so that no frame is
+        ever sent ahead of the time its receivers see.
+        """
         if not speed > 0.0:
             raise ValueError(f'speed must be positive, not {speed}')
         self.board = board
         self.speed = float(speed)
         self.link_path = link_path
         self._clock = clock
+        self._time_source = time_source
         self._master = self._slave = None
         self.slave_path = None
         self._thread = None
         self._stop = threading.Event()
         self._started_at = None
         self.vanished = 0
+        self.max_pending = 1 << 20
+        self._pending = bytearray()
         self.dropped_bytes = 0
         self.bytes_written = 0
         self.error = None
@@ -43,6 +53,8 @@ class PtyBoardRunner:
 
     def elapsed(self):
         """Return the simulated seconds since start."""
+        if self._time_source is not None:
+            return float(self._time_source())
         if self._started_at is None:
             return 0.0
         return (self._clock() - self._started_at) * self.speed
@@ -109,11 +121,14 @@ class PtyBoardRunner:
                     if data:
                         self._write(self.board.receive(data, now))
                 self._write(self.board.advance(self.elapsed()))
+                self._flush()
         except Exception as error:  # noqa: B902 - surfaced to the owner through .error
             self.error = error
 
     def _vanish(self, duration_s):
         self.vanished += 1
+        self.dropped_bytes += len(self._pending)
+        self._pending.clear()
         self._close()
         if self.link_path and os.path.islink(self.link_path):
             os.unlink(self.link_path)
@@ -129,17 +144,23 @@ class PtyBoardRunner:
             self._open()
 
     def _write(self, data):
+        """Queue bytes for the host; a slow reader holds them back like USB flow control."""
         if not data or self._master is None:
             return
-        view = memoryview(data)
-        while view:
+        room = self.max_pending - len(self._pending)
+        if len(data) > room:
+            self.dropped_bytes += len(data) - max(0, room)
+            data = data[:max(0, room)]
+        self._pending.extend(data)
+        self._flush()
+
+    def _flush(self):
+        while self._pending and self._master is not None:
             try:
-                written = os.write(self._master, view)
+                written = os.write(self._master, self._pending)
             except OSError as error:
                 if error.errno in (errno.EAGAIN, errno.EIO):
-                    # Nobody reads the slave (yet): the tty buffer is full; drop the rest.
-                    self.dropped_bytes += len(view)
-                    return
+                    return  # the tty buffer is full (or nobody has the slave open yet)
                 raise
             self.bytes_written += written
-            view = view[written:]
+            del self._pending[:written]
