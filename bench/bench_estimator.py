@@ -203,7 +203,13 @@ def median_ms(function, repeats):
 
 
 def speed(repeats):
-    """Return Markdown rows: median ms per 3,000-sample fit, relative to plain scipy."""
+    """
+    Return Markdown rows: per 3,000-sample fit, median and best time, ratio to plain scipy.
+
+    The methods are timed round-robin (one call of each per round) so that a load change
+    on the shared machine hits all of them alike; the best time is the closest to an idle
+    machine.
+    """
     rng = np.random.default_rng(100)
     matrix = synthetic.soft_iron_matrix(rng, 0.1)
     data = synthetic.make_samples(synthetic.full_sphere_directions(COUNT, rng), OFFSET, matrix,
@@ -211,28 +217,42 @@ def speed(repeats):
     cap = synthetic.make_samples(synthetic.wrist_directions(COUNT, rng, 15.0), OFFSET,
                                  np.eye(3), FIELD, NOISE, rng).raw
     candidates = [
-        ('ours auto (full coverage -> full)', lambda: fit_calibration(data, 'mag')),
-        ('ours full', lambda: fit_calibration(data, 'mag', model='full')),
-        ('ours auto, wrist +-15 cap', lambda: fit_calibration(cap, 'mag')),
-        ('ours full, scipy refinement', lambda: fit_calibration(data, 'mag', model='full',
-                                                                refine='scipy')),
-        ('paper (asymmetric)', lambda: paper_sphere_fit(data, 'mag', asymmetric=True)),
-        ('plain scipy ellipsoid', lambda: plain_scipy_ellipsoid(data)),
+        ('ours auto', 'full', lambda: fit_calibration(data, 'mag')),
+        ('ours full', 'full', lambda: fit_calibration(data, 'mag', model='full')),
+        ('ours full, scipy refinement', 'full',
+         lambda: fit_calibration(data, 'mag', model='full', refine='scipy')),
+        ('paper (asymmetric)', 'full', lambda: paper_sphere_fit(data, 'mag', asymmetric=True)),
+        ('plain scipy ellipsoid', 'full', lambda: plain_scipy_ellipsoid(data)),
+        ('ours auto', 'cap', lambda: fit_calibration(cap, 'mag')),
+        ('paper (sphere)', 'cap', lambda: paper_sphere_fit(cap, 'mag')),
+        ('plain scipy ellipsoid', 'cap', lambda: plain_scipy_ellipsoid(cap)),
     ]
     try:
         magcal = magcal_calibrator()
-        candidates += [('magcal ellipsoid (algebraic, offset = mean)',
-                        lambda: magcal_ellipsoid(magcal, data)),
-                       ('magcal sphere', lambda: magcal_sphere(magcal, data))]
+        candidates += [('magcal ellipsoid (algebraic, offset = mean)', 'full',
+                        lambda: magcal_ellipsoid(magcal, data))]
     except ImportError:
         pass
-    timings = [(label, median_ms(function, repeats if 'magcal sphere' not in label else 5))
-               for label, function in candidates]
-    reference = dict(timings)['plain scipy ellipsoid']
-    lines = ['| fit of 3,000 samples | median ms | speed-up vs plain scipy |', '|---|---|---|']
-    for label, milliseconds in timings:
-        lines.append(f'| {label} | {milliseconds:.2f} | {reference / milliseconds:.1f}x |')
-    return lines, dict(timings)
+    times = {(label, case): [] for label, case, _ in candidates}
+    for _, _, function in candidates:
+        function()
+    for _ in range(repeats):
+        for label, case, function in candidates:
+            start = time.perf_counter()
+            function()
+            times[(label, case)].append(1e3 * (time.perf_counter() - start))
+    lines = ['| data | fit of 3,000 samples | median ms | best ms | speed-up vs plain scipy '
+             '(median / best) |', '|---|---|---|---|---|']
+    summary = {}
+    for label, case, _ in candidates:
+        values = np.array(times[(label, case)])
+        reference = np.array(times[('plain scipy ellipsoid', case)])
+        median, best = float(np.median(values)), float(np.min(values))
+        summary[(label, case)] = (median, best)
+        data_name = 'full coverage, soft iron' if case == 'full' else 'wrist +-15 cap'
+        lines.append(f'| {data_name} | {label} | {median:.2f} | {best:.2f} | '
+                     f'{np.median(reference) / median:.1f}x / {np.min(reference) / best:.1f}x |')
+    return lines, summary
 
 
 def online_cost():
@@ -256,7 +276,11 @@ def online_cost():
         add_times.append(middle - start)
         update_times.append(end - middle)
     window = calibrator.window_samples
-    refit = median_ms(lambda: fit_calibration(window, 'mag'), 20)
+    refits_ms = []
+    for _ in range(20):
+        start = time.perf_counter()
+        fit_calibration(window, 'mag')
+        refits_ms.append(1e3 * (time.perf_counter() - start))
     add = np.array(add_times) * 1e6
     update = np.array(update_times) * 1e6
     refits = update[update > 200.0]
@@ -268,7 +292,8 @@ def online_cost():
         f'| update with a refit, median ({len(refits)} refits) | '
         f'{np.median(refits) / 1e3 if len(refits) else float("nan"):.2f} ms |',
         f'| total per sample, amortised | {np.mean(add + update):.1f} us |',
-        f'| full refit of the {len(window)}-sample window | {refit:.2f} ms |',
+        f'| full refit of the {len(window)}-sample window, median / best | '
+        f'{np.median(refits_ms):.2f} / {np.min(refits_ms):.2f} ms |',
         f'| final state / model | {calibrator.state} / {calibrator.estimate.model} |',
     ]
 
@@ -381,7 +406,9 @@ def main():
         f'{platform.python_version()} / numpy {np.__version__} / scipy {scipy.__version__}; '
         f'{args.seeds} seeds ({min(args.seeds, args.alternative_seeds)} for plain scipy and '
         f'magcal), {COUNT} samples per fit, noise 0.5 % of the field per axis. '
-        'The machine is shared: timings are medians, compare the ratios.', '',
+        'The machine is shared (2 cores, other test suites running; the load average is '
+        f'{os.getloadavg()[0]:.1f} at the start of this run): read timings as ratios, and the '
+        'best time as the closest to an idle machine.', '',
         '## Accuracy against the Cramer-Rao bound', '',
         'Offset RMSE over seeds divided by the bound of the model the method fits (ratio 1 '
         'is the physical limit); error/sigma RMS near 1 means the reported 1-sigma is '
@@ -402,8 +429,8 @@ def main():
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text('\n'.join(sections))
     print('\n'.join(sections))
-    ours = timings['ours full']
-    print(f'ours full {ours:.2f} ms, plain scipy {timings["plain scipy ellipsoid"]:.2f} ms')
+    print('ours full (median, best ms):', timings[('ours full', 'full')],
+          'plain scipy:', timings[('plain scipy ellipsoid', 'full')])
 
 
 if __name__ == '__main__':

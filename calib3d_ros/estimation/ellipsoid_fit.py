@@ -51,6 +51,7 @@ _TRIM_K = 3.5
 _MAX_ITERATIONS = 25
 _STEP_TOLERANCE = 0.05
 _SUBSAMPLE = 500
+_SUBSAMPLE_STEP = 5.0
 _HUBER_STEPS = 4
 
 
@@ -421,12 +422,16 @@ def _gauss_newton(points, model, parameters, robust):
         subsample = points[::count // _SUBSAMPLE]
         parameters, _, _, _, steps = _iterate(subsample, model, parameters, robust, huber)
         huber = False
-    parameters, residual, weights, jacobian, more = _iterate(points, model, parameters,
-                                                             robust, huber)
+    # From the subsample's optimum the full set's optimum is a few of its 1-sigma away, so
+    # one Gauss-Newton step lands within a tiny fraction of a sigma (the error after a step
+    # is quadratic in the distance); more steps only when the first one was large.
+    parameters, residual, weights, jacobian, more = _iterate(
+        points, model, parameters, robust, huber,
+        first_step_tolerance=_SUBSAMPLE_STEP if steps else None)
     return parameters, residual, weights, jacobian, steps + more
 
 
-def _iterate(points, model, parameters, robust, huber):
+def _iterate(points, model, parameters, robust, huber, first_step_tolerance=None):
     residual, jacobian = model.residual_and_jacobian(points, parameters)
     weights = np.ones(len(points))
     trimming = not (robust and huber)
@@ -460,6 +465,8 @@ def _iterate(points, model, parameters, robust, huber):
         # iterations could not change a reported figure.
         relative_step = float(np.max(np.abs(step) / np.maximum(spread, 1e-300)))
         if trimming and relative_step < _STEP_TOLERANCE:
+            break
+        if steps == 1 and first_step_tolerance and relative_step < first_step_tolerance:
             break
         if not trimming:
             huber_steps += 1
