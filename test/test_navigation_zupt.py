@@ -26,7 +26,8 @@ def test_xio_short_walk_closes_the_loop(shared_data):
     horizontal = closed_loop_error(np.array(positions), horizontal=True)
     full = closed_loop_error(np.array(positions), horizontal=False)
     assert 20.0 < horizontal.distance_m < 30.0
-    # Measured 0.98 % horizontal / 1.7 % 3D (the x-io authors report 0.33 % 3D).
+    # Measured 0.99 % horizontal / 1.8 % 3D (the x-io authors report 0.33 % 3D): the height
+    # drifts on this walk, the OpenShoe walks close within 0.4 % (bench).
     assert horizontal.final_error_percent < 1.3
     assert full.final_error_percent < 2.0
     assert 25 <= ins.step_count <= 40
@@ -54,3 +55,28 @@ def test_bad_samples_are_skipped():
     assert ins.rejected_inputs == 2
     with pytest.raises(ZuptError):
         ZuptIns(ZuptConfig(detector_window=0))
+
+
+def test_simulated_foot_walk_perfect_and_calibrated_sensors():
+    from calib3d_ros.navigation.dead_reckoning import DeadReckoningConfig, run_dead_reckoning
+    from calib3d_ros.navigation.evaluation import evaluate_trajectory
+    from calib3d_ros.simulation.scenarios import simulate_scenario
+
+    recording = simulate_scenario('foot_walk', 0)
+    truth = recording.truth
+    calibration = recording.true_calibration
+    config = DeadReckoningConfig(mode='zupt')
+    errors = {}
+    for label, accel, gyro in (
+            ('perfect', truth.specific_force_body, truth.angular_velocity_body),
+            ('calibrated', calibration['accel'].apply(recording.accel),
+             calibration['gyro'].apply(recording.gyro)),
+            ('raw', recording.accel, recording.gyro)):
+        positions, _, dr = run_dead_reckoning(recording.imu_t, accel, gyro, config=config)
+        errors[label] = evaluate_trajectory(recording.imu_t, positions, truth.t,
+                                            truth.position).final_error_percent
+        assert abs(dr.step_count - truth.step_times.size) <= 2
+    # Measured 0.02 % / 0.03 % / 2.9 % of about 60 m.
+    assert errors['perfect'] < 0.2
+    assert errors['calibrated'] < 0.3
+    assert errors['raw'] > 3.0 * errors['calibrated']

@@ -123,6 +123,8 @@ class ZuptIns:
         self._gravity = self.config.gravity
         self._gyro_bias = np.zeros(3)
         self._accel_bias = np.zeros(3)
+        self._previous_force_world = None
+        self._previous_gyro = None
         self._dim = 15 if self.config.estimate_biases else 9
         self._q = np.array([0.0, 0.0, 0.0, 1.0])
         self._matrix = np.eye(3)
@@ -290,12 +292,23 @@ class ZuptIns:
 
     def _propagate(self, accel, gyro, dt):
         cfg = self.config
-        rate = gyro - self._gyro_bias
+        # The mean rate over the interval: with the end-point rate a foot's swing (10 rad/s
+        # and more) leaves a 2-3 degree tilt error, gravity leaks into the height.
+        previous_gyro = gyro if self._previous_gyro is None else self._previous_gyro
+        self._previous_gyro = gyro
+        rate = 0.5 * (gyro + previous_gyro) - self._gyro_bias
         self._q = quaternion_multiply(self._q, rotation_vector_to_quaternion(rate * dt))
         self._q /= math.sqrt(float(self._q @ self._q))
         self._matrix = quaternion_to_matrix(self._q)
         force_world = self._matrix @ (accel - self._accel_bias)
-        acceleration = force_world - np.array([0.0, 0.0, self._gravity])
+        # Trapezoid over the interval: a foot pitches at several rad/s, and the specific force
+        # of one end rotated with the attitude of one end biases the height by centimetres a
+        # step.
+        if self._previous_force_world is None:
+            self._previous_force_world = force_world
+        mean_force = 0.5 * (force_world + self._previous_force_world)
+        self._previous_force_world = force_world
+        acceleration = mean_force - np.array([0.0, 0.0, self._gravity])
         previous = self._p.copy()
         self._p = self._p + self._v * dt + 0.5 * acceleration * dt * dt
         self._v = self._v + acceleration * dt
