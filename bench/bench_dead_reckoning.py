@@ -205,15 +205,25 @@ def write_report(path, walks, foot, args, wall_s):
     for sensor, counts in sorted(states.items()):
         lines.append(f'| {sensor} | ' + ', '.join(f'{s}: {n}' for s, n in sorted(
             counts.items())) + ' |')
-    lines += ['', '## Foot-mounted real walks (ZUPT INS, closed loop)', '',
-              '| walk | distance m | final error m | error % (3D) | error % (horizontal) | '
+    lines.append('')
+    path.write_text('\n'.join(lines + foot_section(foot)))
+
+
+FOOT_HEADING = '## Foot-mounted real walks (ZUPT INS, closed loop)'
+
+
+def foot_section(foot, note=''):
+    lines = [FOOT_HEADING, '']
+    if note:
+        lines += [note, '']
+    lines += ['| walk | distance m | final error m | error % (3D) | error % (horizontal) | '
               'stance phases | authors / source |', '|---|---|---|---|---|---|---|']
     for label, distance, final, percent, horizontal, steps, reference in foot:
         lines.append(f'| {label} | {distance:.1f} | {final:.3f} | {percent:.2f} | '
                      f'{horizontal:.2f} | {steps} | {reference} |')
     lines += ['', 'Goals (issue 6): hip continuous median <= 1 %, p95 <= 1.5 %; raw about '
               '10 %; foot-mounted closed loop <= 0.7 %.', '']
-    path.write_text('\n'.join(lines))
+    return lines
 
 
 def main():
@@ -223,7 +233,18 @@ def main():
     parser.add_argument('--one-off', type=float, default=60.0)
     parser.add_argument('--output',
                         default=str(REPO / 'bench' / 'results' / 'dead_reckoning.md'))
+    parser.add_argument('--foot-only', action='store_true',
+                        help='re-measure only the foot-mounted table of an existing results '
+                        'file (the hip walks take many minutes)')
     args = parser.parse_args()
+    output = Path(args.output)
+    if args.foot_only:
+        text = output.read_text()
+        head = text.split(FOOT_HEADING)[0]
+        note = f'Re-measured alone on {time.strftime("%Y-%m-%d %H:%M")} (`--foot-only`).'
+        output.write_text(head + '\n'.join(foot_section(foot_walks(), note)))
+        print(output.read_text())
+        return
     started = time.perf_counter()
     jobs = [(name, seed, args.one_off) for name in SCENARIOS for seed in range(args.seeds)]
     walks = []
@@ -235,7 +256,6 @@ def main():
                   f'{walk[2][("raw", "walker")][0]:.2f} % ({walk[4]:.0f} s)', flush=True)
     walks.sort(key=lambda w: (w[0], w[1]))
     foot = foot_walks()
-    output = Path(args.output)
     output.parent.mkdir(parents=True, exist_ok=True)
     write_report(output, walks, foot, args, time.perf_counter() - started)
     print(output.read_text())
