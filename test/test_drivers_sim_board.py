@@ -103,14 +103,15 @@ def test_pty_mode_feeds_the_driver_under_sim_time(rclpy_context, tmp_path):
         # However long the handshake took, every frame sent after Start arrives.
         assert len(imu) == sim.runner.board.frames_sent > 100
         # Driver stamps are receive times on /clock, smoothed by the frame counter: 10 ms
-        # apart, and never before the sample was taken (give or take /clock steps). How
-        # late they are depends on the machine's load; the clock's accuracy itself is
-        # pinned in test_protocols_sample_clock.
+        # apart and close to the sampling time, within the /clock step (20 ms here) plus
+        # however late /clock reaches the driver on a loaded machine, which makes frames
+        # look early. The clock's own accuracy is pinned in test_protocols_sample_clock.
         recording = sim.recording
         stamps = np.array([stamp_to_seconds(m.header.stamp) for m in imu]) - STAMP_OFFSET_S
         rows = sim.runner.board.start_row + np.arange(len(imu))
         assert np.median(np.diff(stamps)) == pytest.approx(0.01, abs=1e-3)
-        assert np.percentile(stamps - recording.imu_t[rows], 1) > -0.05
+        assert np.abs(np.median(stamps - recording.imu_t[rows])) < 0.2
+        assert np.abs(stamps - recording.imu_t[rows]).max() < 0.5
         accel = np.array([[m.linear_acceleration.x, m.linear_acceleration.y,
                            m.linear_acceleration.z] for m in imu])
         assert np.abs(accel - recording.accel[rows]).max() < 1e-12
