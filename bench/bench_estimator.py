@@ -259,7 +259,7 @@ def online_cost():
     """Return Markdown rows: per-sample cost of the online calibrator, and a window refit."""
     rng = np.random.default_rng(200)
     matrix = synthetic.soft_iron_matrix(rng, 0.05)
-    stream = synthetic.make_samples(synthetic.full_sphere_directions(12000, rng),
+    stream = synthetic.make_samples(synthetic.tumbling_directions(12000, rng),
                                     OFFSET * 1e-6, matrix, FIELD * 1e-6, NOISE * 1e-6,
                                     rng).raw
     config = CalibratorConfig.default('mag')
@@ -285,7 +285,7 @@ def online_cost():
     update = np.array(update_times) * 1e6
     refits = update[update > 200.0]
     return [
-        '| online calibrator (window 3,000, 100 Hz, refit every 1 s) | value |', '|---|---|',
+        '| online calibrator (window 3,000, smooth tumbling at 100 Hz, refit every 1 s) | value |', '|---|---|',
         f'| add_sample, median | {np.median(add):.1f} us |',
         f'| add_sample, 99th percentile | {np.percentile(add, 99):.1f} us |',
         f'| update without a refit, median | {np.median(update[update <= 200.0]):.1f} us |',

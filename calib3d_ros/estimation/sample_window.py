@@ -27,6 +27,7 @@ class SampleWindow:
         self._samples = np.empty((self.capacity, dim))
         self._times = np.empty(self.capacity)
         self._count = 0
+        self._last_index = 0
         self.offered = 0
         self.entered = 0
 
@@ -61,6 +62,15 @@ class SampleWindow:
             self._store(0, t, sample)
             self._count = 1
             return True
+        # At 100 Hz most samples are close to the last one stored: test that one first and
+        # skip the scan of the whole window.
+        last = self._last_index
+        step = sample - self._samples[last]
+        if float(step @ step) < separation * separation:
+            if t - self._times[last] >= self.refresh_age:
+                self._store(last, t, sample)
+                return True
+            return False
         difference = self._samples[:count] - sample
         distance_sq = np.einsum('ij,ij->i', difference, difference)
         nearest = int(np.argmin(distance_sq))
@@ -84,8 +94,10 @@ class SampleWindow:
         self._count = len(order)
         self._samples[:self._count] = samples[order]
         self._times[:self._count] = times[order]
+        self._last_index = max(self._count - 1, 0)
 
     def _store(self, index, t, sample):
         self._samples[index] = sample
         self._times[index] = t
+        self._last_index = index
         self.entered += 1

@@ -102,3 +102,22 @@ def wrist_path_directions(count, rng, angle_deg=15.0, rate_hz=100.0, world=EARTH
         wave = np.sum(np.sin(2.0 * np.pi * frequencies * t[:, None] + phases), axis=1)
         angles[:, axis] = np.radians(angle_deg) * wave / 3.0
     return Rotation.from_euler('ZYX', angles).inv().apply(world)
+
+
+def tumbling_directions(count, rng, rate_hz=100.0, speed=1.5, world=EARTH_FIELD_DIRECTION):
+    """
+    Return body directions of ``world`` while the sensor tumbles smoothly (``speed`` rad/s).
+
+    The angular velocity wanders slowly in direction, so over a minute the directions cover
+    the whole sphere, while consecutive samples stay close as in a real 100 Hz stream.
+    """
+    dt = 1.0 / rate_hz
+    axis = rng.normal(size=3)
+    orientation = Rotation.identity()
+    directions = np.empty((count, 3))
+    for index in range(count):
+        axis = axis + rng.normal(scale=0.05, size=3)
+        axis /= np.linalg.norm(axis)
+        orientation = orientation * Rotation.from_rotvec(axis * speed * dt)
+        directions[index] = orientation.inv().apply(world)
+    return directions
