@@ -285,7 +285,8 @@ def online_cost():
     update = np.array(update_times) * 1e6
     refits = update[update > 200.0]
     return [
-        '| online calibrator (window 3,000, smooth tumbling at 100 Hz, refit every 1 s) | value |', '|---|---|',
+        '| online calibrator (window 3,000, smooth tumbling at 100 Hz, refit every 1 s) '
+        '| value |', '|---|---|',
         f'| add_sample, median | {np.median(add):.1f} us |',
         f'| add_sample, 99th percentile | {np.percentile(add, 99):.1f} us |',
         f'| update without a refit, median | {np.median(update[update <= 200.0]):.1f} us |',
