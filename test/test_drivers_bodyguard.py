@@ -41,10 +41,11 @@ def run(context, recording, faults=None, link_path=None, parameters=()):
     deadline = time.monotonic() + TIMEOUT_S
     while time.monotonic() < deadline and not board.finished:
         executor.spin_once(timeout_sec=0.005)
-    # Then until the last row has arrived (a loaded machine reads late, nothing is lost).
-    last = recording.accel[-1]
-    while time.monotonic() < deadline and not (received['imu'] and np.allclose(vectors(
-            received['imu'][-1:], 'linear_acceleration')[0], last, rtol=0, atol=1e-12)):
+    # Then until the last frame has arrived (a loaded machine reads late, nothing is lost).
+    def near_the_end():  # the very last frames may be the damaged ones
+        last = driver.imu_counter.last
+        return last is not None and board.imu_sequence - last <= 5
+    while time.monotonic() < deadline and not near_the_end():
         executor.spin_once(timeout_sec=0.005)
     settle = time.monotonic() + 1.2  # one more diagnostics period
     while time.monotonic() < settle:
@@ -109,8 +110,9 @@ def test_bad_crcs_garbage_and_a_vanished_port_are_survived(rclpy_context, record
     assert int(values['crc_errors']) == stats.crc_errors
 
 
-def test_a_settings_mismatch_is_an_error_on_diagnostics(rclpy_context, recording):
-    _, _, driver, received = run(rclpy_context, recording,
+def test_a_settings_mismatch_is_an_error_on_diagnostics(rclpy_context):
+    short = simulate_scenario('compass_2d_walk', 3, duration_s=1.5)
+    _, _, driver, received = run(rclpy_context, short,
                                  parameters=[Parameter('adc.bits', value=10)])
     statuses = [s for a in received['diagnostics'] for s in a.status]
     assert statuses[-1].level == b'\x02' and 'adc bits' in statuses[-1].message
