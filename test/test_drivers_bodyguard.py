@@ -41,10 +41,12 @@ def run(context, recording, faults=None, link_path=None, parameters=()):
     deadline = time.monotonic() + TIMEOUT_S
     while time.monotonic() < deadline and not board.finished:
         executor.spin_once(timeout_sec=0.005)
+
     # Then until the last frame has arrived (a loaded machine reads late, nothing is lost).
     def near_the_end():  # the very last frames may be the damaged ones
         last = driver.imu_counter.last
         return last is not None and board.imu_sequence - last <= 5
+
     while time.monotonic() < deadline and not near_the_end():
         executor.spin_once(timeout_sec=0.005)
     settle = time.monotonic() + 1.2  # one more diagnostics period
