@@ -174,6 +174,14 @@ def write_report(path, walks, foot, args, wall_s):
              f'continuous estimates at {args.one_off:.0f} s, frozen. Errors are horizontal, '
              '% of the true distance travelled; heading = RMS error of the board heading.',
              '']
+    unchanged = all(w[2][('continuous', 'walker')] == w[2][('raw', 'walker')] for w in walks)
+    if unchanged:
+        lines += ['**Reading.** Continuous and one-off equal raw on every walk: the online '
+                  'calibrator accepted no calibration during these hip walks (end states '
+                  'below), so the processor passed the raw values through. The "true '
+                  'calibration" rows are what the dead reckoning achieves once the '
+                  'calibration is right; they are the figures the continuous variant can '
+                  'reach.', '']
     groups = [(name, [w for w in walks if w[0] == name]) for name in SCENARIOS]
     groups.append(('all hip walks', walks))
     paper = {'raw': '10 %', 'one-off': '3 %', 'continuous': '1.5-2 %',
