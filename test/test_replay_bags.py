@@ -4,7 +4,6 @@ Replay: the node's code over bags, deterministic, every storage format, broken b
 Synthetic bags are written from the known-truth stream of test_node_stream.py; every bag
 found in bags/ is replayed too (none there: those tests skip).
 """
-import io
 import math
 from pathlib import Path
 
@@ -261,22 +260,30 @@ def _bags_in_repository():
 def test_every_repository_bag_replays(bag, tmp_path):
     if bag is None:
         pytest.skip('bags/ holds no bag yet')
-    result = replay_bag(bag, tmp_path / 'out', keep_messages=True)
+    from calib3d_ros.commands.replay import format_summary
+    from calib3d_ros.ros.bag_replay import _raw_records
+    result = replay_bag(bag, tmp_path / 'out', keep_messages=False)
     assert result.complete, result.error
     assert result.counts['imu_in'] + result.counts['mag_in'] > 0
-    for msg in result.imu:
-        assert all(math.isfinite(v) for v in (
-            msg.linear_acceleration.x, msg.linear_acceleration.y, msg.linear_acceleration.z,
-            msg.angular_velocity.x, msg.angular_velocity.y, msg.angular_velocity.z))
-    for msg in result.mag:
-        assert math.isfinite(msg.magnetic_field.x) and math.isfinite(msg.magnetic_field.y)
-    assert result.diagnostics
-    for status in result.diagnostics[-1].status:
-        assert status.message
-    summary = io.StringIO()
-    from calib3d_ros.commands.replay import format_summary
-    summary.write(format_summary(result))
-    assert 'real time' in summary.getvalue()
+    # Read the written floats straight from the CDR: every output value must be finite,
+    # but for the z of a planar compass.
+    written = {'imu': 0, 'mag': 0, 'diagnostics': 0}
+    topics = ['/imu/data_calibrated', '/imu/mag_calibrated', '/diagnostics']
+    for topic, _, data in _raw_records(tmp_path / 'out', topics):
+        if topic == '/diagnostics':
+            written['diagnostics'] += 1
+            continue
+        kind = 'imu' if topic == topics[0] else 'mag'
+        count = 37 if kind == 'imu' else 12
+        values = np.frombuffer(bytes(data[-8 * count:]), dtype='<f8')
+        if kind == 'mag':
+            values = np.delete(values, 2) if math.isnan(values[2]) else values
+        assert np.all(np.isfinite(values)), f'{topic}: non-finite output'
+        written[kind] += 1
+    assert written['imu'] == result.counts['imu_out']
+    assert written['mag'] == result.counts['mag_out']
+    assert written['diagnostics'] == result.counts['diagnostics_out'] > 0
+    assert 'real time' in format_summary(result)
 
 
 def test_fast_path_gives_the_bytes_of_the_message_path():
