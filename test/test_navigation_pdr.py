@@ -55,3 +55,17 @@ def test_unknown_mode_or_parameter_is_refused():
         DeadReckoningConfig.from_parameters({'filter.no_such_gain': 1.0})
     with pytest.raises(DeadReckoningError):
         DeadReckoningConfig.from_parameters({'step_length': -1.0})
+
+
+def test_planar_compass_walk_with_calibrated_sensors():
+    recording = simulate_scenario('compass_2d_walk', 1)
+    assert np.all(np.isnan(recording.mag[:, 2]))
+    cal = recording.true_calibration
+    mag = recording.mag.copy()
+    mag[:, :2] = cal['mag'].apply(recording.mag[:, :2])
+    metrics, dr = run(recording, cal['accel'].apply(recording.accel),
+                      cal['gyro'].apply(recording.gyro), recording.mag_t, mag)
+    # Measured 1.2 % and 0.6 deg (Bodyguard board, HMC6352 completed with the filter's tilt).
+    assert metrics.final_error_percent < 2.5
+    assert metrics.heading_rmse_deg < 1.5
+    assert dr.engine.orientation_filter.mag_updates > 300
