@@ -30,8 +30,8 @@ def test_perfect_sensors_walk_out_and_back(walk):
     metrics, dr = run(walk, truth.specific_force_body, truth.angular_velocity_body, truth.t,
                       field)
     assert dr.step_count == truth.step_times.size
-    # Measured 1.8 %: the fixed step length, not the attitude (heading RMSE ~1.3 deg), is
-    # what remains (steps while turning on the spot count full length).
+    # Measured about 1.5 %, not the attitude (heading RMSE ~1 deg): the simulated walker
+    # glides about 1 m after its last step event before the turn, which no step model sees.
     assert metrics.final_error_percent < 2.5
     assert metrics.heading_rmse_deg < 2.0
 
