@@ -21,7 +21,8 @@ def test_xio_short_walk_closes_the_loop(shared_data):
     for k in range(t.size):
         ins.update_imu(t[k], accel[k], gyro[k])
         positions.append(ins.position)
-    # The recording repeats some stamps: those samples are skipped, not integrated twice.
+    # The recording repeats 205 rows verbatim (same stamp, same values): skipped, not
+    # integrated twice.
     assert ins.rejected_inputs == int(np.sum(np.diff(t) <= 0))
     horizontal = closed_loop_error(np.array(positions), horizontal=True)
     full = closed_loop_error(np.array(positions), horizontal=False)
