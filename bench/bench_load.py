@@ -220,12 +220,13 @@ def machine_busy_seconds():
 
 # ---------------------------------------------------------------- one configuration
 
-def node_command(kind, namespace, workdir):
+def node_command(kind, namespace, workdir, tag):
     """Return the command line that starts node ``kind`` in ``namespace``."""
     ros_args = ['--ros-args', '-r', f'__ns:={namespace}']
     if kind == 'relay':
         return [sys.executable, str(BENCH_DIR / 'relay_node.py')] + ros_args
-    calibration_file = Path(workdir) / f'{namespace.strip("/")}_calibration.yaml'
+    # A file per configuration: every configuration starts uncalibrated, as the first did.
+    calibration_file = Path(workdir) / f'{tag}_{namespace.strip("/")}_calibration.yaml'
     return ([sys.executable, '-m', 'calib3d_ros.ros.calibration_node'] + ros_args
             + ['-p', f'calibration_file:={calibration_file}'])
 
@@ -244,7 +245,7 @@ def run_configuration(kind, boards, imu_rate, mag_rate, args, workdir):
     sinks = [subprocess.Popen([sys.executable, script, 'sink', '--ns', ns,
                                '--out', f'{workdir}/{tag}_sink_{ns[1:]}.npz'],
                               env=env, stdout=log, stderr=log) for ns in namespaces]
-    nodes = [subprocess.Popen(node_command(kind, ns, workdir), env=env, cwd=workdir,
+    nodes = [subprocess.Popen(node_command(kind, ns, workdir, tag), env=env, cwd=workdir,
                               stdout=log, stderr=log) for ns in namespaces]
     start_at = time.time() + args.startup
     publishers = [subprocess.Popen(

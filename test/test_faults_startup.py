@@ -1,8 +1,9 @@
 """
 Bad input at start-up of the calibration node: a reason, a fresh start, never a traceback.
 
-Two defects found by the fuzzing run and the bad-input matrix are pinned here as strict
-xfails, so they turn into failures to clean up (remove the mark) once they are fixed.
+A defect the fuzzing run found is pinned as a strict xfail, so it turns into a failure to
+clean up (remove the mark) once fixed; the out-of-range start parameter, found by the
+bad-input matrix, is fixed and stays a regression test.
 """
 from pathlib import Path
 import subprocess
@@ -32,9 +33,6 @@ def test_a_calibration_file_with_an_infinite_count_gives_a_fresh_start(tmp_path)
     assert processor.estimates()['mag'].model == 'identity'
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    'known defect: calibration_node main() lets InvalidParameterValueException escape, so '
-    'an out-of-range --ros-args -p value ends the process with a traceback'))
 def test_an_out_of_range_parameter_at_start_is_one_line_without_traceback(tmp_path):
     command = [sys.executable, '-m', 'calib3d_ros.ros.calibration_node', '--ros-args',
                '-p', 'mag.window_size:=1',
