@@ -32,6 +32,20 @@ _MAX_SCALE_STD = 0.005
 _SCALE_BOUNDS = (0.8, 1.25)
 _REFERENCE_NOISE = 0.005         # assumed 1-sigma of a calibrated unit vector
 _ACCEL_STILL_TOLERANCE = 0.03    # |a| within 3 % of its median counts as quasi-static
+# Rest detection follows the gyro's own noise (StaticDetector noise_ratio): still when the
+# windowed deviation is within 2.5x the quietest seen, never above ~3 deg/s per axis (a
+# standing person sways well below that, walking on the hip is tens of deg/s). A short
+# window so that a 2 s stop is not spent waiting for the walking variance to decay.
+_REST_NOISE_RATIO = 2.5
+_REST_GYRO_CAP = 0.1             # rad/s, RMS norm of the windowed deviation
+_REST_WINDOW_S = 0.2
+# A slow steady turn has a quiet gyro too; the magnetometer (raw is fine: the hard iron
+# cancels in a difference) must not turn faster than this during a rest segment.
+_REST_MAX_MAG_TURN = 0.01        # rad/s, relative field change per second
+# The bias wanders with temperature; an old rest segment says less about the bias now.
+_BIAS_DRIFT_PER_S = 2e-5         # rad/s per second of age (~0.07 deg/s per minute)
+_REST_MAX_AGE_S = 600.0
+_BIAS_STEP_SIGMA = 5.0           # newest rest this many sigma from the rest: a step, relearn
 
 
 class GyroCalibrator:
@@ -47,10 +61,12 @@ class GyroCalibrator:
         self.samples_rejected_nonfinite = 0
         self.fits_accepted = 0
         self.fits_rejected = 0
+        # static_gyro_std can only widen the noise-following cap (see _REST_GYRO_CAP).
         self._static = StaticDetector(accel_std=config.static_accel_std,
-                                      gyro_std=config.static_gyro_std,
-                                      window_s=config.static_window_s,
-                                      min_duration_s=config.static_window_s)
+                                      gyro_std=max(config.static_gyro_std, _REST_GYRO_CAP),
+                                      window_s=_REST_WINDOW_S,
+                                      min_duration_s=min(config.static_window_s, 0.3),
+                                      noise_ratio=_REST_NOISE_RATIO)
         self.reset()
         if initial is not None:
             self.load(initial)
@@ -63,12 +79,19 @@ class GyroCalibrator:
         self._candidate = None
         self._frozen = False
         self._loaded = False
-        self._rows = deque(maxlen=self.config.window_size)
+        self._rows = deque()
+        # Normal equations of the motion rows in the window, kept as running sums so a
+        # refit costs O(1) in the window length (a row leaving the window is subtracted).
+        self._motion_info = np.zeros((6, 6))
+        self._motion_rhs = np.zeros(6)
         self._rest = deque(maxlen=50)
         self._rest_sum = np.zeros(3)
         self._rest_sq = 0.0
         self._rest_count = 0
         self._rest_start = None
+        self._rest_mag_first = None
+        self._rest_mag_last = None
+        self._rest_mag_turn = 0.0
         self._intervals = {}
         self._axes = deque(maxlen=self.config.window_size)
         self._last_t = None
@@ -117,7 +140,7 @@ class GyroCalibrator:
         if self._frozen:
             return True
         static = self._static.update(t, accel, gyro)
-        self._track_rest(t, dt, gyro, static)
+        self._track_rest(t, dt, gyro, static, mag)
         if dt <= 0.0 or dt > _MAX_INTERVAL_S or previous_gyro is None:
             self._intervals.clear()
             self._start_intervals(accel, mag)
@@ -144,6 +167,7 @@ class GyroCalibrator:
             return False
         self._last_fit_t = t
         self._new_rows = 0
+        self._forget_before_bias_step(t)
         candidate = self._solve()
         self._candidate = candidate
         if candidate.accepted:
@@ -204,6 +228,7 @@ class GyroCalibrator:
         estimate = self._estimate
         unit, scale = self.config.display_unit, self.config.display_scale
         rest_s = sum(segment[3] for segment in self._rest)
+
         if state == 'frozen':
             level, message = 'OK', 'frozen: adaptation stopped, calibration kept'
         elif state == 'rejected':
@@ -240,34 +265,97 @@ class GyroCalibrator:
 
     # ----------------------------------------------------------------- rest
 
-    def _track_rest(self, t, dt, gyro, static):
+    def _track_rest(self, t, dt, gyro, static, mag):
         if static:
             if self._rest_start is None:
                 self._rest_start = t
                 self._rest_sum = np.zeros(3)
                 self._rest_sq = 0.0
                 self._rest_count = 0
+                self._rest_mag_first = self._rest_mag_last = None
+                self._rest_mag_turn = 0.0
             self._rest_sum += gyro
             self._rest_sq += float(gyro @ gyro)
             self._rest_count += 1
+            self._track_rest_mag(t, mag)
         else:
             self._close_rest_segment()
+
+    def _track_rest_mag(self, t, mag):
+        """Follow how fast the field turns during a rest segment (smoothed ends)."""
+        if mag is None or not np.linalg.norm(mag) > 0.0:
+            return
+        if self._rest_mag_first is None:
+            self._rest_mag_first = [t, mag.copy(), 1]
+            self._rest_mag_last = mag.copy()
+            return
+        first_t, first_sum, first_count = self._rest_mag_first
+        if t - first_t < 0.3:
+            self._rest_mag_first = [first_t, first_sum + mag, first_count + 1]
+        self._rest_mag_last = self._rest_mag_last + 0.1 * (mag - self._rest_mag_last)
+        elapsed = t - first_t
+        if elapsed > 1.0:
+            start = self._rest_mag_first[1] / self._rest_mag_first[2]
+            change = np.linalg.norm(self._rest_mag_last - start) / np.linalg.norm(start)
+            self._rest_mag_turn = change / (elapsed - 0.3)
 
     def _close_rest_segment(self, force=False):
         """Store the current still segment (mean, spread, count, duration) if long enough."""
         if self._rest_start is None or self._last_t is None:
             return
         duration = self._last_t - self._rest_start
-        if duration >= _MIN_REST_S and self._rest_count >= 10:
+        if (duration >= _MIN_REST_S and self._rest_count >= 10
+                and self._rest_mag_turn <= _REST_MAX_MAG_TURN):
             mean = self._rest_sum / self._rest_count
             spread = max(self._rest_sq / self._rest_count - float(mean @ mean), 0.0) / 3.0
-            self._rest.append((mean, math.sqrt(spread), self._rest_count, duration))
+            self._rest.append((mean, math.sqrt(spread), self._rest_count, duration,
+                               self._last_t))
             self._new_rows += 1
         if not force or duration >= _MIN_REST_S:
             self._rest_start = None if not force else self._last_t
             self._rest_sum = np.zeros(3)
             self._rest_sq = 0.0
             self._rest_count = 0
+            self._rest_mag_first = self._rest_mag_last = None
+            self._rest_mag_turn = 0.0
+
+    def _rest_rates(self, t):
+        """
+        Return ``[(mean rate, 1-sigma per axis of that mean now, count, duration)]``.
+
+        The 1-sigma is the white-noise error of the mean plus the drift the bias may have
+        made since the segment ended; segments older than ``_REST_MAX_AGE_S`` are dropped.
+        """
+        while self._rest and t - self._rest[0][4] > _REST_MAX_AGE_S:
+            self._rest.popleft()
+        rates = []
+        for mean, spread, count, duration, end_t in self._rest:
+            age = max(t - end_t, 0.0)
+            sigma = math.sqrt(max(spread, 1e-9) ** 2 / count + (_BIAS_DRIFT_PER_S * age) ** 2)
+            rates.append((mean, sigma, count, duration))
+        return rates
+
+    def _forget_before_bias_step(self, t):
+        """Drop the older rest and motion data when the newest rest contradicts them."""
+        rates = self._rest_rates(t)
+        if len(rates) < 2:
+            return False
+        newest_mean, newest_sigma = rates[-1][0], rates[-1][1]
+        weights = np.array([1.0 / sigma ** 2 for _, sigma, _, _ in rates[:-1]])
+        older = np.sum([w * mean for w, (mean, _, _, _) in zip(weights, rates[:-1])],
+                       axis=0) / weights.sum()
+        older_sigma = math.sqrt(1.0 / weights.sum())
+        jump = np.abs(newest_mean - older) / math.hypot(newest_sigma, older_sigma)
+        if np.max(jump) <= _BIAS_STEP_SIGMA:
+            return False
+        newest = self._rest[-1]
+        self._rest.clear()
+        self._rest.append(newest)
+        self._rows.clear()
+        self._motion_info[:] = 0.0
+        self._motion_rhs[:] = 0.0
+        self._axes.clear()
+        return True
 
     def _restart_segments(self):
         self._rest_start = None
@@ -314,45 +402,50 @@ class GyroCalibrator:
         middle = 0.5 * (start + end)
         cross = _skew(middle)
         design = np.hstack([cross @ np.diag(integrated), -cross * duration])
+        weight = 1.0 / (2.0 * _REFERENCE_NOISE ** 2)
+        if len(self._rows) >= self.config.window_size:
+            old_design, old_change = self._rows.popleft()
+            self._motion_info -= weight * old_design.T @ old_design
+            self._motion_rhs -= weight * old_design.T @ old_change
         self._rows.append((design, end - start))
+        self._motion_info += weight * design.T @ design
+        self._motion_rhs += weight * design.T @ (end - start)
         self._axes.append(integrated / max(np.linalg.norm(integrated), 1e-12))
         self._new_rows += 1
 
     # ----------------------------------------------------------------- solve
 
     def _solve(self):
-        """Return a CalibrationEstimate from the rest segments and motion equations."""
-        blocks, targets, weights = [], [], []
-        for design, change in self._rows:
-            blocks.append(design)
-            targets.append(change)
-            weights.append(np.full(3, 1.0 / (2.0 * _REFERENCE_NOISE ** 2)))
-        for mean, spread, count, duration in self._rest:
-            # Zero true rotation over the segment: diag(mean T) s - d T = 0, weighted by the
-            # uncertainty of the mean rate times T.
-            sigma = max(spread, 1e-9) / math.sqrt(count) * duration
-            blocks.append(np.hstack([np.diag(mean * duration), -np.eye(3) * duration]))
-            targets.append(np.zeros(3))
-            weights.append(np.full(3, 1.0 / sigma ** 2))
-        if not blocks:
+        """
+        Return a CalibrationEstimate from the rest segments and motion equations.
+
+        Each rest segment says the mean rate is the bias (rows ``diag(mean) s - d = 0``);
+        the motion rows of the window tie bias and scale together. When the scale is not
+        determined to ``_MAX_SCALE_STD`` the bias is estimated from rest alone with the
+        scale kept at its current value (the motion rows then lean on references of
+        unknown quality: an uncalibrated magnetometer's unit vector is not world-fixed),
+        and the scale 1-sigma is reported so the status says why the scale waits.
+        """
+        rest_info = np.zeros((6, 6))
+        rest_rhs = np.zeros(6)
+        for mean, rate_sigma, _, _ in self._rest_rates(self._last_t):
+            block = np.hstack([np.diag(mean), -np.eye(3)])
+            rest_info += block.T @ block / rate_sigma ** 2
+        if not self._rows and not self._rest:
             return self._rejected('no rest and no motion data yet')
-        design = np.vstack(blocks)
-        target = np.concatenate(targets)
-        weight = np.concatenate(weights)
         current_scale = np.diag(self._estimate.matrix).copy()
-        information = design.T @ (design * weight[:, None])
+        information = rest_info + self._motion_info
+        rhs = rest_rhs + self._motion_rhs
         scale_std = np.full(3, np.inf)
-        solve_scale = False
+        covariance = None
         if self._rows:
             try:
                 covariance = np.linalg.inv(information)
                 scale_std = np.sqrt(np.clip(np.diag(covariance)[:3], 0.0, np.inf))
-                solve_scale = bool(np.all(scale_std < _MAX_SCALE_STD))
             except np.linalg.LinAlgError:
-                solve_scale = False
-        if solve_scale:
-            covariance = np.linalg.inv(information)
-            solution = covariance @ (design.T @ (weight * target))
+                covariance = None
+        if covariance is not None and np.all(scale_std < _MAX_SCALE_STD):
+            solution = covariance @ rhs
             scale, scaled_bias = solution[:3], solution[3:]
             bias = scaled_bias / scale
             jacobian = np.hstack([np.diag(-scaled_bias / scale ** 2), np.diag(1.0 / scale)])
@@ -363,16 +456,16 @@ class GyroCalibrator:
                 return self._rejected(
                     'motion does not determine the scale yet (1-sigma '
                     f'{np.max(scale_std):.1%}) and no rest seen: hold still for a second')
-            # Scale fixed at its current value: the bias part of the equations alone.
-            reduced = design[:, 3:]
-            reduced_target = target - design[:, :3] @ current_scale
-            reduced_info = reduced.T @ (reduced * weight[:, None])
+            # Scale fixed: the rest rows reduce to d = diag(mean) s per segment.
+            reduced_info = rest_info[3:, 3:]
+            reduced_rhs = -rest_info[3:, :3] @ current_scale
             scaled_cov = np.linalg.inv(reduced_info)
-            scaled_bias = scaled_cov @ (reduced.T @ (weight * reduced_target))
+            scaled_bias = scaled_cov @ reduced_rhs
             scale = current_scale
             bias = scaled_bias / scale
             bias_cov = scaled_cov / np.outer(scale, scale)
-            reason = 'bias from rest'
+            reason = 'bias from rest, scale kept' + (
+                f' (motion scale 1-sigma {np.max(scale_std):.1%})' if self._rows else '')
         bias_std = np.sqrt(np.clip(np.diag(bias_cov), 0.0, np.inf))
         coverage = coverage_fraction(np.vstack([np.array(self._axes), -np.array(self._axes)])
                                      ) if self._axes else 0.0
