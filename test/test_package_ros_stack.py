@@ -4,15 +4,13 @@ import subprocess
 import sys
 import time
 
+from calib3d_ros.ros.conversions import make_imu, seconds_to_stamp
 import pytest
-import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Header
-
-from calib3d_ros.ros.conversions import make_imu, seconds_to_stamp
 
 
 def test_rclpy_is_jazzy():
@@ -58,7 +56,7 @@ def test_imu_round_trip_in_process(rclpy_context):
     assert got.orientation_covariance[0] == -1.0
 
 
-PUBLISHER_SCRIPT = '''
+PUBLISHER_SCRIPT = """
 import sys, time, rclpy
 from rclpy.node import Node
 from sensor_msgs.msg import Imu
@@ -73,7 +71,7 @@ while time.monotonic() < deadline:
     rclpy.spin_once(node, timeout_sec=0.05)
 node.destroy_node()
 rclpy.try_shutdown()
-'''
+"""
 
 
 def test_imu_between_processes(rclpy_context):

@@ -4,11 +4,10 @@ A small rosbag2 recorder node (``ros2 bag`` is not on PyPI), used by the demo.
 It subscribes to a fixed set of topics with serialized (raw) callbacks and writes the CDR
 bytes straight into an mcap bag, so recording costs no deserialization.
 """
-from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-
 from calib3d_ros.ros.conversions import stamp_to_nanoseconds
 from calib3d_ros.storage.bags import BagWriter, message_class
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 RECORDED_QOS = QoSProfile(depth=2000, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
