@@ -227,6 +227,41 @@ def bench_replay():
     return rows
 
 
+def bench_calibrators_alone(bag_name='hip_walk_loop'):
+    """
+    Return ``(bag seconds, wall seconds)`` of the three online calibrators fed a bag directly.
+
+    The samples go straight into add_sample / update as the processor feeds them (accel
+    with the gyro, gyro with the accel): a lower bound of any replay of this bag.
+    """
+    from calib3d_ros.estimation.calibrator_config import CalibratorConfig
+    from calib3d_ros.estimation.online_calibrator import make_calibrator
+    from calib3d_ros.ros.conversions import stamp_to_seconds, vector3_to_array
+    bag = BAGS / bag_name
+    samples = []
+    for item in read_bag(bag, topics=['/imu/data_raw', '/imu/mag']):
+        msg = item.msg
+        t = stamp_to_seconds(msg.header.stamp)
+        if item.topic == '/imu/data_raw':
+            samples.append((t, vector3_to_array(msg.linear_acceleration),
+                            vector3_to_array(msg.angular_velocity)))
+        else:
+            samples.append((t, vector3_to_array(msg.magnetic_field), None))
+    calibrators = {sensor: make_calibrator(CalibratorConfig.default(sensor))
+                   for sensor in ('accel', 'gyro', 'mag')}
+    started = time.perf_counter()
+    for t, first, gyro in samples:
+        if gyro is None:
+            calibrators['mag'].add_sample(t, first)
+            calibrators['mag'].update(t)
+        else:
+            calibrators['accel'].add_sample(t, first, gyro=gyro)
+            calibrators['gyro'].add_sample(t, gyro, accel_calibrated=first)
+            calibrators['accel'].update(t)
+            calibrators['gyro'].update(t)
+    return samples[-1][0] - samples[0][0], time.perf_counter() - started
+
+
 def ground_truth(bag):
     """Return the bag's true mag calibration as a field fit can see it, or None."""
     for item in read_bag(bag, topics=['/ground_truth/calibration']):
@@ -281,7 +316,7 @@ def bench_accuracy():
     return rows
 
 
-def write_results(inline, background, dds, replay, accuracy, elapsed_s):
+def write_results(inline, background, dds, replay, calibrators_alone, accuracy, elapsed_s):
     """Write bench/results/node.md."""
     load = os.getloadavg()
     lines = [
@@ -327,6 +362,10 @@ def write_results(inline, background, dds, replay, accuracy, elapsed_s):
     speeds = [row[3] for row in replay]
     if speeds:
         lines += ['', f'Median speed factor: {np.median(speeds):.0f}x.', '']
+    bag_s, wall_s = calibrators_alone
+    lines += [f'The three online calibrators alone (add_sample + update, no ROS, no I/O) take '
+              f'{wall_s:.2f} s for the {bag_s:.0f} s of hip_walk_loop: {bag_s / wall_s:.0f}x '
+              'real time at best, whatever the replay around them does.', '']
     lines += ['## 4. Magnetometer direction error after convergence (second half of each bag)',
               '', '| bag | node parameters | final state | raw median deg | online median deg '
               '| offline fit median deg | online / offline | online p95 | offline p95 | '
@@ -360,9 +399,11 @@ def main():
     dds = bench_dds(args.dds_seconds)
     print('dds done', flush=True)
     replay = bench_replay()
+    calibrators_alone = bench_calibrators_alone()
     print('replay done', flush=True)
     accuracy = bench_accuracy()
-    write_results(inline, background, dds, replay, accuracy, time.perf_counter() - started)
+    write_results(inline, background, dds, replay, calibrators_alone, accuracy,
+                  time.perf_counter() - started)
     print(RESULTS.read_text())
 
 
