@@ -328,12 +328,32 @@ class GyroCalibrator:
         """
         while self._rest and t - self._rest[0][4] > _REST_MAX_AGE_S:
             self._rest.popleft()
+        drift = self._observed_drift_rate()
         rates = []
         for mean, spread, count, duration, end_t in self._rest:
             age = max(t - end_t, 0.0)
-            sigma = math.sqrt(max(spread, 1e-9) ** 2 / count + (_BIAS_DRIFT_PER_S * age) ** 2)
+            sigma = math.sqrt(max(spread, 1e-9) ** 2 / count + (drift * age) ** 2)
             rates.append((mean, sigma, count, duration))
         return rates
+
+    def _observed_drift_rate(self):
+        """
+        Return how fast the bias may wander now, rad/s per s.
+
+        At least ``_BIAS_DRIFT_PER_S``; more when the last two rest segments differ by more
+        than their noise (a board warming up drifts ten times faster than that).
+        """
+        # Compare the newest rest with the latest one at least 10 s older: consecutive
+        # pieces of one stop are too close in time to show a drift.
+        mean_b, spread_b, count_b, _, end_b = self._rest[-1]
+        earlier = [segment for segment in self._rest if end_b - segment[4] >= 10.0]
+        if not earlier:
+            return _BIAS_DRIFT_PER_S
+        mean_a, spread_a, count_a, _, end_a = earlier[-1]
+        elapsed = end_b - end_a
+        noise = 2.0 * math.sqrt(spread_a ** 2 / count_a + spread_b ** 2 / count_b)
+        excess = max(float(np.max(np.abs(mean_b - mean_a))) - noise, 0.0)
+        return max(_BIAS_DRIFT_PER_S, excess / elapsed)
 
     def _forget_before_bias_step(self, t):
         """Drop the older rest and motion data when the newest rest contradicts them."""

@@ -126,7 +126,6 @@ class StaticDetector:
         self.is_static = bool(still and t - self._still_since >= self.min_duration_s)
         return self.is_static
 
-
     def _track_noise_floor(self, t):
         """Keep the minimum windowed variance per block of a few windows, over the memory."""
         block_s = 4.0 * self.window_s
