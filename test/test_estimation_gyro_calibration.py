@@ -51,7 +51,7 @@ def test_bias_from_rest():
     assert np.all(np.abs(estimate.offset - BIAS) < 4 * estimate.offset_stddev)
     assert np.all(estimate.offset_stddev < 1e-3)
     assert np.allclose(estimate.matrix, np.eye(3))
-    assert estimate.reason == 'bias from rest'
+    assert estimate.reason.startswith('bias from rest, scale kept')
     assert np.allclose(calibrator.apply(BIAS), 0.0, atol=4e-4)
 
 

@@ -345,6 +345,8 @@ class GyroCalibrator:
         """
         # Compare the newest rest with the latest one at least 10 s older: consecutive
         # pieces of one stop are too close in time to show a drift.
+        if not self._rest:
+            return _BIAS_DRIFT_PER_S
         mean_b, spread_b, count_b, _, end_b = self._rest[-1]
         earlier = [segment for segment in self._rest if end_b - segment[4] >= 10.0]
         if not earlier:
