@@ -16,7 +16,18 @@ The pipeline, chosen so that it has no local-minimum problem and stays fast:
 
 ``model='auto'`` picks the richest model whose parameters the samples identify, judged from
 the predicted covariance (Fisher information at the start) and the coverage.
+
+With ``prior=FitPrior(...)`` the fit is a maximum a posteriori (regularised) fit of the
+richest model: a Gaussian prior on the shape (around a reference matrix, e.g. the accepted
+calibration) and a broad one on the offset are added to the Gauss-Newton normal equations.
+Directions the samples observe come from the data, the others stay at the prior, and the
+covariance ``(J^T J / sigma^2 + P^-1)^-1`` stays honest either way. This is what a walking
+band needs (yaw over 360 deg, a few degrees of tilt): the horizontal offset and the
+horizontal 2x2 soft iron are observed, the z-related terms are not, so there is no
+coverage threshold to cross. ``extra['poorly_observed']`` names what the data did not fix.
 """
+from dataclasses import dataclass
+
 from calib3d_ros.estimation.calibration_model import CalibrationEstimate, SENSORS
 from calib3d_ros.estimation.coverage import coverage_fraction, hint_from_cells, occupied_cells
 import numpy as np
@@ -55,12 +66,60 @@ _SUBSAMPLE_STEP = 5.0
 _HUBER_STEPS = 4
 
 
+# A prior-regularised fit is accepted only when the data fix at least this many offset
+# directions to this 1-sigma (relative to the radius): a walking band fixes two, a small cap
+# only the one along its axis.
+PRIOR_MIN_OBSERVED_OFFSETS = 2
+PRIOR_MAX_OFFSET_STD = 0.05
+# A parameter is poorly observed when the data shrink its prior 1-sigma by less than this.
+POORLY_OBSERVED_RATIO = 0.5
+_SHAPE_NAMES = {3: ('xx-yy gain', 'yy-zz gain', 'xy coupling', 'xz coupling', 'yz coupling'),
+                2: ('xx-yy gain', 'xy coupling')}
+
+
 class FitError(ValueError):
     """A fit that cannot be computed from these samples (degenerate geometry)."""
 
 
+@dataclass(frozen=True)
+class FitPrior:
+    """
+    Gaussian prior of a regularised (maximum a posteriori) fit.
+
+    ``matrix`` is the reference soft-iron matrix (only its shape matters; None: identity),
+    ``shape_sigma`` the 1-sigma of each traceless shape element around it (0.02 = 2 %, the
+    order of a magnetometer's cross-coupling). ``offset`` is the reference offset (None: the
+    closed-form start) with per-component 1-sigma ``offset_sigma`` in input units (None: one
+    radius, i.e. broad). With a known field the radius gets a prior of ``shape_sigma``.
+    """
+
+    matrix: object = None
+    shape_sigma: float = 0.02
+    offset: object = None
+    offset_sigma: float = None
+
+    def check(self, dim):
+        """Raise ValueError when the prior does not fit ``dim``-dimensional samples."""
+        if not (np.isfinite(self.shape_sigma) and self.shape_sigma > 0.0):
+            raise ValueError(f'prior shape_sigma must be > 0, not {self.shape_sigma}')
+        if self.offset_sigma is not None and not (np.isfinite(self.offset_sigma)
+                                                  and self.offset_sigma > 0.0):
+            raise ValueError(f'prior offset_sigma must be > 0, not {self.offset_sigma}')
+        if self.matrix is not None:
+            matrix = np.asarray(self.matrix, dtype=float)
+            if matrix.shape != (dim, dim) or not np.all(np.isfinite(matrix)):
+                raise ValueError(f'prior matrix must be a finite {dim}x{dim} array')
+            if np.min(np.linalg.eigvalsh(_symmetrise(matrix))) <= 0.0:
+                raise ValueError('prior matrix must be symmetric positive definite')
+        if self.offset is not None:
+            offset = np.asarray(self.offset, dtype=float).reshape(-1)
+            if offset.size != dim or not np.all(np.isfinite(offset)):
+                raise ValueError(f'prior offset must have {dim} finite components')
+
+
 def fit_calibration(samples, sensor, model='auto', field=None, noise_sigma=None,
-                    planar=False, robust=True, gates=None, refine='gauss-newton'):
+                    planar=False, robust=True, gates=None, refine='gauss-newton',
+                    prior=None):
     """
     Fit a calibration to raw samples and say how far it can be trusted.
 
@@ -72,6 +131,10 @@ def fit_calibration(samples, sensor, model='auto', field=None, noise_sigma=None,
     units, per axis) replaces the noise estimated from the residuals in the covariance.
     ``gates`` overrides entries of ``DEFAULT_GATES``. ``refine`` is 'gauss-newton' (fast) or
     'scipy' (scipy.optimize.least_squares with a soft-L1 loss, for comparison).
+    ``prior`` (a FitPrior) makes it a regularised fit of the richest model ('auto' becomes
+    'full' / 'ellipse'): no coverage is needed, what the samples do not observe stays at the
+    prior and is listed in ``extra['poorly_observed']``; it is accepted only when the data
+    fix at least two offset directions (``PRIOR_MIN_OBSERVED_OFFSETS``).
 
     Returns a CalibrationEstimate; a fit that fails a gate has ``status='rejected'`` and a
     human ``reason``. Raises ValueError on malformed arguments (shape, model, field).
@@ -88,6 +151,14 @@ def fit_calibration(samples, sensor, model='auto', field=None, noise_sigma=None,
         raise ValueError(f'noise_sigma must be positive and finite, not {noise_sigma}')
     if refine not in ('gauss-newton', 'scipy'):
         raise ValueError(f"refine must be 'gauss-newton' or 'scipy', not {refine!r}")
+    if prior is not None:
+        if not isinstance(prior, FitPrior):
+            raise ValueError('prior must be a FitPrior')
+        if refine != 'gauss-newton':
+            raise ValueError("a prior needs refine='gauss-newton'")
+        prior.check(dim)
+        if model == 'auto':
+            model = 'full' if dim == 3 else 'ellipse'
     gate_values = dict(DEFAULT_GATES)
     unknown = set(gates or {}) - set(DEFAULT_GATES)
     if unknown:
@@ -109,7 +180,7 @@ def fit_calibration(samples, sensor, model='auto', field=None, noise_sigma=None,
 
     try:
         result = _fit_normalised(normalised, dim, model, field, scale, noise_sigma, robust,
-                                 refine)
+                                 refine, _NormalisedPrior.of(prior, centre, scale))
     except FitError as error:
         return _rejected(sensor, dim, field, count, str(error), 'degenerate', extra)
     return _finish(result, sensor, dim, field, centre, scale, count, gate_values, extra)
@@ -405,7 +476,7 @@ def _robust_weights(residual, sigma, trimming):
     return weights
 
 
-def _gauss_newton(points, model, parameters, robust):
+def _gauss_newton(points, model, parameters, robust, prior=None):
     """
     Refine by Gauss-Newton; return parameters, residual, weights, jacobian, iterations.
 
@@ -420,18 +491,23 @@ def _gauss_newton(points, model, parameters, robust):
     steps = 0
     if count > 3 * _SUBSAMPLE:
         subsample = points[::count // _SUBSAMPLE]
-        parameters, _, _, _, steps = _iterate(subsample, model, parameters, robust, huber)
+        # The subsample carries a fraction of the information: scale the prior alike so
+        # that it has the same optimum.
+        sub_prior = None if prior is None else prior.scaled(len(subsample) / count)
+        parameters, _, _, _, steps = _iterate(subsample, model, parameters, robust, huber,
+                                              prior=sub_prior)
         huber = False
     # From the subsample's optimum the full set's optimum is a few of its 1-sigma away, so
     # one Gauss-Newton step lands within a tiny fraction of a sigma (the error after a step
     # is quadratic in the distance); more steps only when the first one was large.
     parameters, residual, weights, jacobian, more = _iterate(
         points, model, parameters, robust, huber,
-        first_step_tolerance=_SUBSAMPLE_STEP if steps else None)
+        first_step_tolerance=_SUBSAMPLE_STEP if steps else None, prior=prior)
     return parameters, residual, weights, jacobian, steps + more
 
 
-def _iterate(points, model, parameters, robust, huber, first_step_tolerance=None):
+def _iterate(points, model, parameters, robust, huber, first_step_tolerance=None,
+             prior=None):
     residual, jacobian = model.residual_and_jacobian(points, parameters)
     weights = np.ones(len(points))
     trimming = not (robust and huber)
@@ -446,17 +522,23 @@ def _iterate(points, model, parameters, robust, huber, first_step_tolerance=None
                 weights = _robust_weights(residual, sigma, trimming)
         weighted = jacobian * weights[:, None]
         normal = weighted.T @ jacobian
+        gradient = weighted.T @ residual
+        if prior is not None:
+            # MAP in units of the residual: the prior precision scaled by sigma^2.
+            normal = normal + sigma ** 2 * prior.precision
+            gradient = gradient + sigma ** 2 * prior.precision @ (parameters - prior.mean)
         try:
-            step = -np.linalg.solve(normal, weighted.T @ residual)
+            step = -np.linalg.solve(normal, gradient)
             spread = sigma * np.sqrt(np.abs(np.diag(np.linalg.inv(normal))))
         except np.linalg.LinAlgError as error:
             raise FitError(f'the {model.name} model is not identifiable from these '
                            'samples') from error
-        cost = float(weights @ residual ** 2)
+        cost = float(weights @ residual ** 2) + _prior_cost(prior, parameters, sigma)
         for _ in range(10):
             trial = parameters + step
             trial_residual, trial_jacobian = model.residual_and_jacobian(points, trial)
-            if float(weights @ trial_residual ** 2) <= cost * (1.0 + 1e-9):
+            trial_cost = float(weights @ trial_residual ** 2) + _prior_cost(prior, trial, sigma)
+            if trial_cost <= cost * (1.0 + 1e-9):
                 break
             step = 0.5 * step
         parameters = trial
@@ -477,6 +559,77 @@ def _iterate(points, model, parameters, robust, huber, first_step_tolerance=None
     if robust:
         weights = _robust_weights(residual, _robust_sigma(residual), trimming=True)
     return parameters, residual, weights, jacobian, steps
+
+
+def _prior_cost(prior, parameters, sigma):
+    if prior is None:
+        return 0.0
+    difference = parameters - prior.mean
+    return float(sigma ** 2 * difference @ prior.precision @ difference)
+
+
+class _NormalisedPrior:
+    """A FitPrior in the normalised coordinates of one model: mean and precision."""
+
+    def __init__(self, prior, centre, scale):
+        self.prior = prior
+        self.centre = centre
+        self.scale = scale
+        self.mean = None
+        self.precision = None
+
+    @classmethod
+    def of(cls, prior, centre, scale):
+        """Return the normalised prior, or None without a prior."""
+        return None if prior is None else cls(prior, centre, scale)
+
+    def bind(self, model, start_centre, start_unit_matrix, known_radius):
+        """Set mean and precision for ``model`` from the closed-form start; return self."""
+        dim = model.dim
+        prior = self.prior
+        reference = np.eye(dim) if prior.matrix is None else _symmetrise(
+            np.asarray(prior.matrix, dtype=float))
+        start_radius = float(np.linalg.det(start_unit_matrix) ** (-1.0 / dim))
+        centre = start_centre
+        if prior.offset is not None:
+            centre = (np.asarray(prior.offset, dtype=float).reshape(-1) - self.centre) / (
+                self.scale)
+        mean = model.pack(centre, reference / start_radius)
+        precision = np.zeros(model.size)
+        offset_sigma = (start_radius if prior.offset_sigma is None
+                        else prior.offset_sigma / self.scale)
+        precision[:dim] = 1.0 / offset_sigma ** 2
+        column = dim
+        if model.fixed_radius is None:
+            if known_radius is not None:
+                mean[dim] = known_radius
+                precision[dim] = 1.0 / (prior.shape_sigma * known_radius) ** 2
+            column += 1
+        precision[column:] = 1.0 / prior.shape_sigma ** 2
+        self.mean = mean
+        self.precision = np.diag(precision)
+        return self
+
+    def scaled(self, factor):
+        """Return a copy whose precision is multiplied by ``factor``."""
+        copy = _NormalisedPrior(self.prior, self.centre, self.scale)
+        copy.mean = self.mean
+        copy.precision = self.precision * factor
+        return copy
+
+    def poorly_observed(self, model, covariance):
+        """Return the names of parameters whose 1-sigma the data shrank by < the ratio."""
+        dim = model.dim
+        variances = np.diag(covariance)
+        prior_variances = 1.0 / np.maximum(np.diag(self.precision), 1e-300)
+        names = [f'offset {axis}' for axis in 'xyz'[:dim]]
+        if model.fixed_radius is None:
+            names.append('radius')
+        names += list(_SHAPE_NAMES[dim][:model.basis.shape[1]])
+        ratio = np.sqrt(np.clip(variances, 0.0, np.inf) / prior_variances)
+        has_prior = np.diag(self.precision) > 0.0
+        return [name for name, value, bound in zip(names, ratio, has_prior)
+                if bound and value > POORLY_OBSERVED_RATIO]
 
 
 def _scipy_refine(points, model, parameters, robust):
@@ -603,7 +756,8 @@ def _choose_model(starts, known_radius, noise_sigma):
     return _richer_models(dim, known_radius)[-1], '; '.join(notes)
 
 
-def _fit_normalised(points, dim, model_name, field, scale, noise_sigma, robust, refine):
+def _fit_normalised(points, dim, model_name, field, scale, noise_sigma, robust, refine,
+                    prior=None):
     """Fit in normalised coordinates; return a dict of the solution and its diagnostics."""
     starts = _Starts(points, robust)
     known_radius = None
@@ -627,11 +781,19 @@ def _fit_normalised(points, dim, model_name, field, scale, noise_sigma, robust, 
     for name in chain:
         model = _Model(name, dim, known_radius)
         try:
-            centre, unit_matrix = starts.get(name)
+            # A band leaves an algebraic quadric unconstrained in the directions it does
+            # not span; a regularised fit starts from the sphere and the prior's shape.
+            centre, unit_matrix = starts.get('sphere' if prior is not None else name)
             if name == 'offset':
                 unit_matrix = np.eye(dim) / known_radius
-            parameters, residual, weights, jacobian, steps = refiner(
-                points, model, model.pack(centre, unit_matrix), robust)
+            if prior is not None:
+                bound = prior.bind(model, centre, unit_matrix, known_radius)
+                parameters, residual, weights, jacobian, steps = _gauss_newton(
+                    points, model, _prior_start(model, bound, centre, unit_matrix), robust,
+                    bound)
+            else:
+                parameters, residual, weights, jacobian, steps = refiner(
+                    points, model, model.pack(centre, unit_matrix), robust)
             values = np.linalg.eigvalsh(model.unpack(parameters)[1])
             if not np.all(np.isfinite(values)) or np.min(values) <= 0.0:
                 raise FitError(f'the {name} fit is not positive definite')
@@ -642,8 +804,17 @@ def _fit_normalised(points, dim, model_name, field, scale, noise_sigma, robust, 
             note = '; '.join([note] + failures if note else failures)
         return {'model': model, 'parameters': parameters, 'residual': residual,
                 'weights': weights, 'jacobian': jacobian, 'steps': steps, 'note': note,
-                'noise_sigma': normalised_sigma, 'points': points}
+                'noise_sigma': normalised_sigma, 'points': points, 'prior': prior}
     raise FitError('; '.join(failures))
+
+
+def _prior_start(model, prior, centre, unit_matrix):
+    """Return the start of a regularised fit: the closed-form centre, the prior's shape."""
+    start = model.pack(centre, unit_matrix)
+    dim = model.dim
+    shape_from = dim + (0 if model.fixed_radius is not None else 1)
+    start[shape_from:] = prior.mean[shape_from:]
+    return start
 
 
 # --- results and gates ---------------------------------------------------------------------
@@ -659,8 +830,12 @@ def _finish(result, sensor, dim, field, centre_shift, scale, count, gates, extra
     sigma = result['noise_sigma']
     if sigma is None:
         sigma = float(np.sqrt(residual @ residual / dof))
+    prior = result.get('prior')
     try:
-        covariance = sigma ** 2 * np.linalg.inv(jacobian.T @ jacobian)
+        if prior is None:
+            covariance = sigma ** 2 * np.linalg.inv(jacobian.T @ jacobian)
+        else:
+            covariance = np.linalg.inv(jacobian.T @ jacobian / sigma ** 2 + prior.precision)
     except np.linalg.LinAlgError:
         covariance = np.full((model.size, model.size), np.inf)
     centre, _, _ = model.unpack(parameters)
@@ -689,8 +864,23 @@ def _finish(result, sensor, dim, field, centre_shift, scale, count, gates, extra
         extra['hint'] = hint
     if result['note']:
         extra['model_note'] = result['note']
+    if prior is not None:
+        gates = dict(gates, min_coverage=0.0)
+        extra['prior'] = True
+        extra['poorly_observed'] = prior.poorly_observed(model, covariance)
     reason, gate = _check_gates(gates, inlier_count, count, model.size, coverage,
                                 relative_rms, offset, radius, raw_matrix, hint)
+    if prior is not None and not gate:
+        offset_sigmas = np.sqrt(np.clip(np.linalg.eigvalsh(offset_covariance), 0.0, np.inf))
+        observed = int(np.count_nonzero(offset_sigmas < PRIOR_MAX_OFFSET_STD * radius))
+        extra['observed_offset_directions'] = observed
+        if observed < min(PRIOR_MIN_OBSERVED_OFFSETS, dim):
+            reason = (f'the samples fix {observed} offset direction(s) to '
+                      f'{PRIOR_MAX_OFFSET_STD:.0%} of the field (need '
+                      f'{min(PRIOR_MIN_OBSERVED_OFFSETS, dim)})' + (f', {hint}' if hint else ''))
+            gate = 'min_coverage'
+        elif extra['poorly_observed']:
+            reason = 'poorly observed: ' + ', '.join(extra['poorly_observed'])
     if gate:
         extra['gate'] = gate
     elif result['note']:

@@ -20,6 +20,14 @@ disturbance. All samples since the disturbance began are kept apart; once it has
 magnet or a changing field does not), that fit is accepted and they become the window.
 So a step is relearned ``relearn_after_s`` (20 s for the magnetometer, 30 s for the
 accelerometer by default) after it began, provided the motion covers enough of the sphere.
+
+Walking with the magnetometer on the hip gives a band (yaw over 360 deg, a few degrees of
+tilt) that covers under 20 % of the sphere. There the magnetometer is fitted with a prior
+(``FitPrior``): the full model regularised around the applied calibration (identity before
+any), so the horizontal offset and soft iron come from the band while the z terms stay at
+the prior. Such a band fit is accepted when it passes the gates and is better determined
+than the applied calibration (or refines an earlier band fit); the status then says which
+directions are poorly observed.
 """
 import math
 
@@ -27,7 +35,8 @@ from calib3d_ros.estimation.calibration_model import CalibrationEstimate
 from calib3d_ros.estimation.calibrator_config import (
     CalibratorConfig, CalibratorStatus, STATES)
 from calib3d_ros.estimation.coverage import coverage_fraction, rotation_hint
-from calib3d_ros.estimation.ellipsoid_fit import algebraic_sphere, fit_calibration, FitError
+from calib3d_ros.estimation.ellipsoid_fit import (
+    algebraic_sphere, AUTO_MIN_COVERAGE, fit_calibration, FitError, FitPrior)
 from calib3d_ros.estimation.gyro_calibration import GyroCalibrator
 from calib3d_ros.estimation.sample_window import SampleWindow
 from calib3d_ros.estimation.static_detector import StaticDetector
@@ -41,6 +50,15 @@ _DISTURBANCE_TAU_S = 1.0
 _DISTURBED_ABOVE = 0.5
 _CLEAR_BELOW = 0.1
 _COLLECTING_GATES = ('min_samples', 'min_coverage', 'degenerate')
+# 1-sigma of the soft-iron shape around the applied calibration in a band (regularised)
+# fit: the order of a magnetometer's cross-coupling, so the unobserved z terms stay put.
+BAND_SHAPE_SIGMA = 0.02
+# 1-sigma of the offset around the sphere start (fraction of its radius): a band leaves the
+# z offset and the radius in a flat valley that a broader prior lets the fit wander along.
+BAND_OFFSET_SIGMA = 0.1
+# A band is a closed ring (30 of 36 sectors of 10 deg) at least ~15 deg from its axis.
+BAND_MIN_RING_RADIUS = 0.25
+BAND_MIN_SECTORS = 30
 
 
 def make_calibrator(config, initial=None):
@@ -80,6 +98,7 @@ class OnlineCalibrator:
         self._window = None
         self._relearn = None
         self._estimate = CalibrationEstimate.identity(self.config.sensor)
+        self._band_reference = None
         self._candidate = None
         self._loaded = False
         self._frozen = False
@@ -112,6 +131,8 @@ class OnlineCalibrator:
             raise ValueError(f'cannot load a {estimate.dim}D calibration: the samples are '
                              f'{self._dim}D')
         self._estimate = estimate
+        if not estimate.extra.get('band') and estimate.model != 'identity':
+            self._band_reference = estimate
         self._loaded = estimate.model != 'identity'
         if self._dim is None and estimate.model != 'identity':
             self._set_dim(estimate.dim)
@@ -200,6 +221,11 @@ class OnlineCalibrator:
         self._last_fit_t = t
         self._new_since_fit = 0
         candidate = self._fit(self._window.samples)
+        if candidate.accepted and not self._improves(candidate):
+            # Sound but less certain than what is applied: kept as the candidate for the
+            # status, not applied and not a rejection.
+            self._candidate = candidate
+            return False
         if candidate.accepted:
             return self._accept(candidate, t)
         self._candidate = candidate
@@ -312,7 +338,13 @@ class OnlineCalibrator:
             level = 'OK'
             message = 'converged' if since or not self._loaded else (
                 'converged: loaded calibration, not yet refitted')
-            if hint and coverage < 0.5:
+            if estimate.extra.get('band'):
+                poorly = _poorly_observed_axes(estimate.extra.get('poorly_observed', ()))
+                message += ' (band)'
+                if poorly:
+                    message += f': {poorly} poorly observed, tilt the sensor to refine'
+                message += f'; {coverage:.0%} coverage'
+            elif hint and coverage < 0.5:
                 message += f' ({coverage:.0%} coverage, {hint} to improve)'
         values = {
             'state': state,
@@ -334,6 +366,8 @@ class OnlineCalibrator:
             'time_since_accept': ('never' if self._last_accept_t is None
                                   else f'{t - self._last_accept_t:.1f}'),
         }
+        if estimate.extra.get('poorly_observed'):
+            values['poorly_observed'] = ', '.join(estimate.extra['poorly_observed'])
         if self.config.sensor == 'accel':
             values['samples_rejected_motion'] = str(self.samples_rejected_motion)
         if self._candidate is not None and not self._candidate.accepted:
@@ -374,11 +408,52 @@ class OnlineCalibrator:
                  'min_coverage': self.config.min_coverage,
                  'max_rms_residual': self.config.max_rms_residual or None,
                  'max_offset_ratio': self.config.max_offset_ratio or None}
-        return fit_calibration(samples, self.config.sensor, model=self.config.model,
-                               field=self.config.field_or_none, planar=self._dim == 2,
-                               gates=gates)
+        candidate = fit_calibration(samples, self.config.sensor, model=self.config.model,
+                                    field=self.config.field_or_none, planar=self._dim == 2,
+                                    gates=gates)
+        if not self._band_fit_applies(candidate) or not _is_band(samples):
+            return candidate
+        # The prior is the last calibration that did not come from a band (or identity):
+        # centring it on the previous band fit would let the unobserved terms random-walk.
+        reference = self._estimate
+        if not self._calibrated() or reference.extra.get('band'):
+            reference = self._band_reference
+        radius = algebraic_sphere(samples)[1]
+        prior = FitPrior(matrix=None if reference is None else reference.matrix,
+                         shape_sigma=BAND_SHAPE_SIGMA,
+                         offset_sigma=BAND_OFFSET_SIGMA * radius)
+        band = fit_calibration(samples, self.config.sensor, model='full',
+                               field=self.config.field_or_none, gates=gates, prior=prior)
+        if not band.accepted:
+            return candidate if candidate.accepted else band
+        band.extra['band'] = True
+        return band
+
+    def _band_fit_applies(self, candidate):
+        """Return True when a regularised band fit should replace or back up ``candidate``."""
+        if self.config.sensor != 'mag' or self._dim != 3 or self.config.model != 'auto':
+            return False
+        if candidate.extra.get('gate') == 'min_coverage':
+            return True
+        return candidate.accepted and candidate.coverage < AUTO_MIN_COVERAGE['full']
+
+    def _improves(self, candidate):
+        """Return True unless a band candidate is less certain than the applied fit."""
+        if not candidate.extra.get('band') or not self._calibrated():
+            return True
+        current = self._estimate
+        if current.extra.get('band'):
+            return True
+        current_sigma = np.where(np.isfinite(current.offset_stddev), current.offset_stddev,
+                                 np.inf)
+        # Compare in the directions the band observes (horizontal in practice): the band's
+        # z is the prior's, so it cannot be better there.
+        observed = candidate.offset_stddev <= np.sort(candidate.offset_stddev)[1]
+        return bool(np.all(candidate.offset_stddev[observed] <= current_sigma[observed]))
 
     def _accept(self, candidate, t):
+        if not candidate.extra.get('band'):
+            self._band_reference = candidate
         self._candidate = candidate
         self._estimate = candidate
         self._loaded = False
@@ -419,6 +494,54 @@ class OnlineCalibrator:
                 return 0.0, 'move the sensor'
             directions = samples - centre
         return coverage_fraction(directions), rotation_hint(directions)
+
+
+def _is_band(samples):
+    """
+    Return True when raw samples form a ring: a full turn about an axis away from the field.
+
+    Around their mean direction the samples of a walking band all sit at the same angle
+    (90 deg minus the dip) and close the circle; a small cap has no such ring.
+    """
+    try:
+        centre, _ = algebraic_sphere(samples)
+    except FitError:
+        return False
+    directions = samples - centre
+    directions /= np.maximum(np.linalg.norm(directions, axis=1), 1e-300)[:, None]
+    axis = directions.mean(axis=0)
+    if not np.linalg.norm(axis) > 0.0:
+        return False
+    axis /= np.linalg.norm(axis)
+    across = directions - np.outer(directions @ axis, axis)
+    if np.median(np.linalg.norm(across, axis=1)) < BAND_MIN_RING_RADIUS:
+        return False
+    first = np.cross(axis, np.eye(3)[int(np.argmin(np.abs(axis)))])
+    first /= np.linalg.norm(first)
+    second = np.cross(axis, first)
+    angles = np.arctan2(across @ second, across @ first)
+    sectors = np.floor((angles + np.pi) / (2.0 * np.pi) * 36).astype(int) % 36
+    return np.unique(sectors).size >= BAND_MIN_SECTORS
+
+
+def _poorly_observed_axes(names):
+    """
+    Return the body axes ('z') that the poorly observed parameter names have in common.
+
+    A band leaves 'yy-zz gain', 'xz coupling', 'yz coupling' (and the z offset) open: all
+    involve z, the axis the sensor has to be tilted towards. Without a common axis, all.
+    """
+    involved = []
+    for name in names:
+        words = name.split()
+        if words[0] == 'offset':
+            involved.append({words[1]})
+        elif words[0] != 'radius':
+            involved.append(set(words[0].replace('-', '')) & set('xyz'))
+    if not involved:
+        return ''
+    common = set.intersection(*involved)
+    return ', '.join(sorted(common or set.union(*involved)))
 
 
 def _format(value):
