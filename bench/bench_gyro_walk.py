@@ -72,7 +72,7 @@ def main():
                          + ', '.join(f'{v:+.3f}' for v in error) + ' | '
                          + ', '.join(f'{v:.3f}' for v in sigma) + f' | {cost:.0f} |')
     ratios, errors = np.array(ratios), np.array(errors)
-    lines += ['', f'- error/sigma RMS per axis: '
+    lines += ['', '- error/sigma RMS per axis: '
               + ', '.join(f'{v:.2f}' for v in np.sqrt(np.mean(ratios ** 2, axis=0))),
               '- max |error| per axis: ' + ', '.join(f'{v:.3f}' for v in errors.max(axis=0)),
               f'- cost per sample (add_sample + update), median: {np.median(costs):.0f} us']
