@@ -56,9 +56,10 @@ BAND_SHAPE_SIGMA = 0.02
 # 1-sigma of the offset around the sphere start (fraction of its radius): a band leaves the
 # z offset and the radius in a flat valley that a broader prior lets the fit wander along.
 BAND_OFFSET_SIGMA = 0.1
-# A band is a closed ring (30 of 36 sectors of 10 deg) at least ~15 deg from its axis.
+# A band is a ring over at least half a turn (18 of 36 sectors of 10 deg), at least
+# ~15 deg from its axis (out-and-back and open paths turn through only part of a circle).
 BAND_MIN_RING_RADIUS = 0.25
-BAND_MIN_SECTORS = 30
+BAND_MIN_SECTORS = 18
 
 
 def make_calibrator(config, initial=None):
