@@ -61,7 +61,9 @@ class CalibratorConfig:
                        min_separation=0.003, min_new_samples=3, relearn_after_s=30.0,
                        display_unit='m/s^2', display_scale=1.0)
         if sensor == 'mag':
-            return cls(sensor='mag')
+            # 1 % of the field between samples (twice the noise) and 50 samples: a walking
+            # band (a ring of ~2 pi x the horizontal field) then fills within a lap.
+            return cls(sensor='mag', min_separation=0.01, min_samples=50)
         if sensor == 'gyro':
             return cls(sensor='gyro', model='gyro', window_size=3000, refit_period_s=1.0,
                        min_samples=200, min_coverage=0.0, max_rms_residual=0.0,

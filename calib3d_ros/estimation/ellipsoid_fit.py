@@ -513,6 +513,7 @@ def _iterate(points, model, parameters, robust, huber, first_step_tolerance=None
     trimming = not (robust and huber)
     huber_steps = 0
     steps = 0
+    damping = 1e-3
     for steps in range(1, _MAX_ITERATIONS + 1):
         # The trimmed set is settled after two passes; freezing it stops samples at the
         # 3.5-sigma edge from flipping in and out and costing extra iterations.
@@ -539,8 +540,18 @@ def _iterate(points, model, parameters, robust, huber, first_step_tolerance=None
             trial_residual, trial_jacobian = model.residual_and_jacobian(points, trial)
             trial_cost = float(weights @ trial_residual ** 2) + _prior_cost(prior, trial, sigma)
             if trial_cost <= cost * (1.0 + 1e-9):
+                if prior is not None:
+                    damping = max(damping * 0.1, 1e-6)
                 break
-            step = 0.5 * step
+            if prior is None:
+                step = 0.5 * step
+            else:
+                # A band's flat directions lie in a curved valley (z offset against the
+                # radius) where a plain step overshoots: Levenberg-Marquardt damping turns
+                # the step towards the gradient instead of only shortening it.
+                damping *= 10.0
+                step = -np.linalg.solve(normal + damping * np.diag(np.diag(normal)),
+                                        gradient)
         parameters = trial
         residual, jacobian = trial_residual, trial_jacobian
         # Converged once every step is a small fraction of that parameter's 1-sigma: more
