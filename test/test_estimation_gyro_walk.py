@@ -16,13 +16,15 @@ def _true_bias(recording, index):
                                    - truth.extra['reference_temperature_c'])
 
 
-def _walk(name, seed, duration_s):
+def _walk(name, seed, duration_s, start_s=0.0):
     """Feed the raw gyro with the raw accel and mag (no other calibrator has accepted)."""
     recording = simulate_scenario(name, seed, duration_s=duration_s)
     calibrator = GyroCalibrator(CalibratorConfig.default('gyro'))
     mag_index = np.searchsorted(recording.mag_t, recording.imu_t, side='right') - 1
     first_accept = None
     for index, t in enumerate(recording.imu_t):
+        if t < start_s:
+            continue
         mag = recording.mag[mag_index[index]] if mag_index[index] >= 0 else None
         calibrator.add_sample(t, recording.gyro[index], accel_calibrated=recording.accel[index],
                               mag_calibrated=mag)
@@ -38,7 +40,7 @@ def test_hip_walk_bias_accepted_and_bounded(name, seed):
     estimate = calibrator.estimate
     assert first_accept is not None and first_accept < 30.0
     assert calibrator.state == 'converged'
-    assert estimate.reason.startswith('bias from rest, scale kept')
+    assert estimate.reason.startswith('bias from rest and magnetometer motion, scale kept')
     error = np.abs(estimate.offset - _true_bias(recording, -1)) / DEG
     assert np.all(error[:2] < 0.1) and error[2] < 0.08
     # The raw bias is ~1-4 deg/s: applying the estimate must remove nearly all of it.
@@ -47,6 +49,18 @@ def test_hip_walk_bias_accepted_and_bounded(name, seed):
     assert np.all(error < 4.0 * estimate.offset_stddev / DEG)
     status = calibrator.status(recording.imu_t[-1])
     assert status.level == 'OK'
+
+
+def test_walk_without_any_rest_takes_the_bias_from_the_magnetometer():
+    # Start after the lead-in stand: the walk is all the calibrator sees (raw mag, hard
+    # iron unknown). The bias comes from the field turning with the body.
+    recording, calibrator, first_accept = _walk('hip_walk_loop', 3, 60.0, start_s=3.5)
+    estimate = calibrator.estimate
+    assert first_accept is not None and first_accept < 55.0
+    assert estimate.reason.startswith('bias from magnetometer motion, scale kept')
+    error = np.abs(estimate.offset - _true_bias(recording, -1))
+    assert np.all(error < 4.0 * estimate.offset_stddev)
+    assert np.all(error / DEG < 0.3)
 
 
 def _still_gyro(rng, seconds, noise, sway=0.0):

@@ -46,6 +46,23 @@ _REST_MAX_MAG_TURN = 0.01        # rad/s, relative field change per second
 _BIAS_DRIFT_PER_S = 2e-5         # rad/s per second of age (~0.07 deg/s per minute)
 _REST_MAX_AGE_S = 600.0
 _BIAS_STEP_SIGMA = 5.0           # newest rest this many sigma from the rest: a step, relearn
+# Bias from the magnetometer in motion, scale kept: the raw field is preintegrated over
+# ~1 s intervals with its hard-iron offset estimated jointly (the offset does not rotate
+# with the body), so an uncalibrated magnetometer still serves. Its soft iron (up to ~8 %
+# on these chips) scales the rotation-induced change, so each interval's noise grows with
+# how far the field turned; intervals of straight walking carry the bias.
+_MAG_INTERVAL_S = 1.0
+_MIN_MAG_ROWS = 10
+# Rows integrated with a bias further than this from the current one are dropped; the
+# integration point moves only when the estimate moved by a quarter of it.
+_MAX_LINEARISATION_ERROR = 0.02  # rad/s
+_MAX_MOTION_BIAS_STD = 0.01      # rad/s: without rest, apply the mag-motion bias below this
+_MAG_WINDOW_S = 60.0
+_MAG_NOISE = 0.005               # per-axis 1-sigma of a mag sample, relative to |m|
+_MAG_SOFT_IRON = 0.08            # relative error of a rotation-induced raw field change
+# The latest mag reading comes with the next gyro sample: up to one gyro period late, so
+# its timing error is taken as this fraction of the gyro period.
+_MAG_LAG_PERIODS = 0.6
 
 
 class GyroCalibrator:
@@ -93,6 +110,12 @@ class GyroCalibrator:
         self._rest_mag_last = None
         self._rest_mag_turn = 0.0
         self._intervals = {}
+        self._mag_pre = None
+        self._mag_last = None
+        self._mag_rows = deque()
+        self._mag_equations = None
+        self._linear_d = np.zeros(3)
+        self._mag_offset = np.zeros(3)
         self._axes = deque(maxlen=self.config.window_size)
         self._last_t = None
         self._last_gyro = None
@@ -113,6 +136,7 @@ class GyroCalibrator:
         if not estimate.accepted or estimate.dim != 3:
             raise ValueError('cannot load a rejected or planar gyro calibration')
         self._estimate = estimate
+        self._linear_d = np.diag(estimate.matrix) * estimate.offset
         self._loaded = estimate.model != 'identity'
 
     # ----------------------------------------------------------------- samples
@@ -143,9 +167,11 @@ class GyroCalibrator:
         self._track_rest(t, dt, gyro, static, mag)
         if dt <= 0.0 or dt > _MAX_INTERVAL_S or previous_gyro is None:
             self._intervals.clear()
+            self._mag_pre = None
             self._start_intervals(accel, mag)
             return True
         increment = 0.5 * (gyro + previous_gyro) * dt
+        self._preintegrate_mag(t, increment, dt, gyro, mag)
         if accel is not None:
             self._track_accel_norm(accel)
         for name, vector in (('accel', accel), ('mag', mag)):
@@ -419,6 +445,115 @@ class GyroCalibrator:
                 self._add_motion_rows(interval[0], unit, interval[1], interval[2])
             self._intervals[name] = [unit, np.zeros(3), 0.0, True]
 
+    def _preintegrate_mag(self, t, increment, dt, gyro, mag):
+        """
+        Integrate the rate between magnetometer samples; close an interval on a new sample.
+
+        With ``dR`` the rotation of the interval (rate = S raw - d, linearised at the current
+        d) and ``J`` its derivative by d, a world-fixed field obeys
+        ``m1 - dR^T m0 = (I - dR^T) o + [dR^T (m0 - o)]x J (d - d_lin)``: linear in (d, o).
+        """
+        if mag is None:
+            self._mag_pre = None
+            return
+        scale = np.diag(self._estimate.matrix)
+        linear_d = self._linear_d
+        if self._mag_pre is not None:
+            pre = self._mag_pre
+            step = _exp_so3(scale * increment - linear_d * dt)
+            pre['rotation'] = pre['rotation'] @ step
+            pre['jacobian'] = step.T @ pre['jacobian'] - np.eye(3) * dt
+            pre['duration'] += dt
+            pre['period'] = dt
+            pre['end_rate'] = float(np.linalg.norm(scale * gyro - linear_d))
+        is_new = self._mag_last is None or not np.array_equal(mag, self._mag_last)
+        self._mag_last = mag
+        if not is_new:
+            return
+        pre = self._mag_pre
+        if pre is not None and pre['duration'] >= _MAG_INTERVAL_S:
+            self._add_mag_row(t, pre, mag, linear_d)
+            pre = None
+        if pre is None:
+            self._mag_pre = {'start': mag.copy(), 'rotation': np.eye(3),
+                             'jacobian': np.zeros((3, 3)), 'duration': 0.0,
+                             'linear_d': linear_d,
+                             'start_rate': float(np.linalg.norm(scale * gyro - linear_d)),
+                             'end_rate': 0.0, 'period': dt}
+
+    def _add_mag_row(self, t, pre, mag, linear_d):
+        """Store one closed interval; its equation is formed at the solve (relinearised)."""
+        rotation_t = pre['rotation'].T
+        predicted = rotation_t @ pre['start']
+        field = float(np.linalg.norm(pre['start']))
+        change = float(np.linalg.norm(predicted - pre['start']))
+        variance = (2.0 * (_MAG_NOISE * field) ** 2 + (_MAG_SOFT_IRON * change) ** 2
+                    + ((pre['start_rate'] ** 2 + pre['end_rate'] ** 2)
+                       * (_MAG_LAG_PERIODS * pre['period'] * field) ** 2))
+        self._mag_rows.append((t, rotation_t, pre['jacobian'], pre['start'], mag,
+                               pre['linear_d'], 1.0 / variance))
+        while self._mag_rows and t - self._mag_rows[0][0] > _MAG_WINDOW_S:
+            self._mag_rows.popleft()
+        self._new_rows += 1
+
+    def _mag_normal_equations(self):
+        """
+        Return the (d, o) normal equations of the magnetometer rows, or None if too few.
+
+        Each row is formed with the current mag offset estimate; rows integrated with a
+        bias far from the current one are dropped (the first-order model would bias them).
+        """
+        current = self._linear_d
+        while self._mag_rows and np.max(np.abs(self._mag_rows[0][5] - current)) > \
+                _MAX_LINEARISATION_ERROR:
+            self._mag_rows.popleft()
+        rows = [row for row in self._mag_rows
+                if np.max(np.abs(row[5] - current)) <= _MAX_LINEARISATION_ERROR]
+        if len(rows) < _MIN_MAG_ROWS:
+            return None
+        info = np.zeros((6, 6))
+        rhs = np.zeros(6)
+        for _, rotation_t, jacobian, start, end, linear_d, weight in rows:
+            turned = _skew(rotation_t @ (start - self._mag_offset)) @ jacobian
+            design = np.hstack([turned, np.eye(3) - rotation_t])
+            target = end - rotation_t @ start + turned @ linear_d
+            info += weight * design.T @ design
+            rhs += weight * design.T @ target
+        return info, rhs, rows
+
+    def _move_linearisation(self, scaled_bias):
+        scaled_bias = np.asarray(scaled_bias, dtype=float)
+        if np.max(np.abs(scaled_bias - self._linear_d)) > 0.25 * _MAX_LINEARISATION_ERROR:
+            self._linear_d = scaled_bias.copy()
+
+    def _mag_bias_information(self):
+        """Return (information, rhs) of d from the magnetometer rows, the offset eliminated."""
+        equations = self._mag_normal_equations()
+        self._mag_equations = equations
+        if equations is None:
+            return np.zeros((3, 3)), np.zeros(3)
+        info, rhs, rows = equations
+        info = info.copy()
+        # A weak prior keeps the offset directions that yaw-only motion leaves open finite.
+        field = float(np.median([np.linalg.norm(row[4]) for row in rows]))
+        info[3:, 3:] += np.eye(3) / (100.0 * field) ** 2
+        coupling = info[:3, 3:] @ np.linalg.inv(info[3:, 3:])
+        reduced = info[:3, :3] - coupling @ info[3:, :3]
+        reduced_rhs = rhs[:3] - coupling @ rhs[3:]
+        return 0.5 * (reduced + reduced.T), reduced_rhs
+
+    def _update_mag_offset(self, scaled_bias):
+        """Re-estimate the mag offset given d, and move the linearisation point to d."""
+        self._move_linearisation(scaled_bias)
+        if self._mag_equations is None:
+            return
+        info, rhs, _ = self._mag_equations
+        offset_info = info[3:, 3:] + np.eye(3) * 1e-6 * np.trace(info[3:, 3:])
+        try:
+            self._mag_offset = np.linalg.solve(offset_info, rhs[3:] - info[3:, :3] @ scaled_bias)
+        except np.linalg.LinAlgError:
+            pass
+
     def _add_motion_rows(self, start, end, integrated, duration):
         """Append the 3 equations ``du = u x (diag(G) s - d T)`` of one interval."""
         middle = 0.5 * (start + end)
@@ -472,21 +607,33 @@ class GyroCalibrator:
             bias = scaled_bias / scale
             jacobian = np.hstack([np.diag(-scaled_bias / scale ** 2), np.diag(1.0 / scale)])
             bias_cov = jacobian @ covariance @ jacobian.T
+            self._move_linearisation(scaled_bias)
             reason = 'bias and scale from motion' + (' and rest' if self._rest else '')
         else:
-            if not self._rest:
+            # Scale fixed: the rest rows reduce to d = diag(mean) s per segment; the
+            # magnetometer rows add their information on d, the mag offset eliminated.
+            mag_info, mag_rhs = self._mag_bias_information()
+            reduced_info = rest_info[3:, 3:] + mag_info
+            reduced_rhs = -rest_info[3:, :3] @ current_scale + mag_rhs
+            if not self._rest and not (
+                    np.linalg.eigvalsh(mag_info)[0] > 1.0 / _MAX_MOTION_BIAS_STD ** 2):
+                if np.linalg.eigvalsh(mag_info)[0] > 1.0 / _MAX_LINEARISATION_ERROR ** 2:
+                    # Not good enough to apply, but a better point to integrate around.
+                    self._update_mag_offset(np.linalg.solve(mag_info, mag_rhs))
                 return self._rejected(
                     'motion does not determine the scale yet (1-sigma '
-                    f'{np.max(scale_std):.1%}) and no rest seen: hold still for a second')
-            # Scale fixed: the rest rows reduce to d = diag(mean) s per segment.
-            reduced_info = rest_info[3:, 3:]
-            reduced_rhs = -rest_info[3:, :3] @ current_scale
+                    f'{np.max(scale_std):.1%}) nor the bias, and no rest seen: hold still '
+                    'for a second')
             scaled_cov = np.linalg.inv(reduced_info)
             scaled_bias = scaled_cov @ reduced_rhs
+            self._update_mag_offset(scaled_bias)
             scale = current_scale
             bias = scaled_bias / scale
             bias_cov = scaled_cov / np.outer(scale, scale)
-            reason = 'bias from rest, scale kept' + (
+            mag_used = len(self._mag_rows) >= _MIN_MAG_ROWS
+            source = ('rest and magnetometer motion' if self._rest and mag_used
+                      else 'rest' if self._rest else 'magnetometer motion')
+            reason = f'bias from {source}, scale kept' + (
                 f' (motion scale 1-sigma {np.max(scale_std):.1%})' if self._rows else '')
         bias_std = np.sqrt(np.clip(np.diag(bias_cov), 0.0, np.inf))
         coverage = coverage_fraction(np.vstack([np.array(self._axes), -np.array(self._axes)])
@@ -507,6 +654,16 @@ class GyroCalibrator:
         return CalibrationEstimate(sensor='gyro', model='identity', offset=np.zeros(3),
                                    matrix=np.eye(3), field=0.0, status='rejected',
                                    reason=reason)
+
+
+def _exp_so3(rotation_vector):
+    """Return the rotation matrix of a rotation vector (Rodrigues)."""
+    angle = math.sqrt(float(rotation_vector @ rotation_vector))
+    cross = _skew(rotation_vector)
+    if angle < 1e-8:
+        return np.eye(3) + cross
+    return (np.eye(3) + (math.sin(angle) / angle) * cross
+            + ((1.0 - math.cos(angle)) / angle ** 2) * (cross @ cross))
 
 
 def _skew(vector):
