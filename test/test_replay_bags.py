@@ -109,8 +109,9 @@ def test_replay_calibrates_and_writes_every_topic(synthetic_bag, tmp_path):
     assert imu_stamps == [int(round(t * 1e9)) for t in stream.imu_t]
 
 
-def test_replay_twice_gives_identical_bytes(synthetic_bag, tmp_path):
-    _, path = synthetic_bag
+def test_replay_twice_gives_identical_bytes(tmp_path):
+    # Twenty seconds hold several accepted refits, which is what could differ.
+    path = write_mcap(tmp_path / 'in', _stream_items(seed=38, duration_s=20.0)[1])
     # Same bag name in two folders: the name is written into the mcap's metadata.
     outputs = [tmp_path / 'first' / 'out', tmp_path / 'second' / 'out']
     for output in outputs:
@@ -237,8 +238,8 @@ def test_command_line_replay(synthetic_bag, tmp_path, capsys):
     assert code == 1 and 'no such bag' in capsys.readouterr().err
 
 
-def test_dead_reckoning_writes_odom_or_says_why(synthetic_bag, tmp_path):
-    _, path = synthetic_bag
+def test_dead_reckoning_writes_odom_or_says_why(tmp_path):
+    path = write_mcap(tmp_path / 'in', _stream_items(seed=39, duration_s=8.0)[1])
     try:
         result = replay_bag(path, tmp_path / 'out', dead_reckoning=True)
     except ReplayError as error:
