@@ -65,6 +65,9 @@ _MAG_SOFT_IRON = 0.08            # relative error of a rotation-induced raw fiel
 _MAG_LAG_PERIODS = 0.6
 
 
+_EYE3 = np.eye(3)
+
+
 class GyroCalibrator:
     """Online gyroscope calibration with the OnlineCalibrator surface."""
 
@@ -309,7 +312,7 @@ class GyroCalibrator:
 
     def _track_rest_mag(self, t, mag):
         """Follow how fast the field turns during a rest segment (smoothed ends)."""
-        if mag is None or not np.linalg.norm(mag) > 0.0:
+        if mag is None or not _norm(mag) > 0.0:
             return
         if self._rest_mag_first is None:
             self._rest_mag_first = [t, mag.copy(), 1]
@@ -322,7 +325,7 @@ class GyroCalibrator:
         elapsed = t - first_t
         if elapsed > 1.0:
             start = self._rest_mag_first[1] / self._rest_mag_first[2]
-            change = np.linalg.norm(self._rest_mag_last - start) / np.linalg.norm(start)
+            change = _norm(self._rest_mag_last - start) / _norm(start)
             self._rest_mag_turn = change / (elapsed - 0.3)
 
     def _close_rest_segment(self, force=False):
@@ -416,31 +419,31 @@ class GyroCalibrator:
 
     def _start_intervals(self, accel, mag):
         for name, vector in (('accel', accel), ('mag', mag)):
-            if vector is not None and np.linalg.norm(vector) > 0.0:
-                self._intervals[name] = [vector / np.linalg.norm(vector), np.zeros(3), 0.0,
+            if vector is not None and _norm(vector) > 0.0:
+                self._intervals[name] = [vector / _norm(vector), np.zeros(3), 0.0,
                                          True]
 
     def _track_accel_norm(self, accel):
-        norm = float(np.linalg.norm(accel))
+        norm = float(_norm(accel))
         self._accel_norm = norm if self._accel_norm is None else (
             self._accel_norm + 0.01 * (norm - self._accel_norm))
 
     def _extend_interval(self, name, vector, increment, dt):
         interval = self._intervals.get(name)
-        if vector is None or not np.linalg.norm(vector) > 0.0:
+        if vector is None or not _norm(vector) > 0.0:
             self._intervals.pop(name, None)
             return
-        unit = vector / np.linalg.norm(vector)
+        unit = vector / _norm(vector)
         if interval is None:
             self._intervals[name] = [unit, np.zeros(3), 0.0, True]
             return
         interval[1] = interval[1] + increment
         interval[2] += dt
         if name == 'accel':
-            still = abs(np.linalg.norm(vector) - self._accel_norm) <= (
+            still = abs(_norm(vector) - self._accel_norm) <= (
                 _ACCEL_STILL_TOLERANCE * self._accel_norm)
             interval[3] = interval[3] and still
-        if np.linalg.norm(interval[1]) >= _MAX_INTERVAL_ANGLE or interval[2] >= _MAX_INTERVAL_S:
+        if _norm(interval[1]) >= _MAX_INTERVAL_ANGLE or interval[2] >= _MAX_INTERVAL_S:
             if interval[3]:
                 self._add_motion_rows(interval[0], unit, interval[1], interval[2])
             self._intervals[name] = [unit, np.zeros(3), 0.0, True]
@@ -462,10 +465,10 @@ class GyroCalibrator:
             pre = self._mag_pre
             step = _exp_so3(scale * increment - linear_d * dt)
             pre['rotation'] = pre['rotation'] @ step
-            pre['jacobian'] = step.T @ pre['jacobian'] - np.eye(3) * dt
+            pre['jacobian'] = step.T @ pre['jacobian'] - _EYE3 * dt
             pre['duration'] += dt
             pre['period'] = dt
-            pre['end_rate'] = float(np.linalg.norm(scale * gyro - linear_d))
+            pre['end_rate'] = float(_norm(scale * gyro - linear_d))
         is_new = self._mag_last is None or not np.array_equal(mag, self._mag_last)
         self._mag_last = mag
         if not is_new:
@@ -478,15 +481,15 @@ class GyroCalibrator:
             self._mag_pre = {'start': mag.copy(), 'rotation': np.eye(3),
                              'jacobian': np.zeros((3, 3)), 'duration': 0.0,
                              'linear_d': linear_d,
-                             'start_rate': float(np.linalg.norm(scale * gyro - linear_d)),
+                             'start_rate': float(_norm(scale * gyro - linear_d)),
                              'end_rate': 0.0, 'period': dt}
 
     def _add_mag_row(self, t, pre, mag, linear_d):
         """Store one closed interval; its equation is formed at the solve (relinearised)."""
         rotation_t = pre['rotation'].T
         predicted = rotation_t @ pre['start']
-        field = float(np.linalg.norm(pre['start']))
-        change = float(np.linalg.norm(predicted - pre['start']))
+        field = float(_norm(pre['start']))
+        change = float(_norm(predicted - pre['start']))
         variance = (2.0 * (_MAG_NOISE * field) ** 2 + (_MAG_SOFT_IRON * change) ** 2
                     + ((pre['start_rate'] ** 2 + pre['end_rate'] ** 2)
                        * (_MAG_LAG_PERIODS * pre['period'] * field) ** 2))
@@ -535,7 +538,7 @@ class GyroCalibrator:
         info, rhs, rows = equations
         info = info.copy()
         # A weak prior keeps the offset directions that yaw-only motion leaves open finite.
-        field = float(np.median([np.linalg.norm(row[4]) for row in rows]))
+        field = float(np.median([_norm(row[4]) for row in rows]))
         info[3:, 3:] += np.eye(3) / (100.0 * field) ** 2
         coupling = info[:3, 3:] @ np.linalg.inv(info[3:, 3:])
         reduced = info[:3, :3] - coupling @ info[3:, :3]
@@ -567,7 +570,7 @@ class GyroCalibrator:
         self._rows.append((design, end - start))
         self._motion_info += weight * design.T @ design
         self._motion_rhs += weight * design.T @ (end - start)
-        self._axes.append(integrated / max(np.linalg.norm(integrated), 1e-12))
+        self._axes.append(integrated / max(_norm(integrated), 1e-12))
         self._new_rows += 1
 
     # ----------------------------------------------------------------- solve
@@ -656,13 +659,18 @@ class GyroCalibrator:
                                    reason=reason)
 
 
+def _norm(vector):
+    """Return the Euclidean norm of a 3-vector (np.linalg.norm costs ~4 us a call)."""
+    return math.sqrt(float(vector @ vector))
+
+
 def _exp_so3(rotation_vector):
     """Return the rotation matrix of a rotation vector (Rodrigues)."""
     angle = math.sqrt(float(rotation_vector @ rotation_vector))
     cross = _skew(rotation_vector)
     if angle < 1e-8:
-        return np.eye(3) + cross
-    return (np.eye(3) + (math.sin(angle) / angle) * cross
+        return _EYE3 + cross
+    return (_EYE3 + (math.sin(angle) / angle) * cross
             + ((1.0 - math.cos(angle)) / angle ** 2) * (cross @ cross))
 
 

@@ -65,6 +65,7 @@ class StaticDetector:
         self._samples = 0
         self._first_t = None
         self._floor_blocks = deque()
+        self._stored_floor = np.inf
         self._block_start = None
         self._block_min = np.inf
         self.is_static = False
@@ -72,7 +73,7 @@ class StaticDetector:
     @property
     def gyro_noise_floor(self):
         """Return the learnt windowed gyro deviation floor (RMS norm), or None before any."""
-        floor = min([self._block_min] + [value for _, value in self._floor_blocks])
+        floor = min(self._block_min, self._stored_floor)
         return math.sqrt(floor) if np.isfinite(floor) else None
 
     def gyro_threshold(self):
@@ -136,6 +137,7 @@ class StaticDetector:
             self._block_start, self._block_min = t, np.inf
             while self._floor_blocks and t - self._floor_blocks[0][0] > self.noise_memory_s:
                 self._floor_blocks.popleft()
+            self._stored_floor = min(value for _, value in self._floor_blocks)
         self._block_min = min(self._block_min, self._gyro_var)
 
 
