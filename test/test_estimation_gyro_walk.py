@@ -88,3 +88,23 @@ def test_rest_threshold_follows_the_gyro_noise(noise, sway):
 def test_noise_ratio_is_validated():
     with pytest.raises(ValueError, match='noise_ratio'):
         StaticDetector(noise_ratio=0.5)
+
+
+def test_switch_from_raw_to_calibrated_mag_mid_walk_keeps_the_bias():
+    # The node passes the raw field until the mag calibrator accepts, then the calibrated
+    # one: the hard iron vanishes from one reading to the next.
+    recording = simulate_scenario('hip_open_path', 2, duration_s=70.0)
+    truth = recording.true_calibration
+    calibrated = truth['mag'].apply(recording.mag)
+    calibrator = GyroCalibrator(CalibratorConfig.default('gyro'))
+    mag_index = np.searchsorted(recording.mag_t, recording.imu_t, side='right') - 1
+    for index, t in enumerate(recording.imu_t):
+        source = recording.mag if t < 35.0 else calibrated
+        mag = source[mag_index[index]] if mag_index[index] >= 0 else None
+        calibrator.add_sample(t, recording.gyro[index], accel_calibrated=recording.accel[index],
+                              mag_calibrated=mag)
+        calibrator.update(t)
+    estimate = calibrator.estimate
+    error = np.abs(estimate.offset - _true_bias(recording, -1))
+    assert np.all(error < 4.0 * estimate.offset_stddev)
+    assert np.all(error / DEG < 0.1)

@@ -63,6 +63,7 @@ _MAG_SOFT_IRON = 0.08            # relative error of a rotation-induced raw fiel
 # The latest mag reading comes with the next gyro sample: up to one gyro period late, so
 # its timing error is taken as this fraction of the gyro period.
 _MAG_LAG_PERIODS = 0.6
+_MAG_JUMP = 0.2                  # relative change between consecutive readings: a new offset
 
 
 _EYE3 = np.eye(3)
@@ -470,6 +471,14 @@ class GyroCalibrator:
             pre['period'] = dt
             pre['end_rate'] = float(_norm(scale * gyro - linear_d))
         is_new = self._mag_last is None or not np.array_equal(mag, self._mag_last)
+        if is_new and self._mag_last is not None and (
+                _norm(mag - self._mag_last) > _MAG_JUMP * _norm(self._mag_last)):
+            # Faster than any turn between two readings: the node switched from the raw to
+            # a newly accepted mag calibration, or the hard iron stepped. The offset the
+            # rows share is no longer one: start the window again.
+            self._mag_rows.clear()
+            self._mag_offset = np.zeros(3)
+            self._mag_pre = None
         self._mag_last = mag
         if not is_new:
             return
