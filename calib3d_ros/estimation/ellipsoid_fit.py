@@ -88,7 +88,8 @@ class FitPrior:
 
     ``matrix`` is the reference soft-iron matrix (only its shape matters; None: identity),
     ``shape_sigma`` the 1-sigma of each traceless shape element around it (0.02 = 2 %, the
-    order of a magnetometer's cross-coupling). ``offset`` is the reference offset (None: the
+    order of a magnetometer's cross-coupling); ``gain_sigma`` that of the diagonal gain
+    ratios (None: ``shape_sigma``). ``offset`` is the reference offset (None: the
     closed-form start) with per-component 1-sigma ``offset_sigma`` in input units (None: one
     radius, i.e. broad). With a known field the radius gets a prior of ``shape_sigma``.
     """
@@ -97,14 +98,16 @@ class FitPrior:
     shape_sigma: float = 0.02
     offset: object = None
     offset_sigma: float = None
+    gain_sigma: float = None
 
     def check(self, dim):
         """Raise ValueError when the prior does not fit ``dim``-dimensional samples."""
         if not (np.isfinite(self.shape_sigma) and self.shape_sigma > 0.0):
             raise ValueError(f'prior shape_sigma must be > 0, not {self.shape_sigma}')
-        if self.offset_sigma is not None and not (np.isfinite(self.offset_sigma)
-                                                  and self.offset_sigma > 0.0):
-            raise ValueError(f'prior offset_sigma must be > 0, not {self.offset_sigma}')
+        for name in ('offset_sigma', 'gain_sigma'):
+            value = getattr(self, name)
+            if value is not None and not (np.isfinite(value) and value > 0.0):
+                raise ValueError(f'prior {name} must be > 0, not {value}')
         if self.matrix is not None:
             matrix = np.asarray(self.matrix, dtype=float)
             if matrix.shape != (dim, dim) or not np.all(np.isfinite(matrix)):
@@ -617,6 +620,10 @@ class _NormalisedPrior:
                 precision[dim] = 1.0 / (prior.shape_sigma * known_radius) ** 2
             column += 1
         precision[column:] = 1.0 / prior.shape_sigma ** 2
+        # The first dim - 1 shape directions of every basis are the diagonal gain ratios.
+        gains = min(dim - 1, model.basis.shape[1])
+        gain_sigma = prior.shape_sigma if prior.gain_sigma is None else prior.gain_sigma
+        precision[column:column + gains] = 1.0 / gain_sigma ** 2
         self.mean = mean
         self.precision = np.diag(precision)
         return self
