@@ -1,15 +1,16 @@
 """
 Bad input at start-up of the calibration node: a reason, a fresh start, never a traceback.
 
-A defect the fuzzing run found is pinned as a strict xfail, so it turns into a failure to
-clean up (remove the mark) once fixed; the out-of-range start parameter, found by the
-bad-input matrix, is fixed and stays a regression test.
+Two defects the fuzzing run found (an infinite sample count that crashed the loader, a
+YAML alias bomb that expanded to gigabytes) and the out-of-range start parameter found by
+the bad-input matrix are fixed and stay regression tests.
 """
 from pathlib import Path
 import subprocess
 import sys
 
 from calib3d_ros.ros.calibration_processor import CalibrationProcessor
+from calib3d_ros.storage.calibration_file import CalibrationFileError, load_calibration
 import pytest
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -22,9 +23,6 @@ complete: true
 """
 
 
-@pytest.mark.xfail(strict=True, raises=OverflowError, reason=(
-    'known defect: CalibrationEstimate does int(samples_used), which raises OverflowError '
-    'for .inf; load_calibration only turns ValueError/TypeError into a one-line reason'))
 def test_a_calibration_file_with_an_infinite_count_gives_a_fresh_start(tmp_path):
     path = tmp_path / 'calibration.yaml'
     path.write_text(INFINITE_SAMPLE_COUNT)
@@ -41,3 +39,13 @@ def test_an_out_of_range_parameter_at_start_is_one_line_without_traceback(tmp_pa
     assert result.returncode != 0
     assert 'Traceback' not in result.stderr
     assert 'mag.window_size' in result.stderr
+
+
+def test_a_yaml_alias_bomb_is_refused_before_it_expands(tmp_path):
+    path = tmp_path / 'calibration.yaml'
+    levels = ['a0: &a0 [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]']
+    for level in range(1, 9):
+        levels.append(f'a{level}: &a{level} [' + ', '.join([f'*a{level - 1}'] * 9) + ']')
+    path.write_text('version: 1\n' + '\n'.join(levels) + '\n')
+    with pytest.raises(CalibrationFileError, match='aliases are not allowed'):
+        load_calibration(path)

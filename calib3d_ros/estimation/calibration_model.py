@@ -59,7 +59,7 @@ class CalibrationEstimate:
             self.covariance = np.asarray(self.covariance, dtype=float)
         self.field = float(self.field)
         self.rms_residual = float(self.rms_residual)
-        self.samples_used = int(self.samples_used)
+        self.samples_used = _count(self.samples_used)
         self.coverage = float(self.coverage)
         if self.sensor not in SENSORS:
             raise CalibrationError(f'sensor must be one of {SENSORS}, not {self.sensor!r}')
@@ -142,6 +142,14 @@ class CalibrationEstimate:
             if isinstance(error, CalibrationError):
                 raise
             raise CalibrationError(f'malformed calibration: {error}') from error
+
+
+def _count(value):
+    """Return a sample count as int; raise CalibrationError for inf, NaN or negatives."""
+    number = float(value)
+    if not np.isfinite(number) or number < 0 or number != int(number):
+        raise CalibrationError(f'samples_used must be a whole number >= 0, not {value}')
+    return int(number)
 
 
 def _plain(value):

@@ -40,6 +40,8 @@ ABSURD_FACTOR = 2.0
 TIME_JUMP_BACK_S = 1.0
 # The gyro calibrator may use a magnetometer reading this old as the rotating reference.
 MAG_REFERENCE_MAX_AGE_S = 0.2
+# Samples waiting for the background learner: a few seconds of a 1 kHz IMU + 100 Hz mag.
+MAX_QUEUED_SAMPLES = 10000
 SKIP_REASONS = ('nonfinite', 'zero', 'absurd', 'stamp_backwards', 'stamp_repeated',
                 'frame_changed', 'dimension_changed')
 _PROCESSOR_KEYS = ('enabled', 'saturation')
@@ -210,6 +212,7 @@ class CalibrationProcessor:
         self._save_lock = threading.Lock()
         self._calibrator_lock = threading.RLock()
         self._queue = deque()
+        self.learning_dropped = dict.fromkeys(SENSORS, 0)
         self._frozen = False
         self._frames = {'imu': None, 'mag': None}
         self._last_stamp = {'imu': None, 'mag': None}
@@ -283,14 +286,13 @@ class CalibrationProcessor:
         gyro_ok = self._learnable(gyro_channel, gyro)
         if accel_ok:
             # The gyro tells the accelerometer's static detector when the board turns.
-            self._queue.append(('accel', t, accel, gyro_out))
+            self._enqueue(('accel', t, accel, gyro_out))
         if gyro_ok:
             mag_reference = None
             if self._last_mag is not None and 0.0 <= t - self._last_mag[0] \
                     <= MAG_REFERENCE_MAX_AGE_S:
                 mag_reference = self._last_mag[1]
-            self._queue.append(('gyro', t, gyro, accel_out if accel_ok else None,
-                                mag_reference))
+            self._enqueue(('gyro', t, gyro, accel_out if accel_ok else None, mag_reference))
         self._after_message()
         return accel_out, gyro_out, accel_cov_out, gyro_cov_out
 
@@ -342,7 +344,7 @@ class CalibrationProcessor:
         if planar:
             out_field[2] = math.nan
         if self._learnable(channel, values):
-            self._queue.append(('mag', t, field))
+            self._enqueue(('mag', t, field))
         if not planar:
             self._last_mag = (t, out_field)
         self._after_message()
@@ -381,6 +383,14 @@ class CalibrationProcessor:
             if channel.display_counter % _DISPLAY_DECIMATION[channel.sensor] == 0:
                 channel.display.append(np.array(values, dtype=float))
         return True
+
+    def _enqueue(self, item):
+        # Under overload the background learner falls behind; learning from fewer samples
+        # is fine, unbounded memory is not, so the oldest waiting samples give way.
+        if len(self._queue) >= MAX_QUEUED_SAMPLES:
+            dropped = self._queue.popleft()
+            self.learning_dropped[dropped[0]] += 1
+        self._queue.append(item)
 
     def _after_message(self):
         if self._worker is None:
@@ -635,6 +645,7 @@ class CalibrationProcessor:
             values.setdefault(key, value)
         values['state'] = state
         values['samples_saturated'] = str(channel.saturated)
+        values['learning_dropped'] = str(self.learning_dropped[channel.sensor])
         for reason, count in channel.skipped.items():
             values['skipped_' + reason] = str(count)
         status.level = LEVELS[level]

@@ -66,11 +66,27 @@ def load_calibration(path):
     except (OSError, UnicodeDecodeError) as error:
         raise CalibrationFileError(f'{path}: cannot read: {error}') from None
     try:
-        data = yaml.safe_load(text)
+        data = _load_yaml_without_aliases(text)
     except yaml.YAMLError as error:
         reason = ' '.join(str(error).split())
         raise CalibrationFileError(f'{path}: not valid YAML: {reason}') from None
     return parse_calibration(data, source=str(path))
+
+
+class _NoAliasSafeLoader(yaml.SafeLoader):
+    """SafeLoader that refuses aliases: a calibration never needs one, a bomb does."""
+
+    def compose_node(self, parent, index):
+        """Refuse an alias (``*name``) before it is expanded."""
+        if self.check_event(yaml.AliasEvent):
+            event = self.peek_event()
+            raise yaml.YAMLError(f'aliases are not allowed in a calibration file '
+                                 f'(line {event.start_mark.line + 1})')
+        return super().compose_node(parent, index)
+
+
+def _load_yaml_without_aliases(text):
+    return yaml.load(text, Loader=_NoAliasSafeLoader)  # noqa: S506 - a SafeLoader subclass
 
 
 def parse_calibration(data, source='calibration'):
@@ -114,7 +130,7 @@ def read_metadata(path):
     """Return the ``metadata`` mapping of a valid calibration file (empty if it has none)."""
     path = Path(path).expanduser()
     load_calibration(path)
-    data = yaml.safe_load(path.read_text(encoding='utf-8'))
+    data = _load_yaml_without_aliases(path.read_text(encoding='utf-8'))
     return dict(data.get('metadata') or {})
 
 
