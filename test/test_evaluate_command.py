@@ -66,4 +66,4 @@ def test_command_line_closed_loop_and_errors(tiny_walk_bag, tmp_path, capsys):
     assert 'closed loop' in printed and 'continuous' in printed
     assert json.loads(out.read_text())['closed_loop'] is True
     assert main(['evaluate', str(tmp_path / 'missing_bag')]) == 1
-    assert 'evaluate:' in capsys.readouterr().out
+    assert 'evaluate:' in capsys.readouterr().err

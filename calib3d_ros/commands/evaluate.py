@@ -11,6 +11,7 @@ import json
 import math
 from pathlib import Path
 import re
+import sys
 
 from calib3d_ros.estimation.calibration_model import CalibrationEstimate
 from calib3d_ros.navigation.dead_reckoning import MODES
@@ -281,7 +282,7 @@ def run(args):
                               one_off_duration_s=args.one_off_duration,
                               closed_loop=args.closed_loop, dead_reckoning_params=params)
     except (EvaluationError, ReplayError, BagError, OSError, ValueError) as error:
-        print(f'evaluate: {error}')
+        print(f'evaluate: {error}', file=sys.stderr)
         return 1
     print(report.format_table())
     for path in report.plots:
