@@ -62,6 +62,7 @@ class OrientationFilterConfig:
     mag_magnitude_gate: float = 0.08
     mag_inclination_gate: float = 0.07
     mag_reference_time_constant: float = 60.0
+    mag_recovery_s: float = 10.0
     planar_mag_inclination: float = 1.183
     declination: float = 0.0
     correction_rate: float = 10.0
@@ -72,7 +73,7 @@ class OrientationFilterConfig:
                     'accel_max_turn_rate', 'accel_innovation_gate', 'accel_outlier_patience',
                     'mag_time_constant', 'mag_heading_noise',
                     'mag_magnitude_gate', 'mag_inclination_gate',
-                    'mag_reference_time_constant', 'correction_rate')
+                    'mag_reference_time_constant', 'mag_recovery_s', 'correction_rate')
         for name in positive:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
@@ -185,12 +186,15 @@ class OrientationFilter:
         self._mag_average = None
         self._mag_t = None
         self._mag_reference = None
+        self._mag_rejected_for = 0.0
+        self._mag_candidate = None
         self._next_accel_correction = -math.inf
         self._next_mag_correction = -math.inf
         self.accel_updates = 0
         self.accel_rejections = 0
         self.mag_updates = 0
         self.mag_rejections = 0
+        self.mag_recoveries = 0
         self.rejected_inputs = 0
 
     @property
@@ -421,13 +425,38 @@ class OrientationFilter:
         magnitude_ok = abs(magnitude - ref_magnitude) <= cfg.mag_magnitude_gate * ref_magnitude
         # A completed 2D reading has the assumed inclination by construction.
         inclination_ok = planar or abs(inclination - ref_inclination) <= cfg.mag_inclination_gate
+        reading = np.array([magnitude, inclination])
+        step = max(dt, 1.0 / cfg.correction_rate)
         if magnitude_ok and inclination_ok:
             # Follow slow, genuine changes (temperature, walking into another building).
-            alpha = min(1.0, max(dt, 1.0 / cfg.correction_rate) / cfg.mag_reference_time_constant)
-            self._mag_reference += alpha * (np.array([magnitude, inclination])
-                                            - self._mag_reference)
+            alpha = min(1.0, step / cfg.mag_reference_time_constant)
+            self._mag_reference += alpha * (reading - self._mag_reference)
+            self._mag_rejected_for = 0.0
+            self._mag_candidate = None
+            return True
+        # A field that stays different but steady is the new normal (a calibration that
+        # changed upstream, a new building), not a passing magnet: after mag_recovery_s of
+        # consistent readings it becomes the reference, as Fusion's recovery trigger does.
+        if self._mag_candidate is None or not self._close_to(reading, self._mag_candidate,
+                                                             planar):
+            self._mag_candidate = reading
+            self._mag_rejected_for = 0.0
+            return False
+        self._mag_candidate += 0.2 * (reading - self._mag_candidate)
+        self._mag_rejected_for += step
+        if self._mag_rejected_for >= cfg.mag_recovery_s:
+            self._mag_reference = self._mag_candidate.copy()
+            self._mag_rejected_for = 0.0
+            self._mag_candidate = None
+            self.mag_recoveries += 1
             return True
         return False
+
+    def _close_to(self, reading, reference, planar):
+        cfg = self.config
+        magnitude_ok = abs(reading[0] - reference[0]) <= cfg.mag_magnitude_gate * reference[0]
+        return magnitude_ok and (planar or abs(reading[1] - reference[1])
+                                 <= cfg.mag_inclination_gate)
 
     def _complete_planar_field(self, field):
         """Return the body field of a 2D compass with z chosen to match the inclination."""
