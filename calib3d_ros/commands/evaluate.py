@@ -27,8 +27,8 @@ import yaml
 NAME = 'evaluate'
 HELP = ('position-error test of a bag (ground truth or closed loop) for raw, one-off and '
         'continuous calibration')
-VARIANTS = ('raw', 'one-off', 'continuous')
-PAPER_FIGURES = {'raw': '10 %', 'one-off': '3 %', 'continuous': '1.5-2 %'}
+VARIANTS = ('raw', 'one-off', 'continuous', 'cold-start')
+PAPER_FIGURES = {'raw': '10 %', 'one-off': '3 %', 'continuous': '1.5-2 %', 'cold-start': '-'}
 TRUTH_ODOM_TOPIC = '/ground_truth/odom'
 TRUTH_CALIBRATION_TOPIC = '/ground_truth/calibration'
 # Units the calibrator's diagnostics may show offsets in, to compare them with SI truth.
@@ -109,7 +109,12 @@ def read_ground_truth(bag_path):
 def evaluate_bag(bag_path, mode='pdr', plots_dir=None, one_off_duration_s=60.0,
                  closed_loop=False, dead_reckoning_params=None, calibration_params=None):
     """
-    Run the three variants on ``bag_path`` and return an EvaluationReport.
+    Run the variants on ``bag_path`` and return an EvaluationReport.
+
+    raw: no calibration. one-off: the calibration the node learned in the first
+    ``one_off_duration_s`` (the calibration session), frozen, applied to the whole walk.
+    continuous: starts from that same calibration (the file the node saved) and keeps
+    adapting. cold-start: continuous from nothing, learning while it walks.
 
     ``dead_reckoning_params`` are dead_reckoning_node parameters (``mode`` is set from
     ``mode``; None = the package's config/dead_reckoning.yaml, e.g. its declination);
@@ -126,11 +131,24 @@ def evaluate_bag(bag_path, mode='pdr', plots_dir=None, one_off_duration_s=60.0,
         dead_reckoning_params = default_dead_reckoning_params()
     params = dict(dead_reckoning_params)
     params['mode'] = mode
+    # The calibration session: what the node learns in the first one_off_duration_s. A
+    # one-off calibration is made like that once and then applied frozen to the walk; a
+    # continuous calibrator starts from it (the file it saved last time) and keeps adapting.
+    session = replay_bag(bag_path, params=calibration_params, variant='one-off',
+                         one_off_duration_s=one_off_duration_s, keep_messages=False)
+    prior = {sensor: estimate for sensor, estimate in session.estimates.items()
+             if estimate.accepted and estimate.model != 'identity'}
+    runs = {
+        'raw': {'variant': 'raw'},
+        'one-off': {'variant': 'one-off', 'one_off_duration_s': 0.0,
+                    'initial_calibration': prior},
+        'continuous': {'variant': 'continuous', 'initial_calibration': prior},
+        'cold-start': {'variant': 'continuous'},
+    }
     variants = {}
     for variant in VARIANTS:
         result = replay_bag(bag_path, params=calibration_params, dead_reckoning=True,
-                            variant=variant, one_off_duration_s=one_off_duration_s,
-                            dead_reckoning_params=params)
+                            dead_reckoning_params=params, **runs[variant])
         if not result.odom:
             raise EvaluationError(f'{bag_path}: the {variant} replay gave no odometry')
         t = np.array([stamp_to_seconds(o.header.stamp) for o in result.odom])
@@ -164,7 +182,8 @@ def write_plots(report, plots_dir):
     plots_dir = Path(plots_dir)
     plots_dir.mkdir(parents=True, exist_ok=True)
     written = []
-    colors = {'raw': 'tab:red', 'one-off': 'tab:orange', 'continuous': 'tab:green'}
+    colors = {'raw': 'tab:red', 'one-off': 'tab:orange', 'continuous': 'tab:green',
+              'cold-start': 'tab:blue'}
 
     figure, axes = pyplot.subplots(figsize=(7, 6))
     if report.truth_positions is not None:
