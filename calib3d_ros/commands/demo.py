@@ -129,7 +129,10 @@ def _run_live_pipeline(args, output, bag_path, calibration_file, environment):
     sim_time = {'use_sim_time': True}
     commands = {
         'sim_board': _node_command('sim_board_node', simulator),
-        'inemo_driver': _node_command('inemo_driver_node', dict(sim_time, port=str(port))),
+        # The driver is up before the board appears and polls for it quickly, so the walk's
+        # first seconds (the wearer standing still) are not lost to the start-up.
+        'inemo_driver': _node_command('inemo_driver_node', dict(
+            sim_time, port=str(port), **{'reopen.max_backoff_s': 0.1})),
         'calibration_node': _node_command('calibration_node', dict(
             sim_time, calibration_file=str(calibration_file))),
         'dead_reckoning_node': _node_command('dead_reckoning_node', sim_time),
@@ -142,11 +145,11 @@ def _run_live_pipeline(args, output, bag_path, calibration_file, environment):
     executor.add_node(monitor)
     processes = {}
     try:
-        for name in ('calibration_node', 'dead_reckoning_node', 'sim_board'):
+        for name in ('calibration_node', 'dead_reckoning_node', 'inemo_driver'):
             processes[name] = _start(name, commands[name], logs, environment)
+        time.sleep(3.0)
+        processes['sim_board'] = _start('sim_board', commands['sim_board'], logs, environment)
         _wait_for_path(port, processes['sim_board'], logs, timeout_s=60.0)
-        processes['inemo_driver'] = _start('inemo_driver', commands['inemo_driver'], logs,
-                                           environment)
         started = time.monotonic()
         last_print = 0.0
         while processes['sim_board'].poll() is None:
