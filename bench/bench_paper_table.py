@@ -1,0 +1,82 @@
+"""
+The paper's position-error table on simulated hip walks, through evaluate's own code path.
+
+For each scenario and seed: simulate the walk, write it as a bag, run ``evaluate_bag``
+(raw / one-off / continuous / cold-start, each a replay of the calibration node's and the
+dead-reckoning node's code) and collect the error as % of distance. Writes
+bench/results/paper_table.md. Usage: ``python bench/bench_paper_table.py [--seeds N]``.
+"""
+import argparse
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+import platform
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO_ROOT))
+
+SCENARIOS = ('hip_walk_loop', 'hip_out_and_back', 'hip_open_path')
+RESULTS = REPO_ROOT / 'bench' / 'results' / 'paper_table.md'
+
+
+def evaluate_one(job):
+    """Simulate one walk and return {variant: (error %, heading RMSE deg)}."""
+    from calib3d_ros.commands.evaluate import evaluate_bag, VARIANTS
+    from calib3d_ros.ros.simulated_bag import write_simulated_bag
+    from calib3d_ros.simulation.scenarios import simulate_scenario
+
+    scenario, seed = job
+    with tempfile.TemporaryDirectory() as folder:
+        bag = Path(folder) / 'walk'
+        write_simulated_bag(simulate_scenario(scenario, seed), bag)
+        report = evaluate_bag(bag, mode='pdr')
+    return scenario, seed, {name: (report.variants[name].metrics.final_error_percent,
+                                   report.variants[name].metrics.heading_rmse_deg)
+                            for name in VARIANTS}
+
+
+def main(argv=None):
+    """Run the walks on two workers and write the results table."""
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument('--seeds', type=int, default=5)
+    parser.add_argument('--workers', type=int, default=2)
+    args = parser.parse_args(argv)
+    from calib3d_ros.commands.evaluate import PAPER_FIGURES, VARIANTS
+
+    started = time.monotonic()
+    jobs = [(scenario, seed) for scenario in SCENARIOS for seed in range(1, args.seeds + 1)]
+    with ProcessPoolExecutor(max_workers=args.workers) as pool:
+        results = list(pool.map(evaluate_one, jobs))
+    lines = ["# The paper's position-error test on simulated hip walks", '',
+             f'`python bench/bench_paper_table.py --seeds {args.seeds}` on {platform.machine()} '
+             f'/ Python {platform.python_version()}, {len(jobs)} walks ({", ".join(SCENARIOS)}'
+             f' x seeds 1..{args.seeds}), {time.monotonic() - started:.0f} s wall on a shared '
+             '2-core machine.', '',
+             'Each walk goes through `evaluate_bag`: raw = no calibration; one-off = what the '
+             'calibration node learned in the first 60 s, frozen, applied to the whole walk; '
+             'continuous = starts from that same calibration and keeps adapting; cold-start = '
+             'continuous from nothing. Error = final horizontal position error as % of the '
+             'true distance; heading = RMS error of the board heading.', '',
+             '| variant | median error % | p95 error % | max error % | median heading RMSE deg '
+             '| paper |', '|---|---|---|---|---|---|']
+    for name in VARIANTS:
+        errors = np.array([r[2][name][0] for r in results])
+        headings = np.array([r[2][name][1] for r in results])
+        lines.append(f'| {name} | {np.median(errors):.2f} | {np.percentile(errors, 95):.2f} | '
+                     f'{errors.max():.2f} | {np.median(headings):.1f} | {PAPER_FIGURES[name]} |')
+    lines += ['', '| scenario | seed | ' + ' | '.join(VARIANTS) + ' |',
+              '|---|---|' + '---|' * len(VARIANTS)]
+    for scenario, seed, values in results:
+        lines.append(f'| {scenario} | {seed} | '
+                     + ' | '.join(f'{values[name][0]:.2f}' for name in VARIANTS) + ' |')
+    RESULTS.write_text('\n'.join(lines) + '\n')
+    print('\n'.join(lines))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
