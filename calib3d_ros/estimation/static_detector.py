@@ -137,7 +137,9 @@ class StaticDetector:
             self._block_start, self._block_min = t, np.inf
             while self._floor_blocks and t - self._floor_blocks[0][0] > self.noise_memory_s:
                 self._floor_blocks.popleft()
-            self._stored_floor = min(value for _, value in self._floor_blocks)
+            # A jump back in time can age every block out at once: keep the last floor then.
+            self._stored_floor = min((value for _, value in self._floor_blocks),
+                                     default=self._stored_floor)
         self._block_min = min(self._block_min, self._gyro_var)
 
 

@@ -243,6 +243,11 @@ def main(args=None):
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RuntimeError:
+        # A message taken while Ctrl-C shuts the context down fails inside rclpy; that is
+        # the shutdown, not an error. Anything while the context is still up is.
+        if rclpy.ok():
+            raise
     except (ProcessorConfigError, InvalidParameterTypeException,
             InvalidParameterValueException) as error:
         # Unusable parameters at start: one line that names them, not a traceback.

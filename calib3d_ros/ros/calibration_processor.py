@@ -213,6 +213,8 @@ class CalibrationProcessor:
         self._calibrator_lock = threading.RLock()
         self._queue = deque()
         self.learning_dropped = dict.fromkeys(SENSORS, 0)
+        self.learning_errors = 0
+        self.last_learning_error = ''
         self._frozen = False
         self._frames = {'imu': None, 'mag': None}
         self._last_stamp = {'imu': None, 'mag': None}
@@ -437,7 +439,16 @@ class CalibrationProcessor:
             self._wake.wait(timeout=0.02)
             self._wake.clear()
             if self._queue:
-                self._drain()
+                self._drain_guarded()
+
+    def _drain_guarded(self):
+        try:
+            self._drain()
+        except Exception as error:  # noqa: B902 - the learner must outlive a bug
+            # A dead worker would silently stop all learning; the calibration in use stays
+            # applied, the error is counted and shown in the diagnostics.
+            self.learning_errors += 1
+            self.last_learning_error = f'{type(error).__name__}: {error}'
 
     def flush(self):
         """Process every queued sample now (the background worker's work, done inline)."""
@@ -450,7 +461,7 @@ class CalibrationProcessor:
             self._wake.set()
             self._worker.join(timeout=5.0)
             self._worker = None
-        self._drain()
+        self._drain_guarded()
 
     def reconfigure(self, params):
         """
@@ -646,6 +657,8 @@ class CalibrationProcessor:
         values['state'] = state
         values['samples_saturated'] = str(channel.saturated)
         values['learning_dropped'] = str(self.learning_dropped[channel.sensor])
+        if self.learning_errors:
+            values['learning_errors'] = f'{self.learning_errors} ({self.last_learning_error})'
         for reason, count in channel.skipped.items():
             values['skipped_' + reason] = str(count)
         status.level = LEVELS[level]
