@@ -47,13 +47,7 @@ PARAMETERS = (
                          low=0.1, high=4.0),
     common.ParameterSpec('compass.counts_per_gauss', 256.0,
                          'HMC6352 raw counts per gauss', low=1.0, high=100000.0),
-    common.ParameterSpec('poll_period_s', 0.005, 'how often the port is read', low=0.001,
-                         high=0.1),
-    common.ParameterSpec('reopen.max_backoff_s', 5.0, 'longest wait between reopen tries',
-                         low=0.1, high=60.0),
-    common.ParameterSpec('diagnostics_period_s', 1.0, 'diagnostics publication period',
-                         low=0.1, high=60.0),
-)
+) + common.serial_link_parameters()
 
 
 class BodyguardDriverNode(Node):
@@ -62,11 +56,7 @@ class BodyguardDriverNode(Node):
     def __init__(self, **kwargs):
         """Declare parameters, create publishers, the link and the timers."""
         super().__init__('bodyguard_driver', **kwargs)
-        values = common.declare_parameters(self, PARAMETERS)
-        self.add_on_set_parameters_callback(common.parameters_callback(PARAMETERS))
-        reason = common.validate_values(PARAMETERS, values)
-        if reason:
-            raise ValueError(reason)
+        values = common.declare_validated_parameters(self, PARAMETERS)
         self.accel_chip = chip_models.Mma7260Accel(
             range_g=values['accel.range_g'], adc_bits=values['adc.bits'],
             adc_reference_v=values['adc.reference_v'], zero_g_v=values['accel.zero_g_v'])

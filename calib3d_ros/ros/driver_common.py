@@ -25,6 +25,18 @@ class ParameterSpec:
     choices: tuple = None
 
 
+def serial_link_parameters():
+    """Return the polling, reopen and diagnostics parameters every serial driver has."""
+    return (
+        ParameterSpec('poll_period_s', 0.005, 'how often the port is read', low=0.001,
+                      high=0.1),
+        ParameterSpec('reopen.max_backoff_s', 5.0, 'longest wait between reopen tries',
+                      low=0.1, high=60.0),
+        ParameterSpec('diagnostics_period_s', 1.0, 'diagnostics publication period',
+                      low=0.1, high=60.0),
+    )
+
+
 def declare_parameters(node, specs):
     """Declare every ParameterSpec on ``node``; return ``{name: value}``."""
     values = {}
@@ -66,6 +78,20 @@ def parameters_callback(specs):
         reason = validate_values(specs, {p.name: p.value for p in parameters})
         return SetParametersResult(successful=not reason, reason=reason)
     return callback
+
+
+def declare_validated_parameters(node, specs):
+    """
+    Declare ``specs`` on ``node``, validate later changes, and return the start values.
+
+    Raise ValueError with the reason when a start value (``--ros-args -p``) is unusable.
+    """
+    values = declare_parameters(node, specs)
+    node.add_on_set_parameters_callback(parameters_callback(specs))
+    reason = validate_values(specs, values)
+    if reason:
+        raise ValueError(reason)
+    return values
 
 
 def diagonal_covariance(std):

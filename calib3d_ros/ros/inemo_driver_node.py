@@ -56,13 +56,7 @@ PARAMETERS = (
     common.ParameterSpec('mag.odr_hz', 30.0,
                          'magnetometer data rate on the board (frames repeat it)',
                          low=0.75, high=75.0),
-    common.ParameterSpec('poll_period_s', 0.005, 'how often the port is read', low=0.001,
-                         high=0.1),
-    common.ParameterSpec('reopen.max_backoff_s', 5.0, 'longest wait between reopen tries',
-                         low=0.1, high=60.0),
-    common.ParameterSpec('diagnostics_period_s', 1.0, 'diagnostics publication period',
-                         low=0.1, high=60.0),
-)
+) + common.serial_link_parameters()
 
 
 class InemoDriverNode(Node):
@@ -71,11 +65,7 @@ class InemoDriverNode(Node):
     def __init__(self, **kwargs):
         """Declare parameters, create publishers, the link, the session and the timers."""
         super().__init__('inemo_driver', **kwargs)
-        values = common.declare_parameters(self, PARAMETERS)
-        self.add_on_set_parameters_callback(common.parameters_callback(PARAMETERS))
-        reason = common.validate_values(PARAMETERS, values)
-        if reason:
-            raise ValueError(reason)
+        values = common.declare_validated_parameters(self, PARAMETERS)
         self.accel_chip = chip_models.Lsm303dlhAccel(range_g=values['accel.range_g'],
                                                      odr_hz=float(values['accel.odr_hz']))
         self.gyro_chip = chip_models.StAnalogGyro(

@@ -76,11 +76,7 @@ class SimBoardNode(Node):
     def __init__(self, **kwargs):
         """Simulate the scenario, then start the stream or the publishers."""
         super().__init__('sim_board', **kwargs)
-        values = common.declare_parameters(self, PARAMETERS)
-        self.add_on_set_parameters_callback(common.parameters_callback(PARAMETERS))
-        reason = common.validate_values(PARAMETERS, values)
-        if reason:
-            raise ValueError(reason)
+        values = common.declare_validated_parameters(self, PARAMETERS)
         self.values = values
         self.recording = simulate_scenario(
             values['scenario'], values['seed'], board=values['board'] or None,
