@@ -147,7 +147,10 @@ def _run_live_pipeline(args, output, bag_path, calibration_file, environment):
     try:
         for name in ('calibration_node', 'dead_reckoning_node', 'inemo_driver'):
             processes[name] = _start(name, commands[name], logs, environment)
-        time.sleep(3.0)
+        # The board starts streaming when the simulator starts: wait until the driver and
+        # the calibration node are up (their topics are in the graph), however slow the
+        # first start of a fresh environment is.
+        _wait_for_graph(executor, recorder, processes, logs, timeout_s=120.0)
         processes['sim_board'] = _start('sim_board', commands['sim_board'], logs, environment)
         _wait_for_path(port, processes['sim_board'], logs, timeout_s=60.0)
         started = time.monotonic()
@@ -200,6 +203,20 @@ def _stop(name, process):
         print(f'demo: {name} did not stop on SIGINT, killing it', file=sys.stderr)
         process.kill()
         process.wait()
+
+
+def _wait_for_graph(executor, node, processes, logs, timeout_s):
+    deadline = time.monotonic() + timeout_s
+    while not (node.count_publishers('/imu/data_raw') > 0
+               and node.count_subscribers('/imu/data_raw') > 1
+               and node.count_subscribers('/imu/data_calibrated') > 1):
+        for name, process in processes.items():
+            if process.poll() is not None:
+                raise DemoError(f'{name} exited with {process.returncode} at start:\n'
+                                f'{_tail(logs, name)}')
+        if time.monotonic() > deadline:
+            raise DemoError(f'the nodes did not come up within {timeout_s:.0f} s; see {logs}')
+        executor.spin_once(timeout_sec=0.1)
 
 
 def _wait_for_path(path, process, logs, timeout_s):
