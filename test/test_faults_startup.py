@@ -49,3 +49,13 @@ def test_a_yaml_alias_bomb_is_refused_before_it_expands(tmp_path):
     path.write_text('version: 1\n' + '\n'.join(levels) + '\n')
     with pytest.raises(CalibrationFileError, match='aliases are not allowed'):
         load_calibration(path)
+
+
+@pytest.mark.parametrize('module', ['inemo_driver_node', 'bodyguard_driver_node'])
+def test_a_driver_refuses_an_out_of_range_start_parameter_in_one_line(module):
+    command = [sys.executable, '-m', f'calib3d_ros.ros.{module}', '--ros-args',
+               '-p', 'poll_period_s:=5.0', '-p', 'port:=/nonexistent/port']
+    result = subprocess.run(command, capture_output=True, text=True, timeout=60, cwd=REPO_ROOT)
+    assert result.returncode == 1
+    assert 'Traceback' not in result.stderr
+    assert 'refusing to start' in result.stderr and 'poll_period_s' in result.stderr

@@ -9,6 +9,7 @@ from the sequence counter, and compares the board's status with its own paramete
 """
 from collections import OrderedDict
 import math
+import sys
 import time
 
 from calib3d_ros.protocols import bodyguard, chip_models
@@ -16,12 +17,11 @@ from calib3d_ros.protocols.sample_clock import SampleClock
 from calib3d_ros.protocols.sequence_counter import SequenceCounter
 from calib3d_ros.ros import driver_common as common
 from calib3d_ros.ros.conversions import make_imu, make_magnetic_field, seconds_to_stamp
+from calib3d_ros.ros.node_runner import run_node
 from calib3d_ros.ros.serial_port import SerialLink
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
-import rclpy
 from rclpy.clock import Clock as RosClock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Imu, MagneticField, Temperature
@@ -196,17 +196,8 @@ class BodyguardDriverNode(Node):
 
 def main(args=None):
     """Run the Bodyguard driver until interrupted."""
-    rclpy.init(args=args)
-    node = BodyguardDriverNode()
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
+    return run_node(BodyguardDriverNode, args)
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

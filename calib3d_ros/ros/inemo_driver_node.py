@@ -8,6 +8,7 @@ frame counter anchored on the receive times, and reopens a lost port. Also publi
 board's STLM75 temperature and LPS001DL pressure. Stops acquisition on shutdown.
 """
 import math
+import sys
 import time
 
 from calib3d_ros.protocols import chip_models, inemo_v2
@@ -15,12 +16,11 @@ from calib3d_ros.protocols.sample_clock import SampleClock
 from calib3d_ros.protocols.sequence_counter import SequenceCounter
 from calib3d_ros.ros import driver_common as common
 from calib3d_ros.ros.conversions import make_imu, make_magnetic_field, seconds_to_stamp
+from calib3d_ros.ros.node_runner import run_node
 from calib3d_ros.ros.serial_port import SerialLink
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
-import rclpy
 from rclpy.clock import Clock as RosClock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import FluidPressure, Imu, MagneticField, Temperature
@@ -204,17 +204,8 @@ class InemoDriverNode(Node):
 
 def main(args=None):
     """Run the iNEMO V2 driver until interrupted."""
-    rclpy.init(args=args)
-    node = InemoDriverNode()
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
+    return run_node(InemoDriverNode, args)
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

@@ -9,18 +9,19 @@ it publishes ``imu/data_raw`` and ``imu/mag`` itself. Either way it publishes
 it drives ``/clock`` (simulated time + 10 s) so that nodes under ``use_sim_time`` run as
 fast as ``speed`` allows. Its own pacing always uses the host's steady clock.
 """
+import sys
 import time
 
 from calib3d_ros.ros import driver_common as common
 from calib3d_ros.ros import simulated_bag
 from calib3d_ros.ros.conversions import seconds_to_stamp
+from calib3d_ros.ros.node_runner import run_node
 from calib3d_ros.simulation.board_simulator import FaultPlan, make_board
 from calib3d_ros.simulation.pty_link import PtyBoardRunner
 from calib3d_ros.simulation.scenarios import SCENARIOS, simulate_scenario
 from nav_msgs.msg import Odometry
 import rclpy
 from rclpy.clock import Clock as RosClock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
@@ -171,21 +172,16 @@ class SimBoardNode(Node):
 
 def main(args=None):
     """Run the simulator until interrupted (or the scenario ends with ``exit_at_end``)."""
-    rclpy.init(args=args)
-    node = SimBoardNode()
-    try:
-        if node.get_parameter('exit_at_end').value:
-            while rclpy.ok() and not node.finished:
-                rclpy.spin_once(node, timeout_sec=0.1)
-        else:
-            rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
+    return run_node(SimBoardNode, args, spin=_spin_until_done)
+
+
+def _spin_until_done(node):
+    if node.get_parameter('exit_at_end').value:
+        while rclpy.ok() and not node.finished:
+            rclpy.spin_once(node, timeout_sec=0.1)
+    else:
+        rclpy.spin(node)
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())
