@@ -21,6 +21,8 @@ import binascii
 from dataclasses import dataclass, field as dataclass_field
 import struct
 
+from calib3d_ros.protocols.bounded_stream import BoundedStreamParser
+
 SYNC = b'\xaa\x55'
 VERSION = 1
 TYPE_IMU = 0x01
@@ -137,7 +139,7 @@ class ParserStats:
 
 
 @dataclass
-class StreamParser:
+class StreamParser(BoundedStreamParser):
     """
     Incremental parser of the Bodyguard byte stream.
 
@@ -162,24 +164,8 @@ class StreamParser:
         """Return the bytes waiting for the rest of a frame."""
         return len(self._buffer)
 
-    def feed(self, data):
-        """Add received bytes; return the samples of the frames they complete."""
-        data = bytes(data or b'')
-        # Large reads are parsed in slices, so the buffer stays bounded and nothing is lost.
-        step = max(1, self.max_buffer // 2)
-        samples = []
-        for start in range(0, max(1, len(data)), step):
-            samples += self._feed_slice(data[start:start + step])
-        return samples
-
     def _feed_slice(self, data):
-        if data:
-            self._buffer.extend(data)
-        if len(self._buffer) > self.max_buffer:
-            excess = len(self._buffer) - self.max_buffer
-            del self._buffer[:excess]
-            self.stats.discarded_bytes += excess
-            self.stats.overflows += 1
+        self._append(data)
         samples = []
         buffer = self._buffer
         while True:

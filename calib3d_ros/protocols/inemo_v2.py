@@ -13,6 +13,8 @@ parser resynchronises after garbage or a truncated frame, never raises, and hold
 from dataclasses import dataclass, field as dataclass_field
 import struct
 
+from calib3d_ros.protocols.bounded_stream import BoundedStreamParser
+
 # FrameControl bytes.
 CONTROL_COMMAND = 0x20  # control frame, ACK required
 CONTROL_DATA = 0x40
@@ -257,7 +259,7 @@ class ParserStats:
 
 
 @dataclass
-class StreamParser:
+class StreamParser(BoundedStreamParser):
     """
     Incremental parser of the board -> host byte stream.
 
@@ -282,24 +284,8 @@ class StreamParser:
         self._last_counter = None
         self._in_sync = False
 
-    def feed(self, data):
-        """Add received bytes; return the list of Frame objects completed by them."""
-        data = bytes(data or b'')
-        # Large reads are parsed in slices, so the buffer stays bounded and nothing is lost.
-        step = max(1, self.max_buffer // 2)
-        frames = []
-        for start in range(0, max(1, len(data)), step):
-            frames += self._feed_slice(data[start:start + step])
-        return frames
-
     def _feed_slice(self, data):
-        if data:
-            self._buffer.extend(data)
-        if len(self._buffer) > self.max_buffer:
-            excess = len(self._buffer) - self.max_buffer
-            del self._buffer[:excess]
-            self.stats.discarded_bytes += excess
-            self.stats.overflows += 1
+        if self._append(data):
             self._in_sync = False
         frames = []
         while True:
