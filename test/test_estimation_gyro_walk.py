@@ -52,11 +52,12 @@ def test_hip_walk_bias_accepted_and_bounded(name, seed):
 
 
 def test_walk_without_any_rest_takes_the_bias_from_the_magnetometer():
-    # Start after the lead-in stand: the walk is all the calibrator sees (raw mag, hard
-    # iron unknown). The bias comes from the field turning with the body.
-    recording, calibrator, first_accept = _walk('hip_walk_loop', 3, 60.0, start_s=3.5)
+    # Start after the lead-in stand and the calibration gesture's closing stand: the walk
+    # is all the calibrator sees (raw mag, hard iron unknown). The bias comes from the
+    # field turning with the body.
+    recording, calibrator, first_accept = _walk('hip_walk_loop', 3, 73.0, start_s=16.5)
     estimate = calibrator.estimate
-    assert first_accept is not None and first_accept < 55.0
+    assert first_accept is not None and first_accept < 68.0
     assert estimate.reason.startswith('bias from magnetometer motion, scale kept')
     error = np.abs(estimate.offset - _true_bias(recording, -1))
     assert np.all(error < 4.0 * estimate.offset_stddev)
@@ -93,13 +94,13 @@ def test_noise_ratio_is_validated():
 def test_switch_from_raw_to_calibrated_mag_mid_walk_keeps_the_bias():
     # The node passes the raw field until the mag calibrator accepts, then the calibrated
     # one: the hard iron vanishes from one reading to the next.
-    recording = simulate_scenario('hip_open_path', 2, duration_s=70.0)
+    recording = simulate_scenario('hip_open_path', 2, duration_s=83.0)
     truth = recording.true_calibration
     calibrated = truth['mag'].apply(recording.mag)
     calibrator = GyroCalibrator(CalibratorConfig.default('gyro'))
     mag_index = np.searchsorted(recording.mag_t, recording.imu_t, side='right') - 1
     for index, t in enumerate(recording.imu_t):
-        source = recording.mag if t < 35.0 else calibrated
+        source = recording.mag if t < 48.0 else calibrated
         mag = source[mag_index[index]] if mag_index[index] >= 0 else None
         calibrator.add_sample(t, recording.gyro[index], accel_calibrated=recording.accel[index],
                               mag_calibrated=mag)

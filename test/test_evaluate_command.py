@@ -18,7 +18,7 @@ def make_bag(tmp_path_factory, duration_s):
 
 @pytest.fixture(scope='module')
 def short_walk_bag(tmp_path_factory):
-    return make_bag(tmp_path_factory, 20.0)
+    return make_bag(tmp_path_factory, 33.0)
 
 
 @pytest.fixture(scope='module')
@@ -39,7 +39,7 @@ def test_ground_truth_round_trips_through_the_bag(short_walk_bag):
 
 def test_three_variants_table_plots_and_json(short_walk_bag, tmp_path):
     path, _ = short_walk_bag
-    report = evaluate_bag(path, plots_dir=tmp_path / 'plots', one_off_duration_s=8.0,
+    report = evaluate_bag(path, plots_dir=tmp_path / 'plots', one_off_duration_s=21.0,
                           dead_reckoning_params={'declination': 0.0524})
     assert list(report.variants) == list(VARIANTS)
     for variant in report.variants.values():

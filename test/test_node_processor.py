@@ -88,7 +88,8 @@ class FakeCalibrator:
         self.state = 'frozen' if frozen else ('converged' if self.fits_accepted
                                               else 'collecting')
 
-    def add_sample(self, t, raw, gyro=None, accel_calibrated=None, mag_calibrated=None):
+    def add_sample(self, t, raw, gyro=None, accel_calibrated=None, mag_calibrated=None,
+                   up=None):
         """Keep one raw sample."""
         raw = np.asarray(raw, dtype=float)
         self.samples_seen += 1

@@ -802,6 +802,11 @@ def _fit_normalised(points, dim, model_name, field, scale, noise_sigma, robust, 
             # A band leaves an algebraic quadric unconstrained in the directions it does
             # not span; a regularised fit starts from the sphere and the prior's shape.
             centre, unit_matrix = starts.get('sphere' if prior is not None else name)
+            if prior is not None and prior.prior.offset is not None:
+                # A ring's sphere start sits in the ring's plane; the prior knows better.
+                centre = (np.asarray(prior.prior.offset, dtype=float).reshape(-1)
+                          - prior.centre) / prior.scale
+                unit_matrix = np.eye(dim) / float(np.median(_row_norms(points - centre)))
             if name == 'offset':
                 unit_matrix = np.eye(dim) / known_radius
             if prior is not None:

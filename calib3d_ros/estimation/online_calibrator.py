@@ -27,8 +27,12 @@ tilt) that covers under 20 % of the sphere. There the magnetometer is fitted wit
 any), so the horizontal offset and soft iron come from the band while the z terms stay at
 the prior. Such a band fit is accepted when it passes the gates and is better determined
 than the applied calibration (or refines an earlier band fit); the status then says which
-directions are poorly observed.
+directions are poorly observed. With each magnetometer sample the caller may pass the up
+direction its accelerometer saw (``up``); a band fit is then turned so that the field keeps
+one angle to gravity (gravity_alignment.py), which fixes the ring's tilt, the part of a band
+calibration the heading depends on and the band alone cannot see.
 """
+from dataclasses import replace
 import math
 
 from calib3d_ros.estimation.calibration_model import CalibrationEstimate
@@ -36,8 +40,10 @@ from calib3d_ros.estimation.calibrator_config import (
     CalibratorConfig, CalibratorStatus, STATES)
 from calib3d_ros.estimation.coverage import coverage_fraction, rotation_hint
 from calib3d_ros.estimation.ellipsoid_fit import (
-    algebraic_sphere, AUTO_MIN_COVERAGE, fit_calibration, FitError, FitPrior)
+    algebraic_sphere, fit_calibration, FitError, FitPrior)
+from calib3d_ros.estimation.gravity_alignment import tilt_alignment
 from calib3d_ros.estimation.gyro_calibration import GyroCalibrator
+from calib3d_ros.estimation.ring import ring_geometry
 from calib3d_ros.estimation.sample_window import SampleWindow
 from calib3d_ros.estimation.static_detector import StaticDetector
 import numpy as np
@@ -53,13 +59,9 @@ _COLLECTING_GATES = ('min_samples', 'min_coverage', 'degenerate')
 # 1-sigma of the soft-iron shape around the applied calibration in a band (regularised)
 # fit: the order of a magnetometer's cross-coupling, so the unobserved z terms stay put.
 BAND_SHAPE_SIGMA = 0.02
-# 1-sigma of the offset around the sphere start (fraction of its radius): a band leaves the
-# z offset and the radius in a flat valley that a broader prior lets the fit wander along.
-BAND_OFFSET_SIGMA = 0.1
-# A band is a ring over at least half a turn (18 of 36 sectors of 10 deg), at least
-# ~15 deg from its axis (out-and-back and open paths turn through only part of a circle).
-BAND_MIN_RING_RADIUS = 0.25
-BAND_MIN_SECTORS = 18
+# 1-sigma of the offset around its prior (fraction of the field radius): the offset along
+# the ring axis is the prior's, and a hard iron of that order is what a fresh board has.
+BAND_OFFSET_SIGMA = 0.5
 
 
 def make_calibrator(config, initial=None):
@@ -140,13 +142,14 @@ class OnlineCalibrator:
 
     # ----------------------------------------------------------------- samples
 
-    def add_sample(self, t, raw, gyro=None):
+    def add_sample(self, t, raw, gyro=None, up=None):
         """
         Offer one raw sample at time ``t`` (s); return True when it was usable.
 
         ``raw`` is (3,), or (3,) with NaN z / (2,) for a planar compass. Non-finite samples
         are counted and refused; accelerometer samples are used only while quasi-static
         (``gyro`` helps to tell); disturbed samples are counted and kept out of the window.
+        ``up`` (3,) is the unit up direction in the sensor frame at ``t`` (magnetometer).
         """
         self.samples_seen += 1
         values = np.asarray(raw, dtype=float).reshape(-1)
@@ -185,11 +188,11 @@ class OnlineCalibrator:
             disturbed = abs(magnitude - field) > self.config.disturbance_tolerance * field
             self._track_disturbance(t, dt, disturbed, magnitude)
             if self._episode_start_t is not None:
-                self._relearn.offer(t, values, separation)
+                self._relearn.offer(t, values, separation, up)
             if disturbed:
                 self.samples_disturbed += 1
                 return False
-        if self._window.offer(t, values, separation):
+        if self._window.offer(t, values, separation, up):
             self._new_since_fit += 1
         return True
 
@@ -206,9 +209,10 @@ class OnlineCalibrator:
                 and t - self._episode_start_t >= self.config.relearn_after_s
                 and len(self._relearn) >= self.config.min_samples):
             self._last_fit_t = t
-            candidate = self._fit(self._relearn.samples)
+            candidate = self._fit(self._relearn.samples, self._relearn.aux)
             if candidate.accepted:
-                self._window.replace_all(self._relearn.times, self._relearn.samples)
+                self._window.replace_all(self._relearn.times, self._relearn.samples,
+                                         self._relearn.aux)
                 self._end_episode()
                 self._disturbed_level = 0.0
                 return self._accept(candidate, t)
@@ -221,7 +225,7 @@ class OnlineCalibrator:
             return False
         self._last_fit_t = t
         self._new_since_fit = 0
-        candidate = self._fit(self._window.samples)
+        candidate = self._fit(self._window.samples, self._window.aux)
         if candidate.accepted and not self._improves(candidate):
             # Sound but less certain than what is applied: kept as the candidate for the
             # status, not applied and not a rejection.
@@ -379,8 +383,11 @@ class OnlineCalibrator:
 
     def _set_dim(self, dim):
         self._dim = dim
-        self._window = SampleWindow(self.config.window_size, dim, self.config.refresh_age_s)
-        self._relearn = SampleWindow(self.config.window_size, dim, self.config.refresh_age_s)
+        aux_dim = 3 if self.config.sensor == 'mag' and dim == 3 else 0
+        self._window = SampleWindow(self.config.window_size, dim, self.config.refresh_age_s,
+                                    aux_dim)
+        self._relearn = SampleWindow(self.config.window_size, dim, self.config.refresh_age_s,
+                                     aux_dim)
         if self._estimate.model == 'identity' and self._estimate.dim != dim:
             self._estimate = CalibrationEstimate.identity(self.config.sensor, dim=dim)
 
@@ -404,7 +411,7 @@ class OnlineCalibrator:
             self._first_norm = float(np.linalg.norm(values))
         return self._first_norm
 
-    def _fit(self, samples):
+    def _fit(self, samples, ups):
         gates = {'min_samples': self.config.min_samples,
                  'min_coverage': self.config.min_coverage,
                  'max_rms_residual': self.config.max_rms_residual or None,
@@ -412,31 +419,43 @@ class OnlineCalibrator:
         candidate = fit_calibration(samples, self.config.sensor, model=self.config.model,
                                     field=self.config.field_or_none, planar=self._dim == 2,
                                     gates=gates)
-        if not self._band_fit_applies(candidate) or not _is_band(samples):
+        ring = ring_geometry(samples) if self._band_fit_applies(candidate) else None
+        if ring is None:
+            return candidate
+        if not ring.closed():
+            if ring.planar() and candidate.accepted:
+                return replace(candidate, status='rejected', extra=dict(
+                    candidate.extra, gate='degenerate'),
+                    reason='the samples lie in one plane and do not close a ring: keep '
+                           'turning, or tilt the board')
             return candidate
         # The prior is the last calibration that did not come from a band (or identity):
         # centring it on the previous band fit would let the unobserved terms random-walk.
         reference = self._estimate
         if not self._calibrated() or reference.extra.get('band'):
             reference = self._band_reference
-        radius = algebraic_sphere(samples)[1]
+        # In the ring's plane the offset is the data's; along its axis, the reference's.
+        reference_offset = np.zeros(3) if reference is None else reference.offset
+        prior_offset = ring.on_axis(reference_offset)
+        radius = float(np.median(np.linalg.norm(samples - prior_offset, axis=1)))
         prior = FitPrior(matrix=None if reference is None else reference.matrix,
-                         shape_sigma=BAND_SHAPE_SIGMA,
+                         shape_sigma=BAND_SHAPE_SIGMA, offset=prior_offset,
                          offset_sigma=BAND_OFFSET_SIGMA * radius)
         band = fit_calibration(samples, self.config.sensor, model='full',
                                field=self.config.field_or_none, gates=gates, prior=prior)
         if not band.accepted:
-            return candidate if candidate.accepted else band
+            # On a flat ring the unregularised candidate is a sphere slid along the normal.
+            return candidate if candidate.accepted and not ring.planar() else band
         band.extra['band'] = True
+        _align_to_gravity(band, samples, ups)
         return band
 
     def _band_fit_applies(self, candidate):
-        """Return True when a regularised band fit should replace or back up ``candidate``."""
-        if self.config.sensor != 'mag' or self._dim != 3 or self.config.model != 'auto':
-            return False
-        if candidate.extra.get('gate') == 'min_coverage':
-            return True
-        return candidate.accepted and candidate.coverage < AUTO_MIN_COVERAGE['full']
+        """Return True when the samples may be a band: a 3D magnetometer, model 'auto'."""
+        # Not decided by the candidate's coverage: a sphere fitted to a ring can shrink onto
+        # it and see its samples spread wide.
+        del candidate
+        return self.config.sensor == 'mag' and self._dim == 3 and self.config.model == 'auto'
 
     def _improves(self, candidate):
         """Return True unless a band candidate is less certain than the applied fit."""
@@ -497,32 +516,18 @@ class OnlineCalibrator:
         return coverage_fraction(directions), rotation_hint(directions)
 
 
-def _is_band(samples):
-    """
-    Return True when raw samples form a ring: a full turn about an axis away from the field.
-
-    Around their mean direction the samples of a walking band all sit at the same angle
-    (90 deg minus the dip) and close the circle; a small cap has no such ring.
-    """
-    try:
-        centre, _ = algebraic_sphere(samples)
-    except FitError:
-        return False
-    directions = samples - centre
-    directions /= np.maximum(np.linalg.norm(directions, axis=1), 1e-300)[:, None]
-    axis = directions.mean(axis=0)
-    if not np.linalg.norm(axis) > 0.0:
-        return False
-    axis /= np.linalg.norm(axis)
-    across = directions - np.outer(directions @ axis, axis)
-    if np.median(np.linalg.norm(across, axis=1)) < BAND_MIN_RING_RADIUS:
-        return False
-    first = np.cross(axis, np.eye(3)[int(np.argmin(np.abs(axis)))])
-    first /= np.linalg.norm(first)
-    second = np.cross(axis, first)
-    angles = np.arctan2(across @ second, across @ first)
-    sectors = np.floor((angles + np.pi) / (2.0 * np.pi) * 36).astype(int) % 36
-    return np.unique(sectors).size >= BAND_MIN_SECTORS
+def _align_to_gravity(estimate, samples, ups):
+    """Turn a band fit so the field keeps one angle to the measured up (see the module)."""
+    if ups.shape[1] != 3:
+        return
+    rotation = tilt_alignment(estimate.apply(samples), ups)
+    if rotation is None:
+        estimate.extra['gravity_aligned'] = False
+        return
+    estimate.matrix = rotation @ estimate.matrix
+    estimate.extra['gravity_aligned'] = True
+    estimate.extra['gravity_alignment_deg'] = float(np.degrees(np.arccos(
+        np.clip(0.5 * (np.trace(rotation) - 1.0), -1.0, 1.0))))
 
 
 def _poorly_observed_axes(names):

@@ -7,7 +7,9 @@ one orientation add a few dozen samples, not thousands. Unlike those fixed buffe
 window also stays recent: when full, a diverse sample replaces the oldest one, and a sample
 close to a stored one replaces that neighbour once the neighbour is older than
 ``refresh_age`` (so a slowly changing offset is followed without losing diversity).
-One ``offer`` costs one vectorised distance computation over the window.
+One ``offer`` costs one vectorised distance computation over the window. Each sample may
+carry ``aux_dim`` auxiliary values (the magnetometer's up direction) that take no part in
+the diversity test and travel with it.
 """
 import numpy as np
 
@@ -15,7 +17,7 @@ import numpy as np
 class SampleWindow:
     """Fixed-capacity store of diverse samples with their times."""
 
-    def __init__(self, capacity, dim=3, refresh_age=np.inf):
+    def __init__(self, capacity, dim=3, refresh_age=np.inf, aux_dim=0):
         """Create an empty window of ``capacity`` samples of dimension ``dim``."""
         if int(capacity) < 1:
             raise ValueError(f'window capacity must be >= 1, not {capacity}')
@@ -26,6 +28,7 @@ class SampleWindow:
         self.refresh_age = float(refresh_age)
         self._samples = np.empty((self.capacity, dim))
         self._times = np.empty(self.capacity)
+        self._aux = np.full((self.capacity, int(aux_dim)), np.nan)
         self._count = 0
         self._last_index = 0
         self.offered = 0
@@ -45,21 +48,27 @@ class SampleWindow:
         """Return a copy of the stored sample times, matching ``samples``."""
         return self._times[:self._count].copy()
 
+    @property
+    def aux(self):
+        """Return a copy of the auxiliary values (count, aux_dim), NaN where none came."""
+        return self._aux[:self._count].copy()
+
     def clear(self):
         """Forget every stored sample."""
         self._count = 0
 
-    def offer(self, t, sample, separation):
+    def offer(self, t, sample, separation, aux=None):
         """
         Store ``sample`` taken at ``t`` if it adds diversity; return True when stored.
 
-        ``separation`` is the minimum distance to every stored sample, in sample units.
+        ``separation`` is the minimum distance to every stored sample, in sample units;
+        ``aux`` (aux_dim,) is stored with it (None: NaN).
         """
         sample = np.asarray(sample, dtype=float)[:self.dim]
         self.offered += 1
         count = self._count
         if count == 0:
-            self._store(0, t, sample)
+            self._store(0, t, sample, aux)
             self._count = 1
             return True
         # At 100 Hz most samples are close to the last one stored: test that one first and
@@ -68,7 +77,7 @@ class SampleWindow:
         step = sample - self._samples[last]
         if float(step @ step) < separation * separation:
             if t - self._times[last] >= self.refresh_age:
-                self._store(last, t, sample)
+                self._store(last, t, sample, aux)
                 return True
             return False
         difference = self._samples[:count] - sample
@@ -76,17 +85,17 @@ class SampleWindow:
         nearest = int(np.argmin(distance_sq))
         if distance_sq[nearest] >= separation * separation:
             if count < self.capacity:
-                self._store(count, t, sample)
+                self._store(count, t, sample, aux)
                 self._count = count + 1
             else:
-                self._store(int(np.argmin(self._times[:count])), t, sample)
+                self._store(int(np.argmin(self._times[:count])), t, sample, aux)
             return True
         if t - self._times[nearest] >= self.refresh_age:
-            self._store(nearest, t, sample)
+            self._store(nearest, t, sample, aux)
             return True
         return False
 
-    def replace_all(self, times, samples):
+    def replace_all(self, times, samples, aux=None):
         """Replace the content by ``samples`` (the newest ``capacity`` of them)."""
         samples = np.asarray(samples, dtype=float).reshape(-1, self.dim)
         times = np.asarray(times, dtype=float).reshape(-1)
@@ -94,10 +103,17 @@ class SampleWindow:
         self._count = len(order)
         self._samples[:self._count] = samples[order]
         self._times[:self._count] = times[order]
+        if aux is None:
+            self._aux[:self._count] = np.nan
+        else:
+            self._aux[:self._count] = np.asarray(aux, dtype=float).reshape(
+                -1, self._aux.shape[1])[order]
         self._last_index = max(self._count - 1, 0)
 
-    def _store(self, index, t, sample):
+    def _store(self, index, t, sample, aux):
         self._samples[index] = sample
         self._times[index] = t
+        if self._aux.shape[1]:
+            self._aux[index] = np.nan if aux is None else aux
         self._last_index = index
         self.entered += 1

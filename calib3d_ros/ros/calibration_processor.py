@@ -19,6 +19,7 @@ from pathlib import Path
 import threading
 
 from calib3d_ros.estimation.calibration_model import SENSORS
+from calib3d_ros.estimation.gravity_alignment import UpTracker
 from calib3d_ros.ros.conversions import (
     covariance_to_matrix, make_imu, make_magnetic_field, stamp_to_seconds,
     vector3_to_array)
@@ -220,6 +221,7 @@ class CalibrationProcessor:
         self._last_stamp = {'imu': None, 'mag': None}
         self._mag_planar = None
         self._last_mag = None
+        self._up = UpTracker()
         self._latest_t = None
         initial = self._load_initial() if load_file else {}
         self.channels = {}
@@ -284,6 +286,7 @@ class CalibrationProcessor:
             accel_channel.skip('nonfinite')
             gyro_channel.skip('nonfinite')
             return None
+        self._up.update(t, accel_out, gyro_out)
         accel_ok = self._learnable(accel_channel, accel)
         gyro_ok = self._learnable(gyro_channel, gyro)
         if accel_ok:
@@ -346,7 +349,8 @@ class CalibrationProcessor:
         if planar:
             out_field[2] = math.nan
         if self._learnable(channel, values):
-            self._enqueue(('mag', t, field))
+            # The up direction the accelerometer saw lets a band fit find its tilt.
+            self._enqueue(('mag', t, field, None if planar else self._up.up_at(t)))
         if not planar:
             self._last_mag = (t, out_field)
         self._after_message()
@@ -416,7 +420,7 @@ class CalibrationProcessor:
                 elif sensor == 'accel':
                     channel.calibrator.add_sample(t, item[2], gyro=item[3])
                 else:
-                    channel.calibrator.add_sample(t, item[2])
+                    channel.calibrator.add_sample(t, item[2], up=item[3])
                 latest[sensor] = t
             for sensor, t in latest.items():
                 channel = self.channels[sensor]
@@ -511,6 +515,7 @@ class CalibrationProcessor:
             self._last_stamp = {'imu': None, 'mag': None}
             self._mag_planar = None
             self._last_mag = None
+            self._up.reset()
             self._save_pending = False
         return 'calibration reset to identity; the file keeps the last saved one until a ' \
                'new fit is saved'
@@ -729,6 +734,7 @@ class CalibrationProcessor:
                     channel.calibrator.freeze(True)
                 channel.status = None
             self._last_mag = None
+            self._up.reset()
 
 
 class _NoLock:

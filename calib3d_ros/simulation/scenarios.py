@@ -37,12 +37,15 @@ SCENARIOS = {
         'walking with the board on the wrist: arm swings of +-15 deg, small twists', 'inemo',
         'wrist'),
     'hip_walk_loop': ScenarioSpec(
-        'two laps of an indoor rectangle (about 180 m) with a stop, board on the hip',
+        'the calibration gesture, then two laps of an indoor rectangle (about 180 m) '
+        'with a stop, board on the hip',
         'inemo', 'hip'),
     'hip_out_and_back': ScenarioSpec(
-        'walk 60 m, turn round on the spot, walk back, board on the hip', 'inemo', 'hip'),
+        'the calibration gesture, walk 60 m, turn round on the spot, walk back, '
+        'board on the hip', 'inemo', 'hip'),
     'hip_open_path': ScenarioSpec(
-        'an open path of about 150 m with four turns and a stop, board on the hip', 'inemo',
+        'the calibration gesture, an open path of about 150 m with four turns and a '
+        'stop, board on the hip', 'inemo',
         'hip'),
     'full_rotations': ScenarioSpec(
         'board turned in the hand through full rotations about every axis, with pauses',
@@ -51,7 +54,8 @@ SCENARIOS = {
         'hand-held tumbling with a magnet near the board for 15 s in the middle', 'inemo',
         'hand'),
     'compass_2d_walk': ScenarioSpec(
-        'one indoor loop with the Bodyguard board (2D HMC6352 compass) on the hip',
+        'the calibration gesture, one indoor loop with the Bodyguard board (2D HMC6352 '
+        'compass) on the hip',
         'bodyguard', 'hip'),
     'foot_walk': ScenarioSpec(
         'a rectangular loop with the board on the foot: stance phases at zero velocity',
@@ -113,6 +117,14 @@ def _jitter(rng, nominal, fraction):
     return nominal * (1.0 + fraction * (2.0 * rng.random() - 1.0))
 
 
+# What the README asks of a wearer after switching on: turn on the spot once each way. With
+# the board on the hip that is the one full ring of magnetometer samples a walk that never
+# turns full circle (out and back, an open path) gets; the calibration session learns it.
+CALIBRATION_GESTURE = (motion.Segment('stop', 2.0), motion.Segment('turn_in_place', 360.0),
+                       motion.Segment('turn_in_place', -360.0), motion.Segment('stop', 2.0))
+GESTURE_SCENARIOS = ('hip_walk_loop', 'hip_out_and_back', 'hip_open_path', 'compass_2d_walk')
+
+
 def _walk_plan(name, rng):
     """Return (plan, speed, step frequency, initial heading deg) of a walking scenario."""
     speed = _jitter(rng, motion.WALK_SPEED_M_S, 0.08)
@@ -151,6 +163,8 @@ def _walk_plan(name, rng):
         plan.append(motion.Segment('walk', 20.0))
     else:
         raise ScenarioError(f'{name} is not a walking scenario')
+    if name in GESTURE_SCENARIOS:
+        plan = list(CALIBRATION_GESTURE) + plan
     return plan, speed, step_frequency, heading
 
 

@@ -1,0 +1,118 @@
+"""
+Gravity as a second reference for the magnetometer: the tilt of a band fit.
+
+Walking with the board on the hip turns the magnetometer about one axis: its samples form
+a ring whose centre, radius and in-plane shape are observed, but not how the ring plane is
+tilted against the body (the xz and yz soft-iron terms and the z offset trade off along a
+flat valley). That tilt is what matters for heading: the dead reckoning projects the field
+onto the horizontal plane it gets from the accelerometer, and a ring plane tilted by
+``a`` from that plane leaves a body-fixed horizontal error of ``V sin a`` (V the vertical
+field), a heading error of ``tan(dip) * a`` that turns with the heading (2.5 deg per deg of
+tilt in Berlin). The field's angle to gravity is constant, so in the calibrated frame
+``up . m`` is the same for every sample; ``tilt_alignment`` finds the small rotation of the
+calibrated frame that makes it so against the up direction the accelerometer measured
+with each sample. The rotation about up itself is left at zero: gravity cannot see it.
+
+``UpTracker`` gives that up direction in the sensor frame: the calibrated specific force,
+low-passed along the gyro's rotation (a complementary filter), so a walker's accelerations
+average out while turns are followed without lag. Pure Python floats: it runs once per IMU
+message on the calibration node's hot path.
+"""
+import math
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+# Time constant of the accelerometer correction: several gait cycles.
+UP_TIME_CONSTANT_S = 2.0
+# An up direction older than this at a magnetometer sample is not used.
+UP_MAX_AGE_S = 0.5
+# The fraction of band samples that need an up direction for the alignment to run.
+MIN_ALIGNED_FRACTION = 0.5
+# Alignments larger than this are refused as a sign of a wrong frame or a bad accelerometer.
+MAX_TILT_ALIGNMENT_DEG = 15.0
+
+
+class UpTracker:
+    """The direction of gravity (up, unit) in the sensor frame, from accel and gyro."""
+
+    def __init__(self, time_constant_s=UP_TIME_CONSTANT_S):
+        """Create a tracker that settles after a few ``time_constant_s``."""
+        self.time_constant_s = float(time_constant_s)
+        self.reset()
+
+    def reset(self):
+        """Forget the direction (after a time jump or a reset)."""
+        self._up = None
+        self._t = None
+        self._settled_t = None
+
+    def update(self, t, accel, gyro):
+        """Feed one calibrated sample: specific force (m/s^2) and angular rate (rad/s)."""
+        ax, ay, az = float(accel[0]), float(accel[1]), float(accel[2])
+        norm = math.sqrt(ax * ax + ay * ay + az * az)
+        if not norm > 0.0 or not math.isfinite(norm):
+            return
+        ax, ay, az = ax / norm, ay / norm, az / norm
+        if self._up is None or self._t is None or not 0.0 < t - self._t < 1.0:
+            self._up = [ax, ay, az]
+            self._t = t
+            self._settled_t = t + 3.0 * self.time_constant_s
+            return
+        dt = t - self._t
+        self._t = t
+        ux, uy, uz = self._up
+        wx, wy, wz = float(gyro[0]), float(gyro[1]), float(gyro[2])
+        if math.isfinite(wx + wy + wz):
+            # A world-fixed vector seen from a body turning at w: du/dt = -w x u = u x w.
+            ux, uy, uz = (ux + (uy * wz - uz * wy) * dt, uy + (uz * wx - ux * wz) * dt,
+                          uz + (ux * wy - uy * wx) * dt)
+        gain = dt / (self.time_constant_s + dt)
+        ux += gain * (ax - ux)
+        uy += gain * (ay - uy)
+        uz += gain * (az - uz)
+        length = math.sqrt(ux * ux + uy * uy + uz * uz)
+        self._up = [ux / length, uy / length, uz / length]
+
+    def up_at(self, t):
+        """Return the settled up direction (3,) if fresh at ``t``, else None."""
+        if self._up is None or t < self._settled_t or abs(t - self._t) > UP_MAX_AGE_S:
+            return None
+        return self._up
+
+
+def tilt_alignment(calibrated, ups, iterations=3):
+    """
+    Return the rotation matrix R that makes ``up . (R m)`` constant, or None.
+
+    ``calibrated`` (N, 3) are calibrated field samples, ``ups`` (N, 3) unit up directions
+    (rows with NaN are ignored). R is the least-squares small rotation with no component
+    about the mean up (which gravity cannot observe). None when too few rows have an up or
+    the rotation would exceed MAX_TILT_ALIGNMENT_DEG.
+    """
+    calibrated = np.asarray(calibrated, dtype=float)
+    ups = np.asarray(ups, dtype=float)
+    usable = np.all(np.isfinite(ups), axis=1)
+    if usable.sum() < max(10, MIN_ALIGNED_FRACTION * len(ups)):
+        return None
+    points, ups = calibrated[usable], ups[usable]
+    mean_up = ups.mean(axis=0)
+    if not np.linalg.norm(mean_up) > 0.5:
+        return None
+    mean_up /= np.linalg.norm(mean_up)
+    scale = float(np.median(np.linalg.norm(points, axis=1)))
+    # A stiff pseudo-observation holds the rotation about the mean up at zero.
+    hold = np.append(mean_up * scale * math.sqrt(len(points)), 0.0)
+    rotation = np.eye(3)
+    for _ in range(iterations):
+        rotated = points @ rotation.T
+        # up . (m + theta x m) - s = up . m + theta . (m x up) - s
+        design = np.vstack([np.column_stack([np.cross(rotated, ups), -np.ones(len(ups))]),
+                            hold])
+        residual = np.append(np.einsum('ij,ij->i', ups, rotated), 0.0)
+        step = np.linalg.lstsq(design, -residual, rcond=None)[0]
+        rotation = Rotation.from_rotvec(step[:3]).as_matrix() @ rotation
+    angle = math.degrees(Rotation.from_matrix(rotation).magnitude())
+    if angle > MAX_TILT_ALIGNMENT_DEG:
+        return None
+    return rotation

@@ -1,0 +1,123 @@
+"""Gravity as a reference for band fits: the up tracker, the ring, the tilt alignment."""
+from calib3d_ros.estimation.calibrator_config import CalibratorConfig
+from calib3d_ros.estimation.gravity_alignment import (
+    MAX_TILT_ALIGNMENT_DEG, tilt_alignment, UpTracker)
+from calib3d_ros.estimation.online_calibrator import OnlineCalibrator
+from calib3d_ros.estimation.ring import ring_geometry
+from calib3d_ros.simulation.scenarios import simulate_scenario
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+FIELD = 50e-6
+DIP = np.radians(68.0)
+
+
+def _ring(count, rng, tilt=None, noise=0.2e-6):
+    """Field samples of a board turning about up = z; ``tilt`` turns the calibrated frame."""
+    yaw = rng.uniform(0.0, 2.0 * np.pi, count)
+    world = FIELD * np.array([np.cos(DIP), 0.0, -np.sin(DIP)])
+    body = Rotation.from_rotvec(np.outer(yaw, [0.0, 0.0, 1.0])).inv().apply(world)
+    ups = np.tile([0.0, 0.0, 1.0], (count, 1))
+    if tilt is not None:
+        body = tilt.apply(body)
+    return body + rng.normal(scale=noise, size=body.shape), ups
+
+
+def test_tilt_alignment_undoes_a_tilted_frame_and_leaves_yaw_alone():
+    rng = np.random.default_rng(3)
+    tilt = Rotation.from_rotvec(np.radians([1.5, -2.0, 0.0]))
+    samples, ups = _ring(400, rng, tilt)
+    rotation = tilt_alignment(samples, ups)
+    assert rotation is not None
+    # The rotation gravity can see (about x and y) is undone to a few hundredths of a
+    # degree; about up it stays zero.
+    residual = Rotation.from_matrix(rotation) * tilt
+    assert np.degrees(np.abs(residual.as_rotvec()[:2])).max() < 0.05
+    assert abs(np.degrees(Rotation.from_matrix(rotation).as_rotvec()[2])) < 0.05
+    aligned = samples @ rotation.T
+    assert np.std(aligned @ [0.0, 0.0, 1.0]) < 0.5e-6
+
+
+def test_tilt_alignment_refuses_without_ups_or_beyond_its_bound():
+    rng = np.random.default_rng(4)
+    samples, ups = _ring(200, rng)
+    ups[:150] = np.nan
+    assert tilt_alignment(samples, ups) is None
+    tilt = Rotation.from_rotvec(np.radians([MAX_TILT_ALIGNMENT_DEG + 10.0, 0.0, 0.0]))
+    samples, ups = _ring(200, rng, tilt)
+    assert tilt_alignment(samples, ups) is None
+
+
+def test_up_tracker_follows_a_turning_board_and_averages_out_walking():
+    tracker = UpTracker()
+    rate = np.radians(90.0)
+    dt = 0.01
+    rng = np.random.default_rng(5)
+    for k in range(2000):
+        t = k * dt
+        # The board rolls at 90 deg/s about x: gravity turns in the y-z plane.
+        angle = rate * t
+        up = np.array([0.0, np.sin(angle), np.cos(angle)])
+        accel = 9.81 * up + rng.normal(scale=2.0, size=3)   # a walker's bounce and sway
+        tracker.update(t, accel, [rate, 0.0, 0.0])
+    assert tracker.up_at(t + 0.6) is None
+    estimate = np.asarray(tracker.up_at(t))
+    assert np.degrees(np.arccos(np.clip(estimate @ up, -1.0, 1.0))) < 3.0
+    fresh = UpTracker()
+    fresh.update(0.0, [0.0, 0.0, 9.81], [0.0, 0.0, 0.0])
+    assert fresh.up_at(0.0) is None        # not settled yet
+
+
+def test_ring_geometry_tells_a_ring_from_a_cap_and_an_arc():
+    rng = np.random.default_rng(6)
+    samples, _ = _ring(300, rng)
+    ring = ring_geometry(samples + [20e-6, -5e-6, 12e-6])
+    assert ring.closed() and ring.planar()
+    np.testing.assert_allclose(abs(ring.axis[2]), 1.0, atol=1e-3)
+    assert abs(ring.radius - FIELD * np.cos(DIP)) < 0.3e-6
+    centre_offset = ring.on_axis([0.0, 0.0, 0.0]) - [20e-6, -5e-6, 12e-6]
+    assert np.hypot(*centre_offset[:2]) < 0.2e-6
+    # Directions within 10 deg of one direction fill a disc, not a ring.
+    directions = rng.normal(size=(300, 3)) * [0.1, 0.1, 0.0] + [0.0, 0.0, 1.0]
+    directions /= np.linalg.norm(directions, axis=1)[:, None]
+    assert not ring_geometry(FIELD * directions).closed()
+    # A quarter turn is flat but open.
+    arc = samples[np.arctan2(samples[:, 1], samples[:, 0]) > np.pi / 2]
+    ring = ring_geometry(arc)
+    assert ring.planar() and not ring.closed()
+
+
+def _band_fit(recording, with_ups):
+    calibrator = OnlineCalibrator(CalibratorConfig.default('mag'))
+    tracker = UpTracker()
+    gyro_bias = recording.gyro[:150].mean(axis=0)   # the lead-in stand
+    row = 0
+    ups = []
+    for t, sample in zip(recording.mag_t, recording.mag):
+        while row < recording.imu_t.size and recording.imu_t[row] <= t:
+            tracker.update(recording.imu_t[row], recording.accel[row],
+                           recording.gyro[row] - gyro_bias)
+            row += 1
+        up = tracker.up_at(t)
+        ups.append(np.full(3, np.nan) if up is None else up)
+        calibrator.add_sample(t, sample, up=up if with_ups else None)
+        calibrator.update(t)
+    ups = np.array(ups)
+    usable = np.all(np.isfinite(ups), axis=1)
+    vertical = np.einsum('ij,ij->i', calibrator.estimate.apply(recording.mag[usable]),
+                         ups[usable])
+    return calibrator.estimate, float(np.std(vertical))
+
+
+def test_gesture_walk_band_fit_is_gravity_aligned():
+    recording = simulate_scenario('hip_walk_loop', 2, duration_s=60.0)
+    estimate, spread = _band_fit(recording, with_ups=True)
+    assert estimate.extra.get('band') and estimate.extra.get('gravity_aligned')
+    assert 0.0 < estimate.extra['gravity_alignment_deg'] < MAX_TILT_ALIGNMENT_DEG
+    # Aligned, the field keeps its angle to the measured up (the walker's sway and the
+    # tracker's noise leave a fraction of a microtesla); without the ups the band's ring
+    # stays tilted and the vertical component swings with the heading.
+    unaligned, unaligned_spread = _band_fit(recording, with_ups=False)
+    assert unaligned.extra.get('gravity_aligned') is False
+    assert spread < 0.5e-6
+    assert spread < 0.7 * unaligned_spread
