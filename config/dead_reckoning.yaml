@@ -15,7 +15,8 @@
       gyro_noise: 0.003             # rad/s/sqrt(Hz)
       gyro_bias_walk: 2.0e-05       # rad/s^2/sqrt(Hz)
       accel_noise: 0.02             # rad, one averaged gravity observation
-      accel_gate: 0.4               # m/s^2
+      accel_gate: 0.4               # m/s^2 around the gravity reference
+      gravity_reference_time_constant: 30.0  # s; the reference follows the averaged |a|
       mag_heading_noise: 0.05       # rad
       mag_magnitude_gate: 0.08      # fraction of the reference field
       mag_inclination_gate: 0.07    # rad

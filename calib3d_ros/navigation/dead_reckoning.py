@@ -60,8 +60,12 @@ PARAMETERS = (
     ParameterSpec('filter.accel_noise', 'accel_noise', 0.02,
                   '1-sigma tilt (rad) of one averaged gravity observation', 1e-4, 1.0),
     ParameterSpec('filter.accel_gate', 'accel_gate', 0.4,
-                  'skip the tilt correction when the averaged |a| is off g by more (m/s^2)',
-                  0.01, 10.0),
+                  'skip the tilt correction when the averaged |a| is off its reference by more '
+                  '(m/s^2)', 0.01, 10.0),
+    ParameterSpec('filter.gravity_reference_time_constant', 'gravity_reference_time_constant',
+                  30.0, 'time constant (s) with which the gravity reference follows the '
+                  'averaged |a| (within 10 % of g): an uncalibrated accelerometer reads g off',
+                  0.1, 1e6),
     ParameterSpec('filter.mag_heading_noise', 'mag_heading_noise', 0.05,
                   '1-sigma heading (rad) of one magnetometer observation', 1e-4, 3.0),
     ParameterSpec('filter.mag_magnitude_gate', 'mag_magnitude_gate', 0.08,
@@ -98,6 +102,7 @@ class DeadReckoningConfig:
     gyro_bias_walk: float = 2e-5
     accel_noise: float = 0.02
     accel_gate: float = 0.4
+    gravity_reference_time_constant: float = 30.0
     mag_heading_noise: float = 0.05
     mag_magnitude_gate: float = 0.08
     mag_inclination_gate: float = 0.07
@@ -145,7 +150,9 @@ class DeadReckoningConfig:
         return OrientationFilterConfig(
             gyro_noise=self.gyro_noise, gyro_bias_walk=self.gyro_bias_walk,
             estimate_gyro_bias=bool(self.estimate_gyro_bias), accel_noise=self.accel_noise,
-            accel_gate=self.accel_gate, mag_heading_noise=self.mag_heading_noise,
+            accel_gate=self.accel_gate,
+            gravity_reference_time_constant=self.gravity_reference_time_constant,
+            mag_heading_noise=self.mag_heading_noise,
             mag_magnitude_gate=self.mag_magnitude_gate,
             mag_inclination_gate=self.mag_inclination_gate,
             planar_mag_inclination=self.planar_mag_inclination,

@@ -31,6 +31,8 @@ from scipy.spatial.transform import Rotation
 
 STANDARD_GRAVITY = 9.80665
 UP = np.array([0.0, 0.0, 1.0])
+# Averaged accelerometer magnitudes within this fraction of g may become the gravity reference.
+GRAVITY_ADOPT_FRACTION = 0.1
 
 
 class OrientationFilterError(ValueError):
@@ -54,6 +56,7 @@ class OrientationFilterConfig:
     accel_time_constant: float = 1.0
     accel_noise: float = 0.02
     accel_gate: float = 0.4
+    gravity_reference_time_constant: float = 30.0
     accel_max_turn_rate: float = 0.3
     accel_innovation_gate: float = 4.0
     accel_outlier_patience: float = 5.0
@@ -70,7 +73,8 @@ class OrientationFilterConfig:
     def validate(self):
         """Raise OrientationFilterError when a value is out of range."""
         positive = ('gyro_noise', 'gravity', 'accel_time_constant', 'accel_noise', 'accel_gate',
-                    'accel_max_turn_rate', 'accel_innovation_gate', 'accel_outlier_patience',
+                    'gravity_reference_time_constant', 'accel_max_turn_rate',
+                    'accel_innovation_gate', 'accel_outlier_patience',
                     'mag_time_constant', 'mag_heading_noise',
                     'mag_magnitude_gate', 'mag_inclination_gate',
                     'mag_reference_time_constant', 'mag_recovery_s', 'correction_rate')
@@ -181,6 +185,7 @@ class OrientationFilter:
         self._initialized = False
         self._heading_initialized = False
         self._accel_average = None
+        self._gravity_reference = self.config.gravity
         self._tilt_outliers = 0
         self._turn_rate_average = 0.0
         self._mag_average = None
@@ -321,6 +326,10 @@ class OrientationFilter:
         self._q = tilt_quaternion_from_accel(accel)
         self._matrix = quaternion_to_matrix(self._q)
         self._accel_average = self._matrix @ accel
+        self._gravity_reference = self.config.gravity
+        norm = math.sqrt(float(accel @ accel))
+        if abs(norm - self.config.gravity) < GRAVITY_ADOPT_FRACTION * self.config.gravity:
+            self._gravity_reference = norm
         tilt_var = 0.05 ** 2
         self._P = np.zeros((self._dim, self._dim))
         self._P[:3, :3] = np.diag([tilt_var, tilt_var, math.pi ** 2])
@@ -355,8 +364,17 @@ class OrientationFilter:
         cfg = self.config
         average = self._accel_average
         magnitude = math.sqrt(float(average @ average))
-        if (abs(magnitude - cfg.gravity) > cfg.accel_gate
-                or abs(self._turn_rate_average) > cfg.accel_max_turn_rate):
+        if abs(self._turn_rate_average) > cfg.accel_max_turn_rate:
+            self.accel_rejections += 1
+            return
+        # An uncalibrated accelerometer reads g a few % off (scale and offset: 9.3-10.2 m/s^2
+        # on the simulated LSM303DLH); a gate around the nominal g would refuse every tilt
+        # correction. The reference follows the averaged magnitude slowly instead, so the
+        # gate still catches the quick changes of a real acceleration.
+        if abs(magnitude - cfg.gravity) < GRAVITY_ADOPT_FRACTION * cfg.gravity:
+            alpha = 1.0 / (cfg.correction_rate * cfg.gravity_reference_time_constant)
+            self._gravity_reference += min(1.0, alpha) * (magnitude - self._gravity_reference)
+        if abs(magnitude - self._gravity_reference) > cfg.accel_gate:
             self.accel_rejections += 1
             return
         direction = average / magnitude
