@@ -20,12 +20,13 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO_ROOT))
 
 SCENARIOS = ('hip_walk_loop', 'hip_out_and_back', 'hip_open_path')
+COLUMNS = ('raw', 'one-off', 'continuous', 'cold-start', 'true calibration')
 RESULTS = REPO_ROOT / 'bench' / 'results' / 'paper_table.md'
 
 
 def evaluate_one(job):
     """Simulate one walk and return {variant: (error %, heading RMSE deg)}."""
-    from calib3d_ros.commands.evaluate import evaluate_bag, VARIANTS
+    from calib3d_ros.commands.evaluate import evaluate_bag
     from calib3d_ros.ros.simulated_bag import write_simulated_bag
     from calib3d_ros.simulation.scenarios import simulate_scenario
 
@@ -33,10 +34,10 @@ def evaluate_one(job):
     with tempfile.TemporaryDirectory() as folder:
         bag = Path(folder) / 'walk'
         write_simulated_bag(simulate_scenario(scenario, seed), bag)
-        report = evaluate_bag(bag, mode='pdr')
+        report = evaluate_bag(bag, mode='pdr', with_truth=True)
     return scenario, seed, {name: (report.variants[name].metrics.final_error_percent,
                                    report.variants[name].metrics.heading_rmse_deg)
-                            for name in VARIANTS}
+                            for name in COLUMNS}
 
 
 def main(argv=None):
@@ -45,7 +46,7 @@ def main(argv=None):
     parser.add_argument('--seeds', type=int, default=5)
     parser.add_argument('--workers', type=int, default=2)
     args = parser.parse_args(argv)
-    from calib3d_ros.commands.evaluate import PAPER_FIGURES, VARIANTS
+    from calib3d_ros.commands.evaluate import PAPER_FIGURES
 
     started = time.monotonic()
     jobs = [(scenario, seed) for scenario in SCENARIOS for seed in range(1, args.seeds + 1)]
@@ -59,20 +60,21 @@ def main(argv=None):
              'Each walk goes through `evaluate_bag`: raw = no calibration; one-off = what the '
              'calibration node learned in the first 60 s, frozen, applied to the whole walk; '
              'continuous = starts from that same calibration and keeps adapting; cold-start = '
-             'continuous from nothing. Error = final horizontal position error as % of the '
-             'true distance; heading = RMS error of the board heading.', '',
+             "continuous from nothing; true calibration = the simulator's own calibration, frozen "
+             '(the floor the dead reckoning sets). Error = final horizontal position error '
+             'as % of the true distance; heading = RMS error of the board heading.', '',
              '| variant | median error % | p95 error % | max error % | median heading RMSE deg '
              '| paper |', '|---|---|---|---|---|---|']
-    for name in VARIANTS:
+    for name in COLUMNS:
         errors = np.array([r[2][name][0] for r in results])
         headings = np.array([r[2][name][1] for r in results])
         lines.append(f'| {name} | {np.median(errors):.2f} | {np.percentile(errors, 95):.2f} | '
                      f'{errors.max():.2f} | {np.median(headings):.1f} | {PAPER_FIGURES[name]} |')
-    lines += ['', '| scenario | seed | ' + ' | '.join(VARIANTS) + ' |',
-              '|---|---|' + '---|' * len(VARIANTS)]
+    lines += ['', '| scenario | seed | ' + ' | '.join(COLUMNS) + ' |',
+              '|---|---|' + '---|' * len(COLUMNS)]
     for scenario, seed, values in results:
         lines.append(f'| {scenario} | {seed} | '
-                     + ' | '.join(f'{values[name][0]:.2f}' for name in VARIANTS) + ' |')
+                     + ' | '.join(f'{values[name][0]:.2f}' for name in COLUMNS) + ' |')
     RESULTS.write_text('\n'.join(lines) + '\n')
     print('\n'.join(lines))
     return 0

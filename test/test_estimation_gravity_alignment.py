@@ -62,6 +62,7 @@ def test_up_tracker_follows_a_turning_board_and_averages_out_walking():
         tracker.update(t, accel, [rate, 0.0, 0.0])
     assert tracker.up_at(t + 0.6) is None
     estimate = np.asarray(tracker.up_at(t))
+    estimate /= np.linalg.norm(estimate)
     assert np.degrees(np.arccos(np.clip(estimate @ up, -1.0, 1.0))) < 3.0
     fresh = UpTracker()
     fresh.update(0.0, [0.0, 0.0, 9.81], [0.0, 0.0, 0.0])
@@ -103,6 +104,7 @@ def _band_fit(recording, with_ups):
         calibrator.add_sample(t, sample, up=up if with_ups else None)
         calibrator.update(t)
     ups = np.array(ups)
+    ups /= np.linalg.norm(ups, axis=1)[:, None]
     usable = np.all(np.isfinite(ups), axis=1)
     vertical = np.einsum('ij,ij->i', calibrator.estimate.apply(recording.mag[usable]),
                          ups[usable])

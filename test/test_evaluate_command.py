@@ -3,7 +3,8 @@ import json
 
 from calib3d_ros.__main__ import main
 from calib3d_ros.commands.evaluate import (
-    evaluate_bag, PAPER_FIGURES, read_ground_truth, VARIANTS, write_recording_bag)
+    evaluate_bag, PAPER_FIGURES, read_ground_truth, TRUTH_VARIANT, VARIANTS,
+    write_recording_bag)
 from calib3d_ros.simulation.scenarios import simulate_scenario
 import numpy as np
 import pytest
@@ -67,3 +68,16 @@ def test_command_line_closed_loop_and_errors(tiny_walk_bag, tmp_path, capsys):
     assert json.loads(out.read_text())['closed_loop'] is True
     assert main(['evaluate', str(tmp_path / 'missing_bag')]) == 1
     assert 'evaluate:' in capsys.readouterr().err
+
+
+def test_true_calibration_row_is_the_floor(short_walk_bag):
+    path, _ = short_walk_bag
+    report = evaluate_bag(path, one_off_duration_s=21.0, with_truth=True,
+                          dead_reckoning_params={'declination': 0.0524})
+    assert list(report.variants) == list(VARIANTS) + [TRUTH_VARIANT]
+    truth = report.variants[TRUTH_VARIANT]
+    raw = report.variants['raw']
+    # The simulator's own calibration, frozen: the heading is right from the first step.
+    assert truth.metrics.heading_rmse_deg < 3.0 < raw.metrics.heading_rmse_deg
+    assert truth.estimates['mag'].reason == 'simulation ground truth'
+    assert TRUTH_VARIANT in report.format_table() and 'floor' in report.format_table()

@@ -28,7 +28,11 @@ NAME = 'evaluate'
 HELP = ('position-error test of a bag (ground truth or closed loop) for raw, one-off and '
         'continuous calibration')
 VARIANTS = ('raw', 'one-off', 'continuous', 'cold-start')
-PAPER_FIGURES = {'raw': '10 %', 'one-off': '3 %', 'continuous': '1.5-2 %', 'cold-start': '-'}
+# With a simulated bag's ground-truth calibration: the same dead reckoning on perfectly
+# calibrated input, the floor that no calibration can go below.
+TRUTH_VARIANT = 'true calibration'
+PAPER_FIGURES = {'raw': '10 %', 'one-off': '3 %', 'continuous': '1.5-2 %', 'cold-start': '-',
+                 TRUTH_VARIANT: 'floor'}
 TRUTH_ODOM_TOPIC = '/ground_truth/odom'
 TRUTH_CALIBRATION_TOPIC = '/ground_truth/calibration'
 # Units the calibrator's diagnostics may show offsets in, to compare them with SI truth.
@@ -69,9 +73,7 @@ class EvaluationReport:
         lines = [f'Position error, {self.mode.upper()}, {Path(self.bag).name} ({reference})',
                  f'{"variant":<12}{"distance m":>11}{"final m":>9}{"% dist":>8}{"ATE m":>8}'
                  f'{"heading RMSE deg":>18}{"paper":>10}']
-        for name in VARIANTS:
-            if name not in self.variants:
-                continue
+        for name in self.variants:
             m = self.variants[name].metrics
             lines.append(f'{name:<12}{m.distance_m:>11.1f}{m.final_error_m:>9.2f}'
                          f'{m.final_error_percent:>8.2f}{_fmt(m.ate_m):>8}'
@@ -107,14 +109,16 @@ def read_ground_truth(bag_path):
 
 
 def evaluate_bag(bag_path, mode='pdr', plots_dir=None, one_off_duration_s=60.0,
-                 closed_loop=False, dead_reckoning_params=None, calibration_params=None):
+                 closed_loop=False, dead_reckoning_params=None, calibration_params=None,
+                 with_truth=False):
     """
     Run the variants on ``bag_path`` and return an EvaluationReport.
 
     raw: no calibration. one-off: the calibration the node learned in the first
     ``one_off_duration_s`` (the calibration session), frozen, applied to the whole walk.
     continuous: starts from that same calibration (the file the node saved) and keeps
-    adapting. cold-start: continuous from nothing, learning while it walks.
+    adapting. cold-start: continuous from nothing, learning while it walks. ``with_truth``
+    adds the 'true calibration' row when the bag carries ``/ground_truth/calibration``.
 
     ``dead_reckoning_params`` are dead_reckoning_node parameters (``mode`` is set from
     ``mode``; None = the package's config/dead_reckoning.yaml, e.g. its declination);
@@ -145,8 +149,11 @@ def evaluate_bag(bag_path, mode='pdr', plots_dir=None, one_off_duration_s=60.0,
         'continuous': {'variant': 'continuous', 'initial_calibration': prior},
         'cold-start': {'variant': 'continuous'},
     }
+    if with_truth and true_calibration:
+        runs[TRUTH_VARIANT] = {'variant': 'one-off', 'one_off_duration_s': 0.0,
+                               'initial_calibration': true_calibration}
     variants = {}
-    for variant in VARIANTS:
+    for variant in runs:
         result = replay_bag(bag_path, params=calibration_params, dead_reckoning=True,
                             dead_reckoning_params=params, **runs[variant])
         if not result.odom:
@@ -183,7 +190,7 @@ def write_plots(report, plots_dir):
     plots_dir.mkdir(parents=True, exist_ok=True)
     written = []
     colors = {'raw': 'tab:red', 'one-off': 'tab:orange', 'continuous': 'tab:green',
-              'cold-start': 'tab:blue'}
+              'cold-start': 'tab:blue', TRUTH_VARIANT: 'tab:gray'}
 
     figure, axes = pyplot.subplots(figsize=(7, 6))
     if report.truth_positions is not None:
@@ -291,6 +298,9 @@ def add_arguments(parser):
                         'default: the package config/dead_reckoning.yaml')
     parser.add_argument('--plots', metavar='DIR', help='write PNG plots into DIR')
     parser.add_argument('--json', metavar='OUT', help='write the report as JSON')
+    parser.add_argument('--with-truth', action='store_true',
+                        help="add a 'true calibration' row from the bag's "
+                             '/ground_truth/calibration (simulated bags): the floor')
 
 
 def run(args):
@@ -299,7 +309,8 @@ def run(args):
         params = _load_params(args.params) if args.params else None
         report = evaluate_bag(args.bag, mode=args.mode, plots_dir=args.plots,
                               one_off_duration_s=args.one_off_duration,
-                              closed_loop=args.closed_loop, dead_reckoning_params=params)
+                              closed_loop=args.closed_loop, dead_reckoning_params=params,
+                              with_truth=args.with_truth)
     except (EvaluationError, ReplayError, BagError, OSError, ValueError) as error:
         print(f'evaluate: {error}', file=sys.stderr)
         return 1

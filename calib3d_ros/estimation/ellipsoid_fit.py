@@ -27,6 +27,7 @@ horizontal 2x2 soft iron are observed, the z-related terms are not, so there is 
 coverage threshold to cross. ``extra['poorly_observed']`` names what the data did not fix.
 """
 from dataclasses import dataclass
+import math
 
 from calib3d_ros.estimation.calibration_model import CalibrationEstimate, SENSORS
 from calib3d_ros.estimation.coverage import coverage_fraction, hint_from_cells, occupied_cells
@@ -871,8 +872,11 @@ def _finish(result, sensor, dim, field, centre_shift, scale, count, gates, extra
     offset_covariance = scale ** 2 * covariance[:dim, :dim]
     offset_stddev = np.sqrt(np.clip(np.diag(offset_covariance), 0.0, np.inf))
     radius_gradient = model.radius_gradient(parameters)
-    radius_stddev = scale * float(np.sqrt(max(
-        radius_gradient @ covariance @ radius_gradient, 0.0)))
+    with np.errstate(invalid='ignore'):
+        radius_variance = float(radius_gradient @ covariance @ radius_gradient)
+    # A singular fit (a flat ring seen as a sphere) has no finite radius uncertainty.
+    radius_stddev = (scale * math.sqrt(max(radius_variance, 0.0))
+                     if math.isfinite(radius_variance) else math.inf)
     calibrated = (result['points'][inliers] - centre) @ unit_matrix
     occupied = occupied_cells(calibrated)
     coverage = float(np.mean(occupied))

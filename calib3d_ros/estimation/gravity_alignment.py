@@ -13,10 +13,15 @@ tilt in Berlin). The field's angle to gravity is constant, so in the calibrated 
 calibrated frame that makes it so against the up direction the accelerometer measured
 with each sample. The rotation about up itself is left at zero: gravity cannot see it.
 
-``UpTracker`` gives that up direction in the sensor frame: the calibrated specific force,
+``UpTracker`` gives that up direction in the sensor frame: the raw specific force,
 low-passed along the gyro's rotation (a complementary filter), so a walker's accelerations
-average out while turns are followed without lag. Pure Python floats: it runs once per IMU
-message on the calibration node's hot path.
+average out while turns are followed without lag. It stays in raw accelerometer units so
+that samples stored before and after the accelerometer calibration changes (the turn-axis
+levelling lands mid-walk) are all mapped with the calibration in use at the fit. The gyro is
+used only once its bias is calibrated: an uncorrected bias b would hold the estimate
+``b * time constant`` off (6 deg for 3 deg/s), and a board turning about the vertical
+leaves up where it is anyway. Pure Python floats: it runs once per IMU message on the
+calibration node's hot path.
 """
 import math
 
@@ -34,7 +39,7 @@ MAX_TILT_ALIGNMENT_DEG = 15.0
 
 
 class UpTracker:
-    """The direction of gravity (up, unit) in the sensor frame, from accel and gyro."""
+    """The averaged raw specific force (up, raw units) in the sensor frame."""
 
     def __init__(self, time_constant_s=UP_TIME_CONSTANT_S):
         """Create a tracker that settles after a few ``time_constant_s``."""
@@ -47,13 +52,12 @@ class UpTracker:
         self._t = None
         self._settled_t = None
 
-    def update(self, t, accel, gyro):
-        """Feed one calibrated sample: specific force (m/s^2) and angular rate (rad/s)."""
+    def update(self, t, accel, gyro=None):
+        """Feed one sample: raw specific force (any unit), bias-free rate (rad/s) or None."""
         ax, ay, az = float(accel[0]), float(accel[1]), float(accel[2])
         norm = math.sqrt(ax * ax + ay * ay + az * az)
         if not norm > 0.0 or not math.isfinite(norm):
             return
-        ax, ay, az = ax / norm, ay / norm, az / norm
         if self._up is None or self._t is None or not 0.0 < t - self._t < 1.0:
             self._up = [ax, ay, az]
             self._t = t
@@ -62,7 +66,8 @@ class UpTracker:
         dt = t - self._t
         self._t = t
         ux, uy, uz = self._up
-        wx, wy, wz = float(gyro[0]), float(gyro[1]), float(gyro[2])
+        wx, wy, wz = (0.0, 0.0, 0.0) if gyro is None else (
+            float(gyro[0]), float(gyro[1]), float(gyro[2]))
         if math.isfinite(wx + wy + wz):
             # A world-fixed vector seen from a body turning at w: du/dt = -w x u = u x w.
             ux, uy, uz = (ux + (uy * wz - uz * wy) * dt, uy + (uz * wx - ux * wz) * dt,
@@ -71,11 +76,10 @@ class UpTracker:
         ux += gain * (ax - ux)
         uy += gain * (ay - uy)
         uz += gain * (az - uz)
-        length = math.sqrt(ux * ux + uy * uy + uz * uz)
-        self._up = [ux / length, uy / length, uz / length]
+        self._up = [ux, uy, uz]
 
     def up_at(self, t):
-        """Return the settled up direction (3,) if fresh at ``t``, else None."""
+        """Return the settled averaged specific force (3,) if fresh at ``t``, else None."""
         if self._up is None or t < self._settled_t or abs(t - self._t) > UP_MAX_AGE_S:
             return None
         return self._up
@@ -85,8 +89,8 @@ def tilt_alignment(calibrated, ups, iterations=3):
     """
     Return the rotation matrix R that makes ``up . (R m)`` constant, or None.
 
-    ``calibrated`` (N, 3) are calibrated field samples, ``ups`` (N, 3) unit up directions
-    (rows with NaN are ignored). R is the least-squares small rotation with no component
+    ``calibrated`` (N, 3) are calibrated field samples, ``ups`` (N, 3) up directions of any
+    length (rows with NaN are ignored). R is the least-squares small rotation with no component
     about the mean up (which gravity cannot observe). None when too few rows have an up or
     the rotation would exceed MAX_TILT_ALIGNMENT_DEG.
     """
@@ -96,6 +100,10 @@ def tilt_alignment(calibrated, ups, iterations=3):
     if usable.sum() < max(10, MIN_ALIGNED_FRACTION * len(ups)):
         return None
     points, ups = calibrated[usable], ups[usable]
+    lengths = np.linalg.norm(ups, axis=1)
+    if not np.all(lengths > 0.0):
+        return None
+    ups = ups / lengths[:, None]
     mean_up = ups.mean(axis=0)
     if not np.linalg.norm(mean_up) > 0.5:
         return None

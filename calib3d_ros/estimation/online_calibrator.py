@@ -86,6 +86,9 @@ class OnlineCalibrator:
         self.samples_disturbed = 0
         self.fits_accepted = 0
         self.fits_rejected = 0
+        # The accelerometer calibration that maps the stored ``up`` samples (raw specific
+        # force) into the frame the dead reckoning tilts with; set by the owner.
+        self.gravity_calibration = None
         self._static = StaticDetector(accel_std=config.static_accel_std,
                                       gyro_std=config.static_gyro_std,
                                       window_s=config.static_window_s)
@@ -149,7 +152,8 @@ class OnlineCalibrator:
         ``raw`` is (3,), or (3,) with NaN z / (2,) for a planar compass. Non-finite samples
         are counted and refused; accelerometer samples are used only while quasi-static
         (``gyro`` helps to tell); disturbed samples are counted and kept out of the window.
-        ``up`` (3,) is the unit up direction in the sensor frame at ``t`` (magnetometer).
+        ``up`` (3,) is the averaged raw specific force at ``t`` (magnetometer; see
+        ``gravity_calibration``).
         """
         self.samples_seen += 1
         values = np.asarray(raw, dtype=float).reshape(-1)
@@ -447,7 +451,7 @@ class OnlineCalibrator:
             # On a flat ring the unregularised candidate is a sphere slid along the normal.
             return candidate if candidate.accepted and not ring.planar() else band
         band.extra['band'] = True
-        _align_to_gravity(band, samples, ups)
+        _align_to_gravity(band, samples, ups, self.gravity_calibration)
         return band
 
     def _band_fit_applies(self, candidate):
@@ -516,10 +520,12 @@ class OnlineCalibrator:
         return coverage_fraction(directions), rotation_hint(directions)
 
 
-def _align_to_gravity(estimate, samples, ups):
+def _align_to_gravity(estimate, samples, ups, gravity_calibration):
     """Turn a band fit so the field keeps one angle to the measured up (see the module)."""
     if ups.shape[1] != 3:
         return
+    if gravity_calibration is not None and gravity_calibration.model != 'identity':
+        ups = gravity_calibration.apply(ups)
     rotation = tilt_alignment(estimate.apply(samples), ups)
     if rotation is None:
         estimate.extra['gravity_aligned'] = False

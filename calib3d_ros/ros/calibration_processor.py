@@ -20,6 +20,7 @@ import threading
 
 from calib3d_ros.estimation.calibration_model import SENSORS
 from calib3d_ros.estimation.gravity_alignment import UpTracker
+from calib3d_ros.estimation.turn_axis_leveling import TurnAxisLeveler
 from calib3d_ros.ros.conversions import (
     covariance_to_matrix, make_imu, make_magnetic_field, stamp_to_seconds,
     vector3_to_array)
@@ -43,6 +44,8 @@ TIME_JUMP_BACK_S = 1.0
 MAG_REFERENCE_MAX_AGE_S = 0.2
 # Samples waiting for the background learner: a few seconds of a 1 kHz IMU + 100 Hz mag.
 MAX_QUEUED_SAMPLES = 10000
+# How often (s of sample time) the turn-axis levelling is offered to the accelerometer.
+LEVELING_PERIOD_S = 2.0
 SKIP_REASONS = ('nonfinite', 'zero', 'absurd', 'stamp_backwards', 'stamp_repeated',
                 'frame_changed', 'dimension_changed')
 _PROCESSOR_KEYS = ('enabled', 'saturation')
@@ -222,6 +225,8 @@ class CalibrationProcessor:
         self._mag_planar = None
         self._last_mag = None
         self._up = UpTracker()
+        self._leveler = TurnAxisLeveler()
+        self._leveled_t = None
         self._latest_t = None
         initial = self._load_initial() if load_file else {}
         self.channels = {}
@@ -286,12 +291,14 @@ class CalibrationProcessor:
             accel_channel.skip('nonfinite')
             gyro_channel.skip('nonfinite')
             return None
-        self._up.update(t, accel_out, gyro_out)
+        gyro_calibrated = gyro_channel.applied.model != 'identity'
+        self._up.update(t, accel, gyro_out if gyro_calibrated else None)
         accel_ok = self._learnable(accel_channel, accel)
         gyro_ok = self._learnable(gyro_channel, gyro)
         if accel_ok:
-            # The gyro tells the accelerometer's static detector when the board turns.
-            self._enqueue(('accel', t, accel, gyro_out))
+            # The gyro tells the accelerometer's static detector when the board turns, and
+            # once its bias is known, the leveler where up is.
+            self._enqueue(('accel', t, accel, gyro_out, gyro_calibrated))
         if gyro_ok:
             mag_reference = None
             if self._last_mag is not None and 0.0 <= t - self._last_mag[0] \
@@ -410,6 +417,8 @@ class CalibrationProcessor:
     def _drain(self):
         with self._calibrator_lock:
             latest = {}
+            # Band fits map their stored up samples with the accelerometer calibration of now.
+            self.channels['mag'].calibrator.gravity_calibration = self.channels['accel'].applied
             while self._queue:
                 item = self._queue.popleft()
                 sensor, t = item[0], item[1]
@@ -419,9 +428,13 @@ class CalibrationProcessor:
                                                   mag_calibrated=item[4])
                 elif sensor == 'accel':
                     channel.calibrator.add_sample(t, item[2], gyro=item[3])
+                    if item[4]:
+                        self._leveler.update(t, item[2], item[3])
                 else:
                     channel.calibrator.add_sample(t, item[2], up=item[3])
                 latest[sensor] = t
+            if 'accel' in latest:
+                self._apply_leveling(latest['accel'])
             for sensor, t in latest.items():
                 channel = self.channels[sensor]
                 if channel.calibrator.update(t):
@@ -431,6 +444,22 @@ class CalibrationProcessor:
                         or t < channel.status_t):
                     channel.status = channel.calibrator.status(t)
                     channel.status_t = t
+
+    def _apply_leveling(self, t):
+        """Apply the turn-axis levelling while the accelerometer has no fit of its own."""
+        if self._frozen or (self._leveled_t is not None
+                            and 0.0 <= t - self._leveled_t < LEVELING_PERIOD_S):
+            return
+        self._leveled_t = t
+        channel = self.channels['accel']
+        applied = channel.applied
+        if applied.model != 'identity' and not applied.extra.get('turn_axis'):
+            return
+        estimate = self._leveler.estimate()
+        if estimate is None:
+            return
+        channel.calibrator.load(estimate)
+        self._publish_accepted(channel, t)
 
     def _publish_accepted(self, channel, t):
         estimate = channel.calibrator.estimate
@@ -516,6 +545,8 @@ class CalibrationProcessor:
             self._mag_planar = None
             self._last_mag = None
             self._up.reset()
+            self._leveler.reset()
+            self._leveled_t = None
             self._save_pending = False
         return 'calibration reset to identity; the file keeps the last saved one until a ' \
                'new fit is saved'
@@ -735,6 +766,8 @@ class CalibrationProcessor:
                 channel.status = None
             self._last_mag = None
             self._up.reset()
+            self._leveler.reset()
+            self._leveled_t = None
 
 
 class _NoLock:

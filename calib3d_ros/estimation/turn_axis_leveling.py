@@ -1,0 +1,144 @@
+"""
+Levelling an accelerometer that never sees another orientation: the gyro's turn axis.
+
+On the hip the board keeps one tilt, so an ellipsoid fit of the accelerometer has one point
+of the sphere and is rightly refused; yet its offset is what tilts the attitude (50 mg =
+2.9 deg) and, through the tilt-compensated compass, turns into a heading error that follows
+the heading (a few degrees out, the opposite coming back). The gyro sees what the
+accelerometer cannot: a person turns about the vertical, so while turning, the calibrated
+rate points along up in the sensor frame. Averaged over turns (the signed rate, so the
+hip's rocking cancels) it gives up; averaged while not turning, the accelerometer gives
+gravity plus its offset. Their difference is the offset, in all three axes if g is taken as
+known: along up it also absorbs that axis's scale error, which is right for this tilt.
+
+Centripetal acceleration is why the accelerometer is averaged only while not turning: a
+board 15 cm off the body's axis feels 0.4 m/s^2 turning on the spot at 90 deg/s, a 2 deg
+tilt, and always towards the body, so left and right turns do not cancel it.
+"""
+from dataclasses import dataclass
+import math
+
+from calib3d_ros.estimation.calibration_model import CalibrationEstimate
+import numpy as np
+
+STANDARD_GRAVITY = 9.80665
+# A turn: the low-passed rate about up above this (rad/s); straight: below the second.
+TURNING_RATE = math.radians(30.0)
+STRAIGHT_RATE = math.radians(5.0)
+# Longer than a stride: the hip's yaw rocking (+-25 deg/s once per stride) must not pick
+# the gait phases that enter the accelerometer average (the bounce would bias it 1 m/s^2).
+RATE_TIME_CONSTANT_S = 2.0
+# Seconds of turning and of not turning before an estimate is offered (two turns on the
+# spot at 90 deg/s give 8 s), and the memory of each average in seconds of data.
+MIN_TURNING_S = 6.0
+MIN_STRAIGHT_S = 10.0
+MEMORY_S = 300.0
+# Samples of the hip's rocking are correlated over about a stride: independent per half s.
+CORRELATION_TIME_S = 0.5
+# A levelling offset beyond this (m/s^2, ~0.2 g) is a wrong mounting or a moving platform.
+MAX_OFFSET = 2.0
+
+
+@dataclass
+class _Average:
+    """An exponentially forgetting mean and second moment of 3-vectors."""
+
+    weight: float = 0.0
+    total: np.ndarray = None
+    square: np.ndarray = None
+
+    def add(self, value, dt):
+        decay = math.exp(-dt / MEMORY_S)
+        if self.total is None:
+            self.total = np.zeros(3)
+            self.square = np.zeros((3, 3))
+        self.weight = self.weight * decay + dt
+        self.total = self.total * decay + dt * value
+        self.square = self.square * decay + dt * np.outer(value, value)
+
+    def mean(self):
+        return self.total / self.weight
+
+    def standard_error(self):
+        """Return the covariance of the mean, counting one independent sample per 0.5 s."""
+        mean = self.mean()
+        spread = self.square / self.weight - np.outer(mean, mean)
+        return spread / max(1.0, self.weight / CORRELATION_TIME_S)
+
+
+class TurnAxisLeveler:
+    """Accelerometer offset from the gyro's turn axis and the accelerometer between turns."""
+
+    def __init__(self, gravity=STANDARD_GRAVITY):
+        """Create an empty leveler; ``gravity`` is the magnitude taken as known (m/s^2)."""
+        self.gravity = float(gravity)
+        self.reset()
+
+    def reset(self):
+        """Forget both averages."""
+        self._turning = _Average()
+        self._straight = _Average()
+        self._rate_about_up = 0.0
+        self._t = None
+
+    @property
+    def turning_s(self):
+        """Return the seconds of turning in the (forgetting) average."""
+        return self._turning.weight
+
+    @property
+    def straight_s(self):
+        """Return the seconds of not turning in the (forgetting) average."""
+        return self._straight.weight
+
+    def update(self, t, accel_raw, gyro_calibrated):
+        """Feed one raw accelerometer sample (m/s^2) with the bias-free gyro (rad/s)."""
+        accel = np.asarray(accel_raw, dtype=float)
+        rate = np.asarray(gyro_calibrated, dtype=float)
+        if not (np.all(np.isfinite(accel)) and np.all(np.isfinite(rate))):
+            return
+        if self._t is None or not 0.0 < t - self._t < 0.5:
+            self._t = t
+            return
+        dt = t - self._t
+        self._t = t
+        norm = math.sqrt(float(accel @ accel))
+        if not norm > 0.0:
+            return
+        about_up = float(rate @ accel) / norm
+        gain = dt / (RATE_TIME_CONSTANT_S + dt)
+        self._rate_about_up += gain * (about_up - self._rate_about_up)
+        if abs(self._rate_about_up) >= TURNING_RATE:
+            # The signed rate: a left turn and a right turn both point it up.
+            self._turning.add(math.copysign(1.0, self._rate_about_up) * rate, dt)
+        elif abs(self._rate_about_up) <= STRAIGHT_RATE:
+            self._straight.add(accel, dt)
+
+    def estimate(self):
+        """Return an accepted 'offset' CalibrationEstimate of the accelerometer, or None."""
+        if self.turning_s < MIN_TURNING_S or self.straight_s < MIN_STRAIGHT_S:
+            return None
+        axis = self._turning.mean()
+        axis_norm = float(np.linalg.norm(axis))
+        if not axis_norm > 0.0:
+            return None
+        up = axis / axis_norm
+        accel = self._straight.mean()
+        offset = accel - self.gravity * up
+        if not float(np.linalg.norm(offset)) <= MAX_OFFSET:
+            return None
+        # Perpendicular to up, an axis error d tilts the estimate by d / |axis|.
+        axis_cov = self._turning.standard_error() / axis_norm ** 2
+        across = np.eye(3) - np.outer(up, up)
+        covariance = (self.gravity ** 2 * across @ axis_cov @ across
+                      + self._straight.standard_error())
+        return CalibrationEstimate(
+            sensor='accel', model='offset', offset=offset, matrix=np.eye(3),
+            field=self.gravity, rms_residual=0.0,
+            samples_used=int(round((self.turning_s + self.straight_s) / 0.01)),
+            offset_stddev=np.sqrt(np.clip(np.diag(covariance), 0.0, None)), coverage=0.0,
+            status='ok',
+            reason=f'levelled from the gyro turn axis ({self.turning_s:.0f} s of turns): '
+                   'offset only, the scale along up is folded into it',
+            extra={'turn_axis': True, 'turning_s': float(self.turning_s),
+                   'straight_s': float(self.straight_s)})
