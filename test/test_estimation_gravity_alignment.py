@@ -48,22 +48,25 @@ def test_tilt_alignment_refuses_without_ups_or_beyond_its_bound():
     assert tilt_alignment(samples, ups) is None
 
 
-def test_up_tracker_follows_a_turning_board_and_averages_out_walking():
+def test_up_tracker_averages_out_walking_and_holds_through_turns():
     tracker = UpTracker()
-    rate = np.radians(90.0)
-    dt = 0.01
     rng = np.random.default_rng(5)
+    up = np.array([0.05, -0.03, 1.0]) / np.linalg.norm([0.05, -0.03, 1.0])
+    t = 0.0
     for k in range(2000):
-        t = k * dt
-        # The board rolls at 90 deg/s about x: gravity turns in the y-z plane.
-        angle = rate * t
-        up = np.array([0.0, np.sin(angle), np.cos(angle)])
+        t = k * 0.01
         accel = 9.81 * up + rng.normal(scale=2.0, size=3)   # a walker's bounce and sway
-        tracker.update(t, accel, [rate, 0.0, 0.0])
-    assert tracker.up_at(t + 0.6) is None
+        tracker.update(t, accel, rng.normal(scale=0.05, size=3))
     estimate = np.asarray(tracker.up_at(t))
-    estimate /= np.linalg.norm(estimate)
-    assert np.degrees(np.arccos(np.clip(estimate @ up, -1.0, 1.0))) < 3.0
+    assert np.degrees(np.arccos(estimate @ up / np.linalg.norm(estimate))) < 1.0
+    # Turning on the spot (90 deg/s) with a centripetal pull: held, as the attitude
+    # filter holds its tilt in turns.
+    for k in range(1, 400):
+        tracker.update(t + k * 0.01, 9.81 * up + [0.4, 0.0, 0.0], [0.0, 0.0, 1.57])
+    held = np.asarray(tracker.up_at(t + 3.99))
+    assert np.degrees(np.arccos(held @ estimate / np.linalg.norm(held)
+                                / np.linalg.norm(estimate))) < 0.3
+    assert tracker.up_at(t + 3.99 + 0.6) is None    # stale
     fresh = UpTracker()
     fresh.update(0.0, [0.0, 0.0, 9.81], [0.0, 0.0, 0.0])
     assert fresh.up_at(0.0) is None        # not settled yet
@@ -104,22 +107,20 @@ def _band_fit(recording, with_ups):
         calibrator.add_sample(t, sample, up=up if with_ups else None)
         calibrator.update(t)
     ups = np.array(ups)
-    ups /= np.linalg.norm(ups, axis=1)[:, None]
     usable = np.all(np.isfinite(ups), axis=1)
-    vertical = np.einsum('ij,ij->i', calibrator.estimate.apply(recording.mag[usable]),
-                         ups[usable])
-    return calibrator.estimate, float(np.std(vertical))
+    mean_up = (ups[usable] / np.linalg.norm(ups[usable], axis=1)[:, None]).mean(axis=0)
+    ring = ring_geometry(calibrator.estimate.apply(recording.mag[usable]))
+    tilt = np.degrees(np.arccos(abs(ring.axis @ mean_up) / np.linalg.norm(mean_up)))
+    return calibrator.estimate, float(tilt)
 
 
 def test_gesture_walk_band_fit_is_gravity_aligned():
     recording = simulate_scenario('hip_walk_loop', 2, duration_s=60.0)
-    estimate, spread = _band_fit(recording, with_ups=True)
+    estimate, tilt = _band_fit(recording, with_ups=True)
     assert estimate.extra.get('band') and estimate.extra.get('gravity_aligned')
     assert 0.0 < estimate.extra['gravity_alignment_deg'] < MAX_TILT_ALIGNMENT_DEG
-    # Aligned, the field keeps its angle to the measured up (the walker's sway and the
-    # tracker's noise leave a fraction of a microtesla); without the ups the band's ring
-    # stays tilted and the vertical component swings with the heading.
-    unaligned, unaligned_spread = _band_fit(recording, with_ups=False)
+    # Aligned, the calibrated ring lies square to the up the accelerometer measured; the
+    # band fit alone leaves it tilted by what its prior guessed for the z terms.
+    unaligned, unaligned_tilt = _band_fit(recording, with_ups=False)
     assert unaligned.extra.get('gravity_aligned') is False
-    assert spread < 0.5e-6
-    assert spread < 0.7 * unaligned_spread
+    assert tilt < 0.6 < 2.0 < unaligned_tilt     # measured 0.40 and 4.1 deg

@@ -13,15 +13,17 @@ tilt in Berlin). The field's angle to gravity is constant, so in the calibrated 
 calibrated frame that makes it so against the up direction the accelerometer measured
 with each sample. The rotation about up itself is left at zero: gravity cannot see it.
 
-``UpTracker`` gives that up direction in the sensor frame: the raw specific force,
-low-passed along the gyro's rotation (a complementary filter), so a walker's accelerations
-average out while turns are followed without lag. It stays in raw accelerometer units so
-that samples stored before and after the accelerometer calibration changes (the turn-axis
-levelling lands mid-walk) are all mapped with the calibration in use at the fit. The gyro is
-used only once its bias is calibrated: an uncorrected bias b would hold the estimate
-``b * time constant`` off (6 deg for 3 deg/s), and a board turning about the vertical
-leaves up where it is anyway. Pure Python floats: it runs once per IMU message on the
-calibration node's hot path.
+``UpTracker`` gives that up direction in the sensor frame the way the dead reckoning's
+attitude filter sees it: the raw specific force low-passed over a few gait cycles while the
+board is not turning, and held while it turns (the filter gates its accelerometer
+correction off in turns too). Both then carry the same accelerometer error, so the
+compass is aligned with the tilt it will be projected with; a gyro-propagated tracker
+would instead drift towards the true vertical during turns (the turn axis is the true
+vertical) and disagree with the filter by the accelerometer's remaining tilt error. It
+stays in raw accelerometer units so that samples stored before and after the
+accelerometer calibration changes (the turn-axis levelling lands mid-walk) are all mapped
+with the calibration in use at the fit. Pure Python floats: it runs once per IMU message
+on the calibration node's hot path.
 """
 import math
 
@@ -32,6 +34,10 @@ from scipy.spatial.transform import Rotation
 UP_TIME_CONSTANT_S = 2.0
 # An up direction older than this at a magnetometer sample is not used.
 UP_MAX_AGE_S = 0.5
+# Turning faster than this (rad/s, low-passed over RATE_TIME_CONSTANT_S) holds the average:
+# the dead-reckoning filter's accel_max_turn_rate.
+HOLD_ABOVE_RATE = 0.3
+RATE_TIME_CONSTANT_S = 0.5
 # The fraction of band samples that need an up direction for the alignment to run.
 MIN_ALIGNED_FRACTION = 0.5
 # Alignments larger than this are refused as a sign of a wrong frame or a bad accelerometer.
@@ -51,9 +57,10 @@ class UpTracker:
         self._up = None
         self._t = None
         self._settled_t = None
+        self._rate = 0.0
 
     def update(self, t, accel, gyro=None):
-        """Feed one sample: raw specific force (any unit), bias-free rate (rad/s) or None."""
+        """Feed one sample: raw specific force (any unit) and angular rate (rad/s) or None."""
         ax, ay, az = float(accel[0]), float(accel[1]), float(accel[2])
         norm = math.sqrt(ax * ax + ay * ay + az * az)
         if not norm > 0.0 or not math.isfinite(norm):
@@ -62,21 +69,20 @@ class UpTracker:
             self._up = [ax, ay, az]
             self._t = t
             self._settled_t = t + 3.0 * self.time_constant_s
+            self._rate = 0.0
             return
         dt = t - self._t
         self._t = t
+        if gyro is not None:
+            wx, wy, wz = float(gyro[0]), float(gyro[1]), float(gyro[2])
+            rate = math.sqrt(wx * wx + wy * wy + wz * wz)
+            if math.isfinite(rate):
+                self._rate += dt / (RATE_TIME_CONSTANT_S + dt) * (rate - self._rate)
+        if self._rate > HOLD_ABOVE_RATE:
+            return
         ux, uy, uz = self._up
-        wx, wy, wz = (0.0, 0.0, 0.0) if gyro is None else (
-            float(gyro[0]), float(gyro[1]), float(gyro[2]))
-        if math.isfinite(wx + wy + wz):
-            # A world-fixed vector seen from a body turning at w: du/dt = -w x u = u x w.
-            ux, uy, uz = (ux + (uy * wz - uz * wy) * dt, uy + (uz * wx - ux * wz) * dt,
-                          uz + (ux * wy - uy * wx) * dt)
         gain = dt / (self.time_constant_s + dt)
-        ux += gain * (ax - ux)
-        uy += gain * (ay - uy)
-        uz += gain * (az - uz)
-        self._up = [ux, uy, uz]
+        self._up = [ux + gain * (ax - ux), uy + gain * (ay - uy), uz + gain * (az - uz)]
 
     def up_at(self, t):
         """Return the settled averaged specific force (3,) if fresh at ``t``, else None."""

@@ -292,7 +292,7 @@ class CalibrationProcessor:
             gyro_channel.skip('nonfinite')
             return None
         gyro_calibrated = gyro_channel.applied.model != 'identity'
-        self._up.update(t, accel, gyro_out if gyro_calibrated else None)
+        self._up.update(t, accel, gyro_out)
         accel_ok = self._learnable(accel_channel, accel)
         gyro_ok = self._learnable(gyro_channel, gyro)
         if accel_ok:
