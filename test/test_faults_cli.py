@@ -3,8 +3,10 @@ The command-line tool on bad input: a one-line reason and a non-zero exit, never
 
 Every command that reads a file is given the broken versions a user produces by accident:
 missing files, empty or non-CSV files, wrong columns, rows of NaN, a directory that is not a
-bag, a bag cut in half, unusable parameters. Most cases run ``main()`` in-process (fast); two
-run ``python -m calib3d_ros`` as a real process, where a traceback would be visible.
+bag, a bag cut in half, unusable or misspelt parameters. A misspelt parameter or node name
+and a recording without one finite sample are usage errors (exit 2). Most cases run
+``main()`` in-process (fast); three run ``python -m calib3d_ros`` as a real process, where a
+traceback would be visible.
 """
 from pathlib import Path
 import shutil
@@ -48,6 +50,18 @@ def broken(tmp_path_factory):
     (root / 'bad_yaml.yaml').write_text('{{{ not yaml\n')
     (root / 'out_of_range.yaml').write_text(
         '/**:\n  ros__parameters:\n    mag.window_size: 1\n')
+    (root / 'typo_sensor_key.yaml').write_text(
+        '/**:\n  ros__parameters:\n    mag: {min_coverag: 0.1}\n')
+    (root / 'typo_node_key.yaml').write_text(
+        '/**:\n  ros__parameters:\n    stale_timeout: 3.0\n')
+    (root / 'typo_section.yaml').write_text(
+        '/**:\n  ros__parameters:\n    mag.window_size: 300\n'
+        'calibration_nodee:\n  ros__parameters:\n    mag.min_coverage: 0.2\n')
+    (root / 'no_calibration_section.yaml').write_text(
+        'dead_reckoning_node:\n  ros__parameters:\n    mode: pdr\n')
+    (root / 'typo_dead_reckoning_key.yaml').write_text(
+        '/**:\n  ros__parameters:\n    filter:\n      gyro_nois: 0.003\n')
+    (root / 'binary.yaml').write_bytes(b'\xff\xfe\x00\x81 not text')
     return root
 
 
@@ -90,7 +104,18 @@ CASES = [
                                 '{d}/bad_yaml.yaml'], 'not valid YAML'),
     ('replay-out-of-range-params', ['replay', '{bag}', '--output', '{d}/r8', '--params',
                                     '{d}/out_of_range.yaml'], 'window_size'),
+    ('replay-binary-params', ['replay', '{bag}', '--output', '{d}/r9', '--params',
+                              '{d}/binary.yaml'], 'cannot read'),
     ('evaluate-missing-bag', ['evaluate', '{d}/absent'], 'no such bag'),
+    # Checked before the calibration session replays: a typo costs no waiting.
+    ('evaluate-typo-params', ['evaluate', '{bag}', '--params',
+                              '{d}/typo_dead_reckoning_key.yaml'],
+     "'filter.gyro_nois' is not a dead_reckoning_node parameter; did you mean "
+     "'filter.gyro_noise'?"),
+    ('evaluate-bad-yaml-params', ['evaluate', '{bag}', '--params', '{d}/bad_yaml.yaml'],
+     'not valid YAML'),
+    ('evaluate-binary-params', ['evaluate', '{bag}', '--params', '{d}/binary.yaml'],
+     'cannot read'),
     ('evaluate-truncated-bag', ['evaluate', '{d}/truncated_bag'], 'not a readable bag'),
     ('stability-wrong-columns', ['stability', '{d}/wrong_columns.csv', '--sensor', 'mag'],
      'header lacks'),
@@ -98,6 +123,30 @@ CASES = [
      'unknown scenario'),
     ('simulate-negative-duration', ['simulate', 'hip_walk_loop', '--duration', '-5',
                                     '--output', '{d}/s2'], 'duration must be'),
+]
+# Usage errors: exit 2, like a misspelt option. A misspelt parameter silently ignored would
+# leave its default in force; the reason names the key and the nearest valid name.
+EXIT_2_CASES = [
+    ('replay-typo-sensor-key', ['replay', '{bag}', '--output', '{d}/u1', '--params',
+                                '{d}/typo_sensor_key.yaml'],
+     "'mag.min_coverag' is not a calibration_node parameter; did you mean "
+     "'mag.min_coverage'?"),
+    ('replay-typo-node-key', ['replay', '{bag}', '--output', '{d}/u2', '--params',
+                              '{d}/typo_node_key.yaml'],
+     "'stale_timeout' is not a calibration_node parameter; did you mean 'stale_timeout_s'?"),
+    ('replay-typo-section', ['replay', '{bag}', '--output', '{d}/u3', '--params',
+                             '{d}/typo_section.yaml'],
+     "section 'calibration_nodee' is neither '/**' nor a calibration_node; did you mean "
+     "'calibration_node'?"),
+    ('replay-no-calibration-section', ['replay', '{bag}', '--output', '{d}/u4', '--params',
+                                       '{d}/no_calibration_section.yaml'],
+     "no '/**' or 'calibration_node' section (sections: 'dead_reckoning_node')"),
+    # Enough rows for the smallest counts: before, this printed a table of rejected fits
+    # and exited 0.
+    ('stability-nan-rows', ['stability', '{d}/nan_rows.csv', '--sensor', 'mag', '--counts',
+                            '50,100'], 'no finite samples: all 100 samples'),
+    ('stability-inf-rows', ['stability', '{d}/inf_rows.csv', '--sensor', 'mag', '--counts',
+                            '50,100'], 'no finite samples'),
 ]
 
 
@@ -114,7 +163,8 @@ def _one_line_reason(err, out):
     return lines[0]
 
 
-@pytest.mark.parametrize('case, argv, reason', CASES, ids=[c[0] for c in CASES])
+@pytest.mark.parametrize('case, argv, reason', CASES + EXIT_2_CASES,
+                         ids=[c[0] for c in CASES + EXIT_2_CASES])
 def test_bad_input_gives_one_line_and_a_non_zero_exit(broken, capsys, case, argv, reason):
     code = main(_fill(argv, broken))
     captured = capsys.readouterr()
@@ -124,14 +174,46 @@ def test_bad_input_gives_one_line_and_a_non_zero_exit(broken, capsys, case, argv
     assert line.split(':', 1)[0] == argv[0], f'the reason should name the command: {line}'
 
 
-@pytest.mark.parametrize('argv, reason', [
-    (['replay', '{d}/truncated_bag', '--output', '{d}/p1'], 'bag'),
-    (FIT + ['{d}/random.csv', '--output', '{d}/p.yaml'], 'cannot read'),
+@pytest.mark.parametrize('case, argv, reason', EXIT_2_CASES, ids=[c[0] for c in EXIT_2_CASES])
+def test_a_misspelt_parameter_or_no_finite_sample_exits_2(broken, capsys, case, argv,
+                                                          reason):
+    assert main(_fill(argv, broken)) == 2, case
+    captured = capsys.readouterr()
+    line = _one_line_reason(captured.err, captured.out)
+    assert reason in line, line
+    # Refused before anything ran: no output bag was started.
+    output = argv[argv.index('--output') + 1] if '--output' in argv else None
+    if output is not None:
+        assert not Path(_fill([output], broken)[0]).exists()
+
+
+def test_the_shipped_calibration_configs_pass_the_parameter_check(tmp_path):
+    # The check must refuse typos only: every config/calibration*.yaml names real parameters.
+    from calib3d_ros.ros.bag_replay import parse_parameters_file
+    configs = sorted((REPO_ROOT / 'config').glob('calibration*.yaml'))
+    assert len(configs) >= 2
+    for config in configs:
+        assert parse_parameters_file(config), config
+    merged = tmp_path / 'merged.yaml'
+    merged.write_text('/**:\n  ros__parameters:\n    use_sim_time: true\n'
+                      '    diagnostics_period_s: 0.5\n    markers.enabled: true\n'
+                      'board/calibration_node:\n  ros__parameters:\n    gyro:\n'
+                      '      static_gyro_std: 0.02\n'
+                      'dead_reckoning_node:\n  ros__parameters:\n    mode: zupt\n')
+    assert parse_parameters_file(merged) == {'markers': {'enabled': True},
+                                             'gyro': {'static_gyro_std': 0.02}}
+
+
+@pytest.mark.parametrize('argv, reason, code', [
+    (['replay', '{d}/truncated_bag', '--output', '{d}/p1'], 'bag', 1),
+    (FIT + ['{d}/random.csv', '--output', '{d}/p.yaml'], 'cannot read', 1),
+    (['replay', '{bag}', '--output', '{d}/p2', '--params', '{d}/typo_sensor_key.yaml'],
+     "did you mean 'mag.min_coverage'?", 2),
 ])
-def test_as_a_process_the_reason_is_on_stderr_without_traceback(broken, argv, reason):
+def test_as_a_process_the_reason_is_on_stderr_without_traceback(broken, argv, reason, code):
     result = subprocess.run([sys.executable, '-m', 'calib3d_ros'] + _fill(argv, broken),
                             capture_output=True, text=True, timeout=120, cwd=REPO_ROOT)
-    assert result.returncode != 0
+    assert result.returncode == code
     assert 'Traceback' not in result.stderr + result.stdout
     lines = [line for line in result.stderr.splitlines() if line.strip()]
     assert len(lines) == 1 and reason in lines[0], result.stderr

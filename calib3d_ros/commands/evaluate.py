@@ -17,7 +17,7 @@ from calib3d_ros.estimation.calibration_model import CalibrationEstimate
 from calib3d_ros.navigation.dead_reckoning import MODES
 from calib3d_ros.navigation.evaluation import (
     closed_loop_error, error_against_distance, evaluate_trajectory, EvaluationError)
-from calib3d_ros.ros.bag_replay import replay_bag, ReplayError
+from calib3d_ros.ros.bag_replay import replay_bag, ReplayError, UnknownParameterError
 from calib3d_ros.ros.conversions import (
     make_imu, make_magnetic_field, seconds_to_stamp, stamp_to_seconds)
 from calib3d_ros.storage.bags import BagError, BagWriter, read_bag
@@ -307,6 +307,13 @@ def run(args):
     """Run the evaluation; return the exit code."""
     try:
         params = _load_params(args.params) if args.params else None
+    except UnknownParameterError as error:
+        print(f'evaluate: {error}', file=sys.stderr)
+        return 2
+    except (ReplayError, OSError, ValueError) as error:
+        print(f'evaluate: {error}', file=sys.stderr)
+        return 1
+    try:
         report = evaluate_bag(args.bag, mode=args.mode, plots_dir=args.plots,
                               one_off_duration_s=args.one_off_duration,
                               closed_loop=args.closed_loop, dead_reckoning_params=params,
@@ -339,11 +346,32 @@ def default_dead_reckoning_params():
 
 
 def _load_params(path):
-    with open(path) as stream:
-        data = yaml.safe_load(stream) or {}
-    for value in data.values():
-        if isinstance(value, dict) and 'ros__parameters' in value:
-            return value['ros__parameters']
+    """
+    Return the first ros__parameters block of a dead_reckoning_node parameter file.
+
+    Checked here, before any replay runs: a misspelt name raises UnknownParameterError with
+    the nearest valid name, unreadable YAML a ReplayError, instead of failing minutes later
+    (or, for YAML, with a traceback).
+    """
+    from calib3d_ros.navigation.dead_reckoning import PARAMETERS
+    from calib3d_ros.ros.bag_replay import check_parameter_names
+    from calib3d_ros.ros.dead_reckoning_processor import flatten_parameters, OUTPUT_KEYS
+    try:
+        with open(path, encoding='utf-8') as stream:
+            data = yaml.safe_load(stream) or {}
+    except UnicodeDecodeError as error:
+        raise ValueError(f'{path}: cannot read: {error}') from None
+    except yaml.YAMLError as error:
+        raise ValueError(f'{path}: not valid YAML: {" ".join(str(error).split())}') from None
+    if not isinstance(data, dict):
+        raise ValueError(f'{path}: expected a mapping of node names to ros__parameters')
+    known = {spec.name for spec in PARAMETERS} | set(OUTPUT_KEYS)
+    for name, value in data.items():
+        if isinstance(value, dict) and isinstance(value.get('ros__parameters'), dict):
+            params = value['ros__parameters']
+            check_parameter_names(path, name, flatten_parameters(params), known,
+                                  'dead_reckoning_node')
+            return params
     raise ValueError(f'{path}: no ros__parameters block')
 
 

@@ -32,10 +32,23 @@ def add_arguments(parser):
 
 
 def run(args):
-    """Replay, print the summary; return 0, or 1 with a one-line reason on failure."""
-    from calib3d_ros.ros.bag_replay import parse_parameters_file, replay_bag, ReplayError
+    """
+    Replay, print the summary; return 0, or non-zero with a one-line reason on failure.
+
+    2: the parameter file names a parameter or node that does not exist (a usage error,
+    like a misspelt option); 1: anything else that stops the replay.
+    """
+    from calib3d_ros.ros.bag_replay import (
+        parse_parameters_file, replay_bag, ReplayError, UnknownParameterError)
     try:
         params = parse_parameters_file(args.params) if args.params else None
+    except UnknownParameterError as error:
+        print(f'replay: {error}', file=sys.stderr)
+        return 2
+    except ReplayError as error:
+        print(f'replay: {error}', file=sys.stderr)
+        return 1
+    try:
         result = replay_bag(args.input_bag, args.output, params=params,
                             dead_reckoning=args.dead_reckoning, variant=args.variant,
                             one_off_duration_s=args.one_off_duration, keep_messages=False)

@@ -10,7 +10,8 @@ from pathlib import Path
 import sys
 
 from calib3d_ros.commands.fit import InputError, read_samples
-from calib3d_ros.estimation.stability import PAPER_COUNTS, stability_table
+from calib3d_ros.estimation.stability import (
+    NoFiniteSamplesError, PAPER_COUNTS, stability_table)
 
 NAME = 'stability'
 HELP = "the paper's Table I: fits from the first N samples for growing N, and their spread"
@@ -34,7 +35,7 @@ def add_arguments(parser):
 
 
 def run(args):
-    """Run the command; return the exit code."""
+    """Run the command; return 0, 2 (bad --counts, no finite sample) or 1 (other failures)."""
     try:
         counts = [int(c) for c in args.counts.split(',') if c.strip()]
     except ValueError:
@@ -44,6 +45,9 @@ def run(args):
         samples = read_samples(args.input, args.sensor, topic=args.topic, planar=args.planar)
         table = stability_table(samples, args.sensor, counts=counts, model=args.model,
                                 field=args.field, method=args.method)
+    except NoFiniteSamplesError as error:
+        print(f'stability: {args.input}: {error}', file=sys.stderr)
+        return 2
     except (InputError, ValueError) as error:
         print(f'stability: {error}', file=sys.stderr)
         return 1

@@ -18,6 +18,10 @@ PAPER_COUNTS = tuple(range(200, 5801, 400))
 MAX_RELATIVE_STDDEV = 0.02
 
 
+class NoFiniteSamplesError(ValueError):
+    """Every sample has a NaN or Inf: there is nothing to fit, not a table of failed fits."""
+
+
 @dataclass
 class StabilityRow:
     """One estimate: sample count, the fit, and whether it is confident."""
@@ -69,11 +73,15 @@ def stability_table(samples, sensor, counts=PAPER_COUNTS, model='sphere', field=
     Return the StabilityTable of fits to the first N samples for each N in ``counts``.
 
     ``method`` is 'ours' (fit_calibration) or 'paper' (the paper's iterative sphere fit).
-    Counts beyond the number of samples are skipped.
+    Counts beyond the number of samples are skipped. Raise NoFiniteSamplesError when no
+    sample is finite (a table of N rejected fits would look like a result).
     """
     samples = np.asarray(samples, dtype=float)
     if samples.ndim != 2 or samples.shape[1] not in (2, 3):
         raise ValueError(f'samples must be (N, 3) or (N, 2), not {samples.shape}')
+    if not np.any(np.all(np.isfinite(samples), axis=1)):
+        raise NoFiniteSamplesError(
+            f'no finite samples: all {len(samples)} samples have a NaN or Inf value')
     if method not in ('ours', 'paper'):
         raise ValueError(f"method must be 'ours' or 'paper', not {method!r}")
     counts = sorted({int(c) for c in counts if 0 < int(c) <= len(samples)})

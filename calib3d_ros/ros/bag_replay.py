@@ -14,12 +14,13 @@ then float64 fields) is read with numpy, handed to the processor's array methods
 into a copy of the input bytes. A test pins that this gives the bytes of the message path.
 """
 from dataclasses import dataclass, field as dataclass_field
+import difflib
 from pathlib import Path
 import struct
 import time
 
 from calib3d_ros.ros.calibration_processor import (
-    CalibrationProcessor, orientation_passed_through)
+    CalibrationProcessor, default_parameters, orientation_passed_through)
 from calib3d_ros.ros.conversions import nanoseconds_to_stamp
 from calib3d_ros.storage.bags import BagError, BagWriter, list_topics, type_name, TYPESTORE
 import numpy as np
@@ -37,6 +38,10 @@ DIAGNOSTICS_PERIOD_NS = 1_000_000_000
 # Top-level node parameters the processor understands (the rest belongs to other nodes).
 CALIBRATION_KEYS = ('accel', 'gyro', 'mag', 'calibration_file', 'save_min_interval_s',
                     'stale_timeout_s', 'markers')
+CALIBRATION_NODE = 'calibration_node'
+# A section whose last name is this similar to calibration_node is taken for a typo of it,
+# not for another node's section (dead_reckoning_node scores 0.51, calibration_nodee 0.97).
+_SECTION_TYPO_RATIO = 0.8
 # In a replay the queued samples are learned in batches of this many messages: the
 # calibration applied lags by at most this many samples, and the replay runs faster.
 REPLAY_LEARN_BATCH = 16
@@ -51,6 +56,10 @@ _NO_ORIENTATION = (np.array([0.0, 0.0, 0.0, 1.0]), np.array([-1.0] + [0.0] * 8))
 
 class ReplayError(Exception):
     """A replay that cannot start (no such bag, no raw topics, bad parameters)."""
+
+
+class UnknownParameterError(ReplayError):
+    """A parameter file naming a parameter (or node) that does not exist: a typo."""
 
 
 @dataclass
@@ -89,26 +98,31 @@ def parse_parameters_file(path):
 
     Sections ``/**`` and any node name ending in ``calibration_node`` are merged (in file
     order); ``a.b: 1`` and nested ``a: {b: 1}`` forms are both accepted. Raise ReplayError
-    with the reason on a file that cannot be used.
+    with the reason on a file that cannot be used, UnknownParameterError (naming the nearest
+    valid name) on a parameter calibration_node does not have, on a section name that looks
+    like a misspelt calibration_node, or when no section applies to calibration_node.
     """
-    try:
-        with open(path, encoding='utf-8') as stream:
-            document = yaml.safe_load(stream)
-    except OSError as error:
-        raise ReplayError(f'{path}: cannot read: {error}') from None
-    except yaml.YAMLError as error:
-        raise ReplayError(f'{path}: not valid YAML: {" ".join(str(error).split())}') from None
-    if not isinstance(document, dict):
-        raise ReplayError(f'{path}: expected a mapping of node names to ros__parameters')
+    document = _load_parameter_document(path)
+    known = calibration_parameter_names()
     flat = {}
+    applied = []
     for node_name, section in document.items():
         name = str(node_name)
-        if name != '/**' and not name.rstrip('/').endswith('calibration_node'):
+        if name != '/**' and not name.rstrip('/').endswith(CALIBRATION_NODE):
+            _refuse_misspelt_section(path, name)
             continue
         if not isinstance(section, dict) or not isinstance(section.get('ros__parameters'),
                                                            dict):
             raise ReplayError(f'{path}: {name} has no ros__parameters mapping')
-        flat.update(_flatten(section['ros__parameters']))
+        section_flat = _flatten(section['ros__parameters'])
+        check_parameter_names(path, name, section_flat, known, CALIBRATION_NODE)
+        flat.update(section_flat)
+        applied.append(name)
+    if not applied:
+        sections = ', '.join(repr(str(name)) for name in document) or 'none'
+        raise UnknownParameterError(
+            f"{path}: no '/**' or '{CALIBRATION_NODE}' section (sections: {sections}); "
+            'nothing in it applies to the calibration node')
     nested = {}
     for name, value in flat.items():
         parts = name.split('.')
@@ -121,6 +135,56 @@ def parse_parameters_file(path):
                 raise ReplayError(f'{path}: {name} mixes a value and a group')
         node[parts[-1]] = value
     return nested
+
+
+def calibration_parameter_names():
+    """Return every (dotted) parameter name calibration_node has, and ROS's use_sim_time."""
+    # Imported here: the node module is only needed for its table of node-level names, and
+    # the table keeps the replay and the node agreeing on what exists.
+    from calib3d_ros.ros.calibration_node import NODE_PARAMETERS
+    return set(_flatten(default_parameters())) | set(NODE_PARAMETERS) | {'use_sim_time'}
+
+
+def check_parameter_names(path, section, flat, known, node):
+    """
+    Raise UnknownParameterError for the first name of ``flat`` that is not in ``known``.
+
+    The message names the parameter, its section and file, and the nearest valid name: a
+    typo silently ignored would leave the default in force without anybody noticing.
+    """
+    for name in flat:
+        if name not in known:
+            raise UnknownParameterError(
+                f"{path}: {section}: '{name}' is not a {node} parameter; did you mean "
+                f"'{nearest_name(name, known)}'?")
+
+
+def nearest_name(name, candidates):
+    """Return the candidate most similar to ``name`` (difflib ratio)."""
+    matches = difflib.get_close_matches(name, sorted(candidates), n=1, cutoff=0.0)
+    return matches[0] if matches else ''
+
+
+def _refuse_misspelt_section(path, name):
+    namespace, _, last = name.rstrip('/').rpartition('/')
+    if difflib.SequenceMatcher(None, last, CALIBRATION_NODE).ratio() >= _SECTION_TYPO_RATIO:
+        suggestion = f'{namespace}/{CALIBRATION_NODE}' if namespace else CALIBRATION_NODE
+        raise UnknownParameterError(
+            f"{path}: section '{name}' is neither '/**' nor a {CALIBRATION_NODE}; did you "
+            f"mean '{suggestion}'?")
+
+
+def _load_parameter_document(path):
+    try:
+        with open(path, encoding='utf-8') as stream:
+            document = yaml.safe_load(stream)
+    except (OSError, UnicodeDecodeError) as error:
+        raise ReplayError(f'{path}: cannot read: {error}') from None
+    except yaml.YAMLError as error:
+        raise ReplayError(f'{path}: not valid YAML: {" ".join(str(error).split())}') from None
+    if not isinstance(document, dict):
+        raise ReplayError(f'{path}: expected a mapping of node names to ros__parameters')
+    return document
 
 
 def _flatten(mapping, prefix=''):

@@ -419,7 +419,9 @@ class CalibrationProcessor:
             latest = {}
             # Band fits map their stored up samples with the accelerometer calibration of now.
             self.channels['mag'].calibrator.gravity_calibration = self.channels['accel'].applied
-            while self._queue:
+            # Only what is queued now: a learner slower than the input would otherwise never
+            # leave this loop, and never refit.
+            for _ in range(len(self._queue)):
                 item = self._queue.popleft()
                 sensor, t = item[0], item[1]
                 channel = self.channels[sensor]
