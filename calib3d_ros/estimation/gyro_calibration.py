@@ -64,6 +64,10 @@ _MAG_SOFT_IRON = 0.08            # relative error of a rotation-induced raw fiel
 # its timing error is taken as this fraction of the gyro period.
 _MAG_LAG_PERIODS = 0.6
 _MAG_JUMP = 0.2                  # relative change between consecutive readings: a new offset
+# Gyro steps of an open mag interval are kept as rotation vectors and folded into its
+# rotation in batches; a mag reading that never changes (a stuck sensor) keeps an interval
+# open for ever, so this many steps at most wait to be folded in.
+_MAX_PENDING_STEPS = 4096
 
 
 _EYE3 = np.eye(3)
@@ -106,7 +110,10 @@ class GyroCalibrator:
         self._motion_info = np.zeros((6, 6))
         self._motion_rhs = np.zeros(6)
         self._rest = deque(maxlen=50)
-        self._rest_sum = np.zeros(3)
+        # The per-sample state (rest sums, intervals, the mag preintegration) is kept in
+        # Python floats: numpy costs ~1 us per operation on a 3-vector, and add_sample runs
+        # for every IMU sample.
+        self._rest_sum = [0.0, 0.0, 0.0]
         self._rest_sq = 0.0
         self._rest_count = 0
         self._rest_start = None
@@ -119,8 +126,15 @@ class GyroCalibrator:
         self._mag_rows = deque()
         self._mag_equations = None
         self._linear_d = np.zeros(3)
+        self._rate_model_of = None
+        self._rate_model = None
         self._mag_offset = np.zeros(3)
-        self._axes = deque(maxlen=self.config.window_size)
+        # Unit rotation axes of the motion rows, a ring of the newest window_size (the
+        # coverage does not depend on their order; converting a deque of 3000 arrays to one
+        # array costs ~1 ms at every refit).
+        self._axes = np.empty((self.config.window_size, 3))
+        self._axes_count = 0
+        self._axes_next = 0
         self._last_t = None
         self._last_gyro = None
         self._last_fit_t = None
@@ -152,8 +166,8 @@ class GyroCalibrator:
         Return True when the sample was usable (finite, time going forward).
         """
         self.samples_seen += 1
-        gyro = np.asarray(gyro_raw, dtype=float).reshape(-1)
-        if gyro.size != 3 or not np.all(np.isfinite(gyro)):
+        gyro = _finite_or_none(gyro_raw)
+        if gyro is None:
             self.samples_rejected_nonfinite += 1
             return False
         accel = _finite_or_none(accel_calibrated)
@@ -174,12 +188,16 @@ class GyroCalibrator:
             self._mag_pre = None
             self._start_intervals(accel, mag)
             return True
-        increment = 0.5 * (gyro + previous_gyro) * dt
+        increment = (0.5 * (gyro[0] + previous_gyro[0]) * dt,
+                     0.5 * (gyro[1] + previous_gyro[1]) * dt,
+                     0.5 * (gyro[2] + previous_gyro[2]) * dt)
         self._preintegrate_mag(t, increment, dt, gyro, mag)
+        accel_norm = None
         if accel is not None:
-            self._track_accel_norm(accel)
-        for name, vector in (('accel', accel), ('mag', mag)):
-            self._extend_interval(name, vector, increment, dt)
+            accel_norm = _norm3(accel)
+            self._track_accel_norm(accel_norm)
+        self._extend_interval('accel', accel, accel_norm, increment, dt)
+        self._extend_interval('mag', mag, None if mag is None else _norm3(mag), increment, dt)
         return True
 
     def update(self, t):
@@ -299,13 +317,16 @@ class GyroCalibrator:
         if static:
             if self._rest_start is None:
                 self._rest_start = t
-                self._rest_sum = np.zeros(3)
+                self._rest_sum = [0.0, 0.0, 0.0]
                 self._rest_sq = 0.0
                 self._rest_count = 0
                 self._rest_mag_first = self._rest_mag_last = None
                 self._rest_mag_turn = 0.0
-            self._rest_sum += gyro
-            self._rest_sq += float(gyro @ gyro)
+            rest_sum = self._rest_sum
+            rest_sum[0] += gyro[0]
+            rest_sum[1] += gyro[1]
+            rest_sum[2] += gyro[2]
+            self._rest_sq += gyro[0] * gyro[0] + gyro[1] * gyro[1] + gyro[2] * gyro[2]
             self._rest_count += 1
             self._track_rest_mag(t, mag)
         else:
@@ -313,20 +334,23 @@ class GyroCalibrator:
 
     def _track_rest_mag(self, t, mag):
         """Follow how fast the field turns during a rest segment (smoothed ends)."""
-        if mag is None or not _norm(mag) > 0.0:
+        if mag is None or not _norm3(mag) > 0.0:
             return
         if self._rest_mag_first is None:
-            self._rest_mag_first = [t, mag.copy(), 1]
-            self._rest_mag_last = mag.copy()
+            self._rest_mag_first = [t, mag, 1]
+            self._rest_mag_last = mag
             return
         first_t, first_sum, first_count = self._rest_mag_first
         if t - first_t < 0.3:
-            self._rest_mag_first = [first_t, first_sum + mag, first_count + 1]
-        self._rest_mag_last = self._rest_mag_last + 0.1 * (mag - self._rest_mag_last)
+            self._rest_mag_first = [first_t, tuple(a + b for a, b in zip(first_sum, mag)),
+                                    first_count + 1]
+        self._rest_mag_last = last = tuple(
+            a + 0.1 * (b - a) for a, b in zip(self._rest_mag_last, mag))
         elapsed = t - first_t
         if elapsed > 1.0:
-            start = self._rest_mag_first[1] / self._rest_mag_first[2]
-            change = _norm(self._rest_mag_last - start) / _norm(start)
+            count = self._rest_mag_first[2]
+            start = tuple(value / count for value in self._rest_mag_first[1])
+            change = _norm3(tuple(a - b for a, b in zip(last, start))) / _norm3(start)
             self._rest_mag_turn = change / (elapsed - 0.3)
 
     def _close_rest_segment(self, force=False):
@@ -336,14 +360,14 @@ class GyroCalibrator:
         duration = self._last_t - self._rest_start
         if (duration >= _MIN_REST_S and self._rest_count >= 10
                 and self._rest_mag_turn <= _REST_MAX_MAG_TURN):
-            mean = self._rest_sum / self._rest_count
+            mean = np.array(self._rest_sum) / self._rest_count
             spread = max(self._rest_sq / self._rest_count - float(mean @ mean), 0.0) / 3.0
             self._rest.append((mean, math.sqrt(spread), self._rest_count, duration,
                                self._last_t))
             self._new_rows += 1
         if not force or duration >= _MIN_REST_S:
             self._rest_start = None if not force else self._last_t
-            self._rest_sum = np.zeros(3)
+            self._rest_sum = [0.0, 0.0, 0.0]
             self._rest_sq = 0.0
             self._rest_count = 0
             self._rest_mag_first = self._rest_mag_last = None
@@ -406,7 +430,7 @@ class GyroCalibrator:
         self._rows.clear()
         self._motion_info[:] = 0.0
         self._motion_rhs[:] = 0.0
-        self._axes.clear()
+        self._axes_count = self._axes_next = 0
         return True
 
     def _restart_segments(self):
@@ -420,34 +444,41 @@ class GyroCalibrator:
 
     def _start_intervals(self, accel, mag):
         for name, vector in (('accel', accel), ('mag', mag)):
-            if vector is not None and _norm(vector) > 0.0:
-                self._intervals[name] = [vector / _norm(vector), np.zeros(3), 0.0,
-                                         True]
+            if vector is not None:
+                norm = _norm3(vector)
+                if norm > 0.0:
+                    self._intervals[name] = [
+                        (vector[0] / norm, vector[1] / norm, vector[2] / norm),
+                        [0.0, 0.0, 0.0], 0.0, True]
 
-    def _track_accel_norm(self, accel):
-        norm = float(_norm(accel))
+    def _track_accel_norm(self, norm):
         self._accel_norm = norm if self._accel_norm is None else (
             self._accel_norm + 0.01 * (norm - self._accel_norm))
 
-    def _extend_interval(self, name, vector, increment, dt):
+    def _extend_interval(self, name, vector, norm, increment, dt):
+        """Integrate one reference's interval ``[unit at start, sum of rate dt, T, usable]``."""
         interval = self._intervals.get(name)
-        if vector is None or not _norm(vector) > 0.0:
+        if vector is None or not norm > 0.0:
             self._intervals.pop(name, None)
             return
-        unit = vector / _norm(vector)
+        unit = (vector[0] / norm, vector[1] / norm, vector[2] / norm)
         if interval is None:
-            self._intervals[name] = [unit, np.zeros(3), 0.0, True]
+            self._intervals[name] = [unit, [0.0, 0.0, 0.0], 0.0, True]
             return
-        interval[1] = interval[1] + increment
+        integrated = interval[1]
+        integrated[0] += increment[0]
+        integrated[1] += increment[1]
+        integrated[2] += increment[2]
         interval[2] += dt
         if name == 'accel':
-            still = abs(_norm(vector) - self._accel_norm) <= (
+            still = abs(norm - self._accel_norm) <= (
                 _ACCEL_STILL_TOLERANCE * self._accel_norm)
             interval[3] = interval[3] and still
-        if _norm(interval[1]) >= _MAX_INTERVAL_ANGLE or interval[2] >= _MAX_INTERVAL_S:
+        if _norm3(integrated) >= _MAX_INTERVAL_ANGLE or interval[2] >= _MAX_INTERVAL_S:
             if interval[3]:
-                self._add_motion_rows(interval[0], unit, interval[1], interval[2])
-            self._intervals[name] = [unit, np.zeros(3), 0.0, True]
+                self._add_motion_rows(np.array(interval[0]), np.array(unit),
+                                      np.array(integrated), interval[2])
+            self._intervals[name] = [unit, [0.0, 0.0, 0.0], 0.0, True]
 
     def _preintegrate_mag(self, t, increment, dt, gyro, mag):
         """
@@ -460,19 +491,25 @@ class GyroCalibrator:
         if mag is None:
             self._mag_pre = None
             return
-        scale = np.diag(self._estimate.matrix)
-        linear_d = self._linear_d
-        if self._mag_pre is not None:
-            pre = self._mag_pre
-            step = _exp_so3(scale * increment - linear_d * dt)
-            pre['rotation'] = pre['rotation'] @ step
-            pre['jacobian'] = step.T @ pre['jacobian'] - _EYE3 * dt
+        scale, linear_d = self._current_rate_model()
+        pre = self._mag_pre
+        if pre is not None:
+            # Only the rotation vector of the step is kept here; the rotation and its
+            # Jacobian are formed for the whole interval when it closes (_add_mag_row).
+            pre['steps'].append((scale[0] * increment[0] - linear_d[0] * dt,
+                                 scale[1] * increment[1] - linear_d[1] * dt,
+                                 scale[2] * increment[2] - linear_d[2] * dt))
+            pre['dts'].append(dt)
+            if len(pre['dts']) >= _MAX_PENDING_STEPS:
+                _fold_steps(pre)
             pre['duration'] += dt
             pre['period'] = dt
-            pre['end_rate'] = float(_norm(scale * gyro - linear_d))
-        is_new = self._mag_last is None or not np.array_equal(mag, self._mag_last)
-        if is_new and self._mag_last is not None and (
-                _norm(mag - self._mag_last) > _MAG_JUMP * _norm(self._mag_last)):
+            pre['end'] = (gyro, scale, linear_d)
+        last = self._mag_last
+        is_new = last is None or mag != last
+        if is_new and last is not None and _norm3(
+                (mag[0] - last[0], mag[1] - last[1], mag[2] - last[2])) > \
+                _MAG_JUMP * _norm3(last):
             # Faster than any turn between two readings: the node switched from the raw to
             # a newly accepted mag calibration, or the hard iron stepped. The offset the
             # rows share is no longer one: start the window again.
@@ -484,25 +521,38 @@ class GyroCalibrator:
             return
         pre = self._mag_pre
         if pre is not None and pre['duration'] >= _MAG_INTERVAL_S:
-            self._add_mag_row(t, pre, mag, linear_d)
+            self._add_mag_row(t, pre, mag)
             pre = None
         if pre is None:
-            self._mag_pre = {'start': mag.copy(), 'rotation': np.eye(3),
-                             'jacobian': np.zeros((3, 3)), 'duration': 0.0,
-                             'linear_d': linear_d,
-                             'start_rate': float(_norm(scale * gyro - linear_d)),
-                             'end_rate': 0.0, 'period': dt}
+            self._mag_pre = {'start': np.array(mag), 'rotation': np.eye(3),
+                             'jacobian': np.zeros((3, 3)), 'steps': [], 'dts': [],
+                             'duration': 0.0, 'linear_d': self._linear_d,
+                             'start_rate': _rate_norm(gyro, scale, linear_d),
+                             'end': None, 'period': dt}
 
-    def _add_mag_row(self, t, pre, mag, linear_d):
+    def _current_rate_model(self):
+        """Return (scale, d at the linearisation point) as float tuples, cached."""
+        key = (self._estimate.matrix, self._linear_d)
+        if self._rate_model_of is None or key[0] is not self._rate_model_of[0] \
+                or key[1] is not self._rate_model_of[1]:
+            self._rate_model_of = key
+            self._rate_model = (tuple(np.diag(key[0]).tolist()),
+                                tuple(np.asarray(key[1], dtype=float).tolist()))
+        return self._rate_model
+
+    def _add_mag_row(self, t, pre, mag):
         """Store one closed interval; its equation is formed at the solve (relinearised)."""
+        _fold_steps(pre)
         rotation_t = pre['rotation'].T
+        jacobian = pre['jacobian']
         predicted = rotation_t @ pre['start']
         field = float(_norm(pre['start']))
         change = float(_norm(predicted - pre['start']))
+        end_rate = 0.0 if pre['end'] is None else _rate_norm(*pre['end'])
         variance = (2.0 * (_MAG_NOISE * field) ** 2 + (_MAG_SOFT_IRON * change) ** 2
-                    + ((pre['start_rate'] ** 2 + pre['end_rate'] ** 2)
+                    + ((pre['start_rate'] ** 2 + end_rate ** 2)
                        * (_MAG_LAG_PERIODS * pre['period'] * field) ** 2))
-        self._mag_rows.append((t, rotation_t, pre['jacobian'], pre['start'], mag,
+        self._mag_rows.append((t, rotation_t, jacobian, pre['start'], np.array(mag),
                                pre['linear_d'], 1.0 / variance))
         while self._mag_rows and t - self._mag_rows[0][0] > _MAG_WINDOW_S:
             self._mag_rows.popleft()
@@ -519,18 +569,28 @@ class GyroCalibrator:
         while self._mag_rows and np.max(np.abs(self._mag_rows[0][5] - current)) > \
                 _MAX_LINEARISATION_ERROR:
             self._mag_rows.popleft()
-        rows = [row for row in self._mag_rows
-                if np.max(np.abs(row[5] - current)) <= _MAX_LINEARISATION_ERROR]
+        if len(self._mag_rows) < _MIN_MAG_ROWS:
+            return None
+        linear_d = np.array([row[5] for row in self._mag_rows])
+        keep = np.max(np.abs(linear_d - current), axis=1) <= _MAX_LINEARISATION_ERROR
+        rows = [row for row, kept in zip(self._mag_rows, keep) if kept]
         if len(rows) < _MIN_MAG_ROWS:
             return None
-        info = np.zeros((6, 6))
-        rhs = np.zeros(6)
-        for _, rotation_t, jacobian, start, end, linear_d, weight in rows:
-            turned = _skew(rotation_t @ (start - self._mag_offset)) @ jacobian
-            design = np.hstack([turned, np.eye(3) - rotation_t])
-            target = end - rotation_t @ start + turned @ linear_d
-            info += weight * design.T @ design
-            rhs += weight * design.T @ target
+        # All rows at once (a window holds up to a minute of 1 s rows): per row,
+        # design = [[R^T (m0 - o)]x J, I - R^T], target = m1 - R^T m0 + [R^T (m0 - o)]x J d_lin.
+        rotation_t = np.array([row[1] for row in rows])
+        jacobian = np.array([row[2] for row in rows])
+        start = np.array([row[3] for row in rows])
+        end = np.array([row[4] for row in rows])
+        linear_d = linear_d[keep]
+        weight = np.array([row[6] for row in rows])
+        turned = _skew_rows(np.einsum('kij,kj->ki', rotation_t, start - self._mag_offset)
+                            ) @ jacobian
+        design = np.concatenate([turned, _EYE3 - rotation_t], axis=2)
+        target = (end - np.einsum('kij,kj->ki', rotation_t, start)
+                  + np.einsum('kij,kj->ki', turned, linear_d))
+        info = np.einsum('k,kij,kil->jl', weight, design, design)
+        rhs = np.einsum('k,kij,ki->j', weight, design, target)
         return info, rhs, rows
 
     def _move_linearisation(self, scaled_bias):
@@ -579,7 +639,9 @@ class GyroCalibrator:
         self._rows.append((design, end - start))
         self._motion_info += weight * design.T @ design
         self._motion_rhs += weight * design.T @ (end - start)
-        self._axes.append(integrated / max(_norm(integrated), 1e-12))
+        self._axes[self._axes_next] = integrated / max(_norm(integrated), 1e-12)
+        self._axes_next = (self._axes_next + 1) % len(self._axes)
+        self._axes_count = min(self._axes_count + 1, len(self._axes))
         self._new_rows += 1
 
     # ----------------------------------------------------------------- solve
@@ -597,9 +659,15 @@ class GyroCalibrator:
         """
         rest_info = np.zeros((6, 6))
         rest_rhs = np.zeros(6)
-        for mean, rate_sigma, _, _ in self._rest_rates(self._last_t):
-            block = np.hstack([np.diag(mean), -np.eye(3)])
-            rest_info += block.T @ block / rate_sigma ** 2
+        rates = self._rest_rates(self._last_t)
+        if rates:
+            # Per segment block = [diag(mean), -I] / sigma, so block^T block is
+            # [[diag(mean^2), -diag(mean)], [-diag(mean), I]] / sigma^2: summed at once.
+            means = np.array([rate[0] for rate in rates])
+            variances = np.array([rate[1] for rate in rates])[:, None] ** 2
+            rest_info[:3, :3] = np.diag(np.sum(means * means / variances, axis=0))
+            rest_info[:3, 3:] = rest_info[3:, :3] = np.diag(np.sum(-means / variances, axis=0))
+            rest_info[3:, 3:] = np.eye(3) * float(np.sum(1.0 / variances))
         if not self._rows and not self._rest:
             return self._rejected('no rest and no motion data yet')
         current_scale = np.diag(self._estimate.matrix).copy()
@@ -648,8 +716,8 @@ class GyroCalibrator:
             reason = f'bias from {source}, scale kept' + (
                 f' (motion scale 1-sigma {np.max(scale_std):.1%})' if self._rows else '')
         bias_std = np.sqrt(np.clip(np.diag(bias_cov), 0.0, np.inf))
-        coverage = coverage_fraction(np.vstack([np.array(self._axes), -np.array(self._axes)])
-                                     ) if self._axes else 0.0
+        axes = self._axes[:self._axes_count]
+        coverage = coverage_fraction(np.vstack([axes, -axes])) if self._axes_count else 0.0
         estimate = CalibrationEstimate(
             sensor='gyro', model='gyro', offset=bias, matrix=np.diag(scale), field=0.0,
             samples_used=len(self._rows) + sum(segment[2] for segment in self._rest),
@@ -673,14 +741,58 @@ def _norm(vector):
     return math.sqrt(float(vector @ vector))
 
 
-def _exp_so3(rotation_vector):
-    """Return the rotation matrix of a rotation vector (Rodrigues)."""
-    angle = math.sqrt(float(rotation_vector @ rotation_vector))
-    cross = _skew(rotation_vector)
-    if angle < 1e-8:
-        return _EYE3 + cross
-    return (_EYE3 + (math.sin(angle) / angle) * cross
-            + ((1.0 - math.cos(angle)) / angle ** 2) * (cross @ cross))
+def _norm3(vector):
+    """Return the Euclidean norm of a 3-sequence of Python floats."""
+    return math.sqrt(vector[0] * vector[0] + vector[1] * vector[1] + vector[2] * vector[2])
+
+
+def _rate_norm(gyro, scale, linear_d):
+    """Return ``|diag(scale) gyro - d|`` (floats)."""
+    x = scale[0] * gyro[0] - linear_d[0]
+    y = scale[1] * gyro[1] - linear_d[1]
+    z = scale[2] * gyro[2] - linear_d[2]
+    return math.sqrt(x * x + y * y + z * z)
+
+
+def _exp_so3(rotation_vectors):
+    """Return the rotation matrices (N, 3, 3) of rotation vectors (N, 3) (Rodrigues)."""
+    angle = np.sqrt(np.einsum('ij,ij->i', rotation_vectors, rotation_vectors))
+    cross = _skew_rows(rotation_vectors)
+    small = angle < 1e-8
+    safe = np.where(small, 1.0, angle)
+    first = np.where(small, 1.0, np.sin(safe) / safe)
+    second = np.where(small, 0.0, (1.0 - np.cos(safe)) / safe ** 2)
+    return (_EYE3 + first[:, None, None] * cross
+            + second[:, None, None] * (cross @ cross))
+
+
+def _fold_steps(pre):
+    """Fold an open mag interval's pending gyro steps into its rotation and Jacobian."""
+    if not pre['dts']:
+        return
+    rotation, jacobian = _preintegrate(pre['steps'], pre['dts'])
+    # Continuing the recursion from (R0, J0) over the new steps gives (R0 R, R^T J0 + J).
+    pre['jacobian'] = rotation.T @ pre['jacobian'] + jacobian
+    pre['rotation'] = pre['rotation'] @ rotation
+    pre['steps'], pre['dts'] = [], []
+
+
+def _preintegrate(steps, dts):
+    """
+    Return the rotation ``R = dR_1 ... dR_N`` of N >= 1 steps and its Jacobian by d.
+
+    The step recursion ``J_k = dR_k^T J_(k-1) - I dt_k`` (J_0 = 0) sums to
+    ``J_N = -R^T sum_k dt_k R_k`` with ``R_k = dR_1 ... dR_k``, so one prefix product over
+    the interval (log2 N batched products) replaces a 3x3 product per sample.
+    """
+    rotations = _exp_so3(np.array(steps, dtype=float))
+    shift = 1
+    while shift < len(dts):
+        rotations[shift:] = rotations[:-shift] @ rotations[shift:]
+        shift *= 2
+    rotation = rotations[-1]
+    jacobian = -rotation.T @ np.einsum('k,kij->ij', np.array(dts, dtype=float), rotations)
+    return rotation, jacobian
 
 
 def _skew(vector):
@@ -688,13 +800,26 @@ def _skew(vector):
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
+def _skew_rows(vectors):
+    """Return the cross-product matrices (N, 3, 3) of vectors (N, 3)."""
+    x, y, z = vectors.T
+    zero = np.zeros_like(x)
+    return np.stack([zero, -z, y, z, zero, -x, -y, x, zero], axis=1).reshape(-1, 3, 3)
+
+
 def _finite_or_none(vector):
+    """Return a finite 3-vector as a tuple of Python floats, else None."""
     if vector is None:
         return None
-    vector = np.asarray(vector, dtype=float).reshape(-1)
-    if vector.size != 3 or not np.all(np.isfinite(vector)):
+    values = np.asarray(vector, dtype=float)
+    if values.shape != (3,):
+        values = values.reshape(-1)
+        if values.size != 3:
+            return None
+    x, y, z = values.tolist()
+    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
         return None
-    return vector
+    return x, y, z
 
 
 def _format(value):

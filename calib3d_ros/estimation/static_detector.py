@@ -57,6 +57,8 @@ class StaticDetector:
     def reset(self):
         """Forget the history (the next samples start a new average)."""
         self._last_t = None
+        # Means are lists of Python floats: numpy costs ~1 us per operation on a 3-vector,
+        # and update() runs for every IMU sample of two calibrators.
         self._accel_mean = None
         self._accel_var = 0.0
         self._gyro_mean = None
@@ -65,16 +67,23 @@ class StaticDetector:
         self._samples = 0
         self._first_t = None
         self._floor_blocks = deque()
-        self._stored_floor = np.inf
+        self._stored_floor = math.inf
         self._block_start = None
-        self._block_min = np.inf
+        self._block_min = math.inf
+        # The smoothing factor depends on dt only, and dt is nearly always the last one.
+        self._alpha_dt = None
+        self._alpha = 1.0
+        # The squared gyro threshold changes only when the noise floor does (gyro_std and
+        # noise_ratio are fixed at construction).
+        self._threshold_floor = None
+        self._threshold_sq = self.gyro_std ** 2
         self.is_static = False
 
     @property
     def gyro_noise_floor(self):
         """Return the learnt windowed gyro deviation floor (RMS norm), or None before any."""
         floor = min(self._block_min, self._stored_floor)
-        return math.sqrt(floor) if np.isfinite(floor) else None
+        return math.sqrt(floor) if math.isfinite(floor) else None
 
     def gyro_threshold(self):
         """Return the windowed gyro RMS deviation (norm) below which the gyro counts still."""
@@ -86,12 +95,12 @@ class StaticDetector:
     @property
     def accel_mean(self):
         """Return the running accelerometer mean (None before any sample)."""
-        return None if self._accel_mean is None else self._accel_mean.copy()
+        return None if self._accel_mean is None else np.array(self._accel_mean)
 
     @property
     def gyro_mean(self):
         """Return the running gyroscope mean (None before any gyro sample)."""
-        return None if self._gyro_mean is None else self._gyro_mean.copy()
+        return None if self._gyro_mean is None else np.array(self._gyro_mean)
 
     def update(self, t, accel=None, gyro=None):
         """Add one sample (either may be None); return True when the sensor is static."""
@@ -100,26 +109,37 @@ class StaticDetector:
             self.reset()
             dt = 0.0
         self._last_t = t
-        self._first_t = t if self._first_t is None else self._first_t
+        if self._first_t is None:
+            self._first_t = t
         self._samples += 1
-        alpha = 1.0 if self._samples == 1 else 1.0 - np.exp(-max(dt, 1e-6) / self.window_s)
+        if self._samples == 1:
+            alpha = 1.0
+        elif dt == self._alpha_dt:
+            alpha = self._alpha
+        else:
+            alpha = 1.0 - math.exp(-max(dt, 1e-6) / self.window_s)
+            self._alpha_dt, self._alpha = dt, alpha
         still = True
         if accel is not None:
             self._accel_mean, self._accel_var = _weighted_update(
-                self._accel_mean, self._accel_var, np.asarray(accel, dtype=float), alpha)
-            still &= self._accel_var <= self.accel_std ** 2
+                self._accel_mean, self._accel_var, _floats(accel), alpha)
+            still = self._accel_var <= self.accel_std ** 2
         if gyro is not None:
-            gyro = np.asarray(gyro, dtype=float)
+            gyro = _floats(gyro)
             self._gyro_mean, self._gyro_var = _weighted_update(
                 self._gyro_mean, self._gyro_var, gyro, alpha)
             # The running variance starts from zero: only a settled one says what the noise is.
             if self.noise_ratio is not None and t - self._first_t >= 3.0 * self.window_s:
                 self._track_noise_floor(t)
-            still &= self._gyro_var <= self.gyro_threshold() ** 2
+            floor = min(self._block_min, self._stored_floor)
+            if floor != self._threshold_floor:
+                self._threshold_floor = floor
+                self._threshold_sq = self.gyro_threshold() ** 2
+            still = still and self._gyro_var <= self._threshold_sq
             if self.gyro_rate is not None:
-                still &= float(np.linalg.norm(gyro)) <= self.gyro_rate
+                still = still and math.sqrt(_dot(gyro, gyro)) <= self.gyro_rate
         # A few samples are needed before a variance means anything.
-        still &= self._samples >= 5
+        still = still and self._samples >= 5
         if not still:
             self._still_since = None
         elif self._still_since is None:
@@ -129,24 +149,49 @@ class StaticDetector:
 
     def _track_noise_floor(self, t):
         """Keep the minimum windowed variance per block of a few windows, over the memory."""
-        block_s = 4.0 * self.window_s
         if self._block_start is None:
             self._block_start = t
-        if t - self._block_start >= block_s:
+        if t - self._block_start >= 4.0 * self.window_s:
             self._floor_blocks.append((self._block_start, self._block_min))
-            self._block_start, self._block_min = t, np.inf
+            self._block_start, self._block_min = t, math.inf
             while self._floor_blocks and t - self._floor_blocks[0][0] > self.noise_memory_s:
                 self._floor_blocks.popleft()
             # A jump back in time can age every block out at once: keep the last floor then.
             self._stored_floor = min((value for _, value in self._floor_blocks),
                                      default=self._stored_floor)
-        self._block_min = min(self._block_min, self._gyro_var)
+        if self._gyro_var < self._block_min:
+            self._block_min = self._gyro_var
+
+
+def _floats(vector):
+    """Return a sample as a list of Python floats (what the running sums are kept in)."""
+    if type(vector) in (tuple, list):
+        try:
+            return [float(value) for value in vector]
+        except TypeError:  # nested: flattened below
+            pass
+    values = np.asarray(vector, dtype=float)
+    if values.ndim != 1:
+        values = values.reshape(-1)
+    return values.tolist()
+
+
+def _dot(a, b):
+    if len(a) == 3:
+        return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+    return sum(x * y for x, y in zip(a, b))
 
 
 def _weighted_update(mean, variance, value, alpha):
+    """Return the exponentially weighted (mean, variance) after one more sample."""
     if mean is None:
-        return value.copy(), 0.0
-    deviation = value - mean
-    mean = mean + alpha * deviation
-    variance = (1.0 - alpha) * (variance + alpha * float(deviation @ deviation))
-    return mean, variance
+        return value, 0.0
+    if len(value) == 3 and len(mean) == 3:
+        d0, d1, d2 = value[0] - mean[0], value[1] - mean[1], value[2] - mean[2]
+        mean = [mean[0] + alpha * d0, mean[1] + alpha * d1, mean[2] + alpha * d2]
+        return mean, (1.0 - alpha) * (variance + alpha * (d0 * d0 + d1 * d1 + d2 * d2))
+    if len(value) != len(mean):
+        raise ValueError(f'a sample of {len(value)} values after samples of {len(mean)}')
+    deviation = [v - m for v, m in zip(value, mean)]
+    mean = [m + alpha * d for m, d in zip(mean, deviation)]
+    return mean, (1.0 - alpha) * (variance + alpha * _dot(deviation, deviation))
