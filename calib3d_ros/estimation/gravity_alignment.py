@@ -13,33 +13,38 @@ tilt in Berlin). The field's angle to gravity is constant, so in the calibrated 
 calibrated frame that makes it so against the up direction the accelerometer measured
 with each sample. The rotation about up itself is left at zero: gravity cannot see it.
 
-``UpTracker`` gives that up direction in the sensor frame the way the dead reckoning's
-attitude filter sees it: the raw specific force low-passed over a few gait cycles while the
-board is not turning, and held while it turns (the filter gates its accelerometer
-correction off in turns too). Both then carry the same accelerometer error, so the
-compass is aligned with the tilt it will be projected with; a gyro-propagated tracker
-would instead drift towards the true vertical during turns (the turn axis is the true
-vertical) and disagree with the filter by the accelerometer's remaining tilt error. It
-stays in raw accelerometer units so that samples stored before and after the
-accelerometer calibration changes (the turn-axis levelling lands mid-walk) are all mapped
-with the calibration in use at the fit. Pure Python floats: it runs once per IMU message
-on the calibration node's hot path.
+``UpTracker`` gives that up direction in the sensor frame as the dead reckoning's attitude
+filter sees it while walking straight, which is most of the distance: the compass must be
+aligned with the tilt it will be projected with, not with the true one, and the two differ
+by the accelerometer's remaining error. While walking, the filter's tilt settles on the
+raw specific force averaged over a few gait cycles (its steady gain is a time constant of
+about 2 s); so does the tracker. While turning, the tracker holds its value in the body
+frame: the accelerometer's error is fixed to the body, so that is the tilt the filter
+comes back to after the turn. Two designs that failed, measured: carrying the estimate
+along the gyro and correcting in turns drifts towards the true vertical (a turn's axis),
++5/-3 deg heading out and back; low-passing only where the total rate is small picks gait
+phases (the hip rocks at 0.2-0.4 rad/s) and biases the average. It stays in raw
+accelerometer units so that samples stored before and after the accelerometer calibration
+changes (the turn-axis levelling lands mid-walk) are all mapped with the calibration in
+use at the fit. Pure Python floats: it runs once per IMU message on the calibration
+node's hot path.
 """
 import math
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-# Time constant of the accelerometer correction: several gait cycles.
-UP_TIME_CONSTANT_S = 2.0
+# Time constant of the accelerometer correction: the attitude filter's, about 2 s with its
+# default noise figures (gain ~0.045 per 10 Hz correction).
+UP_TIME_CONSTANT_S = 2.2
 # An up direction older than this at a magnetometer sample is not used.
 UP_MAX_AGE_S = 0.5
-# Turning faster than this (rad/s, low-passed over RATE_TIME_CONSTANT_S) holds the average:
-# the dead-reckoning filter's accel_max_turn_rate.
+# Turning about up faster than this (rad/s, low-passed over RATE_TIME_CONSTANT_S) stops the
+# correction: the attitude filter's accel_max_turn_rate and accel_time_constant.
 HOLD_ABOVE_RATE = 0.3
-RATE_TIME_CONSTANT_S = 0.5
-# The fraction of band samples that need an up direction for the alignment to run.
-MIN_ALIGNED_FRACTION = 0.5
+RATE_TIME_CONSTANT_S = 1.0
+# Band samples that need an up direction for the alignment to run (walking, not turning).
+MIN_ALIGNED_SAMPLES = 20
 # Alignments larger than this are refused as a sign of a wrong frame or a bad accelerometer.
 MAX_TILT_ALIGNMENT_DEG = 15.0
 
@@ -73,14 +78,16 @@ class UpTracker:
             return
         dt = t - self._t
         self._t = t
+        ux, uy, uz = self._up
         if gyro is not None:
             wx, wy, wz = float(gyro[0]), float(gyro[1]), float(gyro[2])
-            rate = math.sqrt(wx * wx + wy * wy + wz * wz)
-            if math.isfinite(rate):
-                self._rate += dt / (RATE_TIME_CONSTANT_S + dt) * (rate - self._rate)
-        if self._rate > HOLD_ABOVE_RATE:
+            if math.isfinite(wx + wy + wz):
+                # The rate about up, low-passed as the filter's turn detector does it.
+                about_up = (wx * ux + wy * uy + wz * uz) / math.sqrt(
+                    ux * ux + uy * uy + uz * uz)
+                self._rate += dt / (RATE_TIME_CONSTANT_S + dt) * (about_up - self._rate)
+        if abs(self._rate) > HOLD_ABOVE_RATE:
             return
-        ux, uy, uz = self._up
         gain = dt / (self.time_constant_s + dt)
         self._up = [ux + gain * (ax - ux), uy + gain * (ay - uy), uz + gain * (az - uz)]
 
@@ -103,7 +110,7 @@ def tilt_alignment(calibrated, ups, iterations=3):
     calibrated = np.asarray(calibrated, dtype=float)
     ups = np.asarray(ups, dtype=float)
     usable = np.all(np.isfinite(ups), axis=1)
-    if usable.sum() < max(10, MIN_ALIGNED_FRACTION * len(ups)):
+    if usable.sum() < MIN_ALIGNED_SAMPLES:
         return None
     points, ups = calibrated[usable], ups[usable]
     lengths = np.linalg.norm(ups, axis=1)
