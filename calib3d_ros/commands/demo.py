@@ -125,7 +125,11 @@ def _run_live_pipeline(args, output, bag_path, calibration_file, environment):
     logs.mkdir(exist_ok=True)
     simulator = {'scenario': args.scenario, 'seed': args.seed, 'mode': 'pty',
                  'port': str(port), 'speed': float(args.speed), 'publish_clock': True,
-                 'exit_at_end': True, 'duration_s': float(args.duration)}
+                 'exit_at_end': True, 'duration_s': float(args.duration),
+                 # /clock is discovered over DDS a second or two after the board's bytes
+                 # flow through the pty: without the lead the driver stamped the first
+                 # 10 simulated seconds (the stand and the gesture) 0.
+                 'clock_lead_s': 3.0}
     sim_time = {'use_sim_time': True}
     commands = {
         'sim_board': _node_command('sim_board_node', simulator),

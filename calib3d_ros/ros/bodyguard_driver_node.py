@@ -96,6 +96,8 @@ class BodyguardDriverNode(Node):
         self.create_timer(values['diagnostics_period_s'], self._publish_diagnostics,
                           clock=steady)
 
+    samples_before_clock = 0
+
     def _now(self):
         return self.get_clock().now().nanoseconds * 1e-9
 
@@ -114,7 +116,10 @@ class BodyguardDriverNode(Node):
             return
         now = self._now()
         for sample in self.parser.feed(self.link.read()):
-            if isinstance(sample, bodyguard.ImuSample):
+            if now <= 0.0:
+                # Under use_sim_time before the first /clock: a stamp of 0 is no stamp.
+                self.samples_before_clock += 1
+            elif isinstance(sample, bodyguard.ImuSample):
                 self._on_imu(sample, now)
             elif isinstance(sample, bodyguard.CompassSample):
                 self._on_compass(sample, now)

@@ -105,6 +105,8 @@ class InemoDriverNode(Node):
         self.create_timer(values['diagnostics_period_s'], self._publish_diagnostics,
                           clock=steady)
 
+    samples_before_clock = 0
+
     def _now(self):
         return self.get_clock().now().nanoseconds * 1e-9
 
@@ -125,7 +127,10 @@ class InemoDriverNode(Node):
             self.link.write(request)
         for frame in self.parser.feed(self.link.read()):
             sample = self.session.handle(frame, monotonic)
-            if sample is not None:
+            if sample is not None and now <= 0.0:
+                # Under use_sim_time before the first /clock: a stamp of 0 is no stamp.
+                self.samples_before_clock += 1
+            elif sample is not None:
                 self._publish_sample(sample, now)
         if not self.link.is_open:
             self.get_logger().warning(f'lost the board: {self.link.last_error}')

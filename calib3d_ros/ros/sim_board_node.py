@@ -43,6 +43,9 @@ PARAMETERS = (
     common.ParameterSpec('speed', 1.0, 'simulated seconds per wall second', low=0.01,
                          high=1000.0),
     common.ParameterSpec('publish_clock', False, 'publish /clock (simulated time)'),
+    common.ParameterSpec('clock_lead_s', 0.0, 'wall seconds to hold the scenario at its start '
+                         '(publishing /clock) so receivers have the clock before the first '
+                         'sample', low=0.0, high=60.0),
     common.ParameterSpec('frame_id', 'imu_link', 'frame_id of the direct-mode messages'),
     common.ParameterSpec('exit_at_end', False, 'shut down when the scenario ends'),
     common.ParameterSpec('field.magnitude_t', 49.5e-6, 'earth field magnitude, tesla',
@@ -96,6 +99,7 @@ class SimBoardNode(Node):
         self.runner = None
         self._published_s = 0.0
         self._started = time.monotonic()
+        self.clock_lead_s = float(values['clock_lead_s'])
         self.imu_pub = self.mag_pub = None
         if values['mode'] == 'pty':
             faults = FaultPlan(
@@ -136,7 +140,9 @@ class SimBoardNode(Node):
 
     def elapsed(self):
         """Return the simulated seconds since start."""
-        return (time.monotonic() - self._started) * self.speed
+        # During the lead /clock already runs (at the start time) but no sample is due: a
+        # driver stamping with a /clock it has not received yet would stamp them all 0.
+        return max(0.0, time.monotonic() - self._started - self.clock_lead_s) * self.speed
 
     def _tick(self):
         recording = self.recording
