@@ -48,8 +48,9 @@ def add_arguments(parser):
     parser.add_argument('--scenario', default='hip_walk_loop',
                         help='simulated scenario (default: hip_walk_loop, ~180 m indoor loop)')
     parser.add_argument('--seed', type=int, default=1, help='seed of the walk and the board')
-    parser.add_argument('--speed', type=float, default=4.0,
-                        help='simulated seconds per wall second (default 4)')
+    parser.add_argument('--speed', type=float, default=2.0,
+                        help='simulated seconds per wall second (default 2: at 4 a busy '
+                             '2-core machine drops a fifth of the calibrated messages)')
     parser.add_argument('--duration', type=float, default=0.0,
                         help='cut the scenario to this many seconds (0 = whole scenario)')
     parser.add_argument('--output-dir', default='demo_output',
