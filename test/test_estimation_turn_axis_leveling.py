@@ -84,3 +84,22 @@ def test_processor_applies_the_levelling_on_the_hip_and_saves_it():
     assert _tilt_error_deg(recording, accel.apply(standing)) < _tilt_error_deg(recording,
                                                                                standing)
     assert processor.channels['accel'].last_accept_t is not None
+
+
+def test_status_of_a_levelled_accelerometer_says_so():
+    from calib3d_ros.estimation.calibrator_config import CalibratorConfig
+    from calib3d_ros.estimation.online_calibrator import OnlineCalibrator
+    recording = simulate_scenario('hip_out_and_back', 2, duration_s=60.0)
+    truth = recording.true_calibration['gyro']
+    gyro = (recording.gyro - truth.offset) @ truth.matrix.T
+    leveler = TurnAxisLeveler()
+    calibrator = OnlineCalibrator(CalibratorConfig.default('accel'))
+    for k, t in enumerate(recording.imu_t):
+        leveler.update(t, recording.accel[k], gyro[k])
+        calibrator.add_sample(t, recording.accel[k], gyro=gyro[k])
+        calibrator.update(t)
+    calibrator.load(leveler.estimate())
+    status = calibrator.status(recording.imu_t[-1])
+    assert status.level == 'OK'
+    assert status.message.startswith('levelled from the gyro turn axis (offset only)')
+    assert status.values['model'] == 'offset'

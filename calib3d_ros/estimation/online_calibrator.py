@@ -355,6 +355,12 @@ class OnlineCalibrator:
                 message += f'; {coverage:.0%} coverage'
             elif hint and coverage < 0.5:
                 message += f' ({coverage:.0%} coverage, {hint} to improve)'
+        if estimate.extra.get('turn_axis') and state in ('rejected', 'collecting', 'converged'):
+            # A levelled hip accelerometer: its own fits are refused for want of other
+            # orientations, which is expected, not an error.
+            level = 'OK'
+            message = ('levelled from the gyro turn axis (offset only); a full calibration '
+                       f'needs other orientations ({hint or "turn the board"})')
         values = {
             'state': state,
             'model': estimate.model,
@@ -377,6 +383,10 @@ class OnlineCalibrator:
         }
         if estimate.extra.get('poorly_observed'):
             values['poorly_observed'] = ', '.join(estimate.extra['poorly_observed'])
+        if 'gravity_aligned' in estimate.extra:
+            values['gravity_alignment_deg'] = (
+                f'{estimate.extra["gravity_alignment_deg"]:.2f}'
+                if estimate.extra['gravity_aligned'] else 'not aligned (no up samples)')
         if self.config.sensor == 'accel':
             values['samples_rejected_motion'] = str(self.samples_rejected_motion)
         if self._candidate is not None and not self._candidate.accepted:
