@@ -120,13 +120,10 @@ def test_a_magnet_for_10_s_is_reported_and_does_not_move_the_calibration(tumblin
     assert all(o.state == 'converged' for o in during(observations, converged_again + 1.0, 1e9))
 
 
-@pytest.mark.parametrize('step_t', [
-    26e-6,
-    pytest.param(13e-6, marks=pytest.mark.xfail(strict=True, reason=(
-        'known defect: a step of about a quarter of the field is disturbed only in some '
-        'orientations, so the disturbance episode keeps ending, samples of the new offset '
-        'leak into the window and a mixed fit (6 uT from both offsets) is accepted'))),
-])
+# 13 uT (a quarter of the field) leaves the tolerance in only some orientations: the
+# episode lasts while the calibrated magnitudes spread wide, so the new offset does not
+# leak into the window (a mixed fit 6 uT from both offsets was accepted before).
+@pytest.mark.parametrize('step_t', [26e-6, 13e-6])
 def test_a_sudden_hard_iron_step_is_relearned_within_the_bound(tumbling, step_t):
     recording = tumbling
     step_vector = step_t * STEP_DIRECTION

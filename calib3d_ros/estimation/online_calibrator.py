@@ -55,6 +55,11 @@ __all__ = ['CalibratorConfig', 'CalibratorStatus', 'GyroCalibrator', 'OnlineCali
 _DISTURBANCE_TAU_S = 1.0
 _DISTURBED_ABOVE = 0.5
 _CLEAR_BELOW = 0.1
+# A disturbance episode also lasts while the calibrated magnitudes spread wide (running RMS
+# of the relative deviation above this fraction of the tolerance): a hard-iron step of a
+# quarter of the field leaves the tolerance in only some orientations, and ending the
+# episode whenever the board faces the others let the new offset leak into the window.
+_SPREAD_FRACTION = 0.5
 _COLLECTING_GATES = ('min_samples', 'min_coverage', 'degenerate')
 # 1-sigma of the soft-iron shape around the applied calibration in a band (regularised)
 # fit: the order of a magnetometer's cross-coupling, so the unobserved z terms stay put.
@@ -113,6 +118,7 @@ class OnlineCalibrator:
         self._new_since_fit = 0
         self._last_t = None
         self._disturbed_level = 0.0
+        self._deviation_ms = 0.0
         self._episode_start_t = None
         self._disturbed_magnitude = None
         self._radius_of = None
@@ -189,13 +195,18 @@ class OnlineCalibrator:
             calibrated = self._estimate.matrix @ (values - self._estimate.offset)
             magnitude = math.sqrt(float(calibrated @ calibrated))
             field = self._estimate.field
-            disturbed = abs(magnitude - field) > self.config.disturbance_tolerance * field
-            self._track_disturbance(t, dt, disturbed, magnitude)
+            deviation = (magnitude - field) / field
+            disturbed = abs(deviation) > self.config.disturbance_tolerance
+            self._track_disturbance(t, dt, disturbed, magnitude, deviation)
             if self._episode_start_t is not None:
                 self._relearn.offer(t, values, separation, up)
             if disturbed:
                 self.samples_disturbed += 1
                 return False
+            if self._episode_start_t is not None:
+                # Within an episode even the samples inside the tolerance may carry the
+                # new offset: they wait in the relearn window.
+                return True
         if self._window.offer(t, values, separation, up):
             self._new_since_fit += 1
         return True
@@ -219,6 +230,7 @@ class OnlineCalibrator:
                                          self._relearn.aux)
                 self._end_episode()
                 self._disturbed_level = 0.0
+                self._deviation_ms = 0.0
                 return self._accept(candidate, t)
             self._candidate = candidate
             self.fits_rejected += 1
@@ -495,9 +507,10 @@ class OnlineCalibrator:
         self.fits_accepted += 1
         return True
 
-    def _track_disturbance(self, t, dt, disturbed, magnitude):
+    def _track_disturbance(self, t, dt, disturbed, magnitude, deviation):
         alpha = 1.0 - math.exp(-dt / _DISTURBANCE_TAU_S) if dt > 0.0 else 0.05
         self._disturbed_level += alpha * (float(disturbed) - self._disturbed_level)
+        self._deviation_ms += alpha * (deviation * deviation - self._deviation_ms)
         if disturbed:
             if self._disturbed_magnitude is None:
                 self._disturbed_magnitude = magnitude
@@ -505,7 +518,9 @@ class OnlineCalibrator:
             if self._episode_start_t is None:
                 self._episode_start_t = t
                 self._relearn.clear()
-        elif self._episode_start_t is not None and self._disturbed_level < _CLEAR_BELOW:
+        elif (self._episode_start_t is not None and self._disturbed_level < _CLEAR_BELOW
+              and self._deviation_ms < (_SPREAD_FRACTION
+                                        * self.config.disturbance_tolerance) ** 2):
             self._end_episode()
 
     def _end_episode(self):
