@@ -430,11 +430,11 @@ def _reading(results, by_key):
             f'{result["rss_slope_mib_per_min"]:+.2f} MiB/min against '
             f'{relay["rss_slope_mib_per_min"]:+.2f} for the relay.')
         if result['rss_slope_mib_per_min'] > 0.2:
+            grown = result['rss_last_mib'] - result['rss_first_mib']
             lines.append(
-                '  The memory of the calibration node is not flat here: its processor queues '
-                'learning samples for the background refit thread without a bound '
-                '(`CalibrationProcessor._queue`), so when that thread falls behind a '
-                'saturated machine the queue, and the memory, grow.')
+                f'  The node grew {grown:.1f} MiB over the window. What it holds is bounded '
+                '(the learning queue at 10,000 samples, the windows at their capacity); '
+                'whether the rest levels off over hours this run is too short to tell.')
         if relay['lost'] / max(relay['sent'], 1) > 0.01:
             lines.append(
                 '  Even the relay loses messages: the machine is saturated (Python rclpy '
