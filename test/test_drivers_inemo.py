@@ -159,3 +159,22 @@ def test_invalid_parameters_are_refused(rclpy_context):
     with pytest.raises(Exception):
         InemoDriverNode(context=rclpy_context, parameter_overrides=[
             Parameter('accel.range_g', value=3)])
+
+
+def test_samples_before_the_first_clock_are_dropped_not_stamped_zero(rclpy_context,
+                                                                    recording):
+    # Under use_sim_time with no /clock yet the node's time is 0: the demo's driver stamped
+    # its first ten simulated seconds 0 that way. They are counted and dropped instead.
+    harness = Harness(rclpy_context, recording, use_sim_time=True)
+    try:
+        assert harness.spin_until(lambda: harness.driver.samples_before_clock > 50)
+        assert harness.received['imu'] == []
+        harness.spin_until(lambda: any(
+            s.values and 'samples_before_clock' in {v.key for v in s.values}
+            for a in harness.received['diagnostics'] for s in a.status), timeout_s=5.0)
+        statuses = [s for a in harness.received['diagnostics'] for s in a.status]
+        counts = [int(v.value) for s in statuses for v in s.values
+                  if v.key == 'samples_before_clock']
+        assert counts and max(counts) > 0
+    finally:
+        harness.close()

@@ -445,7 +445,7 @@ class OnlineCalibrator:
         candidate = fit_calibration(samples, self.config.sensor, model=self.config.model,
                                     field=self.config.field_or_none, planar=self._dim == 2,
                                     gates=gates)
-        ring = ring_geometry(samples) if self._band_fit_applies(candidate) else None
+        ring = ring_geometry(samples) if self._band_fit_applies() else None
         if ring is None:
             return candidate
         if not ring.closed():
@@ -476,11 +476,10 @@ class OnlineCalibrator:
         _align_to_gravity(band, samples, ups, self.gravity_calibration)
         return band
 
-    def _band_fit_applies(self, candidate):
+    def _band_fit_applies(self):
         """Return True when the samples may be a band: a 3D magnetometer, model 'auto'."""
         # Not decided by the candidate's coverage: a sphere fitted to a ring can shrink onto
         # it and see its samples spread wide.
-        del candidate
         return self.config.sensor == 'mag' and self._dim == 3 and self.config.model == 'auto'
 
     def _improves(self, candidate):

@@ -175,7 +175,8 @@ class BodyguardDriverNode(Node):
             'crc_errors': stats.crc_errors, 'unsupported_frames': stats.unsupported,
             'discarded_bytes': stats.discarded_bytes, 'buffer_overflows': stats.overflows,
             'port_opens': self.link.opens, 'port_losses': self.link.losses,
-            'clock_reanchors': self.clock.reanchors, 'last_error': self.link.last_error,
+            'clock_reanchors': self.clock.reanchors,
+            'samples_before_clock': self.samples_before_clock, 'last_error': self.link.last_error,
         }
         if not self.link.is_open:
             level, message = common.ERROR, f'port closed: {self.link.last_error}'

@@ -183,6 +183,7 @@ class InemoDriverNode(Node):
             'timeouts': self.session.timeouts, 'port_opens': self.link.opens,
             'port_losses': self.link.losses, 'mag_overflows': self.mag_overflows,
             'clock_reanchors': self.clock.reanchors,
+            'samples_before_clock': self.samples_before_clock,
             'last_error': self.session.last_error or self.link.last_error,
         }
         if not self.link.is_open:
