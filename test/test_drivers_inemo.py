@@ -161,8 +161,8 @@ def test_invalid_parameters_are_refused(rclpy_context):
             Parameter('accel.range_g', value=3)])
 
 
-def test_samples_before_the_first_clock_are_dropped_not_stamped_zero(rclpy_context,
-                                                                    recording):
+def test_samples_before_the_first_clock_are_dropped_not_stamped_zero(
+        rclpy_context, recording):
     # Under use_sim_time with no /clock yet the node's time is 0: the demo's driver stamped
     # its first ten simulated seconds 0 that way. They are counted and dropped instead.
     harness = Harness(rclpy_context, recording, use_sim_time=True)
