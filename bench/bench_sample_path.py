@@ -93,14 +93,19 @@ def time_baseline(stream):
     return total / len(stream)
 
 
-def time_accel_detector(stream, module):
-    """Return s/sample of the accelerometer calibrator's StaticDetector (accel + gyro)."""
-    detector, clock, total = _accel_detector(module), time.perf_counter, 0.0
+def _time_detector(detector, stream):
+    """Return s/sample of ``detector.update`` over the stream's accel and gyro."""
+    clock, total = time.perf_counter, 0.0
     for t, accel, gyro in zip(stream.t, stream.accel, stream.gyro):
         start = clock()
         detector.update(t, accel, gyro)
         total += clock() - start
     return total / len(stream)
+
+
+def time_accel_detector(stream, module):
+    """Return s/sample of the accelerometer calibrator's StaticDetector (accel + gyro)."""
+    return _time_detector(_accel_detector(module), stream)
 
 
 def time_gyro_detector(stream, module):
@@ -110,12 +115,7 @@ def time_gyro_detector(stream, module):
                               window_s=template.window_s,
                               min_duration_s=template.min_duration_s,
                               noise_ratio=template.noise_ratio)
-    clock, total = time.perf_counter, 0.0
-    for t, accel, gyro in zip(stream.t, stream.accel, stream.gyro):
-        start = clock()
-        detector.update(t, accel, gyro)
-        total += clock() - start
-    return total / len(stream)
+    return _time_detector(detector, stream)
 
 
 def time_gyro(stream, module):

@@ -546,9 +546,7 @@ class CalibrationProcessor:
             self._last_stamp = {'imu': None, 'mag': None}
             self._mag_planar = None
             self._last_mag = None
-            self._up.reset()
-            self._leveler.reset()
-            self._leveled_t = None
+            self._forget_gravity()
             self._save_pending = False
         return 'calibration reset to identity; the file keeps the last saved one until a ' \
                'new fit is saved'
@@ -767,9 +765,13 @@ class CalibrationProcessor:
                     channel.calibrator.freeze(True)
                 channel.status = None
             self._last_mag = None
-            self._up.reset()
-            self._leveler.reset()
-            self._leveled_t = None
+            self._forget_gravity()
+
+    def _forget_gravity(self):
+        # The up tracker and the levelling average samples of one time base and session.
+        self._up.reset()
+        self._leveler.reset()
+        self._leveled_t = None
 
 
 class _NoLock:
