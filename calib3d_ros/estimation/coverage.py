@@ -51,8 +51,11 @@ def occupied_cells(directions):
     directions = np.asarray(directions, dtype=float)
     if directions.ndim != 2 or directions.shape[1] not in (2, 3):
         raise ValueError(f'directions must be (N, 2) or (N, 3), not {directions.shape}')
-    finite = np.all(np.isfinite(directions), axis=1)
-    directions = directions[finite]
+    # A row sum is finite exactly when the row is (short of an overflow, which only absurd
+    # values reach); a product with ones is far cheaper than a reduction along a row.
+    finite = np.isfinite(directions @ np.ones(directions.shape[1]))
+    if not finite.all():
+        directions = directions[finite]
     if directions.shape[1] == 2:
         occupied = np.zeros(PLANAR_SECTORS, dtype=bool)
         if directions.size:
@@ -63,13 +66,17 @@ def occupied_cells(directions):
     table = _cell_lookup()
     occupied = np.zeros(len(icosphere_cells()), dtype=bool)
     if directions.size:
-        norms = np.sqrt(np.einsum('ij,ij->i', directions, directions))
+        x, y, z = directions.T
+        norms = np.sqrt(x * x + y * y + z * z)
         valid = norms > 0.0
-        z = directions[valid, 2] / norms[valid]
-        rows = np.clip(((z + 1.0) * (0.5 * _LOOKUP_ROWS)).astype(int), 0, _LOOKUP_ROWS - 1)
-        azimuth = np.arctan2(directions[valid, 1], directions[valid, 0])
-        columns = ((azimuth + np.pi) * (_LOOKUP_COLUMNS / (2.0 * np.pi))).astype(int)
-        occupied[table[rows, np.clip(columns, 0, _LOOKUP_COLUMNS - 1)]] = True
+        if not valid.all():
+            x, y, z, norms = x[valid], y[valid], z[valid], norms[valid]
+        rows = ((z / norms + 1.0) * (0.5 * _LOOKUP_ROWS)).astype(np.intp)
+        np.clip(rows, 0, _LOOKUP_ROWS - 1, out=rows)
+        columns = ((np.arctan2(y, x) + np.pi) * (_LOOKUP_COLUMNS / (2.0 * np.pi))).astype(
+            np.intp)
+        np.clip(columns, 0, _LOOKUP_COLUMNS - 1, out=columns)
+        occupied[table.ravel()[rows * _LOOKUP_COLUMNS + columns]] = True
     return occupied
 
 

@@ -64,6 +64,10 @@ _MAX_ITERATIONS = 25
 _STEP_TOLERANCE = 0.05
 _SUBSAMPLE = 500
 _SUBSAMPLE_STEP = 5.0
+# The subsample only has to bring the full set within a few of its 1-sigma (the full set's
+# Gauss-Newton step then lands within a tiny fraction of one), so it stops at a coarser
+# step, in units of its own 1-sigma (sqrt(N / 500) times the full set's).
+_SUBSAMPLE_STEP_TOLERANCE = 0.5
 _HUBER_STEPS = 4
 
 
@@ -217,7 +221,11 @@ def _clean_samples(samples, planar):
         planar = True
     if planar:
         array = array[:, :2]
-    finite = np.all(np.isfinite(array), axis=1)
+    # A row sum is finite exactly when every element is (short of an overflow that only
+    # absurd values reach); a product with ones is far cheaper than a reduction per row.
+    finite = np.isfinite(array @ np.ones(array.shape[1]))
+    if finite.all():
+        return array, array.shape[1], 0
     return array[finite], array.shape[1], int(np.count_nonzero(~finite))
 
 
@@ -264,21 +272,29 @@ def _shape_basis(model, dim):
     return np.array(columns).T
 
 
-def _shape_columns(name, u, e, count):
+def _shape_rows(name, u, e, out):
     """
-    Return d|M e|/dp (N, count) for the traceless basis of ``_shape_basis``.
+    Write d|M e|/dp into ``out`` (count, N) for the traceless basis of ``_shape_basis``.
 
-    ``d|M e| / dM = u e^T``, so each column is a short combination of products ``u_j e_k``;
-    written out it avoids an (N, dim, dim) intermediate (this is the hot loop of the fit).
+    ``d|M e| / dM = u e^T``, so each row is a short combination of products ``u_j e_k``;
+    written out it avoids an (N, dim, dim) intermediate.
     """
-    dim = u.shape[1]
-    products = [u[:, j] * e[:, j] for j in range(dim)]
-    columns = [products[j] - products[j + 1] for j in range(dim - 1)]
+    dim = u.shape[0]
+    count = out.shape[0]
+    products = u * e
+    rows = [(products[j], products[j + 1]) for j in range(dim - 1)]
+    index = 0
+    for first, second in rows[:count]:
+        np.subtract(first, second, out=out[index])
+        index += 1
     if name in ('full', 'ellipse'):
         for j in range(dim):
             for k in range(j + 1, dim):
-                columns.append(u[:, j] * e[:, k] + u[:, k] * e[:, j])
-    return np.column_stack(columns[:count])
+                if index == count:
+                    return
+                np.multiply(u[j], e[k], out=out[index])
+                out[index] += u[k] * e[j]
+                index += 1
 
 
 class _Model:
@@ -320,36 +336,40 @@ class _Model:
         _, matrix, radius = self.unpack(parameters)
         return matrix / radius
 
-    def residual_and_jacobian(self, points, parameters):
+    def residual_and_jacobian(self, columns, parameters):
         """
-        Return r (N,) and J (N, size) of the first-order orthogonal distance.
+        Return r (N,), J^T (size, N) and the unit directions (dim, N) of the samples.
+
+        ``columns`` holds the samples as rows of coordinates (dim, N): every element-wise
+        operation then runs over one contiguous row, which makes this hot loop of the fit
+        several times faster than on (N, dim) samples.
 
         ``r = (|M e| - R) / |M u|`` with ``e = x - c``, ``u = M e / |M e|``: for a sphere it is
         exactly ``|x - c| - R``; for an ellipsoid the distance along the surface normal to
         first order, so its noise has the variance of the raw per-axis noise. The gain
         ``|M u|`` is held fixed in J (it changes the estimating equation only at second
-        order because the gain depends on the direction, not on the radial error).
+        order because the gain depends on the direction, not on the radial error). ``u`` is
+        also the calibrated direction of each sample (what the coverage is counted on).
         """
         dim = self.dim
         centre, matrix, radius = self.unpack(parameters)
-        offsets = points - centre
-        transformed = offsets @ matrix
-        norms = _row_norms(transformed)
-        directions = transformed / np.maximum(norms, 1e-300)[:, None]
-        normals = directions @ matrix
-        inverse_gain = 1.0 / _row_norms(normals)
+        offsets = columns - centre[:, None]
+        transformed = matrix @ offsets
+        norms = _column_norms(transformed)
+        directions = transformed / np.maximum(norms, 1e-300)
+        normals = matrix @ directions
+        inverse_gain = 1.0 / _column_norms(normals)
         residual = (norms - radius) * inverse_gain
-        jacobian = np.empty((len(points), self.size))
-        jacobian[:, :dim] = -normals * inverse_gain[:, None]
-        column = dim
+        jacobian = np.empty((self.size, columns.shape[1]))
+        np.multiply(normals, -inverse_gain, out=jacobian[:dim])
+        row = dim
         if self.fixed_radius is None:
-            jacobian[:, dim] = -inverse_gain
-            column += 1
+            np.negative(inverse_gain, out=jacobian[dim])
+            row += 1
         if self.basis.shape[1]:
-            jacobian[:, column:] = _shape_columns(self.name, directions, offsets,
-                                                  self.basis.shape[1])
-            jacobian[:, column:] *= inverse_gain[:, None]
-        return residual, jacobian
+            _shape_rows(self.name, directions, offsets, jacobian[row:])
+            jacobian[row:] *= inverse_gain
+        return residual, jacobian, directions
 
     def radius_gradient(self, parameters):
         """Return d(radius of the unit-sphere map, det-normalised)/d(parameters)."""
@@ -360,11 +380,9 @@ class _Model:
         _, matrix, radius = self.unpack(parameters)
         determinant_root = np.linalg.det(matrix) ** (-1.0 / dim)
         gradient[dim] = determinant_root
-        inverse = np.linalg.inv(matrix)
-        for index in range(self.basis.shape[1]):
-            direction = self.basis[:, index].reshape(dim, dim)
-            gradient[dim + 1 + index] = (-radius * determinant_root / dim
-                                         * np.trace(inverse @ direction))
+        # trace(M^-1 B_k) for every basis matrix B_k at once (M^-1 is symmetric).
+        traces = np.linalg.inv(matrix).reshape(-1) @ self.basis
+        gradient[dim + 1:] = -radius * determinant_root / dim * traces
         return gradient
 
 
@@ -441,7 +459,7 @@ def _trimmed_start(points, starter, robust):
         return centre, matrix
     for _ in range(2):
         residual = _orthogonal_residual(points, centre, matrix)
-        deviation = np.abs(residual - np.median(residual))
+        deviation = np.abs(residual - _median(residual))
         keep = deviation <= 5.0 * _robust_sigma(deviation)
         if keep.all() or np.count_nonzero(keep) < 0.5 * len(points) or np.array_equal(
                 keep, inliers):
@@ -463,9 +481,23 @@ def _row_norms(vectors):
     return np.sqrt(np.einsum('ij,ij->i', vectors, vectors))
 
 
+def _column_norms(columns):
+    return np.sqrt(np.einsum('ij,ij->j', columns, columns))
+
+
 def _robust_sigma(residual):
     """Return 1.4826 * median |r| (the Gaussian sigma of residuals centred on zero)."""
-    return max(1.4826 * float(np.median(np.abs(residual))), 1e-15)
+    return max(1.4826 * _median(np.abs(residual)), 1e-15)
+
+
+def _median(values):
+    """Return the median of a non-empty 1-D array, as np.median but without its overhead."""
+    count = len(values)
+    middle = count // 2
+    if count % 2:
+        return float(np.partition(values, middle)[middle])
+    low, high = np.partition(values, (middle - 1, middle))[middle - 1:middle + 1]
+    return 0.5 * float(low + high)
 
 
 # --- geometric refinement ------------------------------------------------------------------
@@ -480,40 +512,41 @@ def _robust_weights(residual, sigma, trimming):
     return weights
 
 
-def _gauss_newton(points, model, parameters, robust, prior=None):
+def _gauss_newton(columns, model, parameters, robust, prior=None):
     """
-    Refine by Gauss-Newton; return parameters, residual, weights, jacobian, iterations.
+    Refine by Gauss-Newton; return parameters, residual, weights, J^T, directions, steps.
 
     Robust: Huber weights until the step is small, then hard trimming at 3.5 sigma for the
     last iterations, so clean data get plain least squares (full efficiency). A large set
     is first solved on a regular subsample (same optimum up to noise, a fraction of the
-    cost), so that the full set needs only one or two iterations from a start that is
-    already within its 1-sigma.
+    cost), so that the full set needs only one Gauss-Newton step from a start that is
+    already within a few of its 1-sigma. ``columns`` holds the samples as (dim, N).
     """
-    count = len(points)
+    count = columns.shape[1]
     huber = robust
     steps = 0
     if count > 3 * _SUBSAMPLE:
-        subsample = points[::count // _SUBSAMPLE]
+        subsample = np.ascontiguousarray(columns[:, ::count // _SUBSAMPLE])
         # The subsample carries a fraction of the information: scale the prior alike so
         # that it has the same optimum.
-        sub_prior = None if prior is None else prior.scaled(len(subsample) / count)
-        parameters, _, _, _, steps = _iterate(subsample, model, parameters, robust, huber,
-                                              prior=sub_prior)
+        sub_prior = None if prior is None else prior.scaled(subsample.shape[1] / count)
+        sub_solution = _iterate(subsample, model, parameters, robust, huber, prior=sub_prior,
+                                tolerance=_SUBSAMPLE_STEP_TOLERANCE)
+        parameters, steps = sub_solution[0], sub_solution[-1]
         huber = False
     # From the subsample's optimum the full set's optimum is a few of its 1-sigma away, so
     # one Gauss-Newton step lands within a tiny fraction of a sigma (the error after a step
     # is quadratic in the distance); more steps only when the first one was large.
-    parameters, residual, weights, jacobian, more = _iterate(
-        points, model, parameters, robust, huber,
-        first_step_tolerance=_SUBSAMPLE_STEP if steps else None, prior=prior)
-    return parameters, residual, weights, jacobian, steps + more
+    *solution, more = _iterate(columns, model, parameters, robust, huber,
+                               first_step_tolerance=_SUBSAMPLE_STEP if steps else None,
+                               prior=prior)
+    return (*solution, steps + more)
 
 
-def _iterate(points, model, parameters, robust, huber, first_step_tolerance=None,
-             prior=None):
-    residual, jacobian = model.residual_and_jacobian(points, parameters)
-    weights = np.ones(len(points))
+def _iterate(columns, model, parameters, robust, huber, first_step_tolerance=None,
+             prior=None, tolerance=_STEP_TOLERANCE):
+    residual, jacobian, directions = model.residual_and_jacobian(columns, parameters)
+    weights = np.ones(len(residual))
     trimming = not (robust and huber)
     huber_steps = 0
     steps = 0
@@ -525,9 +558,9 @@ def _iterate(points, model, parameters, robust, huber, first_step_tolerance=None
             sigma = _robust_sigma(residual)
             if robust:
                 weights = _robust_weights(residual, sigma, trimming)
-        weighted = jacobian * weights[:, None]
-        normal = weighted.T @ jacobian
-        gradient = weighted.T @ residual
+        weighted = jacobian * weights
+        normal = weighted @ jacobian.T
+        gradient = weighted @ residual
         if prior is not None:
             # MAP in units of the residual: the prior precision scaled by sigma^2.
             normal = normal + sigma ** 2 * prior.precision
@@ -538,10 +571,21 @@ def _iterate(points, model, parameters, robust, huber, first_step_tolerance=None
         except np.linalg.LinAlgError as error:
             raise FitError(f'the {model.name} model is not identifiable from these '
                            'samples') from error
+        relative_step = float(np.max(np.abs(step) / np.maximum(spread, 1e-300)))
+        if (steps == 1 and first_step_tolerance and prior is None
+                and relative_step < first_step_tolerance):
+            # A step of a few sigma from the subsample's optimum: the residuals after it
+            # follow to first order (their change is a small fraction of sigma), so the
+            # full set is evaluated once. With the weights of the trimmed set this step is
+            # exactly the least-squares solution of the linearised problem.
+            parameters = parameters + step
+            residual = residual + step @ jacobian
+            break
         cost = float(weights @ residual ** 2) + _prior_cost(prior, parameters, sigma)
         for _ in range(10):
             trial = parameters + step
-            trial_residual, trial_jacobian = model.residual_and_jacobian(points, trial)
+            trial_residual, trial_jacobian, trial_directions = model.residual_and_jacobian(
+                columns, trial)
             trial_cost = float(weights @ trial_residual ** 2) + _prior_cost(prior, trial, sigma)
             if trial_cost <= cost * (1.0 + 1e-9):
                 if prior is not None:
@@ -557,23 +601,23 @@ def _iterate(points, model, parameters, robust, huber, first_step_tolerance=None
                 step = -np.linalg.solve(normal + damping * np.diag(np.diag(normal)),
                                         gradient)
         parameters = trial
-        residual, jacobian = trial_residual, trial_jacobian
+        residual, jacobian, directions = trial_residual, trial_jacobian, trial_directions
         # Converged once every step is a small fraction of that parameter's 1-sigma: more
         # iterations could not change a reported figure.
         relative_step = float(np.max(np.abs(step) / np.maximum(spread, 1e-300)))
-        if trimming and relative_step < _STEP_TOLERANCE:
+        if trimming and relative_step < tolerance:
             break
         if steps == 1 and first_step_tolerance and relative_step < first_step_tolerance:
             break
         if not trimming:
             huber_steps += 1
-            if relative_step < 10.0 * _STEP_TOLERANCE or huber_steps >= _HUBER_STEPS:
+            if relative_step < 10.0 * tolerance or huber_steps >= _HUBER_STEPS:
                 trimming = True
     if not np.all(np.isfinite(parameters)):
         raise FitError(f'the {model.name} fit diverged')
     if robust:
         weights = _robust_weights(residual, _robust_sigma(residual), trimming=True)
-    return parameters, residual, weights, jacobian, steps
+    return parameters, residual, weights, jacobian, directions, steps
 
 
 def _prior_cost(prior, parameters, sigma):
@@ -651,28 +695,36 @@ class _NormalisedPrior:
                 if bound and value > POORLY_OBSERVED_RATIO]
 
 
-def _scipy_refine(points, model, parameters, robust):
+def _scipy_refine(columns, model, parameters, robust):
     """Refine with scipy.optimize.least_squares (soft-L1 loss); same outputs as GN."""
-    sigma = _robust_sigma(model.residual_and_jacobian(points, parameters)[0])
+    sigma = _robust_sigma(model.residual_and_jacobian(columns, parameters)[0])
     solution = least_squares(
-        lambda p: model.residual_and_jacobian(points, p)[0], parameters,
-        jac=lambda p: model.residual_and_jacobian(points, p)[1],
+        lambda p: model.residual_and_jacobian(columns, p)[0], parameters,
+        jac=lambda p: model.residual_and_jacobian(columns, p)[1].T,
         loss='soft_l1' if robust else 'linear', f_scale=3.0 * sigma, method='trf',
         x_scale='jac')
-    residual, jacobian = model.residual_and_jacobian(points, solution.x)
-    weights = np.ones(len(points))
+    residual, jacobian, directions = model.residual_and_jacobian(columns, solution.x)
+    weights = np.ones(len(residual))
     if robust:
         weights = _robust_weights(residual, _robust_sigma(residual), trimming=True)
-    return solution.x, residual, weights, jacobian, int(solution.nfev)
+    return solution.x, residual, weights, jacobian, directions, int(solution.nfev)
 
 
 # --- model choice --------------------------------------------------------------------------
 
 class _Starts:
-    """Closed-form starts of the models, computed once per fit."""
+    """
+    Closed-form starts of the models, computed once per fit.
+
+    A large set is represented by a regular subsample (``points``; ``count`` is the size of
+    the whole set): a start only has to land where Gauss-Newton converges, and the model
+    choice only needs the information per sample, so neither needs every sample.
+    """
 
     def __init__(self, points, robust):
-        self.points = points
+        self.count = len(points)
+        stride = self.count // _SUBSAMPLE if self.count > 3 * _SUBSAMPLE else 1
+        self.points = points[::stride]
         self.robust = robust
         self._cache = {}
 
@@ -736,18 +788,16 @@ def _choose_model(starts, known_radius, noise_sigma):
             sigma = _robust_sigma(residual)
     inliers = np.ones(len(points), dtype=bool)
     if starts.robust:
-        deviation = np.abs(residual - np.median(residual))
+        deviation = np.abs(residual - _median(residual))
         inliers = deviation <= 5.0 * _robust_sigma(deviation)
     coverage = coverage_fraction(points[inliers] - centre)
     richest = _Model('full' if dim == 3 else 'ellipse', dim)
-    # The information is a sum over samples: a regular subsample, scaled up, predicts it.
-    used = points[inliers]
-    stride = max(len(used) // _SUBSAMPLE, 1)
-    _, jacobian = richest.residual_and_jacobian(used[::stride],
-                                                richest.pack(centre, unit_matrix))
+    # The information is a sum over samples: the subsample's, scaled up, predicts it.
+    jacobian = richest.residual_and_jacobian(np.ascontiguousarray(points[inliers].T),
+                                             richest.pack(centre, unit_matrix))[1]
     # Scale so that offset and radius are relative to the radius and gains dimensionless.
-    jacobian[:, :dim + 1] *= radius
-    information = jacobian.T @ jacobian * (len(used) / len(jacobian)) / sigma ** 2
+    jacobian[:dim + 1] *= radius
+    information = jacobian @ jacobian.T * (starts.count / len(points)) / sigma ** 2
 
     def covariance_of(size):
         try:
@@ -797,6 +847,7 @@ def _fit_normalised(points, dim, model_name, field, scale, noise_sigma, robust, 
     chain = chain[chain.index(model_name):] if model_name in chain else [model_name]
     failures = []
     refiner = _gauss_newton if refine == 'gauss-newton' else _scipy_refine
+    columns = np.ascontiguousarray(points.T)
     for name in chain:
         model = _Model(name, dim, known_radius)
         try:
@@ -812,12 +863,12 @@ def _fit_normalised(points, dim, model_name, field, scale, noise_sigma, robust, 
                 unit_matrix = np.eye(dim) / known_radius
             if prior is not None:
                 bound = prior.bind(model, centre, unit_matrix, known_radius)
-                parameters, residual, weights, jacobian, steps = _gauss_newton(
-                    points, model, _prior_start(model, bound, centre, unit_matrix), robust,
+                solution = _gauss_newton(
+                    columns, model, _prior_start(model, bound, centre, unit_matrix), robust,
                     bound)
             else:
-                parameters, residual, weights, jacobian, steps = refiner(
-                    points, model, model.pack(centre, unit_matrix), robust)
+                solution = refiner(columns, model, model.pack(centre, unit_matrix), robust)
+            parameters = solution[0]
             values = np.linalg.eigvalsh(model.unpack(parameters)[1])
             if not np.all(np.isfinite(values)) or np.min(values) <= 0.0:
                 raise FitError(f'the {name} fit is not positive definite')
@@ -826,9 +877,11 @@ def _fit_normalised(points, dim, model_name, field, scale, noise_sigma, robust, 
             continue
         if failures:
             note = '; '.join([note] + failures if note else failures)
+        _, residual, weights, jacobian, directions, steps = solution
         return {'model': model, 'parameters': parameters, 'residual': residual,
-                'weights': weights, 'jacobian': jacobian, 'steps': steps, 'note': note,
-                'noise_sigma': normalised_sigma, 'points': points, 'prior': prior}
+                'weights': weights, 'jacobian': jacobian, 'directions': directions,
+                'steps': steps, 'note': note, 'noise_sigma': normalised_sigma,
+                'prior': prior}
     raise FitError('; '.join(failures))
 
 
@@ -848,8 +901,10 @@ def _finish(result, sensor, dim, field, centre_shift, scale, count, gates, extra
     parameters = result['parameters']
     inliers = result['weights'] > 0.0
     inlier_count = int(np.count_nonzero(inliers))
-    residual = result['residual'][inliers]
-    jacobian = result['jacobian'][inliers]
+    residual, jacobian, directions = result['residual'], result['jacobian'], result['directions']
+    if inlier_count < len(inliers):
+        residual, jacobian, directions = (
+            residual[inliers], jacobian[:, inliers], directions[:, inliers])
     dof = max(inlier_count - model.size, 1)
     sigma = result['noise_sigma']
     if sigma is None:
@@ -857,9 +912,9 @@ def _finish(result, sensor, dim, field, centre_shift, scale, count, gates, extra
     prior = result.get('prior')
     try:
         if prior is None:
-            covariance = sigma ** 2 * np.linalg.inv(jacobian.T @ jacobian)
+            covariance = sigma ** 2 * np.linalg.inv(jacobian @ jacobian.T)
         else:
-            covariance = np.linalg.inv(jacobian.T @ jacobian / sigma ** 2 + prior.precision)
+            covariance = np.linalg.inv(jacobian @ jacobian.T / sigma ** 2 + prior.precision)
     except np.linalg.LinAlgError:
         covariance = np.full((model.size, model.size), np.inf)
     centre, _, _ = model.unpack(parameters)
@@ -877,8 +932,7 @@ def _finish(result, sensor, dim, field, centre_shift, scale, count, gates, extra
     # A singular fit (a flat ring seen as a sphere) has no finite radius uncertainty.
     radius_stddev = (scale * math.sqrt(max(radius_variance, 0.0))
                      if math.isfinite(radius_variance) else math.inf)
-    calibrated = (result['points'][inliers] - centre) @ unit_matrix
-    occupied = occupied_cells(calibrated)
+    occupied = occupied_cells(directions.T)
     coverage = float(np.mean(occupied))
     hint = hint_from_cells(occupied)
     relative_rms = float(np.sqrt(np.mean(residual ** 2))) * scale / radius
