@@ -18,7 +18,7 @@ Writes bench/results/node.md with, measured in one run:
    what any field fit can see).
 
 Run: ``PYTHONPATH=. .venv/bin/python bench/bench_node.py [--dds-seconds 30]`` (about three
-minutes).
+minutes); ``--only replay`` runs and prints section 3 alone (the results file is untouched).
 """
 import argparse
 import importlib
@@ -316,6 +316,22 @@ def bench_accuracy():
     return rows
 
 
+def replay_lines(replay, calibrators_alone):
+    """Return the markdown lines of section 3 (replay speed)."""
+    lines = ['## 3. replay speed (bag time / wall time), goal >= 100x', '',
+             '| bag | bag s | wall s | speed | messages |', '|---|---|---|---|---|']
+    for name, duration, wall, speed, count in replay:
+        lines.append(f'| {name} | {duration:.1f} | {wall:.2f} | {speed:.0f}x | {count} |')
+    speeds = [row[3] for row in replay]
+    if speeds:
+        lines += ['', f'Median speed factor: {np.median(speeds):.0f}x.', '']
+    bag_s, wall_s = calibrators_alone
+    lines += [f'The three online calibrators alone (add_sample + update, no ROS, no I/O) take '
+              f'{wall_s:.2f} s for the {bag_s:.0f} s of hip_walk_loop: {bag_s / wall_s:.0f}x '
+              'real time at best, whatever the replay around them does.', '']
+    return lines
+
+
 def write_results(inline, background, dds, replay, calibrators_alone, accuracy, elapsed_s):
     """Write bench/results/node.md."""
     load = os.getloadavg()
@@ -355,17 +371,7 @@ def write_results(inline, background, dds, replay, calibrators_alone, accuracy, 
               'running in its worker thread). Added = difference of the percentiles; goal '
               'p99 < 2 ms. "Lost" counts messages that never arrived (the node subscribes '
               'best effort, depth 5, as sensor data).', '']
-    lines += ['## 3. replay speed (bag time / wall time), goal >= 100x', '',
-              '| bag | bag s | wall s | speed | messages |', '|---|---|---|---|---|']
-    for name, duration, wall, speed, count in replay:
-        lines.append(f'| {name} | {duration:.1f} | {wall:.2f} | {speed:.0f}x | {count} |')
-    speeds = [row[3] for row in replay]
-    if speeds:
-        lines += ['', f'Median speed factor: {np.median(speeds):.0f}x.', '']
-    bag_s, wall_s = calibrators_alone
-    lines += [f'The three online calibrators alone (add_sample + update, no ROS, no I/O) take '
-              f'{wall_s:.2f} s for the {bag_s:.0f} s of hip_walk_loop: {bag_s / wall_s:.0f}x '
-              'real time at best, whatever the replay around them does.', '']
+    lines += replay_lines(replay, calibrators_alone)
     lines += ['## 4. Magnetometer direction error after convergence (second half of each bag)',
               '', '| bag | node parameters | final state | raw median deg | online median deg '
               '| offline fit median deg | online / offline | online p95 | offline p95 | '
@@ -390,7 +396,13 @@ def main():
     parser.add_argument('--dds-seconds', type=float, default=30.0)
     parser.add_argument('--inline-seconds', type=float, default=60.0)
     parser.add_argument('--background-seconds', type=float, default=20.0)
+    parser.add_argument('--only', choices=('replay',),
+                        help='run only this section and print it; the results file is '
+                             'left as it is (it holds one complete run)')
     args = parser.parse_args()
+    if args.only == 'replay':
+        print('\n'.join(replay_lines(bench_replay(), bench_calibrators_alone())))
+        return
     started = time.perf_counter()
     inline = bench_processor_inline(args.inline_seconds)
     print('inline done', flush=True)

@@ -121,6 +121,24 @@ def test_replay_twice_gives_identical_bytes(tmp_path):
     assert (outputs[0] / 'out.mcap').read_bytes() == (outputs[1] / 'out.mcap').read_bytes()
 
 
+def test_kept_messages_do_not_change_the_bytes(tmp_path):
+    # keep_messages builds DiagnosticArray objects, without it the statuses go straight to
+    # CDR: both must write the same bag. Bad values make the statuses report skips.
+    _, items = _stream_items(seed=40, duration_s=20.0)
+    for index in range(0, len(items), 97):
+        topic, msg = items[index]
+        if topic == TOPICS['imu']:
+            msg.linear_acceleration.x = math.nan
+    path = write_mcap(tmp_path / 'in', items)
+    outputs = [tmp_path / 'kept' / 'out', tmp_path / 'dropped' / 'out']
+    for output, keep in zip(outputs, (True, False)):
+        output.parent.mkdir()
+        result = replay_bag(path, output, params=FAST_PARAMS, keep_messages=keep)
+        assert result.complete and result.counts['skipped']['accel']['nonfinite'] > 0
+    assert len(result.diagnostics) == 0 and result.counts['diagnostics_out'] >= 20
+    assert (outputs[0] / 'out.mcap').read_bytes() == (outputs[1] / 'out.mcap').read_bytes()
+
+
 @pytest.mark.parametrize('writer', [write_sqlite3, write_ros1])
 def test_sqlite3_and_ros1_bags_give_the_same_output_as_mcap(tmp_path, writer):
     _, items = _stream_items(seed=32, duration_s=12.0)

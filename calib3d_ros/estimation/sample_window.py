@@ -82,7 +82,8 @@ class SampleWindow:
             return False
         difference = self._samples[:count] - sample
         distance_sq = np.einsum('ij,ij->i', difference, difference)
-        nearest = int(np.argmin(distance_sq))
+        # The method, not np.argmin: the same search without the dispatch (~1 us an offer).
+        nearest = int(distance_sq.argmin())
         if distance_sq[nearest] >= separation * separation:
             if count < self.capacity:
                 self._store(count, t, sample, aux)

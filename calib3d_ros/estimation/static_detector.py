@@ -104,15 +104,18 @@ class StaticDetector:
 
     def update(self, t, accel=None, gyro=None):
         """Add one sample (either may be None); return True when the sensor is static."""
-        dt = 0.0 if self._last_t is None else t - self._last_t
+        # Runs for every IMU sample of two calibrators: attributes are read once into
+        # locals, and the 3-vector case of _weighted_update is written out here.
+        last_t = self._last_t
+        dt = 0.0 if last_t is None else t - last_t
         if dt < 0.0:
             self.reset()
             dt = 0.0
         self._last_t = t
         if self._first_t is None:
             self._first_t = t
-        self._samples += 1
-        if self._samples == 1:
+        samples = self._samples = self._samples + 1
+        if samples == 1:
             alpha = 1.0
         elif dt == self._alpha_dt:
             alpha = self._alpha
@@ -121,13 +124,29 @@ class StaticDetector:
             self._alpha_dt, self._alpha = dt, alpha
         still = True
         if accel is not None:
-            self._accel_mean, self._accel_var = _weighted_update(
-                self._accel_mean, self._accel_var, _floats(accel), alpha)
-            still = self._accel_var <= self.accel_std ** 2
+            value, mean = _floats(accel), self._accel_mean
+            if mean is not None and len(value) == 3 and len(mean) == 3:
+                d0, d1, d2 = value[0] - mean[0], value[1] - mean[1], value[2] - mean[2]
+                self._accel_mean = [mean[0] + alpha * d0, mean[1] + alpha * d1,
+                                    mean[2] + alpha * d2]
+                self._accel_var = variance = (1.0 - alpha) * (
+                    self._accel_var + alpha * (d0 * d0 + d1 * d1 + d2 * d2))
+            else:
+                self._accel_mean, variance = _weighted_update(mean, self._accel_var, value,
+                                                              alpha)
+                self._accel_var = variance
+            still = variance <= self.accel_std ** 2
         if gyro is not None:
-            gyro = _floats(gyro)
-            self._gyro_mean, self._gyro_var = _weighted_update(
-                self._gyro_mean, self._gyro_var, gyro, alpha)
+            gyro, mean = _floats(gyro), self._gyro_mean
+            if mean is not None and len(gyro) == 3 and len(mean) == 3:
+                d0, d1, d2 = gyro[0] - mean[0], gyro[1] - mean[1], gyro[2] - mean[2]
+                self._gyro_mean = [mean[0] + alpha * d0, mean[1] + alpha * d1,
+                                   mean[2] + alpha * d2]
+                self._gyro_var = (1.0 - alpha) * (
+                    self._gyro_var + alpha * (d0 * d0 + d1 * d1 + d2 * d2))
+            else:
+                self._gyro_mean, self._gyro_var = _weighted_update(mean, self._gyro_var, gyro,
+                                                                   alpha)
             # The running variance starts from zero: only a settled one says what the noise is.
             if self.noise_ratio is not None and t - self._first_t >= 3.0 * self.window_s:
                 self._track_noise_floor(t)
@@ -139,7 +158,7 @@ class StaticDetector:
             if self.gyro_rate is not None:
                 still = still and math.sqrt(_dot(gyro, gyro)) <= self.gyro_rate
         # A few samples are needed before a variance means anything.
-        still = still and self._samples >= 5
+        still = still and samples >= 5
         if not still:
             self._still_since = None
         elif self._still_since is None:
@@ -165,9 +184,12 @@ class StaticDetector:
 
 def _floats(vector):
     """Return a sample as a list of Python floats (what the running sums are kept in)."""
-    if type(vector) in (tuple, list):
+    kind = type(vector)
+    if kind is np.ndarray and vector.ndim == 1 and vector.dtype == np.float64:
+        return vector.tolist()
+    if kind is tuple or kind is list:
         try:
-            return [float(value) for value in vector]
+            return list(map(float, vector))
         except TypeError:  # nested: flattened below
             pass
     values = np.asarray(vector, dtype=float)

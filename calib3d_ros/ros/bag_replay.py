@@ -32,6 +32,7 @@ import yaml
 VARIANTS = ('continuous', 'one-off', 'raw')
 IMU_TYPE = 'sensor_msgs/msg/Imu'
 MAG_TYPE = 'sensor_msgs/msg/MagneticField'
+DIAGNOSTICS_TYPE = 'diagnostic_msgs/msg/DiagnosticArray'
 RAW_IMU_SUFFIX = 'imu/data_raw'
 RAW_MAG_SUFFIX = 'imu/mag'
 DIAGNOSTICS_PERIOD_NS = 1_000_000_000
@@ -51,7 +52,12 @@ _STRINGS_BEFORE_FLOATS = {'sensor_msgs/msg/Imu': 0, 'sensor_msgs/msg/MagneticFie
 # Float64 fields after the Header: orientation 4 + 9, gyro 3 + 9, accel 3 + 9; mag 3 + 9.
 _IMU_FLOATS = 37
 _MAG_FLOATS = 12
-_NO_ORIENTATION = (np.array([0.0, 0.0, 0.0, 1.0]), np.array([-1.0] + [0.0] * 8))
+# What an Imu without orientation carries there (REP-145), as CDR float64 bytes.
+_NO_ORIENTATION_CDR = np.array([0.0, 0.0, 0.0, 1.0, -1.0] + [0.0] * 8, dtype='<f8').tobytes()
+_F8 = np.dtype('<f8')
+_STAMP_AND_LENGTH = struct.Struct('<iII')
+# Alignment padding (at most 7 bytes before a float64) is written as zeros.
+_ZEROS = tuple(bytes(count) for count in range(8))
 
 
 class ReplayError(Exception):
@@ -276,12 +282,20 @@ def replay_bag(input_bag, output_bag=None, params=None, dead_reckoning=False,
             writer.write(topic, msg, log_time_ns)
 
     def emit_diagnostics(log_time_ns):
-        array = processor.diagnostics(log_time_ns * 1e-9, receive_times,
-                                      stamp=nanoseconds_to_stamp(log_time_ns))
         counts['diagnostics_out'] += 1
         if keep_messages:
+            array = processor.diagnostics(log_time_ns * 1e-9, receive_times,
+                                          stamp=nanoseconds_to_stamp(log_time_ns))
             result.diagnostics.append(array)
-        emit('/diagnostics', array, log_time_ns)
+            emit('/diagnostics', array, log_time_ns)
+        else:
+            # Straight to CDR: a DiagnosticArray of ~100 KeyValue objects costs more to
+            # build than to encode. (Built even without a writer: reporting resets the
+            # counts of skipped samples the next status reports.)
+            statuses = processor.diagnostic_statuses(log_time_ns * 1e-9, receive_times)
+            if writer is not None:
+                writer.write_cdr('/diagnostics', DIAGNOSTICS_TYPE,
+                                 diagnostics_cdr(log_time_ns, statuses), log_time_ns)
 
     def handle_imu(data, log_ns):
         counts['imu_in'] += 1
@@ -365,18 +379,20 @@ def calibrate_imu_cdr(processor, data):
     if layout is None:
         return _calibrate_via_message(processor.on_imu, data, Imu)
     t, frame_id, frame_end, offset = layout
-    floats = np.frombuffer(data, dtype='<f8', count=_IMU_FLOATS, offset=offset)
-    result = processor.calibrate_imu(t, frame_id, floats[25:28].copy(), floats[13:16].copy(),
+    # One private copy of the float block: the processor queues views of it for learning.
+    floats = np.frombuffer(data, dtype=_F8, count=_IMU_FLOATS, offset=offset).copy()
+    result = processor.calibrate_imu(t, frame_id, floats[25:28], floats[13:16],
                                      floats[28:37].reshape(3, 3), floats[16:25].reshape(3, 3))
     if result is None:
         return None
     accel, gyro, accel_cov, gyro_cov = result
     quaternion, orientation_cov = orientation_passed_through(floats[0:4], floats[4:13])
-    if quaternion is None:
-        quaternion, orientation_cov = _NO_ORIENTATION
-    body = np.concatenate([quaternion, orientation_cov, gyro, np.ravel(gyro_cov), accel,
-                           np.ravel(accel_cov)]).astype('<f8')
-    return bytes(data[:frame_end]) + bytes(offset - frame_end) + body.tobytes()
+    orientation = _NO_ORIENTATION_CDR if quaternion is None else \
+        _f8_bytes(quaternion) + _f8_bytes(orientation_cov)
+    # The Header is copied as it came (stamp, frame_id), the padding after it zeroed.
+    return b''.join((data[:frame_end], _ZEROS[offset - frame_end], orientation,
+                     _f8_bytes(gyro), _f8_bytes(gyro_cov), _f8_bytes(accel),
+                     _f8_bytes(accel_cov)))
 
 
 def calibrate_mag_cdr(processor, data):
@@ -385,26 +401,30 @@ def calibrate_mag_cdr(processor, data):
     if layout is None:
         return _calibrate_via_message(processor.on_mag, data, MagneticField)
     t, frame_id, frame_end, offset = layout
-    floats = np.frombuffer(data, dtype='<f8', count=_MAG_FLOATS, offset=offset)
-    result = processor.calibrate_mag(t, frame_id, floats[0:3].copy(),
-                                     floats[3:12].reshape(3, 3))
+    floats = np.frombuffer(data, dtype=_F8, count=_MAG_FLOATS, offset=offset).copy()
+    result = processor.calibrate_mag(t, frame_id, floats[0:3], floats[3:12].reshape(3, 3))
     if result is None:
         return None
-    body = np.concatenate([result[0], np.ravel(result[1])]).astype('<f8')
-    return bytes(data[:frame_end]) + bytes(offset - frame_end) + body.tobytes()
+    return b''.join((data[:frame_end], _ZEROS[offset - frame_end], _f8_bytes(result[0]),
+                     _f8_bytes(result[1])))
+
+
+def _f8_bytes(array):
+    """Return an array's values as little-endian float64 bytes, row-major."""
+    return array.astype(_F8, copy=False).tobytes()
 
 
 def _float_layout(data, float_count):
     """Return ``(t, frame_id, frame_end, float_offset)`` of Header + floats CDR, or None."""
     if len(data) < 20 or data[:2] != b'\x00\x01':
         return None
-    sec, nanosec, length = struct.unpack_from('<iII', data, 4)
+    sec, nanosec, length = _STAMP_AND_LENGTH.unpack_from(data, 4)
     frame_end = 16 + length
     offset = 4 + -(-(frame_end - 4) // 8) * 8
     if length < 1 or offset + 8 * float_count > len(data) or data[frame_end - 1] != 0:
         return None
     try:
-        frame_id = bytes(data[16:frame_end - 1]).decode('utf-8')
+        frame_id = str(data[16:frame_end - 1], 'utf-8')
     except UnicodeDecodeError:
         return None
     return float(sec) + float(nanosec) * 1e-9, frame_id, frame_end, offset
@@ -451,7 +471,7 @@ def deterministic_cdr(msg):
     serializer, which writes zeros.
     """
     name = type_name(msg)
-    if name == 'diagnostic_msgs/msg/DiagnosticArray':
+    if name == DIAGNOSTICS_TYPE:
         return _diagnostic_array_cdr(msg)
     data = bytearray(serialize_message(msg))
     strings = _STRINGS_BEFORE_FLOATS.get(name)
@@ -470,19 +490,38 @@ def deterministic_cdr(msg):
 
 def _diagnostic_array_cdr(array):
     """Encode a DiagnosticArray as little-endian CDR with zero padding (1 Hz, many strings)."""
+    stamp = array.header.stamp
+    statuses = [(status.level, status.name, status.message, status.hardware_id,
+                 [(item.key, item.value) for item in status.values])
+                for status in array.status]
+    return _diagnostics_cdr(stamp.sec, stamp.nanosec, array.header.frame_id, statuses)
+
+
+def diagnostics_cdr(log_time_ns, statuses):
+    """
+    Return the CDR of the DiagnosticArray stamped ``log_time_ns`` holding ``statuses``.
+
+    ``statuses`` as ``CalibrationProcessor.diagnostic_statuses`` gives them; the bytes are
+    those of ``deterministic_cdr(processor.diagnostics(...))`` at the same stamp.
+    """
+    stamp = nanoseconds_to_stamp(log_time_ns)
+    return _diagnostics_cdr(stamp.sec, stamp.nanosec, '', statuses)
+
+
+def _diagnostics_cdr(sec, nanosec, frame_id, statuses):
     writer = _CdrWriter()
-    writer.uint32(array.header.stamp.sec & 0xFFFFFFFF)
-    writer.uint32(array.header.stamp.nanosec)
-    writer.string(array.header.frame_id)
-    writer.uint32(len(array.status))
-    for status in array.status:
-        writer.buffer += bytes(status.level)
-        for text in (status.name, status.message, status.hardware_id):
+    writer.uint32(sec & 0xFFFFFFFF)
+    writer.uint32(nanosec)
+    writer.string(frame_id)
+    writer.uint32(len(statuses))
+    for level, name, message, hardware_id, values in statuses:
+        writer.buffer += bytes(level)
+        for text in (name, message, hardware_id):
             writer.string(text)
-        writer.uint32(len(status.values))
-        for item in status.values:
-            writer.string(item.key)
-            writer.string(item.value)
+        writer.uint32(len(values))
+        for key, value in values:
+            writer.string(key)
+            writer.string(value)
     return bytes(writer.buffer)
 
 
@@ -516,7 +555,7 @@ class _DeterministicBagWriter(BagWriter):
         self.write_cdr(topic, type_name(msg), deterministic_cdr(msg), log_time_ns)
 
     def write_cdr(self, topic, msgtype, data, log_time_ns):
-        """Append already serialized ``data`` of type ``msgtype`` on ``topic``."""
+        """Append already serialized ``data`` (bytes) of type ``msgtype`` on ``topic``."""
         connection = self._connections.get(topic)
         if connection is None:
             connection = self._writer.add_connection(topic, msgtype, typestore=TYPESTORE)

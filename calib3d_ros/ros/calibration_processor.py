@@ -156,6 +156,8 @@ class _SensorChannel:
         self.display_counter = 0
         self.warning = ''
         self._cov_estimate = self._cov_key = self._cov_out = None
+        self._cov_out_sum = 0.0
+        self._in_cov_key = self._in_cov_sum = None
 
     @property
     def applied(self):
@@ -164,16 +166,29 @@ class _SensorChannel:
         return self.calibrator.estimate
 
     def calibrate(self, values, cov):
-        """Return calibrated ``(values (3,), covariance 3x3)``; raw when disabled."""
+        """
+        Return calibrated ``(values (3,), covariance 3x3, sum of that covariance)``.
+
+        Raw values when disabled. The sum serves the finite check and is cached with the
+        covariance.
+        """
         if not self.settings.enabled:
-            return np.array(values, dtype=float), np.array(cov, dtype=float)
+            return np.array(values, dtype=float), np.array(cov, dtype=float), self.cov_sum(cov)
         # A driver sends the same noise covariance every time and the estimate changes at
         # most once per refit, so the propagated covariance is nearly always the last one.
         estimate, cov_key = self.calibrator.estimate, cov.tobytes()
         if estimate is not self._cov_estimate or cov_key != self._cov_key:
             self._cov_out = self.calibrator.calibrated_covariance(cov)
+            self._cov_out_sum = _array_sum(self._cov_out)
             self._cov_estimate, self._cov_key = estimate, cov_key
-        return self.calibrator.apply(values), self._cov_out.copy()
+        return self.calibrator.apply(values), self._cov_out.copy(), self._cov_out_sum
+
+    def cov_sum(self, cov):
+        """Return the sum of an input covariance, cached while it repeats (finite check)."""
+        key = cov.tobytes()
+        if key != self._in_cov_key:
+            self._in_cov_sum, self._in_cov_key = _array_sum(cov), key
+        return self._in_cov_sum
 
     def skip(self, reason):
         self.skipped[reason] += 1
@@ -273,28 +288,38 @@ class CalibrationProcessor:
         None when the sample is skipped (the reason is counted for the diagnostics).
         """
         accel_channel, gyro_channel = self.channels['accel'], self.channels['gyro']
+        # The screening runs on Python floats: numpy costs about a microsecond per call on
+        # a 3-vector, and this runs for every message (the calibration itself stays numpy).
+        # The finite check adds what all_finite adds; only the order within a vector
+        # differs, which matters only for values that overflow a double (absurd anyway).
+        accel_values, gyro_values = accel.tolist(), gyro.tolist()
         reason = self._screen_header('imu', frame_id, t)
-        if reason is None and not all_finite(accel, gyro, accel_cov, gyro_cov):
+        if reason is None and not math.isfinite(
+                _sum(accel_values) + _sum(gyro_values) + accel_channel.cov_sum(accel_cov)
+                + gyro_channel.cov_sum(gyro_cov)):
             reason = 'nonfinite'
-        if reason is None and not accel.any():
+        if reason is None and not any(accel_values):
             reason = 'zero'
-        if reason is None and (_absurd(accel, accel_channel) or _absurd(gyro, gyro_channel)):
+        if reason is None and (_absurd(accel_values, accel_channel)
+                               or _absurd(gyro_values, gyro_channel)):
             reason = 'absurd'
         if reason is not None:
             accel_channel.skip(reason)
             gyro_channel.skip(reason)
             return None
         self._accept_header('imu', frame_id, t)
-        accel_out, accel_cov_out = accel_channel.calibrate(accel, accel_cov)
-        gyro_out, gyro_cov_out = gyro_channel.calibrate(gyro, gyro_cov)
-        if not all_finite(accel_out, gyro_out, accel_cov_out, gyro_cov_out):
+        accel_out, accel_cov_out, accel_cov_sum = accel_channel.calibrate(accel, accel_cov)
+        gyro_out, gyro_cov_out, gyro_cov_sum = gyro_channel.calibrate(gyro, gyro_cov)
+        gyro_out_values = gyro_out.tolist()
+        if not math.isfinite(_sum(accel_out.tolist()) + _sum(gyro_out_values) + accel_cov_sum
+                             + gyro_cov_sum):
             accel_channel.skip('nonfinite')
             gyro_channel.skip('nonfinite')
             return None
         gyro_calibrated = gyro_channel.applied.model != 'identity'
-        self._up.update(t, accel, gyro_out)
-        accel_ok = self._learnable(accel_channel, accel)
-        gyro_ok = self._learnable(gyro_channel, gyro)
+        self._up.update(t, accel_values, gyro_out_values)
+        accel_ok = self._learnable(accel_channel, accel_values)
+        gyro_ok = self._learnable(gyro_channel, gyro_values)
         if accel_ok:
             # The gyro tells the accelerometer's static detector when the board turns, and
             # once its bias is known, the leveler where up is.
@@ -326,20 +351,22 @@ class CalibrationProcessor:
         always finite), or None when the sample is skipped.
         """
         channel = self.channels['mag']
-        planar = bool(math.isnan(field[2]))
+        field_values = field.tolist()
+        planar = math.isnan(field_values[2])
         values = field[:2] if planar else field
         if planar:
+            field_values = field_values[:2]
             # A 2D compass has no z: its covariance row says nothing, keep it out of the way.
             field_cov = field_cov.copy()
             field_cov[2, :] = field_cov[:, 2] = 0.0
         reason = self._screen_header('mag', frame_id, t)
-        if reason is None and not all_finite(values, field_cov):
+        if reason is None and not math.isfinite(_sum(field_values) + channel.cov_sum(field_cov)):
             reason = 'nonfinite'
         if reason is None and self._mag_planar is not None and planar != self._mag_planar:
             reason = 'dimension_changed'
-        if reason is None and not values.any():
+        if reason is None and not any(field_values):
             reason = 'zero'
-        if reason is None and _absurd(values, channel):
+        if reason is None and _absurd(field_values, channel):
             reason = 'absurd'
         if reason is not None:
             channel.skip(reason)
@@ -349,13 +376,13 @@ class CalibrationProcessor:
             if channel.applied.model != 'identity' and channel.applied.dim != values.size:
                 self._drop_incompatible(channel, values.size)
         self._accept_header('mag', frame_id, t)
-        out_field, out_cov = channel.calibrate(field, field_cov)
-        if not all_finite(out_field[:values.size], out_cov):
+        out_field, out_cov, out_cov_sum = channel.calibrate(field, field_cov)
+        if not math.isfinite(_sum(out_field.tolist()[:values.size]) + out_cov_sum):
             channel.skip('nonfinite')
             return None
         if planar:
             out_field[2] = math.nan
-        if self._learnable(channel, values):
+        if self._learnable(channel, field_values):
             # The up direction the accelerometer saw lets a band fit find its tilt.
             self._enqueue(('mag', t, field, None if planar else self._up.up_at(t)))
         if not planar:
@@ -386,9 +413,10 @@ class CalibrationProcessor:
         self._latest_t = t
 
     def _learnable(self, channel, values):
+        # ``values`` is a list of Python floats (see calibrate_imu).
         if not channel.settings.enabled:
             return False
-        if abs(values).max() >= channel.settings.saturation:
+        if max(map(abs, values)) >= channel.settings.saturation:
             channel.saturated += 1
             return False
         if self.markers_enabled:
@@ -421,19 +449,21 @@ class CalibrationProcessor:
             self.channels['mag'].calibrator.gravity_calibration = self.channels['accel'].applied
             # Only what is queued now: a learner slower than the input would otherwise never
             # leave this loop, and never refit.
-            for _ in range(len(self._queue)):
-                item = self._queue.popleft()
+            # Bound once: nothing in this loop replaces a calibrator (that needs the lock).
+            queue, leveler_update = self._queue, self._leveler.update
+            accel_add, gyro_add, mag_add = (self.channels[sensor].calibrator.add_sample
+                                            for sensor in ('accel', 'gyro', 'mag'))
+            for _ in range(len(queue)):
+                item = queue.popleft()
                 sensor, t = item[0], item[1]
-                channel = self.channels[sensor]
                 if sensor == 'gyro':
-                    channel.calibrator.add_sample(t, item[2], accel_calibrated=item[3],
-                                                  mag_calibrated=item[4])
+                    gyro_add(t, item[2], accel_calibrated=item[3], mag_calibrated=item[4])
                 elif sensor == 'accel':
-                    channel.calibrator.add_sample(t, item[2], gyro=item[3])
+                    accel_add(t, item[2], gyro=item[3])
                     if item[4]:
-                        self._leveler.update(t, item[2], item[3])
+                        leveler_update(t, item[2], item[3])
                 else:
-                    channel.calibrator.add_sample(t, item[2], up=item[3])
+                    mag_add(t, item[2], up=item[3])
                 latest[sensor] = t
             if 'accel' in latest:
                 self._apply_leveling(latest['accel'])
@@ -625,22 +655,33 @@ class CalibrationProcessor:
         array = DiagnosticArray()
         if stamp is not None:
             array.header.stamp = stamp
+        array.status = [
+            DiagnosticStatus(level=level, name=name, message=message, hardware_id=hardware_id,
+                             values=[KeyValue(key=k, value=v) for k, v in values])
+            for level, name, message, hardware_id, values in
+            self.diagnostic_statuses(now_s, receive_times)]
+        return array
+
+    def diagnostic_statuses(self, now_s, receive_times):
+        """
+        Return the statuses of ``diagnostics`` as plain tuples, without message objects.
+
+        Each is ``(level, name, message, hardware_id, [(key, value), ...])`` with the level
+        a DiagnosticStatus byte and every other item a str; replay encodes these directly.
+        """
+        statuses = []
         with self._calibrator_lock if self._worker is None else _NoLock():
             for sensor, channel in self.channels.items():
                 received = receive_times.get(sensor, receive_times.get(
                     'mag' if sensor == 'mag' else 'imu'))
-                array.status.append(self._sensor_status(channel, now_s, received))
-        array.status.append(DiagnosticStatus(
-            level=LEVELS[self.file_level], name='calib3d: calibration file',
-            hardware_id=self.hardware_id, message=self.file_message,
-            values=[KeyValue(key='path', value=str(self.calibration_file)),
-                    KeyValue(key='saves', value=str(self.saves)),
-                    KeyValue(key='save_pending', value=str(self._save_pending).lower())]))
-        return array
+                statuses.append(self._sensor_status(channel, now_s, received))
+        statuses.append((LEVELS[self.file_level], 'calib3d: calibration file',
+                         self.file_message, self.hardware_id,
+                         [('path', str(self.calibration_file)), ('saves', str(self.saves)),
+                          ('save_pending', str(self._save_pending).lower())]))
+        return statuses
 
     def _sensor_status(self, channel, now_s, received):
-        status = DiagnosticStatus(name=f'calib3d: {channel.sensor}',
-                                  hardware_id=self.hardware_id)
         calibrator = channel.calibrator
         if self._worker is None and self._latest_t is not None:
             channel.status = calibrator.status(self._latest_t)
@@ -697,10 +738,8 @@ class CalibrationProcessor:
             values['learning_errors'] = f'{self.learning_errors} ({self.last_learning_error})'
         for reason, count in channel.skipped.items():
             values['skipped_' + reason] = str(count)
-        status.level = LEVELS[level]
-        status.message = message
-        status.values = [KeyValue(key=str(k), value=str(v)) for k, v in values.items()]
-        return status
+        return (LEVELS[level], f'calib3d: {channel.sensor}', message, self.hardware_id,
+                [(str(k), str(v)) for k, v in values.items()])
 
     def display_samples(self, sensor):
         """Return recent raw samples (N, dim) kept for the RViz view (empty if disabled)."""
@@ -799,11 +838,25 @@ def all_finite(*arrays):
     """Return True when every value of the arrays is finite (one reduction per array)."""
     # A sum is NaN or infinite as soon as one term is; values so large that the sum
     # overflows are refused too, which is right for anything a sensor can measure.
-    return math.isfinite(sum(float(np.add.reduce(a, axis=None)) for a in arrays))
+    return math.isfinite(sum(_array_sum(a) for a in arrays))
+
+
+def _array_sum(array):
+    return float(np.add.reduce(array, axis=None))
+
+
+def _sum(values):
+    # Python floats added in order (sum() may compensate on newer Pythons; any finite
+    # check works either way, this one stays the same everywhere).
+    total = 0.0
+    for value in values:
+        total += value
+    return total
 
 
 def _absurd(values, channel):
-    return bool(abs(values).max() > ABSURD_FACTOR * channel.settings.saturation)
+    # ``values`` is a list of Python floats.
+    return max(map(abs, values)) > ABSURD_FACTOR * channel.settings.saturation
 
 
 def _worse(level, other):
