@@ -18,10 +18,13 @@ so that the table measures the sensors; the Weinberg estimate (K = 0.48) is show
 continuous and true-calibration variants as well.
 
 Then the foot-mounted real walks of ../shared/data (x-io gait tracking, MIT; OpenShoe,
-ISC): closed-loop error as % of distance with the ZUPT INS.
+ISC): closed-loop error as % of distance with the ZUPT INS (default ZuptConfig, one parameter
+set for all walks; the distance is the estimate's own horizontal path length).
 
 Run: ``PYTHONPATH=. .venv/bin/python bench/bench_dead_reckoning.py [--seeds 20]``; writes
-bench/results/dead_reckoning.md.
+bench/results/dead_reckoning.md. ``--foot-only`` measures only the foot-mounted walks (about
+15 s) and prints their table without writing anything; with an explicit ``--output FILE`` it
+replaces that table in FILE.
 """
 import argparse
 import copy
@@ -153,7 +156,8 @@ def foot_walks():
         full = closed_loop_error(positions)
         horizontal = closed_loop_error(positions, horizontal=True)
         results.append((label, full.distance_m, full.final_error_m, full.final_error_percent,
-                        horizontal.final_error_percent, ins.step_count, reference))
+                        horizontal.final_error_percent, ins.step_count, ins.zaru_updates,
+                        reference))
     return results
 
 
@@ -225,10 +229,11 @@ def foot_section(foot, note=''):
     if note:
         lines += [note, '']
     lines += ['| walk | distance m | final error m | error % (3D) | error % (horizontal) | '
-              'stance phases | authors / source |', '|---|---|---|---|---|---|---|']
-    for label, distance, final, percent, horizontal, steps, reference in foot:
+              'stance phases | standstill blocks (ZARU) | authors / source |',
+              '|---|---|---|---|---|---|---|---|']
+    for label, distance, final, percent, horizontal, steps, zaru, reference in foot:
         lines.append(f'| {label} | {distance:.1f} | {final:.3f} | {percent:.2f} | '
-                     f'{horizontal:.2f} | {steps} | {reference} |')
+                     f'{horizontal:.2f} | {steps} | {zaru} | {reference} |')
     lines += ['', 'Goals (issue 6): hip continuous median <= 1 %, p95 <= 1.5 %; raw about '
               '10 %; foot-mounted closed loop <= 0.7 %.', '']
     return lines
@@ -239,20 +244,24 @@ def main():
     parser.add_argument('--seeds', type=int, default=20)
     parser.add_argument('--workers', type=int, default=2)
     parser.add_argument('--one-off', type=float, default=60.0)
-    parser.add_argument('--output',
-                        default=str(REPO / 'bench' / 'results' / 'dead_reckoning.md'))
+    parser.add_argument('--output', default=None,
+                        help='results file (default bench/results/dead_reckoning.md; with '
+                        '--foot-only nothing is written unless this is given)')
     parser.add_argument('--foot-only', action='store_true',
-                        help='re-measure only the foot-mounted table of an existing results '
-                        'file (the hip walks take many minutes)')
+                        help='measure only the foot-mounted walks (the hip walks take many '
+                        'minutes) and print their table')
     args = parser.parse_args()
-    output = Path(args.output)
     if args.foot_only:
-        text = output.read_text()
-        head = text.split(FOOT_HEADING)[0]
         note = f'Re-measured alone on {time.strftime("%Y-%m-%d %H:%M")} (`--foot-only`).'
-        output.write_text(head + '\n'.join(foot_section(foot_walks(), note)))
-        print(output.read_text())
+        section = '\n'.join(foot_section(foot_walks(), note))
+        if args.output is not None:
+            # Only into a file named on purpose: the default report stays whole and consistent.
+            output = Path(args.output)
+            head = output.read_text().split(FOOT_HEADING)[0] if output.exists() else ''
+            output.write_text(head + section)
+        print(section)
         return
+    output = Path(args.output or REPO / 'bench' / 'results' / 'dead_reckoning.md')
     started = time.perf_counter()
     jobs = [(name, seed, args.one_off) for name in SCENARIOS for seed in range(args.seeds)]
     walks = []

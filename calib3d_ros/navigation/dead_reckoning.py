@@ -85,6 +85,9 @@ PARAMETERS = (
                   'SHOE stance detector threshold (smaller = stricter)', 1.0, 1e9),
     ParameterSpec('zupt.noise', 'zupt_noise', 0.01,
                   '1-sigma of the zero-velocity pseudo-measurement (m/s)', 1e-4, 1.0),
+    ParameterSpec('zupt.zaru', 'zupt_zaru', True,
+                  'measure the gyro bias whenever the foot stands still (zero angular rate '
+                  'update)'),
 )
 
 
@@ -111,6 +114,7 @@ class DeadReckoningConfig:
     step_valley_threshold: float = 0.0
     zupt_detector_threshold: float = 3.0e4
     zupt_noise: float = 0.01
+    zupt_zaru: bool = True
 
     def validate(self):
         """Raise DeadReckoningError for a bad mode or an out-of-range value."""
@@ -169,7 +173,8 @@ class DeadReckoningConfig:
     def zupt_config(self):
         """Return the foot-mounted INS settings."""
         return ZuptConfig(detector_threshold=self.zupt_detector_threshold,
-                          zupt_noise=self.zupt_noise, declination=self.declination_rad)
+                          zupt_noise=self.zupt_noise, zaru=bool(self.zupt_zaru),
+                          declination=self.declination_rad)
 
 
 class DeadReckoning:

@@ -5,16 +5,28 @@ A strapdown mechanisation in the ENU frame (position, velocity, attitude) with a
 Kalman filter (filterpy's ``predict`` / ``update``) on 15 states: position, velocity, attitude,
 accelerometer bias and gyro bias errors (9 states with ``estimate_biases`` off). Every time
 the foot is flat on the ground (stance), detected by the SHOE generalised likelihood ratio
-test of Skog et al. (2010), a zero-velocity pseudo-measurement corrects velocity and, through
-the correlations the filter has built, position, tilt and the biases. The vertical
+test of Skog et al. (2010), a zero-velocity pseudo-measurement (ZUPT) corrects velocity and,
+through the correlations the filter has built, position, tilt and the biases. The vertical
 accelerometer bias is what the stance phases observe best: without it the height drifts a few
-millimetres per step.
+millimetres per step. Process noise is given as noise densities, so one setting serves any
+sample rate.
 
-Yaw is not observable from zero-velocity updates; it drifts with the residual gyro bias. The
-first second at rest (if there is one) gives the gyro bias, the local gravity magnitude and the
-tilt; a magnetometer reading during that time, if any, sets the absolute heading (later
-readings are ignored: the field near a floor is rarely clean). Without a magnetometer the
-frame's x axis is the initial forward direction of the board.
+Yaw is not observable from zero-velocity updates; it drifts with the residual gyro bias, and
+on a closed walk the loop error follows the bias error closely (0.1 deg/s over a one-minute
+walk is about 1 % of the distance). Whenever the foot stands still, not just flat for a
+stride's stance, a zero angular rate update (ZARU) measures the bias directly: the mean rate of
+each ``standstill_window`` block in which the rate varies by less than ``standstill_gyro_rms``
+(and that the filter's chi-square gate accepts) is a bias measurement with the uncertainty
+``zaru_noise`` (a standing person's foot sways: 0.2 s means scatter by about 0.1 deg/s on the
+x-io and OpenShoe walks, far more than white gyro noise predicts). So the whole rest before a
+walk, and every stop, refines the bias, not just the alignment's first second: on the x-io
+walks that second holds a settling motion and the bias from it was 0.3-0.5 deg/s off.
+
+The first ``alignment_duration`` at rest (if there is one) gives the initial gyro bias, the
+local gravity magnitude and the tilt; a magnetometer reading during that time, if any, sets
+the absolute heading (later readings are ignored: the field near a floor is rarely clean).
+Without a magnetometer the frame's x axis is the initial forward direction of the board.
+Everything is causal: the estimate at a sample uses no later sample.
 """
 from collections import deque
 from dataclasses import dataclass
@@ -37,14 +49,30 @@ class ZuptConfig:
     """
     Noise figures and stance detector settings (SI units).
 
-    ``accel_noise`` and ``gyro_noise`` are per-sample process noise standard deviations of
-    the specific force (m/s^2) and the angular rate (rad/s); the detector follows Skog et al.:
+    ``accel_noise_density`` (m/s^2/sqrt(Hz)) and ``gyro_noise_density`` (rad/s/sqrt(Hz)) are
+    the process noise of the velocity and attitude (the former per-sample 1.0 m/s^2 and
+    0.0087 rad/s at 400 Hz). They exceed the white noise of the walks' IMUs at rest (x-io
+    NGIMU 0.0013 m/s^2/sqrt(Hz) and 1e-4 rad/s/sqrt(Hz), about 40 and 4 times) because they
+    also stand for what the model lacks during a swing: scale and axis errors, sensor timing,
+    bandwidth at heel strike. The detector follows Skog et al.:
     statistic over ``detector_window`` samples with the sensor noise ``detector_accel_stddev``
     / ``detector_gyro_stddev``, stance when below ``detector_threshold``.
+
+    ``gyro_bias_stddev`` is the prior uncertainty of the gyro bias when the INS does not start
+    at rest (a calibrated MEMS gyro); after an alignment at rest the alignment's own accuracy is
+    used instead (``zaru_noise`` scaled by the number of ``standstill_window`` blocks it
+    spans). ``zaru`` enables the zero angular rate update at standstill (needs the bias states);
+    ``standstill_gate`` is the chi-square (3 degrees of freedom) bound on a block's mean rate
+    against the bias estimate: 11.34 is the 99 % point, it keeps the slow rotation of a foot
+    about to move from being learnt as bias. Still blocks that the gate rejects but that agree
+    with each other restart the bias once they outweigh the estimate (``bias_restarts``): the
+    alignment itself may have held a slow motion. ``standstill_gyro_rms`` is the largest RMS
+    spread of the rate within a block at standstill (walking stances rotate at about 10 deg/s,
+    the gyro noise of the walks' IMUs is 0.2-0.6 deg/s).
     """
 
-    accel_noise: float = 1.0
-    gyro_noise: float = 0.0087
+    accel_noise_density: float = 0.05
+    gyro_noise_density: float = 4.4e-4
     zupt_noise: float = 0.01
     detector_window: int = 3
     detector_threshold: float = 3.0e4
@@ -53,8 +81,13 @@ class ZuptConfig:
     estimate_biases: bool = True
     accel_bias_stddev: float = 0.05
     accel_bias_walk: float = 1e-4
-    gyro_bias_stddev: float = 1e-4
+    gyro_bias_stddev: float = math.radians(0.2)
     gyro_bias_walk: float = 1e-6
+    zaru: bool = True
+    zaru_noise: float = math.radians(0.1)
+    standstill_window: float = 0.2
+    standstill_gyro_rms: float = math.radians(1.0)
+    standstill_gate: float = 11.34
     alignment_duration: float = 1.0
     alignment_max_accel_stddev: float = 0.1
     gravity: float = STANDARD_GRAVITY
@@ -67,9 +100,10 @@ class ZuptConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ZuptError(f'{name} must be finite and >= 0, not {value}')
-        for name in ('accel_noise', 'gyro_noise', 'zupt_noise', 'detector_threshold',
-                     'detector_accel_stddev', 'detector_gyro_stddev', 'gravity',
-                     'alignment_max_accel_stddev'):
+        for name in ('accel_noise_density', 'gyro_noise_density', 'zupt_noise',
+                     'detector_threshold', 'detector_accel_stddev', 'detector_gyro_stddev',
+                     'gravity', 'alignment_max_accel_stddev', 'zaru_noise', 'standstill_window',
+                     'standstill_gyro_rms', 'standstill_gate'):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ZuptError(f'{name} must be finite and > 0, not {value}')
@@ -101,8 +135,10 @@ class ZuptIns:
     Foot-mounted strapdown INS with zero-velocity updates; feed samples in time order.
 
     Outputs: ``position`` and ``velocity`` (ENU, m and m/s, origin at the start),
-    ``orientation`` (body to ENU), ``position_covariance``, ``stance``, ``step_count``
-    (stance phases after motion) and ``distance_travelled`` (horizontal path length).
+    ``orientation`` (body to ENU), ``position_covariance``, ``stance``, ``standstill``,
+    ``step_count`` (stance phases after motion), ``distance_travelled`` (horizontal path
+    length) and the counters ``zupt_updates``, ``zaru_updates`` (accepted standstill blocks),
+    ``bias_restarts`` and ``rejected_inputs``.
     """
 
     def __init__(self, config=None):
@@ -117,6 +153,7 @@ class ZuptIns:
         self._aligned = False
         self._alignment_accel = []
         self._alignment_gyro = []
+        self._alignment_t = []
         self._alignment_start = None
         self._pending_mag = []
         self._heading_from_mag = False
@@ -134,6 +171,12 @@ class ZuptIns:
         window = int(self.config.detector_window)
         self._window_accel = deque(maxlen=window)
         self._window_gyro = deque(maxlen=window)
+        self._still_t = deque()
+        self._still_gyro = deque()
+        self._standstill = False
+        self._rejected_blocks = []
+        self.zaru_updates = 0
+        self.bias_restarts = 0
         self._stance = True
         self._moved_since_stance = False
         self.step_count = 0
@@ -193,6 +236,11 @@ class ZuptIns:
         return self._stance
 
     @property
+    def standstill(self):
+        """Return True while the foot stands still (the last ZARU block was accepted)."""
+        return self._standstill
+
+    @property
     def gyro_bias(self):
         """Return the gyro bias: the alignment's at rest plus the filter's estimate (rad/s)."""
         return self._gyro_bias.copy()
@@ -243,6 +291,7 @@ class ZuptIns:
         self._window_gyro.append(gyro)
         self._propagate(accel, gyro, dt)
         stance = self._detect_stance()
+        self._standstill = self._detect_standstill(t, gyro, stance)
         if stance:
             self._zero_velocity_update()
             if self._moved_since_stance:
@@ -259,6 +308,7 @@ class ZuptIns:
             self._alignment_start = t
         self._alignment_accel.append(accel)
         self._alignment_gyro.append(gyro)
+        self._alignment_t.append(t)
         if t - self._alignment_start >= self.config.alignment_duration:
             self._align()
 
@@ -284,11 +334,19 @@ class ZuptIns:
             self._heading_from_mag = True
         variances = [1e-8] * 3 + [1e-6] * 3 + [1e-4, 1e-4, 1e-6]
         if self._dim == 15:
-            variances += [cfg.accel_bias_stddev ** 2] * 3 + [cfg.gyro_bias_stddev ** 2] * 3
+            gyro_bias_var = cfg.gyro_bias_stddev ** 2
+            if at_rest:
+                # As good as the standstill blocks the alignment spans, so that the ZARU blocks
+                # that follow refine it with their proper weight.
+                duration = max(self._alignment_t[-1] - self._alignment_t[0],
+                               cfg.standstill_window)
+                gyro_bias_var = cfg.zaru_noise ** 2 * cfg.standstill_window / duration
+            variances += [cfg.accel_bias_stddev ** 2] * 3 + [gyro_bias_var] * 3
         self._P = np.diag(variances)
         self._aligned = True
         self._alignment_accel = []
         self._alignment_gyro = []
+        self._alignment_t = []
 
     def _propagate(self, accel, gyro, dt):
         cfg = self.config
@@ -318,8 +376,8 @@ class ZuptIns:
         F[0:3, 3:6] = np.eye(3) * dt
         F[3:6, 6:9] = -skew(force_world) * dt
         Q = np.zeros((n, n))
-        Q[3:6, 3:6] = np.eye(3) * (cfg.accel_noise * dt) ** 2
-        Q[6:9, 6:9] = np.eye(3) * (cfg.gyro_noise * dt) ** 2
+        Q[3:6, 3:6] = np.eye(3) * cfg.accel_noise_density ** 2 * dt
+        Q[6:9, 6:9] = np.eye(3) * cfg.gyro_noise_density ** 2 * dt
         if n == 15:
             F[3:6, 9:12] = -self._matrix * dt
             F[6:9, 12:15] = -self._matrix * dt
@@ -336,11 +394,76 @@ class ZuptIns:
                                    cfg.detector_accel_stddev, cfg.detector_gyro_stddev)
         return statistic < cfg.detector_threshold
 
-    def _zero_velocity_update(self):
+    def _detect_standstill(self, t, gyro, stance):
+        # Disjoint blocks, not a sliding window: each block is one independent measurement of
+        # the bias, so the filter weighs a long rest by its length, not by the sample rate.
+        cfg = self.config
+        if not (cfg.zaru and self._dim == 15):
+            return False
+        if not stance:
+            self._still_t.clear()
+            self._still_gyro.clear()
+            self._rejected_blocks = []
+            return False
+        self._still_t.append(t)
+        self._still_gyro.append(gyro)
+        if self._still_t[-1] - self._still_t[0] < cfg.standstill_window:
+            return self._standstill
+        rates = np.array(self._still_gyro)
+        self._still_t.clear()
+        self._still_gyro.clear()
+        return self._block_zaru(rates)
+
+    def _block_zaru(self, rates):
+        cfg = self.config
+        count = rates.shape[0]
+        mean = rates.mean(axis=0)
+        spread = math.sqrt(float(np.sum((rates - mean) ** 2)) / count)
+        # The spread tells motion from rest whatever the bias estimate; the gate then rejects
+        # a block whose mean is too far from the bias to be one (a slow turn, a foot lifting).
+        if spread > cfg.standstill_gyro_rms:
+            self._rejected_blocks = []
+            return False
+        variance = max(spread ** 2 / 3.0 / count, cfg.zaru_noise ** 2)
+        offset = mean - self._gyro_bias
+        S = self._P[12:15, 12:15] + np.eye(3) * variance
+        if float(offset @ np.linalg.solve(S, offset)) > cfg.standstill_gate:
+            return self._persistent_disagreement(mean, variance)
+        self._rejected_blocks = []
         H = np.zeros((3, self._dim))
-        H[:, 3:6] = np.eye(3)
-        R = np.eye(3) * self.config.zupt_noise ** 2
-        error, P = kalman_update(np.zeros(self._dim), self._P, -self._v, R, H)
+        H[:, 12:15] = np.eye(3)
+        self._apply_update(offset, H, np.eye(3) * variance)
+        self.zaru_updates += 1
+        return True
+
+    def _persistent_disagreement(self, mean, variance):
+        # Still blocks that agree with each other but not with the estimate: either the foot
+        # turns slowly on the spot or the estimate is wrong (an alignment second that held a
+        # settling motion looks exactly like a bias). Once such a run carries more information
+        # than the estimate, the estimate is the one to go: restart the bias from the run.
+        run = self._rejected_blocks
+        if run:
+            run_mean = np.mean([m for m, _ in run], axis=0)
+            run_variance = np.mean([v for _, v in run]) / len(run) + variance
+            gap = mean - run_mean
+            if float(gap @ gap) / run_variance > self.config.standstill_gate:
+                run.clear()
+        run.append((mean, variance))
+        block_variance = np.mean([v for _, v in run])
+        estimate_variance = float(np.mean(np.diag(self._P[12:15, 12:15])))
+        if len(run) * estimate_variance <= block_variance:
+            return False
+        self._gyro_bias = np.mean([m for m, _ in run], axis=0)
+        self._P[12:15, :] = 0.0
+        self._P[:, 12:15] = 0.0
+        self._P[12:15, 12:15] = np.eye(3) * block_variance / len(run)
+        self.zaru_updates += 1
+        self.bias_restarts += 1
+        self._rejected_blocks = []
+        return True
+
+    def _apply_update(self, residual, H, R):
+        error, P = kalman_update(np.zeros(self._dim), self._P, residual, R, H)
         self._P = 0.5 * (P + P.T)
         self._p = self._p + error[0:3]
         self._v = self._v + error[3:6]
@@ -350,4 +473,10 @@ class ZuptIns:
         if self._dim == 15:
             self._accel_bias = self._accel_bias + error[9:12]
             self._gyro_bias = self._gyro_bias + error[12:15]
+
+    def _zero_velocity_update(self):
+        H = np.zeros((3, self._dim))
+        H[:, 3:6] = np.eye(3)
+        R = np.eye(3) * self.config.zupt_noise ** 2
+        self._apply_update(-self._v, H, R)
         self.zupt_updates += 1
