@@ -8,3 +8,7 @@
       saturation: 5.236           # ENC-03R +-300 deg/s
     mag:
       saturation: 0.0002          # HMC6352 +-2 Oe; z is NaN, the planar model is used
+      # The board's HMC6352 soft iron (a few %) is identifiable from a walk's turns (gain
+      # 1-sigma 0.5-0.7 %) but under auto's 0.2 % bar; fitting the ellipse took 16 simulated
+      # hip walks from 1.78 % to 1.51 % median continuous error.
+      model: full

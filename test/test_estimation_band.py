@@ -76,3 +76,29 @@ def test_small_cap_leaves_the_shape_at_the_prior_and_says_so():
     assert estimate.extra['prior']
     assert {'xz coupling', 'yz coupling'} <= set(estimate.extra['poorly_observed'])
     assert estimate.reason.startswith('poorly observed')
+
+
+def test_a_loaded_band_calibration_keeps_what_the_ring_cannot_see():
+    # The calibration session's band fit, loaded at the next start (the calibration file):
+    # the refits of the first turns must keep its offset along the ring axis and its field,
+    # which the ring cannot observe (before: the field swung by 50 %, the z offset 34 uT).
+    recording = simulate_scenario('hip_walk_loop', 1, duration_s=60.0)
+    session = make_calibrator(CalibratorConfig.default('mag'))
+    for t, sample in zip(recording.mag_t, recording.mag):
+        session.add_sample(t, sample)
+        session.update(t)
+    loaded = session.estimate
+    assert loaded.extra.get('band')
+    calibrator = make_calibrator(CalibratorConfig.default('mag'), loaded)
+    accepted = []
+    for t, sample in zip(recording.mag_t, recording.mag):
+        if t > 30.0:
+            break
+        calibrator.add_sample(t, sample)
+        if calibrator.update(t):
+            accepted.append(calibrator.estimate)
+    assert len(accepted) >= 3
+    fields = np.array([estimate.field for estimate in accepted])
+    offsets = np.array([estimate.offset for estimate in accepted])
+    assert np.max(np.abs(fields / loaded.field - 1.0)) < 0.04
+    assert np.max(np.abs(offsets - loaded.offset)) < 1e-6

@@ -1,9 +1,10 @@
 """Ellipsoid fit on synthetic samples with a known calibration, against the Cramer-Rao bound."""
 from calib3d_ros.estimation import synthetic_samples as synthetic
 from calib3d_ros.estimation.cramer_rao import cramer_rao_bound
-from calib3d_ros.estimation.ellipsoid_fit import fit_calibration
+from calib3d_ros.estimation.ellipsoid_fit import fit_calibration, FitPrior
 import numpy as np
 import pytest
+from test_estimation_planar_tilt import hip_compass_walk, OFFSET as COMPASS_OFFSET
 
 FIELD = 50.0
 NOISE = 0.005 * FIELD
@@ -228,3 +229,31 @@ def test_gates_give_a_reason():
     far_fit = fit_calibration(far.raw, 'mag', gates={'max_offset_ratio': 4.0})
     assert far_fit.reason.startswith('offset')
     assert fit_calibration(far.raw, 'mag').accepted
+
+
+def test_planar_fit_without_ups_is_the_plain_one():
+    raw, ups, _ = hip_compass_walk(np.random.default_rng(11))
+    plain = fit_calibration(raw, 'mag', planar=True, gates={'max_rms_residual': None})
+    again = fit_calibration(raw, 'mag', planar=True, gates={'max_rms_residual': None},
+                            ups=None)
+    assert np.array_equal(plain.offset, again.offset)
+    assert 'leakage' not in plain.extra and 'dropped_no_up' not in plain.extra
+    assert 'leakage' in fit_calibration(raw, 'mag', planar=True, ups=ups).extra
+
+
+def test_regularised_planar_fit_with_ups_names_a_prior_held_leakage():
+    # A FitPrior and the tilt leakage together: with sway the data fix both; with the tilt
+    # held still only the inclination prior fixes q, and the status says so.
+    raw, ups, _ = hip_compass_walk(np.random.default_rng(3))
+    swaying = fit_calibration(raw, 'mag', planar=True, ups=ups, prior=FitPrior())
+    assert swaying.accepted and swaying.extra['poorly_observed'] == []
+    assert np.linalg.norm(swaying.offset - COMPASS_OFFSET) < 0.2
+    raw, ups, _ = hip_compass_walk(np.random.default_rng(3), sway_deg=0.05)
+    still = fit_calibration(raw, 'mag', planar=True, ups=ups, prior=FitPrior())
+    assert not still.accepted and still.extra['gate'] == 'min_coverage'
+    held = fit_calibration(raw, 'mag', planar=True, ups=ups, prior=FitPrior(),
+                           inclination_prior=(np.radians(68.0), 0.05))
+    assert held.accepted
+    assert held.extra['poorly_observed'] == ['leakage']
+    assert held.reason == 'poorly observed: leakage'
+    assert np.all(np.abs(held.offset - COMPASS_OFFSET) < 4.0 * held.offset_stddev)

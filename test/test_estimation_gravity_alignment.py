@@ -72,6 +72,63 @@ def test_up_tracker_averages_out_walking_and_holds_through_turns():
     assert fresh.up_at(0.0) is None        # not settled yet
 
 
+def _rocking_walk(seconds, rng):
+    """Raw specific force, rate and true up of a hip that pitches 3 deg as it bounces."""
+    t = np.arange(int(seconds * 100)) * 0.01
+    step = 2.0 * np.pi * 1.8
+    pitch = np.radians(3.0) * np.sin(step * t)
+    mount = Rotation.from_rotvec([-0.03, 0.05, 0.0])
+    attitude = Rotation.from_rotvec(np.outer(pitch, [0.0, 1.0, 0.0])) * mount
+    # The trunk is lowest (decelerating upwards, 2 m/s^2) where the hip pitches forward.
+    bounce = np.outer(2.0 * np.sin(step * t), [0.0, 0.0, 1.0])
+    force = attitude.inv().apply(bounce + [0.0, 0.0, 9.81])
+    rate = mount.inv().apply(np.outer(np.radians(3.0) * step * np.cos(step * t), [0.0, 1.0, 0.0]))
+    up = attitude.inv().apply([0.0, 0.0, 1.0])
+    return t, force + rng.normal(scale=0.05, size=force.shape), rate, up
+
+
+def _angle_deg(a, b):
+    return float(np.degrees(np.arccos(np.clip(
+        a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1.0, 1.0))))
+
+
+def test_up_tracker_takes_off_what_the_gait_adds_in_the_body_frame():
+    # Pitch and bounce in step: averaged in the body frame, the bounce leaves the specific
+    # force 0.3 deg off the mean up; averaged in the world frame (as the attitude filter
+    # does) it cancels. The tracker must give the filter's up, not the body-frame mean.
+    rng = np.random.default_rng(8)
+    t, force, rate, up = _rocking_walk(30.0, rng)
+    tracker = UpTracker()
+    ups = []
+    for k in range(len(t)):
+        tracker.update(t[k], force[k], rate[k])
+        if t[k] >= 20.0:
+            ups.append(tracker.up_at(t[k]))
+    mean_up = up[t >= 20.0].mean(axis=0)
+    assert _angle_deg(force[t >= 20.0].mean(axis=0), mean_up) > 0.25
+    assert _angle_deg(np.mean(ups, axis=0), mean_up) < 0.03
+
+
+def test_up_tracker_leaves_out_the_samples_around_a_turn():
+    # A walking turn (90 deg in 2 s) pulls 1 m/s^2 towards its inside: the samples up to
+    # CLEAR_OF_TURNS_S before the turn is detected and after it ends stay out.
+    tracker = UpTracker()
+    up = np.array([0.05, -0.03, 1.0]) / np.linalg.norm([0.05, -0.03, 1.0])
+    t = 0.0
+    for k in range(1000):
+        t = k * 0.01
+        tracker.update(t, 9.81 * up, [0.0, 0.0, 0.0])
+    before = np.asarray(tracker.up_at(t))
+    for k in range(1, 300):
+        turning = k <= 200
+        rate = [0.0, 0.0, 0.785 if turning else 0.0]
+        pull = [0.0, 1.06, 0.0] if turning else [0.0, 0.0, 0.0]
+        tracker.update(t + k * 0.01, 9.81 * up + pull, rate)
+    after = np.asarray(tracker.up_at(t + 2.99))
+    assert _angle_deg(before, up) < 0.01
+    assert _angle_deg(after, up) < 0.05
+
+
 def test_ring_geometry_tells_a_ring_from_a_cap_and_an_arc():
     rng = np.random.default_rng(6)
     samples, _ = _ring(300, rng)

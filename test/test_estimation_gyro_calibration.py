@@ -98,3 +98,71 @@ def test_collecting_rejects_and_controls():
         calibrator.load(CalibrationEstimate.identity('mag'))
     with pytest.raises(ValueError):
         GyroCalibrator(CalibratorConfig.default('mag'))
+
+
+HIP_FIELD = 49.5e-6 * np.array([np.cos(np.radians(68.0)), 0.0, -np.sin(np.radians(68.0))])
+HIP_BIAS = np.array([0.02, -0.03, 0.015])
+HIP_Z_SCALE = 0.978
+
+
+def _smooth_step(x):
+    x = np.clip(x, 0.0, 1.0)
+    return x * x * x * (10.0 - 15.0 * x + 6.0 * x * x)
+
+
+def _hip_walk(gesture, seconds=70.0, seed=0):
+    """
+    Return times, raw gyro, accel and the true field of a hip walk with a U-turn.
+
+    The board keeps its mounting tilt (3 deg, -2 deg) and rocks 2-3 deg while walking; the
+    gesture is a turn on the spot each way. The gyro reads 1 / HIP_Z_SCALE too much about
+    z. The field is held between the compass's 30 Hz readings, as the node passes it.
+    """
+    rng = np.random.default_rng(seed)
+    t = np.arange(int(seconds / DT)) * DT
+    yaw = np.zeros_like(t)
+    start = 2.0
+    if gesture:
+        yaw += 2.0 * np.pi * (_smooth_step((t - 2.0) / 4.0) - _smooth_step((t - 6.0) / 4.0))
+        start = 12.0
+    walking = (t > start).astype(float)
+    turn_at = start + 0.5 * (seconds - start)
+    yaw += np.pi * _smooth_step((t - turn_at) / 2.0)
+    walking[(t > turn_at - 0.5) & (t < turn_at + 2.5)] = 0.0
+    pitch = np.radians(2.0) * walking * np.sin(2.0 * np.pi * 1.8 * t)
+    roll = np.radians(3.0) * walking * np.cos(np.pi * 1.8 * t)
+    attitude = Rotation.from_euler('ZYX', np.column_stack([yaw, pitch, roll])) \
+        * Rotation.from_euler('ZYX', [0.0, 3.0, -2.0], degrees=True)
+    rate = (attitude[:-1].inv() * attitude[1:]).as_rotvec() / DT
+    rate = np.vstack([rate, rate[-1]])
+    gyro = (rate * [1.0, 1.0, 1.0 / HIP_Z_SCALE] + HIP_BIAS
+            + rng.normal(scale=0.003, size=rate.shape))
+    accel = attitude.inv().apply([0.0, 0.0, 9.81]) + rng.normal(scale=0.05, size=rate.shape)
+    field = attitude.inv().apply(HIP_FIELD) + rng.normal(scale=0.2e-6, size=rate.shape)
+    held = np.round(np.floor(t * 30.0 + 1e-9) / 30.0 / DT).astype(int)
+    return t, gyro, accel, field[held]
+
+
+def test_hip_turns_give_the_scale_about_the_turn_axis():
+    t, gyro, accel, field = _hip_walk(gesture=True)
+    estimate = _run(t, gyro, accel, field).estimate
+    # Two full turns of a calibrated compass: the z scale to 0.5 %, x and y kept.
+    assert 'scale about z from' in estimate.reason
+    assert abs(estimate.matrix[2, 2] - HIP_Z_SCALE) < 0.005
+    np.testing.assert_allclose(np.diag(estimate.matrix)[:2], 1.0)
+    assert np.all(np.abs(estimate.offset - HIP_BIAS) < np.radians(0.05))
+    assert estimate.extra['scale_stddev'][2] < 0.005
+
+
+def test_turn_scale_needs_full_turns_and_a_calibrated_compass():
+    # A single U-turn: a heading error of the compass that follows the heading would not
+    # cancel, so the scale is kept.
+    t, gyro, accel, field = _hip_walk(gesture=False)
+    estimate = _run(t, gyro, accel, field).estimate
+    assert 'scale kept' in estimate.reason and estimate.matrix[2, 2] == 1.0
+    # The raw compass (hard iron of 20 uT, soft iron of 4 %): its angles follow the gyro's
+    # only loosely, so the scale is kept here too.
+    t, gyro, accel, field = _hip_walk(gesture=True)
+    raw = field @ np.diag([1.04, 0.97, 1.01]) + [15e-6, -20e-6, 10e-6]
+    estimate = _run(t, gyro, accel, raw).estimate
+    assert 'scale kept' in estimate.reason and estimate.matrix[2, 2] == 1.0

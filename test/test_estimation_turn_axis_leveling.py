@@ -52,6 +52,49 @@ def test_no_estimate_without_turns_or_without_straight_walking():
     assert spinning.straight_s < MIN_STRAIGHT_S and spinning.estimate() is None
 
 
+def _feed(leveler, t0, seconds, accel, rate, rng, bounce=0.0):
+    """Feed ``seconds`` of one constant motion (the bounce rides on the magnitude)."""
+    t = t0 + np.arange(int(seconds * 100)) * 0.01
+    direction = np.asarray(accel) / np.linalg.norm(accel)
+    for ti in t:
+        swing = bounce * np.sin(2.0 * np.pi * 1.8 * ti)
+        leveler.update(ti, np.asarray(accel) + swing * direction
+                       + rng.normal(scale=0.05, size=3), rate)
+    return t[-1] + 0.01
+
+
+def test_turns_on_the_spot_win_over_walking_turns():
+    # The gait's rocking rectifies into a mean body rate (~0.6 deg/s here): added to a
+    # walking turn's axis it tilts it 0.5 deg. A loop turns one way only, so that does not
+    # cancel; the turns on the spot (the calibration gesture) give the axis instead.
+    rng = np.random.default_rng(3)
+    up = np.array([-0.05, -0.035, 1.0]) / np.linalg.norm([-0.05, -0.035, 1.0])
+    offset = np.array([0.25, -0.3, 0.1])
+    accel = 9.80665 * up + offset
+    coning = np.array([0.0, 0.0101, 0.0])
+    walked = TurnAxisLeveler()
+    t = _feed(walked, 0.0, 12.0, accel, [0.0, 0.0, 0.0], rng, bounce=2.0)
+    for _ in range(8):    # eight left turns while walking, 2 s each, straight between
+        t = _feed(walked, t, 2.0, accel, 1.2 * up + coning, rng, bounce=2.0)
+        t = _feed(walked, t, 12.0, accel, coning, rng, bounce=2.0)
+    gesture = TurnAxisLeveler()
+    t = _feed(gesture, 0.0, 2.0, accel, [0.0, 0.0, 0.0], rng)
+    t = _feed(gesture, t, 5.0, accel, 1.26 * up, rng)     # a full turn each way
+    t = _feed(gesture, t, 5.0, accel, -1.26 * up, rng)
+    t = _feed(gesture, t, 10.0, accel, coning, rng, bounce=2.0)
+    for _ in range(8):
+        t = _feed(gesture, t, 2.0, accel, 1.2 * up + coning, rng, bounce=2.0)
+        t = _feed(gesture, t, 12.0, accel, coning, rng, bounce=2.0)
+
+    def tilt_error_deg(estimate):
+        return float(np.degrees(np.linalg.norm(estimate.offset - offset) / 9.80665))
+
+    # Walking turns alone still level the board, with the coning's tilt.
+    assert walked.estimate() is not None and tilt_error_deg(walked.estimate()) > 0.4
+    assert tilt_error_deg(gesture.estimate()) < 0.1
+    assert gesture.turning_s == pytest.approx(8.0, abs=1.0)
+
+
 def test_implausible_offset_is_refused():
     leveler = TurnAxisLeveler()
     for k in range(6000):

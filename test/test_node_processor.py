@@ -440,3 +440,92 @@ def test_gap_in_stamps_is_accepted():
     assert processor.on_mag(mag_message(10.0, [1e-5, 2e-5, 3e-5])) is not None
     assert processor.on_mag(mag_message(900.0, [1e-5, 2e-5, 3e-5])) is not None
     assert not any(processor.channels['accel'].skipped.values())
+
+
+class UpRecordingCalibrator(FakeCalibrator):
+    """The fake calibrator, keeping the up each magnetometer sample came with."""
+
+    def reset(self):
+        """Forget everything, the recorded ups too."""
+        super().reset()
+        self.ups = []
+
+    def add_sample(self, t, raw, gyro=None, accel_calibrated=None, mag_calibrated=None,
+                   up=None):
+        """Keep the sample and its up."""
+        if self.config.sensor == 'mag':
+            self.ups.append((t, None if up is None else np.array(up, dtype=float)))
+        return super().add_sample(t, raw, gyro, accel_calibrated, mag_calibrated, up)
+
+
+def _feed_still_board(processor, field, seconds=4.0):
+    """
+    Feed a still, tilted board: 100 Hz IMU with a gyro bias, 10 Hz magnetometer.
+
+    Return (its up, when the gyro got its first calibration).
+    """
+    up = np.array([0.06, -0.04, 1.0]) / np.linalg.norm([0.06, -0.04, 1.0])
+    gyro_t = None
+    for k in range(int(seconds * 100)):
+        t = 10.0 + 0.01 * k
+        processor.calibrate_imu(t, 'imu_link', 9.80665 * up, np.array([0.02, -0.01, 0.03]),
+                                np.eye(3) * 1e-4, np.eye(3) * 4e-6)
+        if gyro_t is None and processor.channels['gyro'].applied.model != 'identity':
+            gyro_t = t
+        if k % 10 == 5:
+            processor.calibrate_mag(t + 0.001, 'imu_link', np.array(field, dtype=float),
+                                    np.eye(3) * 1e-14)
+    return up, gyro_t
+
+
+def test_planar_compass_samples_carry_the_tilt_trackers_up():
+    # The fake accelerometer fit of a still board is garbage: pass the raw values on.
+    processor = CalibrationProcessor({'calibration_file': '', 'accel': {'enabled': False}},
+                                     api=(FakeConfig, UpRecordingCalibrator,
+                                          UpRecordingCalibrator))
+    up, gyro_t = _feed_still_board(processor, [2e-5, -1e-5, math.nan])
+    assert gyro_t is not None
+    recorded = processor.channels['mag'].calibrator.ups
+    # No up until the gyro has its bias (carried along a raw gyro it would drift by bias x
+    # time constant), then the unit up of the tilt tracker from SETTLE_S later on.
+    assert all(value is None for t, value in recorded if t < gyro_t)
+    late = [value for t, value in recorded if t > gyro_t + 1.0]
+    assert late and all(value is not None for value in late)
+    assert all(np.linalg.norm(value) == pytest.approx(1.0) for value in late)
+    assert all(np.degrees(np.arccos(np.clip(value @ up, -1.0, 1.0))) < 0.2 for value in late)
+
+
+def test_a_3d_magnetometer_keeps_the_averaged_specific_force():
+    processor = CalibrationProcessor({'calibration_file': ''}, api=(
+        FakeConfig, UpRecordingCalibrator, UpRecordingCalibrator))
+    _feed_still_board(processor, [2e-5, -1e-5, -4e-5], seconds=12.0)
+    late = [value for t, value in processor.channels['mag'].calibrator.ups if value is not None]
+    # The up tracker's raw specific force (m/s^2), not a unit vector; the tilt tracker
+    # does not run for a 3D magnetometer.
+    assert late and all(np.linalg.norm(value) == pytest.approx(9.80665, rel=1e-3)
+                        for value in late)
+    assert not processor._tilt.started
+
+
+def test_hip_worn_2d_compass_calibrates_with_its_tilt():
+    from calib3d_ros.simulation.scenarios import simulate_scenario
+    recording = simulate_scenario('compass_2d_walk', 2)
+    processor = CalibrationProcessor({'calibration_file': ''})
+    imu_index = 0
+    cov = np.eye(3) * 1e-4
+    for t, field in zip(recording.mag_t, recording.mag):
+        while imu_index < len(recording.imu_t) and recording.imu_t[imu_index] <= t:
+            processor.calibrate_imu(recording.imu_t[imu_index], 'imu_link',
+                                    recording.accel[imu_index], recording.gyro[imu_index],
+                                    cov, cov)
+            imu_index += 1
+        processor.calibrate_mag(t + 1e-4, 'imu_link', field, np.eye(3) * 1e-14)
+    calibrator = processor.channels['mag'].calibrator
+    estimate = calibrator.estimate
+    truth = recording.true_calibration['mag']
+    assert calibrator.state == 'converged'
+    assert estimate.planar and estimate.extra['tilt_compensated']
+    # The fit without the tilt leaves the offset 2.9 uT off (the mounting tilt's leakage)
+    # and is refused for its residual; with it, within the accelerometer's tilt error.
+    assert np.linalg.norm(estimate.offset - truth.offset) < 1.2e-6
+    assert estimate.extra['inclination_deg'] == pytest.approx(68.0, abs=5.0)

@@ -27,7 +27,11 @@ class CalibratorConfig:
     for ``relearn_after_s`` triggers a refit on the samples since it began (a bias step).
     ``static_*`` gate the accelerometer (and the gyro bias) on quasi-static samples.
     ``max_rms_residual`` (relative to the field) and ``max_offset_ratio`` (offset / field)
-    are acceptance gates; 0 disables them.
+    are acceptance gates; 0 disables them. ``planar_inclination`` (rad, positive down, the
+    dead reckoning's ``filter.planar_mag_inclination``) with its 1-sigma
+    ``planar_inclination_sigma`` is a prior on the tilt leakage of a 2D compass fit (mag
+    only; 0 = the leakage from the data alone, which a fit of a few dozen samples with little
+    sway gets wrong, even its sign).
     """
 
     sensor: str
@@ -49,6 +53,8 @@ class CalibratorConfig:
     static_window_s: float = 0.3
     display_unit: str = 'uT'
     display_scale: float = 1e6
+    planar_inclination: float = 1.183
+    planar_inclination_sigma: float = 0.05
 
     @classmethod
     def default(cls, sensor):
@@ -109,6 +115,11 @@ class CalibratorConfig:
                f'relearn_after_s must be >= 0, not {self.relearn_after_s}')
         _check(self.min_new_samples >= 1,
                f'min_new_samples must be >= 1, not {self.min_new_samples}')
+        _check(abs(self.planar_inclination) < 0.5 * math.pi,
+               f'planar_inclination must be within (-pi/2, pi/2), not {self.planar_inclination}')
+        _check(self.planar_inclination_sigma >= 0.0,
+               f'planar_inclination_sigma must be >= 0 (0 = no prior), not '
+               f'{self.planar_inclination_sigma}')
         for name in ('static_accel_std', 'static_gyro_std', 'static_window_s',
                      'display_scale'):
             _check(getattr(self, name) > 0.0, f'{name} must be > 0, not {getattr(self, name)}')

@@ -25,6 +25,22 @@ covariance ``(J^T J / sigma^2 + P^-1)^-1`` stays honest either way. This is what
 band needs (yaw over 360 deg, a few degrees of tilt): the horizontal offset and the
 horizontal 2x2 soft iron are observed, the z-related terms are not, so there is no
 coverage threshold to cross. ``extra['poorly_observed']`` names what the data did not fix.
+
+A planar (2D compass) fit may be given the body-frame up of each sample (``ups``, (N, 3)).
+A 2D compass reads the body x-y components of the field, ``b_xy = H n_xy + V u_xy`` (``n``,
+``u`` the body-frame horizontal north and up, ``H``, ``V`` the horizontal and vertical
+field): a tilted board leaks ``V u_xy`` into the reading. Worn on the hip, the sway (1-2 deg
+at step frequency) spreads ``|b_xy|`` by 10 % with V = 2.5 H, which no circle or ellipse
+takes, and a plain fit's offset absorbs the constant part of the mounting tilt (several
+degrees of heading once the dead reckoning tilt-compensates the reading). With ups the fit
+is of the exact model ``w^T A w = 1``, ``w = (M (x - c) - q R u_xy) / R``,
+``A = I + u_xy u_xy^T / u_z^2`` (``n`` is a unit vector square to ``u``, so ``n_xy`` lies on
+that ellipse), with the leakage ``q = V / H = -tan(inclination)`` one more parameter: the
+offset is the hard iron alone. ``q`` is observed through the variation of the tilt (the
+sway, a changed mounting); with little of it, ``inclination_prior`` (a configured
+inclination and its 1-sigma) holds it, and the covariance carries what remains of its
+trade-off with the offset. ``extra`` reports ``leakage``, its 1-sigma and the implied
+``inclination_deg``.
 """
 from dataclasses import dataclass
 import math
@@ -41,7 +57,8 @@ _PLANAR_ALIASES = {'sphere': 'circle', 'axis': 'ellipse', 'full': 'ellipse'}
 DEFAULT_GATES = {
     'min_samples': None,          # None: 4 samples per free parameter, at least 10
     'min_coverage': 0.0,          # fraction of sphere cells that must hold a sample
-    'max_rms_residual': 0.05,     # RMS orthogonal residual / fitted radius
+    'max_rms_residual': 0.05,     # RMS orthogonal residual / fitted radius (a planar
+                                  # fit with ups: / the whole field, see _finish)
     'max_offset_ratio': None,     # |offset| / fitted radius (None: raw counts may sit
                                   # on an ADC mid-scale far larger than the field)
     'max_matrix_ratio': 3.0,      # largest / smallest principal gain of the matrix
@@ -80,6 +97,9 @@ PRIOR_MAX_OFFSET_STD = 0.05
 POORLY_OBSERVED_RATIO = 0.5
 _SHAPE_NAMES = {3: ('xx-yy gain', 'yy-zz gain', 'xy coupling', 'xz coupling', 'yz coupling'),
                 2: ('xx-yy gain', 'xy coupling')}
+# A planar sample whose up is further than this from the sensor's z axis is not used (a 2D
+# compass on its side measures no heading; the leakage model divides by u_z^2).
+MIN_UP_Z = 0.5
 
 
 class FitError(ValueError):
@@ -127,7 +147,7 @@ class FitPrior:
 
 def fit_calibration(samples, sensor, model='auto', field=None, noise_sigma=None,
                     planar=False, robust=True, gates=None, refine='gauss-newton',
-                    prior=None):
+                    prior=None, ups=None, inclination_prior=None):
     """
     Fit a calibration to raw samples and say how far it can be trusted.
 
@@ -143,11 +163,25 @@ def fit_calibration(samples, sensor, model='auto', field=None, noise_sigma=None,
     'full' / 'ellipse'): no coverage is needed, what the samples do not observe stays at the
     prior and is listed in ``extra['poorly_observed']``; it is accepted only when the data
     fix at least two offset directions (``PRIOR_MIN_OBSERVED_OFFSETS``).
+    ``ups`` (N, 3), planar only: the body-frame up of each sample (any length); the fit
+    then includes the tilt leakage (see the module) and drops samples without a usable up
+    (non-finite, or more than 60 deg from z; counted in ``extra['dropped_no_up']``).
+    ``inclination_prior`` ``(inclination_rad, sigma_rad)`` (positive down, needs ``ups``) is
+    a Gaussian prior on the leakage ``q = -tan(inclination)``.
 
     Returns a CalibrationEstimate; a fit that fails a gate has ``status='rejected'`` and a
     human ``reason``. Raises ValueError on malformed arguments (shape, model, field).
     """
-    points, dim, dropped = _clean_samples(samples, planar)
+    if ups is None:
+        if inclination_prior is not None:
+            raise ValueError('an inclination_prior needs ups')
+        points, dim, dropped = _clean_samples(samples, planar)
+        up_columns, dropped_no_up = None, 0
+    else:
+        if not planar and np.shape(samples)[-1:] == (3,):
+            raise ValueError('ups belong to a planar (2D compass) fit: pass planar=True')
+        points, dim, dropped, up_columns, dropped_no_up = _clean_planar_with_ups(
+            samples, ups)
     model = _check_model(model, dim)
     if sensor not in SENSORS:
         raise ValueError(f'sensor must be one of {SENSORS}, not {sensor!r}')
@@ -159,6 +193,9 @@ def fit_calibration(samples, sensor, model='auto', field=None, noise_sigma=None,
         raise ValueError(f'noise_sigma must be positive and finite, not {noise_sigma}')
     if refine not in ('gauss-newton', 'scipy'):
         raise ValueError(f"refine must be 'gauss-newton' or 'scipy', not {refine!r}")
+    leakage_prior = _leakage_prior_values(inclination_prior)
+    if leakage_prior is not None and refine != 'gauss-newton':
+        raise ValueError("an inclination_prior needs refine='gauss-newton'")
     if prior is not None:
         if not isinstance(prior, FitPrior):
             raise ValueError('prior must be a FitPrior')
@@ -175,6 +212,8 @@ def fit_calibration(samples, sensor, model='auto', field=None, noise_sigma=None,
 
     count = len(points)
     extra = {'dropped_nonfinite': dropped}
+    if up_columns is not None:
+        extra['dropped_no_up'] = dropped_no_up
     min_samples = gate_values['min_samples'] or max(10, 4 * _parameter_count(model, dim))
     if count < min_samples:
         return _rejected(sensor, dim, field, count,
@@ -188,7 +227,8 @@ def fit_calibration(samples, sensor, model='auto', field=None, noise_sigma=None,
 
     try:
         result = _fit_normalised(normalised, dim, model, field, scale, noise_sigma, robust,
-                                 refine, _NormalisedPrior.of(prior, centre, scale))
+                                 refine, _NormalisedPrior.of(prior, centre, scale),
+                                 up_columns, leakage_prior)
     except FitError as error:
         return _rejected(sensor, dim, field, count, str(error), 'degenerate', extra)
     return _finish(result, sensor, dim, field, centre, scale, count, gate_values, extra)
@@ -227,6 +267,45 @@ def _clean_samples(samples, planar):
     if finite.all():
         return array, array.shape[1], 0
     return array[finite], array.shape[1], int(np.count_nonzero(~finite))
+
+
+def _clean_planar_with_ups(samples, ups):
+    """
+    Return (points (N, 2), 2, non-finite count, unit ups (3, N), no-up count).
+
+    The rows of ``samples`` and ``ups`` go together; a sample without a usable up is dropped.
+    """
+    array = np.asarray(samples, dtype=float)
+    if array.ndim != 2 or array.shape[1] not in (2, 3):
+        raise ValueError(f'samples must be an (N, 3) or (N, 2) array, not shape {array.shape}')
+    up_array = np.asarray(ups, dtype=float)
+    if up_array.shape != (len(array), 3):
+        raise ValueError(f'ups must be an ({len(array)}, 3) array, not shape {up_array.shape}')
+    array = array[:, :2]
+    finite = np.all(np.isfinite(array), axis=1)
+    with np.errstate(invalid='ignore'):
+        lengths = np.sqrt(np.einsum('ij,ij->i', up_array, up_array))
+        usable = np.all(np.isfinite(up_array), axis=1) & (lengths > 0.0)
+        usable &= up_array[:, 2] >= MIN_UP_Z * np.where(usable, lengths, 1.0)
+    keep = finite & usable
+    units = up_array[keep] / lengths[keep, None]
+    return (array[keep], 2, int(np.count_nonzero(~finite)), np.ascontiguousarray(units.T),
+            int(np.count_nonzero(finite & ~usable)))
+
+
+def _leakage_prior_values(inclination_prior):
+    """Return ``(q, sigma_q)`` of an ``(inclination, sigma)`` prior (rad), or None."""
+    if inclination_prior is None:
+        return None
+    try:
+        inclination, sigma = (float(value) for value in inclination_prior)
+    except (TypeError, ValueError):
+        raise ValueError('inclination_prior must be (inclination_rad, sigma_rad)') from None
+    if not abs(inclination) < 0.5 * math.pi or not (math.isfinite(sigma) and sigma > 0.0):
+        raise ValueError('inclination_prior needs |inclination| < pi/2 and sigma > 0, not '
+                         f'{inclination_prior}')
+    # q = -tan(I): dq/dI = -1 / cos(I)^2.
+    return -math.tan(inclination), sigma / math.cos(inclination) ** 2
 
 
 def _check_model(model, dim):
@@ -298,16 +377,23 @@ def _shape_rows(name, u, e, out):
 
 
 class _Model:
-    """One model's parametrisation: centre c, radius R (unless fixed) and shape p."""
+    """
+    One model's parametrisation: centre c, radius R (unless fixed), shape p, leakage q.
 
-    def __init__(self, name, dim, known_radius=None):
+    The leakage (planar fits with ups only) is the last parameter, so that every other
+    index is the same with or without it.
+    """
+
+    def __init__(self, name, dim, known_radius=None, leakage=False):
         self.name = name
         self.dim = dim
         self.basis = _shape_basis(name, dim)
         self.fixed_radius = known_radius if name == 'offset' else None
-        self.size = dim + (0 if self.fixed_radius else 1) + self.basis.shape[1]
+        self.shape_from = dim + (0 if self.fixed_radius else 1)
+        self.leakage = bool(leakage)
+        self.size = self.shape_from + self.basis.shape[1] + int(self.leakage)
 
-    def pack(self, centre, unit_matrix):
+    def pack(self, centre, unit_matrix, leakage=0.0):
         """Return parameters for ``|unit_matrix (x - c)| = 1`` (a symmetric PD matrix)."""
         scale = np.trace(unit_matrix) / self.dim
         shape = unit_matrix / scale - np.eye(self.dim)
@@ -316,16 +402,16 @@ class _Model:
             parts.append([1.0 / scale])
         if self.basis.shape[1]:
             parts.append(np.linalg.lstsq(self.basis, shape.reshape(-1), rcond=None)[0])
+        if self.leakage:
+            parts.append([leakage])
         return np.concatenate(parts)
 
     def unpack(self, parameters):
         """Return (centre, shape matrix M with trace dim, radius R)."""
         dim = self.dim
         centre = parameters[:dim]
-        if self.fixed_radius is None:
-            radius, shape = parameters[dim], parameters[dim + 1:]
-        else:
-            radius, shape = self.fixed_radius, parameters[dim:]
+        radius = parameters[dim] if self.fixed_radius is None else self.fixed_radius
+        shape = parameters[self.shape_from:self.shape_from + self.basis.shape[1]]
         matrix = np.eye(dim)
         if shape.size:
             matrix = matrix + (self.basis @ shape).reshape(dim, dim)
@@ -350,7 +436,11 @@ class _Model:
         ``|M u|`` is held fixed in J (it changes the estimating equation only at second
         order because the gain depends on the direction, not on the radial error). ``u`` is
         also the calibrated direction of each sample (what the coverage is counted on).
+        With the leakage, ``columns`` holds the unit ups as three more rows (see
+        ``_leaky_residual_and_jacobian``).
         """
+        if self.leakage:
+            return self._leaky_residual_and_jacobian(columns, parameters)
         dim = self.dim
         centre, matrix, radius = self.unpack(parameters)
         offsets = columns - centre[:, None]
@@ -371,6 +461,48 @@ class _Model:
             jacobian[row:] *= inverse_gain
         return residual, jacobian, directions
 
+    def _leaky_residual_and_jacobian(self, columns, parameters):
+        """
+        Return r, J^T and directions of the tilt-leakage model (planar, rows x, y, up).
+
+        ``d = M e - q R a`` (``a`` the up's x-y, ``e = x - c``); ``f = sqrt(d^T A d)`` with
+        ``A = I + a a^T / u_z^2`` is R exactly when ``d / R`` is the x-y of a unit vector
+        square to up. ``r = (f - R) / |M v|`` with ``v = A d / f`` (``M v`` is the gradient
+        of f in x, so r is the orthogonal distance to first order, as without leakage).
+        ``dr/dq = -R (v . a) / |M v|``; the shape rows are those of ``_shape_rows`` with
+        ``v`` in place of the direction. The directions are those of ``d`` (the horizontal
+        north), on which the coverage is counted.
+        """
+        dim = self.dim
+        centre, matrix, radius = self.unpack(parameters)
+        leakage = parameters[-1]
+        points, up = columns[:dim], columns[dim:]
+        along = up[:dim]
+        offsets = points - centre[:, None]
+        transformed = matrix @ offsets - (leakage * radius) * along
+        projection = np.einsum('ij,ij->j', along, transformed)
+        inverse_z_sq = 1.0 / (up[dim] * up[dim])
+        metric = np.sqrt(np.einsum('ij,ij->j', transformed, transformed)
+                         + projection * projection * inverse_z_sq)
+        inverse_metric = 1.0 / np.maximum(metric, 1e-300)
+        gradient = (transformed + along * (projection * inverse_z_sq)) * inverse_metric
+        normals = matrix @ gradient
+        inverse_gain = 1.0 / _column_norms(normals)
+        residual = (metric - radius) * inverse_gain
+        gradient_along = np.einsum('ij,ij->j', gradient, along)
+        jacobian = np.empty((self.size, columns.shape[1]))
+        np.multiply(normals, -inverse_gain, out=jacobian[:dim])
+        if self.fixed_radius is None:
+            np.multiply(-leakage * gradient_along - 1.0, inverse_gain, out=jacobian[dim])
+        shapes = self.basis.shape[1]
+        if shapes:
+            rows = jacobian[self.shape_from:self.shape_from + shapes]
+            _shape_rows(self.name, gradient, offsets, rows)
+            rows *= inverse_gain
+        np.multiply(gradient_along, -radius * inverse_gain, out=jacobian[-1])
+        directions = transformed / np.maximum(_column_norms(transformed), 1e-300)
+        return residual, jacobian, directions
+
     def radius_gradient(self, parameters):
         """Return d(radius of the unit-sphere map, det-normalised)/d(parameters)."""
         dim = self.dim
@@ -382,7 +514,7 @@ class _Model:
         gradient[dim] = determinant_root
         # trace(M^-1 B_k) for every basis matrix B_k at once (M^-1 is symmetric).
         traces = np.linalg.inv(matrix).reshape(-1) @ self.basis
-        gradient[dim + 1:] = -radius * determinant_root / dim * traces
+        gradient[dim + 1:dim + 1 + traces.size] = -radius * determinant_root / dim * traces
         return gradient
 
 
@@ -636,6 +768,7 @@ class _NormalisedPrior:
         self.scale = scale
         self.mean = None
         self.precision = None
+        self.leakage_sigma = None
 
     @classmethod
     def of(cls, prior, centre, scale):
@@ -664,7 +797,7 @@ class _NormalisedPrior:
                 mean[dim] = known_radius
                 precision[dim] = 1.0 / (prior.shape_sigma * known_radius) ** 2
             column += 1
-        precision[column:] = 1.0 / prior.shape_sigma ** 2
+        precision[column:column + model.basis.shape[1]] = 1.0 / prior.shape_sigma ** 2
         # The first dim - 1 shape directions of every basis are the diagonal gain ratios.
         gains = min(dim - 1, model.basis.shape[1])
         gain_sigma = prior.shape_sigma if prior.gain_sigma is None else prior.gain_sigma
@@ -678,6 +811,7 @@ class _NormalisedPrior:
         copy = _NormalisedPrior(self.prior, self.centre, self.scale)
         copy.mean = self.mean
         copy.precision = self.precision * factor
+        copy.leakage_sigma = self.leakage_sigma
         return copy
 
     def poorly_observed(self, model, covariance):
@@ -689,10 +823,62 @@ class _NormalisedPrior:
         if model.fixed_radius is None:
             names.append('radius')
         names += list(_SHAPE_NAMES[dim][:model.basis.shape[1]])
+        if model.leakage:
+            names.append('leakage')
         ratio = np.sqrt(np.clip(variances, 0.0, np.inf) / prior_variances)
         has_prior = np.diag(self.precision) > 0.0
         return [name for name, value, bound in zip(names, ratio, has_prior)
                 if bound and value > POORLY_OBSERVED_RATIO]
+
+
+class _LeakagePrior:
+    """A Gaussian prior on the leakage alone, in the form ``_iterate`` takes a prior."""
+
+    def __init__(self, mean, precision, leakage_sigma):
+        self.mean = mean
+        self.precision = precision
+        self.leakage_sigma = leakage_sigma
+
+    @classmethod
+    def of(cls, model, values):
+        """Return the prior of ``(q, sigma_q)`` for ``model``, or None without one."""
+        if values is None or not model.leakage:
+            return None
+        mean = np.zeros(model.size)
+        precision = np.zeros((model.size, model.size))
+        mean[-1], precision[-1, -1] = values[0], 1.0 / values[1] ** 2
+        return cls(mean, precision, values[1])
+
+    @staticmethod
+    def add_to(bound, model, values):
+        """Return a bound ``_NormalisedPrior`` with the leakage prior added (in place)."""
+        if values is not None and model.leakage:
+            bound.mean[-1] = values[0]
+            bound.precision[-1, -1] = 1.0 / values[1] ** 2
+            bound.leakage_sigma = values[1]
+        return bound
+
+    def scaled(self, factor):
+        """Return a copy whose precision is multiplied by ``factor``."""
+        return _LeakagePrior(self.mean, self.precision * factor, self.leakage_sigma)
+
+
+def _leakage_extra(extra, leakage, variance, regulariser):
+    """Report the leakage, its 1-sigma and the inclination they imply in ``extra``."""
+    leakage = float(leakage)
+    stddev = math.sqrt(variance) if math.isfinite(variance) and variance >= 0.0 else math.inf
+    extra.update({
+        'tilt_compensated': True, 'leakage': leakage, 'leakage_stddev': stddev,
+        # q = -tan(I): dI/dq = -1 / (1 + q^2).
+        'inclination_deg': math.degrees(math.atan(-leakage)),
+        'inclination_stddev_deg': math.degrees(stddev / (1.0 + leakage * leakage)),
+    })
+    sigma = getattr(regulariser, 'leakage_sigma', None)
+    if sigma is not None:
+        prior_q = float(regulariser.mean[-1])
+        extra['inclination_prior_deg'] = math.degrees(math.atan(-prior_q))
+        # The data barely narrowed the prior: the leakage is the configured inclination's.
+        extra['leakage_from_prior'] = bool(stddev > POORLY_OBSERVED_RATIO * sigma)
 
 
 def _scipy_refine(columns, model, parameters, robust):
@@ -724,6 +910,7 @@ class _Starts:
     def __init__(self, points, robust):
         self.count = len(points)
         stride = self.count // _SUBSAMPLE if self.count > 3 * _SUBSAMPLE else 1
+        self.stride = stride
         self.points = points[::stride]
         self.robust = robust
         self._cache = {}
@@ -763,16 +950,18 @@ def _nested_stddev(covariance_of, dim, size):
     if not np.all(np.isfinite(diagonal)) or np.any(diagonal < 0.0):
         return np.inf, np.inf
     offset_std = float(np.sqrt(np.max(np.linalg.eigvalsh(covariance[:dim, :dim]))))
-    return offset_std, float(np.sqrt(np.max(diagonal[dim:]))) if size > dim else 0.0
+    # A leakage parameter (planar fits with ups) comes after index ``size``: not a gain.
+    return offset_std, float(np.sqrt(np.max(diagonal[dim:size]))) if size > dim else 0.0
 
 
-def _choose_model(starts, known_radius, noise_sigma):
+def _choose_model(starts, known_radius, noise_sigma, up_columns=None, leakage_prior=None):
     """
     Return (model name, note): the richest identifiable model and why others were not.
 
     The models are nested (sphere: c, R; axis adds the traceless diagonal; full adds the
     off-diagonal terms), so one Jacobian of the richest model at the sphere start gives
-    every model's Fisher information as a leading block.
+    every model's Fisher information as a leading block (with the leakage, the leading
+    block and the leakage's last row and column).
     """
     points = starts.points
     dim = points.shape[1]
@@ -791,17 +980,24 @@ def _choose_model(starts, known_radius, noise_sigma):
         deviation = np.abs(residual - _median(residual))
         inliers = deviation <= 5.0 * _robust_sigma(deviation)
     coverage = coverage_fraction(points[inliers] - centre)
-    richest = _Model('full' if dim == 3 else 'ellipse', dim)
+    leaky = up_columns is not None
+    richest = _Model('full' if dim == 3 else 'ellipse', dim, leakage=leaky)
+    columns = points[inliers].T
+    if leaky:
+        columns = np.vstack([columns, up_columns[:, ::starts.stride][:, inliers]])
     # The information is a sum over samples: the subsample's, scaled up, predicts it.
-    jacobian = richest.residual_and_jacobian(np.ascontiguousarray(points[inliers].T),
-                                             richest.pack(centre, unit_matrix))[1]
+    jacobian = richest.residual_and_jacobian(np.ascontiguousarray(columns), richest.pack(
+        centre, unit_matrix, 0.0 if leakage_prior is None else leakage_prior[0]))[1]
     # Scale so that offset and radius are relative to the radius and gains dimensionless.
     jacobian[:dim + 1] *= radius
     information = jacobian @ jacobian.T * (starts.count / len(points)) / sigma ** 2
+    if leakage_prior is not None:
+        information[-1, -1] += 1.0 / leakage_prior[1] ** 2
 
     def covariance_of(size):
+        chosen = list(range(size)) + ([richest.size - 1] if leaky else [])
         try:
-            return np.linalg.inv(information[:size, :size])
+            return np.linalg.inv(information[np.ix_(chosen, chosen)])
         except np.linalg.LinAlgError:
             return None
 
@@ -826,8 +1022,14 @@ def _choose_model(starts, known_radius, noise_sigma):
 
 
 def _fit_normalised(points, dim, model_name, field, scale, noise_sigma, robust, refine,
-                    prior=None):
-    """Fit in normalised coordinates; return a dict of the solution and its diagnostics."""
+                    prior=None, up_columns=None, leakage_prior=None):
+    """
+    Fit in normalised coordinates; return a dict of the solution and its diagnostics.
+
+    ``up_columns`` (3, N) unit ups make it the leakage model (planar), ``leakage_prior``
+    ``(q, sigma_q)`` a prior on its leakage.
+    """
+    leaky = up_columns is not None
     starts = _Starts(points, robust)
     known_radius = None
     if field is not None:
@@ -842,14 +1044,19 @@ def _fit_normalised(points, dim, model_name, field, scale, noise_sigma, robust, 
     note = ''
     normalised_sigma = None if noise_sigma is None else noise_sigma / scale
     if model_name == 'auto':
-        model_name, note = _choose_model(starts, known_radius, normalised_sigma)
+        model_name, note = _choose_model(starts, known_radius, normalised_sigma, up_columns,
+                                         leakage_prior)
     chain = _richer_models(dim, known_radius)
     chain = chain[chain.index(model_name):] if model_name in chain else [model_name]
     failures = []
     refiner = _gauss_newton if refine == 'gauss-newton' else _scipy_refine
-    columns = np.ascontiguousarray(points.T)
+    columns = np.ascontiguousarray(points.T if not leaky else np.vstack([points.T,
+                                                                         up_columns]))
+    # The start's centre holds the constant part of the leakage; Gauss-Newton moves it out.
+    leakage_start = 0.0 if leakage_prior is None else leakage_prior[0]
+    leakage_bound = None
     for name in chain:
-        model = _Model(name, dim, known_radius)
+        model = _Model(name, dim, known_radius, leakage=leaky)
         try:
             # A band leaves an algebraic quadric unconstrained in the directions it does
             # not span; a regularised fit starts from the sphere and the prior's shape.
@@ -862,12 +1069,18 @@ def _fit_normalised(points, dim, model_name, field, scale, noise_sigma, robust, 
             if name == 'offset':
                 unit_matrix = np.eye(dim) / known_radius
             if prior is not None:
-                bound = prior.bind(model, centre, unit_matrix, known_radius)
+                bound = _LeakagePrior.add_to(prior.bind(model, centre, unit_matrix,
+                                                        known_radius), model, leakage_prior)
                 solution = _gauss_newton(
                     columns, model, _prior_start(model, bound, centre, unit_matrix), robust,
                     bound)
             else:
-                solution = refiner(columns, model, model.pack(centre, unit_matrix), robust)
+                start = model.pack(centre, unit_matrix, leakage_start)
+                leakage_bound = _LeakagePrior.of(model, leakage_prior)
+                if leakage_bound is None:
+                    solution = refiner(columns, model, start, robust)
+                else:
+                    solution = _gauss_newton(columns, model, start, robust, leakage_bound)
             parameters = solution[0]
             values = np.linalg.eigvalsh(model.unpack(parameters)[1])
             if not np.all(np.isfinite(values)) or np.min(values) <= 0.0:
@@ -881,7 +1094,7 @@ def _fit_normalised(points, dim, model_name, field, scale, noise_sigma, robust, 
         return {'model': model, 'parameters': parameters, 'residual': residual,
                 'weights': weights, 'jacobian': jacobian, 'directions': directions,
                 'steps': steps, 'note': note, 'noise_sigma': normalised_sigma,
-                'prior': prior}
+                'prior': prior, 'leakage_prior': leakage_bound}
     raise FitError('; '.join(failures))
 
 
@@ -910,11 +1123,13 @@ def _finish(result, sensor, dim, field, centre_shift, scale, count, gates, extra
     if sigma is None:
         sigma = float(np.sqrt(residual @ residual / dof))
     prior = result.get('prior')
+    regulariser = prior if prior is not None else result.get('leakage_prior')
     try:
-        if prior is None:
+        if regulariser is None:
             covariance = sigma ** 2 * np.linalg.inv(jacobian @ jacobian.T)
         else:
-            covariance = np.linalg.inv(jacobian @ jacobian.T / sigma ** 2 + prior.precision)
+            covariance = np.linalg.inv(jacobian @ jacobian.T / sigma ** 2
+                                       + regulariser.precision)
     except np.linalg.LinAlgError:
         covariance = np.full((model.size, model.size), np.inf)
     centre, _, _ = model.unpack(parameters)
@@ -945,12 +1160,18 @@ def _finish(result, sensor, dim, field, centre_shift, scale, count, gates, extra
         extra['hint'] = hint
     if result['note']:
         extra['model_note'] = result['note']
+    if model.leakage:
+        _leakage_extra(extra, parameters[-1], covariance[-1, -1], regulariser)
     if prior is not None:
         gates = dict(gates, min_coverage=0.0)
         extra['prior'] = True
         extra['poorly_observed'] = prior.poorly_observed(model, covariance)
+    # A tilt-compensated fit's residual is mostly the tilt source's error times the
+    # vertical field (0.6 deg x 46 uT = 0.5 uT in Berlin, beside the HMC6352's 0.4 uT):
+    # its gate is taken against the whole field, as a 3D magnetometer's is.
+    total_ratio = math.hypot(1.0, parameters[-1]) if model.leakage else 1.0
     reason, gate = _check_gates(gates, inlier_count, count, model.size, coverage,
-                                relative_rms, offset, radius, raw_matrix, hint)
+                                relative_rms, offset, radius, raw_matrix, hint, total_ratio)
     if prior is not None and not gate:
         offset_sigmas = np.sqrt(np.clip(np.linalg.eigvalsh(offset_covariance), 0.0, np.inf))
         observed = int(np.count_nonzero(offset_sigmas < PRIOR_MAX_OFFSET_STD * radius))
@@ -982,8 +1203,13 @@ def _symmetrise(matrix):
 
 
 def _check_gates(gates, inlier_count, count, parameter_count, coverage, relative_rms,
-                 offset, radius, raw_matrix, hint):
-    """Return (reason, gate name) of the first failed gate, or ('', '') when all pass."""
+                 offset, radius, raw_matrix, hint, total_ratio=1.0):
+    """
+    Return (reason, gate name) of the first failed gate, or ('', '') when all pass.
+
+    ``total_ratio`` is the whole field over the fitted radius (a tilt-compensated planar
+    fit's radius is the horizontal field): the residual gate is taken against the whole.
+    """
     min_samples = gates['min_samples'] or max(10, 4 * parameter_count)
     if inlier_count < min_samples:
         return (f'only {inlier_count} of {count} samples fit (need {min_samples})',
@@ -991,8 +1217,10 @@ def _check_gates(gates, inlier_count, count, parameter_count, coverage, relative
     if coverage < gates['min_coverage']:
         return (f'coverage {coverage:.0%} < {gates["min_coverage"]:.0%}'
                 + (f', {hint}' if hint else ''), 'min_coverage')
-    if gates['max_rms_residual'] is not None and relative_rms > gates['max_rms_residual']:
-        return (f'residual {relative_rms:.1%} > {gates["max_rms_residual"]:.1%} of the field',
+    total_rms = relative_rms / total_ratio
+    if gates['max_rms_residual'] is not None and total_rms > gates['max_rms_residual']:
+        return (f'residual {total_rms:.1%} > {gates["max_rms_residual"]:.1%} of the '
+                + ('field' if total_ratio == 1.0 else 'total field (tilt-compensated)'),
                 'max_rms_residual')
     offset_ratio = float(np.linalg.norm(offset)) / radius
     if gates['max_offset_ratio'] is not None and offset_ratio > gates['max_offset_ratio']:

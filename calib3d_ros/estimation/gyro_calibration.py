@@ -15,6 +15,10 @@ gyroscope: its samples need not lie on any sphere. What does constrain it:
 
 With rest data only the bias is estimated (scale kept); once the motion equations
 determine the scale to better than ``_MAX_SCALE_STD``, bias and scale are estimated together.
+A board that keeps one tilt (on the hip) never gets there: it turns about one axis only.
+The scale about that axis still shows, in how far the magnetometer says each turn went
+(``_turn_axis_scale``), and it is the one that matters there: 2 % of scale error is a
+3.6 deg heading error after a U-turn, which the compass takes seconds to pull back.
 """
 from collections import deque
 import math
@@ -24,11 +28,19 @@ from calib3d_ros.estimation.calibrator_config import CalibratorStatus
 from calib3d_ros.estimation.coverage import coverage_fraction
 from calib3d_ros.estimation.static_detector import StaticDetector
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 _MAX_INTERVAL_ANGLE = 0.1        # rad: keeps the first-order rotation model within 0.1 %
 _MAX_INTERVAL_S = 0.5
 _MIN_REST_S = 1.0
 _MAX_SCALE_STD = 0.005
+# The scale about the one axis a hip-worn board turns about (see _turn_axis_scale): two full
+# turns of magnetometer rows (the calibration gesture), rows agreeing with one scale to 5 %
+# (a calibrated compass: ~2 %; a raw one with its hard iron: 20-50 %), and an axis within
+# 20 deg of a sensor axis (the scale is per sensor axis).
+_MIN_TURN_FOR_SCALE = 4.0 * math.pi
+_MAX_TURN_RESIDUAL = 0.05
+_MIN_TURN_AXIS_ALIGNMENT = math.cos(math.radians(20.0))
 _SCALE_BOUNDS = (0.8, 1.25)
 _REFERENCE_NOISE = 0.005         # assumed 1-sigma of a calibrated unit vector
 _ACCEL_STILL_TOLERANCE = 0.03    # |a| within 3 % of its median counts as quasi-static
@@ -102,6 +114,8 @@ class GyroCalibrator:
         """Forget all equations and the calibration (counters are kept)."""
         self._estimate = CalibrationEstimate.identity('gyro')
         self._candidate = None
+        # (axis, scale, its 1-sigma, degrees turned) of the last scale taken from turns.
+        self._turn_scale = None
         self._frozen = False
         self._loaded = False
         self._rows = deque()
@@ -526,7 +540,7 @@ class GyroCalibrator:
         if pre is None:
             self._mag_pre = {'start': np.array(mag), 'rotation': np.eye(3),
                              'jacobian': np.zeros((3, 3)), 'steps': [], 'dts': [],
-                             'duration': 0.0, 'linear_d': self._linear_d,
+                             'duration': 0.0, 'linear_d': self._linear_d, 'scale': scale,
                              'start_rate': _rate_norm(gyro, scale, linear_d),
                              'end': None, 'period': dt}
 
@@ -553,7 +567,8 @@ class GyroCalibrator:
                     + ((pre['start_rate'] ** 2 + end_rate ** 2)
                        * (_MAG_LAG_PERIODS * pre['period'] * field) ** 2))
         self._mag_rows.append((t, rotation_t, jacobian, pre['start'], np.array(mag),
-                               pre['linear_d'], 1.0 / variance))
+                               pre['linear_d'], 1.0 / variance, pre['scale'],
+                               pre['duration']))
         while self._mag_rows and t - self._mag_rows[0][0] > _MAG_WINDOW_S:
             self._mag_rows.popleft()
         self._new_rows += 1
@@ -706,15 +721,29 @@ class GyroCalibrator:
                     'for a second')
             scaled_cov = np.linalg.inv(reduced_info)
             scaled_bias = scaled_cov @ reduced_rhs
-            self._update_mag_offset(scaled_bias)
             scale = current_scale
+            turn = self._turn_axis_scale(scale, scaled_bias)
+            if turn is not None:
+                # The rest rows tie d to the scale (d = diag(mean) s): solve d again.
+                scale, axis, scale_std[axis], turned = turn
+                scaled_bias = scaled_cov @ (-rest_info[3:, :3] @ scale + mag_rhs)
+            self._update_mag_offset(scaled_bias)
             bias = scaled_bias / scale
             bias_cov = scaled_cov / np.outer(scale, scale)
             mag_used = len(self._mag_rows) >= _MIN_MAG_ROWS
             source = ('rest and magnetometer motion' if self._rest and mag_used
                       else 'rest' if self._rest else 'magnetometer motion')
-            reason = f'bias from {source}, scale kept' + (
-                f' (motion scale 1-sigma {np.max(scale_std):.1%})' if self._rows else '')
+            if turn is not None:
+                self._turn_scale = (axis, float(scale[axis]), float(scale_std[axis]),
+                                    float(np.degrees(turned)))
+            if self._turn_scale is not None and scale[self._turn_scale[0]] == \
+                    self._turn_scale[1]:
+                axis, _, scale_std[axis], degrees = self._turn_scale
+                reason = (f'bias from {source}, scale about {"xyz"[axis]} from '
+                          f'{degrees:.0f} deg of turns seen by the magnetometer')
+            else:
+                reason = f'bias from {source}, scale kept' + (
+                    f' (motion scale 1-sigma {np.max(scale_std):.1%})' if self._rows else '')
         bias_std = np.sqrt(np.clip(np.diag(bias_cov), 0.0, np.inf))
         axes = self._axes[:self._axes_count]
         coverage = coverage_fraction(np.vstack([axes, -axes])) if self._axes_count else 0.0
@@ -729,6 +758,60 @@ class GyroCalibrator:
             estimate.reason = (f'scale {_format(scale)} outside {_SCALE_BOUNDS[0]}..'
                                f'{_SCALE_BOUNDS[1]}')
         return estimate
+
+    def _turn_axis_scale(self, scale, scaled_bias):
+        """
+        Return (scale, axis index, its 1-sigma, turned angle) from the turns, or None.
+
+        A board that keeps one tilt (on the hip) turns about one axis, and over its turns
+        the magnetometer says how far it turned: per 1 s row, the angle about that axis
+        from the gyro's predicted field to the measured one is the gyro's error. The rows
+        fix the scale along the axis (an error there turns into a heading error after every
+        turn: 2 % is 3.6 deg after a U-turn); the other axes only rock and keep theirs.
+        A heading error of the compass calibration that follows the heading cancels over
+        full turns, so at least ``_MIN_TURN_FOR_SCALE`` of turning is needed; the angles of
+        an uncalibrated compass (hard iron) follow the gyro's only loosely, so the rows
+        must agree with one scale to ``_MAX_TURN_RESIDUAL``.
+        """
+        rows = [row for row in self._mag_rows if len(row) > 8]
+        if len(rows) < _MIN_MAG_ROWS:
+            return None
+        rotations = np.array([row[1].T for row in rows])
+        vectors = Rotation.from_matrix(rotations).as_rotvec()
+        _, eigenvectors = np.linalg.eigh(vectors.T @ vectors)
+        axis_vector = eigenvectors[:, -1]
+        axis = int(np.argmax(np.abs(axis_vector)))
+        if abs(axis_vector[axis]) < _MIN_TURN_AXIS_ALIGNMENT:
+            return None
+        axis_vector = axis_vector * math.copysign(1.0, axis_vector[axis])
+        gyro_angle = vectors @ axis_vector
+        across = _EYE3 - np.outer(axis_vector, axis_vector)
+        predicted = np.einsum('kij,kj->ki', np.array([row[1] for row in rows]),
+                              np.array([row[3] for row in rows])) @ across
+        measured = np.array([row[4] for row in rows]) @ across
+        # The angle about the axis from the predicted field to the measured one.
+        error = np.arctan2(np.cross(predicted, measured) @ axis_vector,
+                           np.einsum('ij,ij->i', predicted, measured))
+        duration = np.array([row[8] for row in rows])
+        used_bias = np.array([row[5] for row in rows]) @ axis_vector
+        used_scale = np.array([row[7][axis] for row in rows])
+        # Turned angle = s g - d T, with g the raw rate integrated along the axis.
+        raw = (gyro_angle + used_bias * duration) / used_scale
+        turned = gyro_angle - error + float(scaled_bias @ axis_vector) * duration
+        information = float(raw @ raw)
+        total = float(np.sum(np.abs(gyro_angle)))
+        if total < _MIN_TURN_FOR_SCALE or not information > 0.0:
+            return None
+        estimate = float(raw @ turned) / information
+        residual = turned - estimate * raw
+        if math.sqrt(float(residual @ residual) / information) > _MAX_TURN_RESIDUAL:
+            return None
+        if not _SCALE_BOUNDS[0] < estimate < _SCALE_BOUNDS[1]:
+            return None
+        sigma = math.sqrt(float(residual @ residual) / max(len(rows) - 1, 1) / information)
+        new_scale = np.array(scale, dtype=float)
+        new_scale[axis] = estimate
+        return new_scale, axis, sigma, total
 
     def _rejected(self, reason):
         return CalibrationEstimate(sensor='gyro', model='identity', offset=np.zeros(3),

@@ -23,9 +23,10 @@ accelerometer by default) after it began, provided the motion covers enough of t
 
 Walking with the magnetometer on the hip gives a band (yaw over 360 deg, a few degrees of
 tilt) that covers under 20 % of the sphere. There the magnetometer is fitted with a prior
-(``FitPrior``): the full model regularised around the applied calibration (identity before
-any), so the horizontal offset and soft iron come from the band while the z terms stay at
-the prior. Such a band fit is accepted when it passes the gates and is better determined
+(``FitPrior``): the full model regularised around a reference calibration (the loaded one
+or the last full fit; identity for a fresh board), so the horizontal offset and soft iron
+come from the band while the z terms and the offset along the ring's axis stay at the
+reference's. Such a band fit is accepted when it passes the gates and is better determined
 than the applied calibration (or refines an earlier band fit); the status then says which
 directions are poorly observed. With each magnetometer sample the caller may pass the up
 direction its accelerometer saw (``up``); a band fit is then turned so that the field keeps
@@ -41,11 +42,12 @@ from calib3d_ros.estimation.calibrator_config import (
 from calib3d_ros.estimation.coverage import coverage_fraction, rotation_hint
 from calib3d_ros.estimation.ellipsoid_fit import (
     algebraic_sphere, fit_calibration, FitError, FitPrior)
-from calib3d_ros.estimation.gravity_alignment import tilt_alignment
+from calib3d_ros.estimation.gravity_alignment import MIN_ALIGNED_SAMPLES, tilt_alignment
 from calib3d_ros.estimation.gyro_calibration import GyroCalibrator
 from calib3d_ros.estimation.ring import ring_geometry
 from calib3d_ros.estimation.sample_window import SampleWindow
 from calib3d_ros.estimation.static_detector import StaticDetector
+from calib3d_ros.estimation.tilt_tracking import horizontal_magnitude, planar_fit_arguments
 import numpy as np
 
 __all__ = ['CalibratorConfig', 'CalibratorStatus', 'GyroCalibrator', 'OnlineCalibrator',
@@ -64,9 +66,19 @@ _COLLECTING_GATES = ('min_samples', 'min_coverage', 'degenerate')
 # 1-sigma of the soft-iron shape around the applied calibration in a band (regularised)
 # fit: the order of a magnetometer's cross-coupling, so the unobserved z terms stay put.
 BAND_SHAPE_SIGMA = 0.02
-# 1-sigma of the offset around its prior (fraction of the field radius): the offset along
-# the ring axis is the prior's, and a hard iron of that order is what a fresh board has.
-BAND_OFFSET_SIGMA = 0.5
+# 1-sigma of the offset around its prior (fraction of the field radius). The prior sits on
+# the ring's axis at the reference's offset: across the axis that is the ring's own centre,
+# which the data fix far better; along it nothing but the prior can tell, since every
+# point of the axis is equidistant from the ring. The walker's rocking (a few degrees)
+# thickens the ring, but its curvature over a few degrees is below the noise: with 0.5 (a
+# fresh board's hard iron, FRESH_...) those few degrees moved a loaded calibration's z
+# offset by 10-40 uT from one refit to the next, and its field from 53 to 23 uT (the
+# attitude filter then refused the compass). So the offset along the axis is held once a
+# calibration is the reference, or when the fit is turned square to gravity afterwards
+# (then that offset only moves the field's vertical part, not the heading). The fresh
+# sigma remains for a compass without ups, where the ring's tilt and that offset trade.
+FRESH_BAND_OFFSET_SIGMA = 0.5
+BAND_OFFSET_SIGMA = 0.05
 
 
 def make_calibrator(config, initial=None):
@@ -143,7 +155,9 @@ class OnlineCalibrator:
             raise ValueError(f'cannot load a {estimate.dim}D calibration: the samples are '
                              f'{self._dim}D')
         self._estimate = estimate
-        if not estimate.extra.get('band') and estimate.model != 'identity':
+        if estimate.model != 'identity':
+            # A loaded calibration is the reference of the band fits that follow, band fit
+            # or not: what a ring cannot see stays where the file has it.
             self._band_reference = estimate
         self._loaded = estimate.model != 'identity'
         if self._dim is None and estimate.model != 'identity':
@@ -158,8 +172,9 @@ class OnlineCalibrator:
         ``raw`` is (3,), or (3,) with NaN z / (2,) for a planar compass. Non-finite samples
         are counted and refused; accelerometer samples are used only while quasi-static
         (``gyro`` helps to tell); disturbed samples are counted and kept out of the window.
-        ``up`` (3,) is the averaged raw specific force at ``t`` (magnetometer; see
-        ``gravity_calibration``).
+        ``up`` (3,) is the averaged raw specific force at ``t`` (3D magnetometer; see
+        ``gravity_calibration``), or the instantaneous unit up of a 2D compass, whose fit then
+        takes out the tilt's leakage (tilt_tracking.py).
         """
         self.samples_seen += 1
         values = np.asarray(raw, dtype=float).reshape(-1)
@@ -193,7 +208,9 @@ class OnlineCalibrator:
         separation = self.config.min_separation * self._raw_radius(values)
         if self._calibrated():
             calibrated = self._estimate.matrix @ (values - self._estimate.offset)
-            magnitude = math.sqrt(float(calibrated @ calibrated))
+            # A tilt-compensated 2D reading swings with the tilt; its horizontal part not.
+            magnitude = (self._dim == 2 and horizontal_magnitude(
+                self._estimate, calibrated, up)) or math.sqrt(float(calibrated @ calibrated))
             field = self._estimate.field
             deviation = (magnitude - field) / field
             disturbed = abs(deviation) > self.config.disturbance_tolerance
@@ -409,7 +426,9 @@ class OnlineCalibrator:
 
     def _set_dim(self, dim):
         self._dim = dim
-        aux_dim = 3 if self.config.sensor == 'mag' and dim == 3 else 0
+        # A magnetometer sample keeps its up: the 3D band alignment and the planar tilt
+        # leakage (tilt_tracking.py) both need it.
+        aux_dim = 3 if self.config.sensor == 'mag' else 0
         self._window = SampleWindow(self.config.window_size, dim, self.config.refresh_age_s,
                                     aux_dim)
         self._relearn = SampleWindow(self.config.window_size, dim, self.config.refresh_age_s,
@@ -442,9 +461,11 @@ class OnlineCalibrator:
                  'min_coverage': self.config.min_coverage,
                  'max_rms_residual': self.config.max_rms_residual or None,
                  'max_offset_ratio': self.config.max_offset_ratio or None}
+        # A planar compass with ups fits its tilt leakage too (tilt_tracking.py).
+        tilt = {} if self._dim != 2 else planar_fit_arguments(ups, self.config)
         candidate = fit_calibration(samples, self.config.sensor, model=self.config.model,
                                     field=self.config.field_or_none, planar=self._dim == 2,
-                                    gates=gates)
+                                    gates=gates, **tilt)
         ring = ring_geometry(samples) if self._band_fit_applies() else None
         if ring is None:
             return candidate
@@ -455,8 +476,9 @@ class OnlineCalibrator:
                     reason='the samples lie in one plane and do not close a ring: keep '
                            'turning, or tilt the board')
             return candidate
-        # The prior is the last calibration that did not come from a band (or identity):
-        # centring it on the previous band fit would let the unobserved terms random-walk.
+        # The prior is the loaded calibration or the last one that did not come from a band
+        # (or identity): centring it on the band fit accepted before would let the
+        # unobserved terms random-walk.
         reference = self._estimate
         if not self._calibrated() or reference.extra.get('band'):
             reference = self._band_reference
@@ -464,9 +486,15 @@ class OnlineCalibrator:
         reference_offset = np.zeros(3) if reference is None else reference.offset
         prior_offset = ring.on_axis(reference_offset)
         radius = float(np.median(np.linalg.norm(samples - prior_offset, axis=1)))
+        # With ups the fit is turned square to gravity afterwards, and the offset along
+        # the axis only moves the field's vertical part: a fresh board's is held too.
+        aligned = ups.shape[1] == 3 and int(np.all(np.isfinite(ups), axis=1).sum()) \
+            >= MIN_ALIGNED_SAMPLES
+        offset_sigma = BAND_OFFSET_SIGMA if reference is not None or aligned \
+            else FRESH_BAND_OFFSET_SIGMA
         prior = FitPrior(matrix=None if reference is None else reference.matrix,
                          shape_sigma=BAND_SHAPE_SIGMA, offset=prior_offset,
-                         offset_sigma=BAND_OFFSET_SIGMA * radius)
+                         offset_sigma=offset_sigma * radius)
         band = fit_calibration(samples, self.config.sensor, model='full',
                                field=self.config.field_or_none, gates=gates, prior=prior)
         if not band.accepted:

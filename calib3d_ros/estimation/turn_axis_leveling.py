@@ -14,6 +14,16 @@ known: along up it also absorbs that axis's scale error, which is right for this
 Centripetal acceleration is why the accelerometer is averaged only while not turning: a
 board 15 cm off the body's axis feels 0.4 m/s^2 turning on the spot at 90 deg/s, a 2 deg
 tilt, and always towards the body, so left and right turns do not cancel it.
+
+Turns on the spot are preferred to turns while walking. The hip's rocking (yaw, pitch and
+roll at the stride and step frequencies) rectifies into a mean body rate of ~0.6 deg/s
+(coning: the attitude comes back every stride, the mean rate does not vanish), which a
+walking turn adds to the turn axis: 1-1.4 deg off the vertical on the simulated walks,
+where turns on the spot give it to 0.05 deg. A loop turns one way only, so that error
+does not cancel, and as walking turns piled up after the calibration gesture the levelling
+drifted by 2 deg within three minutes (and the attitude with it). Walking is told from
+the bounce in the accelerometer's magnitude; walking turns are used only while there are
+too few seconds of turns on the spot.
 """
 from dataclasses import dataclass
 import math
@@ -37,6 +47,10 @@ MEMORY_S = 300.0
 CORRELATION_TIME_S = 0.5
 # A levelling offset beyond this (m/s^2, ~0.2 g) is a wrong mounting or a moving platform.
 MAX_OFFSET = 2.0
+# Walking: the accelerometer's magnitude swings by more than this (m/s^2 rms over
+# BOUNCE_TIME_CONSTANT_S; a walker's bounce is ~2, standing or turning on the spot ~0.05).
+WALKING_BOUNCE = 0.5
+BOUNCE_TIME_CONSTANT_S = 1.0
 
 
 @dataclass
@@ -77,14 +91,24 @@ class TurnAxisLeveler:
     def reset(self):
         """Forget both averages."""
         self._turning = _Average()
+        self._walking_turning = _Average()
         self._straight = _Average()
         self._rate_about_up = 0.0
+        self._norm_mean = None
+        self._bounce = 0.0
         self._t = None
 
     @property
     def turning_s(self):
-        """Return the seconds of turning in the (forgetting) average."""
-        return self._turning.weight
+        """Return the seconds of turning in the (forgetting) average that the axis uses."""
+        return self._axis_average().weight
+
+    def _axis_average(self):
+        """Return the turns on the spot, or the walking turns while those are too few."""
+        if self._turning.weight >= MIN_TURNING_S or not \
+                self._walking_turning.weight > self._turning.weight:
+            return self._turning
+        return self._walking_turning
 
     @property
     def straight_s(self):
@@ -108,9 +132,16 @@ class TurnAxisLeveler:
         about_up = float(rate @ accel) / norm
         gain = dt / (RATE_TIME_CONSTANT_S + dt)
         self._rate_about_up += gain * (about_up - self._rate_about_up)
+        if self._norm_mean is None:
+            self._norm_mean = norm
+        bounce_gain = dt / (BOUNCE_TIME_CONSTANT_S + dt)
+        self._norm_mean += bounce_gain * (norm - self._norm_mean)
+        self._bounce += bounce_gain * ((norm - self._norm_mean) ** 2 - self._bounce)
         if abs(self._rate_about_up) >= TURNING_RATE:
             # The signed rate: a left turn and a right turn both point it up.
-            self._turning.add(math.copysign(1.0, self._rate_about_up) * rate, dt)
+            turns = (self._walking_turning if self._bounce > WALKING_BOUNCE ** 2
+                     else self._turning)
+            turns.add(math.copysign(1.0, self._rate_about_up) * rate, dt)
         elif abs(self._rate_about_up) <= STRAIGHT_RATE:
             self._straight.add(accel, dt)
 
@@ -118,7 +149,8 @@ class TurnAxisLeveler:
         """Return an accepted 'offset' CalibrationEstimate of the accelerometer, or None."""
         if self.turning_s < MIN_TURNING_S or self.straight_s < MIN_STRAIGHT_S:
             return None
-        axis = self._turning.mean()
+        turns = self._axis_average()
+        axis = turns.mean()
         axis_norm = float(np.linalg.norm(axis))
         if not axis_norm > 0.0:
             return None
@@ -128,7 +160,7 @@ class TurnAxisLeveler:
         if not float(np.linalg.norm(offset)) <= MAX_OFFSET:
             return None
         # Perpendicular to up, an axis error d tilts the estimate by d / |axis|.
-        axis_cov = self._turning.standard_error() / axis_norm ** 2
+        axis_cov = turns.standard_error() / axis_norm ** 2
         across = np.eye(3) - np.outer(up, up)
         covariance = (self.gravity ** 2 * across @ axis_cov @ across
                       + self._straight.standard_error())

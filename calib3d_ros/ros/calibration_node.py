@@ -47,6 +47,11 @@ SENSOR_PARAMETERS = {
     'saturation': ('per-axis reading at which the chip clips (same unit as the topic); '
                    'such samples are published but not learned from, and beyond twice '
                    'this a message is dropped as absurd', (1e-12, FLOAT_MAX)),
+    'planar_inclination': ('2D compass only: field inclination (rad, + down) of the prior '
+                           'on the tilt leakage; keep it equal to the dead-reckoning '
+                           'parameter filter.planar_mag_inclination', (-1.57, 1.57)),
+    'planar_inclination_sigma': ('2D compass only: 1-sigma (rad) of that prior; 0.0 = the '
+                                 'leakage from the data alone', (0.0, 1.0)),
 }
 NODE_PARAMETERS = {
     'calibration_file': ('calibration YAML loaded at start and saved atomically; empty: '

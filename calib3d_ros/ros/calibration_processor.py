@@ -11,6 +11,12 @@ of the accepted estimates and its raw sample is queued for the calibrators. With
 ``background=False`` (replay, tests) the queue is drained right after each message, which
 is deterministic; with ``background=True`` (the live node) a worker thread drains it, so a
 refit never delays a message.
+
+Each magnetometer sample is queued with an up direction: for a 3D magnetometer the
+averaged specific force (gravity_alignment.UpTracker, for the band's tilt); for a 2D
+compass the instantaneous tilt (tilt_tracking.TiltTracker, fed the calibrated gyro once
+the gyro calibrator has a bias, and the accelerometer as calibrated at that moment), so the
+planar fit can take out what the hip's sway and mounting tilt leak into the reading.
 """
 from collections import deque
 from dataclasses import dataclass, fields, replace
@@ -20,6 +26,7 @@ import threading
 
 from calib3d_ros.estimation.calibration_model import SENSORS
 from calib3d_ros.estimation.gravity_alignment import UpTracker
+from calib3d_ros.estimation.tilt_tracking import TiltTracker
 from calib3d_ros.estimation.turn_axis_leveling import TurnAxisLeveler
 from calib3d_ros.ros.conversions import (
     covariance_to_matrix, make_imu, make_magnetic_field, stamp_to_seconds,
@@ -240,6 +247,7 @@ class CalibrationProcessor:
         self._mag_planar = None
         self._last_mag = None
         self._up = UpTracker()
+        self._tilt = TiltTracker()
         self._leveler = TurnAxisLeveler()
         self._leveled_t = None
         self._latest_t = None
@@ -310,14 +318,18 @@ class CalibrationProcessor:
         self._accept_header('imu', frame_id, t)
         accel_out, accel_cov_out, accel_cov_sum = accel_channel.calibrate(accel, accel_cov)
         gyro_out, gyro_cov_out, gyro_cov_sum = gyro_channel.calibrate(gyro, gyro_cov)
-        gyro_out_values = gyro_out.tolist()
-        if not math.isfinite(_sum(accel_out.tolist()) + _sum(gyro_out_values) + accel_cov_sum
+        gyro_out_values, accel_out_values = gyro_out.tolist(), accel_out.tolist()
+        if not math.isfinite(_sum(accel_out_values) + _sum(gyro_out_values) + accel_cov_sum
                              + gyro_cov_sum):
             accel_channel.skip('nonfinite')
             gyro_channel.skip('nonfinite')
             return None
         gyro_calibrated = gyro_channel.applied.model != 'identity'
         self._up.update(t, accel_values, gyro_out_values)
+        if self._mag_planar is not False:
+            # Until the first compass message it is not known which up the mag needs.
+            self._track_tilt(t, accel_out_values, gyro_out_values,
+                             gyro_calibrated and gyro_channel.settings.enabled)
         accel_ok = self._learnable(accel_channel, accel_values)
         gyro_ok = self._learnable(gyro_channel, gyro_values)
         if accel_ok:
@@ -383,12 +395,23 @@ class CalibrationProcessor:
         if planar:
             out_field[2] = math.nan
         if self._learnable(channel, field_values):
-            # The up direction the accelerometer saw lets a band fit find its tilt.
-            self._enqueue(('mag', t, field, None if planar else self._up.up_at(t)))
+            # The up direction the accelerometer saw lets a band fit find its tilt, and a
+            # planar fit take out the leakage of the board's tilt.
+            up = self._tilt.up_at(t) if planar else self._up.up_at(t)
+            self._enqueue(('mag', t, field, up))
         if not planar:
             self._last_mag = (t, out_field)
         self._after_message()
         return out_field, out_cov
+
+    def _track_tilt(self, t, accel, gyro, gyro_calibrated):
+        """Feed the tilt tracker (2D compass), only with a bias-corrected gyro."""
+        if gyro_calibrated:
+            self._tilt.update(t, accel, gyro)
+        elif self._tilt.started:
+            # Carried along a raw gyro (3 deg/s of bias on the ENC-03R) the tilt drifts by
+            # bias x time constant: no up is better than that one.
+            self._tilt.reset()
 
     def _screen_header(self, topic, frame_id, t):
         if not math.isfinite(t):
@@ -807,8 +830,9 @@ class CalibrationProcessor:
             self._forget_gravity()
 
     def _forget_gravity(self):
-        # The up tracker and the levelling average samples of one time base and session.
+        # The up trackers and the levelling average samples of one time base and session.
         self._up.reset()
+        self._tilt.reset()
         self._leveler.reset()
         self._leveled_t = None
 
