@@ -138,7 +138,8 @@ class UpTracker:
         # frame and not in the world frame, with the sign that takes it off again.
         deviation = (ax - mx, ay - my, az - mz)
         if rate is not None:
-            gx, gy, gz = _carry((rate[0] * dt, rate[1] * dt, rate[2] * dt), gx, gy, gz)
+            gx, gy, gz = carry_world_vector((rate[0] * dt, rate[1] * dt, rate[2] * dt),
+                                            gx, gy, gz)
         self._gait = [gx + gain * (deviation[0] - gx), gy + gain * (deviation[1] - gy),
                       gz + gain * (deviation[2] - gz)]
         self._mean = [mx + gain * deviation[0], my + gain * deviation[1],
@@ -151,7 +152,7 @@ class UpTracker:
         return [m + g for m, g in zip(self._mean, self._gait)]
 
 
-def _carry(theta, x, y, z):
+def carry_world_vector(theta, x, y, z):
     """
     Return the body-frame vector (x, y, z) of a world-fixed vector after a turn ``theta``.
 

@@ -43,6 +43,7 @@ corrects), and the calibrator then took 20 s to relearn.
 import math
 
 from calib3d_ros.estimation.ellipsoid_fit import MIN_UP_Z
+from calib3d_ros.estimation.gravity_alignment import carry_world_vector
 import numpy as np
 
 STANDARD_GRAVITY = 9.80665
@@ -136,8 +137,8 @@ class TiltTracker:
         self._turn_rate += alpha * (about_up - self._turn_rate)
         turning = abs(self._turn_rate) > self.max_turn_rate
         theta = (wx * dt, wy * dt, wz * dt)
-        ux, uy, uz = _carry(theta, ux, uy, uz)
-        gx, gy, gz = _carry(theta, *self._average)
+        ux, uy, uz = carry_world_vector(theta, ux, uy, uz)
+        gx, gy, gz = carry_world_vector(theta, *self._average)
         gx, gy, gz = gx + alpha * (ax - gx), gy + alpha * (ay - gy), gz + alpha * (az - gz)
         self._average = (gx, gy, gz)
         magnitude = math.sqrt(gx * gx + gy * gy + gz * gz)
@@ -164,19 +165,6 @@ class TiltTracker:
         if not self.settled or abs(t - self._t) > MAX_AGE_S:
             return None
         return list(self._up)
-
-
-def _carry(theta, x, y, z):
-    """
-    Return the body-frame vector (x, y, z) of a world-fixed vector after a turn ``theta``.
-
-    ``v' = v - theta x v + theta x (theta x v) / 2``: second order, so the length keeps to
-    1e-7 per 10 ms step at the hip's rocking rates.
-    """
-    tx, ty, tz = theta
-    cx, cy, cz = ty * z - tz * y, tz * x - tx * z, tx * y - ty * x
-    dx, dy, dz = ty * cz - tz * cy, tz * cx - tx * cz, tx * cy - ty * cx
-    return x - cx + 0.5 * dx, y - cy + 0.5 * dy, z - cz + 0.5 * dz
 
 
 def planar_fit_arguments(ups, config=None):
