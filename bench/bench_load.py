@@ -2,9 +2,9 @@
 Load benchmark: several boards, each 1 kHz IMU + 100 Hz magnetometer, through calibration nodes.
 
 For each configuration (N boards through ``calibration_node``, then the same N boards through
-the pass-through ``bench/relay_node.py``) the script starts, per board and each in its own
-process: a sink (subscribes the calibrated topics), the node under test in namespace
-``/boardK``, and a publisher that plays a synthetic distorted stream of a board turning
+the pass-through ``bench/relay_node.py``, typed and raw) the script starts, per board and each
+in its own process: a sink (subscribes the calibrated topics), the node under test in
+namespace ``/boardK``, and a publisher that plays a synthetic distorted stream of a board turning
 through all orientations with pauses. It measures, over the same window for both kinds:
 
 - messages lost: publisher stamps (every stamp is unique) that never reached the sink;
@@ -223,8 +223,9 @@ def machine_busy_seconds():
 def node_command(kind, namespace, workdir, tag):
     """Return the command line that starts node ``kind`` in ``namespace``."""
     ros_args = ['--ros-args', '-r', f'__ns:={namespace}']
-    if kind == 'relay':
-        return [sys.executable, str(BENCH_DIR / 'relay_node.py')] + ros_args
+    if kind in ('relay', 'relay_raw'):
+        raw = ['--raw'] if kind == 'relay_raw' else []
+        return [sys.executable, str(BENCH_DIR / 'relay_node.py')] + raw + ros_args
     # A file per configuration: every configuration starts uncalibrated, as the first did.
     calibration_file = Path(workdir) / f'{tag}_{namespace.strip("/")}_calibration.yaml'
     return ([sys.executable, '-m', 'calib3d_ros.ros.calibration_node'] + ros_args
@@ -369,15 +370,15 @@ def write_report(results, args, path):
         'the same run, one after the other, on the same synthetic stream.',
         '',
         '| node | boards | IMU rate offered | msgs sent | lost | delivered IMU rate / board | '
-        'latency p50 | latency p99 | node CPU / msg | CPU vs relay | node CPU (cores / board) '
-        '| publishers + sinks (cores) | machine busy | RSS first -> last | '
-        'RSS slope (mean, max) |',
-        '|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|',
+        'latency p50 | latency p99 | node CPU / msg | CPU vs relay | CPU vs raw relay | '
+        'node CPU (cores / board) | publishers + sinks (cores) | machine busy | '
+        'RSS first -> last | RSS slope (mean, max) |',
+        '|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|',
     ]
     for result in results:
-        relay = by_key.get(('relay', result['boards'], result['imu_rate_offered']))
-        ratio = (f'{result["cpu_us_per_message"] / relay["cpu_us_per_message"]:.2f}x'
-                 if relay else 'n/a')
+        ratio, raw_ratio = (
+            _cpu_ratio(result, by_key.get((kind, result['boards'], result['imu_rate_offered'])))
+            for kind in ('relay', 'relay_raw'))
         lost_fraction = result['lost'] / max(result['sent'], 1)
         lines.append(
             f'| {result["kind"]} | {result["boards"]} | {result["imu_rate_offered"]:g} Hz | '
@@ -385,7 +386,7 @@ def write_report(results, args, path):
             f'{result["lost"]} ({100 * lost_fraction:.2f} %) | '
             f'{result["imu_rate_per_board"]:.0f} Hz | '
             f'{_ms(result["latency_p50_ms"])} | {_ms(result["latency_p99_ms"])} | '
-            f'{result["cpu_us_per_message"]:.0f} us | {ratio} | '
+            f'{result["cpu_us_per_message"]:.0f} us | {ratio} | {raw_ratio} | '
             f'{result["node_cpu_fraction"]:.2f} | {result["harness_cpu_fraction"]:.2f} | '
             f'{100 * result["machine_busy"]:.0f} % | '
             f'{result["rss_first_mib"]:.1f} -> {result["rss_last_mib"]:.1f} MiB | '
@@ -400,7 +401,10 @@ def write_report(results, args, path):
         'the window divided by the messages they delivered. RSS slope: least-squares slope '
         f'of the node RSS sampled every {RSS_SAMPLE_PERIOD_S:g} s after the warm-up. '
         'Machine busy: all cores, all processes (this machine is shared: other sessions '
-        'may run at the same time, which is why only ratios within one run are compared).',
+        'may run at the same time, which is why only ratios within one run are compared). '
+        'The relay converts each message to a Python object and back, as a relay written '
+        'with rclpy does; the raw relay passes the serialized bytes through, the least any '
+        'rclpy node can cost (the calibration node takes and publishes serialized bytes).',
         '',
     ] + _reading(results, by_key) + [
         'Raw figures:',
@@ -429,6 +433,11 @@ def _reading(results, by_key):
             f'{100 * relay["lost"] / max(relay["sent"], 1):.1f} % for the relay; RSS slope '
             f'{result["rss_slope_mib_per_min"]:+.2f} MiB/min against '
             f'{relay["rss_slope_mib_per_min"]:+.2f} for the relay.')
+        raw_relay = by_key.get(('relay_raw', result['boards'], result['imu_rate_offered']))
+        if raw_relay is not None:
+            lines.append(
+                f'  Against the raw relay (bytes through, {raw_relay["cpu_us_per_message"]:.0f}'
+                f' us per message): {_cpu_ratio(result, raw_relay)}.')
         if result['rss_slope_mib_per_min'] > 0.2:
             grown = result['rss_last_mib'] - result['rss_first_mib']
             lines.append(
@@ -442,6 +451,12 @@ def _reading(results, by_key):
                 f'{relay["cpu_us_per_message"]:.0f} us per message), so the delivered rate is '
                 'what this host sustains.')
     return lines + ['']
+
+
+def _cpu_ratio(result, reference):
+    if reference is None:
+        return 'n/a'
+    return f'{result["cpu_us_per_message"] / reference["cpu_us_per_message"]:.2f}x'
 
 
 def _ms(value):
@@ -465,7 +480,7 @@ def build_parser():
     parser.add_argument('--boards', type=int, default=4)
     parser.add_argument('--single-board', action=argparse.BooleanOptionalAction, default=True,
                         help='also measure one board alone (default on)')
-    parser.add_argument('--kinds', default='calibration,relay')
+    parser.add_argument('--kinds', default='calibration,relay,relay_raw')
     parser.add_argument('--imu-rate', type=float, default=1000.0)
     parser.add_argument('--mag-rate', type=float, default=100.0)
     parser.add_argument('--also-rates', type=_rates, default=[200.0],

@@ -7,7 +7,10 @@ publisher, exactly the topics and QoS of ``calibration_node``. Whatever the cali
 costs above this relay is the price of calibrating; everything below it (DDS, rclpy message
 conversion, the executor) is paid by any Python node on the same stream.
 
-Run: ``python bench/relay_node.py --ros-args -r __ns:=/board0``.
+With ``--raw`` the relay takes and republishes the serialized bytes, as the calibration
+node does: the floor of any rclpy node on this stream, with no message conversion at all.
+
+Run: ``python bench/relay_node.py [--raw] --ros-args -r __ns:=/board0``.
 """
 import sys
 
@@ -17,29 +20,35 @@ from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Imu, MagneticField
 
-# Same depth as the calibration node's publishers, so both queue the same way under load.
+# Same depths as the calibration node's publishers and subscriptions (its default
+# input_queue_depth), so both queue the same way under load.
 OUTPUT_QOS = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
+INPUT_QOS = QoSProfile(depth=50, history=qos_profile_sensor_data.history,
+                       reliability=qos_profile_sensor_data.reliability,
+                       durability=qos_profile_sensor_data.durability)
 
 
 class RelayNode(Node):
     """Republish the raw IMU and magnetometer topics on the calibrated names, untouched."""
 
-    def __init__(self, **kwargs):
+    def __init__(self, raw=False, **kwargs):
         """Create the two subscriptions and the two reliable publishers."""
         super().__init__('relay_node', **kwargs)
         self._imu_publisher = self.create_publisher(Imu, 'imu/data_calibrated', OUTPUT_QOS)
         self._mag_publisher = self.create_publisher(
             MagneticField, 'imu/mag_calibrated', OUTPUT_QOS)
         self.create_subscription(Imu, 'imu/data_raw', self._imu_publisher.publish,
-                                 qos_profile_sensor_data)
+                                 INPUT_QOS, raw=raw)
         self.create_subscription(MagneticField, 'imu/mag', self._mag_publisher.publish,
-                                 qos_profile_sensor_data)
+                                 INPUT_QOS, raw=raw)
 
 
 def main(args=None):
     """Run the relay until interrupted."""
-    rclpy.init(args=args)
-    node = RelayNode()
+    args = list(sys.argv if args is None else args)
+    raw = '--raw' in args[:args.index('--ros-args')] if '--ros-args' in args else '--raw' in args
+    rclpy.init(args=[arg for arg in args if arg != '--raw'])
+    node = RelayNode(raw=raw)
     try:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):

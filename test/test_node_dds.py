@@ -194,6 +194,21 @@ def test_output_converges_and_diagnostics_go_collecting_converged_stale(harness)
     assert harness.status('accel', mark).level != DiagnosticStatus.STALE
 
 
+def test_a_burst_queued_behind_a_stall_comes_out_whole_and_in_order(harness):
+    # While nothing spins, the node is as stalled as a descheduled process: 40 messages
+    # fit its input queue (depth 50; the stock sensor-data profile keeps only 5) and are
+    # all calibrated, in order, once it runs again.
+    stamps = [2000.0 + 0.001 * k for k in range(40)]
+    for t in stamps:
+        harness.imu_publisher.publish(imu_message(t, [0.0, 0.0, 9.81], [0.01, 0.0, 0.0]))
+    time.sleep(0.2)
+    harness.wait_for(lambda: len(harness.imu_out) >= len(stamps))
+    harness.spin_for(0.2)
+    out = [m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in harness.imu_out]
+    assert np.allclose(out, stamps, atol=1e-6)
+    assert all(math.isfinite(m.linear_acceleration.z) for m in harness.imu_out)
+
+
 def test_services_save_reset_freeze_and_restart_restores(rclpy_context, tmp_path):
     path = tmp_path / 'calibration.yaml'
     harness = Harness(rclpy_context, path)

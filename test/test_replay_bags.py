@@ -306,7 +306,7 @@ def test_every_repository_bag_replays(bag, tmp_path):
 
 
 def test_fast_path_gives_the_bytes_of_the_message_path():
-    from calib3d_ros.ros.bag_replay import (
+    from calib3d_ros.ros.cdr_messages import (
         calibrate_imu_cdr, calibrate_mag_cdr, deterministic_cdr)
     from calib3d_ros.ros.calibration_processor import CalibrationProcessor
     from test_node_stream import imu_message, mag_message
@@ -331,7 +331,7 @@ def test_fast_path_gives_the_bytes_of_the_message_path():
 
 
 def test_deterministic_cdr_round_trips_and_zeroes_padding():
-    from calib3d_ros.ros.bag_replay import deterministic_cdr
+    from calib3d_ros.ros.cdr_messages import deterministic_cdr
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
     from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import MagneticField

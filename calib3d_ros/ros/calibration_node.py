@@ -13,6 +13,7 @@ from calib3d_ros.estimation.calibration_model import SENSORS
 from calib3d_ros.ros.calibration_processor import (
     CalibrationProcessor, default_parameters, load_calibrator_api, ProcessorConfigError,
     validate_parameters)
+from calib3d_ros.ros.cdr_messages import calibrate_imu_cdr, calibrate_mag_cdr
 from calib3d_ros.ros.markers import calibration_markers
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import (
@@ -63,7 +64,12 @@ NODE_PARAMETERS = {
                              True),
     'markers.enabled': ('publish ~/markers (window samples and fitted ellipsoid)', None,
                         False),
+    'input_queue_depth': ('history depth of the best-effort sensor-data subscriptions '
+                          '(qos_profile_sensor_data has 5, 5 ms at 1 kHz: a node descheduled '
+                          'longer loses messages)', (1, 100_000), True),
 }
+# At most this many queued messages are taken in one callback (see _drain_input).
+MAX_MESSAGES_PER_CALLBACK = 64
 
 
 class CalibrationNode(Node):
@@ -85,7 +91,6 @@ class CalibrationNode(Node):
         log = self.get_logger().warning if level != 'OK' else self.get_logger().info
         log(self.processor.file_message)
         self._receive_times = {'imu': None, 'mag': None}
-        self._frame_id = 'imu_link'
         reliable = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
         self._imu_publisher = self.create_publisher(Imu, 'imu/data_calibrated', reliable)
         self._mag_publisher = self.create_publisher(MagneticField, 'imu/mag_calibrated',
@@ -94,9 +99,14 @@ class CalibrationNode(Node):
             DiagnosticArray, '/diagnostics', QoSProfile(depth=10))
         self._markers_publisher = self.create_publisher(MarkerArray, '~/markers',
                                                         QoSProfile(depth=2))
-        self.create_subscription(Imu, 'imu/data_raw', self._on_imu, qos_profile_sensor_data)
-        self.create_subscription(MagneticField, 'imu/mag', self._on_mag,
-                                 qos_profile_sensor_data)
+        # Serialized in, serialized out: rclpy's conversion of an Imu to and from a Python
+        # object costs more than calibrating it (see cdr_messages).
+        sensor_qos = QoSProfile(**{**_qos_fields(qos_profile_sensor_data),
+                                   'depth': self.get_parameter('input_queue_depth').value})
+        self._imu_subscription = self.create_subscription(
+            Imu, 'imu/data_raw', self._on_imu, sensor_qos, raw=True)
+        self._mag_subscription = self.create_subscription(
+            MagneticField, 'imu/mag', self._on_mag, sensor_qos, raw=True)
         self.create_service(Trigger, '~/save', self._on_save)
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.create_service(SetBool, '~/freeze', self._on_freeze)
@@ -121,7 +131,8 @@ class CalibrationNode(Node):
                 'save_min_interval_s': defaults['save_min_interval_s'],
                 'stale_timeout_s': defaults['stale_timeout_s'],
                 'diagnostics_period_s': 1.0,
-                'markers.enabled': False}
+                'markers.enabled': False,
+                'input_queue_depth': 50}
         for name, value in flat.items():
             description, limits, read_only = NODE_PARAMETERS[name]
             self.declare_parameter(name, value,
@@ -152,18 +163,32 @@ class CalibrationNode(Node):
     def _now_s(self):
         return self.get_clock().now().nanoseconds * 1e-9
 
-    def _on_imu(self, msg):
-        self._receive_times['imu'] = self._now_s()
-        out = self.processor.on_imu(msg)
-        if out is not None:
-            self._frame_id = out.header.frame_id or self._frame_id
-            self._imu_publisher.publish(out)
+    def _on_imu(self, data):
+        self._calibrate_and_publish(data, calibrate_imu_cdr, self._imu_publisher, 'imu')
+        self._drain_input(self._imu_subscription, calibrate_imu_cdr, self._imu_publisher,
+                          'imu')
 
-    def _on_mag(self, msg):
-        self._receive_times['mag'] = self._now_s()
-        out = self.processor.on_mag(msg)
+    def _on_mag(self, data):
+        self._calibrate_and_publish(data, calibrate_mag_cdr, self._mag_publisher, 'mag')
+        self._drain_input(self._mag_subscription, calibrate_mag_cdr, self._mag_publisher,
+                          'mag')
+
+    def _calibrate_and_publish(self, data, calibrate, publisher, topic):
+        self._receive_times[topic] = self._now_s()
+        out = calibrate(self.processor, data)
         if out is not None:
-            self._mag_publisher.publish(out)
+            publisher.publish(out)
+
+    def _drain_input(self, subscription, calibrate, publisher, topic):
+        # The executor pays a wait and a coroutine per callback, several times the cost of
+        # calibrating: when messages have queued up behind a stall, take them here, in
+        # order, and the node catches up instead of falling further behind.
+        for _ in range(MAX_MESSAGES_PER_CALLBACK - 1):
+            with subscription.handle:
+                taken = subscription.handle.take_message(subscription.msg_type, True)
+            if taken is None:
+                return
+            self._calibrate_and_publish(taken[0], calibrate, publisher, topic)
 
     def _on_diagnostics_timer(self):
         now = self.get_clock().now()
@@ -175,7 +200,8 @@ class CalibrationNode(Node):
             (self.get_logger().info if result[0] else self.get_logger().error)(result[1])
         if self.processor.markers_enabled:
             self._markers_publisher.publish(
-                calibration_markers(self.processor, self._frame_id, now.nanoseconds))
+                calibration_markers(self.processor, self.processor.imu_frame_id or 'imu_link',
+                                    now.nanoseconds))
 
     # ----------------------------------------------------------------- services
 
@@ -221,6 +247,11 @@ def nest_parameters(flat):
             node = node.setdefault(part, {})
         node[parts[-1]] = value
     return nested
+
+
+def _qos_fields(profile):
+    return {'history': profile.history, 'reliability': profile.reliability,
+            'durability': profile.durability}
 
 
 def _descriptor(description, value, limits, read_only=False):

@@ -288,6 +288,11 @@ class CalibrationProcessor:
             out.orientation_covariance = msg.orientation_covariance
         return out
 
+    @property
+    def imu_frame_id(self):
+        """Return the frame_id of the last accepted IMU message (None before the first)."""
+        return self._frames['imu'] or None
+
     def calibrate_imu(self, t, frame_id, accel, gyro, accel_cov, gyro_cov):
         """
         Screen and calibrate one IMU sample given as arrays (what ``on_imu`` does).
