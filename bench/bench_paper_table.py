@@ -25,19 +25,52 @@ RESULTS = REPO_ROOT / 'bench' / 'results' / 'paper_table.md'
 
 
 def evaluate_one(job):
-    """Simulate one walk and return {variant: (error %, heading RMSE deg)}."""
-    from calib3d_ros.commands.evaluate import evaluate_bag
+    """
+    Simulate one walk; return (scenario, seed, {variant: (error %, heading RMSE deg)}, known).
+
+    ``known`` is the same with the walker's mean step length given, or None when not asked.
+    """
+    from calib3d_ros.commands.evaluate import default_dead_reckoning_params, evaluate_bag
     from calib3d_ros.ros.simulated_bag import write_simulated_bag
     from calib3d_ros.simulation.scenarios import simulate_scenario
 
-    scenario, seed = job
+    scenario, seed, known_step_length = job
+    recording = simulate_scenario(scenario, seed)
     with tempfile.TemporaryDirectory() as folder:
         bag = Path(folder) / 'walk'
-        write_simulated_bag(simulate_scenario(scenario, seed), bag)
-        report = evaluate_bag(bag, mode='pdr', with_truth=True)
-    return scenario, seed, {name: (report.variants[name].metrics.final_error_percent,
-                                   report.variants[name].metrics.heading_rmse_deg)
-                            for name in COLUMNS}
+        write_simulated_bag(recording, bag)
+        figures = _figures(evaluate_bag(bag, mode='pdr', with_truth=True))
+        known = None
+        if known_step_length:
+            params = dict(default_dead_reckoning_params())
+            params['step_length'] = (recording.truth.path_length
+                                     / max(len(recording.truth.step_times), 1))
+            known = _figures(evaluate_bag(bag, mode='pdr', with_truth=True,
+                                          dead_reckoning_params=params))
+    return scenario, seed, figures, known
+
+
+def _figures(report):
+    return {name: (report.variants[name].metrics.final_error_percent,
+                   report.variants[name].metrics.heading_rmse_deg) for name in COLUMNS}
+
+
+def _summary_rows(results, index):
+    from calib3d_ros.commands.evaluate import PAPER_FIGURES
+
+    lines = []
+    for name in COLUMNS:
+        errors = np.array([r[index][name][0] for r in results])
+        headings = np.array([r[index][name][1] for r in results])
+        lines.append(f'| {name} | {np.median(errors):.2f} | {np.percentile(errors, 95):.2f} | '
+                     f'{errors.max():.2f} | {np.median(headings):.1f} | {PAPER_FIGURES[name]} |')
+    return lines
+
+
+def _per_walk_rows(results, index):
+    return [f'| {scenario} | {seed} | ' + ' | '.join(f'{r[index][name][0]:.2f}'
+                                                     for name in COLUMNS) + ' |'
+            for r in results for scenario, seed in [r[:2]]]
 
 
 def main(argv=None):
@@ -45,15 +78,19 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--seeds', type=int, default=5)
     parser.add_argument('--workers', type=int, default=2)
+    parser.add_argument('--known-step-length', action='store_true',
+                        help="also evaluate with each walker's mean step length given")
     args = parser.parse_args(argv)
-    from calib3d_ros.commands.evaluate import PAPER_FIGURES
 
     started = time.monotonic()
-    jobs = [(scenario, seed) for scenario in SCENARIOS for seed in range(1, args.seeds + 1)]
+    jobs = [(scenario, seed, args.known_step_length) for scenario in SCENARIOS
+            for seed in range(1, args.seeds + 1)]
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
         results = list(pool.map(evaluate_one, jobs))
+    flag = ' --known-step-length' if args.known_step_length else ''
     lines = ["# The paper's position-error test on simulated hip walks", '',
-             f'`python bench/bench_paper_table.py --seeds {args.seeds}` on {platform.machine()} '
+             f'`python bench/bench_paper_table.py --seeds {args.seeds}{flag}` on '
+             f'{platform.machine()} '
              f'/ Python {platform.python_version()}, {len(jobs)} walks ({", ".join(SCENARIOS)}'
              f' x seeds 1..{args.seeds}), {time.monotonic() - started:.0f} s wall on a shared '
              '2-core machine.', '',
@@ -65,16 +102,18 @@ def main(argv=None):
              'as % of the true distance; heading = RMS error of the board heading.', '',
              '| variant | median error % | p95 error % | max error % | median heading RMSE deg '
              '| paper |', '|---|---|---|---|---|---|']
-    for name in COLUMNS:
-        errors = np.array([r[2][name][0] for r in results])
-        headings = np.array([r[2][name][1] for r in results])
-        lines.append(f'| {name} | {np.median(errors):.2f} | {np.percentile(errors, 95):.2f} | '
-                     f'{errors.max():.2f} | {np.median(headings):.1f} | {PAPER_FIGURES[name]} |')
-    lines += ['', '| scenario | seed | ' + ' | '.join(COLUMNS) + ' |',
+    lines += _summary_rows(results, 2)
+    header = ['', '| scenario | seed | ' + ' | '.join(COLUMNS) + ' |',
               '|---|---|' + '---|' * len(COLUMNS)]
-    for scenario, seed, values in results:
-        lines.append(f'| {scenario} | {seed} | '
-                     + ' | '.join(f'{values[name][0]:.2f}' for name in COLUMNS) + ' |')
+    lines += header + _per_walk_rows(results, 2)
+    if args.known_step_length:
+        lines += ['', "## With the walker's step length known", '',
+                  "The same walks with `step_length` set to each walker's mean step "
+                  '(distance / heel strikes), as after walking a measured distance once: '
+                  'what is left is the calibration and the heading.', '',
+                  '| variant | median error % | p95 error % | max error % | median heading '
+                  'RMSE deg | paper |', '|---|---|---|---|---|---|']
+        lines += _summary_rows(results, 3) + header + _per_walk_rows(results, 3)
     RESULTS.write_text('\n'.join(lines) + '\n')
     print('\n'.join(lines))
     return 0
