@@ -118,13 +118,17 @@ def bench_processor_background(duration_s=20.0):
     return durations, fits, late / len(messages)
 
 
-def dds_run(duration_s, through_node):
+DDS_PATHS = ('direct', 'relay', 'node')
+
+
+def dds_run(duration_s, path):
     """
     Publish 1 kHz IMU + 100 Hz mag for ``duration_s``; return per-topic latency records.
 
-    ``through_node``: a calibration_node process sits between publisher and subscriber
-    (the subscriber takes the calibrated topics); else the subscriber takes the raw topics
-    straight from the publisher (the baseline of the same machine and moment).
+    ``path`` 'node': a calibration_node process sits between publisher and subscriber (the
+    subscriber takes the calibrated topics); 'relay': the raw pass-through relay of
+    bench/relay_node.py does (what any Python hop costs); 'direct': the subscriber takes
+    the raw topics straight from the publisher (the baseline of the same machine and moment).
     """
     import rclpy
     from rclpy.context import Context
@@ -136,12 +140,17 @@ def dds_run(duration_s, through_node):
     env = dict(os.environ, ROS_DOMAIN_ID=str(random.Random().randint(120, 200)),
                ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONPATH=str(REPO))
     workdir = tempfile.mkdtemp(prefix='bench_node_')
+    through_node = path != 'direct'
     node_process = None
+    if path == 'node':
+        command = [sys.executable, '-m', 'calib3d_ros.ros.calibration_node', '--ros-args',
+                   '-r', '__ns:=/bench', '-p', f'calibration_file:={workdir}/calibration.yaml']
+    else:
+        command = [sys.executable, str(REPO / 'bench' / 'relay_node.py'), '--raw',
+                   '--ros-args', '-r', '__ns:=/bench']
     if through_node:
-        node_process = subprocess.Popen(
-            [sys.executable, '-m', 'calib3d_ros.ros.calibration_node', '--ros-args',
-             '-r', '__ns:=/bench', '-p', f'calibration_file:={workdir}/calibration.yaml'],
-            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        node_process = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL,
+                                        stderr=subprocess.DEVNULL)
     context = Context()
     rclpy.init(context=context, domain_id=int(env['ROS_DOMAIN_ID']))
     node = Node('bench_node_io', namespace='/bench', context=context)
@@ -193,27 +202,34 @@ def dds_run(duration_s, through_node):
     return sent, received
 
 
-def bench_dds(duration_s):
-    """Return per-topic DDS figures: direct and through the node, same machine and load."""
-    direct_sent, direct = dds_run(duration_s, through_node=False)
-    node_sent, through = dds_run(duration_s, through_node=True)
-    figures = {}
-    for kind in ('imu', 'mag'):
-        # The first tenth includes discovery and warm-up: measure the steady state.
-        def latencies(sent, received):
-            kept = sent[len(sent) // 10:]
-            return [(received[s] - s) * 1e-9 for s in kept if s in received]
-        direct_latency = latencies(direct_sent[kind], direct[kind])
-        node_latency = latencies(node_sent[kind], through[kind])
-        direct_p = percentiles(direct_latency)
-        node_p = percentiles(node_latency)
-        figures[kind] = {
-            'sent': len(node_sent[kind]),
-            'lost_direct': len(direct_sent[kind]) - len(direct[kind]),
-            'lost_node': len(node_sent[kind]) - len(through[kind]),
-            'direct': direct_p, 'node': node_p,
-            'added': (node_p[0] - direct_p[0], node_p[1] - direct_p[1])}
-    return figures
+def bench_dds(duration_s, repeats=3):
+    """
+    Return per-topic DDS figures of ``repeats`` rounds of direct, relay, node runs.
+
+    Round-robin, so that every path sees the same spread of machine load; per round the
+    percentiles of each path, and what the node adds over direct and over the relay.
+    """
+    rounds = []
+    for _ in range(repeats):
+        runs = {path: dds_run(duration_s, path) for path in DDS_PATHS}
+        figures = {}
+        for kind in ('imu', 'mag'):
+            # The first tenth includes discovery and warm-up: measure the steady state.
+            def latencies(sent, received):
+                kept = sent[len(sent) // 10:]
+                return [(received[s] - s) * 1e-9 for s in kept if s in received]
+            p = {path: percentiles(latencies(sent[kind], received[kind]))
+                 for path, (sent, received) in runs.items()}
+            figures[kind] = {
+                'sent': len(runs['node'][0][kind]),
+                'lost': {path: len(sent[kind]) - len(received[kind])
+                         for path, (sent, received) in runs.items()},
+                'p': p,
+                'added': (p['node'][0] - p['direct'][0], p['node'][1] - p['direct'][1]),
+                'added_over_relay': (p['node'][0] - p['relay'][0],
+                                     p['node'][1] - p['relay'][1])}
+        rounds.append(figures)
+    return rounds
 
 
 def bench_replay():
@@ -357,20 +373,30 @@ def write_results(inline, background, dds, replay, calibrators_alone, accuracy, 
     lines += ['', f'Background run: {background[2]:.1%} of the messages were sent late by the '
               'pacing loop (the machine was busy).', '']
     lines += ['## 2. Over DDS: calibration_node in its own process', '',
-              '| topic | sent per run | lost direct | lost through node | direct p50 / p99 ms '
-              '| through node p50 / p99 ms | added p50 / p99 ms |',
-              '|---|---|---|---|---|---|---|']
-    for kind, row in dds.items():
-        lines.append(
-            f'| {kind} | {row["sent"]} | {row["lost_direct"]} | {row["lost_node"]} | '
-            f'{row["direct"][0]:.3f} / {row["direct"][1]:.3f} | '
-            f'{row["node"][0]:.3f} / {row["node"][1]:.3f} | '
-            f'{row["added"][0]:.3f} / {row["added"][1]:.3f} |')
-    lines += ['', 'Two runs of the same publisher (this process, reliable QoS, stamps = send '
-              'time): straight to a subscriber, then through `calibration_node` (refits '
-              'running in its worker thread). Added = difference of the percentiles; goal '
-              'p99 < 2 ms. "Lost" counts messages that never arrived (the node subscribes '
-              'best effort, depth 5, as sensor data).', '']
+              '| round | topic | sent | lost direct / relay / node | direct p50 / p99 ms '
+              '| relay p50 / p99 ms | node p50 / p99 ms | added over direct p50 / p99 ms '
+              '| added over relay p50 / p99 ms |',
+              '|---|---|---|---|---|---|---|---|---|']
+    for index, figures in enumerate(dds, 1):
+        for kind, row in figures.items():
+            lost, p = row['lost'], row['p']
+            lines.append(
+                f'| {index} | {kind} | {row["sent"]} | {lost["direct"]} / {lost["relay"]} / '
+                f'{lost["node"]} | ' + ' | '.join(f'{p[path][0]:.3f} / {p[path][1]:.3f}'
+                                                  for path in DDS_PATHS)
+                + f' | {row["added"][0]:.3f} / {row["added"][1]:.3f} | '
+                f'{row["added_over_relay"][0]:.3f} / {row["added_over_relay"][1]:.3f} |')
+    for kind in ('imu', 'mag'):
+        added = np.median([figures[kind]['added'][1] for figures in dds])
+        over_relay = np.median([figures[kind]['added_over_relay'][1] for figures in dds])
+        lines.append(f'| median | {kind} |' + ' |' * 5 + f' p99 {added:.3f} | '
+                     f'p99 {over_relay:.3f} |')
+    lines += ['', f'{len(dds)} rounds, each three runs of the same publisher (this process, '
+              'reliable QoS, stamps = send time): straight to a subscriber, through the raw '
+              'pass-through relay (`bench/relay_node.py --raw`: the cost of any Python hop), '
+              'and through `calibration_node` (refits running in its worker thread). Added = '
+              'difference of the percentiles; goal p99 < 2 ms. "Lost" counts messages that '
+              'never arrived (node and relay subscribe best effort, depth 50).', '']
     lines += replay_lines(replay, calibrators_alone)
     lines += ['## 4. Magnetometer direction error after convergence (second half of each bag)',
               '', '| bag | node parameters | final state | raw median deg | online median deg '
@@ -393,7 +419,8 @@ def write_results(inline, background, dds, replay, calibrators_alone, accuracy, 
 def main():
     """Run every part and write the results file."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    parser.add_argument('--dds-seconds', type=float, default=30.0)
+    parser.add_argument('--dds-seconds', type=float, default=20.0)
+    parser.add_argument('--dds-rounds', type=int, default=3)
     parser.add_argument('--inline-seconds', type=float, default=60.0)
     parser.add_argument('--background-seconds', type=float, default=20.0)
     parser.add_argument('--only', choices=('replay',),
@@ -408,7 +435,7 @@ def main():
     print('inline done', flush=True)
     background = bench_processor_background(args.background_seconds)
     print('background done', flush=True)
-    dds = bench_dds(args.dds_seconds)
+    dds = bench_dds(args.dds_seconds, args.dds_rounds)
     print('dds done', flush=True)
     replay = bench_replay()
     calibrators_alone = bench_calibrators_alone()
