@@ -34,19 +34,25 @@ def evaluate_one(job):
     from calib3d_ros.ros.simulated_bag import write_simulated_bag
     from calib3d_ros.simulation.scenarios import simulate_scenario
 
-    scenario, seed, known_step_length = job
+    scenario, seed, known_step_length, calibration_yaml = job
+    calibration_params = None
+    if calibration_yaml:
+        from calib3d_ros.ros.bag_replay import parse_parameters_file
+        calibration_params = parse_parameters_file(calibration_yaml)
     recording = simulate_scenario(scenario, seed)
     with tempfile.TemporaryDirectory() as folder:
         bag = Path(folder) / 'walk'
         write_simulated_bag(recording, bag)
-        figures = _figures(evaluate_bag(bag, mode='pdr', with_truth=True))
+        figures = _figures(evaluate_bag(bag, mode='pdr', with_truth=True,
+                                        calibration_params=calibration_params))
         known = None
         if known_step_length:
             params = dict(default_dead_reckoning_params())
             params['step_length'] = (recording.truth.path_length
                                      / max(len(recording.truth.step_times), 1))
             known = _figures(evaluate_bag(bag, mode='pdr', with_truth=True,
-                                          dead_reckoning_params=params))
+                                          dead_reckoning_params=params,
+                                          calibration_params=calibration_params))
     return scenario, seed, figures, known
 
 
@@ -80,18 +86,28 @@ def main(argv=None):
     parser.add_argument('--workers', type=int, default=2)
     parser.add_argument('--known-step-length', action='store_true',
                         help="also evaluate with each walker's mean step length given")
+    parser.add_argument('--scenarios', default=','.join(SCENARIOS),
+                        help='comma-separated simulation scenarios (default: the hip walks)')
+    parser.add_argument('--calibration-params', default='', metavar='YAML',
+                        help="calibration_node parameters, e.g. a board's config file")
+    parser.add_argument('--output', default=str(RESULTS))
     args = parser.parse_args(argv)
+    scenarios = tuple(name for name in args.scenarios.split(',') if name)
 
     started = time.monotonic()
-    jobs = [(scenario, seed, args.known_step_length) for scenario in SCENARIOS
-            for seed in range(1, args.seeds + 1)]
+    jobs = [(scenario, seed, args.known_step_length, args.calibration_params)
+            for scenario in scenarios for seed in range(1, args.seeds + 1)]
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
         results = list(pool.map(evaluate_one, jobs))
     flag = ' --known-step-length' if args.known_step_length else ''
+    if scenarios != SCENARIOS:
+        flag += f' --scenarios {args.scenarios}'
+    if args.calibration_params:
+        flag += f' --calibration-params {args.calibration_params}'
     lines = ["# The paper's position-error test on simulated hip walks", '',
              f'`python bench/bench_paper_table.py --seeds {args.seeds}{flag}` on '
              f'{platform.machine()} '
-             f'/ Python {platform.python_version()}, {len(jobs)} walks ({", ".join(SCENARIOS)}'
+             f'/ Python {platform.python_version()}, {len(jobs)} walks ({", ".join(scenarios)}'
              f' x seeds 1..{args.seeds}), {time.monotonic() - started:.0f} s wall on a shared '
              '2-core machine.', '',
              'Each walk goes through `evaluate_bag`: raw = no calibration; one-off = what the '
@@ -114,7 +130,7 @@ def main(argv=None):
                   '| variant | median error % | p95 error % | max error % | median heading '
                   'RMSE deg | paper |', '|---|---|---|---|---|---|']
         lines += _summary_rows(results, 3) + header + _per_walk_rows(results, 3)
-    RESULTS.write_text('\n'.join(lines) + '\n')
+    Path(args.output).write_text('\n'.join(lines) + '\n')
     print('\n'.join(lines))
     return 0
 
