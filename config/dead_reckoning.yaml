@@ -20,6 +20,7 @@
       mag_heading_noise: 0.05       # rad
       mag_magnitude_gate: 0.08      # fraction of the reference field
       mag_inclination_gate: 0.07    # rad
+      mag_max_relative_stddev: 0.25 # readings less certain than this x |B| are left out
       planar_mag_inclination: 1.183 # rad (67.8 deg, Berlin) to tilt-compensate a 2D compass
     step:
       peak_threshold: 1.0           # m/s^2

@@ -151,3 +151,34 @@ def test_bad_input_is_skipped_and_counted():
 def test_invalid_configuration_is_refused():
     with pytest.raises(OrientationFilterError):
         OrientationFilter(OrientationFilterConfig(accel_noise=0.0))
+
+
+def test_uncalibrated_readings_are_left_out_and_calibrated_ones_restart_the_heading():
+    # A still, level board facing 30 deg: first 5 s of an uncalibrated magnetometer (its
+    # hard iron turns the reading by tens of degrees; the calibration node widens its
+    # covariance to the field's size), then calibrated readings.
+    yaw = math.radians(30.0)
+    body = Rotation.from_euler('z', yaw)
+    true_reading = body.inv().apply(FIELD)
+    raw_reading = true_reading + np.array([25e-6, -10e-6, 5e-6])
+    noise_cov = np.eye(3) * (0.2e-6) ** 2
+    uncalibrated_cov = noise_cov + np.eye(3) * float(raw_reading @ raw_reading)
+    orientation_filter = OrientationFilter(OrientationFilterConfig())
+    accel = body.inv().apply(GRAVITY)
+    for k in range(1000):
+        t = k / RATE_HZ
+        orientation_filter.update_imu(t, accel, np.zeros(3))
+        if k % 2 == 0:
+            reading, cov = ((raw_reading, uncalibrated_cov) if t < 5.0
+                            else (true_reading, noise_cov))
+            orientation_filter.update_mag(t, reading, cov)
+        if t < 5.0:
+            assert not orientation_filter.heading_initialized
+    assert orientation_filter.mag_untrusted == 250
+    assert orientation_filter.heading_initialized
+    assert abs(math.degrees(orientation_filter.heading - yaw)) < 0.5
+    # Without a covariance every reading counts, and the raw one set the heading wrong.
+    plain = OrientationFilter(OrientationFilterConfig())
+    plain.update_imu(0.0, accel, np.zeros(3))
+    plain.update_mag(0.0, raw_reading)
+    assert abs(math.degrees(plain.heading - yaw)) > 10.0

@@ -221,6 +221,26 @@ def test_header_and_covariance_include_the_calibration_uncertainty():
     assert cov[1, 1] == pytest.approx(1e-4)
 
 
+def test_an_uncalibrated_magnetometer_says_its_offset_is_unknown(tmp_path):
+    # Until a fit is accepted the output is the raw reading, whose hard iron may be as large
+    # as the field: the covariance widens by the field's size (a heading filter downstream
+    # leaves such readings out); once calibrated only the fit's own uncertainty remains.
+    field = np.array([20e-6, -5e-6, -40e-6])
+    noise = 1e-14
+    processor = make_processor()
+    cov = np.asarray(processor.on_mag(mag_message(1.0, field)).magnetic_field_covariance)
+    assert np.allclose(np.diag(cov.reshape(3, 3)), noise + field @ field)
+    truth = default_truth()
+    save_calibration(tmp_path / 'calibration.yaml', {'mag': truth.mag})
+    calibrated = make_processor(tmp_path)
+    cov = np.asarray(calibrated.on_mag(mag_message(1.0, field)).magnetic_field_covariance)
+    assert np.max(np.diag(cov.reshape(3, 3))) < 100 * noise
+    planar = make_processor()
+    out = planar.on_mag(mag_message(1.0, np.array([20e-6, -5e-6, np.nan])))
+    cov = np.asarray(out.magnetic_field_covariance).reshape(3, 3)
+    assert np.allclose(np.diag(cov)[:2], noise + 425e-12) and cov[2, 2] == 0.0
+
+
 def _bad_imu_cases():
     good_accel, good_gyro = [0.1, 0.2, 9.8], [0.01, 0.0, 0.0]
     return {

@@ -74,6 +74,9 @@ PARAMETERS = (
     ParameterSpec('filter.mag_inclination_gate', 'mag_inclination_gate', 0.07,
                   'reject the magnetometer when its inclination is off by more (rad)',
                   0.001, 1.5),
+    ParameterSpec('filter.mag_max_relative_stddev', 'mag_max_relative_stddev', 0.25,
+                  'leave out magnetometer readings whose covariance gives a 1-sigma above '
+                  'this fraction of |B| (calibration_node: not calibrated yet)', 1e-3, 1e6),
     ParameterSpec('filter.planar_mag_inclination', 'planar_mag_inclination', 1.183,
                   'field inclination (rad, + down) assumed to tilt-compensate a 2D compass',
                   -1.5, 1.5),
@@ -109,6 +112,7 @@ class DeadReckoningConfig:
     mag_heading_noise: float = 0.05
     mag_magnitude_gate: float = 0.08
     mag_inclination_gate: float = 0.07
+    mag_max_relative_stddev: float = 0.25
     planar_mag_inclination: float = 1.183
     step_peak_threshold: float = 1.0
     step_valley_threshold: float = 0.0
@@ -159,6 +163,7 @@ class DeadReckoningConfig:
             mag_heading_noise=self.mag_heading_noise,
             mag_magnitude_gate=self.mag_magnitude_gate,
             mag_inclination_gate=self.mag_inclination_gate,
+            mag_max_relative_stddev=self.mag_max_relative_stddev,
             planar_mag_inclination=self.planar_mag_inclination,
             declination=self.declination_rad)
 
@@ -218,9 +223,14 @@ class DeadReckoning:
             self._last_t = t
         return used
 
-    def update_mag(self, t, field):
-        """Process one magnetometer reading (any unit; z NaN for a 2D compass)."""
-        return self._engine.update_mag(t, field)
+    def update_mag(self, t, field, covariance=None):
+        """
+        Process one magnetometer reading (any unit; z NaN for a 2D compass).
+
+        ``covariance`` (3x3, None = trusted): a reading too uncertain to give a heading (an
+        uncalibrated magnetometer, as the calibration node reports it) is not used.
+        """
+        return self._engine.update_mag(t, field, covariance)
 
     @property
     def ready(self):

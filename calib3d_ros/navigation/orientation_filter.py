@@ -16,7 +16,12 @@ the attitude as a unit quaternion (body to ENU) and, optionally, a residual gyro
   is used, so a magnetic disturbance can only pull the heading, never the tilt. The update
   is gated when the field magnitude or its inclination deviates from the learned reference
   (disturbance rejection). A 2D compass (z = NaN) is completed from the filter's tilt and the
-  expected inclination.
+  expected inclination. A reading whose covariance gives a 1-sigma above
+  ``mag_max_relative_stddev`` of its magnitude is not used at all: the calibration node says
+  so of a magnetometer it has not calibrated yet, whose raw heading can be off by tens of
+  degrees.
+  When trusted readings arrive after such ones (a calibration was accepted upstream), the
+  heading and the field reference start again from them.
 
 What it estimates itself: attitude and, with ``estimate_gyro_bias``, a residual gyro bias
 (observable about the vertical only from the magnetometer). Turn it off to see the raw cost
@@ -66,6 +71,7 @@ class OrientationFilterConfig:
     mag_inclination_gate: float = 0.07
     mag_reference_time_constant: float = 60.0
     mag_recovery_s: float = 10.0
+    mag_max_relative_stddev: float = 0.25
     planar_mag_inclination: float = 1.183
     declination: float = 0.0
     correction_rate: float = 10.0
@@ -77,7 +83,8 @@ class OrientationFilterConfig:
                     'accel_innovation_gate', 'accel_outlier_patience',
                     'mag_time_constant', 'mag_heading_noise',
                     'mag_magnitude_gate', 'mag_inclination_gate',
-                    'mag_reference_time_constant', 'mag_recovery_s', 'correction_rate')
+                    'mag_reference_time_constant', 'mag_recovery_s', 'correction_rate',
+                    'mag_max_relative_stddev')
         for name in positive:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
@@ -154,6 +161,25 @@ def tilt_quaternion_from_accel(accel):
     return rotation_vector_to_quaternion(axis / sin_angle * math.atan2(sin_angle, cos_angle))
 
 
+def relative_stddev(field, covariance):
+    """
+    Return a magnetometer reading's 1-sigma as a fraction of its magnitude.
+
+    The 1-sigma is the root of the mean variance over the measured axes (x, y for a 2D
+    compass, z = NaN). It does not depend on how the board is turned, so a magnet (a larger
+    field) never raises it. Non-finite or negative variance: infinity.
+    """
+    dim = 2 if math.isnan(float(field[2])) else 3
+    covariance = np.asarray(covariance, dtype=float).reshape(3, 3)
+    variance = float(np.trace(covariance[:dim, :dim])) / dim
+    magnitude = math.sqrt(float(field[:dim] @ field[:dim]))
+    if not math.isfinite(variance) or variance < 0.0:
+        return math.inf
+    if magnitude <= 0.0:
+        return math.inf if variance > 0.0 else 0.0
+    return math.sqrt(variance) / magnitude
+
+
 def heading_of(rotation_matrix):
     """Return the ENU heading (rad, counter-clockwise from east) of the body x axis."""
     return math.atan2(rotation_matrix[1, 0], rotation_matrix[0, 0])
@@ -193,6 +219,7 @@ class OrientationFilter:
         self._mag_reference = None
         self._mag_rejected_for = 0.0
         self._mag_candidate = None
+        self._mag_untrusted_seen = False
         self._next_accel_correction = -math.inf
         self._next_mag_correction = -math.inf
         self.accel_updates = 0
@@ -200,6 +227,7 @@ class OrientationFilter:
         self.mag_updates = 0
         self.mag_rejections = 0
         self.mag_recoveries = 0
+        self.mag_untrusted = 0
         self.rejected_inputs = 0
 
     @property
@@ -284,11 +312,13 @@ class OrientationFilter:
             self._correct_tilt()
         return True
 
-    def update_mag(self, t, field):
+    def update_mag(self, t, field, covariance=None):
         """
         Correct the heading with one magnetometer reading (any unit); return True if used.
 
         A 2D compass passes z = NaN. Readings are ignored before the first IMU sample.
+        ``covariance`` (3x3, the reading's unit squared; None = trusted) rules out readings
+        too uncertain to give a heading (see the module docstring).
         """
         field = np.asarray(field, dtype=float).reshape(3)
         if not self._initialized or not math.isfinite(t):
@@ -297,6 +327,13 @@ class OrientationFilter:
             self.rejected_inputs += 1
             return False
         planar = not math.isfinite(field[2])
+        if covariance is not None:
+            if relative_stddev(field, covariance) > self.config.mag_max_relative_stddev:
+                self.mag_untrusted += 1
+                self._mag_untrusted_seen = True
+                return False
+            if self._mag_untrusted_seen:
+                self._restart_heading()
         field_body = self._complete_planar_field(field) if planar else field
         if field_body is None or not np.all(np.isfinite(field_body)):
             self.rejected_inputs += 1
@@ -320,6 +357,16 @@ class OrientationFilter:
             return False
         self._next_mag_correction = t + 1.0 / self.config.correction_rate
         return self._correct_heading(self._mag_average, planar, dt)
+
+    def _restart_heading(self):
+        # The first trusted reading after untrusted ones: what the heading and the field
+        # reference were built from is not the field the calibrated readings now show.
+        self._mag_untrusted_seen = False
+        self._heading_initialized = False
+        self._mag_average = None
+        self._mag_reference = None
+        self._mag_candidate = None
+        self._mag_rejected_for = 0.0
 
     def _initialize(self, t, accel):
         self._t = t

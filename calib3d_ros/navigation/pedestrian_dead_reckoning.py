@@ -95,9 +95,9 @@ class PedestrianDeadReckoning:
         """Return the ENU heading of travel (rad): the board's x axis plus the offset."""
         return wrap_angle(self.orientation_filter.heading + self.config.heading_offset)
 
-    def update_mag(self, t, field):
+    def update_mag(self, t, field, covariance=None):
         """Pass one magnetometer reading (z NaN for a 2D compass) to the orientation filter."""
-        return self.orientation_filter.update_mag(t, field)
+        return self.orientation_filter.update_mag(t, field, covariance)
 
     def update_imu(self, t, accel, gyro):
         """Process one IMU sample; return the Step it completed, if any (None otherwise)."""

@@ -33,8 +33,9 @@ from dataclasses import dataclass
 import math
 
 from calib3d_ros.navigation.orientation_filter import (
-    quaternion_multiply, quaternion_to_matrix, rotation_vector_to_quaternion, skew,
-    STANDARD_GRAVITY, tilt_quaternion_from_accel, wrap_angle)
+    OrientationFilterConfig, quaternion_multiply, quaternion_to_matrix, relative_stddev,
+    rotation_vector_to_quaternion, skew, STANDARD_GRAVITY, tilt_quaternion_from_accel,
+    wrap_angle)
 from filterpy.kalman import predict as kalman_predict, update as kalman_update
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -255,10 +256,17 @@ class ZuptIns:
         """Return the gravity magnitude used (measured during the alignment if at rest)."""
         return self._gravity
 
-    def update_mag(self, t, field):
-        """Use a magnetometer reading (any unit; z may be NaN) for the initial heading only."""
+    def update_mag(self, t, field, covariance=None):
+        """
+        Use a magnetometer reading (any unit; z may be NaN) for the initial heading only.
+
+        A reading too uncertain for a heading (``covariance``, see orientation_filter) is not used.
+        """
         field = np.asarray(field, dtype=float).reshape(3)
         if self._heading_from_mag or not np.all(np.isfinite(field)):
+            return False
+        if covariance is not None and relative_stddev(
+                field, covariance) > OrientationFilterConfig.mag_max_relative_stddev:
             return False
         if not self._aligned:
             self._pending_mag.append(field)

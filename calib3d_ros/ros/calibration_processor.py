@@ -55,6 +55,10 @@ MAX_QUEUED_SAMPLES = 10000
 LEVELING_PERIOD_S = 2.0
 SKIP_REASONS = ('nonfinite', 'zero', 'absurd', 'stamp_backwards', 'stamp_repeated',
                 'frame_changed', 'dimension_changed')
+# The offset of a magnetometer not calibrated yet is unknown to within the field itself
+# (hard iron of a board is often as large as the earth field): its output covariance says
+# so, in multiples of the field, and a heading filter downstream knows not to use it.
+UNCALIBRATED_MAG_OFFSET_STDDEV_FIELDS = 1.0
 _PROCESSOR_KEYS = ('enabled', 'saturation')
 _DISPLAY_SAMPLES = 300
 _DISPLAY_DECIMATION = {'accel': 5, 'gyro': 5, 'mag': 1}
@@ -165,6 +169,7 @@ class _SensorChannel:
         self._cov_estimate = self._cov_key = self._cov_out = None
         self._cov_out_sum = 0.0
         self._in_cov_key = self._in_cov_sum = None
+        self._field_scale = None
 
     @property
     def applied(self):
@@ -186,9 +191,20 @@ class _SensorChannel:
         estimate, cov_key = self.calibrator.estimate, cov.tobytes()
         if estimate is not self._cov_estimate or cov_key != self._cov_key:
             self._cov_out = self.calibrator.calibrated_covariance(cov)
+            if self.sensor == 'mag' and estimate.model == 'identity':
+                self._add_uncalibrated_variance(self._cov_out, values)
             self._cov_out_sum = _array_sum(self._cov_out)
             self._cov_estimate, self._cov_key = estimate, cov_key
         return self.calibrator.apply(values), self._cov_out.copy(), self._cov_out_sum
+
+    def _add_uncalibrated_variance(self, cov, values):
+        # A 2D compass (z NaN) has no z row to widen.
+        dim = 2 if math.isnan(float(values[2])) else 3
+        if self._field_scale is None:
+            known = float(getattr(self.config, 'known_field', 0.0) or 0.0)
+            self._field_scale = known if known > 0.0 else float(np.linalg.norm(values[:dim]))
+        variance = (UNCALIBRATED_MAG_OFFSET_STDDEV_FIELDS * self._field_scale) ** 2
+        cov[np.arange(dim), np.arange(dim)] += variance
 
     def cov_sum(self, cov):
         """Return the sum of an input covariance, cached while it repeats (finite check)."""

@@ -104,14 +104,20 @@ class DeadReckoningProcessor:
     def on_mag(self, msg):
         """Process a calibrated MagneticField (z NaN for a 2D compass); return True if used."""
         self.counts['mag_in'] += 1
-        t, field, _ = magnetic_field_to_arrays(msg)
+        t, field, covariance = magnetic_field_to_arrays(msg)
         if not (math.isfinite(t) and math.isfinite(field[0]) and math.isfinite(field[1])):
             self.counts['mag_skipped'] += 1
             return False
         if not np.isfinite(field[2]) and not math.isnan(field[2]):
             self.counts['mag_skipped'] += 1
             return False
-        used = bool(self.dead_reckoning.update_mag(t, field))
+        if not np.all(np.isfinite(covariance)):
+            self.counts['mag_skipped'] += 1
+            return False
+        # An all-zero covariance means "unknown" (sensor_msgs/MagneticField): no gate then.
+        if not covariance.any():
+            covariance = None
+        used = bool(self.dead_reckoning.update_mag(t, field, covariance))
         return used
 
     def path(self):
