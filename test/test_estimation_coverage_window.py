@@ -53,6 +53,23 @@ def test_window_keeps_diverse_samples_bounded_and_recent():
         SampleWindow(0)
 
 
+def test_window_version_counts_every_change_of_content():
+    window = SampleWindow(capacity=3, dim=3, refresh_age=10.0)
+    versions = [window.version]
+    assert window.offer(0.0, [1.0, 0.0, 0.0], separation=0.1)
+    versions.append(window.version)
+    assert not window.offer(0.1, [1.0, 0.0, 0.01], separation=0.1)  # refused: unchanged
+    versions.append(window.version)
+    assert window.offer(20.0, [1.0, 0.0, 0.01], separation=0.1)  # refreshed in place
+    versions.append(window.version)
+    window.replace_all([1.0, 2.0], [[0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+    versions.append(window.version)
+    window.clear()
+    versions.append(window.version)
+    assert versions[1] > versions[0] and versions[2] == versions[1]
+    assert versions[3] > versions[2] and versions[4] > versions[3] and versions[5] > versions[4]
+
+
 def test_static_detector():
     rng = np.random.default_rng(2)
     detector = StaticDetector(accel_std=0.1, gyro_std=0.02, window_s=0.2, min_duration_s=0.5)

@@ -3,6 +3,8 @@ from dataclasses import replace
 
 from calib3d_ros.estimation import synthetic_samples as synthetic
 from calib3d_ros.estimation.calibration_model import CalibrationEstimate
+from calib3d_ros.estimation.coverage import coverage_fraction, rotation_hint
+from calib3d_ros.estimation.ellipsoid_fit import algebraic_sphere
 from calib3d_ros.estimation.online_calibrator import (
     CalibratorConfig, GyroCalibrator, make_calibrator, OnlineCalibrator)
 import numpy as np
@@ -68,6 +70,45 @@ def test_collecting_says_how_far_and_where_to_turn():
     assert status.message.startswith('collecting:')
     assert '% coverage' in status.message and 'rotate about' in status.message
     assert np.allclose(calibrator.apply([1.0, 2.0, 3.0]), [1.0, 2.0, 3.0])
+
+
+def test_status_coverage_follows_the_window_and_the_centre():
+    # status() caches the window coverage; it must still be what the window shows now.
+    def expected(calibrator):
+        samples = calibrator.window_samples
+        estimate = calibrator.estimate
+        if estimate.model == 'identity':
+            directions = samples - algebraic_sphere(samples)[0]
+        else:
+            directions = estimate.apply(samples)
+        return f'{coverage_fraction(directions):.3f}', rotation_hint(directions)
+
+    rng = np.random.default_rng(5)
+    calibrator = OnlineCalibrator(CalibratorConfig.default('mag'))
+    t = _feed(calibrator, _stream(rng, 400, synthetic.wrist_directions(400, rng, 10.0)), 0.0)
+    first = calibrator.status(t)
+    coverage, hint = expected(calibrator)
+    assert calibrator.state == 'collecting' and hint
+    assert first.values['window_coverage'] == coverage and first.message.endswith(hint)
+    assert calibrator.status(t + 1.0).values['window_coverage'] == coverage
+    # The same calibration throughout (no refits), the window growing: formed again.
+    calibrator = OnlineCalibrator(CalibratorConfig.default('mag'))
+    calibrator.load(CalibrationEstimate(sensor='mag', model='offset', offset=OFFSET,
+                                        matrix=np.eye(3), field=FIELD))
+    coverages = []
+    for index, sample in enumerate(np.vstack([
+            _stream(rng, 400, synthetic.wrist_directions(400, rng, 10.0)),
+            _stream(rng, 1000)])):
+        calibrator.add_sample(0.01 * index, sample)
+        if index in (399, 1399):
+            coverages.append(calibrator.status(0.01 * index).values['window_coverage'])
+            assert coverages[-1] == expected(calibrator)[0]
+    assert float(coverages[1]) > float(coverages[0])
+    # A new calibration recentres the same window: formed again.
+    shifted = replace(calibrator.estimate, offset=OFFSET + 0.8 * FIELD)
+    calibrator.load(shifted)
+    moved = calibrator.status(20.0).values['window_coverage']
+    assert moved == expected(calibrator)[0] and moved != coverages[1]
 
 
 def test_disturbance_burst_is_flagged_and_kept_out():

@@ -1,6 +1,6 @@
 """The accelerometer levelled from the gyro's turn axis: a hip board that keeps its tilt."""
 from calib3d_ros.estimation.turn_axis_leveling import (
-    MAX_OFFSET, MIN_STRAIGHT_S, MIN_TURNING_S, TurnAxisLeveler)
+    _Average, MAX_OFFSET, MEMORY_S, MIN_STRAIGHT_S, MIN_TURNING_S, TurnAxisLeveler)
 from calib3d_ros.ros.calibration_processor import CalibrationProcessor
 from calib3d_ros.simulation.scenarios import simulate_scenario
 import numpy as np
@@ -35,6 +35,26 @@ def test_gesture_walk_levels_the_accelerometer(name, seed):
     # The stated 1-sigma covers the tilt error (horizontal offsets over g, in rad).
     sigma_deg = np.degrees(np.hypot(*estimate.offset_stddev[:2]) / 9.80665)
     assert levelled_error < 3.0 * sigma_deg
+
+
+def test_float_averages_equal_the_numpy_formulas_to_the_bit():
+    # _Average keeps Python floats for speed; its sums must be the numpy ones exactly.
+    rng = np.random.default_rng(4)
+    average = _Average()
+    weight, total, square = 0.0, np.zeros(3), np.zeros((3, 3))
+    for dt, value in zip(rng.choice([0.01, 0.01, 0.0125, 0.2], 2000),
+                         rng.normal(scale=5.0, size=(2000, 3))):
+        average.add(*value.tolist(), dt)
+        decay = np.exp(-dt / MEMORY_S)
+        weight = weight * decay + dt
+        total = total * decay + dt * value
+        square = square * decay + dt * np.outer(value, value)
+    assert average.weight == weight
+    assert np.array_equal(average.total, total) and np.array_equal(average.square, square)
+    mean = total / weight
+    assert np.array_equal(average.mean(), mean)
+    assert np.array_equal(average.standard_error(), (square / weight - np.outer(mean, mean))
+                          / max(1.0, weight / 0.5))
 
 
 def test_no_estimate_without_turns_or_without_straight_walking():

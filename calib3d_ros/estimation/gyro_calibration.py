@@ -83,6 +83,7 @@ _MAX_PENDING_STEPS = 4096
 
 
 _EYE3 = np.eye(3)
+_FLOAT64 = np.dtype(np.float64)
 
 
 class GyroCalibrator:
@@ -196,7 +197,9 @@ class GyroCalibrator:
         if self._frozen:
             return True
         static = self._static.update(t, accel, gyro)
-        self._track_rest(t, dt, gyro, static, mag)
+        if static or self._rest_start is not None:
+            # (Moving with no open rest segment, _track_rest has nothing to do.)
+            self._track_rest(t, dt, gyro, static, mag)
         if dt <= 0.0 or dt > _MAX_INTERVAL_S or previous_gyro is None:
             self._intervals.clear()
             self._mag_pre = None
@@ -208,10 +211,12 @@ class GyroCalibrator:
         self._preintegrate_mag(t, increment, dt, gyro, mag)
         accel_norm = None
         if accel is not None:
-            accel_norm = _norm3(accel)
+            accel_norm = math.sqrt(accel[0] * accel[0] + accel[1] * accel[1]
+                                   + accel[2] * accel[2])
             self._track_accel_norm(accel_norm)
         self._extend_interval('accel', accel, accel_norm, increment, dt)
-        self._extend_interval('mag', mag, None if mag is None else _norm3(mag), increment, dt)
+        self._extend_interval('mag', mag, None if mag is None else math.sqrt(
+            mag[0] * mag[0] + mag[1] * mag[1] + mag[2] * mag[2]), increment, dt)
         return True
 
     def update(self, t):
@@ -475,20 +480,23 @@ class GyroCalibrator:
         if vector is None or not norm > 0.0:
             self._intervals.pop(name, None)
             return
-        unit = (vector[0] / norm, vector[1] / norm, vector[2] / norm)
         if interval is None:
-            self._intervals[name] = [unit, [0.0, 0.0, 0.0], 0.0, True]
+            self._intervals[name] = [(vector[0] / norm, vector[1] / norm, vector[2] / norm),
+                                     [0.0, 0.0, 0.0], 0.0, True]
             return
         integrated = interval[1]
-        integrated[0] += increment[0]
-        integrated[1] += increment[1]
-        integrated[2] += increment[2]
-        interval[2] += dt
+        x = integrated[0] = integrated[0] + increment[0]
+        y = integrated[1] = integrated[1] + increment[1]
+        z = integrated[2] = integrated[2] + increment[2]
+        duration = interval[2] = interval[2] + dt
         if name == 'accel':
             still = abs(norm - self._accel_norm) <= (
                 _ACCEL_STILL_TOLERANCE * self._accel_norm)
             interval[3] = interval[3] and still
-        if _norm3(integrated) >= _MAX_INTERVAL_ANGLE or interval[2] >= _MAX_INTERVAL_S:
+        if math.sqrt(x * x + y * y + z * z) >= _MAX_INTERVAL_ANGLE \
+                or duration >= _MAX_INTERVAL_S:
+            # The unit vector at the end is needed only here (and when an interval opens).
+            unit = (vector[0] / norm, vector[1] / norm, vector[2] / norm)
             if interval[3]:
                 self._add_motion_rows(np.array(interval[0]), np.array(unit),
                                       np.array(integrated), interval[2])
@@ -505,7 +513,11 @@ class GyroCalibrator:
         if mag is None:
             self._mag_pre = None
             return
-        scale, linear_d = self._current_rate_model()
+        model_of = self._rate_model_of
+        if model_of is None or self._estimate.matrix is not model_of[0] \
+                or self._linear_d is not model_of[1]:
+            self._current_rate_model()
+        scale, linear_d = self._rate_model
         pre = self._mag_pre
         if pre is not None:
             # Only the rotation vector of the step is kept here; the rotation and its
@@ -894,6 +906,12 @@ def _finite_or_none(vector):
     """Return a finite 3-vector as a tuple of Python floats, else None."""
     if vector is None:
         return None
+    if type(vector) is np.ndarray and vector.dtype is _FLOAT64 and vector.shape == (3,):
+        # What the node passes, three times per IMU sample: no asarray, no reshape.
+        x, y, z = vector.tolist()
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+            return None
+        return x, y, z
     values = np.asarray(vector, dtype=float)
     if values.shape != (3,):
         values = values.reshape(-1)

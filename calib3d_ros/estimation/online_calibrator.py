@@ -39,7 +39,7 @@ import math
 from calib3d_ros.estimation.calibration_model import CalibrationEstimate
 from calib3d_ros.estimation.calibrator_config import (
     CalibratorConfig, CalibratorStatus, STATES)
-from calib3d_ros.estimation.coverage import coverage_fraction, rotation_hint
+from calib3d_ros.estimation.coverage import hint_from_cells, occupied_cells
 from calib3d_ros.estimation.ellipsoid_fit import (
     algebraic_sphere, fit_calibration, FitError, FitPrior)
 from calib3d_ros.estimation.gravity_alignment import MIN_ALIGNED_SAMPLES, tilt_alignment
@@ -63,6 +63,8 @@ _CLEAR_BELOW = 0.1
 # episode whenever the board faces the others let the new offset leak into the window.
 _SPREAD_FRACTION = 0.5
 _COLLECTING_GATES = ('min_samples', 'min_coverage', 'degenerate')
+# Rotation hints remembered per cell mask (a mask is 80 bytes).
+_HINT_CACHE_SIZE = 256
 # 1-sigma of the soft-iron shape around the applied calibration in a band (regularised)
 # fit: the order of a magnetometer's cross-coupling, so the unobserved z terms stay put.
 BAND_SHAPE_SIGMA = 0.02
@@ -136,6 +138,8 @@ class OnlineCalibrator:
         self._radius_of = None
         self._radius = None
         self._first_norm = None
+        self._coverage_cache = None
+        self._hints = {}
         self._static.reset()
 
     def freeze(self, frozen):
@@ -177,25 +181,37 @@ class OnlineCalibrator:
         takes out the tilt's leakage (tilt_tracking.py).
         """
         self.samples_seen += 1
-        values = np.asarray(raw, dtype=float).reshape(-1)
-        if values.size not in (2, 3):
-            raise ValueError(f'a raw sample has 2 or 3 components, not {values.size}')
-        planar = values.size == 2 or (np.isnan(values[2]) and np.all(np.isfinite(values[:2])))
-        if planar:
-            values = values[:2]
-        if not np.all(np.isfinite(values)) or (self._dim is not None
-                                               and values.size != self._dim):
+        values = np.asarray(raw, dtype=float)
+        if values.ndim != 1:
+            values = values.reshape(-1)
+        # The checks run on Python floats: a numpy reduction costs ~1-2 us on a 3-vector,
+        # and this runs for every sample (the arithmetic that follows stays numpy's).
+        floats = values.tolist()
+        size = len(floats)
+        if size not in (2, 3):
+            raise ValueError(f'a raw sample has 2 or 3 components, not {size}')
+        isfinite = math.isfinite
+        finite = isfinite(floats[0]) and isfinite(floats[1])
+        if size == 3 and finite and math.isnan(floats[2]):
+            values, size = values[:2], 2
+        elif size == 3:
+            finite = finite and isfinite(floats[2])
+        if not finite or (self._dim is not None and size != self._dim):
             self.samples_rejected_nonfinite += 1
             return False
         if self._dim is None:
-            self._set_dim(values.size)
+            self._set_dim(size)
         if self._last_t is not None and t < self._last_t:
             self._static.reset()
         if self.config.sensor == 'accel':
             gyro_values = None
             if gyro is not None:
-                gyro_values = np.asarray(gyro, dtype=float).reshape(-1)
-                if gyro_values.size != 3 or not np.all(np.isfinite(gyro_values)):
+                gyro_values = np.asarray(gyro, dtype=float)
+                if gyro_values.ndim != 1:
+                    gyro_values = gyro_values.reshape(-1)
+                rates = gyro_values.tolist()
+                if len(rates) != 3 or not (isfinite(rates[0]) and isfinite(rates[1])
+                                           and isfinite(rates[2])):
                     gyro_values = None
             if not self._static.update(t, values, gyro_values):
                 self.samples_rejected_motion += 1
@@ -558,18 +574,42 @@ class OnlineCalibrator:
 
     def _window_coverage(self):
         """Return (coverage 0..1, hint) of the window seen through the best known centre."""
-        if self._window is None or len(self._window) < self._dim + 2:
+        window = self._window
+        if window is None or len(window) < self._dim + 2:
             return 0.0, 'move the sensor'
-        samples = self._window.samples
-        if self._calibrated():
-            directions = self._estimate.apply(samples)
+        estimate = self._estimate if self._calibrated() else None
+        # status() asks for this at every diagnostics period (0.4 ms for a full window);
+        # it changes only with the window's content or the calibration that centres it.
+        key = (window, estimate, None if estimate is None else estimate.matrix,
+               None if estimate is None else estimate.offset)
+        cached = self._coverage_cache
+        if cached is not None and cached[1] == window.version and all(
+                a is b for a, b in zip(cached[0], key)):
+            return cached[2]
+        result = self._compute_window_coverage(window.samples, estimate)
+        self._coverage_cache = (key, window.version, result)
+        return result
+
+    def _compute_window_coverage(self, samples, estimate):
+        if estimate is not None:
+            directions = estimate.apply(samples)
         else:
             try:
                 centre, _ = algebraic_sphere(samples)
             except FitError:
                 return 0.0, 'move the sensor'
             directions = samples - centre
-        return coverage_fraction(directions), rotation_hint(directions)
+        # One cell mask for both (coverage_fraction and rotation_hint each form it); the
+        # hint (0.3 ms) is a function of the mask, which seldom changes once the window is
+        # full.
+        occupied = occupied_cells(directions)
+        mask = occupied.tobytes()
+        hint = self._hints.get(mask)
+        if hint is None:
+            if len(self._hints) >= _HINT_CACHE_SIZE:
+                self._hints.clear()
+            hint = self._hints[mask] = hint_from_cells(occupied)
+        return float(np.mean(occupied)), hint
 
 
 def _align_to_gravity(estimate, samples, ups, gravity_calibration):

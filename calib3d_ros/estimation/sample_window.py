@@ -33,6 +33,8 @@ class SampleWindow:
         self._last_index = 0
         self.offered = 0
         self.entered = 0
+        # Bumped on every change of the content: what is derived from it can be cached.
+        self.version = 0
 
     def __len__(self):
         """Return the number of stored samples."""
@@ -56,6 +58,7 @@ class SampleWindow:
     def clear(self):
         """Forget every stored sample."""
         self._count = 0
+        self.version += 1
 
     def offer(self, t, sample, separation, aux=None):
         """
@@ -110,6 +113,7 @@ class SampleWindow:
             self._aux[:self._count] = np.asarray(aux, dtype=float).reshape(
                 -1, self._aux.shape[1])[order]
         self._last_index = max(self._count - 1, 0)
+        self.version += 1
 
     def _store(self, index, t, sample, aux):
         self._samples[index] = sample
@@ -118,3 +122,4 @@ class SampleWindow:
             self._aux[index] = np.nan if aux is None else aux
         self._last_index = index
         self.entered += 1
+        self.version += 1

@@ -20,6 +20,8 @@ import math
 
 import numpy as np
 
+_FLOAT64 = np.dtype(np.float64)
+
 
 class StaticDetector:
     """Decide per sample whether the sensor is quasi-static."""
@@ -124,7 +126,11 @@ class StaticDetector:
             self._alpha_dt, self._alpha = dt, alpha
         still = True
         if accel is not None:
-            value, mean = _floats(accel), self._accel_mean
+            # _floats written out for what the callers pass (a float64 vector): two calls
+            # fewer per sample.
+            value = accel.tolist() if type(accel) is np.ndarray and accel.ndim == 1 \
+                and accel.dtype is _FLOAT64 else _floats(accel)
+            mean = self._accel_mean
             if mean is not None and len(value) == 3 and len(mean) == 3:
                 d0, d1, d2 = value[0] - mean[0], value[1] - mean[1], value[2] - mean[2]
                 self._accel_mean = [mean[0] + alpha * d0, mean[1] + alpha * d1,
@@ -137,7 +143,9 @@ class StaticDetector:
                 self._accel_var = variance
             still = variance <= self.accel_std ** 2
         if gyro is not None:
-            gyro, mean = _floats(gyro), self._gyro_mean
+            gyro = gyro.tolist() if type(gyro) is np.ndarray and gyro.ndim == 1 \
+                and gyro.dtype is _FLOAT64 else _floats(gyro)
+            mean = self._gyro_mean
             if mean is not None and len(gyro) == 3 and len(mean) == 3:
                 d0, d1, d2 = gyro[0] - mean[0], gyro[1] - mean[1], gyro[2] - mean[2]
                 self._gyro_mean = [mean[0] + alpha * d0, mean[1] + alpha * d1,
@@ -149,8 +157,16 @@ class StaticDetector:
                                                                    alpha)
             # The running variance starts from zero: only a settled one says what the noise is.
             if self.noise_ratio is not None and t - self._first_t >= 3.0 * self.window_s:
-                self._track_noise_floor(t)
-            floor = min(self._block_min, self._stored_floor)
+                block_start = self._block_start
+                if block_start is not None and t - block_start < 4.0 * self.window_s:
+                    # Within a block (all but one sample in 4 windows): only its minimum.
+                    if self._gyro_var < self._block_min:
+                        self._block_min = self._gyro_var
+                else:
+                    self._track_noise_floor(t)
+            # min(block, stored), written out.
+            floor = self._stored_floor if self._stored_floor < self._block_min \
+                else self._block_min
             if floor != self._threshold_floor:
                 self._threshold_floor = floor
                 self._threshold_sq = self.gyro_threshold() ** 2

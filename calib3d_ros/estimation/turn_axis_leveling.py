@@ -25,7 +25,6 @@ drifted by 2 deg within three minutes (and the attitude with it). Walking is tol
 the bounce in the accelerometer's magnitude; walking turns are used only while there are
 too few seconds of turns on the spot.
 """
-from dataclasses import dataclass
 import math
 
 from calib3d_ros.estimation.calibration_model import CalibrationEstimate
@@ -53,22 +52,58 @@ WALKING_BOUNCE = 0.5
 BOUNCE_TIME_CONSTANT_S = 1.0
 
 
-@dataclass
 class _Average:
-    """An exponentially forgetting mean and second moment of 3-vectors."""
+    """
+    An exponentially forgetting mean and second moment of 3-vectors.
 
-    weight: float = 0.0
-    total: np.ndarray = None
-    square: np.ndarray = None
+    Kept in Python floats (the second moment as its 6 distinct products): update() runs for
+    every IMU sample and numpy costs ~1 us per operation on a 3-vector. Every sum is formed
+    in the order the numpy version used, so the figures are the same to the bit.
+    """
 
-    def add(self, value, dt):
-        decay = math.exp(-dt / MEMORY_S)
-        if self.total is None:
-            self.total = np.zeros(3)
-            self.square = np.zeros((3, 3))
+    __slots__ = ('weight', '_total', '_square', '_decay_dt', '_decay')
+
+    def __init__(self):
+        self.weight = 0.0
+        self._total = None
+        self._square = None
+        # The decay depends on dt only, and dt is nearly always the last one.
+        self._decay_dt = None
+        self._decay = 1.0
+
+    def add(self, x, y, z, dt):
+        if dt != self._decay_dt:
+            self._decay_dt, self._decay = dt, math.exp(-dt / MEMORY_S)
+        decay = self._decay
+        if self._total is None:
+            self._total = [0.0, 0.0, 0.0]
+            self._square = [0.0] * 6
         self.weight = self.weight * decay + dt
-        self.total = self.total * decay + dt * value
-        self.square = self.square * decay + dt * np.outer(value, value)
+        total = self._total
+        total[0] = total[0] * decay + dt * x
+        total[1] = total[1] * decay + dt * y
+        total[2] = total[2] * decay + dt * z
+        # The products of the outer product, then times dt (the numpy order).
+        square = self._square
+        square[0] = square[0] * decay + dt * (x * x)
+        square[1] = square[1] * decay + dt * (x * y)
+        square[2] = square[2] * decay + dt * (x * z)
+        square[3] = square[3] * decay + dt * (y * y)
+        square[4] = square[4] * decay + dt * (y * z)
+        square[5] = square[5] * decay + dt * (z * z)
+
+    @property
+    def total(self):
+        """Return the weighted sum (3,), or None before any sample."""
+        return None if self._total is None else np.array(self._total)
+
+    @property
+    def square(self):
+        """Return the weighted sum of outer products (3, 3), or None before any sample."""
+        if self._square is None:
+            return None
+        xx, xy, xz, yy, yz, zz = self._square
+        return np.array([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]])
 
     def mean(self):
         return self.total / self.weight
@@ -97,6 +132,9 @@ class TurnAxisLeveler:
         self._norm_mean = None
         self._bounce = 0.0
         self._t = None
+        # The low-pass gains depend on dt only (nearly always the last one).
+        self._gain_dt = None
+        self._gain = self._bounce_gain = 0.0
 
     @property
     def turning_s(self):
@@ -119,7 +157,13 @@ class TurnAxisLeveler:
         """Feed one raw accelerometer sample (m/s^2) with the bias-free gyro (rad/s)."""
         accel = np.asarray(accel_raw, dtype=float)
         rate = np.asarray(gyro_calibrated, dtype=float)
-        if not (np.all(np.isfinite(accel)) and np.all(np.isfinite(rate))):
+        # Python floats for the per-sample arithmetic (see _Average); the two dot products
+        # stay numpy's, whose rounding (BLAS, fused multiply-adds) Python cannot repeat.
+        ax, ay, az = accel.tolist()
+        rx, ry, rz = rate.tolist()
+        isfinite = math.isfinite
+        if not (isfinite(ax) and isfinite(ay) and isfinite(az) and isfinite(rx)
+                and isfinite(ry) and isfinite(rz)):
             return
         if self._t is None or not 0.0 < t - self._t < 0.5:
             self._t = t
@@ -130,20 +174,25 @@ class TurnAxisLeveler:
         if not norm > 0.0:
             return
         about_up = float(rate @ accel) / norm
-        gain = dt / (RATE_TIME_CONSTANT_S + dt)
-        self._rate_about_up += gain * (about_up - self._rate_about_up)
+        if dt != self._gain_dt:
+            self._gain_dt = dt
+            self._gain = dt / (RATE_TIME_CONSTANT_S + dt)
+            self._bounce_gain = dt / (BOUNCE_TIME_CONSTANT_S + dt)
+        rate_about_up = self._rate_about_up = (
+            self._rate_about_up + self._gain * (about_up - self._rate_about_up))
         if self._norm_mean is None:
             self._norm_mean = norm
-        bounce_gain = dt / (BOUNCE_TIME_CONSTANT_S + dt)
-        self._norm_mean += bounce_gain * (norm - self._norm_mean)
-        self._bounce += bounce_gain * ((norm - self._norm_mean) ** 2 - self._bounce)
-        if abs(self._rate_about_up) >= TURNING_RATE:
+        bounce_gain = self._bounce_gain
+        norm_mean = self._norm_mean = self._norm_mean + bounce_gain * (norm - self._norm_mean)
+        self._bounce += bounce_gain * ((norm - norm_mean) ** 2 - self._bounce)
+        if abs(rate_about_up) >= TURNING_RATE:
             # The signed rate: a left turn and a right turn both point it up.
             turns = (self._walking_turning if self._bounce > WALKING_BOUNCE ** 2
                      else self._turning)
-            turns.add(math.copysign(1.0, self._rate_about_up) * rate, dt)
-        elif abs(self._rate_about_up) <= STRAIGHT_RATE:
-            self._straight.add(accel, dt)
+            sign = math.copysign(1.0, rate_about_up)
+            turns.add(sign * rx, sign * ry, sign * rz, dt)
+        elif abs(rate_about_up) <= STRAIGHT_RATE:
+            self._straight.add(ax, ay, az, dt)
 
     def estimate(self):
         """Return an accepted 'offset' CalibrationEstimate of the accelerometer, or None."""
