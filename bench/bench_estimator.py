@@ -206,9 +206,9 @@ def speed(repeats):
     """
     Return Markdown rows: per 3,000-sample fit, median and best time, ratio to plain scipy.
 
-    The methods are timed round-robin (one call of each per round) so that a load change
-    on the shared machine hits all of them alike; the best time is the closest to an idle
-    machine.
+    The methods are timed round-robin (one call of each per round, in a fresh random order
+    every round) so that a load change on the shared machine, and the caches another method
+    left cold, hit all of them alike; the best time is the closest to an idle machine.
     """
     rng = np.random.default_rng(100)
     matrix = synthetic.soft_iron_matrix(rng, 0.1)
@@ -236,8 +236,13 @@ def speed(repeats):
     times = {(label, case): [] for label, case, _ in candidates}
     for _, _, function in candidates:
         function()
+    order_rng = np.random.default_rng(0)
     for _ in range(repeats):
-        for label, case, function in candidates:
+        # A fresh order every round: a fit finds the CPU caches as the previous method left
+        # them (cold after a long scipy fit, warm after a run of our own code), and a fixed
+        # order would hand the same predecessor to the same method every round.
+        for index in order_rng.permutation(len(candidates)):
+            label, case, function = candidates[index]
             start = time.perf_counter()
             function()
             times[(label, case)].append(1e3 * (time.perf_counter() - start))

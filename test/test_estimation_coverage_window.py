@@ -1,7 +1,8 @@
 """Coverage cells and hints, the diverse sample window, and the quasi-static detector."""
 from calib3d_ros.estimation import synthetic_samples as synthetic
 from calib3d_ros.estimation.coverage import (
-    coverage_fraction, icosphere_cells, occupied_cells, rotation_hint)
+    coverage_fraction, hint_from_cells, icosphere_cells, occupied_cells, occupied_columns,
+    occupied_unit_columns, rotation_hint)
 from calib3d_ros.estimation.sample_window import SampleWindow
 from calib3d_ros.estimation.static_detector import StaticDetector
 import numpy as np
@@ -28,6 +29,51 @@ def test_coverage_of_sphere_hemisphere_and_ring():
     assert occupied_cells(np.array([[np.nan, 0.0, 1.0]])).sum() == 0
     with pytest.raises(ValueError):
         occupied_cells(np.zeros((3, 4)))
+
+
+def test_column_layouts_occupy_the_same_cells():
+    # The fits pass (3, N) columns, and their own unit directions without the checks.
+    rng = np.random.default_rng(4)
+    for count in (1, 7, 500, 3000):
+        directions = rng.normal(size=(count, 3)) * rng.uniform(0.1, 3.0, 3)
+        expected = occupied_cells(directions)
+        assert np.array_equal(occupied_columns(directions.T.copy()), expected)
+        units = directions / np.linalg.norm(directions, axis=1)[:, None]
+        assert np.array_equal(occupied_unit_columns(units.T.copy()), occupied_cells(units))
+    broken = rng.normal(size=(50, 3))
+    broken[3] = np.nan
+    broken[7] = 0.0
+    assert np.array_equal(occupied_columns(broken.T.copy()),
+                          occupied_cells(np.delete(broken, [3, 7], axis=0)))
+
+
+def _brute_force_hint(occupied):
+    """Name the axis whose turns reach most empty cells, turning every occupied centre."""
+    cells = icosphere_cells()
+    best_axis, best_gain = None, 0
+    for axis in range(3):
+        reached = np.zeros(len(cells), dtype=bool)
+        for angle in np.radians(np.arange(45.0, 360.0, 45.0)):
+            i, j = [k for k in range(3) if k != axis]
+            rotation = np.eye(3)
+            rotation[i, i] = rotation[j, j] = np.cos(angle)
+            rotation[i, j], rotation[j, i] = -np.sin(angle), np.sin(angle)
+            reached[np.argmax(cells[occupied] @ rotation.T @ cells.T, axis=1)] = True
+        gain = int(np.count_nonzero(reached & ~occupied))
+        if gain > best_gain:
+            best_axis, best_gain = axis, gain
+    if best_axis is None:
+        return 'move the sensor through new orientations'
+    return 'rotate about ' + 'xyz'[best_axis]
+
+
+def test_hint_table_matches_turning_every_cell():
+    rng = np.random.default_rng(5)
+    for count in (1, 3, 10, 40, 70):
+        for _ in range(20):
+            occupied = np.zeros(80, dtype=bool)
+            occupied[rng.choice(80, count, replace=False)] = True
+            assert hint_from_cells(occupied) == _brute_force_hint(occupied)
 
 
 def test_window_keeps_diverse_samples_bounded_and_recent():

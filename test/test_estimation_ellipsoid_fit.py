@@ -231,6 +231,17 @@ def test_gates_give_a_reason():
     assert fit_calibration(far.raw, 'mag').accepted
 
 
+def test_collinear_samples_are_rejected_as_not_identifiable():
+    # Samples on a line fix no sphere: the information matrix is singular, and rounding
+    # noise must not pass for a calibration (nor for a 1-sigma).
+    line = np.ones((100, 3)) + 1e-3 * np.arange(300.0).reshape(100, 3)
+    estimate = fit_calibration(line, 'mag')
+    assert not estimate.accepted
+    assert estimate.extra['gate'] == 'degenerate'
+    assert 'not identifiable' in estimate.reason
+    assert np.all(np.isinf(estimate.offset_stddev))
+
+
 def test_planar_fit_without_ups_is_the_plain_one():
     raw, ups, _ = hip_compass_walk(np.random.default_rng(11))
     plain = fit_calibration(raw, 'mag', planar=True, gates={'max_rms_residual': None})

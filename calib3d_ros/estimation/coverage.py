@@ -12,6 +12,7 @@ from functools import lru_cache
 import numpy as np
 
 PLANAR_SECTORS = 36
+_CELL_COUNT = 80  # icosphere_cells(1): 20 faces, each cut in 4
 _LOOKUP_ROWS = 96
 _LOOKUP_COLUMNS = 192
 _HINT_ANGLES = np.radians([45.0, 90.0, 135.0, 180.0, 225.0, 270.0, 315.0])
@@ -51,33 +52,67 @@ def occupied_cells(directions):
     directions = np.asarray(directions, dtype=float)
     if directions.ndim != 2 or directions.shape[1] not in (2, 3):
         raise ValueError(f'directions must be (N, 2) or (N, 3), not {directions.shape}')
-    # A row sum is finite exactly when the row is (short of an overflow, which only absurd
-    # values reach); a product with ones is far cheaper than a reduction along a row.
-    finite = np.isfinite(directions @ np.ones(directions.shape[1]))
+    return occupied_columns(np.ascontiguousarray(directions.T))
+
+
+def occupied_columns(columns):
+    """
+    Return ``occupied_cells`` of directions given as (2|3, N) columns (any length).
+
+    The fits hold their samples as columns: each coordinate is then one contiguous row, on
+    which the element-wise operations below run several times faster than on (N, 3) rows.
+    """
+    # A column sum is finite exactly when the column is (short of an overflow, which only
+    # absurd values reach); a product with ones is far cheaper than a reduction per column.
+    finite = np.isfinite(np.ones(columns.shape[0]) @ columns)
     if not finite.all():
-        directions = directions[finite]
-    if directions.shape[1] == 2:
+        columns = columns.compress(finite, axis=1)
+    if columns.shape[0] == 2:
         occupied = np.zeros(PLANAR_SECTORS, dtype=bool)
-        if directions.size:
-            angles = np.arctan2(directions[:, 1], directions[:, 0])
+        if columns.size:
+            angles = np.arctan2(columns[1], columns[0])
             sectors = np.floor((angles + np.pi) / (2.0 * np.pi) * PLANAR_SECTORS).astype(int)
             occupied[np.clip(sectors, 0, PLANAR_SECTORS - 1)] = True
         return occupied
-    table = _cell_lookup()
-    occupied = np.zeros(len(icosphere_cells()), dtype=bool)
-    if directions.size:
-        x, y, z = directions.T
-        norms = np.sqrt(x * x + y * y + z * z)
-        valid = norms > 0.0
-        if not valid.all():
-            x, y, z, norms = x[valid], y[valid], z[valid], norms[valid]
-        rows = ((z / norms + 1.0) * (0.5 * _LOOKUP_ROWS)).astype(np.intp)
-        np.clip(rows, 0, _LOOKUP_ROWS - 1, out=rows)
-        columns = ((np.arctan2(y, x) + np.pi) * (_LOOKUP_COLUMNS / (2.0 * np.pi))).astype(
-            np.intp)
-        np.clip(columns, 0, _LOOKUP_COLUMNS - 1, out=columns)
-        occupied[table.ravel()[rows * _LOOKUP_COLUMNS + columns]] = True
+    if not columns.size:
+        return np.zeros(_CELL_COUNT, dtype=bool)
+    norms = np.sqrt(np.einsum('ij,ij->j', columns, columns))
+    valid = norms > 0.0
+    if not valid.all():
+        columns, norms = columns.compress(valid, axis=1), norms[valid]
+    return _occupied_of(columns[0], columns[1], columns[2] / norms)
+
+
+def occupied_unit_columns(columns):
+    """
+    Return ``occupied_columns`` of finite unit directions (2|3, N), skipping the checks.
+
+    For a fit's own directions, which are unit vectors by construction.
+    """
+    if columns.shape[0] == 2 or not columns.size:
+        return occupied_columns(columns)
+    return _occupied_of(columns[0], columns[1], columns[2])
+
+
+def _occupied_of(x, y, z_unit):
+    """Return the occupied cells of directions with components x, y and z / |d|."""
+    # z / |d| lies in [-1, 1] and the angle in [-pi, pi], so the bins are never negative:
+    # only the top edge needs clamping.
+    rows = ((z_unit + 1.0) * (0.5 * _LOOKUP_ROWS)).astype(np.intp)
+    np.minimum(rows, _LOOKUP_ROWS - 1, out=rows)
+    cells = ((np.arctan2(y, x) + np.pi) * (_LOOKUP_COLUMNS / (2.0 * np.pi))).astype(np.intp)
+    np.minimum(cells, _LOOKUP_COLUMNS - 1, out=cells)
+    rows *= _LOOKUP_COLUMNS
+    rows += cells
+    occupied = np.zeros(_CELL_COUNT, dtype=bool)
+    occupied[_flat_cell_lookup().take(rows)] = True
     return occupied
+
+
+@lru_cache(maxsize=None)
+def _flat_cell_lookup():
+    """Return ``_cell_lookup`` flattened: one index per (row, column) bin."""
+    return _cell_lookup().ravel()
 
 
 @lru_cache(maxsize=None)
@@ -116,26 +151,36 @@ def rotation_hint(directions, complete=0.9):
 
 def hint_from_cells(occupied, complete=0.9):
     """Return the rotation hint of an ``occupied_cells`` mask (see ``rotation_hint``)."""
-    if occupied.mean() >= complete:
+    if np.count_nonzero(occupied) >= complete * occupied.size:
         return ''
     if not occupied.any():
         return 'move the sensor'
     if occupied.size == PLANAR_SECTORS:
         return 'turn through a full circle'
-    cells = icosphere_cells()
-    sources = cells[occupied]
-    best_axis, best_gain = None, 0
-    for axis_index in range(3):
-        reached = np.zeros(len(cells), dtype=bool)
-        for angle in _HINT_ANGLES:
-            rotated = sources @ _rotation(axis_index, angle).T
-            reached[np.argmax(rotated @ cells.T, axis=1)] = True
-        gain = int(np.count_nonzero(reached & ~occupied))
-        if gain > best_gain:
-            best_axis, best_gain = axis_index, gain
-    if best_axis is None:
+    # The cells each occupied cell reaches, per axis, at every angle (the sources are cell
+    # centres, so where each one lands is a fixed table).
+    targets = _rotated_cells()[occupied]
+    reached = np.zeros((3, occupied.size), dtype=bool)
+    reached[np.arange(3)[None, :, None], targets] = True
+    gains = np.count_nonzero(reached & ~occupied, axis=1)
+    # The first axis of the largest gain, as a scan keeping only strict improvements.
+    best_axis = int(np.argmax(gains))
+    if gains[best_axis] == 0:
         return 'move the sensor through new orientations'
     return 'rotate about ' + _AXIS_NAMES[best_axis]
+
+
+@lru_cache(maxsize=None)
+def _rotated_cells():
+    """Return (K, 3, angles): the cell nearest each cell centre turned about x, y, z."""
+    cells = icosphere_cells()
+    table = np.empty((len(cells), 3, len(_HINT_ANGLES)), dtype=np.intp)
+    for axis_index in range(3):
+        for column, angle in enumerate(_HINT_ANGLES):
+            rotated = cells @ _rotation(axis_index, angle).T
+            table[:, axis_index, column] = np.argmax(rotated @ cells.T, axis=1)
+    table.setflags(write=False)
+    return table
 
 
 def _rotation(axis_index, angle):

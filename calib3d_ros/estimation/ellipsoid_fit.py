@@ -43,11 +43,15 @@ trade-off with the offset. ``extra`` reports ``leakage``, its 1-sigma and the im
 ``inclination_deg``.
 """
 from dataclasses import dataclass
+from functools import lru_cache
 import math
 
 from calib3d_ros.estimation.calibration_model import CalibrationEstimate, SENSORS
-from calib3d_ros.estimation.coverage import coverage_fraction, hint_from_cells, occupied_cells
+from calib3d_ros.estimation.coverage import (
+    hint_from_cells, occupied_columns, occupied_unit_columns)
 import numpy as np
+from scipy.linalg import lapack as _lapack
+from scipy.linalg.blas import dgemm as _dgemm
 from scipy.optimize import least_squares
 
 SPATIAL_MODELS = ('offset', 'sphere', 'axis', 'full')
@@ -86,7 +90,13 @@ _SUBSAMPLE_STEP = 5.0
 # step, in units of its own 1-sigma (sqrt(N / 500) times the full set's).
 _SUBSAMPLE_STEP_TOLERANCE = 0.5
 _HUBER_STEPS = 4
+# Up to this many samples the Jacobian builds its shape rows from a (9, N) temporary of
+# outer products (one product, one matrix product); beyond, row by row without it.
+_SMALL_SET = 1000
 
+
+# Beyond this condition number of J^T J its inverse is rounding noise: no covariance.
+_SINGULAR_CONDITION = 1e13
 
 # A prior-regularised fit is accepted only when the data fix at least this many offset
 # directions to this 1-sigma (relative to the radius): a walking band fixes two, a small cap
@@ -219,11 +229,12 @@ def fit_calibration(samples, sensor, model='auto', field=None, noise_sigma=None,
         return _rejected(sensor, dim, field, count,
                          f'only {count} valid samples (need {min_samples})', 'min_samples',
                          extra)
-    centre = points.mean(axis=0)
-    scale = float(np.sqrt(np.mean(np.sum((points - centre) ** 2, axis=1))))
+    # The whole fit works on (dim, N) columns: every element-wise operation then runs over
+    # a contiguous row of N values (an (N, 3) layout makes numpy loop over rows of 3, which
+    # costs several times more), and a mean is a product with ones.
+    normalised, centre, scale = _normalise_columns(points)
     if not scale > 1e-12 * max(1.0, float(np.max(np.abs(points)))):
         return _rejected(sensor, dim, field, count, 'samples do not vary', 'degenerate', extra)
-    normalised = (points - centre) / scale
 
     try:
         result = _fit_normalised(normalised, dim, model, field, scale, noise_sigma, robust,
@@ -245,12 +256,23 @@ def algebraic_sphere(samples):
     points = points[np.all(np.isfinite(points), axis=1)]
     if len(points) < points.shape[1] + 1:
         raise FitError('too few samples for a sphere')
-    centre = points.mean(axis=0)
-    scale = float(np.sqrt(np.mean(np.sum((points - centre) ** 2, axis=1))))
+    columns, centre, scale = _normalise_columns(points)
     if not scale > 0.0:
         raise FitError('samples do not vary')
-    unit_centre, unit_radius = _kasa((points - centre) / scale)
+    unit_centre, unit_radius = _kasa(columns)
     return centre + scale * unit_centre, scale * unit_radius
+
+
+def _normalise_columns(points):
+    """Return ((points - centre) / scale as (dim, N) columns, centre, RMS distance scale)."""
+    count = len(points)
+    centre = np.full(count, 1.0 / count) @ points
+    # Transposed and centred in one pass (the output order forced to rows of N).
+    columns = np.subtract(points.T, centre[:, None], out=np.empty(points.shape[::-1]))
+    scale = math.sqrt(float(np.einsum('ij,ij->', columns, columns)) / count)
+    if scale > 0.0:
+        columns *= 1.0 / scale
+    return columns, centre, scale
 
 
 def _clean_samples(samples, planar):
@@ -328,12 +350,31 @@ _GAIN_COUNT = {'offset': lambda d: 0, 'sphere': lambda d: 0, 'circle': lambda d:
                'full': lambda d: d * (d + 1) // 2 - 1, 'ellipse': lambda d: 2}
 
 
+@lru_cache(maxsize=None)
 def _shape_basis(model, dim):
     """
     Return T (dim*dim, P): ``M = I + reshape(T @ p)``, traceless symmetric directions.
 
     The overall scale of M is carried by the radius, so the shape has no gauge freedom.
+    Cached (read-only) with its pseudo-inverse and transpose, see ``_basis_parts``.
     """
+    basis = _build_shape_basis(model, dim)
+    basis.setflags(write=False)
+    return basis
+
+
+@lru_cache(maxsize=None)
+def _basis_parts(model, dim):
+    """Return (T, pinv(T), T^T contiguous) of ``_shape_basis``, built once per model."""
+    basis = _shape_basis(model, dim)
+    parts = (basis, np.linalg.pinv(basis) if basis.shape[1] else np.zeros((0, dim * dim)),
+             np.ascontiguousarray(basis.T))
+    for part in parts:
+        part.setflags(write=False)
+    return parts
+
+
+def _build_shape_basis(model, dim):
     columns = []
     if model in ('axis', 'full', 'ellipse'):
         for j in range(dim - 1):
@@ -387,7 +428,7 @@ class _Model:
     def __init__(self, name, dim, known_radius=None, leakage=False):
         self.name = name
         self.dim = dim
-        self.basis = _shape_basis(name, dim)
+        self.basis, self._basis_pinv, self._basis_t = _basis_parts(name, dim)
         self.fixed_radius = known_radius if name == 'offset' else None
         self.shape_from = dim + (0 if self.fixed_radius else 1)
         self.leakage = bool(leakage)
@@ -395,26 +436,34 @@ class _Model:
 
     def pack(self, centre, unit_matrix, leakage=0.0):
         """Return parameters for ``|unit_matrix (x - c)| = 1`` (a symmetric PD matrix)."""
-        scale = np.trace(unit_matrix) / self.dim
-        shape = unit_matrix / scale - np.eye(self.dim)
-        parts = [centre]
+        dim = self.dim
+        scale = float(unit_matrix.trace()) / dim
+        parameters = np.empty(self.size)
+        parameters[:dim] = centre
         if self.fixed_radius is None:
-            parts.append([1.0 / scale])
-        if self.basis.shape[1]:
-            parts.append(np.linalg.lstsq(self.basis, shape.reshape(-1), rcond=None)[0])
+            parameters[dim] = 1.0 / scale
+        shapes = self.basis.shape[1]
+        if shapes:
+            # The traceless symmetric shape lies in the span of the basis: its
+            # pseudo-inverse gives the least-squares (here exact) coordinates.
+            shape = unit_matrix / scale - _identity(dim)
+            parameters[self.shape_from:self.shape_from + shapes] = (
+                self._basis_pinv @ shape.reshape(-1))
         if self.leakage:
-            parts.append([leakage])
-        return np.concatenate(parts)
+            parameters[-1] = leakage
+        return parameters
 
     def unpack(self, parameters):
         """Return (centre, shape matrix M with trace dim, radius R)."""
         dim = self.dim
         centre = parameters[:dim]
         radius = parameters[dim] if self.fixed_radius is None else self.fixed_radius
-        shape = parameters[self.shape_from:self.shape_from + self.basis.shape[1]]
-        matrix = np.eye(dim)
-        if shape.size:
-            matrix = matrix + (self.basis @ shape).reshape(dim, dim)
+        shapes = self.basis.shape[1]
+        if not shapes:
+            return centre, np.eye(dim), radius
+        matrix = (self.basis @ parameters[self.shape_from:self.shape_from + shapes]).reshape(
+            dim, dim)
+        matrix.flat[::dim + 1] += 1.0
         return centre, matrix, radius
 
     def unit_matrix(self, parameters):
@@ -457,8 +506,16 @@ class _Model:
             np.negative(inverse_gain, out=jacobian[dim])
             row += 1
         if self.basis.shape[1]:
-            _shape_rows(self.name, directions, offsets, jacobian[row:])
-            jacobian[row:] *= inverse_gain
+            # d|M e|/dp_k = u^T B_k e (times the inverse gain, folded into u).
+            scaled = directions * inverse_gain
+            if columns.shape[1] <= _SMALL_SET:
+                # The basis (transposed) times all outer products u_j e_k at once.
+                products = (scaled[:, None, :] * offsets[None, :, :]).reshape(dim * dim, -1)
+                np.matmul(self._basis_t, products, out=jacobian[row:])
+            else:
+                # Row by row: for many samples a (dim^2, N) temporary costs more memory
+                # traffic than the few extra operations (measured 30 % slower at 3,000).
+                _shape_rows(self.name, scaled, offsets, jacobian[row:])
         return residual, jacobian, directions
 
     def _leaky_residual_and_jacobian(self, columns, parameters):
@@ -503,28 +560,40 @@ class _Model:
         directions = transformed / np.maximum(_column_norms(transformed), 1e-300)
         return residual, jacobian, directions
 
-    def radius_gradient(self, parameters):
-        """Return d(radius of the unit-sphere map, det-normalised)/d(parameters)."""
+    def radius_gradient(self, parameters, eigen=None):
+        """
+        Return d(radius of the unit-sphere map, det-normalised)/d(parameters).
+
+        ``eigen``: the eigenvalues and vectors of the shape matrix M, when known (they give
+        its determinant and inverse without two more LAPACK calls).
+        """
         dim = self.dim
         gradient = np.zeros(self.size)
         if self.fixed_radius is not None:
             return gradient
         _, matrix, radius = self.unpack(parameters)
-        determinant_root = np.linalg.det(matrix) ** (-1.0 / dim)
+        if eigen is None:
+            determinant, inverse = np.linalg.det(matrix), np.linalg.inv(matrix)
+        else:
+            values, vectors = eigen
+            determinant, inverse = math.prod(values.tolist()), (vectors / values) @ vectors.T
+        determinant_root = determinant ** (-1.0 / dim)
         gradient[dim] = determinant_root
         # trace(M^-1 B_k) for every basis matrix B_k at once (M^-1 is symmetric).
-        traces = np.linalg.inv(matrix).reshape(-1) @ self.basis
+        traces = inverse.reshape(-1) @ self.basis
         gradient[dim + 1:dim + 1 + traces.size] = -radius * determinant_root / dim * traces
         return gradient
 
 
 # --- closed-form starts --------------------------------------------------------------------
 
-def _kasa(points):
-    """Return the algebraic (Kasa) sphere centre and radius of normalised points."""
-    design = np.column_stack([2.0 * points, np.ones(len(points))])
-    target = np.einsum('ij,ij->i', points, points)
-    solution = _solve_normal(design, target)
+def _kasa(columns):
+    """Return the algebraic (Kasa) sphere centre and radius of normalised (dim, N) columns."""
+    dim, count = columns.shape
+    design = np.empty((dim + 1, count))
+    np.multiply(columns, 2.0, out=design[:dim])
+    design[dim] = 1.0
+    solution = _solve_normal(design, np.einsum('ij,ij->j', columns, columns))
     centre = solution[:-1]
     radius_sq = solution[-1] + centre @ centre
     if not radius_sq > 0.0:
@@ -532,85 +601,150 @@ def _kasa(points):
     return centre, float(np.sqrt(radius_sq))
 
 
-def _algebraic_quadric(points, model):
+def _algebraic_quadric(columns, model):
     """Return centre and symmetric PD matrix of ``|M (x - c)| = 1`` from a linear fit."""
-    dim = points.shape[1]
-    x = points[:, 0]
-    y = points[:, 1]
-    ones = np.ones(len(points))
-    target = -np.einsum('ij,ij->i', points, points)
+    dim, count = columns.shape
+    x = columns[0]
+    y = columns[1]
+    target = -np.einsum('ij,ij->j', columns, columns)
     if dim == 3:
-        z = points[:, 2]
-        columns = [x * x - z * z, y * y - z * z]
-        if model == 'full':
-            columns += [2 * x * y, 2 * x * z, 2 * y * z]
-        columns += [x, y, z, ones]
-        p = _solve_normal(np.column_stack(columns), target)
+        z = columns[2]
+        full = model == 'full'
+        design = np.empty((9 if full else 6, count))
+        z_sq = z * z
+        np.multiply(x, x, out=design[0])
+        design[0] -= z_sq
+        np.multiply(y, y, out=design[1])
+        design[1] -= z_sq
+        if full:
+            np.multiply(x, 2.0 * y, out=design[2])
+            np.multiply(x, 2.0 * z, out=design[3])
+            np.multiply(y, 2.0 * z, out=design[4])
+        design[-4:-1] = columns
+        design[-1] = 1.0
+        p = _solve_normal(design, target)
         a = np.diag([1.0 + p[0], 1.0 + p[1], 1.0 - p[0] - p[1]])
-        if model == 'full':
+        if full:
             a[0, 1] = a[1, 0] = p[2]
             a[0, 2] = a[2, 0] = p[3]
             a[1, 2] = a[2, 1] = p[4]
         linear, constant = p[-4:-1], p[-1]
     else:
-        columns = [x * x - y * y, 2 * x * y, x, y, ones]
-        p = _solve_normal(np.column_stack(columns), target)
+        design = np.empty((5, count))
+        np.multiply(x, x, out=design[0])
+        design[0] -= y * y
+        np.multiply(x, 2.0 * y, out=design[1])
+        design[2:4] = columns
+        design[4] = 1.0
+        p = _solve_normal(design, target)
         a = np.array([[1.0 + p[0], p[1]], [p[1], 1.0 - p[0]]])
         linear, constant = p[2:4], p[4]
     try:
-        centre = -0.5 * np.linalg.solve(a, linear)
+        centre = -0.5 * _solve(a, linear)
     except np.linalg.LinAlgError as error:
         raise FitError('samples are degenerate: no ellipsoid fits them') from error
     level = centre @ a @ centre - constant
     if level == 0.0:
         raise FitError('the algebraic fit is not an ellipsoid (samples do not span it)')
-    values, vectors = np.linalg.eigh(a / level)
+    values, vectors = _eigh(a / level)
     if not np.all(values > 0.0):
         raise FitError('the algebraic fit is not an ellipsoid (samples do not span it)')
     return centre, (vectors * np.sqrt(values)) @ vectors.T
 
 
+# LAPACK directly: np.linalg wraps every call of these tiny (3x3 to 10x10) matrices in an
+# error-state context and type checks that cost three times the factorisation itself.
+# The routines are those np.linalg calls (LU with partial pivoting, the symmetric
+# divide-and-conquer eigensolver on the lower triangle), with its errors.
+
+def _solve(a, b):
+    """Return ``np.linalg.solve(a, b)``; raise np.linalg.LinAlgError when a is singular."""
+    _, _, solution, info = _lapack.dgesv(a, b)
+    if info != 0:
+        raise np.linalg.LinAlgError('Singular matrix')
+    return solution
+
+
+def _inverse(a):
+    """Return ``np.linalg.inv(a)``; raise np.linalg.LinAlgError when a is singular."""
+    return _solve(a, _identity(len(a)))
+
+
+@lru_cache(maxsize=None)
+def _identity(size):
+    identity = np.eye(size)
+    identity.setflags(write=False)
+    return identity
+
+
+def _eigh(a, vectors=True):
+    """Return ``np.linalg.eigh(a)`` (ascending values, vectors as columns), or the values."""
+    values, vectors_, info = _lapack.dsyevd(a, compute_v=int(vectors), lower=1)
+    if info != 0:
+        raise np.linalg.LinAlgError('Eigenvalues did not converge')
+    return (values, vectors_) if vectors else (values, None)
+
+
 def _solve_normal(design, target):
-    normal = design.T @ design
+    """Solve the least-squares problem of a design given as (parameters, N) rows."""
     try:
-        return np.linalg.solve(normal, design.T @ target)
+        return _solve(design @ design.T, design @ target)
     except np.linalg.LinAlgError as error:
         raise FitError('samples are degenerate (they span too few dimensions)') from error
 
 
-def _sphere_starter(points):
-    centre, radius = _kasa(points)
-    return centre, np.eye(points.shape[1]) / radius
+def _sphere_starter(columns):
+    centre, radius = _kasa(columns)
+    return centre, np.eye(columns.shape[0]) / radius
 
 
-def _trimmed_start(points, starter, robust):
-    """Run a closed-form start, then refit it on the samples within 5 robust sigma."""
-    inliers = np.ones(len(points), dtype=bool)
-    centre, matrix = starter(points)
+def _trimmed_start(columns, starter, robust, residual_of=None):
+    """
+    Run a closed-form start, then refit it on the samples within 5 robust sigma.
+
+    Return (centre, matrix, residual, keep): the orthogonal residual of the returned start
+    and its 5-sigma mask, or None where the last refit left them unknown (the model choice
+    reuses them). ``residual_of`` computes the orthogonal residual (default
+    ``_orthogonal_residual``).
+    """
+    residual_of = residual_of or _orthogonal_residual
+    count = columns.shape[1]
+    inliers = None
+    centre, matrix = starter(columns)
     if not robust:
-        return centre, matrix
+        return centre, matrix, None, None
     for _ in range(2):
-        residual = _orthogonal_residual(points, centre, matrix)
-        deviation = np.abs(residual - _median(residual))
-        keep = deviation <= 5.0 * _robust_sigma(deviation)
-        if keep.all() or np.count_nonzero(keep) < 0.5 * len(points) or np.array_equal(
-                keep, inliers):
-            break
+        residual = residual_of(columns, centre, matrix)
+        keep = _within_five_sigma(residual)
+        kept = int(np.count_nonzero(keep))
+        if kept == count or kept < 0.5 * count or (
+                inliers is not None and np.array_equal(keep, inliers)):
+            return centre, matrix, residual, keep
         inliers = keep
-        centre, matrix = starter(points[inliers])
-    return centre, matrix
+        centre, matrix = starter(columns.compress(inliers, axis=1))
+    return centre, matrix, None, None
 
 
-def _orthogonal_residual(points, centre, unit_matrix):
-    transformed = (points - centre) @ unit_matrix
-    norms = _row_norms(transformed)
-    directions = transformed / np.maximum(norms, 1e-300)[:, None]
-    gains = _row_norms(directions @ unit_matrix)
+def _within_five_sigma(residual):
+    """Return the mask of residuals within 5 robust sigma of their median."""
+    deviation = np.abs(residual - _median(residual))
+    return deviation <= 5.0 * _robust_sigma(deviation)
+
+
+def _sphere_residual(columns, centre, unit_matrix):
+    """Return ``_orthogonal_residual`` of a sphere start (``unit_matrix`` = I / R)."""
+    residual = _column_norms(columns - centre[:, None])
+    residual -= 1.0 / unit_matrix[0, 0]
+    return residual
+
+
+def _orthogonal_residual(columns, centre, unit_matrix):
+    """Return the first-order orthogonal distances of (dim, N) columns to the surface."""
+    transformed = unit_matrix.T @ (columns - centre[:, None])
+    norms = _column_norms(transformed)
+    directions = transformed / np.maximum(norms, 1e-300)
+    gains = _column_norms(unit_matrix.T @ directions)
     return (norms - 1.0) / gains
-
-
-def _row_norms(vectors):
-    return np.sqrt(np.einsum('ij,ij->i', vectors, vectors))
 
 
 def _column_norms(columns):
@@ -626,33 +760,86 @@ def _median(values):
     """Return the median of a non-empty 1-D array, as np.median but without its overhead."""
     count = len(values)
     middle = count // 2
+    ordered = np.partition(values, middle)
     if count % 2:
-        return float(np.partition(values, middle)[middle])
-    low, high = np.partition(values, (middle - 1, middle))[middle - 1:middle + 1]
-    return 0.5 * float(low + high)
+        return float(ordered[middle])
+    # Everything before the partition point is no larger: its maximum is the lower middle
+    # (one pass, cheaper than partitioning at two points).
+    return 0.5 * (float(ordered[:middle].max()) + float(ordered[middle]))
 
 
 # --- geometric refinement ------------------------------------------------------------------
 
-def _robust_weights(residual, sigma, trimming):
+def _sigma_and_weights(residual, trimming):
+    """Return (robust sigma, weights or None, dropped indices) from one ``|r|``."""
     magnitude = np.abs(residual)
+    sigma = max(1.4826 * _median(magnitude), 1e-15)
+    return (sigma,) + _weights_of(magnitude, sigma, trimming)
+
+
+def _weights_of(magnitude, sigma, trimming):
+    """
+    Return (weights, dropped) from the magnitudes of the residuals.
+
+    ``weights`` is None when all are 1; ``dropped`` the indices of the trimmed samples
+    (0/1 weights), None for Huber weights.
+    """
     if trimming:
-        return (magnitude <= _TRIM_K * sigma).astype(float)
-    weights = np.ones_like(residual)
-    large = magnitude > _HUBER_K * sigma
-    weights[large] = _HUBER_K * sigma / magnitude[large]
-    return weights
+        keep = magnitude <= _TRIM_K * sigma
+        if keep.all():
+            return None, None
+        return keep.astype(float), np.flatnonzero(~keep)
+    # Huber: 1 inside k sigma, k sigma / |r| beyond, in one vector operation (a tiny |r|
+    # gives a huge ratio, which the minimum turns into 1).
+    return np.minimum(_HUBER_K * sigma / np.maximum(magnitude, 1e-300), 1.0), None
+
+
+def _weights_or_ones(weights, count):
+    return np.ones(count) if weights is None else weights
+
+
+def _gram(jacobian):
+    """
+    Return ``J J^T`` of a (P, N) array.
+
+    numpy computes ``J @ J.T`` as a symmetric rank-k update, which OpenBLAS runs at a third
+    of the speed of the general product for a few rows and many columns; calling dgemm
+    directly (on the Fortran-ordered transpose, so nothing is copied) avoids it.
+    """
+    if jacobian.shape[1] < 64 or not jacobian.flags.c_contiguous:
+        return jacobian @ jacobian.T
+    return _dgemm(1.0, jacobian.T, jacobian.T, trans_a=1)
+
+
+def _normal_equations(jacobian, residual, weights, dropped):
+    """
+    Return ``(J W J^T, J W r)``.
+
+    With 0/1 weights that drop few samples, the products of the whole set less those of
+    the dropped samples: no weighted (P, N) copy of J is made, which costs more than the
+    products themselves.
+    """
+    if weights is None:
+        return _gram(jacobian), jacobian @ residual
+    if dropped is not None and 4 * len(dropped) < len(residual):
+        outliers = jacobian[:, dropped]
+        return (_gram(jacobian) - outliers @ outliers.T,
+                jacobian @ residual - outliers @ residual[dropped])
+    weighted = jacobian * weights
+    return weighted @ jacobian.T, weighted @ residual
 
 
 def _gauss_newton(columns, model, parameters, robust, prior=None):
     """
-    Refine by Gauss-Newton; return parameters, residual, weights, J^T, directions, steps.
+    Refine by Gauss-Newton; return parameters, residual, weights, J^T, directions, steps, normal.
 
     Robust: Huber weights until the step is small, then hard trimming at 3.5 sigma for the
     last iterations, so clean data get plain least squares (full efficiency). A large set
     is first solved on a regular subsample (same optimum up to noise, a fraction of the
     cost), so that the full set needs only one Gauss-Newton step from a start that is
     already within a few of its 1-sigma. ``columns`` holds the samples as (dim, N).
+    ``normal`` is ``(J_in J_in^T, its inverse)`` of the returned Jacobian and weights when
+    the last step already formed it (else None).
     """
     count = columns.shape[1]
     huber = robust
@@ -662,23 +849,30 @@ def _gauss_newton(columns, model, parameters, robust, prior=None):
         # The subsample carries a fraction of the information: scale the prior alike so
         # that it has the same optimum.
         sub_prior = None if prior is None else prior.scaled(subsample.shape[1] / count)
-        sub_solution = _iterate(subsample, model, parameters, robust, huber, prior=sub_prior,
-                                tolerance=_SUBSAMPLE_STEP_TOLERANCE)
-        parameters, steps = sub_solution[0], sub_solution[-1]
+        parameters, steps = _iterate(subsample, model, parameters, robust, huber,
+                                     prior=sub_prior, tolerance=_SUBSAMPLE_STEP_TOLERANCE,
+                                     start_only=True)
         huber = False
     # From the subsample's optimum the full set's optimum is a few of its 1-sigma away, so
     # one Gauss-Newton step lands within a tiny fraction of a sigma (the error after a step
     # is quadratic in the distance); more steps only when the first one was large.
-    *solution, more = _iterate(columns, model, parameters, robust, huber,
-                               first_step_tolerance=_SUBSAMPLE_STEP if steps else None,
-                               prior=prior)
-    return (*solution, steps + more)
+    solution = _iterate(columns, model, parameters, robust, huber,
+                        first_step_tolerance=_SUBSAMPLE_STEP if steps else None, prior=prior)
+    return solution[:5] + (steps + solution[5], solution[6])
 
 
 def _iterate(columns, model, parameters, robust, huber, first_step_tolerance=None,
-             prior=None, tolerance=_STEP_TOLERANCE):
+             prior=None, tolerance=_STEP_TOLERANCE, start_only=False):
+    """
+    Run the Gauss-Newton iterations of ``_gauss_newton`` on (dim, N) ``columns``.
+
+    ``start_only``: the solution only starts the full set's fit; return just (parameters,
+    steps), and take the last (converged) step without evaluating the samples after it.
+    """
     residual, jacobian, directions = model.residual_and_jacobian(columns, parameters)
-    weights = np.ones(len(residual))
+    count = len(residual)
+    # None stands for all weights 1 (plain least squares, or no sample trimmed).
+    weights = dropped = None
     trimming = not (robust and huber)
     huber_steps = 0
     steps = 0
@@ -687,23 +881,32 @@ def _iterate(columns, model, parameters, robust, huber, first_step_tolerance=Non
         # The trimmed set is settled after two passes; freezing it stops samples at the
         # 3.5-sigma edge from flipping in and out and costing extra iterations.
         if steps <= 2 or not trimming:
-            sigma = _robust_sigma(residual)
             if robust:
-                weights = _robust_weights(residual, sigma, trimming)
-        weighted = jacobian * weights
-        normal = weighted @ jacobian.T
-        gradient = weighted @ residual
+                sigma, weights, dropped = _sigma_and_weights(residual, trimming)
+            else:
+                sigma = _robust_sigma(residual)
+        normal, gradient = _normal_equations(jacobian, residual, weights, dropped)
         if prior is not None:
             # MAP in units of the residual: the prior precision scaled by sigma^2.
             normal = normal + sigma ** 2 * prior.precision
             gradient = gradient + sigma ** 2 * prior.precision @ (parameters - prior.mean)
         try:
-            step = -np.linalg.solve(normal, gradient)
-            spread = sigma * np.sqrt(np.abs(np.diag(np.linalg.inv(normal))))
+            # One inverse gives both the step and the 1-sigma of every parameter.
+            inverse = _inverse(normal)
         except np.linalg.LinAlgError as error:
             raise FitError(f'the {model.name} model is not identifiable from these '
                            'samples') from error
+        step = -(inverse @ gradient)
+        spread = sigma * np.sqrt(np.abs(inverse.diagonal()))
         relative_step = float(np.max(np.abs(step) / np.maximum(spread, 1e-300)))
+        if start_only and relative_step < tolerance and prior is None:
+            # A step this small is a Gauss-Newton step near the optimum (it lowers the cost),
+            # and the full set's own (trimmed) step corrects what is left of it anyway: the
+            # subsample's own noise puts its optimum a few of the full set's 1-sigma away
+            # from the full set's, far more than any remaining Huber-versus-trimmed
+            # difference this small a step leaves.
+            parameters = parameters + step
+            break
         if (steps == 1 and first_step_tolerance and prior is None
                 and relative_step < first_step_tolerance):
             # A step of a few sigma from the subsample's optimum: the residuals after it
@@ -711,14 +914,26 @@ def _iterate(columns, model, parameters, robust, huber, first_step_tolerance=Non
             # full set is evaluated once. With the weights of the trimmed set this step is
             # exactly the least-squares solution of the linearised problem.
             parameters = parameters + step
+            if not np.all(np.isfinite(parameters)):
+                raise FitError(f'the {model.name} fit diverged')
             residual = residual + step @ jacobian
-            break
-        cost = float(weights @ residual ** 2) + _prior_cost(prior, parameters, sigma)
+            final = _sigma_and_weights(residual, True)[1] if robust else None
+            # The Jacobian is still the one of the normal equations: when the trimmed set
+            # did not change, they are the final ones too (the covariance needs them).
+            same = (final is None and weights is None) or (
+                final is not None and weights is not None and np.array_equal(final, weights))
+            return (parameters, residual, _weights_or_ones(final, count), jacobian, directions,
+                    steps, (normal, inverse) if same else None)
+        cost = (float(residual @ residual) if weights is None
+                else float(weights @ (residual * residual))) + _prior_cost(prior, parameters,
+                                                                           sigma)
         for _ in range(10):
             trial = parameters + step
             trial_residual, trial_jacobian, trial_directions = model.residual_and_jacobian(
                 columns, trial)
-            trial_cost = float(weights @ trial_residual ** 2) + _prior_cost(prior, trial, sigma)
+            trial_cost = (float(trial_residual @ trial_residual) if weights is None
+                          else float(weights @ (trial_residual * trial_residual))) + (
+                _prior_cost(prior, trial, sigma))
             if trial_cost <= cost * (1.0 + 1e-9):
                 if prior is not None:
                     damping = max(damping * 0.1, 1e-6)
@@ -747,9 +962,13 @@ def _iterate(columns, model, parameters, robust, huber, first_step_tolerance=Non
                 trimming = True
     if not np.all(np.isfinite(parameters)):
         raise FitError(f'the {model.name} fit diverged')
+    if start_only:
+        return parameters, steps
+    weights = None
     if robust:
-        weights = _robust_weights(residual, _robust_sigma(residual), trimming=True)
-    return parameters, residual, weights, jacobian, directions, steps
+        weights = _sigma_and_weights(residual, True)[1]
+    return (parameters, residual, _weights_or_ones(weights, count), jacobian, directions,
+            steps, None)
 
 
 def _prior_cost(prior, parameters, sigma):
@@ -890,10 +1109,11 @@ def _scipy_refine(columns, model, parameters, robust):
         loss='soft_l1' if robust else 'linear', f_scale=3.0 * sigma, method='trf',
         x_scale='jac')
     residual, jacobian, directions = model.residual_and_jacobian(columns, solution.x)
-    weights = np.ones(len(residual))
+    weights = None
     if robust:
-        weights = _robust_weights(residual, _robust_sigma(residual), trimming=True)
-    return solution.x, residual, weights, jacobian, directions, int(solution.nfev)
+        weights = _sigma_and_weights(residual, True)[1]
+    return (solution.x, residual, _weights_or_ones(weights, len(residual)), jacobian,
+            directions, int(solution.nfev), None)
 
 
 # --- model choice --------------------------------------------------------------------------
@@ -902,16 +1122,16 @@ class _Starts:
     """
     Closed-form starts of the models, computed once per fit.
 
-    A large set is represented by a regular subsample (``points``; ``count`` is the size of
-    the whole set): a start only has to land where Gauss-Newton converges, and the model
-    choice only needs the information per sample, so neither needs every sample.
+    A large set is represented by a regular subsample (``columns``, (dim, n); ``count`` is
+    the size of the whole set): a start only has to land where Gauss-Newton converges, and
+    the model choice only needs the information per sample, so neither needs every sample.
     """
 
-    def __init__(self, points, robust):
-        self.count = len(points)
+    def __init__(self, columns, robust):
+        self.count = columns.shape[1]
         stride = self.count // _SUBSAMPLE if self.count > 3 * _SUBSAMPLE else 1
         self.stride = stride
-        self.points = points[::stride]
+        self.columns = np.ascontiguousarray(columns[:, ::stride])
         self.robust = robust
         self._cache = {}
 
@@ -919,19 +1139,32 @@ class _Starts:
         """Return (centre, unit matrix) of the model's closed-form start."""
         key = 'sphere' if name in ('sphere', 'circle', 'offset') else name
         if key not in self._cache:
+            residual_of = None
             if key == 'sphere':
-                starter = _sphere_starter
+                starter, residual_of = _sphere_starter, _sphere_residual
             else:
                 def starter(p):
                     return _algebraic_quadric(p, 'axis' if key == 'axis' else 'full')
             try:
-                self._cache[key] = _trimmed_start(self.points, starter, self.robust)
+                self._cache[key] = _trimmed_start(self.columns, starter, self.robust,
+                                                  residual_of)
             except FitError as error:
                 self._cache[key] = error
         start = self._cache[key]
         if isinstance(start, FitError):
             raise start
-        return start
+        return start[:2]
+
+    def residual(self, name):
+        """Return the start's orthogonal residual on ``columns`` and its 5-sigma mask."""
+        centre, matrix = self.get(name)
+        key = 'sphere' if name in ('sphere', 'circle', 'offset') else name
+        _, _, residual, keep = self._cache[key]
+        if residual is None:
+            residual = (_sphere_residual if key == 'sphere' else _orthogonal_residual)(
+                self.columns, centre, matrix)
+            keep = _within_five_sigma(residual) if self.robust else None
+        return residual, keep
 
 
 def _richer_models(dim, known_radius):
@@ -946,10 +1179,11 @@ def _nested_stddev(covariance_of, dim, size):
     covariance = covariance_of(size)
     if covariance is None:
         return np.inf, np.inf
-    diagonal = np.diag(covariance)
-    if not np.all(np.isfinite(diagonal)) or np.any(diagonal < 0.0):
+    diagonal = covariance.diagonal()
+    # Also false for a NaN: a non-finite or negative variance is no prediction.
+    if not (diagonal.min() >= 0.0 and diagonal.max() < np.inf):
         return np.inf, np.inf
-    offset_std = float(np.sqrt(np.max(np.linalg.eigvalsh(covariance[:dim, :dim]))))
+    offset_std = math.sqrt(float(_eigh(covariance[:dim, :dim], vectors=False)[0][-1]))
     # A leakage parameter (planar fits with ups) comes after index ``size``: not a gain.
     return offset_std, float(np.sqrt(np.max(diagonal[dim:size]))) if size > dim else 0.0
 
@@ -963,41 +1197,48 @@ def _choose_model(starts, known_radius, noise_sigma, up_columns=None, leakage_pr
     every model's Fisher information as a leading block (with the leakage, the leading
     block and the leakage's last row and column).
     """
-    points = starts.points
-    dim = points.shape[1]
+    columns = starts.columns
+    dim, sample_count = columns.shape
     centre, unit_matrix = starts.get('sphere')
     radius = 1.0 / unit_matrix[0, 0]
-    residual = _orthogonal_residual(points, centre, unit_matrix)
+    residual, inliers = starts.residual('sphere')
     sigma = noise_sigma
     if sigma is None:
         try:
-            rich_centre, rich_matrix = starts.get('full' if dim == 3 else 'ellipse')
-            sigma = _robust_sigma(_orthogonal_residual(points, rich_centre, rich_matrix))
+            sigma = _robust_sigma(starts.residual('full' if dim == 3 else 'ellipse')[0])
         except FitError:
             sigma = _robust_sigma(residual)
-    inliers = np.ones(len(points), dtype=bool)
-    if starts.robust:
-        deviation = np.abs(residual - _median(residual))
-        inliers = deviation <= 5.0 * _robust_sigma(deviation)
-    coverage = coverage_fraction(points[inliers] - centre)
     leaky = up_columns is not None
-    richest = _Model('full' if dim == 3 else 'ellipse', dim, leakage=leaky)
-    columns = points[inliers].T
     if leaky:
-        columns = np.vstack([columns, up_columns[:, ::starts.stride][:, inliers]])
+        columns = np.vstack([columns, up_columns[:, ::starts.stride]])
+    if starts.robust:
+        if not inliers.all():
+            columns = columns.compress(inliers, axis=1)
+    richest = _Model('full' if dim == 3 else 'ellipse', dim, leakage=leaky)
     # The information is a sum over samples: the subsample's, scaled up, predicts it.
-    jacobian = richest.residual_and_jacobian(np.ascontiguousarray(columns), richest.pack(
-        centre, unit_matrix, 0.0 if leakage_prior is None else leakage_prior[0]))[1]
+    _, jacobian, directions = richest.residual_and_jacobian(
+        np.ascontiguousarray(columns), richest.pack(
+            centre, unit_matrix, 0.0 if leakage_prior is None else leakage_prior[0]))
+    if leaky:
+        occupied = occupied_columns(columns[:dim] - centre[:, None])
+    else:
+        # At the sphere start the model's directions are the unit vectors of x - c.
+        occupied = occupied_unit_columns(directions)
+    coverage = np.count_nonzero(occupied) / occupied.size
     # Scale so that offset and radius are relative to the radius and gains dimensionless.
     jacobian[:dim + 1] *= radius
-    information = jacobian @ jacobian.T * (starts.count / len(points)) / sigma ** 2
+    information = _gram(jacobian) * (starts.count / sample_count) / sigma ** 2
     if leakage_prior is not None:
         information[-1, -1] += 1.0 / leakage_prior[1] ** 2
 
     def covariance_of(size):
-        chosen = list(range(size)) + ([richest.size - 1] if leaky else [])
+        if leaky:
+            chosen = list(range(size)) + [richest.size - 1]
+            block = information[np.ix_(chosen, chosen)]
+        else:
+            block = information[:size, :size]
         try:
-            return np.linalg.inv(information[np.ix_(chosen, chosen)])
+            return _inverse(block)
         except np.linalg.LinAlgError:
             return None
 
@@ -1026,6 +1267,7 @@ def _fit_normalised(points, dim, model_name, field, scale, noise_sigma, robust, 
     """
     Fit in normalised coordinates; return a dict of the solution and its diagnostics.
 
+    ``points`` holds the normalised samples as (dim, N) columns.
     ``up_columns`` (3, N) unit ups make it the leakage model (planar), ``leakage_prior``
     ``(q, sigma_q)`` a prior on its leakage.
     """
@@ -1050,8 +1292,7 @@ def _fit_normalised(points, dim, model_name, field, scale, noise_sigma, robust, 
     chain = chain[chain.index(model_name):] if model_name in chain else [model_name]
     failures = []
     refiner = _gauss_newton if refine == 'gauss-newton' else _scipy_refine
-    columns = np.ascontiguousarray(points.T if not leaky else np.vstack([points.T,
-                                                                         up_columns]))
+    columns = points if not leaky else np.vstack([points, up_columns])
     # The start's centre holds the constant part of the leakage; Gauss-Newton moves it out.
     leakage_start = 0.0 if leakage_prior is None else leakage_prior[0]
     leakage_bound = None
@@ -1065,7 +1306,7 @@ def _fit_normalised(points, dim, model_name, field, scale, noise_sigma, robust, 
                 # A ring's sphere start sits in the ring's plane; the prior knows better.
                 centre = (np.asarray(prior.prior.offset, dtype=float).reshape(-1)
                           - prior.centre) / prior.scale
-                unit_matrix = np.eye(dim) / float(np.median(_row_norms(points - centre)))
+                unit_matrix = np.eye(dim) / _median(_column_norms(points - centre[:, None]))
             if name == 'offset':
                 unit_matrix = np.eye(dim) / known_radius
             if prior is not None:
@@ -1082,18 +1323,21 @@ def _fit_normalised(points, dim, model_name, field, scale, noise_sigma, robust, 
                 else:
                     solution = _gauss_newton(columns, model, start, robust, leakage_bound)
             parameters = solution[0]
-            values = np.linalg.eigvalsh(model.unpack(parameters)[1])
-            if not np.all(np.isfinite(values)) or np.min(values) <= 0.0:
+            # One decomposition of the shape serves this check and every figure of _finish.
+            eigen = _eigh(model.unpack(parameters)[1])
+            values = eigen[0]
+            if not np.all(np.isfinite(values)) or values[0] <= 0.0:
                 raise FitError(f'the {name} fit is not positive definite')
         except FitError as error:
             failures.append(str(error))
             continue
         if failures:
             note = '; '.join([note] + failures if note else failures)
-        _, residual, weights, jacobian, directions, steps = solution
+        _, residual, weights, jacobian, directions, steps, normal = solution
         return {'model': model, 'parameters': parameters, 'residual': residual,
                 'weights': weights, 'jacobian': jacobian, 'directions': directions,
-                'steps': steps, 'note': note, 'noise_sigma': normalised_sigma,
+                'steps': steps, 'normal': normal, 'eigen': eigen, 'note': note,
+                'noise_sigma': normalised_sigma,
                 'prior': prior, 'leakage_prior': leakage_bound}
     raise FitError('; '.join(failures))
 
@@ -1115,42 +1359,69 @@ def _finish(result, sensor, dim, field, centre_shift, scale, count, gates, extra
     inliers = result['weights'] > 0.0
     inlier_count = int(np.count_nonzero(inliers))
     residual, jacobian, directions = result['residual'], result['jacobian'], result['directions']
+    normal = result.get('normal')
     if inlier_count < len(inliers):
-        residual, jacobian, directions = (
-            residual[inliers], jacobian[:, inliers], directions[:, inliers])
+        residual = residual[inliers]
+        directions = directions.compress(inliers, axis=1)
+        if normal is None:
+            jacobian = jacobian.compress(inliers, axis=1)
     dof = max(inlier_count - model.size, 1)
     sigma = result['noise_sigma']
     if sigma is None:
         sigma = float(np.sqrt(residual @ residual / dof))
     prior = result.get('prior')
     regulariser = prior if prior is not None else result.get('leakage_prior')
+    # The last Gauss-Newton step usually formed J_in J_in^T and its inverse already.
+    information, inverse = (_gram(jacobian), None) if normal is None else normal
     try:
         if regulariser is None:
-            covariance = sigma ** 2 * np.linalg.inv(jacobian @ jacobian.T)
+            covariance = sigma ** 2 * (_inverse(information) if inverse is None else inverse)
         else:
-            covariance = np.linalg.inv(jacobian @ jacobian.T / sigma ** 2
-                                       + regulariser.precision)
+            covariance = _inverse(information / sigma ** 2 + regulariser.precision)
     except np.linalg.LinAlgError:
+        covariance = None
+    # A singular problem (samples on a line) leaves rounding noise, even negative
+    # variances, in the inverse: report no uncertainty bound at all rather than those.
+    # For a positive definite matrix the product of the largest diagonals of it and of
+    # its inverse is a lower bound of its condition number.
+    singular = covariance is None or not np.all(covariance.diagonal() > 0.0) or (
+        regulariser is None and float(information.diagonal().max())
+        * float(covariance.diagonal().max()) / sigma ** 2 > _SINGULAR_CONDITION)
+    if singular:
         covariance = np.full((model.size, model.size), np.inf)
-    centre, _, _ = model.unpack(parameters)
-    unit_matrix = model.unit_matrix(parameters)
-    raw_matrix = unit_matrix / scale
+    centre, shape_matrix, fitted_radius = model.unpack(parameters)
+    raw_matrix = shape_matrix / (fitted_radius * scale)
     offset = centre_shift + scale * centre
-    radius = float(np.linalg.det(raw_matrix) ** (-1.0 / dim))
+    eigen = result.get('eigen')
+    if eigen is not None and fitted_radius > 0.0:
+        # det(M / (R s)) = det(M) / (R s)^dim and the gains of raw_matrix are the
+        # eigenvalues of M over R s: no further decomposition is needed.
+        values = eigen[0]
+        radius = float(fitted_radius * scale * math.prod(values.tolist()) ** (-1.0 / dim))
+        gain_ratio = float(values[-1] / values[0])
+    else:
+        eigen = None
+        radius = float(np.linalg.det(raw_matrix) ** (-1.0 / dim))
+        gains = np.linalg.eigvalsh(_symmetrise(raw_matrix))
+        gain_ratio = float(gains[-1] / gains[0])
     output_field = field if field is not None else radius
     output_matrix = output_field * raw_matrix
     offset_covariance = scale ** 2 * covariance[:dim, :dim]
-    offset_stddev = np.sqrt(np.clip(np.diag(offset_covariance), 0.0, np.inf))
-    radius_gradient = model.radius_gradient(parameters)
-    with np.errstate(invalid='ignore'):
+    offset_stddev = np.sqrt(np.maximum(offset_covariance.diagonal(), 0.0))
+    radius_gradient = model.radius_gradient(parameters, eigen)
+    if singular:
+        with np.errstate(invalid='ignore'):
+            radius_variance = float(radius_gradient @ covariance @ radius_gradient)
+    else:
         radius_variance = float(radius_gradient @ covariance @ radius_gradient)
     # A singular fit (a flat ring seen as a sphere) has no finite radius uncertainty.
     radius_stddev = (scale * math.sqrt(max(radius_variance, 0.0))
                      if math.isfinite(radius_variance) else math.inf)
-    occupied = occupied_cells(directions.T)
-    coverage = float(np.mean(occupied))
+    # The directions are unit vectors by construction (finite parameters, finite samples).
+    occupied = occupied_unit_columns(directions)
+    coverage = np.count_nonzero(occupied) / occupied.size
     hint = hint_from_cells(occupied)
-    relative_rms = float(np.sqrt(np.mean(residual ** 2))) * scale / radius
+    relative_rms = math.sqrt(float(residual @ residual) / len(residual)) * scale / radius
     extra.update({
         'radius': radius, 'radius_stddev': radius_stddev, 'noise_sigma': sigma * scale,
         'inliers': inlier_count, 'outliers': count - inlier_count,
@@ -1171,7 +1442,12 @@ def _finish(result, sensor, dim, field, centre_shift, scale, count, gates, extra
     # its gate is taken against the whole field, as a 3D magnetometer's is.
     total_ratio = math.hypot(1.0, parameters[-1]) if model.leakage else 1.0
     reason, gate = _check_gates(gates, inlier_count, count, model.size, coverage,
-                                relative_rms, offset, radius, raw_matrix, hint, total_ratio)
+                                relative_rms, offset, radius, gain_ratio, hint, total_ratio)
+    if singular and regulariser is None:
+        reason = (f'the {model.name} model is not identifiable from these samples '
+                  '(singular covariance)')
+        gate = 'degenerate'
+
     if prior is not None and not gate:
         offset_sigmas = np.sqrt(np.clip(np.linalg.eigvalsh(offset_covariance), 0.0, np.inf))
         observed = int(np.count_nonzero(offset_sigmas < PRIOR_MAX_OFFSET_STD * radius))
@@ -1203,10 +1479,11 @@ def _symmetrise(matrix):
 
 
 def _check_gates(gates, inlier_count, count, parameter_count, coverage, relative_rms,
-                 offset, radius, raw_matrix, hint, total_ratio=1.0):
+                 offset, radius, matrix_ratio, hint, total_ratio=1.0):
     """
     Return (reason, gate name) of the first failed gate, or ('', '') when all pass.
 
+    ``matrix_ratio`` is the largest over the smallest principal gain of the raw matrix.
     ``total_ratio`` is the whole field over the fitted radius (a tilt-compensated planar
     fit's radius is the horizontal field): the residual gate is taken against the whole.
     """
@@ -1222,12 +1499,10 @@ def _check_gates(gates, inlier_count, count, parameter_count, coverage, relative
         return (f'residual {total_rms:.1%} > {gates["max_rms_residual"]:.1%} of the '
                 + ('field' if total_ratio == 1.0 else 'total field (tilt-compensated)'),
                 'max_rms_residual')
-    offset_ratio = float(np.linalg.norm(offset)) / radius
+    offset_ratio = math.sqrt(float(offset @ offset)) / radius
     if gates['max_offset_ratio'] is not None and offset_ratio > gates['max_offset_ratio']:
         return (f'offset {offset_ratio:.1f}x the field > {gates["max_offset_ratio"]:.1f}x',
                 'max_offset_ratio')
-    gains = np.linalg.eigvalsh(_symmetrise(raw_matrix))
-    matrix_ratio = float(gains[-1] / gains[0])
     if gates['max_matrix_ratio'] is not None and matrix_ratio > gates['max_matrix_ratio']:
         return (f'matrix gain ratio {matrix_ratio:.2f} > {gates["max_matrix_ratio"]:.2f}',
                 'max_matrix_ratio')
