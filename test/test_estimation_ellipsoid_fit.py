@@ -268,3 +268,47 @@ def test_regularised_planar_fit_with_ups_names_a_prior_held_leakage():
     assert held.extra['poorly_observed'] == ['leakage']
     assert held.reason == 'poorly observed: leakage'
     assert np.all(np.abs(held.offset - COMPASS_OFFSET) < 4.0 * held.offset_stddev)
+
+
+def test_auto_refuses_a_sphere_that_soft_iron_bends():
+    # A quarter of the sphere with 10 % soft iron (the magnetic-disturbance bag had 5 % on a
+    # sixth and its sphere sat 5.8 uT off, 45 of its own 1-sigma): the sphere leaves a
+    # residual the full ellipsoid does not, so auto fits the full ellipsoid, honestly.
+    ratios = []
+    for seed in range(6):
+        rng = np.random.default_rng(seed)
+        matrix = synthetic.soft_iron_matrix(rng, 0.1)
+        samples = synthetic.make_samples(synthetic.wrist_directions(1500, rng, angle_deg=35.0),
+                                         OFFSET, matrix, FIELD, NOISE, rng)
+        sphere = fit_calibration(samples.raw, 'mag', model='sphere')
+        estimate = fit_calibration(samples.raw, 'mag')
+        assert estimate.model == 'full' and estimate.accepted
+        assert 'soft iron' in estimate.reason
+        sphere_error = np.linalg.norm(sphere.offset - OFFSET)
+        assert np.linalg.norm(estimate.offset - OFFSET) < sphere_error / 2.0
+        ratios.append(np.abs(estimate.offset - OFFSET) / estimate.offset_stddev)
+    assert np.sqrt(np.mean(np.square(ratios))) < 2.0
+
+
+def test_a_misfitting_sphere_without_an_identifiable_ellipsoid_is_rejected():
+    from calib3d_ros.estimation.ellipsoid_fit import _replace_misfit, FitError
+    rng = np.random.default_rng(3)
+    samples = synthetic.make_samples(synthetic.full_sphere_directions(500, rng), OFFSET,
+                                     np.eye(3), FIELD, NOISE, rng)
+    sphere = fit_calibration(samples.raw, 'mag', model='sphere')
+    full = fit_calibration(samples.raw, 'mag', model='full')
+    full.offset_stddev = np.full(3, 0.1 * FIELD)
+
+    def unidentifiable():
+        return full
+
+    def failing():
+        raise FitError('not positive definite')
+
+    for fit_full in (unidentifiable, failing):
+        simple = fit_calibration(samples.raw, 'mag', model='sphere')
+        result = _replace_misfit(simple, (1.6, 70.0), fit_full)
+        assert result is simple and not result.accepted
+        assert result.extra['gate'] == 'misfit'
+        assert '1.60x the residual' in result.reason and 'soft iron' in result.reason
+    assert 'not identifiable yet' in _replace_misfit(sphere, (1.6, 70.0), unidentifiable).reason

@@ -53,6 +53,7 @@ import numpy as np
 from scipy.linalg import lapack as _lapack
 from scipy.linalg.blas import dgemm as _dgemm
 from scipy.optimize import least_squares
+from scipy.special import fdtri
 
 SPATIAL_MODELS = ('offset', 'sphere', 'axis', 'full')
 PLANAR_MODELS = ('offset', 'circle', 'ellipse')
@@ -78,6 +79,15 @@ AUTO_MAX_GAIN_STD = 0.002
 # With a known field a free radius must beat that prior clearly to be worth fitting.
 AUTO_MAX_GAIN_STD_KNOWN_FIELD = 0.002
 AUTO_MIN_COVERAGE = {'full': 0.2, 'ellipse': 0.5}
+# A simpler model is refused by a lack-of-fit F-test against the full ellipsoid's start
+# (false-alarm probability below) when it also leaves a residual this much larger: soft
+# iron that a sphere absorbs into its offset (5 % of soft iron on a sixth of the sphere put
+# a sphere's offset 5.8 uT off, 45 of its own 1-sigma). The full ellipsoid is then taken
+# if its predicted offset 1-sigma stays under AUTO_MAX_MISFIT_OFFSET_STD of the field;
+# otherwise the fit is rejected: no model the samples support fits them.
+AUTO_MISFIT_FALSE_ALARM = 1e-3
+AUTO_MISFIT_MIN_RATIO = 1.05
+AUTO_MAX_MISFIT_OFFSET_STD = 0.03
 
 _HUBER_K = 1.5
 _TRIM_K = 3.5
@@ -242,7 +252,45 @@ def fit_calibration(samples, sensor, model='auto', field=None, noise_sigma=None,
                                  up_columns, leakage_prior)
     except FitError as error:
         return _rejected(sensor, dim, field, count, str(error), 'degenerate', extra)
-    return _finish(result, sensor, dim, field, centre, scale, count, gate_values, extra)
+    estimate = _finish(result, sensor, dim, field, centre, scale, count, gate_values,
+                       dict(extra))
+    misfit = result.get('misfit')
+    if misfit is None:
+        return estimate
+    return _replace_misfit(estimate, misfit, lambda: _finish(
+        _fit_normalised(normalised, dim, 'full', field, scale, noise_sigma, robust, refine),
+        sensor, dim, field, centre, scale, count, gate_values, dict(extra)))
+
+
+def _replace_misfit(simple, misfit, fit_full):
+    """
+    Return the full ellipsoid for a simpler model that misfits, or the simpler one rejected.
+
+    ``misfit`` is ``(residual ratio, F statistic)`` of the simpler model against the full
+    ellipsoid's start; ``fit_full()`` fits the full model.
+    """
+    ratio, statistic = misfit
+    found = (f'the {simple.model} leaves {ratio:.2f}x the residual of a full ellipsoid '
+             f'(F = {statistic:.0f}): soft iron it cannot model')
+    try:
+        full = fit_full()
+    except FitError:
+        full = None
+    if full is not None and full.accepted:
+        relative_std = float(np.max(full.offset_stddev)) / full.field
+        if relative_std < AUTO_MAX_MISFIT_OFFSET_STD:
+            full.extra['model_note'] = found
+            note = f'full chosen: {found}'
+            full.reason = note if not full.reason else f'{note}; {full.reason}'
+            return full
+        found += (f', and a full ellipsoid is not identifiable yet (offset 1-sigma '
+                  f'{relative_std:.1%} of the field)')
+    elif full is not None:
+        found += f', and the full ellipsoid is rejected too ({full.reason})'
+    simple.status = 'rejected'
+    simple.extra['gate'] = 'misfit'
+    simple.reason = found + (f'; {simple.extra["hint"]}' if simple.extra.get('hint') else '')
+    return simple
 
 
 def algebraic_sphere(samples):
@@ -1285,6 +1333,8 @@ def _fit_normalised(points, dim, model_name, field, scale, noise_sigma, robust, 
         known_radius = field / scale
     note = ''
     normalised_sigma = None if noise_sigma is None else noise_sigma / scale
+    check_misfit = (model_name == 'auto' and dim == 3 and not leaky and prior is None
+                    and known_radius is None)
     if model_name == 'auto':
         model_name, note = _choose_model(starts, known_radius, normalised_sigma, up_columns,
                                          leakage_prior)
@@ -1334,12 +1384,56 @@ def _fit_normalised(points, dim, model_name, field, scale, noise_sigma, robust, 
         if failures:
             note = '; '.join([note] + failures if note else failures)
         _, residual, weights, jacobian, directions, steps, normal = solution
+        misfit = None
+        if check_misfit and name in ('axis', 'sphere'):
+            misfit = _lack_of_fit(starts, model, parameters)
         return {'model': model, 'parameters': parameters, 'residual': residual,
                 'weights': weights, 'jacobian': jacobian, 'directions': directions,
                 'steps': steps, 'normal': normal, 'eigen': eigen, 'note': note,
-                'noise_sigma': normalised_sigma,
+                'noise_sigma': normalised_sigma, 'misfit': misfit,
                 'prior': prior, 'leakage_prior': leakage_bound}
     raise FitError('; '.join(failures))
+
+
+def _lack_of_fit(starts, model, parameters):
+    """
+    Return ``(residual ratio, F)`` when the fitted simpler ``model`` misfits, else None.
+
+    On the starts' subsample, the fitted model's orthogonal residual against that of the
+    full ellipsoid fitted there (Gauss-Newton from its closed-form start, which on part of
+    the sphere fits worse than a sphere), over the full fit's inliers: nested least-squares
+    models, so the extra residual of the simpler one per extra parameter, over the full
+    one's residual per degree of freedom, is F-distributed when the simpler model is right.
+    """
+    full = _Model('full', 3)
+    try:
+        centre, unit_matrix = starts.get('full')
+        full_parameters, _ = _iterate(starts.columns, full, full.pack(centre, unit_matrix),
+                                      starts.robust, starts.robust, start_only=True)
+    except FitError:
+        return None
+    full_centre, full_shape, full_radius = full.unpack(full_parameters)
+    if not np.all(np.isfinite(full_parameters)) or not full_radius > 0.0:
+        return None
+    full_residual = _orthogonal_residual(starts.columns, full_centre, full_shape / full_radius)
+    centre, shape_matrix, radius = model.unpack(parameters)
+    residual = _orthogonal_residual(starts.columns, centre, shape_matrix / radius)
+    if starts.robust:
+        keep = _within_five_sigma(full_residual)
+        residual, full_residual = residual[keep], full_residual[keep]
+    count = residual.size
+    extra_parameters = full.size - model.size
+    if count <= full.size + 10:
+        return None
+    simple_rss, full_rss = float(residual @ residual), float(full_residual @ full_residual)
+    if not full_rss > 0.0 or simple_rss <= full_rss:
+        return None
+    ratio = math.sqrt(simple_rss / full_rss)
+    statistic = ((simple_rss - full_rss) / extra_parameters) / (full_rss / (count - full.size))
+    critical = float(fdtri(extra_parameters, count - full.size, 1.0 - AUTO_MISFIT_FALSE_ALARM))
+    if ratio < AUTO_MISFIT_MIN_RATIO or statistic < critical:
+        return None
+    return ratio, statistic
 
 
 def _prior_start(model, prior, centre, unit_matrix):
