@@ -44,6 +44,27 @@ def test_hip_walk_is_calibrated_with_a_bounded_heading_error(name, seed):
     assert np.percentile(errors, 95) < 5.0
 
 
+@pytest.mark.parametrize('name, seed', [('hip_walk_loop', 5), ('hip_out_and_back', 3)])
+def test_band_reports_what_it_does_not_know_about_the_offset_along_the_ring_axis(name, seed):
+    # A fresh board's walk: the fit holds the offset along the ring's axis at its prior to
+    # stay put between refits, but that prior is no knowledge of the board's hard iron, and
+    # the reported 1-sigma must say so (it claimed 1-2 uT with the truth 15-25 uT away).
+    recording = simulate_scenario(name, seed)
+    calibrator = make_calibrator(CalibratorConfig.default('mag'))
+    nearest = np.clip(np.searchsorted(recording.imu_t, recording.mag_t), 0,
+                      recording.imu_t.size - 1)
+    for t, sample, up in zip(recording.mag_t, recording.mag, recording.accel[nearest]):
+        calibrator.add_sample(t, sample, up=up)
+        calibrator.update(t)
+    estimate = calibrator.estimate
+    assert estimate.extra.get('band')
+    error = estimate.offset - recording.true_calibration['mag'].offset
+    axis_sigma = estimate.extra['axis_offset_stddev']
+    assert axis_sigma > 10e-6
+    normalised = error / estimate.offset_stddev
+    assert np.all(np.abs(normalised) < 3.0), normalised
+
+
 def test_band_offset_sigma_is_honest_on_the_observed_components():
     ratios = []
     for seed in range(12):

@@ -517,6 +517,12 @@ class OnlineCalibrator:
             # On a flat ring the unregularised candidate is a sphere slid along the normal.
             return candidate if candidate.accepted and not ring.planar() else band
         band.extra['band'] = True
+        # What is known along the axis: the reference's own uncertainty there, at most a
+        # fresh board's hard iron.
+        known_sigma = FRESH_BAND_OFFSET_SIGMA * radius
+        if reference is not None:
+            known_sigma = min(known_sigma, _sigma_along(reference, ring.axis))
+        _report_axis_uncertainty(band, ring.axis, offset_sigma * radius, known_sigma)
         _align_to_gravity(band, samples, ups, self.gravity_calibration)
         return band
 
@@ -610,6 +616,39 @@ class OnlineCalibrator:
                 self._hints.clear()
             hint = self._hints[mask] = hint_from_cells(occupied)
         return float(np.mean(occupied)), hint
+
+
+def _sigma_along(estimate, axis):
+    """Return the offset 1-sigma of ``estimate`` along the unit ``axis`` (inf if unknown)."""
+    covariance = estimate.covariance
+    if covariance is None or np.shape(covariance) != (3, 3):
+        stddev = np.asarray(estimate.offset_stddev, dtype=float)
+        if stddev.shape != (3,):
+            return math.inf
+        covariance = np.diag(stddev ** 2)
+    variance = float(axis @ np.asarray(covariance, dtype=float) @ axis)
+    return math.sqrt(variance) if math.isfinite(variance) and variance >= 0.0 else math.inf
+
+
+def _report_axis_uncertainty(estimate, axis, assumed_sigma, known_sigma):
+    """
+    Replace the prior a band fit held its offset along the ring axis with, in its covariance.
+
+    The fit holds that offset at the reference's with ``assumed_sigma`` so that refits stay
+    put, but the reference knows it only to ``known_sigma`` (a fresh board: its hard iron).
+    What the samples seem to add along the axis (the rocking's curvature) rests on the shape
+    prior and proved no knowledge: on simulated walks the fit said 1-2 uT there with the
+    truth 15-25 uT away. So the variance along the axis becomes the known prior's.
+    """
+    if not known_sigma > assumed_sigma or estimate.covariance is None:
+        return
+    covariance = np.asarray(estimate.covariance, dtype=float)
+    posterior = float(axis @ covariance @ axis)
+    if not math.isfinite(posterior):
+        return
+    estimate.covariance = covariance + (known_sigma ** 2 - posterior) * np.outer(axis, axis)
+    estimate.offset_stddev = np.sqrt(np.maximum(np.diag(estimate.covariance), 0.0))
+    estimate.extra['axis_offset_stddev'] = known_sigma
 
 
 def _align_to_gravity(estimate, samples, ups, gravity_calibration):

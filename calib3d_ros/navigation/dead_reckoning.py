@@ -75,8 +75,9 @@ PARAMETERS = (
                   'reject the magnetometer when its inclination is off by more (rad)',
                   0.001, 1.5),
     ParameterSpec('filter.mag_max_relative_stddev', 'mag_max_relative_stddev', 0.25,
-                  'leave out magnetometer readings whose covariance gives a 1-sigma above '
-                  'this fraction of |B| (calibration_node: not calibrated yet)', 1e-3, 1e6),
+                  'leave out magnetometer readings whose covariance gives their horizontal '
+                  'part a 1-sigma above this fraction of |B| (calibration_node: not '
+                  'calibrated yet)', 1e-3, 1e6),
     ParameterSpec('filter.planar_mag_inclination', 'planar_mag_inclination', 1.183,
                   'field inclination (rad, + down) assumed to tilt-compensate a 2D compass',
                   -1.5, 1.5),

@@ -16,10 +16,10 @@ the attitude as a unit quaternion (body to ENU) and, optionally, a residual gyro
   is used, so a magnetic disturbance can only pull the heading, never the tilt. The update
   is gated when the field magnitude or its inclination deviates from the learned reference
   (disturbance rejection). A 2D compass (z = NaN) is completed from the filter's tilt and the
-  expected inclination. A reading whose covariance gives a 1-sigma above
-  ``mag_max_relative_stddev`` of its magnitude is not used at all: the calibration node says
-  so of a magnetometer it has not calibrated yet, whose raw heading can be off by tens of
-  degrees.
+  expected inclination. A reading whose covariance gives its horizontal part a 1-sigma
+  above ``mag_max_relative_stddev`` of its magnitude is not used at all: the calibration
+  node says so of a magnetometer it has not calibrated yet, whose raw heading can be off by
+  tens of degrees.
   When trusted readings arrive after such ones (a calibration was accepted upstream), the
   heading and the field reference start again from them.
 
@@ -161,19 +161,29 @@ def tilt_quaternion_from_accel(accel):
     return rotation_vector_to_quaternion(axis / sin_angle * math.atan2(sin_angle, cos_angle))
 
 
-def relative_stddev(field, covariance):
+def relative_stddev(field, covariance, body_to_world=None):
     """
-    Return a magnetometer reading's 1-sigma as a fraction of its magnitude.
+    Return the 1-sigma of a magnetometer reading's horizontal part over its magnitude.
 
-    The 1-sigma is the root of the mean variance over the measured axes (x, y for a 2D
-    compass, z = NaN). It does not depend on how the board is turned, so a magnet (a larger
-    field) never raises it. Non-finite or negative variance: infinity.
+    The covariance is turned into the world frame with ``body_to_world`` (without one the
+    body's x-y plane stands for the horizontal, as for a foot lying flat) and its largest
+    horizontal variance taken: a calibration that cannot tell the vertical offset (a band)
+    still gives a heading. The magnitude is the whole field, or a 2D compass's measured x-y
+    (z = NaN), so that neither how the board is turned nor a magnet (a larger field) raises
+    the figure. Non-finite or negative variance: infinity.
     """
-    dim = 2 if math.isnan(float(field[2])) else 3
+    planar = math.isnan(float(field[2]))
     covariance = np.asarray(covariance, dtype=float).reshape(3, 3)
-    variance = float(np.trace(covariance[:dim, :dim])) / dim
-    magnitude = math.sqrt(float(field[:dim] @ field[:dim]))
-    if not math.isfinite(variance) or variance < 0.0:
+    if planar:
+        covariance = covariance.copy()
+        covariance[2, :] = covariance[:, 2] = 0.0
+    if body_to_world is not None:
+        covariance = body_to_world @ covariance @ body_to_world.T
+    a, b, d = float(covariance[0, 0]), float(covariance[0, 1]), float(covariance[1, 1])
+    variance = 0.5 * (a + d) + math.sqrt(0.25 * (a - d) ** 2 + b * b)
+    measured = field[:2] if planar else field
+    magnitude = math.sqrt(float(measured @ measured))
+    if not math.isfinite(variance) or min(a, d) < 0.0:
         return math.inf
     if magnitude <= 0.0:
         return math.inf if variance > 0.0 else 0.0
@@ -328,7 +338,8 @@ class OrientationFilter:
             return False
         planar = not math.isfinite(field[2])
         if covariance is not None:
-            if relative_stddev(field, covariance) > self.config.mag_max_relative_stddev:
+            if relative_stddev(field, covariance, self._matrix) \
+                    > self.config.mag_max_relative_stddev:
                 self.mag_untrusted += 1
                 self._mag_untrusted_seen = True
                 return False
