@@ -38,3 +38,4 @@
       max_rms_residual: 0.03
       disturbance_tolerance: 0.15 # a magnet or steel nearby: samples kept out, fit kept
       saturation: 0.0013          # 13 gauss
+      soft_iron_sigma: 0.03       # soft iron a sphere fit leaves out, in its 1-sigma

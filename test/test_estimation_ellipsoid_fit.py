@@ -312,3 +312,23 @@ def test_a_misfitting_sphere_without_an_identifiable_ellipsoid_is_rejected():
         assert result.extra['gate'] == 'misfit'
         assert '1.60x the residual' in result.reason and 'soft iron' in result.reason
     assert 'not identifiable yet' in _replace_misfit(sphere, (1.6, 70.0), unidentifiable).reason
+
+
+@pytest.mark.parametrize('angle_deg', [15.0, 45.0])
+def test_soft_iron_a_sphere_leaves_out_is_in_its_reported_sigma(angle_deg):
+    # Caps of a board with 10 % soft iron: the sphere's offset trades with the shape, and
+    # its noise-only 1-sigma is tens of times too small; with the soft iron's size given
+    # (about 5 % per shape coordinate for this strength) the error matches the 1-sigma.
+    plain, informed = [], []
+    for seed in range(12):
+        rng = np.random.default_rng(seed)
+        matrix = synthetic.soft_iron_matrix(rng, 0.1)
+        samples = synthetic.make_samples(
+            synthetic.wrist_directions(1500, rng, angle_deg=angle_deg), OFFSET, matrix,
+            FIELD, NOISE, rng)
+        for ratios, sigma in ((plain, None), (informed, 0.05)):
+            estimate = fit_calibration(samples.raw, 'mag', model='sphere',
+                                       soft_iron_sigma=sigma)
+            ratios.extend((estimate.offset - OFFSET) / estimate.offset_stddev)
+    assert np.sqrt(np.mean(np.square(plain))) > 10.0
+    assert 0.7 < np.sqrt(np.mean(np.square(informed))) < 1.5

@@ -31,7 +31,8 @@ class CalibratorConfig:
     dead reckoning's ``filter.planar_mag_inclination``) with its 1-sigma
     ``planar_inclination_sigma`` is a prior on the tilt leakage of a 2D compass fit (mag
     only; 0 = the leakage from the data alone, which a fit of a few dozen samples with little
-    sway gets wrong, even its sign).
+    sway gets wrong, even its sign). ``soft_iron_sigma`` is the soft iron a sphere or axis
+    fit leaves out (ellipsoid_fit.fit_calibration), taken into its reported uncertainty.
     """
 
     sensor: str
@@ -55,6 +56,7 @@ class CalibratorConfig:
     display_scale: float = 1e6
     planar_inclination: float = 1.183
     planar_inclination_sigma: float = 0.05
+    soft_iron_sigma: float = 0.0
 
     @classmethod
     def default(cls, sensor):
@@ -69,7 +71,10 @@ class CalibratorConfig:
         if sensor == 'mag':
             # 1 % of the field between samples (twice the noise) and 50 samples: a walking
             # band (a ring of ~2 pi x the horizontal field) then fills within a lap.
-            return cls(sensor='mag', min_separation=0.01, min_samples=50)
+            # Soft iron of a few % (SENSORS.md: LSM303DLH, HMC6352 boards): what a sphere
+            # fitted to part of the sphere cannot see, in its reported 1-sigma.
+            return cls(sensor='mag', min_separation=0.01, min_samples=50,
+                       soft_iron_sigma=0.03)
         if sensor == 'gyro':
             return cls(sensor='gyro', model='gyro', window_size=3000, refit_period_s=1.0,
                        min_samples=200, min_coverage=0.0, max_rms_residual=0.0,
@@ -100,6 +105,8 @@ class CalibratorConfig:
                f'known_field must be >= 0 (0 = unknown), not {self.known_field}')
         _check(10 <= self.min_samples <= self.window_size,
                f'min_samples must be within 10..window_size, not {self.min_samples}')
+        _check(self.soft_iron_sigma >= 0.0,
+               f'soft_iron_sigma must be >= 0, not {self.soft_iron_sigma}')
         _check(0.0 <= self.min_coverage <= 1.0,
                f'min_coverage must be within 0..1, not {self.min_coverage}')
         _check(self.max_offset_ratio >= 0.0,

@@ -167,7 +167,7 @@ class FitPrior:
 
 def fit_calibration(samples, sensor, model='auto', field=None, noise_sigma=None,
                     planar=False, robust=True, gates=None, refine='gauss-newton',
-                    prior=None, ups=None, inclination_prior=None):
+                    prior=None, ups=None, inclination_prior=None, soft_iron_sigma=None):
     """
     Fit a calibration to raw samples and say how far it can be trusted.
 
@@ -188,6 +188,11 @@ def fit_calibration(samples, sensor, model='auto', field=None, noise_sigma=None,
     (non-finite, or more than 60 deg from z; counted in ``extra['dropped_no_up']``).
     ``inclination_prior`` ``(inclination_rad, sigma_rad)`` (positive down, needs ``ups``) is
     a Gaussian prior on the leakage ``q = -tan(inclination)``.
+    ``soft_iron_sigma`` (dimensionless, e.g. 0.02; None = 0): the soft iron a sphere or
+    axis model leaves out is taken to be this large per shape coordinate (a gain ratio or a
+    coupling), and what it can move the fitted parameters by joins their covariance. On
+    full coverage that is nothing; on a cap the offset trades with the shape, and a sphere's
+    1-sigma without it is the noise's alone while soft iron puts its offset far off.
 
     Returns a CalibrationEstimate; a fit that fails a gate has ``status='rejected'`` and a
     human ``reason``. Raises ValueError on malformed arguments (shape, model, field).
@@ -211,6 +216,9 @@ def fit_calibration(samples, sensor, model='auto', field=None, noise_sigma=None,
             raise ValueError(f'field must be a positive finite number, not {field}')
     if noise_sigma is not None and not (np.isfinite(noise_sigma) and noise_sigma > 0.0):
         raise ValueError(f'noise_sigma must be positive and finite, not {noise_sigma}')
+    if soft_iron_sigma is not None and not (np.isfinite(soft_iron_sigma)
+                                            and soft_iron_sigma >= 0.0):
+        raise ValueError(f'soft_iron_sigma must be finite and >= 0, not {soft_iron_sigma}')
     if refine not in ('gauss-newton', 'scipy'):
         raise ValueError(f"refine must be 'gauss-newton' or 'scipy', not {refine!r}")
     leakage_prior = _leakage_prior_values(inclination_prior)
@@ -249,7 +257,7 @@ def fit_calibration(samples, sensor, model='auto', field=None, noise_sigma=None,
     try:
         result = _fit_normalised(normalised, dim, model, field, scale, noise_sigma, robust,
                                  refine, _NormalisedPrior.of(prior, centre, scale),
-                                 up_columns, leakage_prior)
+                                 up_columns, leakage_prior, soft_iron_sigma)
     except FitError as error:
         return _rejected(sensor, dim, field, count, str(error), 'degenerate', extra)
     estimate = _finish(result, sensor, dim, field, centre, scale, count, gate_values,
@@ -1311,7 +1319,7 @@ def _choose_model(starts, known_radius, noise_sigma, up_columns=None, leakage_pr
 
 
 def _fit_normalised(points, dim, model_name, field, scale, noise_sigma, robust, refine,
-                    prior=None, up_columns=None, leakage_prior=None):
+                    prior=None, up_columns=None, leakage_prior=None, soft_iron_sigma=None):
     """
     Fit in normalised coordinates; return a dict of the solution and its diagnostics.
 
@@ -1387,12 +1395,46 @@ def _fit_normalised(points, dim, model_name, field, scale, noise_sigma, robust, 
         misfit = None
         if check_misfit and name in ('axis', 'sphere'):
             misfit = _lack_of_fit(starts, model, parameters)
+        unmodelled = None
+        if soft_iron_sigma and prior is None and not leaky:
+            unmodelled = _unmodelled_shape_covariance(starts.columns, model, parameters,
+                                                      soft_iron_sigma)
         return {'model': model, 'parameters': parameters, 'residual': residual,
                 'weights': weights, 'jacobian': jacobian, 'directions': directions,
                 'steps': steps, 'normal': normal, 'eigen': eigen, 'note': note,
-                'noise_sigma': normalised_sigma, 'misfit': misfit,
+                'noise_sigma': normalised_sigma, 'misfit': misfit, 'unmodelled': unmodelled,
                 'prior': prior, 'leakage_prior': leakage_bound}
     raise FitError('; '.join(failures))
+
+
+def _unmodelled_shape_covariance(columns, model, parameters, sigma):
+    """
+    Return the covariance the shape terms ``model`` leaves out add to its parameters.
+
+    Nested models: fitting the simpler one to data with shape coordinates ``s`` moves its
+    parameters by ``-A s``, ``A`` the regression of the richest model's extra Jacobian rows
+    on its own (the alias matrix of the two). With ``s`` of 1-sigma ``sigma`` each, that
+    adds ``sigma^2 A A^T``. None when nothing is left out (the richest model).
+    """
+    dim = model.dim
+    richest = _Model('full' if dim == 3 else 'ellipse', dim)
+    own_shapes = model.basis.shape[1]
+    if own_shapes >= richest.basis.shape[1]:
+        return None
+    centre, shape_matrix, radius = model.unpack(parameters)
+    _, jacobian, _ = richest.residual_and_jacobian(
+        columns, richest.pack(centre, shape_matrix / radius))
+    # The richest model's parameters: c, R, then its shapes, whose leading ones are the
+    # simpler model's. A known radius (the offset model) is no parameter and no source.
+    own = list(range(dim)) if model.fixed_radius is not None else list(
+        range(dim + 1 + own_shapes))
+    left_out = list(range(dim + 1 + own_shapes, richest.size))
+    information = _gram(jacobian)
+    try:
+        alias = _solve(information[np.ix_(own, own)], information[np.ix_(own, left_out)])
+    except np.linalg.LinAlgError:
+        return None
+    return sigma ** 2 * (alias @ alias.T)
 
 
 def _lack_of_fit(starts, model, parameters):
@@ -1483,6 +1525,9 @@ def _finish(result, sensor, dim, field, centre_shift, scale, count, gates, extra
         * float(covariance.diagonal().max()) / sigma ** 2 > _SINGULAR_CONDITION)
     if singular:
         covariance = np.full((model.size, model.size), np.inf)
+    elif result.get('unmodelled') is not None:
+        covariance = covariance + result['unmodelled']
+        extra['soft_iron_sigma'] = True
     centre, shape_matrix, fitted_radius = model.unpack(parameters)
     raw_matrix = shape_matrix / (fitted_radius * scale)
     offset = centre_shift + scale * centre

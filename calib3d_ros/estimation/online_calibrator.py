@@ -481,7 +481,8 @@ class OnlineCalibrator:
         tilt = {} if self._dim != 2 else planar_fit_arguments(ups, self.config)
         candidate = fit_calibration(samples, self.config.sensor, model=self.config.model,
                                     field=self.config.field_or_none, planar=self._dim == 2,
-                                    gates=gates, **tilt)
+                                    gates=gates, soft_iron_sigma=self.config.soft_iron_sigma
+                                    or None, **tilt)
         ring = ring_geometry(samples) if self._band_fit_applies() else None
         if ring is None:
             return candidate

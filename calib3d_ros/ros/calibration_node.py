@@ -53,6 +53,8 @@ SENSOR_PARAMETERS = {
                            'parameter filter.planar_mag_inclination', (-1.57, 1.57)),
     'planar_inclination_sigma': ('2D compass only: 1-sigma (rad) of that prior; 0.0 = the '
                                  'leakage from the data alone', (0.0, 1.0)),
+    'soft_iron_sigma': ('soft iron (per gain ratio or coupling) a sphere or axis fit leaves '
+                        'out, taken into its reported uncertainty; 0.0 = none', (0.0, 1.0)),
 }
 NODE_PARAMETERS = {
     'calibration_file': ('calibration YAML loaded at start and saved atomically; empty: '
