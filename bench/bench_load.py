@@ -5,7 +5,7 @@ For each configuration (N boards through ``calibration_node``, then the same N b
 the pass-through ``bench/relay_node.py``, typed and raw) the script starts, per board and each
 in its own process: a sink (subscribes the calibrated topics), the node under test in
 namespace ``/boardK``, and a publisher that plays a synthetic distorted stream of a board turning
-through all orientations with pauses. It measures, over the same window for both kinds:
+through all orientations with pauses. It measures, over the same window for every kind:
 
 - messages lost: publisher stamps (every stamp is unique) that never reached the sink;
 - end-to-end latency: DDS receive time at the sink minus the header stamp, which the nodes
@@ -366,7 +366,7 @@ def write_report(results, args, path):
         f'{os.cpu_count()} cores. Each board: Imu at the offered rate + MagneticField at a '
         'tenth of it, from its own publisher process, its own node process, its own sink '
         f'process (all Python, Fast DDS, LOCALHOST, domain {BENCH_DOMAIN_ID}). Measured over '
-        f'{args.duration - args.warmup:g} s after a {args.warmup:g} s warm-up; both kinds in '
+        f'{args.duration - args.warmup:g} s after a {args.warmup:g} s warm-up; all kinds in '
         'the same run, one after the other, on the same synthetic stream.',
         '',
         '| node | boards | IMU rate offered | msgs sent | lost | delivered IMU rate / board | '
@@ -443,7 +443,8 @@ def _reading(results, by_key):
             lines.append(
                 f'  The node grew {grown:.1f} MiB over the window. What it holds is bounded '
                 '(the learning queue at 10,000 samples, the windows at their capacity); '
-                'whether the rest levels off over hours this run is too short to tell.')
+                'this run is too short to see it level off; `bench/bench_memory.py` runs the '
+                'same message path for 40 simulated minutes (`memory.md`).')
         if relay['lost'] / max(relay['sent'], 1) > 0.01:
             lines.append(
                 '  Even the relay loses messages: the machine is saturated (Python rclpy '

@@ -28,7 +28,7 @@ from std_srvs.srv import SetBool, Trigger
 from visualization_msgs.msg import MarkerArray
 
 FLOAT_MAX = 1e300
-REFIT_SWITCH_INTERVAL_S = 0.0005
+REFIT_SWITCH_INTERVAL_S = 0.0002
 # What each per-sensor parameter means, with its allowed range (None: no range).
 SENSOR_PARAMETERS = {
     'enabled': ('calibrate this sensor (false: raw values passed through)', None),
