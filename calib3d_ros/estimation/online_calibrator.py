@@ -523,7 +523,7 @@ class OnlineCalibrator:
         known_sigma = FRESH_BAND_OFFSET_SIGMA * radius
         if reference is not None:
             known_sigma = min(known_sigma, _sigma_along(reference, ring.axis))
-        _report_axis_uncertainty(band, ring.axis, offset_sigma * radius, known_sigma)
+        _report_axis_uncertainty(band, ring.axis, known_sigma)
         _align_to_gravity(band, samples, ups, self.gravity_calibration)
         return band
 
@@ -631,21 +631,22 @@ def _sigma_along(estimate, axis):
     return math.sqrt(variance) if math.isfinite(variance) and variance >= 0.0 else math.inf
 
 
-def _report_axis_uncertainty(estimate, axis, assumed_sigma, known_sigma):
+def _report_axis_uncertainty(estimate, axis, known_sigma):
     """
     Replace the prior a band fit held its offset along the ring axis with, in its covariance.
 
-    The fit holds that offset at the reference's with ``assumed_sigma`` so that refits stay
-    put, but the reference knows it only to ``known_sigma`` (a fresh board: its hard iron).
-    What the samples seem to add along the axis (the rocking's curvature) rests on the shape
-    prior and proved no knowledge: on simulated walks the fit said 1-2 uT there with the
-    truth 15-25 uT away. So the variance along the axis becomes the known prior's.
+    The fit holds that offset at the reference's (with 0.05 of the field once aligned or
+    with a reference) so that refits stay put, but the reference knows it only to
+    ``known_sigma`` (a fresh board: its hard iron). What the samples seem to add along the
+    axis (the rocking's curvature) rests on the shape prior and proved no knowledge: on
+    simulated walks the fit said 1-2 uT there with the truth 15-25 uT away, whatever its
+    prior. So the variance along the axis becomes the known prior's.
     """
-    if not known_sigma > assumed_sigma or estimate.covariance is None:
+    if estimate.covariance is None:
         return
     covariance = np.asarray(estimate.covariance, dtype=float)
     posterior = float(axis @ covariance @ axis)
-    if not math.isfinite(posterior):
+    if not math.isfinite(posterior) or posterior >= known_sigma ** 2:
         return
     estimate.covariance = covariance + (known_sigma ** 2 - posterior) * np.outer(axis, axis)
     estimate.offset_stddev = np.sqrt(np.maximum(np.diag(estimate.covariance), 0.0))
