@@ -4,7 +4,18 @@ The paper's position-error table on simulated hip walks, through evaluate's own 
 For each scenario and seed: simulate the walk, write it as a bag, run ``evaluate_bag``
 (raw / one-off / continuous / cold-start, each a replay of the calibration node's and the
 dead-reckoning node's code) and collect the error as % of distance. Writes
-bench/results/paper_table.md. Usage: ``python bench/bench_paper_table.py [--seeds N]``.
+bench/results/paper_table.md. Usage: ``python bench/bench_paper_table.py [--seeds 7]
+[--no-known-step-length] [--scenarios A,B] [--calibration-params YAML] [--output FILE]``;
+the 2D-compass walks: ``--scenarios compass_2d_walk --seeds 16 --no-known-step-length
+--calibration-params config/calibration_bodyguard.yaml --output
+bench/results/paper_table_compass.md``.
+
+Every walk is also evaluated with the dead reckoning's ``step_length`` set to that walker's
+mean step (distance / heel strikes), as a user sets it after walking a measured distance
+(``--no-known-step-length`` skips it). The simulated walkers differ in speed and step
+frequency but not in how much the trunk bounces, so from the acceleration alone their step
+length is unobservable: on an open path its error is the error. The second table takes it
+out and leaves what the calibration and the heading contribute.
 """
 import argparse
 from concurrent.futures import ProcessPoolExecutor
@@ -82,10 +93,12 @@ def _per_walk_rows(results, index):
 def main(argv=None):
     """Run the walks on two workers and write the results table."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    parser.add_argument('--seeds', type=int, default=5)
+    parser.add_argument('--seeds', type=int, default=7)
     parser.add_argument('--workers', type=int, default=2)
-    parser.add_argument('--known-step-length', action='store_true',
-                        help="also evaluate with each walker's mean step length given")
+    parser.add_argument('--known-step-length', action=argparse.BooleanOptionalAction,
+                        default=True,
+                        help="also evaluate with each walker's mean step length given "
+                             '(default on; the README quotes both tables)')
     parser.add_argument('--scenarios', default=','.join(SCENARIOS),
                         help='comma-separated simulation scenarios (default: the hip walks)')
     parser.add_argument('--calibration-params', default='', metavar='YAML',
@@ -99,7 +112,7 @@ def main(argv=None):
             for scenario in scenarios for seed in range(1, args.seeds + 1)]
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
         results = list(pool.map(evaluate_one, jobs))
-    flag = ' --known-step-length' if args.known_step_length else ''
+    flag = '' if args.known_step_length else ' --no-known-step-length'
     if scenarios != SCENARIOS:
         flag += f' --scenarios {args.scenarios}'
     if args.calibration_params:
