@@ -59,3 +59,32 @@ def test_a_driver_refuses_an_out_of_range_start_parameter_in_one_line(module):
     assert result.returncode == 1
     assert 'Traceback' not in result.stderr
     assert 'refusing to start' in result.stderr and 'poll_period_s' in result.stderr
+
+
+def test_a_publish_caught_by_ctrl_c_is_a_clean_shutdown_and_other_errors_are_not():
+    # rclpy fails a publish in flight once Ctrl-C has shut the context down ("publisher's
+    # context is invalid"): the board nodes' main must exit 0 then, and still raise an
+    # error met while the context is up.
+    import rclpy
+    from calib3d_ros.ros.node_runner import run_node
+
+    class QuietNode:
+        def __init__(self):
+            self.shut = False
+
+        def shutdown(self):
+            self.shut = True
+
+        def destroy_node(self):
+            pass
+
+    def publish_after_shutdown(node):
+        rclpy.shutdown()
+        raise RuntimeError("Failed to publish: publisher's context is invalid")
+
+    def fail_while_running(node):
+        raise RuntimeError('a real bug')
+
+    assert run_node(QuietNode, args=[], spin=publish_after_shutdown) == 0
+    with pytest.raises(RuntimeError, match='a real bug'):
+        run_node(QuietNode, args=[], spin=fail_while_running)

@@ -106,6 +106,10 @@ def main(args=None):
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RuntimeError:
+        # A publish in flight while Ctrl-C shuts the context down: that is the shutdown.
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             node.destroy_node()

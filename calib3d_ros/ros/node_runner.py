@@ -22,6 +22,12 @@ def run_node(node_class, args=None, spin=rclpy.spin):
         spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RuntimeError:
+        # A publish in flight while Ctrl-C shuts the context down fails inside rclpy
+        # ("publisher's context is invalid"): that is the shutdown, not an error. Anything
+        # while the context is still up is.
+        if rclpy.ok():
+            raise
     except (ValueError, InvalidParameterTypeException, InvalidParameterValueException) as error:
         if node is not None:
             raise
