@@ -14,18 +14,18 @@ Run: ``python bench/relay_node.py [--raw] --ros-args -r __ns:=/board0``.
 """
 import sys
 
+from calib3d_ros.ros.calibration_node import DEFAULT_INPUT_QUEUE_DEPTH, sensor_data_qos
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.utilities import remove_ros_args
 from sensor_msgs.msg import Imu, MagneticField
 
 # Same depths as the calibration node's publishers and subscriptions (its default
 # input_queue_depth), so both queue the same way under load.
 OUTPUT_QOS = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
-INPUT_QOS = QoSProfile(depth=50, history=qos_profile_sensor_data.history,
-                       reliability=qos_profile_sensor_data.reliability,
-                       durability=qos_profile_sensor_data.durability)
+INPUT_QOS = sensor_data_qos(DEFAULT_INPUT_QUEUE_DEPTH)
 
 
 class RelayNode(Node):
@@ -46,7 +46,7 @@ class RelayNode(Node):
 def main(args=None):
     """Run the relay until interrupted."""
     args = list(sys.argv if args is None else args)
-    raw = '--raw' in args[:args.index('--ros-args')] if '--ros-args' in args else '--raw' in args
+    raw = '--raw' in remove_ros_args(args)
     rclpy.init(args=[arg for arg in args if arg != '--raw'])
     node = RelayNode(raw=raw)
     try:

@@ -219,17 +219,12 @@ class OrientationFilter:
         self._t = None
         self._last_rate = np.zeros(3)
         self._initialized = False
-        self._heading_initialized = False
         self._accel_average = None
         self._gravity_reference = self.config.gravity
         self._tilt_outliers = 0
         self._turn_rate_average = 0.0
-        self._mag_average = None
         self._mag_t = None
-        self._mag_reference = None
-        self._mag_rejected_for = 0.0
-        self._mag_candidate = None
-        self._mag_untrusted_seen = False
+        self._forget_heading()
         self._next_accel_correction = -math.inf
         self._next_mag_correction = -math.inf
         self.accel_updates = 0
@@ -344,7 +339,9 @@ class OrientationFilter:
                 self._mag_untrusted_seen = True
                 return False
             if self._mag_untrusted_seen:
-                self._restart_heading()
+                # The first trusted reading after untrusted ones: what the heading and the
+                # field reference were built from is not the field calibrated readings show.
+                self._forget_heading()
         field_body = self._complete_planar_field(field) if planar else field
         if field_body is None or not np.all(np.isfinite(field_body)):
             self.rejected_inputs += 1
@@ -369,9 +366,8 @@ class OrientationFilter:
         self._next_mag_correction = t + 1.0 / self.config.correction_rate
         return self._correct_heading(self._mag_average, planar, dt)
 
-    def _restart_heading(self):
-        # The first trusted reading after untrusted ones: what the heading and the field
-        # reference were built from is not the field the calibrated readings now show.
+    def _forget_heading(self):
+        """Forget the heading and the magnetic reference; the next reading sets them."""
         self._mag_untrusted_seen = False
         self._heading_initialized = False
         self._mag_average = None

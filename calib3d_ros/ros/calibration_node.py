@@ -7,6 +7,7 @@ Services ``~/save``, ``~/reset`` (std_srvs/Trigger) and ``~/freeze`` (std_srvs/S
 The logic lives in CalibrationProcessor; this node declares the parameters, wires topics,
 timers and services, and saves the calibration at shutdown.
 """
+import copy
 import sys
 
 from calib3d_ros.estimation.calibration_model import SENSORS
@@ -70,6 +71,8 @@ NODE_PARAMETERS = {
                           '(qos_profile_sensor_data has 5, 5 ms at 1 kHz: a node descheduled '
                           'longer loses messages)', (1, 100_000), True),
 }
+# History of the sensor-data subscriptions by default (input_queue_depth).
+DEFAULT_INPUT_QUEUE_DEPTH = 50
 # At most this many queued messages are taken in one callback (see _drain_input).
 MAX_MESSAGES_PER_CALLBACK = 64
 
@@ -103,8 +106,7 @@ class CalibrationNode(Node):
                                                         QoSProfile(depth=2))
         # Serialized in, serialized out: rclpy's conversion of an Imu to and from a Python
         # object costs more than calibrating it (see cdr_messages).
-        sensor_qos = QoSProfile(**{**_qos_fields(qos_profile_sensor_data),
-                                   'depth': self.get_parameter('input_queue_depth').value})
+        sensor_qos = sensor_data_qos(self.get_parameter('input_queue_depth').value)
         self._imu_subscription = self.create_subscription(
             Imu, 'imu/data_raw', self._on_imu, sensor_qos, raw=True)
         self._mag_subscription = self.create_subscription(
@@ -134,7 +136,7 @@ class CalibrationNode(Node):
                 'stale_timeout_s': defaults['stale_timeout_s'],
                 'diagnostics_period_s': 1.0,
                 'markers.enabled': False,
-                'input_queue_depth': 50}
+                'input_queue_depth': DEFAULT_INPUT_QUEUE_DEPTH}
         for name, value in flat.items():
             description, limits, read_only = NODE_PARAMETERS[name]
             self.declare_parameter(name, value,
@@ -251,9 +253,11 @@ def nest_parameters(flat):
     return nested
 
 
-def _qos_fields(profile):
-    return {'history': profile.history, 'reliability': profile.reliability,
-            'durability': profile.durability}
+def sensor_data_qos(depth):
+    """Return rclpy's sensor-data profile (best effort, keep last) with ``depth`` history."""
+    profile = copy.copy(qos_profile_sensor_data)
+    profile.depth = int(depth)
+    return profile
 
 
 def _descriptor(description, value, limits, read_only=False):

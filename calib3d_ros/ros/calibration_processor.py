@@ -201,7 +201,7 @@ class _SensorChannel:
         # A 2D compass (z NaN) has no z row to widen.
         dim = 2 if math.isnan(float(values[2])) else 3
         if self._field_scale is None:
-            known = float(getattr(self.config, 'known_field', 0.0) or 0.0)
+            known = float(self.config.known_field)
             self._field_scale = known if known > 0.0 else float(np.linalg.norm(values[:dim]))
         variance = (UNCALIBRATED_MAG_OFFSET_STDDEV_FIELDS * self._field_scale) ** 2
         cov[np.arange(dim), np.arange(dim)] += variance
