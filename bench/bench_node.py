@@ -26,6 +26,7 @@ import os
 from pathlib import Path
 import platform
 import random
+import struct
 import subprocess
 import sys
 import tempfile
@@ -36,7 +37,6 @@ from calib3d_ros.estimation.calibration_model import CalibrationEstimate
 from calib3d_ros.estimation.ellipsoid_fit import fit_calibration
 from calib3d_ros.ros.bag_replay import replay_bag
 from calib3d_ros.ros.calibration_processor import CalibrationProcessor
-from calib3d_ros.ros.conversions import nanoseconds_to_stamp
 from calib3d_ros.storage.bags import read_bag
 import numpy as np
 import yaml
@@ -50,6 +50,10 @@ RESULTS = REPO / 'bench' / 'results' / 'node.md'
 BAGS = REPO / 'bags'
 IMU_RATE = 1000.0
 MAG_RATE = 100.0
+# The header stamp of an Imu / MagneticField CDR payload: right after the 4-byte
+# encapsulation header, int32 seconds and uint32 nanoseconds.
+CDR_STAMP = struct.Struct('<iI')
+CDR_STAMP_OFFSET = 4
 
 
 def percentiles(values_s):
@@ -129,12 +133,17 @@ def dds_run(duration_s, path):
     subscriber takes the calibrated topics); 'relay': the raw pass-through relay of
     bench/relay_node.py does (what any Python hop costs); 'direct': the subscriber takes
     the raw topics straight from the publisher (the baseline of the same machine and moment).
+    In every path the subscriber takes the raw topics too, so each message through a node
+    also has the time it reached this process directly: their difference is the hop's own
+    added latency, free of the publisher's and the subscriber's stalls that both share.
+    Publisher and subscriber move serialized bytes, so the instrument itself costs little.
     """
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from rclpy.qos import QoSProfile
+    from rclpy.serialization import serialize_message
     from sensor_msgs.msg import Imu, MagneticField
 
     env = dict(os.environ, ROS_DOMAIN_ID=str(random.Random().randint(120, 200)),
@@ -155,21 +164,25 @@ def dds_run(duration_s, path):
     rclpy.init(context=context, domain_id=int(env['ROS_DOMAIN_ID']))
     node = Node('bench_node_io', namespace='/bench', context=context)
     received = {'imu': {}, 'mag': {}}
+    received_direct = {'imu': {}, 'mag': {}}
 
-    def recorder(kind):
-        def record(msg):
-            stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-            received[kind][stamp] = time.time_ns()
+    def recorder(book):
+        def record(data):
+            sec, nanosec = CDR_STAMP.unpack_from(data, CDR_STAMP_OFFSET)
+            book[sec * 1_000_000_000 + nanosec] = time.time_ns()
         return record
 
     sink_qos = QoSProfile(depth=1000)
-    if through_node:
-        node.create_subscription(Imu, 'imu/data_calibrated', recorder('imu'), sink_qos)
-        node.create_subscription(MagneticField, 'imu/mag_calibrated', recorder('mag'),
-                                 sink_qos)
-    else:
-        node.create_subscription(Imu, 'imu/data_raw', recorder('imu'), sink_qos)
-        node.create_subscription(MagneticField, 'imu/mag', recorder('mag'), sink_qos)
+    for kind, message_type, raw_topic, output_topic in (
+            ('imu', Imu, 'imu/data_raw', 'imu/data_calibrated'),
+            ('mag', MagneticField, 'imu/mag', 'imu/mag_calibrated')):
+        node.create_subscription(message_type, raw_topic, recorder(received_direct[kind]),
+                                 sink_qos, raw=True)
+        if through_node:
+            node.create_subscription(message_type, output_topic, recorder(received[kind]),
+                                     sink_qos, raw=True)
+    if not through_node:
+        received = received_direct
     imu_publisher = node.create_publisher(Imu, 'imu/data_raw', QoSProfile(depth=100))
     mag_publisher = node.create_publisher(MagneticField, 'imu/mag', QoSProfile(depth=100))
     executor = SingleThreadedExecutor(context=context)
@@ -177,20 +190,21 @@ def dds_run(duration_s, path):
     spinner = threading.Thread(target=executor.spin, daemon=True)
     spinner.start()
     deadline = time.monotonic() + 30.0
-    while imu_publisher.get_subscription_count() < 1 and time.monotonic() < deadline:
+    wanted = 2 if through_node else 1
+    while imu_publisher.get_subscription_count() < wanted and time.monotonic() < deadline:
         time.sleep(0.05)
     time.sleep(1.0)
-    items = stream_items(duration_s, seed=3)
+    items = [(kind, t, bytearray(serialize_message(message_for(kind, 0.0, values))))
+             for kind, t, values in stream_items(duration_s, seed=3)]
     sent = {'imu': [], 'mag': []}
     start = time.perf_counter()
-    for kind, t, values in items:
+    for kind, t, data in items:
         delay = start + t - time.perf_counter()
         if delay > 0.0:
             time.sleep(delay)
         stamp_ns = time.time_ns()
-        msg = message_for(kind, 0.0, values)
-        msg.header.stamp = nanoseconds_to_stamp(stamp_ns)
-        (imu_publisher if kind == 'imu' else mag_publisher).publish(msg)
+        CDR_STAMP.pack_into(data, CDR_STAMP_OFFSET, *divmod(stamp_ns, 1_000_000_000))
+        (imu_publisher if kind == 'imu' else mag_publisher).publish(bytes(data))
         sent[kind].append(stamp_ns)
     time.sleep(1.0)
     executor.shutdown(timeout_sec=1.0)
@@ -199,7 +213,7 @@ def dds_run(duration_s, path):
     if node_process is not None:
         node_process.terminate()
         node_process.wait(timeout=20)
-    return sent, received
+    return sent, received, received_direct
 
 
 def bench_dds(duration_s, repeats=3):
@@ -207,7 +221,8 @@ def bench_dds(duration_s, repeats=3):
     Return per-topic DDS figures of ``repeats`` rounds of direct, relay, node runs.
 
     Round-robin, so that every path sees the same spread of machine load; per round the
-    percentiles of each path, and what the node adds over direct and over the relay.
+    percentiles of each path, what the node adds over direct and over the relay (as
+    differences of percentiles), and per message (paired with its direct copy).
     """
     rounds = []
     for _ in range(repeats):
@@ -215,16 +230,25 @@ def bench_dds(duration_s, repeats=3):
         figures = {}
         for kind in ('imu', 'mag'):
             # The first tenth includes discovery and warm-up: measure the steady state.
+            def steady(sent):
+                return sent[len(sent) // 10:]
+
             def latencies(sent, received):
-                kept = sent[len(sent) // 10:]
-                return [(received[s] - s) * 1e-9 for s in kept if s in received]
+                return [(received[s] - s) * 1e-9 for s in steady(sent) if s in received]
+
+            def paired(sent, received, received_direct):
+                return [(received[s] - received_direct[s]) * 1e-9 for s in steady(sent)
+                        if s in received and s in received_direct]
             p = {path: percentiles(latencies(sent[kind], received[kind]))
-                 for path, (sent, received) in runs.items()}
+                 for path, (sent, received, _) in runs.items()}
+            hop = {path: percentiles(paired(sent[kind], received[kind], direct[kind]))
+                   for path, (sent, received, direct) in runs.items() if path != 'direct'}
             figures[kind] = {
                 'sent': len(runs['node'][0][kind]),
                 'lost': {path: len(sent[kind]) - len(received[kind])
-                         for path, (sent, received) in runs.items()},
+                         for path, (sent, received, _) in runs.items()},
                 'p': p,
+                'hop': hop,
                 'added': (p['node'][0] - p['direct'][0], p['node'][1] - p['direct'][1]),
                 'added_over_relay': (p['node'][0] - p['relay'][0],
                                      p['node'][1] - p['relay'][1])}
@@ -348,6 +372,45 @@ def replay_lines(replay, calibrators_alone):
     return lines
 
 
+def dds_lines(dds):
+    """Return the markdown lines of section 2 (over DDS)."""
+    lines = ['## 2. Over DDS: calibration_node in its own process', '',
+             '| round | topic | sent | lost direct / relay / node | direct p50 / p99 ms '
+             '| relay p50 / p99 ms | node p50 / p99 ms | added over direct p50 / p99 ms '
+             '| added over relay p50 / p99 ms | relay hop per message p50 / p99 ms '
+             '| node hop per message p50 / p99 ms |',
+             '|---|---|---|---|---|---|---|---|---|---|---|']
+    for index, figures in enumerate(dds, 1):
+        for kind, row in figures.items():
+            lost, p = row['lost'], row['p']
+            lines.append(
+                f'| {index} | {kind} | {row["sent"]} | {lost["direct"]} / {lost["relay"]} / '
+                f'{lost["node"]} | ' + ' | '.join(f'{p[path][0]:.3f} / {p[path][1]:.3f}'
+                                                  for path in DDS_PATHS)
+                + f' | {row["added"][0]:.3f} / {row["added"][1]:.3f} | '
+                f'{row["added_over_relay"][0]:.3f} / {row["added_over_relay"][1]:.3f} | '
+                + ' | '.join(f'{row["hop"][path][0]:.3f} / {row["hop"][path][1]:.3f}'
+                             for path in ('relay', 'node')) + ' |')
+    for kind in ('imu', 'mag'):
+        added = np.median([figures[kind]['added'][1] for figures in dds])
+        over_relay = np.median([figures[kind]['added_over_relay'][1] for figures in dds])
+        hops = [np.median([figures[kind]['hop'][path][1] for figures in dds])
+                for path in ('relay', 'node')]
+        lines.append(f'| median | {kind} |' + ' |' * 5 + f' p99 {added:.3f} | '
+                     f'p99 {over_relay:.3f} | p99 {hops[0]:.3f} | p99 {hops[1]:.3f} |')
+    lines += ['', f'{len(dds)} rounds, each three runs of the same publisher (this process, '
+              'reliable QoS, stamps = send time): straight to a subscriber, through the raw '
+              'pass-through relay (`bench/relay_node.py --raw`: the cost of any Python hop), '
+              'and through `calibration_node` (refits running in its worker thread). Added = '
+              'difference of the percentiles. Hop per message = when a message came out of '
+              'the relay or node minus when the same message reached this subscriber '
+              'directly (it takes both topics), so stalls of the publisher or the '
+              'subscriber, which both copies share, are not charged to the hop; goal p99 < '
+              '2 ms. "Lost" counts messages that never arrived (node and relay subscribe '
+              'best effort, depth 50).', '']
+    return lines
+
+
 def write_results(inline, background, dds, replay, calibrators_alone, accuracy, elapsed_s):
     """Write bench/results/node.md."""
     load = os.getloadavg()
@@ -372,31 +435,7 @@ def write_results(inline, background, dds, replay, calibrators_alone, accuracy, 
                          f'{p99:.3f} | {peak:.1f} | {fits} |')
     lines += ['', f'Background run: {background[2]:.1%} of the messages were sent late by the '
               'pacing loop (the machine was busy).', '']
-    lines += ['## 2. Over DDS: calibration_node in its own process', '',
-              '| round | topic | sent | lost direct / relay / node | direct p50 / p99 ms '
-              '| relay p50 / p99 ms | node p50 / p99 ms | added over direct p50 / p99 ms '
-              '| added over relay p50 / p99 ms |',
-              '|---|---|---|---|---|---|---|---|---|']
-    for index, figures in enumerate(dds, 1):
-        for kind, row in figures.items():
-            lost, p = row['lost'], row['p']
-            lines.append(
-                f'| {index} | {kind} | {row["sent"]} | {lost["direct"]} / {lost["relay"]} / '
-                f'{lost["node"]} | ' + ' | '.join(f'{p[path][0]:.3f} / {p[path][1]:.3f}'
-                                                  for path in DDS_PATHS)
-                + f' | {row["added"][0]:.3f} / {row["added"][1]:.3f} | '
-                f'{row["added_over_relay"][0]:.3f} / {row["added_over_relay"][1]:.3f} |')
-    for kind in ('imu', 'mag'):
-        added = np.median([figures[kind]['added'][1] for figures in dds])
-        over_relay = np.median([figures[kind]['added_over_relay'][1] for figures in dds])
-        lines.append(f'| median | {kind} |' + ' |' * 5 + f' p99 {added:.3f} | '
-                     f'p99 {over_relay:.3f} |')
-    lines += ['', f'{len(dds)} rounds, each three runs of the same publisher (this process, '
-              'reliable QoS, stamps = send time): straight to a subscriber, through the raw '
-              'pass-through relay (`bench/relay_node.py --raw`: the cost of any Python hop), '
-              'and through `calibration_node` (refits running in its worker thread). Added = '
-              'difference of the percentiles; goal p99 < 2 ms. "Lost" counts messages that '
-              'never arrived (node and relay subscribe best effort, depth 50).', '']
+    lines += dds_lines(dds)
     lines += replay_lines(replay, calibrators_alone)
     lines += ['## 4. Magnetometer direction error after convergence (second half of each bag)',
               '', '| bag | node parameters | final state | raw median deg | online median deg '
@@ -423,12 +462,15 @@ def main():
     parser.add_argument('--dds-rounds', type=int, default=3)
     parser.add_argument('--inline-seconds', type=float, default=60.0)
     parser.add_argument('--background-seconds', type=float, default=20.0)
-    parser.add_argument('--only', choices=('replay',),
+    parser.add_argument('--only', choices=('replay', 'dds'),
                         help='run only this section and print it; the results file is '
                              'left as it is (it holds one complete run)')
     args = parser.parse_args()
     if args.only == 'replay':
         print('\n'.join(replay_lines(bench_replay(), bench_calibrators_alone())))
+        return
+    if args.only == 'dds':
+        print('\n'.join(dds_lines(bench_dds(args.dds_seconds, args.dds_rounds))))
         return
     started = time.perf_counter()
     inline = bench_processor_inline(args.inline_seconds)
