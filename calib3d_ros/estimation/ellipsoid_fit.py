@@ -15,7 +15,9 @@ The pipeline, chosen so that it has no local-minimum problem and stays fast:
 5. Coverage of the calibrated directions and acceptance gates with a human reason.
 
 ``model='auto'`` picks the richest model whose parameters the samples identify, judged from
-the predicted covariance (Fisher information at the start) and the coverage.
+the predicted covariance (Fisher information at the start) and the coverage. On samples all
+around the sphere it fits the full ellipsoid first and keeps it, without that prediction,
+when the fit's own 1-sigma are far inside its limits (``AUTO_SHORTCUT_MARGIN``).
 
 With ``prior=FitPrior(...)`` the fit is a maximum a posteriori (regularised) fit of the
 richest model: a Gaussian prior on the shape (around a reference matrix, e.g. the accepted
@@ -88,6 +90,13 @@ AUTO_MIN_COVERAGE = {'full': 0.2, 'ellipse': 0.5}
 AUTO_MISFIT_FALSE_ALARM = 1e-3
 AUTO_MISFIT_MIN_RATIO = 1.05
 AUTO_MAX_MISFIT_OFFSET_STD = 0.03
+# With samples all around the sphere (a spread, see _Starts.spans_the_sphere, of at least
+# this), 'auto' fits the full ellipsoid first and takes it without the model choice when
+# the fit's coverage reaches the fraction below and its own 1-sigma are this many times
+# inside AUTO_MAX_OFFSET_STD and AUTO_MAX_GAIN_STD.
+AUTO_SHORTCUT_MIN_SPREAD = 0.45
+AUTO_SHORTCUT_MIN_COVERAGE = 0.9
+AUTO_SHORTCUT_MARGIN = 3.0
 
 _HUBER_K = 1.5
 _TRIM_K = 3.5
@@ -100,10 +109,20 @@ _SUBSAMPLE_STEP = 5.0
 # step, in units of its own 1-sigma (sqrt(N / 500) times the full set's).
 _SUBSAMPLE_STEP_TOLERANCE = 0.5
 _HUBER_STEPS = 4
+# The models whose closed-form quadric start may take the full set's step directly (see
+# _gauss_newton). Measured on 3D samples: the full ellipsoid's one step lands within 0.2
+# of its 1-sigma of the subsample path's result, the axis-aligned one's up to 4 sigma off
+# when the soft iron has cross terms it cannot model (the planar ellipse is not measured).
+_QUADRIC_STARTS = ('full',)
 # Up to this many samples the Jacobian builds its shape rows from a (9, N) temporary of
 # outer products (one product, one matrix product); beyond, row by row without it.
 _SMALL_SET = 1000
 
+
+# Coverage is first counted on a regular subsample of at least this many directions: on a
+# fully covered sphere (80 cells) 700 leave a cell empty with a probability of about 1 %,
+# and only then are all the directions binned.
+_COVERAGE_PROBE = 700
 
 # Beyond this condition number of J^T J its inverse is rounding noise: no covariance.
 _SINGULAR_CONDITION = 1e13
@@ -124,6 +143,10 @@ MIN_UP_Z = 0.5
 
 class FitError(ValueError):
     """A fit that cannot be computed from these samples (degenerate geometry)."""
+
+
+class _StartRefused(Exception):
+    """The first residual of a start shows outliers its closed-form fit has to drop first."""
 
 
 @dataclass(frozen=True)
@@ -200,13 +223,14 @@ def fit_calibration(samples, sensor, model='auto', field=None, noise_sigma=None,
     if ups is None:
         if inclination_prior is not None:
             raise ValueError('an inclination_prior needs ups')
-        points, dim, dropped = _clean_samples(samples, planar)
+        points, dim, dropped, column_sums = _clean_samples(samples, planar)
         up_columns, dropped_no_up = None, 0
     else:
         if not planar and np.shape(samples)[-1:] == (3,):
             raise ValueError('ups belong to a planar (2D compass) fit: pass planar=True')
         points, dim, dropped, up_columns, dropped_no_up = _clean_planar_with_ups(
             samples, ups)
+        column_sums = None
     model = _check_model(model, dim)
     if sensor not in SENSORS:
         raise ValueError(f'sensor must be one of {SENSORS}, not {sensor!r}')
@@ -250,16 +274,44 @@ def fit_calibration(samples, sensor, model='auto', field=None, noise_sigma=None,
     # The whole fit works on (dim, N) columns: every element-wise operation then runs over
     # a contiguous row of N values (an (N, 3) layout makes numpy loop over rows of 3, which
     # costs several times more), and a mean is a product with ones.
-    normalised, centre, scale = _normalise_columns(points)
-    if not scale > 1e-12 * max(1.0, float(np.max(np.abs(points)))):
+    normalised, centre, scale = _normalise_columns(points, column_sums)
+    # No sample lies further than sqrt(N) RMS distances from the centre, so the bound
+    # decides without a pass over the samples unless the spread is at rounding level.
+    bound = max(abs(value) for value in centre.tolist()) + math.sqrt(count) * scale
+    if not (scale > 1e-12 * max(1.0, bound)
+            or scale > 1e-12 * max(1.0, float(np.max(np.abs(points))))):
         return _rejected(sensor, dim, field, count, 'samples do not vary', 'degenerate', extra)
 
+    starts = fitted_full = None
+    if model == 'auto' and dim == 3 and up_columns is None:
+        starts = _Starts(normalised, robust)
+    if starts is not None and starts.spans_the_sphere():
+        # On a well covered sphere 'auto' picks the full ellipsoid, and the full fit's own
+        # covariance shows that at least as clearly as the prediction at the sphere start
+        # that _choose_model computes: fit it first, and leave the model choice out when
+        # its 1-sigma are far inside the limits (it would have chosen the same fit).
+        try:
+            fitted_full = _fit_normalised(normalised, dim, 'full', field, scale, noise_sigma,
+                                          robust, refine, soft_iron_sigma=soft_iron_sigma,
+                                          starts=starts)
+        except FitError:
+            pass
+        else:
+            kept = {}
+            estimate = _finish(fitted_full, sensor, dim, field, centre, scale, count,
+                               gate_values, dict(extra), kept)
+            if _clearly_identifiable(estimate, fitted_full['parameters'],
+                                     kept.get('covariance')):
+                return estimate
     try:
         result = _fit_normalised(normalised, dim, model, field, scale, noise_sigma, robust,
                                  refine, _NormalisedPrior.of(prior, centre, scale),
-                                 up_columns, leakage_prior, soft_iron_sigma)
+                                 up_columns, leakage_prior, soft_iron_sigma, fitted_full,
+                                 starts)
     except FitError as error:
         return _rejected(sensor, dim, field, count, str(error), 'degenerate', extra)
+    if fitted_full is not None and result is fitted_full:
+        return estimate
     estimate = _finish(result, sensor, dim, field, centre, scale, count, gate_values,
                        dict(extra))
     misfit = result.get('misfit')
@@ -268,6 +320,29 @@ def fit_calibration(samples, sensor, model='auto', field=None, noise_sigma=None,
     return _replace_misfit(estimate, misfit, lambda: _finish(
         _fit_normalised(normalised, dim, 'full', field, scale, noise_sigma, robust, refine),
         sensor, dim, field, centre, scale, count, gate_values, dict(extra)))
+
+
+def _clearly_identifiable(estimate, parameters, covariance):
+    """
+    Return True when an accepted full fit is identifiable by a wide margin.
+
+    The figures are those _choose_model predicts at the sphere start (the offset's largest
+    1-sigma and the radius' relative to the radius, the gains' 1-sigma), here from the
+    fit's own covariance ``covariance`` (normalised parameters), on calibrated directions
+    that cover the sphere. There the prediction agrees with them to about 20 % (measured
+    on 71 synthetic sets of 90 % coverage or more, 300 to 8,000 samples, up to 30 % of
+    soft iron: ratios 0.82 to 1.21), far inside the margin.
+    """
+    if (covariance is None or not estimate.accepted
+            or estimate.coverage < AUTO_SHORTCUT_MIN_COVERAGE):
+        return False
+    radius_sq = float(parameters[3]) ** 2
+    offset_std = math.sqrt(max(float(_eigh(covariance[:3, :3], vectors=False)[0][-1]), 0.0)
+                           / radius_sq)
+    variances = covariance.diagonal().tolist()
+    gain_std = math.sqrt(max(variances[3] / radius_sq, max(variances[4:])))
+    return (offset_std * AUTO_SHORTCUT_MARGIN < AUTO_MAX_OFFSET_STD
+            and gain_std * AUTO_SHORTCUT_MARGIN < AUTO_MAX_GAIN_STD)
 
 
 def _replace_misfit(simple, misfit, fit_full):
@@ -319,19 +394,27 @@ def algebraic_sphere(samples):
     return centre + scale * unit_centre, scale * unit_radius
 
 
-def _normalise_columns(points):
-    """Return ((points - centre) / scale as (dim, N) columns, centre, RMS distance scale)."""
+def _normalise_columns(points, column_sums=None):
+    """
+    Return ((points - centre) / scale as (dim, N) columns, centre, RMS distance scale).
+
+    ``column_sums``: the sums of the columns of ``points`` when already known.
+    """
     count = len(points)
-    centre = np.full(count, 1.0 / count) @ points
+    if column_sums is None:
+        column_sums = np.ones(count) @ points
+    centre = column_sums * (1.0 / count)
     # Transposed and centred in one pass (the output order forced to rows of N).
     columns = np.subtract(points.T, centre[:, None], out=np.empty(points.shape[::-1]))
-    scale = math.sqrt(float(np.einsum('ij,ij->', columns, columns)) / count)
+    flat = columns.reshape(-1)
+    scale = math.sqrt(float(flat @ flat) / count)
     if scale > 0.0:
         columns *= 1.0 / scale
     return columns, centre, scale
 
 
 def _clean_samples(samples, planar):
+    """Return (finite points (N, dim), dim, non-finite count, their column sums or None)."""
     array = np.asarray(samples, dtype=float)
     if array.ndim != 2 or array.shape[1] not in (2, 3):
         raise ValueError(f'samples must be an (N, 3) or (N, 2) array, not shape {array.shape}')
@@ -339,12 +422,16 @@ def _clean_samples(samples, planar):
         planar = True
     if planar:
         array = array[:, :2]
-    # A row sum is finite exactly when every element is (short of an overflow that only
-    # absurd values reach); a product with ones is far cheaper than a reduction per row.
+    # A sum is finite exactly when every term is (short of an overflow that only absurd
+    # values reach): finite column sums clear every sample at once (and give the centre),
+    # else the sums of the rows find the samples to drop.
+    column_sums = np.ones(len(array)) @ array
+    if np.isfinite(column_sums).all():
+        return array, array.shape[1], 0, column_sums
     finite = np.isfinite(array @ np.ones(array.shape[1]))
     if finite.all():
-        return array, array.shape[1], 0
-    return array[finite], array.shape[1], int(np.count_nonzero(~finite))
+        return array, array.shape[1], 0, None
+    return array[finite], array.shape[1], int(np.count_nonzero(~finite)), None
 
 
 def _clean_planar_with_ups(samples, ups):
@@ -458,6 +545,19 @@ def _shape_rows(name, u, e, out):
     dim = u.shape[0]
     count = out.shape[0]
     products = u * e
+    if dim == 3 and count == 5:
+        # The full ellipsoid, the hot case, written out (no loop bookkeeping).
+        ux, uy, uz = u
+        ex, ey, ez = e
+        np.subtract(products[0], products[1], out=out[0])
+        np.subtract(products[1], products[2], out=out[1])
+        np.multiply(ux, ey, out=out[2])
+        out[2] += uy * ex
+        np.multiply(ux, ez, out=out[3])
+        out[3] += uz * ex
+        np.multiply(uy, ez, out=out[4])
+        out[4] += uz * ey
+        return
     rows = [(products[j], products[j + 1]) for j in range(dim - 1)]
     index = 0
     for first, second in rows[:count]:
@@ -548,15 +648,20 @@ class _Model:
             return self._leaky_residual_and_jacobian(columns, parameters)
         dim = self.dim
         centre, matrix, radius = self.unpack(parameters)
+        # Few fresh arrays, the rest in place: a fit usually starts on caches another
+        # program left cold, where every new array costs its memory traffic.
         offsets = columns - centre[:, None]
-        transformed = matrix @ offsets
-        norms = _column_norms(transformed)
-        directions = transformed / np.maximum(norms, 1e-300)
-        normals = matrix @ directions
-        inverse_gain = 1.0 / _column_norms(normals)
-        residual = (norms - radius) * inverse_gain
+        directions = matrix @ offsets
+        norms = _column_norms(directions)
+        directions *= 1.0 / np.maximum(norms, 1e-300)
         jacobian = np.empty((self.size, columns.shape[1]))
-        np.multiply(normals, -inverse_gain, out=jacobian[:dim])
+        normals = jacobian[:dim]
+        np.matmul(matrix, directions, out=normals)
+        inverse_gain = 1.0 / _column_norms(normals)
+        residual = norms
+        residual -= radius
+        residual *= inverse_gain
+        normals *= -inverse_gain
         row = dim
         if self.fixed_radius is None:
             np.negative(inverse_gain, out=jacobian[dim])
@@ -645,65 +750,89 @@ class _Model:
 
 def _kasa(columns):
     """Return the algebraic (Kasa) sphere centre and radius of normalised (dim, N) columns."""
+    return _kasa_from_moments(_conic_moments(columns, quadratic=False), columns.shape[0])
+
+
+def _conic_moments(columns, quadratic=True):
+    """
+    Return ``[D; t] [D; t]^T``: the normal equations of every closed-form start at once.
+
+    The design rows D are the linear terms x, y(, z) and 1, then (``quadratic``) the
+    traceless quadratic ones x^2 - z^2, y^2 - z^2, 2xy, 2xz, 2yz (2D: x^2 - y^2, 2xy);
+    the target t is -|x|^2. The sphere's (Kasa's), the axis-aligned and the full quadric's
+    normal equations are leading blocks of this one matrix, which one product gives.
+    """
     dim, count = columns.shape
-    design = np.empty((dim + 1, count))
-    np.multiply(columns, 2.0, out=design[:dim])
+    linear = dim + 1
+    shapes = (5 if dim == 3 else 2) if quadratic else 0
+    design = np.empty((linear + shapes + 1, count))
+    design[:dim] = columns
     design[dim] = 1.0
-    solution = _solve_normal(design, np.einsum('ij,ij->j', columns, columns))
-    centre = solution[:-1]
-    radius_sq = solution[-1] + centre @ centre
+    squares = np.square(columns)
+    np.matmul(_ones(dim), squares, out=design[-1])
+    np.negative(design[-1], out=design[-1])
+    if shapes:
+        doubled = columns * 2.0
+        if dim == 3:
+            np.subtract(squares[0], squares[2], out=design[4])
+            np.subtract(squares[1], squares[2], out=design[5])
+            np.multiply(columns[0], doubled[1], out=design[6])
+            np.multiply(columns[0], doubled[2], out=design[7])
+            np.multiply(columns[1], doubled[2], out=design[8])
+        else:
+            np.subtract(squares[0], squares[1], out=design[3])
+            np.multiply(columns[0], doubled[1], out=design[4])
+    return _gram(design)
+
+
+def _solve_moments(moments, size, name):
+    """Solve the normal equations of the first ``size`` design rows of ``_conic_moments``."""
+    try:
+        return _solve(moments[:size, :size], moments[:size, -1])
+    except np.linalg.LinAlgError as error:
+        raise FitError(f'the {name} model is not identifiable from these samples (they span '
+                       'too few dimensions)') from error
+
+
+def _kasa_from_moments(moments, dim):
+    """Return Kasa's sphere (centre, radius) from ``_conic_moments``."""
+    # |x|^2 = 2 c.x + R^2 - |c|^2 is linear in x and 1, with the target -t.
+    solution = -_solve_moments(moments, dim + 1, 'sphere' if dim == 3 else 'circle')
+    centre = 0.5 * solution[:dim]
+    radius_sq = float(solution[dim]) + float(centre @ centre)
     if not radius_sq > 0.0:
         raise FitError('samples are degenerate: no sphere fits them')
-    return centre, float(np.sqrt(radius_sq))
+    return centre, math.sqrt(radius_sq)
 
 
-def _algebraic_quadric(columns, model):
-    """Return centre and symmetric PD matrix of ``|M (x - c)| = 1`` from a linear fit."""
-    dim, count = columns.shape
-    x = columns[0]
-    y = columns[1]
-    target = -np.einsum('ij,ij->j', columns, columns)
+def _quadric_from_moments(moments, model, dim):
+    """
+    Return centre and matrix of the quadric fit with a fixed trace, from ``_conic_moments``.
+
+    ``x^T A x + l.x + k = 0`` with ``trace(A) = dim`` (no local minima, no trivial
+    solution): the trace fixes the scale, the traceless part of A and l, k are linear.
+    """
     if dim == 3:
-        z = columns[2]
         full = model == 'full'
-        design = np.empty((9 if full else 6, count))
-        z_sq = z * z
-        np.multiply(x, x, out=design[0])
-        design[0] -= z_sq
-        np.multiply(y, y, out=design[1])
-        design[1] -= z_sq
-        if full:
-            np.multiply(x, 2.0 * y, out=design[2])
-            np.multiply(x, 2.0 * z, out=design[3])
-            np.multiply(y, 2.0 * z, out=design[4])
-        design[-4:-1] = columns
-        design[-1] = 1.0
-        p = _solve_normal(design, target)
-        a = np.diag([1.0 + p[0], 1.0 + p[1], 1.0 - p[0] - p[1]])
-        if full:
-            a[0, 1] = a[1, 0] = p[2]
-            a[0, 2] = a[2, 0] = p[3]
-            a[1, 2] = a[2, 1] = p[4]
-        linear, constant = p[-4:-1], p[-1]
+        p = _solve_moments(moments, 9 if full else 6, model).tolist()
+        xx_zz, yy_zz = p[4], p[5]
+        xy, xz, yz = p[6:9] if full else (0.0, 0.0, 0.0)
+        a = np.array([[1.0 + xx_zz, xy, xz], [xy, 1.0 + yy_zz, yz],
+                      [xz, yz, 1.0 - xx_zz - yy_zz]])
+        linear, constant = np.array(p[:3]), p[3]
     else:
-        design = np.empty((5, count))
-        np.multiply(x, x, out=design[0])
-        design[0] -= y * y
-        np.multiply(x, 2.0 * y, out=design[1])
-        design[2:4] = columns
-        design[4] = 1.0
-        p = _solve_normal(design, target)
-        a = np.array([[1.0 + p[0], p[1]], [p[1], 1.0 - p[0]]])
-        linear, constant = p[2:4], p[4]
+        p = _solve_moments(moments, 5, 'ellipse').tolist()
+        a = np.array([[1.0 + p[3], p[4]], [p[4], 1.0 - p[3]]])
+        linear, constant = np.array(p[:2]), p[2]
     try:
         centre = -0.5 * _solve(a, linear)
     except np.linalg.LinAlgError as error:
         raise FitError('samples are degenerate: no ellipsoid fits them') from error
-    level = centre @ a @ centre - constant
+    level = float(centre @ a @ centre) - constant
     if level == 0.0:
         raise FitError('the algebraic fit is not an ellipsoid (samples do not span it)')
     values, vectors = _eigh(a / level)
-    if not np.all(values > 0.0):
+    if not (values > 0.0).all():
         raise FitError('the algebraic fit is not an ellipsoid (samples do not span it)')
     return centre, (vectors * np.sqrt(values)) @ vectors.T
 
@@ -727,6 +856,13 @@ def _inverse(a):
 
 
 @lru_cache(maxsize=None)
+def _ones(size):
+    ones = np.ones(size)
+    ones.setflags(write=False)
+    return ones
+
+
+@lru_cache(maxsize=None)
 def _identity(size):
     identity = np.eye(size)
     identity.setflags(write=False)
@@ -741,23 +877,14 @@ def _eigh(a, vectors=True):
     return (values, vectors_) if vectors else (values, None)
 
 
-def _solve_normal(design, target):
-    """Solve the least-squares problem of a design given as (parameters, N) rows."""
-    try:
-        return _solve(design @ design.T, design @ target)
-    except np.linalg.LinAlgError as error:
-        raise FitError('samples are degenerate (they span too few dimensions)') from error
-
-
-def _sphere_starter(columns):
-    centre, radius = _kasa(columns)
-    return centre, np.eye(columns.shape[0]) / radius
-
-
-def _trimmed_start(columns, starter, robust, residual_of=None):
+def _trimmed_start(columns, starter, robust, residual_of=None, moments=None, quadratic=True,
+                   first=None):
     """
     Run a closed-form start, then refit it on the samples within 5 robust sigma.
 
+    ``starter`` maps the ``_conic_moments`` (with the ``quadratic`` rows or not) of a set
+    of columns to (centre, matrix); ``moments`` are those of ``columns`` when already known,
+    ``first`` the starter's result on them.
     Return (centre, matrix, residual, keep): the orthogonal residual of the returned start
     and its 5-sigma mask, or None where the last refit left them unknown (the model choice
     reuses them). ``residual_of`` computes the orthogonal residual (default
@@ -766,7 +893,12 @@ def _trimmed_start(columns, starter, robust, residual_of=None):
     residual_of = residual_of or _orthogonal_residual
     count = columns.shape[1]
     inliers = None
-    centre, matrix = starter(columns)
+    if first is not None:
+        centre, matrix = first
+    else:
+        if moments is None:
+            moments = _conic_moments(columns, quadratic)
+        centre, matrix = starter(moments)
     if not robust:
         return centre, matrix, None, None
     for _ in range(2):
@@ -777,14 +909,15 @@ def _trimmed_start(columns, starter, robust, residual_of=None):
                 inliers is not None and np.array_equal(keep, inliers)):
             return centre, matrix, residual, keep
         inliers = keep
-        centre, matrix = starter(columns.compress(inliers, axis=1))
+        centre, matrix = starter(_conic_moments(columns.compress(inliers, axis=1), quadratic))
     return centre, matrix, None, None
 
 
 def _within_five_sigma(residual):
     """Return the mask of residuals within 5 robust sigma of their median."""
     deviation = np.abs(residual - _median(residual))
-    return deviation <= 5.0 * _robust_sigma(deviation)
+    # The deviations are not negative: the median of them is already that of |deviation|.
+    return deviation <= 5.0 * max(1.4826 * _median(deviation), 1e-15)
 
 
 def _sphere_residual(columns, centre, unit_matrix):
@@ -804,19 +937,25 @@ def _orthogonal_residual(columns, centre, unit_matrix):
 
 
 def _column_norms(columns):
-    return np.sqrt(np.einsum('ij,ij->j', columns, columns))
+    # A product with ones sums the squared rows with less overhead than einsum.
+    return np.sqrt(_ones(len(columns)) @ np.square(columns))
 
 
 def _robust_sigma(residual):
     """Return 1.4826 * median |r| (the Gaussian sigma of residuals centred on zero)."""
-    return max(1.4826 * _median(np.abs(residual)), 1e-15)
+    return max(1.4826 * _median(np.abs(residual), scratch=True), 1e-15)
 
 
-def _median(values):
-    """Return the median of a non-empty 1-D array, as np.median but without its overhead."""
+def _median(values, scratch=False):
+    """
+    Return the median of a non-empty 1-D array, as np.median but without its overhead.
+
+    ``scratch``: ``values`` is a temporary of the caller's, partitioned in place (no copy).
+    """
     count = len(values)
     middle = count // 2
-    ordered = np.partition(values, middle)
+    ordered = values if scratch else values.copy()
+    ordered.partition(middle)
     if count % 2:
         return float(ordered[middle])
     # Everything before the partition point is no larger: its maximum is the lower middle
@@ -829,7 +968,9 @@ def _median(values):
 def _sigma_and_weights(residual, trimming):
     """Return (robust sigma, weights or None, dropped indices) from one ``|r|``."""
     magnitude = np.abs(residual)
-    sigma = max(1.4826 * _median(magnitude), 1e-15)
+    sigma = max(1.4826 * _median(magnitude, scratch=True), 1e-15)
+    # The median reordered the magnitudes: take them again, in place (no copy for it).
+    np.abs(residual, out=magnitude)
     return (sigma,) + _weights_of(magnitude, sigma, trimming)
 
 
@@ -844,14 +985,10 @@ def _weights_of(magnitude, sigma, trimming):
         keep = magnitude <= _TRIM_K * sigma
         if keep.all():
             return None, None
-        return keep.astype(float), np.flatnonzero(~keep)
+        return keep.astype(float), (~keep).nonzero()[0]
     # Huber: 1 inside k sigma, k sigma / |r| beyond, in one vector operation (a tiny |r|
     # gives a huge ratio, which the minimum turns into 1).
     return np.minimum(_HUBER_K * sigma / np.maximum(magnitude, 1e-300), 1.0), None
-
-
-def _weights_or_ones(weights, count):
-    return np.ones(count) if weights is None else weights
 
 
 def _gram(jacobian):
@@ -885,7 +1022,8 @@ def _normal_equations(jacobian, residual, weights, dropped):
     return weighted @ jacobian.T, weighted @ residual
 
 
-def _gauss_newton(columns, model, parameters, robust, prior=None):
+def _gauss_newton(columns, model, parameters, robust, prior=None, close_start=False,
+                  accept_start=None):
     """
     Refine by Gauss-Newton; return parameters, residual, weights, J^T, directions, steps, normal.
 
@@ -894,13 +1032,30 @@ def _gauss_newton(columns, model, parameters, robust, prior=None):
     is first solved on a regular subsample (same optimum up to noise, a fraction of the
     cost), so that the full set needs only one Gauss-Newton step from a start that is
     already within a few of its 1-sigma. ``columns`` holds the samples as (dim, N).
-    ``normal`` is ``(J_in J_in^T, its inverse)`` of the returned Jacobian and weights when
-    the last step already formed it (else None).
+    ``close_start``: the start is a closed-form fit of this model on a subsample (the
+    quadric of an ellipsoid), which on samples all around the sphere is as close to the
+    full set's optimum as the subsample's own optimum: the full set tries its one step
+    from it first, and only a start too far for that goes through the subsample.
+    ``accept_start(residual)`` (with ``close_start``) judges the start from the full set's
+    residual there; False raises _StartRefused.
+    ``weights`` is None when every sample has weight 1. ``normal`` is
+    ``(J_in J_in^T, its inverse)`` of the returned Jacobian and weights when the last step
+    already formed it (else None).
     """
     count = columns.shape[1]
     huber = robust
     steps = 0
     if count > 3 * _SUBSAMPLE:
+        if close_start and prior is None:
+            # Measured on full coverage with soft iron: the first step from the quadric
+            # start is 4 sigma (median) either way, and the subsample's Huber step saved
+            # nothing but cost a Jacobian. A start that is not this close (a cap, a burst
+            # of outliers) costs one full-set Jacobian more than before.
+            solution = _iterate(columns, model, parameters, robust, False,
+                                first_step_tolerance=_SUBSAMPLE_STEP, give_up=True,
+                                accept_start=accept_start)
+            if solution is not None:
+                return solution
         subsample = np.ascontiguousarray(columns[:, ::count // _SUBSAMPLE])
         # The subsample carries a fraction of the information: scale the prior alike so
         # that it has the same optimum.
@@ -918,15 +1073,20 @@ def _gauss_newton(columns, model, parameters, robust, prior=None):
 
 
 def _iterate(columns, model, parameters, robust, huber, first_step_tolerance=None,
-             prior=None, tolerance=_STEP_TOLERANCE, start_only=False):
+             prior=None, tolerance=_STEP_TOLERANCE, start_only=False, give_up=False,
+             accept_start=None):
     """
     Run the Gauss-Newton iterations of ``_gauss_newton`` on (dim, N) ``columns``.
 
+    ``first_step_tolerance``: the start is near the optimum, so a step below this many
+    sigma is the last one (taken to first order, see below). ``give_up``: return None
+    instead when the first step is not below it. ``accept_start``: see _gauss_newton.
     ``start_only``: the solution only starts the full set's fit; return just (parameters,
     steps), and take the last (converged) step without evaluating the samples after it.
     """
     residual, jacobian, directions = model.residual_and_jacobian(columns, parameters)
-    count = len(residual)
+    if accept_start is not None and not accept_start(residual):
+        raise _StartRefused()
     # None stands for all weights 1 (plain least squares, or no sample trimmed).
     weights = dropped = None
     trimming = not (robust and huber)
@@ -954,7 +1114,7 @@ def _iterate(columns, model, parameters, robust, huber, first_step_tolerance=Non
                            'samples') from error
         step = -(inverse @ gradient)
         spread = sigma * np.sqrt(np.abs(inverse.diagonal()))
-        relative_step = float(np.max(np.abs(step) / np.maximum(spread, 1e-300)))
+        relative_step = float((np.abs(step) / np.maximum(spread, 1e-300)).max())
         if start_only and relative_step < tolerance and prior is None:
             # A step this small is a Gauss-Newton step near the optimum (it lowers the cost),
             # and the full set's own (trimmed) step corrects what is left of it anyway: the
@@ -963,22 +1123,27 @@ def _iterate(columns, model, parameters, robust, huber, first_step_tolerance=Non
             # difference this small a step leaves.
             parameters = parameters + step
             break
+        if give_up and not relative_step < first_step_tolerance:
+            return None
         if (steps == 1 and first_step_tolerance and prior is None
                 and relative_step < first_step_tolerance):
-            # A step of a few sigma from the subsample's optimum: the residuals after it
-            # follow to first order (their change is a small fraction of sigma), so the
-            # full set is evaluated once. With the weights of the trimmed set this step is
-            # exactly the least-squares solution of the linearised problem.
+            # A first step of a few sigma from a near-optimal start (the subsample's optimum,
+            # or the quadric start on samples all around): the residuals after it follow
+            # to first order (their change is a small fraction of sigma), so the samples
+            # are evaluated once. With the weights of the trimmed set this step is exactly
+            # the least-squares solution of the linearised problem. (A later step is not
+            # taken so: after a large first step, on a cap's curved problem, a step of a
+            # few sigma can leave a 1-sigma error.)
             parameters = parameters + step
-            if not np.all(np.isfinite(parameters)):
+            if not np.isfinite(parameters).all():
                 raise FitError(f'the {model.name} fit diverged')
-            residual = residual + step @ jacobian
+            residual += step @ jacobian
             final = _sigma_and_weights(residual, True)[1] if robust else None
             # The Jacobian is still the one of the normal equations: when the trimmed set
             # did not change, they are the final ones too (the covariance needs them).
             same = (final is None and weights is None) or (
                 final is not None and weights is not None and np.array_equal(final, weights))
-            return (parameters, residual, _weights_or_ones(final, count), jacobian, directions,
+            return (parameters, residual, final, jacobian, directions,
                     steps, (normal, inverse) if same else None)
         cost = (float(residual @ residual) if weights is None
                 else float(weights @ (residual * residual))) + _prior_cost(prior, parameters,
@@ -1007,7 +1172,7 @@ def _iterate(columns, model, parameters, robust, huber, first_step_tolerance=Non
         residual, jacobian, directions = trial_residual, trial_jacobian, trial_directions
         # Converged once every step is a small fraction of that parameter's 1-sigma: more
         # iterations could not change a reported figure.
-        relative_step = float(np.max(np.abs(step) / np.maximum(spread, 1e-300)))
+        relative_step = float((np.abs(step) / np.maximum(spread, 1e-300)).max())
         if trimming and relative_step < tolerance:
             break
         if steps == 1 and first_step_tolerance and relative_step < first_step_tolerance:
@@ -1016,14 +1181,14 @@ def _iterate(columns, model, parameters, robust, huber, first_step_tolerance=Non
             huber_steps += 1
             if relative_step < 10.0 * tolerance or huber_steps >= _HUBER_STEPS:
                 trimming = True
-    if not np.all(np.isfinite(parameters)):
+    if not np.isfinite(parameters).all():
         raise FitError(f'the {model.name} fit diverged')
     if start_only:
         return parameters, steps
     weights = None
     if robust:
         weights = _sigma_and_weights(residual, True)[1]
-    return (parameters, residual, _weights_or_ones(weights, count), jacobian, directions,
+    return (parameters, residual, weights, jacobian, directions,
             steps, None)
 
 
@@ -1168,7 +1333,7 @@ def _scipy_refine(columns, model, parameters, robust):
     weights = None
     if robust:
         weights = _sigma_and_weights(residual, True)[1]
-    return (solution.x, residual, _weights_or_ones(weights, len(residual)), jacobian,
+    return (solution.x, residual, weights, jacobian,
             directions, int(solution.nfev), None)
 
 
@@ -1183,27 +1348,105 @@ class _Starts:
     the model choice only needs the information per sample, so neither needs every sample.
     """
 
-    def __init__(self, columns, robust):
+    def __init__(self, columns, robust, conic=True):
         self.count = columns.shape[1]
         stride = self.count // _SUBSAMPLE if self.count > 3 * _SUBSAMPLE else 1
         self.stride = stride
         self.columns = np.ascontiguousarray(columns[:, ::stride])
         self.robust = robust
         self._cache = {}
+        # conic: a quadric start will be asked for, so the sphere's first pass takes its
+        # normal equations from the quadric's moments rather than from a design of its own.
+        self._conic = conic
+        self._moments = None
+        self._spread = None
+        self._first = {}
+
+    def spans_the_sphere(self):
+        """
+        Return True when the samples, seen from their mean, spread in every direction.
+
+        ``det(C) / (trace(C) / dim)^dim`` of the covariance C of the subsample (from the
+        quadric's moments, which the starts need anyway) is 1 for samples all around a
+        sphere, 0.5 to 0.95 with 30 % of soft iron, about 0.1 for a walking band's ring and
+        0.3 for a +-45 deg wrist cap, whose thin side it sees.
+        """
+        if self._spread is None:
+            if self._moments is None:
+                self._moments = _conic_moments(self.columns)
+            dim = self.columns.shape[0]
+            count = float(self._moments[dim, dim])
+            mean = self._moments[:dim, dim] / count
+            covariance = (self._moments[:dim, :dim] / count - np.outer(mean, mean)).tolist()
+            scale = sum(covariance[j][j] for j in range(dim)) / dim
+            if dim == 3:
+                (a, b, c), (_, d, e), (_, _, f) = covariance
+                determinant = a * (d * f - e * e) - b * (b * f - c * e) + c * (b * e - c * d)
+            else:
+                (a, b), (_, d) = covariance
+                determinant = a * d - b * b
+            self._spread = determinant / scale ** dim if scale > 0.0 else 0.0
+        return self._spread >= AUTO_SHORTCUT_MIN_SPREAD
+
+    def has(self, name):
+        """Return True when the start of ``name`` is settled (computed or adopted)."""
+        return ('sphere' if name in ('sphere', 'circle', 'offset') else name) in self._cache
+
+    def first_pass(self, name):
+        """
+        Return (centre, unit matrix) of a quadric's closed-form fit of the whole subsample.
+
+        ``get`` returns it too unless its residual shows outliers; ``adopt`` settles that
+        from a residual computed elsewhere. Raises FitError as ``get`` does.
+        """
+        if name not in self._first:
+            if self._moments is None:
+                self._moments = _conic_moments(self.columns)
+            self._first[name] = _quadric_from_moments(self._moments, name,
+                                                      self.columns.shape[0])
+        return self._first[name]
+
+    def adopt(self, name, residual):
+        """
+        Settle the start of ``name`` as its first pass when ``residual`` allows.
+
+        ``residual`` is the orthogonal residual of ``columns`` at the first pass (it may be
+        a view: it is copied). The check is ``_trimmed_start``'s: with no sample beyond 5
+        robust sigma the first pass is the start. Return whether it was adopted.
+        """
+        centre, matrix = self.first_pass(name)
+        if not self.robust:
+            self._cache[name] = (centre, matrix, None, None)
+            return True
+        keep = _within_five_sigma(residual)
+        if not keep.all():
+            return False
+        self._cache[name] = (centre, matrix, residual.copy(), keep)
+        return True
 
     def get(self, name):
         """Return (centre, unit matrix) of the model's closed-form start."""
         key = 'sphere' if name in ('sphere', 'circle', 'offset') else name
         if key not in self._cache:
-            residual_of = None
+            dim = self.columns.shape[0]
             if key == 'sphere':
-                starter, residual_of = _sphere_starter, _sphere_residual
+                residual_of = _sphere_residual
+
+                def starter(moments):
+                    centre, radius = _kasa_from_moments(moments, dim)
+                    return centre, _identity(dim) / radius
             else:
-                def starter(p):
-                    return _algebraic_quadric(p, 'axis' if key == 'axis' else 'full')
+                residual_of = _orthogonal_residual
+
+                def starter(moments):
+                    return _quadric_from_moments(moments, key, dim)
+            # The moments of the whole subsample serve every model's first pass.
+            if self._moments is None and (self._conic or key != 'sphere'):
+                self._moments = _conic_moments(self.columns)
             try:
-                self._cache[key] = _trimmed_start(self.columns, starter, self.robust,
-                                                  residual_of)
+                self._cache[key] = _trimmed_start(
+                    self.columns, starter, self.robust, residual_of, self._moments,
+                    quadratic=key != 'sphere', first=self._first.get(key))
             except FitError as error:
                 self._cache[key] = error
         start = self._cache[key]
@@ -1221,6 +1464,24 @@ class _Starts:
                 self.columns, centre, matrix)
             keep = _within_five_sigma(residual) if self.robust else None
         return residual, keep
+
+
+def _sphere_start_jacobian(model, columns, centre, radius):
+    """
+    Return J^T (size, N) of ``model`` at the sphere ``|x - c| = R``, and the directions.
+
+    ``model.residual_and_jacobian`` at that start, with the offset and radius rows times
+    R, in fewer operations: at a sphere the normal of a sample is its direction ``u``, of
+    gain 1, so J holds ``-R u``, ``-R`` and the shape rows of ``u`` and ``x - c``.
+    """
+    dim, count = columns.shape
+    offsets = columns - centre[:, None]
+    directions = offsets * (1.0 / np.maximum(_column_norms(offsets), 1e-300))
+    jacobian = np.empty((model.size, count))
+    np.multiply(directions, -radius, out=jacobian[:dim])
+    jacobian[dim] = -radius
+    _shape_rows(model.name, directions, offsets, jacobian[dim + 1:])
+    return jacobian, directions
 
 
 def _richer_models(dim, known_radius):
@@ -1241,7 +1502,7 @@ def _nested_stddev(covariance_of, dim, size):
         return np.inf, np.inf
     offset_std = math.sqrt(float(_eigh(covariance[:dim, :dim], vectors=False)[0][-1]))
     # A leakage parameter (planar fits with ups) comes after index ``size``: not a gain.
-    return offset_std, float(np.sqrt(np.max(diagonal[dim:size]))) if size > dim else 0.0
+    return offset_std, math.sqrt(float(diagonal[dim:size].max())) if size > dim else 0.0
 
 
 def _choose_model(starts, known_radius, noise_sigma, up_columns=None, leakage_prior=None):
@@ -1272,17 +1533,17 @@ def _choose_model(starts, known_radius, noise_sigma, up_columns=None, leakage_pr
             columns = columns.compress(inliers, axis=1)
     richest = _Model('full' if dim == 3 else 'ellipse', dim, leakage=leaky)
     # The information is a sum over samples: the subsample's, scaled up, predicts it.
-    _, jacobian, directions = richest.residual_and_jacobian(
-        np.ascontiguousarray(columns), richest.pack(
-            centre, unit_matrix, 0.0 if leakage_prior is None else leakage_prior[0]))
+    # Scaled so that offset and radius are relative to the radius and gains dimensionless.
     if leaky:
+        _, jacobian, _ = richest.residual_and_jacobian(
+            np.ascontiguousarray(columns), richest.pack(
+                centre, unit_matrix, 0.0 if leakage_prior is None else leakage_prior[0]))
+        jacobian[:dim + 1] *= radius
         occupied = occupied_columns(columns[:dim] - centre[:, None])
     else:
-        # At the sphere start the model's directions are the unit vectors of x - c.
+        jacobian, directions = _sphere_start_jacobian(richest, columns, centre, radius)
         occupied = occupied_unit_columns(directions)
     coverage = np.count_nonzero(occupied) / occupied.size
-    # Scale so that offset and radius are relative to the radius and gains dimensionless.
-    jacobian[:dim + 1] *= radius
     information = _gram(jacobian) * (starts.count / sample_count) / sigma ** 2
     if leakage_prior is not None:
         information[-1, -1] += 1.0 / leakage_prior[1] ** 2
@@ -1319,16 +1580,21 @@ def _choose_model(starts, known_radius, noise_sigma, up_columns=None, leakage_pr
 
 
 def _fit_normalised(points, dim, model_name, field, scale, noise_sigma, robust, refine,
-                    prior=None, up_columns=None, leakage_prior=None, soft_iron_sigma=None):
+                    prior=None, up_columns=None, leakage_prior=None, soft_iron_sigma=None,
+                    fitted_full=None, starts=None):
     """
     Fit in normalised coordinates; return a dict of the solution and its diagnostics.
 
-    ``points`` holds the normalised samples as (dim, N) columns.
+    ``points`` holds the normalised samples as (dim, N) columns. ``fitted_full``: this
+    function's result for model 'full' on the same arguments, when already computed.
+    ``starts``: the ``_Starts`` of ``points`` when already made (with the quadric's moments).
     ``up_columns`` (3, N) unit ups make it the leakage model (planar), ``leakage_prior``
     ``(q, sigma_q)`` a prior on its leakage.
     """
     leaky = up_columns is not None
-    starts = _Starts(points, robust)
+    if starts is None:
+        starts = _Starts(points, robust, conic=prior is None and model_name not in (
+            'offset', 'sphere', 'circle'))
     known_radius = None
     if field is not None:
         centre0, unit0 = starts.get('sphere')
@@ -1349,42 +1615,43 @@ def _fit_normalised(points, dim, model_name, field, scale, noise_sigma, robust, 
     chain = _richer_models(dim, known_radius)
     chain = chain[chain.index(model_name):] if model_name in chain else [model_name]
     failures = []
-    refiner = _gauss_newton if refine == 'gauss-newton' else _scipy_refine
     columns = points if not leaky else np.vstack([points, up_columns])
     # The start's centre holds the constant part of the leakage; Gauss-Newton moves it out.
     leakage_start = 0.0 if leakage_prior is None else leakage_prior[0]
     leakage_bound = None
     for name in chain:
+        if name == 'full' and fitted_full is not None and not failures:
+            return fitted_full
         model = _Model(name, dim, known_radius, leakage=leaky)
         try:
-            # A band leaves an algebraic quadric unconstrained in the directions it does
-            # not span; a regularised fit starts from the sphere and the prior's shape.
-            centre, unit_matrix = starts.get('sphere' if prior is not None else name)
-            if prior is not None and prior.prior.offset is not None:
-                # A ring's sphere start sits in the ring's plane; the prior knows better.
-                centre = (np.asarray(prior.prior.offset, dtype=float).reshape(-1)
-                          - prior.centre) / prior.scale
-                unit_matrix = np.eye(dim) / _median(_column_norms(points - centre[:, None]))
-            if name == 'offset':
-                unit_matrix = np.eye(dim) / known_radius
-            if prior is not None:
-                bound = _LeakagePrior.add_to(prior.bind(model, centre, unit_matrix,
-                                                        known_radius), model, leakage_prior)
-                solution = _gauss_newton(
-                    columns, model, _prior_start(model, bound, centre, unit_matrix), robust,
-                    bound)
-            else:
-                start = model.pack(centre, unit_matrix, leakage_start)
-                leakage_bound = _LeakagePrior.of(model, leakage_prior)
-                if leakage_bound is None:
-                    solution = refiner(columns, model, start, robust)
-                else:
-                    solution = _gauss_newton(columns, model, start, robust, leakage_bound)
+            # Measured on samples all around the sphere only: there the quadric start lies
+            # as close to the optimum as the subsample's (see _gauss_newton), and the full
+            # set's first residual holds the subsample's, on which the start's outlier
+            # check is then made instead of on a residual of its own.
+            close_start = (prior is None and refine == 'gauss-newton' and not leaky
+                           and name in _QUADRIC_STARTS and points.shape[1] > 3 * _SUBSAMPLE
+                           and starts.spans_the_sphere())
+            solution = None
+            if close_start and not starts.has(name):
+                centre, unit_matrix = starts.first_pass(name)
+                try:
+                    solution = _gauss_newton(
+                        columns, model, model.pack(centre, unit_matrix), robust,
+                        close_start=True, accept_start=lambda residual: starts.adopt(
+                            name, residual[::starts.stride])) + (None,)
+                except _StartRefused:
+                    solution = None
+            if solution is None:
+                solution = _refine_from_start(
+                    columns, points, model, starts, prior, known_radius, leakage_prior,
+                    leakage_start, robust, refine, close_start)
+            leakage_bound = solution[7]
+            solution = solution[:7]
             parameters = solution[0]
             # One decomposition of the shape serves this check and every figure of _finish.
             eigen = _eigh(model.unpack(parameters)[1])
             values = eigen[0]
-            if not np.all(np.isfinite(values)) or values[0] <= 0.0:
+            if not np.isfinite(values).all() or values[0] <= 0.0:
                 raise FitError(f'the {name} fit is not positive definite')
         except FitError as error:
             failures.append(str(error))
@@ -1405,6 +1672,38 @@ def _fit_normalised(points, dim, model_name, field, scale, noise_sigma, robust, 
                 'noise_sigma': normalised_sigma, 'misfit': misfit, 'unmodelled': unmodelled,
                 'prior': prior, 'leakage_prior': leakage_bound}
     raise FitError('; '.join(failures))
+
+
+def _refine_from_start(columns, points, model, starts, prior, known_radius, leakage_prior,
+                       leakage_start, robust, refine, close_start):
+    """
+    Refine ``model`` from its closed-form start (the branches of ``_fit_normalised``).
+
+    Return the refiner's tuple with the bound leakage prior (or None) as an eighth item.
+    """
+    name, dim = model.name, model.dim
+    # A band leaves an algebraic quadric unconstrained in the directions it does not span;
+    # a regularised fit starts from the sphere and the prior's shape.
+    centre, unit_matrix = starts.get('sphere' if prior is not None else name)
+    if prior is not None and prior.prior.offset is not None:
+        # A ring's sphere start sits in the ring's plane; the prior knows better.
+        centre = (np.asarray(prior.prior.offset, dtype=float).reshape(-1)
+                  - prior.centre) / prior.scale
+        unit_matrix = np.eye(dim) / _median(_column_norms(points - centre[:, None]))
+    if name == 'offset':
+        unit_matrix = np.eye(dim) / known_radius
+    if prior is not None:
+        bound = _LeakagePrior.add_to(prior.bind(model, centre, unit_matrix, known_radius),
+                                     model, leakage_prior)
+        return _gauss_newton(columns, model, _prior_start(model, bound, centre, unit_matrix),
+                             robust, bound) + (None,)
+    start = model.pack(centre, unit_matrix, leakage_start)
+    leakage_bound = _LeakagePrior.of(model, leakage_prior)
+    if leakage_bound is not None:
+        return _gauss_newton(columns, model, start, robust, leakage_bound) + (leakage_bound,)
+    if refine == 'gauss-newton':
+        return _gauss_newton(columns, model, start, robust, close_start=close_start) + (None,)
+    return _scipy_refine(columns, model, start, robust) + (None,)
 
 
 def _unmodelled_shape_covariance(columns, model, parameters, sigma):
@@ -1489,16 +1788,24 @@ def _prior_start(model, prior, centre, unit_matrix):
 
 # --- results and gates ---------------------------------------------------------------------
 
-def _finish(result, sensor, dim, field, centre_shift, scale, count, gates, extra):
+def _finish(result, sensor, dim, field, centre_shift, scale, count, gates, extra, kept=None):
+    """
+    Return the CalibrationEstimate of a ``_fit_normalised`` result.
+
+    ``kept``: a dict that receives the parameters' covariance (normalised units) as
+    'covariance' (None when singular).
+    """
     model = result['model']
     parameters = result['parameters']
-    inliers = result['weights'] > 0.0
-    inlier_count = int(np.count_nonzero(inliers))
     residual, jacobian, directions = result['residual'], result['jacobian'], result['directions']
+    # Weights None: every sample is an inlier (weight 1).
+    inliers = None if result['weights'] is None else result['weights'] > 0.0
+    inlier_count = len(residual) if inliers is None else int(np.count_nonzero(inliers))
+    if inlier_count == len(residual):
+        inliers = None
     normal = result.get('normal')
-    if inlier_count < len(inliers):
+    if inliers is not None:
         residual = residual[inliers]
-        directions = directions.compress(inliers, axis=1)
         if normal is None:
             jacobian = jacobian.compress(inliers, axis=1)
     dof = max(inlier_count - model.size, 1)
@@ -1520,9 +1827,11 @@ def _finish(result, sensor, dim, field, centre_shift, scale, count, gates, extra
     # variances, in the inverse: report no uncertainty bound at all rather than those.
     # For a positive definite matrix the product of the largest diagonals of it and of
     # its inverse is a lower bound of its condition number.
-    singular = covariance is None or not np.all(covariance.diagonal() > 0.0) or (
+    singular = covariance is None or not (covariance.diagonal() > 0.0).all() or (
         regulariser is None and float(information.diagonal().max())
         * float(covariance.diagonal().max()) / sigma ** 2 > _SINGULAR_CONDITION)
+    if kept is not None:
+        kept['covariance'] = None if singular else covariance
     if singular:
         covariance = np.full((model.size, model.size), np.inf)
     elif result.get('unmodelled') is not None:
@@ -1556,8 +1865,7 @@ def _finish(result, sensor, dim, field, centre_shift, scale, count, gates, extra
     # A singular fit (a flat ring seen as a sphere) has no finite radius uncertainty.
     radius_stddev = (scale * math.sqrt(max(radius_variance, 0.0))
                      if math.isfinite(radius_variance) else math.inf)
-    # The directions are unit vectors by construction (finite parameters, finite samples).
-    occupied = occupied_unit_columns(directions)
+    occupied = _occupied_cells(directions, inliers)
     coverage = np.count_nonzero(occupied) / occupied.size
     hint = hint_from_cells(occupied)
     relative_rms = math.sqrt(float(residual @ residual) / len(residual)) * scale / radius
@@ -1611,6 +1919,31 @@ def _finish(result, sensor, dim, field, centre_shift, scale, count, gates, extra
         offset_stddev=offset_stddev, coverage=coverage,
         status='rejected' if gate else 'ok', reason=reason,
         covariance=offset_covariance, extra=extra)
+
+
+def _occupied_cells(directions, inliers=None):
+    """
+    Return the coverage cells the directions (of the ``inliers`` mask) occupy.
+
+    A cell is occupied when any sample lands in it, so once a regular subsample fills every
+    cell (full coverage, the usual case of a converged calibrator) the remaining samples
+    cannot change the mask: they are binned only when some cell is still empty.
+    The directions are unit vectors by construction (finite parameters, finite samples).
+    """
+    stride = directions.shape[1] // _COVERAGE_PROBE
+    if stride >= 2:
+        probe = directions[:, ::stride]
+        if inliers is not None:
+            probe_inliers = inliers[::stride]
+            # The few trimmed samples seldom fall on the probe's grid.
+            if not probe_inliers.all():
+                probe = probe.compress(probe_inliers, axis=1)
+        occupied = occupied_unit_columns(probe)
+        if occupied.all():
+            return occupied
+    if inliers is not None:
+        directions = directions.compress(inliers, axis=1)
+    return occupied_unit_columns(directions)
 
 
 def _symmetrise(matrix):
