@@ -156,6 +156,8 @@ class GyroCalibrator:
         self._last_accept_t = None
         self._new_rows = 0
         self._accel_norm = None
+        self._format_cache = None
+        self._mag_of = None
         self._static.reset()
 
     def freeze(self, frozen):
@@ -186,7 +188,18 @@ class GyroCalibrator:
             self.samples_rejected_nonfinite += 1
             return False
         accel = _finite_or_none(accel_calibrated)
-        mag = _finite_or_none(mag_calibrated)
+        # The magnetometer reference is the same array for the few IMU samples between two
+        # magnetometer messages: its floats and norm are formed once per array.
+        mag_of = self._mag_of
+        if mag_calibrated is not None and mag_of is not None and mag_of[0] is mag_calibrated:
+            mag, mag_norm = mag_of[1], mag_of[2]
+        else:
+            mag = _finite_or_none(mag_calibrated)
+            mag_norm = None if mag is None else math.sqrt(
+                mag[0] * mag[0] + mag[1] * mag[1] + mag[2] * mag[2])
+            # Only arrays are kept (a caller may change a list in place).
+            self._mag_of = (mag_calibrated, mag, mag_norm) \
+                if type(mag_calibrated) is np.ndarray and mag is not None else None
         if self._last_t is not None and t <= self._last_t:
             if t < self._last_t:
                 self._restart_segments()
@@ -215,8 +228,7 @@ class GyroCalibrator:
                                    + accel[2] * accel[2])
             self._track_accel_norm(accel_norm)
         self._extend_interval('accel', accel, accel_norm, increment, dt)
-        self._extend_interval('mag', mag, None if mag is None else math.sqrt(
-            mag[0] * mag[0] + mag[1] * mag[1] + mag[2] * mag[2]), increment, dt)
+        self._extend_interval('mag', mag, mag_norm, increment, dt)
         return True
 
     def update(self, t):
@@ -276,6 +288,18 @@ class GyroCalibrator:
             return raw.copy()
         return self._estimate.apply(raw)
 
+    def applier(self):
+        """Return a function doing ``apply`` with the calibration accepted now (bound once)."""
+        estimate = self._estimate
+        asarray = np.asarray
+        if estimate.model == 'identity':
+            return lambda raw: asarray(raw, dtype=float).copy()
+        offset, matrix_t = estimate.offset, estimate.matrix.T
+
+        def apply(raw):
+            return (asarray(raw, dtype=float) - offset) @ matrix_t
+        return apply
+
     def calibrated_covariance(self, raw_cov):
         """Return the rate covariance: noise through the scale plus the bias uncertainty."""
         raw_cov = np.asarray(raw_cov, dtype=float).reshape(3, 3)
@@ -310,13 +334,21 @@ class GyroCalibrator:
             message = 'converged: ' + (estimate.reason or 'bias from rest')
             if self._loaded:
                 message = 'converged: loaded calibration, not yet refitted'
+        # Formed at every diagnostics period for an estimate that changes once a refit.
+        key = (estimate, estimate.offset, estimate.matrix, estimate.offset_stddev, scale)
+        cached = self._format_cache
+        if cached is None or any(a is not b for a, b in zip(cached[0], key)):
+            cached = self._format_cache = (key, (
+                _format(estimate.offset * scale), _format(estimate.matrix),
+                _format(estimate.offset_stddev * scale)))
+        formatted = cached[1]
         values = {
             'state': state,
             'model': estimate.model,
-            'offset': _format(estimate.offset * scale),
-            'matrix': _format(estimate.matrix),
+            'offset': formatted[0],
+            'matrix': formatted[1],
             'unit': unit,
-            'offset_stddev': _format(estimate.offset_stddev * scale),
+            'offset_stddev': formatted[2],
             'coverage': f'{estimate.coverage:.3f}',
             'rest_seconds': f'{rest_s:.1f}',
             'motion_intervals': str(len(self._rows)),
@@ -578,9 +610,14 @@ class GyroCalibrator:
         variance = (2.0 * (_MAG_NOISE * field) ** 2 + (_MAG_SOFT_IRON * change) ** 2
                     + ((pre['start_rate'] ** 2 + end_rate ** 2)
                        * (_MAG_LAG_PERIODS * pre['period'] * field) ** 2))
-        self._mag_rows.append((t, rotation_t, jacobian, pre['start'], np.array(mag),
+        end = np.array(mag)
+        # Two figures every solve takes from every row, formed once here: the rotation
+        # vector of the interval (_turn_axis_scale; scipy converts each matrix on its own,
+        # so one at a time gives the batch's bits) and the end field's norm.
+        rotvec = Rotation.from_matrix(np.array(rotation_t.T)).as_rotvec()
+        self._mag_rows.append((t, rotation_t, jacobian, pre['start'], end,
                                pre['linear_d'], 1.0 / variance, pre['scale'],
-                               pre['duration']))
+                               pre['duration'], rotvec, _norm(end)))
         while self._mag_rows and t - self._mag_rows[0][0] > _MAG_WINDOW_S:
             self._mag_rows.popleft()
         self._new_rows += 1
@@ -634,7 +671,7 @@ class GyroCalibrator:
         info, rhs, rows = equations
         info = info.copy()
         # A weak prior keeps the offset directions that yaw-only motion leaves open finite.
-        field = float(np.median([_norm(row[4]) for row in rows]))
+        field = float(np.median([row[10] for row in rows]))
         info[3:, 3:] += np.eye(3) / (100.0 * field) ** 2
         coupling = info[:3, 3:] @ np.linalg.inv(info[3:, 3:])
         reduced = info[:3, :3] - coupling @ info[3:, :3]
@@ -788,8 +825,7 @@ class GyroCalibrator:
         rows = [row for row in self._mag_rows if len(row) > 8]
         if len(rows) < _MIN_MAG_ROWS:
             return None
-        rotations = np.array([row[1].T for row in rows])
-        vectors = Rotation.from_matrix(rotations).as_rotvec()
+        vectors = np.array([row[9] for row in rows])
         _, eigenvectors = np.linalg.eigh(vectors.T @ vectors)
         axis_vector = eigenvectors[:, -1]
         axis = int(np.argmax(np.abs(axis_vector)))

@@ -139,6 +139,7 @@ class OnlineCalibrator:
         self._radius = None
         self._first_norm = None
         self._coverage_cache = None
+        self._format_cache = None
         self._hints = {}
         self._static.reset()
 
@@ -213,7 +214,11 @@ class OnlineCalibrator:
                 if len(rates) != 3 or not (isfinite(rates[0]) and isfinite(rates[1])
                                            and isfinite(rates[2])):
                     gyro_values = None
-            if not self._static.update(t, values, gyro_values):
+                else:
+                    # The detector takes the floats formed here (the same values).
+                    gyro_values = rates
+            if not self._static.update(t, floats if len(floats) == size else values,
+                                       gyro_values):
                 self.samples_rejected_motion += 1
                 self._last_t = t
                 return False
@@ -334,6 +339,33 @@ class OnlineCalibrator:
             result = estimate.apply(raw)
         return result
 
+    def applier(self):
+        """
+        Return a function doing ``apply`` with the calibration accepted now, for vectors.
+
+        The message path applies one calibration to every sample until the next accept: the
+        estimate's arrays are bound once, the arithmetic is ``apply``'s (same bits).
+        """
+        estimate = self._estimate
+        if estimate.model == 'identity':
+            return _copy_of_array
+        offset, matrix_t = estimate.offset, estimate.matrix.T
+        asarray = np.asarray
+        if estimate.planar:
+            def apply_planar(raw):
+                raw = asarray(raw, dtype=float)
+                result = raw.copy()
+                result[..., :2] = (raw[..., :2] - offset) @ matrix_t
+                return result
+            return apply_planar
+
+        def apply_3d(raw):
+            raw = asarray(raw, dtype=float)
+            if raw.shape[-1] != 3:
+                return raw.copy()
+            return (raw - offset) @ matrix_t
+        return apply_3d
+
     def calibrated_covariance(self, raw_cov):
         """
         Return the 3x3 covariance of a calibrated vector.
@@ -406,17 +438,18 @@ class OnlineCalibrator:
             level = 'OK'
             message = ('levelled from the gyro turn axis (offset only); a full calibration '
                        f'needs other orientations ({hint or "turn the board"})')
+        formatted = self._formatted_estimate(estimate, scale)
         values = {
             'state': state,
             'model': estimate.model,
-            'offset': _format(estimate.offset * scale),
-            'matrix': _format(estimate.matrix),
-            'field': _format(estimate.field * scale),
+            'offset': formatted[0],
+            'matrix': formatted[1],
+            'field': formatted[2],
             'unit': unit,
-            'rms_residual': _format(estimate.rms_residual * scale),
+            'rms_residual': formatted[3],
             'coverage': f'{estimate.coverage:.3f}',
             'window_coverage': f'{coverage:.3f}',
-            'offset_stddev': _format(estimate.offset_stddev * scale),
+            'offset_stddev': formatted[4],
             'samples': str(0 if self._window is None else len(self._window)),
             'samples_seen': str(self.samples_seen),
             'samples_rejected_nonfinite': str(self.samples_rejected_nonfinite),
@@ -439,6 +472,19 @@ class OnlineCalibrator:
         return CalibratorStatus(level=level, message=message, values=values)
 
     # ----------------------------------------------------------------- internals
+
+    def _formatted_estimate(self, estimate, scale):
+        """Return the status strings of offset, matrix, field, rms and offset 1-sigma."""
+        # Formed at every diagnostics period for an estimate that changes once a refit.
+        key = (estimate, estimate.offset, estimate.matrix, estimate.field,
+               estimate.rms_residual, estimate.offset_stddev, scale)
+        cached = self._format_cache
+        if cached is None or any(a is not b for a, b in zip(cached[0], key)):
+            cached = self._format_cache = (key, (
+                _format(estimate.offset * scale), _format(estimate.matrix),
+                _format(estimate.field * scale), _format(estimate.rms_residual * scale),
+                _format(estimate.offset_stddev * scale)))
+        return cached[1]
 
     def _set_dim(self, dim):
         self._dim = dim
@@ -617,6 +663,11 @@ class OnlineCalibrator:
                 self._hints.clear()
             hint = self._hints[mask] = hint_from_cells(occupied)
         return float(np.mean(occupied)), hint
+
+
+def _copy_of_array(raw):
+    """Return ``raw`` as a new float array (what ``apply`` gives before any calibration)."""
+    return np.asarray(raw, dtype=float).copy()
 
 
 def _sigma_along(estimate, axis):

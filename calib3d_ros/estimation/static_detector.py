@@ -128,8 +128,7 @@ class StaticDetector:
         if accel is not None:
             # _floats written out for what the callers pass (a float64 vector): two calls
             # fewer per sample.
-            value = accel.tolist() if type(accel) is np.ndarray and accel.ndim == 1 \
-                and accel.dtype is _FLOAT64 else _floats(accel)
+            value = _float_values(accel)
             mean = self._accel_mean
             if mean is not None and len(value) == 3 and len(mean) == 3:
                 d0, d1, d2 = value[0] - mean[0], value[1] - mean[1], value[2] - mean[2]
@@ -143,8 +142,7 @@ class StaticDetector:
                 self._accel_var = variance
             still = variance <= self.accel_std ** 2
         if gyro is not None:
-            gyro = gyro.tolist() if type(gyro) is np.ndarray and gyro.ndim == 1 \
-                and gyro.dtype is _FLOAT64 else _floats(gyro)
+            gyro = _float_values(gyro)
             mean = self._gyro_mean
             if mean is not None and len(gyro) == 3 and len(mean) == 3:
                 d0, d1, d2 = gyro[0] - mean[0], gyro[1] - mean[1], gyro[2] - mean[2]
@@ -196,6 +194,23 @@ class StaticDetector:
                                      default=self._stored_floor)
         if self._gyro_var < self._block_min:
             self._block_min = self._gyro_var
+
+
+def _float_values(vector):
+    """
+    Return a sample as an indexable sequence of its values as Python floats.
+
+    ``_floats`` written out for what the callers pass: a float64 vector, or 3 Python floats
+    in a tuple (the gyro calibrator) or a list (the online calibrator), used as they are
+    (the detector never changes them).
+    """
+    kind = type(vector)
+    if (kind is tuple or kind is list) and len(vector) == 3 and type(vector[0]) is float \
+            and type(vector[1]) is float and type(vector[2]) is float:
+        return vector
+    if kind is np.ndarray and vector.ndim == 1 and vector.dtype is _FLOAT64:
+        return vector.tolist()
+    return _floats(vector)
 
 
 def _floats(vector):

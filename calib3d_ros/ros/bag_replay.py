@@ -21,7 +21,9 @@ from calib3d_ros.ros.cdr_messages import (
     calibrate_imu_cdr, calibrate_mag_cdr, deterministic_cdr, diagnostics_cdr,
     DIAGNOSTICS_TYPE, IMU_TYPE, MAG_TYPE)
 from calib3d_ros.ros.conversions import nanoseconds_to_stamp
-from calib3d_ros.storage.bags import BagError, BagWriter, list_topics, type_name, TYPESTORE
+from calib3d_ros.storage.bags import (
+    BagError, BagWriter, list_topics, open_bag_reader, reader_topics, type_name,
+    TYPESTORE)
 from rclpy.serialization import deserialize_message
 from rosbags.highlevel import AnyReader
 from sensor_msgs.msg import Imu, MagneticField
@@ -189,7 +191,10 @@ def _flatten(mapping, prefix=''):
 
 def find_raw_topics(path):
     """Return ``(imu_topic, mag_topic)`` of a bag (either may be None if absent)."""
-    topics = list_topics(path)
+    return _raw_topics(list_topics(path))
+
+
+def _raw_topics(topics):
     return (_pick(topics, RAW_IMU_SUFFIX, IMU_TYPE), _pick(topics, RAW_MAG_SUFFIX, MAG_TYPE))
 
 
@@ -219,9 +224,24 @@ def replay_bag(input_bag, output_bag=None, params=None, dead_reckoning=False,
     if variant not in VARIANTS:
         raise ReplayError(f'variant must be one of {VARIANTS}, not {variant!r}')
     try:
-        imu_topic, mag_topic = find_raw_topics(input_bag)
+        # Opened once for the topics and the messages (an open parses the metadata and
+        # the message definitions: 20-40 ms, a twentieth of a short bag's replay).
+        reader = open_bag_reader(input_bag)
     except BagError as error:
         raise ReplayError(str(error)) from None
+    try:
+        return _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, variant,
+                              one_off_duration_s, keep_messages, dead_reckoning_params,
+                              initial_calibration)
+    finally:
+        reader.close()
+
+
+def _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, variant,
+                   one_off_duration_s, keep_messages, dead_reckoning_params,
+                   initial_calibration):
+    """Do ``replay_bag`` on the bag's open AnyReader ``reader``."""
+    imu_topic, mag_topic = _raw_topics(reader_topics(reader))
     if imu_topic is None and mag_topic is None:
         raise ReplayError(f'{input_bag}: no {RAW_IMU_SUFFIX} (Imu) or {RAW_MAG_SUFFIX} '
                           '(MagneticField) topic')
@@ -277,8 +297,8 @@ def replay_bag(input_bag, output_bag=None, params=None, dead_reckoning=False,
             # counts of skipped samples the next status reports.)
             statuses = processor.diagnostic_statuses(log_time_ns * 1e-9, receive_times)
             if writer is not None:
-                writer.write_cdr('/diagnostics', DIAGNOSTICS_TYPE,
-                                 diagnostics_cdr(log_time_ns, statuses), log_time_ns)
+                writer.write_serialized('/diagnostics', DIAGNOSTICS_TYPE,
+                                        diagnostics_cdr(log_time_ns, statuses), log_time_ns)
 
     def handle_imu(data, log_ns):
         counts['imu_in'] += 1
@@ -288,7 +308,7 @@ def replay_bag(input_bag, output_bag=None, params=None, dead_reckoning=False,
             return
         counts['imu_out'] += 1
         if writer is not None:
-            writer.write_cdr(out_topics['imu'], IMU_TYPE, out, log_ns)
+            writer.write_serialized(out_topics['imu'], IMU_TYPE, out, log_ns)
         if keep_messages or navigator is not None:
             msg = deserialize_message(out, Imu)
             if keep_messages:
@@ -308,7 +328,7 @@ def replay_bag(input_bag, output_bag=None, params=None, dead_reckoning=False,
             return
         counts['mag_out'] += 1
         if writer is not None:
-            writer.write_cdr(out_topics['mag'], MAG_TYPE, out, log_ns)
+            writer.write_serialized(out_topics['mag'], MAG_TYPE, out, log_ns)
         if keep_messages or navigator is not None:
             msg = deserialize_message(out, MagneticField)
             if keep_messages:
@@ -318,7 +338,8 @@ def replay_bag(input_bag, output_bag=None, params=None, dead_reckoning=False,
 
     handlers = {imu_topic: handle_imu, mag_topic: handle_mag}
     try:
-        for topic, log_ns, data in _raw_records(input_bag, [t for t in handlers if t]):
+        for topic, log_ns, data in _reader_records(reader, input_bag,
+                                                   [t for t in handlers if t]):
             if first_ns is None:
                 first_ns = log_ns
                 next_diagnostics_ns = log_ns + DIAGNOSTICS_PERIOD_NS
@@ -359,17 +380,22 @@ def _raw_records(path, topics):
     except Exception as error:  # noqa: B902 - rosbags raises several unrelated types
         raise BagError(f'{path}: not a readable bag: {error}') from None
     try:
-        connections = [c for c in reader.connections if c.topic in topics]
-        is_ros1 = reader.is2 is False
-        try:
-            for connection, log_time_ns, rawdata in reader.messages(connections=connections):
-                if is_ros1:
-                    rawdata = TYPESTORE.ros1_to_cdr(rawdata, connection.msgtype)
-                yield connection.topic, int(log_time_ns), rawdata
-        except Exception as error:  # noqa: B902 - any decoder failure means a damaged bag
-            raise BagError(f'{path}: cannot read further: {error}') from None
+        yield from _reader_records(reader, path, topics)
     finally:
         reader.close()
+
+
+def _reader_records(reader, path, topics):
+    """Yield ``_raw_records`` from an open AnyReader ``reader`` of the bag at ``path``."""
+    connections = [c for c in reader.connections if c.topic in topics]
+    is_ros1 = reader.is2 is False
+    try:
+        for connection, log_time_ns, rawdata in reader.messages(connections=connections):
+            if is_ros1:
+                rawdata = TYPESTORE.ros1_to_cdr(rawdata, connection.msgtype)
+            yield connection.topic, int(log_time_ns), rawdata
+    except Exception as error:  # noqa: B902 - any decoder failure means a damaged bag
+        raise BagError(f'{path}: cannot read further: {error}') from None
 
 
 class _DeterministicBagWriter(BagWriter):
@@ -377,15 +403,7 @@ class _DeterministicBagWriter(BagWriter):
 
     def write(self, topic, msg, log_time_ns):
         """Append ``msg`` on ``topic`` at receive time ``log_time_ns``."""
-        self.write_cdr(topic, type_name(msg), deterministic_cdr(msg), log_time_ns)
-
-    def write_cdr(self, topic, msgtype, data, log_time_ns):
-        """Append already serialized ``data`` (bytes) of type ``msgtype`` on ``topic``."""
-        connection = self._connections.get(topic)
-        if connection is None:
-            connection = self._writer.add_connection(topic, msgtype, typestore=TYPESTORE)
-            self._connections[topic] = connection
-        self._writer.write(connection, int(log_time_ns), data)
+        self.write_serialized(topic, type_name(msg), deterministic_cdr(msg), log_time_ns)
 
 
 def _namespace(topic, suffix):

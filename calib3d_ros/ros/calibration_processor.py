@@ -63,6 +63,7 @@ _PROCESSOR_KEYS = ('enabled', 'saturation')
 _DISPLAY_SAMPLES = 300
 _DISPLAY_DECIMATION = {'accel': 5, 'gyro': 5, 'mag': 1}
 _STATUS_REFRESH_S = 0.2
+_F8 = np.dtype('<f8')
 
 
 class ProcessorConfigError(ValueError):
@@ -166,10 +167,11 @@ class _SensorChannel:
         self.display = deque(maxlen=_DISPLAY_SAMPLES)
         self.display_counter = 0
         self.warning = ''
-        self._cov_estimate = self._cov_key = self._cov_out = None
+        self._cov_estimate = self._cov_key = self._cov_out = self._cov_out_bytes = None
         self._cov_out_sum = 0.0
         self._in_cov_key = self._in_cov_sum = None
         self._field_scale = None
+        self._apply_of = self._apply = None
 
     @property
     def applied(self):
@@ -184,18 +186,45 @@ class _SensorChannel:
         Raw values when disabled. The sum serves the finite check and is cached with the
         covariance.
         """
+        out, cov_out, cov_sum = self.calibrate_shared(values, cov, cov.tobytes())
+        return out, cov_out.copy(), cov_sum
+
+    def calibrate_shared(self, values, cov, cov_key):
+        """
+        Return ``calibrate``'s values with the covariance shared, not copied (do not change it).
+
+        ``cov_key`` is ``cov.tobytes()``; ``cov_out_bytes`` then holds the covariance's
+        float64 bytes (what the CDR path writes).
+        """
         if not self.settings.enabled:
-            return np.array(values, dtype=float), np.array(cov, dtype=float), self.cov_sum(cov)
+            cov_out = np.array(cov, dtype=float)
+            self._cov_out_bytes = cov_out.astype(_F8, copy=False).tobytes()
+            return np.array(values, dtype=float), cov_out, self.cov_sum(cov, cov_key)
         # A driver sends the same noise covariance every time and the estimate changes at
         # most once per refit, so the propagated covariance is nearly always the last one.
-        estimate, cov_key = self.calibrator.estimate, cov.tobytes()
+        calibrator = self.calibrator
+        estimate = calibrator.estimate
         if estimate is not self._cov_estimate or cov_key != self._cov_key:
-            self._cov_out = self.calibrator.calibrated_covariance(cov)
+            self._cov_out = calibrator.calibrated_covariance(cov)
             if self.sensor == 'mag' and estimate.model == 'identity':
                 self._add_uncalibrated_variance(self._cov_out, values)
             self._cov_out_sum = _array_sum(self._cov_out)
+            self._cov_out_bytes = self._cov_out.astype(_F8, copy=False).tobytes()
             self._cov_estimate, self._cov_key = estimate, cov_key
-        return self.calibrator.apply(values), self._cov_out.copy(), self._cov_out_sum
+        # The calibrators' appliers bind the estimate's arrays once (calibrator.apply looks
+        # them up per call, ~2 us); the same arithmetic, so the same bits.
+        apply_of = self._apply_of
+        if apply_of is None or apply_of[0] is not calibrator or apply_of[1] is not estimate \
+                or apply_of[2] is not estimate.offset or apply_of[3] is not estimate.matrix:
+            make = getattr(calibrator, 'applier', None)
+            self._apply = calibrator.apply if make is None else make()
+            self._apply_of = (calibrator, estimate, estimate.offset, estimate.matrix)
+        return self._apply(values), self._cov_out, self._cov_out_sum
+
+    @property
+    def cov_out_bytes(self):
+        """Return the float64 bytes of the covariance the last calibrate gave."""
+        return self._cov_out_bytes
 
     def _add_uncalibrated_variance(self, cov, values):
         # A 2D compass (z NaN) has no z row to widen.
@@ -206,9 +235,10 @@ class _SensorChannel:
         variance = (UNCALIBRATED_MAG_OFFSET_STDDEV_FIELDS * self._field_scale) ** 2
         cov[np.arange(dim), np.arange(dim)] += variance
 
-    def cov_sum(self, cov):
+    def cov_sum(self, cov, key=None):
         """Return the sum of an input covariance, cached while it repeats (finite check)."""
-        key = cov.tobytes()
+        if key is None:
+            key = cov.tobytes()
         if key != self._in_cov_key:
             self._in_cov_sum, self._in_cov_key = _array_sum(cov), key
         return self._in_cov_sum
@@ -316,29 +346,68 @@ class CalibrationProcessor:
         Return ``(accel, gyro, accel_cov, gyro_cov)`` calibrated (3,), (3,), 3x3, 3x3, or
         None when the sample is skipped (the reason is counted for the diagnostics).
         """
+        result = self.calibrate_imu_shared(t, frame_id, accel, gyro, accel_cov, gyro_cov)
+        if result is None:
+            return None
+        return result[0], result[1], result[2].copy(), result[3].copy()
+
+    def calibrate_imu_shared(self, t, frame_id, accel, gyro, accel_cov, gyro_cov):
+        """
+        Return ``calibrate_imu``'s result with the covariances shared: do not change them.
+
+        The channels' ``cov_out_bytes`` then hold their float64 bytes (the CDR path).
+        """
         accel_channel, gyro_channel = self.channels['accel'], self.channels['gyro']
         # The screening runs on Python floats: numpy costs about a microsecond per call on
         # a 3-vector, and this runs for every message (the calibration itself stays numpy).
         # The finite check adds what all_finite adds; only the order within a vector
         # differs, which matters only for values that overflow a double (absurd anyway).
         accel_values, gyro_values = accel.tolist(), gyro.tolist()
-        reason = self._screen_header('imu', frame_id, t)
+        # Keys of the covariance caches, formed once for the finite check and calibrate.
+        accel_cov_key, gyro_cov_key = accel_cov.tobytes(), gyro_cov.tobytes()
+        # _screen_header and _accept_header, _absurd and _learnable written out for the IMU:
+        # this runs for every message (each call costs ~0.2 us), and the peaks of |value|
+        # serve both the absurd and the saturation test.
+        reason = None
+        frames, stamps = self._frames, self._last_stamp
+        last = stamps['imu']
+        if not math.isfinite(t):
+            reason = 'nonfinite'
+        elif frames['imu'] is not None and frame_id != frames['imu']:
+            reason = 'frame_changed'
+        elif last is not None and t == last:
+            reason = 'stamp_repeated'
+        elif last is not None and last - TIME_JUMP_BACK_S <= t < last:
+            reason = 'stamp_backwards'
         if reason is None and not math.isfinite(
-                _sum(accel_values) + _sum(gyro_values) + accel_channel.cov_sum(accel_cov)
-                + gyro_channel.cov_sum(gyro_cov)):
+                _sum(accel_values) + _sum(gyro_values)
+                + accel_channel.cov_sum(accel_cov, accel_cov_key)
+                + gyro_channel.cov_sum(gyro_cov, gyro_cov_key)):
             reason = 'nonfinite'
         if reason is None and not any(accel_values):
             reason = 'zero'
-        if reason is None and (_absurd(accel_values, accel_channel)
-                               or _absurd(gyro_values, gyro_channel)):
-            reason = 'absurd'
+        accel_settings, gyro_settings = accel_channel.settings, gyro_channel.settings
+        if reason is None:
+            accel_peak = max(map(abs, accel_values))
+            if accel_peak > ABSURD_FACTOR * accel_settings.saturation:
+                reason = 'absurd'
+            else:
+                gyro_peak = max(map(abs, gyro_values))
+                if gyro_peak > ABSURD_FACTOR * gyro_settings.saturation:
+                    reason = 'absurd'
         if reason is not None:
             accel_channel.skip(reason)
             gyro_channel.skip(reason)
             return None
-        self._accept_header('imu', frame_id, t)
-        accel_out, accel_cov_out, accel_cov_sum = accel_channel.calibrate(accel, accel_cov)
-        gyro_out, gyro_cov_out, gyro_cov_sum = gyro_channel.calibrate(gyro, gyro_cov)
+        if last is not None and t < last:
+            self._restart_windows()
+        frames['imu'] = frame_id
+        stamps['imu'] = t
+        self._latest_t = t
+        accel_out, accel_cov_out, accel_cov_sum = accel_channel.calibrate_shared(
+            accel, accel_cov, accel_cov_key)
+        gyro_out, gyro_cov_out, gyro_cov_sum = gyro_channel.calibrate_shared(
+            gyro, gyro_cov, gyro_cov_key)
         gyro_out_values, accel_out_values = gyro_out.tolist(), accel_out.tolist()
         if not math.isfinite(_sum(accel_out_values) + _sum(gyro_out_values) + accel_cov_sum
                              + gyro_cov_sum):
@@ -350,20 +419,31 @@ class CalibrationProcessor:
         if self._mag_planar is not False:
             # Until the first compass message it is not known which up the mag needs.
             self._track_tilt(t, accel_out_values, gyro_out_values,
-                             gyro_calibrated and gyro_channel.settings.enabled)
-        accel_ok = self._learnable(accel_channel, accel_values)
-        gyro_ok = self._learnable(gyro_channel, gyro_values)
+                             gyro_calibrated and gyro_settings.enabled)
+        accel_ok = self._learnable_peak(accel_channel, accel_values, accel_peak)
+        gyro_ok = self._learnable_peak(gyro_channel, gyro_values, gyro_peak)
+        queue = self._queue
         if accel_ok:
             # The gyro tells the accelerometer's static detector when the board turns, and
             # once its bias is known, the leveler where up is.
-            self._enqueue(('accel', t, accel, gyro_out, gyro_calibrated))
+            if len(queue) >= MAX_QUEUED_SAMPLES:
+                self._enqueue(('accel', t, accel, gyro_out, gyro_calibrated))
+            else:
+                queue.append(('accel', t, accel, gyro_out, gyro_calibrated))
         if gyro_ok:
             mag_reference = None
             if self._last_mag is not None and 0.0 <= t - self._last_mag[0] \
                     <= MAG_REFERENCE_MAX_AGE_S:
                 mag_reference = self._last_mag[1]
-            self._enqueue(('gyro', t, gyro, accel_out if accel_ok else None, mag_reference))
-        self._after_message()
+            item = ('gyro', t, gyro, accel_out if accel_ok else None, mag_reference)
+            if len(queue) >= MAX_QUEUED_SAMPLES:
+                self._enqueue(item)
+            else:
+                queue.append(item)
+        if self._worker is None and len(queue) >= self._learn_batch:
+            self._drain()
+        elif self._worker is not None:
+            self._after_message()
         return accel_out, gyro_out, accel_cov_out, gyro_cov_out
 
     def on_mag(self, msg):
@@ -383,6 +463,13 @@ class CalibrationProcessor:
         Return ``(field (3,), covariance 3x3)`` (a planar compass keeps z NaN, x and y are
         always finite), or None when the sample is skipped.
         """
+        result = self.calibrate_mag_shared(t, frame_id, field, field_cov)
+        if result is None:
+            return None
+        return result[0], result[1].copy()
+
+    def calibrate_mag_shared(self, t, frame_id, field, field_cov):
+        """Return ``calibrate_mag``'s result with the covariance shared: do not change it."""
         channel = self.channels['mag']
         field_values = field.tolist()
         planar = math.isnan(field_values[2])
@@ -392,8 +479,10 @@ class CalibrationProcessor:
             # A 2D compass has no z: its covariance row says nothing, keep it out of the way.
             field_cov = field_cov.copy()
             field_cov[2, :] = field_cov[:, 2] = 0.0
+        field_cov_key = field_cov.tobytes()
         reason = self._screen_header('mag', frame_id, t)
-        if reason is None and not math.isfinite(_sum(field_values) + channel.cov_sum(field_cov)):
+        if reason is None and not math.isfinite(_sum(field_values)
+                                                + channel.cov_sum(field_cov, field_cov_key)):
             reason = 'nonfinite'
         if reason is None and self._mag_planar is not None and planar != self._mag_planar:
             reason = 'dimension_changed'
@@ -409,7 +498,8 @@ class CalibrationProcessor:
             if channel.applied.model != 'identity' and channel.applied.dim != values.size:
                 self._drop_incompatible(channel, values.size)
         self._accept_header('mag', frame_id, t)
-        out_field, out_cov, out_cov_sum = channel.calibrate(field, field_cov)
+        out_field, out_cov, out_cov_sum = channel.calibrate_shared(field, field_cov,
+                                                                   field_cov_key)
         if not math.isfinite(_sum(out_field.tolist()[:values.size]) + out_cov_sum):
             channel.skip('nonfinite')
             return None
@@ -458,9 +548,13 @@ class CalibrationProcessor:
 
     def _learnable(self, channel, values):
         # ``values`` is a list of Python floats (see calibrate_imu).
+        return self._learnable_peak(channel, values, max(map(abs, values)))
+
+    def _learnable_peak(self, channel, values, peak):
+        # ``peak`` is max(map(abs, values)), formed by the caller.
         if not channel.settings.enabled:
             return False
-        if max(map(abs, values)) >= channel.settings.saturation:
+        if peak >= channel.settings.saturation:
             channel.saturated += 1
             return False
         if self.markers_enabled:
@@ -758,23 +852,25 @@ class CalibrationProcessor:
             level = _worse(level, 'WARN')
             message += f'; {saturated_now} saturated samples not used for learning'
         applied = channel.applied
-        # The calibrator's own numbers (in its display unit) win; these fill what it lacks.
-        for key, value in {
-            'state': state,
-            'model': applied.model,
-            'offset': _format(applied.offset),
-            'matrix': _format(applied.matrix),
-            'field': _format(applied.field),
-            'rms_residual': _format(applied.rms_residual),
-            'coverage': _format(applied.coverage),
-            'offset_stddev': _format(applied.offset_stddev),
-            'samples': str(getattr(calibrator, 'samples_seen', 0)),
-            'time_since_accept': 'never' if channel.last_accept_t is None or
-            self._latest_t is None else f'{self._latest_t - channel.last_accept_t:.1f}',
-            'fits_accepted': str(getattr(calibrator, 'fits_accepted', 0)),
-            'fits_rejected': str(getattr(calibrator, 'fits_rejected', 0)),
-        }.items():
-            values.setdefault(key, value)
+        # The calibrator's own numbers (in its display unit) win; these fill what it lacks,
+        # in this order (each formed only when missing: most are, for every status).
+        for key, value in (
+            ('state', lambda: state),
+            ('model', lambda: applied.model),
+            ('offset', lambda: _format(applied.offset)),
+            ('matrix', lambda: _format(applied.matrix)),
+            ('field', lambda: _format(applied.field)),
+            ('rms_residual', lambda: _format(applied.rms_residual)),
+            ('coverage', lambda: _format(applied.coverage)),
+            ('offset_stddev', lambda: _format(applied.offset_stddev)),
+            ('samples', lambda: str(getattr(calibrator, 'samples_seen', 0))),
+            ('time_since_accept', lambda: 'never' if channel.last_accept_t is None or
+             self._latest_t is None else f'{self._latest_t - channel.last_accept_t:.1f}'),
+            ('fits_accepted', lambda: str(getattr(calibrator, 'fits_accepted', 0))),
+            ('fits_rejected', lambda: str(getattr(calibrator, 'fits_rejected', 0))),
+        ):
+            if key not in values:
+                values[key] = value()
         values['state'] = state
         values['samples_saturated'] = str(channel.saturated)
         values['learning_dropped'] = str(self.learning_dropped[channel.sensor])

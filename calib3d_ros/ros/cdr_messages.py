@@ -48,18 +48,25 @@ def calibrate_imu_cdr(processor, data):
     t, frame_id, frame_end, offset = layout
     # One private copy of the float block: the processor queues views of it for learning.
     floats = np.frombuffer(data, dtype=_F8, count=_IMU_FLOATS, offset=offset).copy()
-    result = processor.calibrate_imu(t, frame_id, floats[25:28], floats[13:16],
-                                     floats[28:37].reshape(3, 3), floats[16:25].reshape(3, 3))
+    result = processor.calibrate_imu_shared(
+        t, frame_id, floats[25:28], floats[13:16], floats[28:37].reshape(3, 3),
+        floats[16:25].reshape(3, 3))
     if result is None:
         return None
-    accel, gyro, accel_cov, gyro_cov = result
-    quaternion, orientation_cov = orientation_passed_through(floats[0:4], floats[4:13])
+    accel, gyro = result[0], result[1]
+    channels = processor.channels
+    # covariance[0] = -1 (no orientation, the raw topics' rule) is orientation_passed_through's
+    # first test: made here without the two slices and the call.
+    quaternion = None
+    if floats[4] != -1.0:
+        quaternion, orientation_cov = orientation_passed_through(floats[0:4], floats[4:13])
     orientation = _NO_ORIENTATION_CDR if quaternion is None else \
         _f8_bytes(quaternion) + _f8_bytes(orientation_cov)
-    # The Header is copied as it came (stamp, frame_id), the padding after it zeroed.
+    # The Header is copied as it came (stamp, frame_id), the padding after it zeroed. The
+    # covariances' bytes come cached with them (they repeat from message to message).
     return b''.join((data[:frame_end], _ZEROS[offset - frame_end], orientation,
-                     _f8_bytes(gyro), _f8_bytes(gyro_cov), _f8_bytes(accel),
-                     _f8_bytes(accel_cov)))
+                     _f8_bytes(gyro), channels['gyro'].cov_out_bytes, _f8_bytes(accel),
+                     channels['accel'].cov_out_bytes))
 
 
 def calibrate_mag_cdr(processor, data):
@@ -69,11 +76,12 @@ def calibrate_mag_cdr(processor, data):
         return _calibrate_via_message(processor.on_mag, data, MagneticField)
     t, frame_id, frame_end, offset = layout
     floats = np.frombuffer(data, dtype=_F8, count=_MAG_FLOATS, offset=offset).copy()
-    result = processor.calibrate_mag(t, frame_id, floats[0:3], floats[3:12].reshape(3, 3))
+    result = processor.calibrate_mag_shared(t, frame_id, floats[0:3],
+                                            floats[3:12].reshape(3, 3))
     if result is None:
         return None
     return b''.join((data[:frame_end], _ZEROS[offset - frame_end], _f8_bytes(result[0]),
-                     _f8_bytes(result[1])))
+                     processor.channels['mag'].cov_out_bytes))
 
 
 def _f8_bytes(array):

@@ -48,7 +48,21 @@ def type_name(msg):
 def list_topics(path):
     """Return ``{topic: (msgtype, count)}`` of a bag."""
     with _open_reader(path) as reader:
-        return {c.topic: (c.msgtype, c.msgcount) for c in reader.connections}
+        return reader_topics(reader)
+
+
+def reader_topics(reader):
+    """Return ``{topic: (msgtype, count)}`` of an open rosbags AnyReader."""
+    return {c.topic: (c.msgtype, c.msgcount) for c in reader.connections}
+
+
+def open_bag_reader(path):
+    """
+    Return an open rosbags AnyReader of the bag at ``path``; the caller closes it.
+
+    Raise ``BagError`` (no such bag, not a readable bag) as ``list_topics`` does.
+    """
+    return _open_reader(path).reader
 
 
 def read_bag(path, topics=None):
@@ -132,13 +146,13 @@ def _open_reader(path):
 
 class _ClosingReader:
     def __init__(self, reader):
-        self._reader = reader
+        self.reader = reader
 
     def __enter__(self):
-        return self._reader
+        return self.reader
 
     def __exit__(self, *exc_info):
-        self._reader.close()
+        self.reader.close()
 
 
 def _absolute(topic):
