@@ -125,7 +125,7 @@ def bench_processor_background(duration_s=20.0):
 DDS_PATHS = ('direct', 'relay', 'node')
 
 
-def dds_run(duration_s, path):
+def dds_run(duration_s, path, priority=0):
     """
     Publish 1 kHz IMU + 100 Hz mag for ``duration_s``; return per-topic latency records.
 
@@ -133,10 +133,14 @@ def dds_run(duration_s, path):
     subscriber takes the calibrated topics); 'relay': the raw pass-through relay of
     bench/relay_node.py does (what any Python hop costs); 'direct': the subscriber takes
     the raw topics straight from the publisher (the baseline of the same machine and moment).
-    In every path the subscriber takes the raw topics too, so each message through a node
-    also has the time it reached this process directly: their difference is the hop's own
-    added latency, free of the publisher's and the subscriber's stalls that both share.
-    Publisher and subscriber move serialized bytes, so the instrument itself costs little.
+    Arrival is the middleware's reception timestamp (``received_timestamp`` of the message
+    info), not the time this process's executor got round to the callback. In every path
+    the subscriber takes the raw topics too, so each message through a node also has the
+    time it reached this process directly: their difference is the hop's own added latency,
+    free of the publisher's stalls that both copies share. Publisher and subscriber move
+    serialized bytes, so the instrument itself costs little.
+    ``priority`` > 0 runs the hop's process real-time (SCHED_FIFO at that priority, through
+    ``chrt``), as a robot would run its sensor pipeline ahead of other work.
     """
     import rclpy
     from rclpy.context import Context
@@ -158,6 +162,8 @@ def dds_run(duration_s, path):
         command = [sys.executable, str(REPO / 'bench' / 'relay_node.py'), '--raw',
                    '--ros-args', '-r', '__ns:=/bench']
     if through_node:
+        if priority:
+            command = ['chrt', '-f', str(priority)] + command
         node_process = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL,
                                         stderr=subprocess.DEVNULL)
     context = Context()
@@ -167,9 +173,11 @@ def dds_run(duration_s, path):
     received_direct = {'imu': {}, 'mag': {}}
 
     def recorder(book):
-        def record(data):
+        # The middleware's reception time, stamped in its receive thread: what reached this
+        # process when, whatever this process's own executor was doing at the moment.
+        def record(data, message_info):
             sec, nanosec = CDR_STAMP.unpack_from(data, CDR_STAMP_OFFSET)
-            book[sec * 1_000_000_000 + nanosec] = time.time_ns()
+            book[sec * 1_000_000_000 + nanosec] = message_info['received_timestamp']
         return record
 
     sink_qos = QoSProfile(depth=1000)
@@ -216,7 +224,7 @@ def dds_run(duration_s, path):
     return sent, received, received_direct
 
 
-def bench_dds(duration_s, repeats=3):
+def bench_dds(duration_s, repeats=3, priority=0):
     """
     Return per-topic DDS figures of ``repeats`` rounds of direct, relay, node runs.
 
@@ -226,7 +234,7 @@ def bench_dds(duration_s, repeats=3):
     """
     rounds = []
     for _ in range(repeats):
-        runs = {path: dds_run(duration_s, path) for path in DDS_PATHS}
+        runs = {path: dds_run(duration_s, path, priority) for path in DDS_PATHS}
         figures = {}
         for kind in ('imu', 'mag'):
             # The first tenth includes discovery and warm-up: measure the steady state.
@@ -372,7 +380,7 @@ def replay_lines(replay, calibrators_alone):
     return lines
 
 
-def dds_lines(dds):
+def dds_lines(dds, priority=0):
     """Return the markdown lines of section 2 (over DDS)."""
     lines = ['## 2. Over DDS: calibration_node in its own process', '',
              '| round | topic | sent | lost direct / relay / node | direct p50 / p99 ms '
@@ -401,17 +409,21 @@ def dds_lines(dds):
     lines += ['', f'{len(dds)} rounds, each three runs of the same publisher (this process, '
               'reliable QoS, stamps = send time): straight to a subscriber, through the raw '
               'pass-through relay (`bench/relay_node.py --raw`: the cost of any Python hop), '
-              'and through `calibration_node` (refits running in its worker thread). Added = '
-              'difference of the percentiles. Hop per message = when a message came out of '
-              'the relay or node minus when the same message reached this subscriber '
-              'directly (it takes both topics), so stalls of the publisher or the '
-              'subscriber, which both copies share, are not charged to the hop; goal p99 < '
-              '2 ms. "Lost" counts messages that never arrived (node and relay subscribe '
-              'best effort, depth 50).', '']
+              'and through `calibration_node` (refits running in its worker thread). Arrival '
+              "= the middleware's reception timestamp in the subscriber (not when its "
+              'executor ran the callback). Added = difference of the percentiles. Hop per '
+              'message = when a message came out of the relay or node minus when the same '
+              'message reached the subscriber directly (it takes both topics), so stalls of '
+              'the publisher, which both copies share, are not charged to the hop; goal p99 '
+              '< 2 ms. "Lost" counts messages that never arrived (node and relay subscribe '
+              'best effort, depth 50). Relay and node ran '
+              + (f'real-time (SCHED_FIFO, priority {priority}).' if priority
+                 else 'at normal priority.'), '']
     return lines
 
 
-def write_results(inline, background, dds, replay, calibrators_alone, accuracy, elapsed_s):
+def write_results(inline, background, dds, replay, calibrators_alone, accuracy, elapsed_s,
+                  priority=0):
     """Write bench/results/node.md."""
     load = os.getloadavg()
     lines = [
@@ -435,7 +447,7 @@ def write_results(inline, background, dds, replay, calibrators_alone, accuracy, 
                          f'{p99:.3f} | {peak:.1f} | {fits} |')
     lines += ['', f'Background run: {background[2]:.1%} of the messages were sent late by the '
               'pacing loop (the machine was busy).', '']
-    lines += dds_lines(dds)
+    lines += dds_lines(dds, priority)
     lines += replay_lines(replay, calibrators_alone)
     lines += ['## 4. Magnetometer direction error after convergence (second half of each bag)',
               '', '| bag | node parameters | final state | raw median deg | online median deg '
@@ -460,6 +472,9 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--dds-seconds', type=float, default=20.0)
     parser.add_argument('--dds-rounds', type=int, default=3)
+    parser.add_argument('--dds-priority', type=int, default=0, metavar='N',
+                        help='run the relay and the node SCHED_FIFO at priority N (chrt; '
+                             'root or CAP_SYS_NICE): the sensor pipeline ahead of other work')
     parser.add_argument('--inline-seconds', type=float, default=60.0)
     parser.add_argument('--background-seconds', type=float, default=20.0)
     parser.add_argument('--only', choices=('replay', 'dds'),
@@ -470,21 +485,22 @@ def main():
         print('\n'.join(replay_lines(bench_replay(), bench_calibrators_alone())))
         return
     if args.only == 'dds':
-        print('\n'.join(dds_lines(bench_dds(args.dds_seconds, args.dds_rounds))))
+        print('\n'.join(dds_lines(bench_dds(args.dds_seconds, args.dds_rounds,
+                                             args.dds_priority), args.dds_priority)))
         return
     started = time.perf_counter()
     inline = bench_processor_inline(args.inline_seconds)
     print('inline done', flush=True)
     background = bench_processor_background(args.background_seconds)
     print('background done', flush=True)
-    dds = bench_dds(args.dds_seconds, args.dds_rounds)
+    dds = bench_dds(args.dds_seconds, args.dds_rounds, args.dds_priority)
     print('dds done', flush=True)
     replay = bench_replay()
     calibrators_alone = bench_calibrators_alone()
     print('replay done', flush=True)
     accuracy = bench_accuracy()
     write_results(inline, background, dds, replay, calibrators_alone, accuracy,
-                  time.perf_counter() - started)
+                  time.perf_counter() - started, args.dds_priority)
     print(RESULTS.read_text())
 
 
