@@ -485,8 +485,8 @@ def main():
         print('\n'.join(replay_lines(bench_replay(), bench_calibrators_alone())))
         return
     if args.only == 'dds':
-        print('\n'.join(dds_lines(bench_dds(args.dds_seconds, args.dds_rounds,
-                                             args.dds_priority), args.dds_priority)))
+        rounds = bench_dds(args.dds_seconds, args.dds_rounds, args.dds_priority)
+        print('\n'.join(dds_lines(rounds, args.dds_priority)))
         return
     started = time.perf_counter()
     inline = bench_processor_inline(args.inline_seconds)
