@@ -17,8 +17,9 @@ Writes bench/results/node.md with, measured in one run:
    bag's samples, both against the bag's ground-truth calibration (its symmetric part:
    what any field fit can see).
 
-Run: ``PYTHONPATH=. .venv/bin/python bench/bench_node.py [--dds-seconds 30]`` (about three
-minutes); ``--only replay`` runs and prints section 3 alone (the results file is untouched).
+Run: ``PYTHONPATH=. .venv/bin/python bench/bench_node.py [--dds-seconds 30] [--dds-priority
+10]`` (about five minutes, eight with the real-time rounds); ``--only replay`` or ``--only
+dds`` runs and prints section 3 or 2 alone (the results file is untouched).
 """
 import argparse
 import importlib
@@ -381,8 +382,9 @@ def replay_lines(replay, calibrators_alone):
 
 
 def dds_lines(dds, priority=0):
-    """Return the markdown lines of section 2 (over DDS)."""
-    lines = ['## 2. Over DDS: calibration_node in its own process', '',
+    """Return the markdown lines of one section 2 table (over DDS) at ``priority``."""
+    title = f'real-time hop (SCHED_FIFO {priority})' if priority else 'normal priority'
+    lines = [f'## 2. Over DDS: calibration_node in its own process, {title}', '',
              '| round | topic | sent | lost direct / relay / node | direct p50 / p99 ms '
              '| relay p50 / p99 ms | node p50 / p99 ms | added over direct p50 / p99 ms '
              '| added over relay p50 / p99 ms | relay hop per message p50 / p99 ms '
@@ -416,14 +418,11 @@ def dds_lines(dds, priority=0):
               'message reached the subscriber directly (it takes both topics), so stalls of '
               'the publisher, which both copies share, are not charged to the hop; goal p99 '
               '< 2 ms. "Lost" counts messages that never arrived (node and relay subscribe '
-              'best effort, depth 50). Relay and node ran '
-              + (f'real-time (SCHED_FIFO, priority {priority}).' if priority
-                 else 'at normal priority.'), '']
+              'best effort, depth 50).', '']
     return lines
 
 
-def write_results(inline, background, dds, replay, calibrators_alone, accuracy, elapsed_s,
-                  priority=0):
+def write_results(inline, background, dds, replay, calibrators_alone, accuracy, elapsed_s):
     """Write bench/results/node.md."""
     load = os.getloadavg()
     lines = [
@@ -447,7 +446,8 @@ def write_results(inline, background, dds, replay, calibrators_alone, accuracy, 
                          f'{p99:.3f} | {peak:.1f} | {fits} |')
     lines += ['', f'Background run: {background[2]:.1%} of the messages were sent late by the '
               'pacing loop (the machine was busy).', '']
-    lines += dds_lines(dds, priority)
+    for priority, rounds in dds:
+        lines += dds_lines(rounds, priority)
     lines += replay_lines(replay, calibrators_alone)
     lines += ['## 4. Magnetometer direction error after convergence (second half of each bag)',
               '', '| bag | node parameters | final state | raw median deg | online median deg '
@@ -473,8 +473,9 @@ def main():
     parser.add_argument('--dds-seconds', type=float, default=20.0)
     parser.add_argument('--dds-rounds', type=int, default=3)
     parser.add_argument('--dds-priority', type=int, default=0, metavar='N',
-                        help='run the relay and the node SCHED_FIFO at priority N (chrt; '
-                             'root or CAP_SYS_NICE): the sensor pipeline ahead of other work')
+                        help='also run the rounds with relay and node SCHED_FIFO at priority '
+                             'N (chrt; root or CAP_SYS_NICE): the sensor pipeline ahead of '
+                             'other work')
     parser.add_argument('--inline-seconds', type=float, default=60.0)
     parser.add_argument('--background-seconds', type=float, default=20.0)
     parser.add_argument('--only', choices=('replay', 'dds'),
@@ -484,23 +485,26 @@ def main():
     if args.only == 'replay':
         print('\n'.join(replay_lines(bench_replay(), bench_calibrators_alone())))
         return
+    priorities = [0] + ([args.dds_priority] if args.dds_priority else [])
     if args.only == 'dds':
-        rounds = bench_dds(args.dds_seconds, args.dds_rounds, args.dds_priority)
-        print('\n'.join(dds_lines(rounds, args.dds_priority)))
+        for priority in priorities:
+            rounds = bench_dds(args.dds_seconds, args.dds_rounds, priority)
+            print('\n'.join(dds_lines(rounds, priority)))
         return
     started = time.perf_counter()
     inline = bench_processor_inline(args.inline_seconds)
     print('inline done', flush=True)
     background = bench_processor_background(args.background_seconds)
     print('background done', flush=True)
-    dds = bench_dds(args.dds_seconds, args.dds_rounds, args.dds_priority)
+    dds = [(priority, bench_dds(args.dds_seconds, args.dds_rounds, priority))
+           for priority in priorities]
     print('dds done', flush=True)
     replay = bench_replay()
     calibrators_alone = bench_calibrators_alone()
     print('replay done', flush=True)
     accuracy = bench_accuracy()
     write_results(inline, background, dds, replay, calibrators_alone, accuracy,
-                  time.perf_counter() - started, args.dds_priority)
+                  time.perf_counter() - started)
     print(RESULTS.read_text())
 
 
