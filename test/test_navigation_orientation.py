@@ -102,6 +102,51 @@ def test_sustained_acceleration_is_gated():
     assert gated < 0.4 * ungated
 
 
+def max_tilt_after_walking_start(config):
+    n = int(20 * RATE_HZ)
+    t = np.arange(n) / RATE_HZ
+    accel = np.tile(GRAVITY, (n, 1))
+    # Setting off: 0 -> 1.35 m/s forward in 1.2 s (minimum jerk, peak 2.1 m/s^2) at 10 s.
+    tau = np.clip((t - 10.0) / 1.2, 0.0, 1.0)
+    accel[:, 0] += 1.35 * 30.0 * tau ** 2 * (1.0 - tau) ** 2 / 1.2
+    orientation_filter = OrientationFilter(config)
+    tilts = []
+    for k in range(n):
+        orientation_filter.update_imu(t[k], accel[k], np.zeros(3))
+        tilts.append(math.degrees(math.acos(min(1.0, orientation_filter.rotation_matrix[2, 2]))))
+    return max(tilts), tilts[-1]
+
+
+def test_the_tail_of_a_walking_start_is_held_out_of_the_tilt():
+    held, held_end = max_tilt_after_walking_start(OrientationFilterConfig())
+    unheld, _ = max_tilt_after_walking_start(OrientationFilterConfig(accel_hold=0.0))
+    # Without the hold the averaged acceleration's tail passes the gates and tilts the
+    # filter by about 2 deg; with it a third of that, and the tilt recovers once standing.
+    assert unheld > 1.5
+    assert held < 0.4 * unheld
+    assert held_end < 0.05
+
+
+def tilt_after_wrong_start(config):
+    n = int(30 * RATE_HZ)
+    t = np.arange(n) / RATE_HZ
+    accel = np.tile(GRAVITY, (n, 1))
+    # The first sample says 30 deg of roll, every later one level: a persistent outlier
+    # that only the outlier patience lets in.
+    accel[0] = Rotation.from_euler('x', 30.0, degrees=True).inv().apply(GRAVITY)
+    orientation_filter = OrientationFilter(config)
+    for k in range(n):
+        orientation_filter.update_imu(t[k], accel[k], np.zeros(3))
+    return math.degrees(math.acos(min(1.0, orientation_filter.rotation_matrix[2, 2])))
+
+
+def test_the_hold_does_not_delay_recovering_from_a_wrong_start():
+    held = tilt_after_wrong_start(OrientationFilterConfig())
+    unheld = tilt_after_wrong_start(OrientationFilterConfig(accel_hold=0.0))
+    assert held < 2.0
+    assert held <= unheld + 0.1
+
+
 def test_magnetic_disturbance_is_rejected():
     t, truth, rates = tumbling_truth(60.0, seed=5)
     accel = truth.inv().apply(GRAVITY)

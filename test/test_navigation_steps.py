@@ -53,6 +53,34 @@ def test_fixed_step_length_and_standing_still():
     assert lengths == {0.7}
 
 
+def test_a_weak_last_step_in_rhythm_counts_and_a_lone_bump_does_not():
+    rate = 100.0
+    frequency = 1.9
+    t = np.arange(int(20 * rate)) / rate
+    amplitude = np.where(t < 10.0, 3.0, 0.0)
+    # Slowing down: the last step bounces a fifth as much, right after the others; 5 s later
+    # the same weak bump out of any rhythm (shifting on the spot).
+    amplitude[(t >= 10.0) & (t < 10.0 + 1.0 / frequency)] = 0.6
+    amplitude[(t >= 15.0) & (t < 15.0 + 1.0 / frequency)] = 0.6
+    accel = np.zeros((t.size, 3))
+    accel[:, 2] = 9.80665 + amplitude * np.sin(2 * np.pi * frequency * t)
+    steps = count_steps(t, accel, StepDetectorConfig(step_length=0.7))
+    strong = count_steps(t, accel, StepDetectorConfig(step_length=0.7, trailing_threshold=1.0))
+    assert len(strong) == 19
+    assert len(steps) == len(strong) + 1
+    assert 10.0 < steps[-1].t < 10.0 + 1.0 / frequency
+    assert steps[-1].acceleration_range < steps[-2].acceleration_range
+    # The closing step moves the trunk about half a step; the others keep their length.
+    assert steps[-1].length == pytest.approx(0.35)
+    assert {s.length for s in steps[:-1]} == {0.7}
+    with pytest.raises(StepDetectionError):
+        StepDetector(StepDetectorConfig(trailing_threshold=0.0))
+    with pytest.raises(StepDetectionError):
+        StepDetector(StepDetectorConfig(trailing_window=(1.4, 0.6)))
+    with pytest.raises(StepDetectionError):
+        StepDetector(StepDetectorConfig(trailing_step_fraction=1.5))
+
+
 def test_bad_input_and_configuration():
     detector = StepDetector()
     assert detector.update(0.0, [np.nan, 0.0, 9.8]) is None

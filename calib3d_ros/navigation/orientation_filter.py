@@ -12,6 +12,12 @@ the attitude as a unit quaternion (body to ENU) and, optionally, a residual gyro
   averaged magnitude deviates from g (sustained linear acceleration, jolts) or the body is
   turning (centripetal acceleration) or the tilt it implies is an outlier (Mahalanobis
   distance above ``accel_innovation_gate``): a sideways acceleration hardly changes |a|.
+  After a turn, or an outlier that ends a time constant of agreement, the update also waits
+  ``accel_hold`` seconds: the average remembers the acceleration for a few time constants,
+  and its tail (a walker speeding up or slowing down, the centripetal pull of a turn on the
+  spot) is small enough to pass the gates yet tilts the filter by a degree, which the
+  magnetometer turns into a heading error of tan(inclination) times as much (2.5 x in
+  Berlin). On the simulated hip walks this halved the heading RMSE with the true calibration.
 * Magnetometer: the field is rotated into the world frame and only its horizontal direction
   is used, so a magnetic disturbance can only pull the heading, never the tilt. The update
   is gated when the field magnitude or its inclination deviates from the learned reference
@@ -65,6 +71,7 @@ class OrientationFilterConfig:
     accel_max_turn_rate: float = 0.3
     accel_innovation_gate: float = 4.0
     accel_outlier_patience: float = 5.0
+    accel_hold: float = 2.0
     mag_time_constant: float = 0.3
     mag_heading_noise: float = 0.05
     mag_magnitude_gate: float = 0.08
@@ -89,7 +96,7 @@ class OrientationFilterConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise OrientationFilterError(f'{name} must be finite and > 0, not {value}')
-        for name in ('gyro_bias_walk', 'initial_gyro_bias_stddev'):
+        for name in ('gyro_bias_walk', 'initial_gyro_bias_stddev', 'accel_hold'):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise OrientationFilterError(f'{name} must be finite and >= 0, not {value}')
@@ -222,6 +229,9 @@ class OrientationFilter:
         self._accel_average = None
         self._gravity_reference = self.config.gravity
         self._tilt_outliers = 0
+        self._tilt_hold_until = -math.inf
+        self._tilt_agreement = 0
+        self._tilt_recovering = False
         self._turn_rate_average = 0.0
         self._mag_t = None
         self._forget_heading()
@@ -419,7 +429,7 @@ class OrientationFilter:
         average = self._accel_average
         magnitude = math.sqrt(float(average @ average))
         if abs(self._turn_rate_average) > cfg.accel_max_turn_rate:
-            self.accel_rejections += 1
+            self._reject_tilt()
             return
         # An uncalibrated accelerometer reads g a few % off (scale and offset: 9.3-10.2 m/s^2
         # on the simulated LSM303DLH); a gate around the nominal g would refuse every tilt
@@ -444,15 +454,37 @@ class OrientationFilter:
         # disagreement that persists (a wrong start) is accepted after a few seconds.
         S = H @ self._P @ H.T + R
         distance_sq = float(residual @ np.linalg.solve(S, residual))
-        if (distance_sq > cfg.accel_innovation_gate ** 2
-                and self._tilt_outliers < cfg.correction_rate * cfg.accel_outlier_patience):
+        outlier = distance_sq > cfg.accel_innovation_gate ** 2
+        if outlier and self._tilt_outliers < cfg.correction_rate * cfg.accel_outlier_patience:
             self._tilt_outliers += 1
+            # An outlier is an acceleration and its tail follows, unless the filter is still
+            # converging from a disagreement it accepted (a wrong start, a calibration taken
+            # upstream): there the gait's ripple about the gate would stall it.
+            if self._tilt_recovering:
+                self.accel_rejections += 1
+            else:
+                self._reject_tilt()
+            return
+        if outlier:
+            self._tilt_recovering = True
+            self._tilt_hold_until = -math.inf
+            self._tilt_agreement = 0
+        elif self._t < self._tilt_hold_until:
             self.accel_rejections += 1
             return
+        else:
+            self._tilt_agreement += 1
+            if self._tilt_agreement >= cfg.correction_rate * cfg.accel_time_constant:
+                self._tilt_recovering = False
         self._tilt_outliers = 0
         error, self._P = kalman_update(np.zeros(self._dim), self._P, residual, R, H)
         self._inject(error)
         self.accel_updates += 1
+
+    def _reject_tilt(self):
+        # What made this average unusable is still in the next ones (see accel_hold).
+        self.accel_rejections += 1
+        self._tilt_hold_until = self._t + self.config.accel_hold
 
     def _expected_north_angle(self):
         # Magnetic north in ENU, declination positive east of true north.

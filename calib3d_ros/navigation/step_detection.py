@@ -10,6 +10,15 @@ thresholds. The signal is low-passed (two cascaded one-pole filters at
 ``min_step_interval`` after the previous step. Everything is causal: a step is reported a
 fraction of a step after its peak, as a streaming node needs.
 
+A walker slowing down to stop bounces less with every step: the last one or two steps of a
+walk peak below ``peak_threshold`` and were lost, each a whole step short along the last
+leg (the last heel strike of a walking bout, on 7 of the 21 simulated hip walks). A peak
+that keeps the rhythm of the steps before it, ``trailing_window`` times the last step interval
+after the last step, needs only ``trailing_threshold`` of the peak threshold. Peaks out of
+that rhythm (standing, turning on the spot, the first steps of a walk) still need it all.
+Such a weak step is the closing one that brings the feet together, which moves the trunk
+about half a step: it counts ``trailing_step_fraction`` of a step length.
+
 Step length, Weinberg (2002, Analog Devices AN-602): ``L = K * (a_max - a_min) ** 0.25`` with
 the peak-to-valley range of the filtered acceleration (m/s^2) over the step, or a fixed
 length when one is configured.
@@ -38,6 +47,9 @@ class StepDetectorConfig:
     gravity: float = STANDARD_GRAVITY
     step_length: float = 0.0
     step_length_constant: float = 0.48
+    trailing_threshold: float = 0.3
+    trailing_window: tuple = (0.6, 1.4)
+    trailing_step_fraction: float = 0.5
 
     def validate(self):
         """Raise StepDetectionError when a value is out of range."""
@@ -53,6 +65,16 @@ class StepDetectorConfig:
             raise StepDetectionError('peak_threshold must be above valley_threshold')
         if not self.max_step_interval > self.min_step_interval:
             raise StepDetectionError('max_step_interval must exceed min_step_interval')
+        if not (math.isfinite(self.trailing_threshold) and 0.0 < self.trailing_threshold <= 1.0):
+            raise StepDetectionError('trailing_threshold must be within (0, 1] (fraction of '
+                                     'peak_threshold)')
+        if not (math.isfinite(self.trailing_step_fraction)
+                and 0.0 < self.trailing_step_fraction <= 1.0):
+            raise StepDetectionError('trailing_step_fraction must be within (0, 1]')
+        low, high = self.trailing_window
+        if not (math.isfinite(low) and math.isfinite(high) and 0.0 < low < high):
+            raise StepDetectionError('trailing_window must be two finite step intervals, '
+                                     '0 < low < high')
 
 
 @dataclass(frozen=True)
@@ -91,6 +113,7 @@ class StepDetector:
         self._peak_time = None
         self._valley_value = math.inf
         self._last_step_time = -math.inf
+        self._last_interval = None
         self.step_count = 0
         self.rejected_inputs = 0
 
@@ -128,7 +151,7 @@ class StepDetector:
         cfg = self.config
         if not self._in_peak:
             self._valley_value = min(self._valley_value, value)
-            if value > cfg.peak_threshold:
+            if value > self._peak_threshold(t):
                 self._in_peak = True
                 self._peak_value = value
                 self._peak_time = t
@@ -146,6 +169,8 @@ class StepDetector:
             return None
         if not math.isfinite(valley_value):
             valley_value = cfg.valley_threshold
+        interval = peak_time - self._last_step_time
+        self._last_interval = interval if interval <= cfg.max_step_interval else None
         self._last_step_time = peak_time
         self.step_count += 1
         acceleration_range = peak_value - valley_value
@@ -153,7 +178,18 @@ class StepDetector:
             length = cfg.step_length
         else:
             length = weinberg_step_length(acceleration_range, cfg.step_length_constant)
+        if peak_value <= cfg.peak_threshold:
+            length *= cfg.trailing_step_fraction
         return Step(t=peak_time, length=length, acceleration_range=acceleration_range)
+
+    def _peak_threshold(self, t):
+        # Lowered only where the next step of a rhythm is due (see the module docstring).
+        cfg = self.config
+        if self._last_interval is not None:
+            low, high = cfg.trailing_window
+            if low * self._last_interval <= t - self._last_step_time <= high * self._last_interval:
+                return cfg.trailing_threshold * cfg.peak_threshold
+        return cfg.peak_threshold
 
 
 def count_steps(t, accel, config=None):
