@@ -156,7 +156,6 @@ class GyroCalibrator:
         self._last_accept_t = None
         self._new_rows = 0
         self._accel_norm = None
-        self._format_cache = None
         self._mag_of = None
         self._static.reset()
 
@@ -334,21 +333,13 @@ class GyroCalibrator:
             message = 'converged: ' + (estimate.reason or 'bias from rest')
             if self._loaded:
                 message = 'converged: loaded calibration, not yet refitted'
-        # Formed at every diagnostics period for an estimate that changes once a refit.
-        key = (estimate, estimate.offset, estimate.matrix, estimate.offset_stddev, scale)
-        cached = self._format_cache
-        if cached is None or any(a is not b for a, b in zip(cached[0], key)):
-            cached = self._format_cache = (key, (
-                _format(estimate.offset * scale), _format(estimate.matrix),
-                _format(estimate.offset_stddev * scale)))
-        formatted = cached[1]
         values = {
             'state': state,
             'model': estimate.model,
-            'offset': formatted[0],
-            'matrix': formatted[1],
+            'offset': _format(estimate.offset * scale),
+            'matrix': _format(estimate.matrix),
             'unit': unit,
-            'offset_stddev': formatted[2],
+            'offset_stddev': _format(estimate.offset_stddev * scale),
             'coverage': f'{estimate.coverage:.3f}',
             'rest_seconds': f'{rest_s:.1f}',
             'motion_intervals': str(len(self._rows)),

@@ -139,7 +139,6 @@ class OnlineCalibrator:
         self._radius = None
         self._first_norm = None
         self._coverage_cache = None
-        self._format_cache = None
         self._hints = {}
         self._static.reset()
 
@@ -438,18 +437,17 @@ class OnlineCalibrator:
             level = 'OK'
             message = ('levelled from the gyro turn axis (offset only); a full calibration '
                        f'needs other orientations ({hint or "turn the board"})')
-        formatted = self._formatted_estimate(estimate, scale)
         values = {
             'state': state,
             'model': estimate.model,
-            'offset': formatted[0],
-            'matrix': formatted[1],
-            'field': formatted[2],
+            'offset': _format(estimate.offset * scale),
+            'matrix': _format(estimate.matrix),
+            'field': _format(estimate.field * scale),
             'unit': unit,
-            'rms_residual': formatted[3],
+            'rms_residual': _format(estimate.rms_residual * scale),
             'coverage': f'{estimate.coverage:.3f}',
             'window_coverage': f'{coverage:.3f}',
-            'offset_stddev': formatted[4],
+            'offset_stddev': _format(estimate.offset_stddev * scale),
             'samples': str(0 if self._window is None else len(self._window)),
             'samples_seen': str(self.samples_seen),
             'samples_rejected_nonfinite': str(self.samples_rejected_nonfinite),
@@ -472,19 +470,6 @@ class OnlineCalibrator:
         return CalibratorStatus(level=level, message=message, values=values)
 
     # ----------------------------------------------------------------- internals
-
-    def _formatted_estimate(self, estimate, scale):
-        """Return the status strings of offset, matrix, field, rms and offset 1-sigma."""
-        # Formed at every diagnostics period for an estimate that changes once a refit.
-        key = (estimate, estimate.offset, estimate.matrix, estimate.field,
-               estimate.rms_residual, estimate.offset_stddev, scale)
-        cached = self._format_cache
-        if cached is None or any(a is not b for a, b in zip(cached[0], key)):
-            cached = self._format_cache = (key, (
-                _format(estimate.offset * scale), _format(estimate.matrix),
-                _format(estimate.field * scale), _format(estimate.rms_residual * scale),
-                _format(estimate.offset_stddev * scale)))
-        return cached[1]
 
     def _set_dim(self, dim):
         self._dim = dim

@@ -13,13 +13,6 @@ the diversity test and travel with it.
 """
 import numpy as np
 
-try:
-    # np.einsum's own function: the wrapper only looks at ``optimize`` (False) and calls it,
-    # ~1.5 us an offer spent on nothing.
-    from numpy._core.multiarray import c_einsum as _einsum
-except ImportError:  # another numpy layout: the public function, same result
-    _einsum = np.einsum
-
 
 class SampleWindow:
     """Fixed-capacity store of diverse samples with their times."""
@@ -91,7 +84,7 @@ class SampleWindow:
                 return True
             return False
         difference = self._samples[:count] - sample
-        distance_sq = _einsum('ij,ij->i', difference, difference)
+        distance_sq = np.einsum('ij,ij->i', difference, difference)
         # The method, not np.argmin: the same search without the dispatch (~1 us an offer).
         nearest = int(distance_sq.argmin())
         if distance_sq[nearest] >= separation * separation:

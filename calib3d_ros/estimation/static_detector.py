@@ -126,8 +126,6 @@ class StaticDetector:
             self._alpha_dt, self._alpha = dt, alpha
         still = True
         if accel is not None:
-            # _floats written out for what the callers pass (a float64 vector): two calls
-            # fewer per sample.
             value = _float_values(accel)
             mean = self._accel_mean
             if mean is not None and len(value) == 3 and len(mean) == 3:

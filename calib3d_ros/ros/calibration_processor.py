@@ -365,20 +365,7 @@ class CalibrationProcessor:
         accel_values, gyro_values = accel.tolist(), gyro.tolist()
         # Keys of the covariance caches, formed once for the finite check and calibrate.
         accel_cov_key, gyro_cov_key = accel_cov.tobytes(), gyro_cov.tobytes()
-        # _screen_header and _accept_header, _absurd and _learnable written out for the IMU:
-        # this runs for every message (each call costs ~0.2 us), and the peaks of |value|
-        # serve both the absurd and the saturation test.
-        reason = None
-        frames, stamps = self._frames, self._last_stamp
-        last = stamps['imu']
-        if not math.isfinite(t):
-            reason = 'nonfinite'
-        elif frames['imu'] is not None and frame_id != frames['imu']:
-            reason = 'frame_changed'
-        elif last is not None and t == last:
-            reason = 'stamp_repeated'
-        elif last is not None and last - TIME_JUMP_BACK_S <= t < last:
-            reason = 'stamp_backwards'
+        reason = self._screen_header('imu', frame_id, t)
         if reason is None and not math.isfinite(
                 _sum(accel_values) + _sum(gyro_values)
                 + accel_channel.cov_sum(accel_cov, accel_cov_key)
@@ -386,24 +373,14 @@ class CalibrationProcessor:
             reason = 'nonfinite'
         if reason is None and not any(accel_values):
             reason = 'zero'
-        accel_settings, gyro_settings = accel_channel.settings, gyro_channel.settings
-        if reason is None:
-            accel_peak = max(map(abs, accel_values))
-            if accel_peak > ABSURD_FACTOR * accel_settings.saturation:
-                reason = 'absurd'
-            else:
-                gyro_peak = max(map(abs, gyro_values))
-                if gyro_peak > ABSURD_FACTOR * gyro_settings.saturation:
-                    reason = 'absurd'
+        if reason is None and (_absurd(accel_values, accel_channel)
+                               or _absurd(gyro_values, gyro_channel)):
+            reason = 'absurd'
         if reason is not None:
             accel_channel.skip(reason)
             gyro_channel.skip(reason)
             return None
-        if last is not None and t < last:
-            self._restart_windows()
-        frames['imu'] = frame_id
-        stamps['imu'] = t
-        self._latest_t = t
+        self._accept_header('imu', frame_id, t)
         accel_out, accel_cov_out, accel_cov_sum = accel_channel.calibrate_shared(
             accel, accel_cov, accel_cov_key)
         gyro_out, gyro_cov_out, gyro_cov_sum = gyro_channel.calibrate_shared(
@@ -419,31 +396,20 @@ class CalibrationProcessor:
         if self._mag_planar is not False:
             # Until the first compass message it is not known which up the mag needs.
             self._track_tilt(t, accel_out_values, gyro_out_values,
-                             gyro_calibrated and gyro_settings.enabled)
-        accel_ok = self._learnable_peak(accel_channel, accel_values, accel_peak)
-        gyro_ok = self._learnable_peak(gyro_channel, gyro_values, gyro_peak)
-        queue = self._queue
+                             gyro_calibrated and gyro_channel.settings.enabled)
+        accel_ok = self._learnable(accel_channel, accel_values)
+        gyro_ok = self._learnable(gyro_channel, gyro_values)
         if accel_ok:
             # The gyro tells the accelerometer's static detector when the board turns, and
             # once its bias is known, the leveler where up is.
-            if len(queue) >= MAX_QUEUED_SAMPLES:
-                self._enqueue(('accel', t, accel, gyro_out, gyro_calibrated))
-            else:
-                queue.append(('accel', t, accel, gyro_out, gyro_calibrated))
+            self._enqueue(('accel', t, accel, gyro_out, gyro_calibrated))
         if gyro_ok:
             mag_reference = None
             if self._last_mag is not None and 0.0 <= t - self._last_mag[0] \
                     <= MAG_REFERENCE_MAX_AGE_S:
                 mag_reference = self._last_mag[1]
-            item = ('gyro', t, gyro, accel_out if accel_ok else None, mag_reference)
-            if len(queue) >= MAX_QUEUED_SAMPLES:
-                self._enqueue(item)
-            else:
-                queue.append(item)
-        if self._worker is None and len(queue) >= self._learn_batch:
-            self._drain()
-        elif self._worker is not None:
-            self._after_message()
+            self._enqueue(('gyro', t, gyro, accel_out if accel_ok else None, mag_reference))
+        self._after_message()
         return accel_out, gyro_out, accel_cov_out, gyro_cov_out
 
     def on_mag(self, msg):
@@ -548,13 +514,9 @@ class CalibrationProcessor:
 
     def _learnable(self, channel, values):
         # ``values`` is a list of Python floats (see calibrate_imu).
-        return self._learnable_peak(channel, values, max(map(abs, values)))
-
-    def _learnable_peak(self, channel, values, peak):
-        # ``peak`` is max(map(abs, values)), formed by the caller.
         if not channel.settings.enabled:
             return False
-        if peak >= channel.settings.saturation:
+        if max(map(abs, values)) >= channel.settings.saturation:
             channel.saturated += 1
             return False
         if self.markers_enabled:
@@ -852,25 +814,23 @@ class CalibrationProcessor:
             level = _worse(level, 'WARN')
             message += f'; {saturated_now} saturated samples not used for learning'
         applied = channel.applied
-        # The calibrator's own numbers (in its display unit) win; these fill what it lacks,
-        # in this order (each formed only when missing: most are, for every status).
-        for key, value in (
-            ('state', lambda: state),
-            ('model', lambda: applied.model),
-            ('offset', lambda: _format(applied.offset)),
-            ('matrix', lambda: _format(applied.matrix)),
-            ('field', lambda: _format(applied.field)),
-            ('rms_residual', lambda: _format(applied.rms_residual)),
-            ('coverage', lambda: _format(applied.coverage)),
-            ('offset_stddev', lambda: _format(applied.offset_stddev)),
-            ('samples', lambda: str(getattr(calibrator, 'samples_seen', 0))),
-            ('time_since_accept', lambda: 'never' if channel.last_accept_t is None or
-             self._latest_t is None else f'{self._latest_t - channel.last_accept_t:.1f}'),
-            ('fits_accepted', lambda: str(getattr(calibrator, 'fits_accepted', 0))),
-            ('fits_rejected', lambda: str(getattr(calibrator, 'fits_rejected', 0))),
-        ):
-            if key not in values:
-                values[key] = value()
+        # The calibrator's own numbers (in its display unit) win; these fill what it lacks.
+        for key, value in {
+            'state': state,
+            'model': applied.model,
+            'offset': _format(applied.offset),
+            'matrix': _format(applied.matrix),
+            'field': _format(applied.field),
+            'rms_residual': _format(applied.rms_residual),
+            'coverage': _format(applied.coverage),
+            'offset_stddev': _format(applied.offset_stddev),
+            'samples': str(getattr(calibrator, 'samples_seen', 0)),
+            'time_since_accept': 'never' if channel.last_accept_t is None or
+            self._latest_t is None else f'{self._latest_t - channel.last_accept_t:.1f}',
+            'fits_accepted': str(getattr(calibrator, 'fits_accepted', 0)),
+            'fits_rejected': str(getattr(calibrator, 'fits_rejected', 0)),
+        }.items():
+            values.setdefault(key, value)
         values['state'] = state
         values['samples_saturated'] = str(channel.saturated)
         values['learning_dropped'] = str(self.learning_dropped[channel.sensor])

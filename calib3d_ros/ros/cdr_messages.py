@@ -55,11 +55,7 @@ def calibrate_imu_cdr(processor, data):
         return None
     accel, gyro = result[0], result[1]
     channels = processor.channels
-    # covariance[0] = -1 (no orientation, the raw topics' rule) is orientation_passed_through's
-    # first test: made here without the two slices and the call.
-    quaternion = None
-    if floats[4] != -1.0:
-        quaternion, orientation_cov = orientation_passed_through(floats[0:4], floats[4:13])
+    quaternion, orientation_cov = orientation_passed_through(floats[0:4], floats[4:13])
     orientation = _NO_ORIENTATION_CDR if quaternion is None else \
         _f8_bytes(quaternion) + _f8_bytes(orientation_cov)
     # The Header is copied as it came (stamp, frame_id), the padding after it zeroed. The
