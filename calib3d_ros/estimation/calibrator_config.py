@@ -9,6 +9,7 @@ from dataclasses import dataclass, fields
 import math
 
 from calib3d_ros.estimation.calibration_model import SENSORS
+import numpy as np
 
 MODEL_CHOICES = ('auto', 'offset', 'sphere', 'axis', 'full', 'gyro')
 STATES = ('collecting', 'converged', 'disturbed', 'rejected', 'frozen')
@@ -150,3 +151,16 @@ class CalibratorStatus:
     level: str
     message: str
     values: dict
+
+
+def format_values(value):
+    """Return a number or a (nested) array as status text: ``.6g`` per value, in brackets."""
+    # As Python floats first: the same text as formatting each numpy element, without an
+    # array per element (statuses are built every second).
+    return _format_floats(np.asarray(value, dtype=float).tolist())
+
+
+def _format_floats(value):
+    if isinstance(value, float):
+        return f'{value:.6g}'
+    return '[' + ', '.join(_format_floats(v) for v in value) + ']'

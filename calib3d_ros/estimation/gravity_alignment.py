@@ -149,7 +149,9 @@ class UpTracker:
         """Return the settled averaged specific force (3,) if fresh at ``t``, else None."""
         if self._mean is None or t < self._settled_t or abs(t - self._t) > UP_MAX_AGE_S:
             return None
-        return [m + g for m, g in zip(self._mean, self._gait)]
+        # Both are 3-lists; the sum written out (asked for with every magnetometer sample).
+        mean, gait = self._mean, self._gait
+        return [mean[0] + gait[0], mean[1] + gait[1], mean[2] + gait[2]]
 
 
 def carry_world_vector(theta, x, y, z):

@@ -24,7 +24,7 @@ from collections import deque
 import math
 
 from calib3d_ros.estimation.calibration_model import CalibrationEstimate
-from calib3d_ros.estimation.calibrator_config import CalibratorStatus
+from calib3d_ros.estimation.calibrator_config import CalibratorStatus, format_values
 from calib3d_ros.estimation.coverage import coverage_fraction
 from calib3d_ros.estimation.static_detector import StaticDetector
 import numpy as np
@@ -208,7 +208,8 @@ class GyroCalibrator:
         self._last_t, self._last_gyro = t, gyro
         if self._frozen:
             return True
-        static = self._static.update(t, accel, gyro)
+        # accel and gyro are tuples of Python floats (_finite_or_none): no conversion.
+        static = self._static.update_floats(t, accel, gyro)
         if static or self._rest_start is not None:
             # (Moving with no open rest segment, _track_rest has nothing to do.)
             self._track_rest(t, dt, gyro, static, mag)
@@ -225,7 +226,10 @@ class GyroCalibrator:
         if accel is not None:
             accel_norm = math.sqrt(accel[0] * accel[0] + accel[1] * accel[1]
                                    + accel[2] * accel[2])
-            self._track_accel_norm(accel_norm)
+            # The slowly tracked magnitude that tells a still accelerometer interval.
+            previous = self._accel_norm
+            self._accel_norm = accel_norm if previous is None else (
+                previous + 0.01 * (accel_norm - previous))
         self._extend_interval('accel', accel, accel_norm, increment, dt)
         self._extend_interval('mag', mag, mag_norm, increment, dt)
         return True
@@ -336,10 +340,10 @@ class GyroCalibrator:
         values = {
             'state': state,
             'model': estimate.model,
-            'offset': _format(estimate.offset * scale),
-            'matrix': _format(estimate.matrix),
+            'offset': format_values(estimate.offset * scale),
+            'matrix': format_values(estimate.matrix),
             'unit': unit,
-            'offset_stddev': _format(estimate.offset_stddev * scale),
+            'offset_stddev': format_values(estimate.offset_stddev * scale),
             'coverage': f'{estimate.coverage:.3f}',
             'rest_seconds': f'{rest_s:.1f}',
             'motion_intervals': str(len(self._rows)),
@@ -382,17 +386,22 @@ class GyroCalibrator:
             self._rest_mag_first = [t, mag, 1]
             self._rest_mag_last = mag
             return
+        # mag is a 3-tuple of floats (_finite_or_none); the per-axis sums are written out
+        # (a generator per sum cost more than the rest of the sample's rest tracking).
         first_t, first_sum, first_count = self._rest_mag_first
         if t - first_t < 0.3:
-            self._rest_mag_first = [first_t, tuple(a + b for a, b in zip(first_sum, mag)),
-                                    first_count + 1]
-        self._rest_mag_last = last = tuple(
-            a + 0.1 * (b - a) for a, b in zip(self._rest_mag_last, mag))
+            self._rest_mag_first = [first_t, (first_sum[0] + mag[0], first_sum[1] + mag[1],
+                                              first_sum[2] + mag[2]), first_count + 1]
+        previous = self._rest_mag_last
+        self._rest_mag_last = last = (previous[0] + 0.1 * (mag[0] - previous[0]),
+                                      previous[1] + 0.1 * (mag[1] - previous[1]),
+                                      previous[2] + 0.1 * (mag[2] - previous[2]))
         elapsed = t - first_t
         if elapsed > 1.0:
-            count = self._rest_mag_first[2]
-            start = tuple(value / count for value in self._rest_mag_first[1])
-            change = _norm3(tuple(a - b for a, b in zip(last, start))) / _norm3(start)
+            _, total, count = self._rest_mag_first
+            start = (total[0] / count, total[1] / count, total[2] / count)
+            change = _norm3((last[0] - start[0], last[1] - start[1], last[2] - start[2])) \
+                / _norm3(start)
             self._rest_mag_turn = change / (elapsed - 0.3)
 
     def _close_rest_segment(self, force=False):
@@ -493,10 +502,6 @@ class GyroCalibrator:
                         (vector[0] / norm, vector[1] / norm, vector[2] / norm),
                         [0.0, 0.0, 0.0], 0.0, True]
 
-    def _track_accel_norm(self, norm):
-        self._accel_norm = norm if self._accel_norm is None else (
-            self._accel_norm + 0.01 * (norm - self._accel_norm))
-
     def _extend_interval(self, name, vector, norm, increment, dt):
         """Integrate one reference's interval ``[unit at start, sum of rate dt, T, usable]``."""
         interval = self._intervals.get(name)
@@ -545,20 +550,26 @@ class GyroCalibrator:
         if pre is not None:
             # Only the rotation vector of the step is kept here; the rotation and its
             # Jacobian are formed for the whole interval when it closes (_add_mag_row).
+            dts = pre['dts']
             pre['steps'].append((scale[0] * increment[0] - linear_d[0] * dt,
                                  scale[1] * increment[1] - linear_d[1] * dt,
                                  scale[2] * increment[2] - linear_d[2] * dt))
-            pre['dts'].append(dt)
-            if len(pre['dts']) >= _MAX_PENDING_STEPS:
+            dts.append(dt)
+            if len(dts) >= _MAX_PENDING_STEPS:
                 _fold_steps(pre)
             pre['duration'] += dt
             pre['period'] = dt
             pre['end'] = (gyro, scale, linear_d)
         last = self._mag_last
         is_new = last is None or mag != last
-        if is_new and last is not None and _norm3(
-                (mag[0] - last[0], mag[1] - last[1], mag[2] - last[2])) > \
-                _MAG_JUMP * _norm3(last):
+        if is_new and last is not None:
+            # _norm3 of the change and of the last reading, written out (same arithmetic).
+            cx, cy, cz = mag[0] - last[0], mag[1] - last[1], mag[2] - last[2]
+            jumped = math.sqrt(cx * cx + cy * cy + cz * cz) > _MAG_JUMP * math.sqrt(
+                last[0] * last[0] + last[1] * last[1] + last[2] * last[2])
+        else:
+            jumped = False
+        if jumped:
             # Faster than any turn between two readings: the node switched from the raw to
             # a newly accepted mag calibration, or the hard iron stepped. The offset the
             # rows share is no longer one: start the window again.
@@ -795,7 +806,7 @@ class GyroCalibrator:
                    'rest_segments': len(self._rest), 'motion_intervals': len(self._rows)})
         if not (np.all(scale > _SCALE_BOUNDS[0]) and np.all(scale < _SCALE_BOUNDS[1])):
             estimate.status = 'rejected'
-            estimate.reason = (f'scale {_format(scale)} outside {_SCALE_BOUNDS[0]}..'
+            estimate.reason = (f'scale {format_values(scale)} outside {_SCALE_BOUNDS[0]}..'
                                f'{_SCALE_BOUNDS[1]}')
         return estimate
 
@@ -948,10 +959,3 @@ def _finite_or_none(vector):
     if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
         return None
     return x, y, z
-
-
-def _format(value):
-    array = np.asarray(value, dtype=float)
-    if array.ndim == 0:
-        return f'{float(array):.6g}'
-    return '[' + ', '.join(_format(v) for v in array) + ']'

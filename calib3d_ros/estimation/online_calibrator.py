@@ -38,7 +38,7 @@ import math
 
 from calib3d_ros.estimation.calibration_model import CalibrationEstimate
 from calib3d_ros.estimation.calibrator_config import (
-    CalibratorConfig, CalibratorStatus, STATES)
+    CalibratorConfig, CalibratorStatus, format_values, STATES)
 from calib3d_ros.estimation.coverage import hint_from_cells, occupied_cells
 from calib3d_ros.estimation.ellipsoid_fit import (
     algebraic_sphere, fit_calibration, FitError, FitPrior)
@@ -216,8 +216,11 @@ class OnlineCalibrator:
                 else:
                     # The detector takes the floats formed here (the same values).
                     gyro_values = rates
-            if not self._static.update(t, floats if len(floats) == size else values,
-                                       gyro_values):
+            # The floats formed above go in as they are (update would convert again); a
+            # planar reading cut to 2 values goes as its array.
+            static = self._static.update_floats(t, floats, gyro_values) \
+                if len(floats) == size else self._static.update(t, values, gyro_values)
+            if not static:
                 self.samples_rejected_motion += 1
                 self._last_t = t
                 return False
@@ -225,13 +228,18 @@ class OnlineCalibrator:
         self._last_t = t
         if self._frozen:
             return False
-        separation = self.config.min_separation * self._raw_radius(values)
-        if self._calibrated():
-            calibrated = self._estimate.matrix @ (values - self._estimate.offset)
+        estimate = self._estimate
+        # _calibrated() and the radius cached per estimate (_raw_radius), read in place.
+        is_calibrated = estimate.model != 'identity' and estimate.field > 0.0
+        radius = self._radius if is_calibrated and self._radius_of is estimate \
+            else self._raw_radius(values)
+        separation = self.config.min_separation * radius
+        if is_calibrated:
+            calibrated = estimate.matrix @ (values - estimate.offset)
             # A tilt-compensated 2D reading swings with the tilt; its horizontal part not.
             magnitude = (self._dim == 2 and horizontal_magnitude(
-                self._estimate, calibrated, up)) or math.sqrt(float(calibrated @ calibrated))
-            field = self._estimate.field
+                estimate, calibrated, up)) or math.sqrt(float(calibrated @ calibrated))
+            field = estimate.field
             deviation = (magnitude - field) / field
             disturbed = abs(deviation) > self.config.disturbance_tolerance
             self._track_disturbance(t, dt, disturbed, magnitude, deviation)
@@ -440,14 +448,14 @@ class OnlineCalibrator:
         values = {
             'state': state,
             'model': estimate.model,
-            'offset': _format(estimate.offset * scale),
-            'matrix': _format(estimate.matrix),
-            'field': _format(estimate.field * scale),
+            'offset': format_values(estimate.offset * scale),
+            'matrix': format_values(estimate.matrix),
+            'field': format_values(estimate.field * scale),
             'unit': unit,
-            'rms_residual': _format(estimate.rms_residual * scale),
+            'rms_residual': format_values(estimate.rms_residual * scale),
             'coverage': f'{estimate.coverage:.3f}',
             'window_coverage': f'{coverage:.3f}',
-            'offset_stddev': _format(estimate.offset_stddev * scale),
+            'offset_stddev': format_values(estimate.offset_stddev * scale),
             'samples': str(0 if self._window is None else len(self._window)),
             'samples_seen': str(self.samples_seen),
             'samples_rejected_nonfinite': str(self.samples_rejected_nonfinite),
@@ -723,10 +731,3 @@ def _poorly_observed_axes(names):
         return ''
     common = set.intersection(*involved)
     return ', '.join(sorted(common or set.union(*involved)))
-
-
-def _format(value):
-    array = np.asarray(value, dtype=float)
-    if array.ndim == 0:
-        return f'{float(array):.6g}'
-    return '[' + ', '.join(_format(v) for v in array) + ']'

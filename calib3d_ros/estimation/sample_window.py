@@ -10,6 +10,10 @@ close to a stored one replaces that neighbour once the neighbour is older than
 One ``offer`` costs one vectorised distance computation over the window. Each sample may
 carry ``aux_dim`` auxiliary values (the magnetometer's up direction) that take no part in
 the diversity test and travel with it.
+
+The samples are stored by component (``dim`` rows of ``capacity``), not by sample: the
+distance scan then runs over contiguous rows of the window's length, where rows of 3
+values made numpy loop three values at a time (8.7 us an offer on 600 samples, 4.6 us so).
 """
 import numpy as np
 
@@ -26,7 +30,8 @@ class SampleWindow:
         self.capacity = int(capacity)
         self.dim = dim
         self.refresh_age = float(refresh_age)
-        self._samples = np.empty((self.capacity, dim))
+        # By component: _columns[k, i] is component k of sample i (see the module docstring).
+        self._columns = np.empty((dim, self.capacity))
         self._times = np.empty(self.capacity)
         self._aux = np.full((self.capacity, int(aux_dim)), np.nan)
         self._count = 0
@@ -43,7 +48,7 @@ class SampleWindow:
     @property
     def samples(self):
         """Return a copy of the stored samples, shape (count, dim), in no particular order."""
-        return self._samples[:self._count].copy()
+        return self._columns[:, :self._count].T.copy()
 
     @property
     def times(self):
@@ -77,14 +82,16 @@ class SampleWindow:
         # At 100 Hz most samples are close to the last one stored: test that one first and
         # skip the scan of the whole window.
         last = self._last_index
-        step = sample - self._samples[last]
+        columns = self._columns
+        step = sample - columns[:, last]
         if float(step @ step) < separation * separation:
             if t - self._times[last] >= self.refresh_age:
                 self._store(last, t, sample, aux)
                 return True
             return False
-        difference = self._samples[:count] - sample
-        distance_sq = np.einsum('ij,ij->i', difference, difference)
+        difference = columns[:, :count] - sample[:, None]
+        difference *= difference
+        distance_sq = _component_sum(difference)
         # The method, not np.argmin: the same search without the dispatch (~1 us an offer).
         nearest = int(distance_sq.argmin())
         if distance_sq[nearest] >= separation * separation:
@@ -105,7 +112,7 @@ class SampleWindow:
         times = np.asarray(times, dtype=float).reshape(-1)
         order = np.argsort(times)[-self.capacity:]
         self._count = len(order)
-        self._samples[:self._count] = samples[order]
+        self._columns[:, :self._count] = samples[order].T
         self._times[:self._count] = times[order]
         if aux is None:
             self._aux[:self._count] = np.nan
@@ -116,10 +123,18 @@ class SampleWindow:
         self.version += 1
 
     def _store(self, index, t, sample, aux):
-        self._samples[index] = sample
+        self._columns[:, index] = sample
         self._times[index] = t
         if self._aux.shape[1]:
             self._aux[index] = np.nan if aux is None else aux
         self._last_index = index
         self.entered += 1
         self.version += 1
+
+
+def _component_sum(squares):
+    """Return the squared distances from the squared components (dim, count), per sample."""
+    total = squares[0] + squares[1]
+    if len(squares) == 3:
+        total += squares[2]
+    return total

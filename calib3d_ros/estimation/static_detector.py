@@ -106,6 +106,17 @@ class StaticDetector:
 
     def update(self, t, accel=None, gyro=None):
         """Add one sample (either may be None); return True when the sensor is static."""
+        return self.update_floats(t, None if accel is None else _float_values(accel),
+                                  None if gyro is None else _float_values(gyro))
+
+    def update_floats(self, t, accel, gyro):
+        """
+        Do ``update`` with each sample given as a list or tuple of Python floats, or None.
+
+        What the calibrators hold anyway (they checked the values finite as floats): the
+        conversion ``update`` makes is then skipped, and nothing else differs. The
+        sequences are only read.
+        """
         # Runs for every IMU sample of two calibrators: attributes are read once into
         # locals, and the 3-vector case of _weighted_update is written out here.
         last_t = self._last_t
@@ -126,7 +137,7 @@ class StaticDetector:
             self._alpha_dt, self._alpha = dt, alpha
         still = True
         if accel is not None:
-            value = _float_values(accel)
+            value = accel
             mean = self._accel_mean
             if mean is not None and len(value) == 3 and len(mean) == 3:
                 d0, d1, d2 = value[0] - mean[0], value[1] - mean[1], value[2] - mean[2]
@@ -140,7 +151,6 @@ class StaticDetector:
                 self._accel_var = variance
             still = variance <= self.accel_std ** 2
         if gyro is not None:
-            gyro = _float_values(gyro)
             mean = self._gyro_mean
             if mean is not None and len(gyro) == 3 and len(mean) == 3:
                 d0, d1, d2 = gyro[0] - mean[0], gyro[1] - mean[1], gyro[2] - mean[2]
