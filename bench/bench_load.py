@@ -10,8 +10,10 @@ through all orientations with pauses. It measures, over the same window for ever
 - messages lost: publisher stamps (every stamp is unique) that never reached the sink;
 - end-to-end latency: DDS receive time at the sink minus the header stamp, which the nodes
   copy from the input and the publisher sets to the send time;
-- CPU per delivered message of the node process (utime + stime from ``/proc/<pid>/stat``);
-- RSS of the node process every 5 s, and its slope by least squares after the warm-up.
+- CPU per delivered message of the node process and its learner process (utime + stime
+  from ``/proc/<pid>/stat``);
+- RSS of the node process (with its learner process) every 5 s, and its slope by least
+  squares after the warm-up.
 
 The results go side by side into ``bench/results/load.md``. Usage:
 ``python bench/bench_load.py [--duration 180] [--boards 4] [--imu-rate 1000]``.
@@ -199,16 +201,40 @@ def _set_vector(vector, values):
 
 # ---------------------------------------------------------------- process measurement
 
+def process_tree(pid):
+    """Return ``pid`` and its live descendants (the calibration node's learner process)."""
+    pids, index = [pid], 0
+    while index < len(pids):
+        for task in Path(f'/proc/{pids[index]}/task').glob('*/children'):
+            try:
+                pids += [int(child) for child in task.read_text().split()]
+            except OSError:
+                pass
+        index += 1
+    return pids
+
+
 def cpu_seconds(pid):
-    """Return utime + stime of process ``pid`` in seconds."""
-    fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / CLOCK_TICKS_PER_S
+    """Return utime + stime of process ``pid`` and its live descendants in seconds."""
+    total = 0
+    for member in process_tree(pid):
+        try:
+            fields = Path(f'/proc/{member}/stat').read_text().rsplit(')', 1)[1].split()
+        except OSError:
+            continue
+        total += int(fields[11]) + int(fields[12])
+    return total / CLOCK_TICKS_PER_S
 
 
 def rss_mib(pid):
-    """Return the resident set size of process ``pid`` in MiB."""
-    resident_pages = int(Path(f'/proc/{pid}/statm').read_text().split()[1])
-    return resident_pages * PAGE_SIZE / 2**20
+    """Return the resident set size of process ``pid`` and its live descendants in MiB."""
+    pages = 0
+    for member in process_tree(pid):
+        try:
+            pages += int(Path(f'/proc/{member}/statm').read_text().split()[1])
+        except OSError:
+            continue
+    return pages * PAGE_SIZE / 2**20
 
 
 def machine_busy_seconds():

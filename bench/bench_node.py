@@ -5,7 +5,8 @@ Writes bench/results/node.md with, measured in one run:
 
 1. Processor time per message at 1 kHz IMU + 100 Hz magnetometer while refits run, in
    the replay's inline mode (refits on the message path) and in the node's background
-   mode (refits in the worker thread, messages paced in real time).
+   mode (refits in the learner process, messages paced in real time, the node's 20 Hz
+   exchange with the learner between messages as its timer does it).
 2. End-to-end over DDS: ``calibration_node`` in its own process between a 1 kHz / 100 Hz
    publisher and a subscriber in this process; the subscriber also takes the raw topic
    straight from the publisher, so the node's added latency is the difference of the two
@@ -37,6 +38,7 @@ import time
 from calib3d_ros.estimation.calibration_model import CalibrationEstimate
 from calib3d_ros.estimation.ellipsoid_fit import fit_calibration
 from calib3d_ros.ros.bag_replay import replay_bag
+from calib3d_ros.ros.calibration_node import LEARNER_EXCHANGE_PERIOD_S
 from calib3d_ros.ros.calibration_processor import CalibrationProcessor
 from calib3d_ros.storage.bags import read_bag
 import numpy as np
@@ -93,21 +95,27 @@ def bench_processor_inline(duration_s=60.0):
         started = time.perf_counter()
         (processor.on_imu if kind == 'imu' else processor.on_mag)(msg)
         durations[kind].append(time.perf_counter() - started)
-    fits = sum(c.calibrator.fits_accepted + c.calibrator.fits_rejected
-               for c in processor.channels.values())
+    fits = sum(processor.learning_counts(sensor)['fits_accepted']
+               + processor.learning_counts(sensor)['fits_rejected']
+               for sensor in processor.channels)
     return durations, fits
 
 
 def bench_processor_background(duration_s=20.0):
-    """Time on_imu / on_mag on the message thread, paced in real time, worker refitting."""
+    """Time on_imu / on_mag on the message thread, paced in real time, learner refitting."""
     processor = CalibrationProcessor({'calibration_file': ''}, background=True)
     items = stream_items(duration_s, seed=2)
     messages = [(kind, t, message_for(kind, 1000.0 + t, values)) for kind, t, values in items]
     durations = {'imu': [], 'mag': []}
     late = 0
     start = time.perf_counter()
+    exchanged = start
     try:
         for kind, t, msg in messages:
+            # The node's timer: samples to the learner process, accepted fits back.
+            if time.perf_counter() - exchanged >= LEARNER_EXCHANGE_PERIOD_S:
+                processor.exchange_with_learner()
+                exchanged = time.perf_counter()
             delay = start + t - time.perf_counter()
             if delay > 0.0:
                 time.sleep(delay)
@@ -118,8 +126,9 @@ def bench_processor_background(duration_s=20.0):
             durations[kind].append(time.perf_counter() - began)
     finally:
         processor.close()
-    fits = sum(c.calibrator.fits_accepted + c.calibrator.fits_rejected
-               for c in processor.channels.values())
+    fits = sum(processor.learning_counts(sensor)['fits_accepted']
+               + processor.learning_counts(sensor)['fits_rejected']
+               for sensor in processor.channels)
     return durations, fits, late / len(messages)
 
 
@@ -411,7 +420,7 @@ def dds_lines(dds, priority=0):
     lines += ['', f'{len(dds)} rounds, each three runs of the same publisher (this process, '
               'reliable QoS, stamps = send time): straight to a subscriber, through the raw '
               'pass-through relay (`bench/relay_node.py --raw`: the cost of any Python hop), '
-              'and through `calibration_node` (refits running in its worker thread). Arrival '
+              'and through `calibration_node` (refits running in its learner process). Arrival '
               "= the middleware's reception timestamp in the subscriber (not when its "
               'executor ran the callback). Added = difference of the percentiles. Hop per '
               'message = when a message came out of the relay or node minus when the same '
@@ -439,7 +448,7 @@ def write_results(inline, background, dds, replay, calibrators_alone, accuracy, 
         '|---|---|---|---|---|---|---|',
     ]
     for label, (durations, fits) in (('inline (replay)', inline),
-                                     ('background worker (node)', background[:2])):
+                                     ('background learner process (node)', background[:2])):
         for kind in ('imu', 'mag'):
             p50, p99, peak = percentiles(durations[kind])
             lines.append(f'| {label} | {kind} | {len(durations[kind])} | {p50:.3f} | '

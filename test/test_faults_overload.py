@@ -1,8 +1,12 @@
 """An overloaded or failing learner: bounded memory, errors counted, calibration goes on."""
+import os
+import signal
 import time
 import tracemalloc
 
-from calib3d_ros.ros import calibration_processor
+from calib3d_ros.estimation.online_calibrator import (
+    CalibratorConfig, GyroCalibrator, OnlineCalibrator)
+from calib3d_ros.ros import calibration_processor, learner_process
 from calib3d_ros.ros.calibration_processor import CalibrationProcessor
 import numpy as np
 import pytest
@@ -27,23 +31,83 @@ def test_the_learning_queue_is_bounded_and_drops_are_reported(monkeypatch):
     assert {v.key: v.value for v in status.values}['learning_dropped'] == '350'
 
 
+class BrokenMagCalibrator(OnlineCalibrator):
+    """A magnetometer estimator with a bug (it runs in the learner process: module level)."""
+
+    def add_sample(self, t, raw, gyro=None, up=None):
+        if self.config.sensor == 'mag':
+            raise ValueError('simulated estimator bug')
+        return super().add_sample(t, raw, gyro=gyro, up=up)
+
+
+class SlowCalibrator(OnlineCalibrator):
+    """An estimator 0.5 ms per sample: slower than a 1 kHz IMU plus its magnetometer."""
+
+    def add_sample(self, *args, **kwargs):
+        time.sleep(0.0005)
+        return super().add_sample(*args, **kwargs)
+
+
+class SlowGyroCalibrator(GyroCalibrator):
+    """The gyro counterpart of SlowCalibrator."""
+
+    def add_sample(self, *args, **kwargs):
+        time.sleep(0.0005)
+        return super().add_sample(*args, **kwargs)
+
+
+BROKEN_API = (CalibratorConfig, BrokenMagCalibrator, GyroCalibrator)
+SLOW_API = (CalibratorConfig, SlowCalibrator, SlowGyroCalibrator)
+
+
+def _wait_for(condition, timeout_s=20.0):
+    deadline = time.monotonic() + timeout_s
+    while not condition() and time.monotonic() < deadline:
+        time.sleep(0.02)
+    return condition()
+
+
 def test_a_failing_learner_is_counted_and_calibration_goes_on():
     processor = CalibrationProcessor({'calibration_file': ''}, load_file=False,
-                                     background=True)
+                                     background=True, api=BROKEN_API)
     try:
-        def broken(*_args, **_kwargs):
-            raise ValueError('simulated estimator bug')
-        processor.channels['mag'].calibrator.add_sample = broken
         field = np.array([2e-5, -1e-5, -4e-5])
         for index in range(100):
             assert processor.calibrate_mag(1.0 + 0.01 * index, 'imu_link', field,
                                            np.eye(3) * 1e-14) is not None
-        deadline = time.monotonic() + 10.0
-        while processor.learning_errors == 0 and time.monotonic() < deadline:
-            time.sleep(0.01)
+        processor.flush()
         assert processor.learning_errors >= 1
         assert 'simulated estimator bug' in processor.last_learning_error
-        assert processor._worker.is_alive()
+        assert processor._learner.alive()
+        status = [s for s in processor.diagnostics(2.0, {'imu': 2.0, 'mag': 2.0}).status
+                  if s.name.endswith('mag')][0]
+        assert 'simulated estimator bug' in {v.key: v.value
+                                             for v in status.values}['learning_errors']
+    finally:
+        processor.close()
+
+
+def test_a_killed_learner_process_is_reported_and_started_again(monkeypatch):
+    monkeypatch.setattr(calibration_processor, 'LEARNER_RESTART_INTERVAL_S', 0.0)
+    t, accel, gyro, mag = _sustained_stream(3000)
+    imu_cov, mag_cov = np.eye(3) * 1e-4, np.eye(3) * 1e-14
+    processor = CalibrationProcessor({'calibration_file': ''}, load_file=False,
+                                     background=True)
+    try:
+        first = processor._learner.pid
+        os.kill(first, signal.SIGKILL)
+        assert _wait_for(lambda: not processor._learner.alive())
+        for index in range(3000):
+            # Every message is still calibrated and published while the learner is gone.
+            assert processor.calibrate_imu(t[index], 'imu_link', accel[index], gyro[index],
+                                           imu_cov, imu_cov) is not None
+            if index % MAG_EVERY == 0:
+                assert processor.calibrate_mag(t[index] + 0.0005, 'imu_link', mag[index],
+                                               mag_cov) is not None
+        assert 'learner process ended' in processor.last_learning_error
+        assert processor._learner is not None and processor._learner.pid != first
+        assert processor.flush()
+        assert processor.learning_counts('mag')['samples_seen'] > 0
     finally:
         processor.close()
 
@@ -74,17 +138,11 @@ def test_memory_stays_flat_under_sustained_input(learner):
     t, accel, gyro, mag = _sustained_stream(SUSTAINED_IMU_MESSAGES)
     imu_cov, mag_cov = np.eye(3) * 1e-4, np.eye(3) * 1e-14
     processor = CalibrationProcessor({'calibration_file': ''}, load_file=False,
-                                     background=True)
-    slow = [learner == 'slowed']
-    for channel in processor.channels.values():
-        def slowed(*args, _add=channel.calibrator.add_sample, **kwargs):
-            if slow[0]:
-                time.sleep(0.0005)
-            return _add(*args, **kwargs)
-        channel.calibrator.add_sample = slowed
+                                     background=True,
+                                     api=SLOW_API if learner == 'slowed' else None)
     if learner == 'blocked':
-        # The worker drains under this lock: holding it stops all learning.
-        processor._calibrator_lock.acquire()
+        # A stopped learner process reads nothing: all learning stops.
+        os.kill(processor._learner.pid, signal.SIGSTOP)
 
     def feed(start, end):
         for index in range(start, end):
@@ -106,11 +164,14 @@ def test_memory_stays_flat_under_sustained_input(learner):
         second_now, second_peak = tracemalloc.get_traced_memory()
     finally:
         tracemalloc.stop()
-        slow[0] = False
-        if learner == 'blocked':
-            processor._calibrator_lock.release()
     queued = len(processor._queue)
     dropped = sum(processor.learning_dropped.values())
+    in_flight = processor._learner.samples_in_flight
+    batches_in_flight = processor._learner.batches_in_flight
+    errors_while_fed = processor.learning_errors
+    if learner == 'blocked':
+        # Killed to end the test: close() then reports the dead learner, as it should.
+        os.kill(processor._learner.pid, signal.SIGKILL)
     processor.close()
     print(f'\n{learner} learner, {SUSTAINED_IMU_MESSAGES} IMU + '
           f'{SUSTAINED_IMU_MESSAGES // MAG_EVERY} mag messages: traced '
@@ -123,41 +184,36 @@ def test_memory_stays_flat_under_sustained_input(learner):
     assert dropped_first > 0 and dropped > 2 * dropped_first
     assert second_peak - first_peak < FLAT_MEMORY_BOUND_BYTES
     assert second_now - first_now < FLAT_MEMORY_BOUND_BYTES
-    assert processor.learning_errors == 0
+    assert errors_while_fed == 0
     if learner == 'blocked':
-        # Nothing was learned: every sample offered was either dropped or still queued.
-        assert dropped + queued == 2 * SUSTAINED_IMU_MESSAGES \
+        # Nothing was learned: every sample offered was dropped, still queued, or sent in
+        # the batches the in-flight bound let go before the learner stopped reading.
+        assert batches_in_flight == learner_process.MAX_BATCHES_IN_FLIGHT
+        assert dropped + queued + in_flight == 2 * SUSTAINED_IMU_MESSAGES \
             + SUSTAINED_IMU_MESSAGES // MAG_EVERY
 
 
 def test_slow_learner_still_refits():
-    # A learner slower than the input: each drain pass takes what was queued when it
-    # began, so refits still run (before, the pass never ended and none ran).
+    # A learner slower than the input drains batch by batch and refits between them: its
+    # status comes back while the input goes on, not only once the input ends.
     t, accel, gyro, mag = _sustained_stream(20_000)
     imu_cov, mag_cov = np.eye(3) * 1e-4, np.eye(3) * 1e-14
     processor = CalibrationProcessor({'calibration_file': ''}, load_file=False,
-                                     background=True)
-    updates = []
-    calibrator = processor.channels['mag'].calibrator
-
-    def counted_update(time_s, _update=calibrator.update):
-        updates.append(time_s)
-        return _update(time_s)
-    calibrator.update = counted_update
-    for channel in processor.channels.values():
-        def slowed(*args, _add=channel.calibrator.add_sample, **kwargs):
-            time.sleep(0.0003)
-            return _add(*args, **kwargs)
-        channel.calibrator.add_sample = slowed
+                                     background=True, api=SLOW_API)
+    seen_during_feed = []
     try:
+        assert processor.flush()    # the learner process is up
         for index in range(20_000):
+            if index % 20 == 0:
+                time.sleep(0.002)   # 10 kHz: five times what the slow learner takes
             processor.calibrate_imu(t[index], 'imu_link', accel[index], gyro[index], imu_cov,
                                     imu_cov)
             if index % MAG_EVERY == 0:
                 processor.calibrate_mag(t[index] + 0.0005, 'imu_link', mag[index], mag_cov)
+            if index % 1000 == 0:
+                seen_during_feed.append(processor.learning_counts('accel')['samples_seen'])
     finally:
         processor.close()
     assert sum(processor.learning_dropped.values()) > 0     # it really fell behind
-    # A pass of ~10 000 queued samples takes ~3 s here: refits during the feed, not only
-    # after it (one, when the queue finally empties, was all the endless pass allowed).
-    assert len(updates) >= 2
+    # Learning went on during the feed: several different counts came back.
+    assert len(set(seen_during_feed)) >= 3

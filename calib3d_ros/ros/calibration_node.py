@@ -5,16 +5,19 @@ In ``imu/data_raw`` (Imu), ``imu/mag`` (MagneticField); out ``imu/data_calibrate
 ``imu/mag_calibrated``, ``/diagnostics`` and, with ``markers.enabled``, ``~/markers``.
 Services ``~/save``, ``~/reset`` (std_srvs/Trigger) and ``~/freeze`` (std_srvs/SetBool).
 The logic lives in CalibrationProcessor; this node declares the parameters, wires topics,
-timers and services, and saves the calibration at shutdown.
+timers and services, and saves the calibration at shutdown. Learning runs in a child
+process below the node's priority (learner_process); the message thread only applies.
 """
 import copy
+import gc
 import sys
+import time
 
 from calib3d_ros.estimation.calibration_model import SENSORS
 from calib3d_ros.ros.calibration_processor import (
     CalibrationProcessor, default_parameters, load_calibrator_api, ProcessorConfigError,
     validate_parameters)
-from calib3d_ros.ros.cdr_messages import calibrate_imu_cdr, calibrate_mag_cdr
+from calib3d_ros.ros.cdr_messages import calibrate_imu_cdr, calibrate_mag_cdr, diagnostics_cdr
 from calib3d_ros.ros.markers import calibration_markers
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import (
@@ -29,7 +32,6 @@ from std_srvs.srv import SetBool, Trigger
 from visualization_msgs.msg import MarkerArray
 
 FLOAT_MAX = 1e300
-REFIT_SWITCH_INTERVAL_S = 0.0002
 # What each per-sensor parameter means, with its allowed range (None: no range).
 SENSOR_PARAMETERS = {
     'enabled': ('calibrate this sensor (false: raw values passed through)', None),
@@ -75,6 +77,8 @@ NODE_PARAMETERS = {
 DEFAULT_INPUT_QUEUE_DEPTH = 50
 # At most this many queued messages are taken in one callback (see _drain_input).
 MAX_MESSAGES_PER_CALLBACK = 64
+# How often samples go to the learner process and its accepted fits come back.
+LEARNER_EXCHANGE_PERIOD_S = 0.05
 
 
 class CalibrationNode(Node):
@@ -116,6 +120,7 @@ class CalibrationNode(Node):
         self.create_service(SetBool, '~/freeze', self._on_freeze)
         period = self.get_parameter('diagnostics_period_s').value
         self.create_timer(period, self._on_diagnostics_timer)
+        self._exchanged_s = time.monotonic()
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
 
@@ -171,11 +176,22 @@ class CalibrationNode(Node):
         self._calibrate_and_publish(data, calibrate_imu_cdr, self._imu_publisher, 'imu')
         self._drain_input(self._imu_subscription, calibrate_imu_cdr, self._imu_publisher,
                           'imu')
+        self._exchange_with_learner_when_due()
 
     def _on_mag(self, data):
         self._calibrate_and_publish(data, calibrate_mag_cdr, self._mag_publisher, 'mag')
         self._drain_input(self._mag_subscription, calibrate_mag_cdr, self._mag_publisher,
                           'mag')
+        self._exchange_with_learner_when_due()
+
+    def _exchange_with_learner_when_due(self):
+        # Right after a message went out, a millisecond before the next one comes at 1 kHz:
+        # the exchange (pickling, the socket) then delays no message. On a timer it fired
+        # at any moment, and messages arriving meanwhile waited for it.
+        now = time.monotonic()
+        if now - self._exchanged_s >= LEARNER_EXCHANGE_PERIOD_S:
+            self._exchanged_s = now
+            self.processor.exchange_with_learner()
 
     def _calibrate_and_publish(self, data, calibrate, publisher, topic):
         self._receive_times[topic] = self._now_s()
@@ -197,8 +213,10 @@ class CalibrationNode(Node):
     def _on_diagnostics_timer(self):
         now = self.get_clock().now()
         now_s = now.nanoseconds * 1e-9
-        self._diagnostics_publisher.publish(
-            self.processor.diagnostics(now_s, self._receive_times, stamp=now.to_msg()))
+        # As CDR bytes, like replay: building ~100 KeyValue messages and converting them in
+        # rclpy took a millisecond of the message thread every second.
+        self._diagnostics_publisher.publish(diagnostics_cdr(
+            now.nanoseconds, self.processor.diagnostic_statuses(now_s, self._receive_times)))
         result = self.processor.maybe_save(now_s)
         if result is not None:
             (self.get_logger().info if result[0] else self.get_logger().error)(result[1])
@@ -275,13 +293,15 @@ def _descriptor(description, value, limits, read_only=False):
 
 def main(args=None):
     """Run the calibration node until shutdown."""
-    # Refits run in a worker thread; a shorter GIL switch interval bounds how long a
-    # message callback can wait for it (5 ms by default, far above the latency budget).
-    sys.setswitchinterval(REFIT_SWITCH_INTERVAL_S)
     rclpy.init(args=args)
     node = None
     try:
         node = CalibrationNode()
+        # What was built so far (rclpy, numpy, scipy, the node) lives as long as the node:
+        # frozen, a full collection scans only what came later. Unfrozen, one ran about
+        # every 20 s at 1 kHz and took 38 ms, with every message waiting for it.
+        gc.collect()
+        gc.freeze()
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

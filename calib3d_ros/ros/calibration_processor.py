@@ -9,8 +9,10 @@ both drive it, so a bag replay runs exactly the code that runs on the robot.
 Learning is kept off the message path: a message is calibrated with the current snapshot
 of the accepted estimates and its raw sample is queued for the calibrators. With
 ``background=False`` (replay, tests) the queue is drained right after each message, which
-is deterministic; with ``background=True`` (the live node) a worker thread drains it, so a
-refit never delays a message.
+is deterministic; with ``background=True`` (the live node) the queue goes in batches to a
+learner process (learner_process), whose accepted estimates come back and are applied
+from then on, so neither a refit nor the interpreter lock delays a message. There the
+channels' calibrators only apply: they are loaded with what the learner accepts.
 
 Each magnetometer sample is queued with an up direction: for a 3D magnetometer the
 averaged specific force (gravity_alignment.UpTracker, for the band's tilt); for a 2D
@@ -23,14 +25,17 @@ from dataclasses import dataclass, fields, replace
 import math
 from pathlib import Path
 import threading
+import time
 
 from calib3d_ros.estimation.calibration_model import SENSORS
+from calib3d_ros.estimation.calibrator_config import format_values
 from calib3d_ros.estimation.gravity_alignment import UpTracker
 from calib3d_ros.estimation.tilt_tracking import TiltTracker
 from calib3d_ros.estimation.turn_axis_leveling import TurnAxisLeveler
 from calib3d_ros.ros.conversions import (
     covariance_to_matrix, make_imu, make_magnetic_field, stamp_to_seconds,
     vector3_to_array)
+from calib3d_ros.ros.learner_process import LearnerProcess
 from calib3d_ros.storage.calibration_file import (
     CalibrationFileError, load_calibration, save_calibration)
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -63,6 +68,15 @@ _PROCESSOR_KEYS = ('enabled', 'saturation')
 _DISPLAY_SAMPLES = 300
 _DISPLAY_DECIMATION = {'accel': 5, 'gyro': 5, 'mag': 1}
 _STATUS_REFRESH_S = 0.2
+# Queued samples sent to the learner process in one message (about 60 ms at 1 kHz).
+LEARNER_BATCH = 128
+# The node exchanges with the learner on a timer, between messages; a processor driven
+# without one does it on the message path once this many samples wait.
+LEARNER_SEND_FROM_MESSAGE_PATH = 2000
+# A learner process that died is started again, at most this often.
+LEARNER_RESTART_INTERVAL_S = 5.0
+# How long ``flush`` (the ~/save service) waits for the learner to catch up.
+LEARNER_SYNC_TIMEOUT_S = 5.0
 _F8 = np.dtype('<f8')
 
 
@@ -167,6 +181,8 @@ class _SensorChannel:
         self.display = deque(maxlen=_DISPLAY_SAMPLES)
         self.display_counter = 0
         self.warning = ''
+        # The learner process's state, samples_seen, fits_accepted, fits_rejected.
+        self.learner_counts = None
         self._cov_estimate = self._cov_key = self._cov_out = self._cov_out_bytes = None
         self._cov_out_sum = 0.0
         self._in_cov_key = self._in_cov_sum = None
@@ -258,13 +274,14 @@ class CalibrationProcessor:
     """
 
     def __init__(self, params=None, background=False, api=None, load_file=True,
-                 learn_batch=1):
+                 learn_batch=1, learner_side=False):
         """
-        Build the calibrators, load the calibration file and start the worker if asked.
+        Build the calibrators, load the calibration file and start the learner if asked.
 
-        Without the worker, queued samples are learned every ``learn_batch`` messages (1:
-        after each message); larger batches make an offline replay faster and stay
-        deterministic.
+        Without the learner process, queued samples are learned every ``learn_batch``
+        messages (1: after each message); larger batches make an offline replay faster and
+        stay deterministic. ``learner_side`` is the learner process's own processor: it
+        reports what it accepts instead of applying it to messages.
         """
         self._api = api or load_calibrator_api()
         self._learn_batch = max(1, int(learn_batch))
@@ -297,6 +314,17 @@ class CalibrationProcessor:
         self._leveler = TurnAxisLeveler()
         self._leveled_t = None
         self._latest_t = None
+        # Bumped per sensor by whatever discards its learning (reset, load, a dimension
+        # change), on both sides alike: what the learner accepted before is then ignored.
+        self._epochs = dict.fromkeys(SENSORS, 0)
+        self._learner_side = bool(learner_side)
+        self._accepted_report = []
+        self._reported_status_t = {}
+        self._learner_errors_seen = 0
+        self._learner_params = dict(params, calibration_file='', hardware_id=self.hardware_id)
+        self._learner = None
+        self._learner_started_s = None
+        self._sync_token = 0
         initial = self._load_initial() if load_file else {}
         self.channels = {}
         for sensor in SENSORS:
@@ -305,12 +333,9 @@ class CalibrationProcessor:
                 sensor, settings, config, self._new_calibrator(sensor, config, None))
             if sensor in initial:
                 self._load_into(self.channels[sensor], initial[sensor])
-        self._worker = None
-        self._stop = threading.Event()
-        self._wake = threading.Event()
-        if background:
-            self._worker = threading.Thread(target=self._work, name='calib3d-refit', daemon=True)
-            self._worker.start()
+        self._background = bool(background)
+        if self._background:
+            self._start_learner()
 
     # ----------------------------------------------------------------- message path
 
@@ -399,16 +424,26 @@ class CalibrationProcessor:
                              gyro_calibrated and gyro_channel.settings.enabled)
         accel_ok = self._learnable(accel_channel, accel_values)
         gyro_ok = self._learnable(gyro_channel, gyro_values)
+        # The learner process is sent lists (they pickle ten times faster than small arrays
+        # and queue_portable turns them back into the same bits); inline learning takes the
+        # arrays themselves.
+        portable = self._background
         if accel_ok:
             # The gyro tells the accelerometer's static detector when the board turns, and
             # once its bias is known, the leveler where up is.
-            self._enqueue(('accel', t, accel, gyro_out, gyro_calibrated))
+            self._enqueue(('accel', t, accel_values, gyro_out_values, gyro_calibrated)
+                          if portable else ('accel', t, accel, gyro_out, gyro_calibrated))
         if gyro_ok:
             mag_reference = None
             if self._last_mag is not None and 0.0 <= t - self._last_mag[0] \
                     <= MAG_REFERENCE_MAX_AGE_S:
-                mag_reference = self._last_mag[1]
-            self._enqueue(('gyro', t, gyro, accel_out if accel_ok else None, mag_reference))
+                mag_reference = self._last_mag[2 if portable else 1]
+            if portable:
+                self._enqueue(('gyro', t, gyro_values, accel_out_values if accel_ok else None,
+                               mag_reference))
+            else:
+                self._enqueue(('gyro', t, gyro, accel_out if accel_ok else None,
+                               mag_reference))
         self._after_message()
         return accel_out, gyro_out, accel_cov_out, gyro_cov_out
 
@@ -466,7 +501,8 @@ class CalibrationProcessor:
         self._accept_header('mag', frame_id, t)
         out_field, out_cov, out_cov_sum = channel.calibrate_shared(field, field_cov,
                                                                    field_cov_key)
-        if not math.isfinite(_sum(out_field.tolist()[:values.size]) + out_cov_sum):
+        out_values = out_field.tolist()
+        if not math.isfinite(_sum(out_values[:values.size]) + out_cov_sum):
             channel.skip('nonfinite')
             return None
         if planar:
@@ -475,9 +511,13 @@ class CalibrationProcessor:
             # The up direction the accelerometer saw lets a band fit find its tilt, and a
             # planar fit take out the leakage of the board's tilt.
             up = self._tilt.up_at(t) if planar else self._up.up_at(t)
-            self._enqueue(('mag', t, field, up))
+            if self._background:
+                self._enqueue(('mag', t, field.tolist(), None if up is None else
+                               np.asarray(up, dtype=float).tolist()))
+            else:
+                self._enqueue(('mag', t, field, up))
         if not planar:
-            self._last_mag = (t, out_field)
+            self._last_mag = (t, out_field, out_values)
         self._after_message()
         return out_field, out_cov
 
@@ -534,15 +574,18 @@ class CalibrationProcessor:
         self._queue.append(item)
 
     def _after_message(self):
-        if self._worker is None:
+        if not self._background:
             if len(self._queue) >= self._learn_batch:
                 self._drain()
-        elif len(self._queue) >= 20:
-            self._wake.set()
+        elif len(self._queue) >= LEARNER_SEND_FROM_MESSAGE_PATH:
+            self.exchange_with_learner()
 
     # ----------------------------------------------------------------- learning
 
     def _drain(self):
+        if self._background:
+            # The learner process learns; the calibrators here only apply what it accepts.
+            return
         with self._calibrator_lock:
             latest = {}
             # Band fits map their stored up samples with the accelerometer calibration of now.
@@ -571,7 +614,7 @@ class CalibrationProcessor:
                 channel = self.channels[sensor]
                 if channel.calibrator.update(t):
                     self._publish_accepted(channel, t)
-                if self._worker is not None and (
+                if self._learner_side and (
                         channel.status_t is None or t - channel.status_t >= _STATUS_REFRESH_S
                         or t < channel.status_t):
                     channel.status = channel.calibrator.status(t)
@@ -595,38 +638,211 @@ class CalibrationProcessor:
 
     def _publish_accepted(self, channel, t):
         estimate = channel.calibrator.estimate
+        if self._learner_side:
+            self._accepted_report.append(
+                (channel.sensor, estimate, t, self._epochs[channel.sensor]))
         if estimate.accepted and estimate.model != 'identity':
             channel.last_accept_t = t
             self._save_pending = True
 
-    def _work(self):
-        while not self._stop.is_set():
-            self._wake.wait(timeout=0.02)
-            self._wake.clear()
-            if self._queue:
-                self._drain_guarded()
-
-    def _drain_guarded(self):
+    def drain_guarded(self):
+        """Learn from every queued sample; an estimator bug is counted, never raised."""
         try:
             self._drain()
         except Exception as error:  # noqa: B902 - the learner must outlive a bug
-            # A dead worker would silently stop all learning; the calibration in use stays
+            # A dead learner would silently stop all learning; the calibration in use stays
             # applied, the error is counted and shown in the diagnostics.
             self.learning_errors += 1
             self.last_learning_error = f'{type(error).__name__}: {error}'
 
     def flush(self):
-        """Process every queued sample now (the background worker's work, done inline)."""
+        """
+        Learn from every queued sample now; with the learner process, wait for it.
+
+        Return True when all of it was learned (False: the learner process did not answer
+        within LEARNER_SYNC_TIMEOUT_S or is being started again).
+        """
+        if self._background:
+            return self._sync_learner()
         self._drain()
+        return True
 
     def close(self):
-        """Stop the background worker (if any) after it has processed what is queued."""
-        if self._worker is not None:
-            self._stop.set()
-            self._wake.set()
-            self._worker.join(timeout=5.0)
-            self._worker = None
-        self._drain_guarded()
+        """Stop the learner process (if any) after it has learned what is queued."""
+        if not self._background:
+            self.drain_guarded()
+            return
+        if self._learner is not None:
+            self._sync_learner()
+        self._background = False
+        learner, self._learner = self._learner, None
+        if learner is not None:
+            for message in learner.stop():
+                self._take_learner_message(message)
+        # Left only if the learner died: the calibrators here apply, they do not learn.
+        self._queue.clear()
+
+    # ----------------------------------------------------------------- learner process
+
+    def _start_learner(self):
+        self._learner_started_s = time.monotonic()
+        estimates = {sensor: channel.applied for sensor, channel in self.channels.items()
+                     if channel.applied.model != 'identity' and channel.applied.accepted}
+        try:
+            self._learner = LearnerProcess(('init', self._learner_params, self._api, estimates,
+                                            self._frozen, dict(self._epochs)))
+        except OSError as error:
+            self._learner = None
+            self.learning_errors += 1
+            self.last_learning_error = f'learner process not started: {error}'
+
+    def exchange_with_learner(self):
+        """
+        Apply what the learner process sent; send it what is queued, as far as it can take.
+
+        The node calls this on a timer, so that pickling and the socket stay off the
+        message callbacks; without the learner process it does nothing.
+        """
+        learner = self._learner
+        if learner is None:
+            if self._background and time.monotonic() - self._learner_started_s \
+                    >= LEARNER_RESTART_INTERVAL_S:
+                self._start_learner()
+            return
+        for message in learner.receive():
+            self._take_learner_message(message)
+        if not learner.alive():
+            self._learner_died()
+        else:
+            self._send_queued()
+
+    def _send_queued(self):
+        """Send queued samples while the in-flight bound allows; False if the learner died."""
+        learner = self._learner
+        while self._queue and learner.can_take_batch():
+            if not learner.send_batch(self._take_portable_batch()):
+                self._learner_died()
+                return False
+        return True
+
+    def _take_portable_batch(self):
+        queue = self._queue
+        return [queue.popleft() for _ in range(min(LEARNER_BATCH, len(queue)))]
+
+    def queue_portable(self, items):
+        """Queue samples the node's processor sent, vectors as lists (learner side)."""
+        self._queue.extend(tuple(np.array(value, dtype=float) if type(value) is list
+                                 else value for value in item) for item in items)
+
+    def _tell_learner(self, kind, *args):
+        # Samples queued before a command are learned before it, as inline, as far as the
+        # in-flight bound lets them go now (a learner far behind learns the rest after it).
+        if self._learner is None or not self._send_queued():
+            return
+        if not self._learner.send((kind,) + args):
+            self._learner_died()
+
+    def learner_command(self, kind, *args):
+        """Run one command the node's processor forwarded (the learner process's side)."""
+        commands = {'reset': self.reset, 'freeze': self.freeze, 'reconfigure': self.reconfigure,
+                    'load': self.load, 'restart_windows': self._restart_windows,
+                    'drop_incompatible': lambda dim: self._drop_incompatible(
+                        self.channels['mag'], dim)}
+        try:
+            commands[kind](*args)
+        except Exception as error:  # noqa: B902 - a bad command must not end the learner
+            self.learning_errors += 1
+            self.last_learning_error = f'{kind}: {type(error).__name__}: {error}'
+
+    def start_learning(self, estimates, frozen, epochs):
+        """Take over the node's calibration, freeze state and epochs (learner side)."""
+        for sensor, estimate in estimates.items():
+            self._load_into(self.channels[sensor], estimate)
+        self.freeze(frozen)
+        self._epochs = dict(epochs)
+
+    def take_learner_report(self):
+        """
+        Return ``(accepted, statuses, errors)`` since the last report (learner side).
+
+        ``accepted``: ``(sensor, estimate, t, epoch)`` per accept; ``statuses``: per sensor
+        whose status was refreshed, ``(status, counts, epoch)``; ``errors``: the count so
+        far and the last message.
+        """
+        accepted, self._accepted_report = self._accepted_report, []
+        statuses = {}
+        for sensor, channel in self.channels.items():
+            if channel.status is not None and channel.status_t is not None \
+                    and channel.status_t != self._reported_status_t.get(sensor):
+                self._reported_status_t[sensor] = channel.status_t
+                statuses[sensor] = (channel.status, _calibrator_counts(channel.calibrator),
+                                    self._epochs[sensor])
+        return accepted, statuses, (self.learning_errors, self.last_learning_error)
+
+    def _take_learner_message(self, message):
+        if message[0] != 'results':
+            return
+        _, _, accepted, statuses, (errors, last_error) = message
+        for sensor, estimate, t, epoch in accepted:
+            if epoch != self._epochs[sensor]:
+                continue
+            channel = self.channels[sensor]
+            try:
+                channel.calibrator.load(estimate)
+            except ValueError as error:
+                self.learning_errors += 1
+                self.last_learning_error = f'accepted {sensor} fit not applicable: {error}'
+                continue
+            self._publish_accepted(channel, t)
+        for sensor, (status, counts, epoch) in statuses.items():
+            if epoch == self._epochs[sensor]:
+                self.channels[sensor].status = status
+                self.channels[sensor].learner_counts = counts
+        if errors > self._learner_errors_seen:
+            self.learning_errors += errors - self._learner_errors_seen
+            self.last_learning_error = last_error
+        self._learner_errors_seen = errors
+
+    def _learner_died(self):
+        learner, self._learner = self._learner, None
+        code = learner.exit_code
+        learner.kill()
+        self._learner_errors_seen = 0
+        self.learning_errors += 1
+        self.last_learning_error = (f'learner process ended (exit code {code}); started '
+                                    f'again within {LEARNER_RESTART_INTERVAL_S:.0f} s')
+
+    def _sync_learner(self):
+        """Send everything queued and wait until the learner has learned it."""
+        self.exchange_with_learner()
+        learner = self._learner
+        if learner is None:
+            return False
+        deadline = time.monotonic() + LEARNER_SYNC_TIMEOUT_S
+        token = None
+        while time.monotonic() < deadline:
+            if not self._send_queued():
+                return False
+            if token is None and not self._queue:
+                self._sync_token += 1
+                token = self._sync_token
+                if not learner.send(('sync', token)):
+                    self._learner_died()
+                    return False
+            synced = False
+            for message in learner.receive(timeout=0.05):
+                synced = synced or message == ('synced', token)
+                self._take_learner_message(message)
+            if synced:
+                return True
+            if not learner.alive():
+                self._learner_died()
+                return False
+        return False
+
+    def _bump_epochs(self, sensors):
+        for sensor in sensors:
+            self._epochs[sensor] += 1
 
     def reconfigure(self, params):
         """
@@ -641,6 +857,8 @@ class CalibrationProcessor:
         rebuilt = validate_parameters(dict(params, stale_timeout_s=stale_timeout_s,
                                            save_min_interval_s=save_min_interval_s),
                                       self._api)
+        self._learner_params = _merged(self._learner_params, params)
+        self._tell_learner('reconfigure', params)
         with self._calibrator_lock:
             self.stale_timeout_s = stale_timeout_s
             self.save_min_interval_s = save_min_interval_s
@@ -678,6 +896,8 @@ class CalibrationProcessor:
             self._last_mag = None
             self._forget_gravity()
             self._save_pending = False
+            self._bump_epochs(SENSORS)
+        self._tell_learner('reset')
         return 'calibration reset to identity; the file keeps the last saved one until a ' \
                'new fit is saved'
 
@@ -688,6 +908,7 @@ class CalibrationProcessor:
             for channel in self.channels.values():
                 channel.calibrator.freeze(self._frozen)
                 channel.status = None
+        self._tell_learner('freeze', self._frozen)
         return 'frozen: adapting stopped, calibration kept' if frozen else 'adapting again'
 
     @property
@@ -704,6 +925,8 @@ class CalibrationProcessor:
         with self._calibrator_lock:
             for sensor, estimate in estimates.items():
                 self._load_into(self.channels[sensor], estimate)
+            self._bump_epochs(estimates)
+        self._tell_learner('load', estimates)
 
     def save(self, path=None):
         """
@@ -769,8 +992,10 @@ class CalibrationProcessor:
         Each is ``(level, name, message, hardware_id, [(key, value), ...])`` with the level
         a DiagnosticStatus byte and every other item a str; replay encodes these directly.
         """
+        if self._background:
+            self.exchange_with_learner()
         statuses = []
-        with self._calibrator_lock if self._worker is None else _NoLock():
+        with self._calibrator_lock:
             for sensor, channel in self.channels.items():
                 received = receive_times.get(sensor, receive_times.get(
                     'mag' if sensor == 'mag' else 'imu'))
@@ -783,13 +1008,14 @@ class CalibrationProcessor:
 
     def _sensor_status(self, channel, now_s, received):
         calibrator = channel.calibrator
-        if self._worker is None and self._latest_t is not None:
+        if not self._background and self._latest_t is not None:
             channel.status = calibrator.status(self._latest_t)
+        counts = self.learning_counts(channel.sensor)
         report = channel.status
         level = report.level if report is not None else 'OK'
         message = report.message if report is not None else 'waiting for data'
         values = dict(report.values) if report is not None else {}
-        state = calibrator.state if report is None else values.get('state', calibrator.state)
+        state = counts['state'] if report is None else values.get('state', counts['state'])
         if not channel.settings.enabled:
             level, message, state = 'OK', 'disabled: raw values passed through', 'disabled'
         if channel.warning:
@@ -818,17 +1044,17 @@ class CalibrationProcessor:
         for key, value in {
             'state': state,
             'model': applied.model,
-            'offset': _format(applied.offset),
-            'matrix': _format(applied.matrix),
-            'field': _format(applied.field),
-            'rms_residual': _format(applied.rms_residual),
-            'coverage': _format(applied.coverage),
-            'offset_stddev': _format(applied.offset_stddev),
-            'samples': str(getattr(calibrator, 'samples_seen', 0)),
+            'offset': format_values(applied.offset),
+            'matrix': format_values(applied.matrix),
+            'field': format_values(applied.field),
+            'rms_residual': format_values(applied.rms_residual),
+            'coverage': format_values(applied.coverage),
+            'offset_stddev': format_values(applied.offset_stddev),
+            'samples': str(counts['samples_seen']),
             'time_since_accept': 'never' if channel.last_accept_t is None or
             self._latest_t is None else f'{self._latest_t - channel.last_accept_t:.1f}',
-            'fits_accepted': str(getattr(calibrator, 'fits_accepted', 0)),
-            'fits_rejected': str(getattr(calibrator, 'fits_rejected', 0)),
+            'fits_accepted': str(counts['fits_accepted']),
+            'fits_rejected': str(counts['fits_rejected']),
         }.items():
             values.setdefault(key, value)
         values['state'] = state
@@ -840,6 +1066,21 @@ class CalibrationProcessor:
             values['skipped_' + reason] = str(count)
         return (LEVELS[level], f'calib3d: {channel.sensor}', message, self.hardware_id,
                 [(str(k), str(v)) for k, v in values.items()])
+
+    def learning_counts(self, sensor):
+        """
+        Return the learner's state, samples_seen, fits_accepted and fits_rejected of a sensor.
+
+        From the learner process's last status with ``background``; until its first, the
+        applying calibrator's (a loaded calibration says converged, frozen says frozen).
+        """
+        channel = self.channels[sensor]
+        if self._background and channel.learner_counts is not None:
+            counts = dict(channel.learner_counts)
+            if self._frozen:
+                counts['state'] = 'frozen'
+            return counts
+        return _calibrator_counts(channel.calibrator)
 
     def display_samples(self, sensor):
         """Return recent raw samples (N, dim) kept for the RViz view (empty if disabled)."""
@@ -890,6 +1131,8 @@ class CalibrationProcessor:
             channel.calibrator = self._new_calibrator(channel.sensor, channel.config, None)
             if self._frozen:
                 channel.calibrator.freeze(True)
+            self._bump_epochs([channel.sensor])
+        self._tell_learner('drop_incompatible', dim)
 
     def _restart_windows(self):
         # Samples of the old time base would make the new refit schedule meaningless.
@@ -905,6 +1148,8 @@ class CalibrationProcessor:
                 channel.status = None
             self._last_mag = None
             self._forget_gravity()
+        # Not an epoch: both sides keep the accepted calibrations, the learner's latest too.
+        self._tell_learner('restart_windows')
 
     def _forget_gravity(self):
         # The up trackers and the levelling average samples of one time base and session.
@@ -914,12 +1159,21 @@ class CalibrationProcessor:
         self._leveled_t = None
 
 
-class _NoLock:
-    def __enter__(self):
-        return self
+def _calibrator_counts(calibrator):
+    return {'state': calibrator.state,
+            'samples_seen': getattr(calibrator, 'samples_seen', 0),
+            'fits_accepted': getattr(calibrator, 'fits_accepted', 0),
+            'fits_rejected': getattr(calibrator, 'fits_rejected', 0)}
 
-    def __exit__(self, *exc_info):
-        return False
+
+def _merged(base, changes):
+    """Return nested dict ``base`` with ``changes`` applied (nested dicts merged)."""
+    result = dict(base)
+    for key, value in changes.items():
+        if isinstance(value, dict) and isinstance(result.get(key), dict):
+            value = _merged(result[key], value)
+        result[key] = value
+    return result
 
 
 def orientation_passed_through(quaternion, covariance):
@@ -963,12 +1217,3 @@ def _absurd(values, channel):
 def _worse(level, other):
     order = ('OK', 'WARN', 'ERROR', 'STALE')
     return level if order.index(level) >= order.index(other) else other
-
-
-def _format(value):
-    array = np.asarray(value, dtype=float)
-    if array.ndim == 0:
-        return f'{float(array):.6g}'
-    if array.ndim == 1:
-        return '[' + ', '.join(f'{v:.6g}' for v in array) + ']'
-    return '[' + ', '.join(_format(row) for row in array) + ']'

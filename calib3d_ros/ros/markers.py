@@ -101,7 +101,7 @@ def calibration_markers(processor, frame_id, stamp_ns):
         channel = processor.channels[sensor]
         array.markers.extend(sensor_markers(
             sensor, processor.display_samples(sensor), channel.applied, frame_id, stamp_ns,
-            index, state=channel.calibrator.state))
+            index, state=processor.learning_counts(sensor)['state']))
     return array
 
 

@@ -1,0 +1,122 @@
+"""
+The live node's learner process: it learns what the message path queues.
+
+The commands that change learning (reset, freeze, load) reach it in order.
+
+The processor here runs with ``background=True`` exactly as calibration_node builds it,
+on the real estimator, without DDS.
+"""
+import os
+import signal
+
+from calib3d_ros.estimation.calibration_model import CalibrationEstimate
+from calib3d_ros.ros.calibration_processor import CalibrationProcessor
+import numpy as np
+import pytest
+from test_node_stream import default_truth, make_stream, messages
+
+# Fast enough to converge on a short stream (the node tests use the same).
+FAST = {'calibration_file': '', 'mag': {'refit_period_s': 0.5, 'min_samples': 50},
+        'accel': {'refit_period_s': 0.5, 'min_samples': 50}}
+
+
+def _feed(processor, stream):
+    for kind, msg in messages(stream):
+        assert (processor.on_imu(msg) if kind == 'imu' else processor.on_mag(msg)) \
+            is not None
+
+
+@pytest.fixture
+def learner_processor():
+    processor = CalibrationProcessor(FAST, background=True, load_file=False)
+    yield processor
+    processor.close()
+
+
+def test_the_learner_process_runs_below_the_message_path(learner_processor):
+    pid = learner_processor._learner.pid
+    assert pid != os.getpid()
+    assert learner_processor.flush()
+    assert os.sched_getscheduler(pid) == os.SCHED_BATCH
+    assert os.getpriority(os.PRIO_PROCESS, pid) >= os.getpriority(os.PRIO_PROCESS, 0) + 10
+    # Ctrl-C reaches the whole process group: the node decides when learning ends.
+    os.kill(pid, signal.SIGINT)
+    assert learner_processor.flush()
+    assert learner_processor._learner.alive()
+
+
+def test_what_the_learner_accepts_is_applied_and_matches_inline_learning():
+    truth = default_truth()
+    stream = make_stream(truth, duration_s=20.0, seed=21)
+    inline = CalibrationProcessor(FAST, load_file=False)
+    _feed(inline, stream)
+    background = CalibrationProcessor(FAST, background=True, load_file=False)
+    try:
+        _feed(background, stream)
+        assert background.flush()
+        learned, reference = background.estimates()['mag'], inline.estimates()['mag']
+        assert reference.model == learned.model == 'full' and learned.accepted
+        # Batched learning refits at slightly different moments: the same calibration to
+        # within its own uncertainty, not the same bits.
+        assert np.all(np.abs(learned.offset - reference.offset)
+                      < 3.0 * reference.offset_stddev)
+        np.testing.assert_allclose(learned.matrix, reference.matrix, atol=0.01)
+        counts = background.learning_counts('mag')
+        assert counts['state'] == 'converged'
+        assert counts['samples_seen'] > 0 and counts['fits_accepted'] >= 1
+        assert background.channels['mag'].last_accept_t is not None
+    finally:
+        background.close()
+
+
+def test_reset_discards_what_the_learner_accepted_before_it(learner_processor):
+    stream = make_stream(default_truth(), duration_s=12.0, seed=22)
+    _feed(learner_processor, stream)
+    # No flush: fits accepted before the reset may still be on their way back.
+    learner_processor.reset()
+    assert learner_processor.flush()
+    assert all(estimate.model == 'identity'
+               for estimate in learner_processor.estimates().values())
+
+
+def test_freeze_stops_the_learner_and_close_learns_what_was_queued():
+    stream = make_stream(default_truth(), duration_s=12.0, seed=23)
+    processor = CalibrationProcessor(FAST, background=True, load_file=False)
+    _feed(processor, stream)
+    # close() sends what is still queued and applies what comes back before it returns.
+    processor.close()
+    learned = processor.estimates()['mag']
+    assert learned.model != 'identity'
+
+    processor = CalibrationProcessor(FAST, background=True, load_file=False)
+    try:
+        processor.load({'mag': learned})
+        processor.freeze(True)
+        shifted = make_stream(default_truth(), duration_s=12.0, seed=24)
+        shifted.mag_raw += 5e-6     # a new hard iron the frozen calibration must not follow
+        _feed(processor, shifted)
+        assert processor.flush()
+        assert processor.estimates()['mag'] is not None
+        np.testing.assert_array_equal(processor.estimates()['mag'].offset, learned.offset)
+        assert processor.learning_counts('mag')['state'] == 'frozen'
+    finally:
+        processor.close()
+
+
+def test_a_loaded_calibration_reaches_the_learner():
+    # No accelerometer refit in this short run: what the learner reports rests on the load.
+    params = dict(FAST, accel={'refit_period_s': 1000.0})
+    processor = CalibrationProcessor(params, background=True, load_file=False)
+    try:
+        loaded = CalibrationEstimate(sensor='accel', model='offset',
+                                     offset=np.array([0.1, -0.2, 0.05]), matrix=np.eye(3),
+                                     field=9.81)
+        processor.load({'accel': loaded})
+        _feed(processor, make_stream(default_truth(), duration_s=2.0, seed=25))
+        assert processor.flush()
+        assert processor.estimates()['accel'] is loaded
+        # Without the load the learner would still be collecting.
+        assert processor.learning_counts('accel')['state'] == 'converged'
+        assert processor.learning_counts('accel')['samples_seen'] > 0
+    finally:
+        processor.close()
