@@ -38,7 +38,7 @@ def test_the_learner_process_runs_below_the_message_path(learner_processor):
     assert pid != os.getpid()
     assert learner_processor.flush()
     assert os.sched_getscheduler(pid) == os.SCHED_BATCH
-    assert os.getpriority(os.PRIO_PROCESS, pid) >= os.getpriority(os.PRIO_PROCESS, 0) + 10
+    assert os.getpriority(os.PRIO_PROCESS, pid) >= min(19, os.getpriority(os.PRIO_PROCESS, 0) + 10)
     # Ctrl-C reaches the whole process group: the node decides when learning ends.
     os.kill(pid, signal.SIGINT)
     assert learner_processor.flush()

@@ -111,10 +111,12 @@ class CalibrationNode(Node):
         # Serialized in, serialized out: rclpy's conversion of an Imu to and from a Python
         # object costs more than calibrating it (see cdr_messages).
         sensor_qos = sensor_data_qos(self.get_parameter('input_queue_depth').value)
-        self._imu_subscription = self.create_subscription(
-            Imu, 'imu/data_raw', self._on_imu, sensor_qos, raw=True)
+        # The executor serves ready subscriptions in creation order, and a driver sends the
+        # magnetometer with an IMU sample: the short mag callback first, then the IMU's.
         self._mag_subscription = self.create_subscription(
             MagneticField, 'imu/mag', self._on_mag, sensor_qos, raw=True)
+        self._imu_subscription = self.create_subscription(
+            Imu, 'imu/data_raw', self._on_imu, sensor_qos, raw=True)
         self.create_service(Trigger, '~/save', self._on_save)
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.create_service(SetBool, '~/freeze', self._on_freeze)

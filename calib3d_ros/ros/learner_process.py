@@ -31,8 +31,10 @@ import time
 # Batches the parent may have sent and not had acknowledged: bounded (about 80 kB), so the
 # socket's buffer (about 200 kB) never fills and a send never blocks the node.
 MAX_BATCHES_IN_FLIGHT = 8
-# Lower than any sensor pipeline: nice 10 and SCHED_BATCH (no wake-up preemption).
-LEARNER_NICE = 10
+# Lower than any sensor pipeline: SCHED_BATCH (no wake-up preemption) at nice 19, which
+# still learns on a saturated machine (SCHED_IDLE would not); nice 10 cost the node's hop
+# about 0.2 ms of p99 in alternating rounds.
+LEARNER_NICE = 19
 STOP_TIMEOUT_S = 5.0
 
 
