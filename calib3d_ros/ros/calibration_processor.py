@@ -1071,11 +1071,12 @@ class CalibrationProcessor:
         """
         Return the learner's state, samples_seen, fits_accepted and fits_rejected of a sensor.
 
-        From the learner process's last status with ``background``; until its first, the
-        applying calibrator's (a loaded calibration says converged, frozen says frozen).
+        From the learner process's last status with ``background`` (also after ``close``);
+        until its first, the applying calibrator's (a loaded calibration says converged,
+        frozen says frozen).
         """
         channel = self.channels[sensor]
-        if self._background and channel.learner_counts is not None:
+        if channel.learner_counts is not None:
             counts = dict(channel.learner_counts)
             if self._frozen:
                 counts['state'] = 'frozen'
