@@ -230,7 +230,13 @@ def dds_run(duration_s, path, priority=0):
     rclpy.try_shutdown(context=context)
     if node_process is not None:
         node_process.terminate()
-        node_process.wait(timeout=20)
+        try:
+            node_process.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            # rclpy now and then sits in its shutdown after SIGTERM (seen with the relay):
+            # the measurement is complete, the process is not needed any more.
+            node_process.kill()
+            node_process.wait(timeout=20)
     return sent, received, received_direct
 
 
