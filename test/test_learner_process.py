@@ -77,6 +77,7 @@ def test_reset_discards_what_the_learner_accepted_before_it(learner_processor):
     assert learner_processor.flush()
     assert all(estimate.model == 'identity'
                for estimate in learner_processor.estimates().values())
+    assert learner_processor.learning_counts('mag')['state'] == 'collecting'
 
 
 def test_freeze_stops_the_learner_and_close_learns_what_was_queued():

@@ -889,6 +889,8 @@ class CalibrationProcessor:
                     channel.calibrator.freeze(True)
                 channel.last_accept_t = None
                 channel.status = None
+                # The learner's figures of before the reset would show until its next status.
+                channel.learner_counts = None
                 channel.display.clear()
             self._frames = {'imu': None, 'mag': None}
             self._last_stamp = {'imu': None, 'mag': None}
