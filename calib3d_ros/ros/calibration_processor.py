@@ -191,8 +191,8 @@ class _SensorChannel:
 
     @property
     def applied(self):
-        # The calibrator rebinds its estimate whole on accept, so reading it from the
-        # message thread while the worker refits is safe without a lock.
+        # The calibrator rebinds its estimate whole on an accept or a load (the learner
+        # process's fits arrive as loads): the message path sees one estimate or the next.
         return self.calibrator.estimate
 
     def calibrate(self, values, cov):
