@@ -7,7 +7,11 @@ The processor here runs with ``background=True`` exactly as calibration_node bui
 on the real estimator, without DDS.
 """
 import os
+from pathlib import Path
 import signal
+import subprocess
+import sys
+import time
 
 from calib3d_ros.estimation.calibration_model import CalibrationEstimate
 from calib3d_ros.ros.calibration_processor import CalibrationProcessor
@@ -121,3 +125,39 @@ def test_a_loaded_calibration_reaches_the_learner():
         assert processor.learning_counts('accel')['samples_seen'] > 0
     finally:
         processor.close()
+
+
+def test_the_learner_process_ends_with_its_node_even_when_the_node_is_killed(tmp_path):
+    # A node that crashes or is SIGKILLed must not leave its learner behind on the robot.
+    script = ('import sys, time\n'
+              'from calib3d_ros.ros.calibration_processor import CalibrationProcessor\n'
+              "processor = CalibrationProcessor({'calibration_file': ''}, background=True,\n"
+              '                                 load_file=False)\n'
+              'assert processor.flush()\n'
+              'print(processor._learner.pid, flush=True)\n'
+              'time.sleep(60)\n')
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
+    node = subprocess.Popen([sys.executable, '-c', script], env=env, stdout=subprocess.PIPE,
+                            text=True)
+    try:
+        learner_pid = int(node.stdout.readline())
+        assert _running(learner_pid)
+        node.kill()
+        node.wait(timeout=10)
+        deadline = time.monotonic() + 10.0
+        while _running(learner_pid) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not _running(learner_pid)
+    finally:
+        if node.poll() is None:
+            node.kill()
+        node.stdout.close()
+
+
+def _running(pid):
+    # A zombie has exited (its parent, killed, no longer reaps it: init does).
+    try:
+        state = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != 'Z'

@@ -355,10 +355,15 @@ def test_node_process_saves_at_ctrl_c(rclpy_context, tmp_path):
         # The first accepted fit saves at once; the rate limit holds every later one back
         # until the shutdown save.
         before = path.stat().st_mtime_ns if path.exists() else None
+        # The learner process, to check it ends with the node.
+        children = [int(pid) for task in Path(f'/proc/{process.pid}/task').glob('*/children')
+                    for pid in task.read_text().split()]
+        assert len(children) == 1
         process.send_signal(signal.SIGINT)
         _, stderr = process.communicate(timeout=30)
         assert process.returncode == 0, stderr
         assert 'at shutdown: saved' in stderr
+        assert not Path(f'/proc/{children[0]}').exists()
         assert path.stat().st_mtime_ns != before
         assert load_calibration(path)['mag'].model != 'identity'
     finally:
