@@ -70,8 +70,8 @@ _DISPLAY_DECIMATION = {'accel': 5, 'gyro': 5, 'mag': 1}
 _STATUS_REFRESH_S = 0.2
 # Queued samples sent to the learner process in one message (about 60 ms at 1 kHz).
 LEARNER_BATCH = 128
-# The node exchanges with the learner on a timer, between messages; a processor driven
-# without one does it on the message path once this many samples wait.
+# The node exchanges with the learner right after it has published a message; a processor
+# driven without that does it on the message path once this many samples wait.
 LEARNER_SEND_FROM_MESSAGE_PATH = 2000
 # A learner process that died is started again, at most this often.
 LEARNER_RESTART_INTERVAL_S = 5.0
@@ -299,7 +299,6 @@ class CalibrationProcessor:
         self.saves = 0
         self._save_pending = False
         self._save_lock = threading.Lock()
-        self._calibrator_lock = threading.RLock()
         self._queue = deque()
         self.learning_dropped = dict.fromkeys(SENSORS, 0)
         self.learning_errors = 0
@@ -428,22 +427,20 @@ class CalibrationProcessor:
         # and queue_portable turns them back into the same bits); inline learning takes the
         # arrays themselves.
         portable = self._background
+        queued_accel, queued_gyro, queued_accel_out, queued_gyro_out = (
+            (accel_values, gyro_values, accel_out_values, gyro_out_values) if portable
+            else (accel, gyro, accel_out, gyro_out))
         if accel_ok:
             # The gyro tells the accelerometer's static detector when the board turns, and
             # once its bias is known, the leveler where up is.
-            self._enqueue(('accel', t, accel_values, gyro_out_values, gyro_calibrated)
-                          if portable else ('accel', t, accel, gyro_out, gyro_calibrated))
+            self._enqueue(('accel', t, queued_accel, queued_gyro_out, gyro_calibrated))
         if gyro_ok:
             mag_reference = None
             if self._last_mag is not None and 0.0 <= t - self._last_mag[0] \
                     <= MAG_REFERENCE_MAX_AGE_S:
                 mag_reference = self._last_mag[2 if portable else 1]
-            if portable:
-                self._enqueue(('gyro', t, gyro_values, accel_out_values if accel_ok else None,
-                               mag_reference))
-            else:
-                self._enqueue(('gyro', t, gyro, accel_out if accel_ok else None,
-                               mag_reference))
+            self._enqueue(('gyro', t, queued_gyro, queued_accel_out if accel_ok else None,
+                           mag_reference))
         self._after_message()
         return accel_out, gyro_out, accel_cov_out, gyro_cov_out
 
@@ -586,39 +583,38 @@ class CalibrationProcessor:
         if self._background:
             # The learner process learns; the calibrators here only apply what it accepts.
             return
-        with self._calibrator_lock:
-            latest = {}
-            # Band fits map their stored up samples with the accelerometer calibration of now.
-            self.channels['mag'].calibrator.gravity_calibration = self.channels['accel'].applied
-            # Only what is queued now: a learner slower than the input would otherwise never
-            # leave this loop, and never refit.
-            # Bound once: nothing in this loop replaces a calibrator (that needs the lock).
-            queue, leveler_update = self._queue, self._leveler.update
-            accel_add, gyro_add, mag_add = (self.channels[sensor].calibrator.add_sample
-                                            for sensor in ('accel', 'gyro', 'mag'))
-            for _ in range(len(queue)):
-                item = queue.popleft()
-                sensor, t = item[0], item[1]
-                if sensor == 'gyro':
-                    gyro_add(t, item[2], accel_calibrated=item[3], mag_calibrated=item[4])
-                elif sensor == 'accel':
-                    accel_add(t, item[2], gyro=item[3])
-                    if item[4]:
-                        leveler_update(t, item[2], item[3])
-                else:
-                    mag_add(t, item[2], up=item[3])
-                latest[sensor] = t
-            if 'accel' in latest:
-                self._apply_leveling(latest['accel'])
-            for sensor, t in latest.items():
-                channel = self.channels[sensor]
-                if channel.calibrator.update(t):
-                    self._publish_accepted(channel, t)
-                if self._learner_side and (
-                        channel.status_t is None or t - channel.status_t >= _STATUS_REFRESH_S
-                        or t < channel.status_t):
-                    channel.status = channel.calibrator.status(t)
-                    channel.status_t = t
+        latest = {}
+        # Band fits map their stored up samples with the accelerometer calibration of now.
+        self.channels['mag'].calibrator.gravity_calibration = self.channels['accel'].applied
+        # Only what is queued now: a learner slower than the input would otherwise never
+        # leave this loop, and never refit.
+        # Bound once: nothing in this loop replaces a calibrator (that needs the lock).
+        queue, leveler_update = self._queue, self._leveler.update
+        accel_add, gyro_add, mag_add = (self.channels[sensor].calibrator.add_sample
+                                        for sensor in ('accel', 'gyro', 'mag'))
+        for _ in range(len(queue)):
+            item = queue.popleft()
+            sensor, t = item[0], item[1]
+            if sensor == 'gyro':
+                gyro_add(t, item[2], accel_calibrated=item[3], mag_calibrated=item[4])
+            elif sensor == 'accel':
+                accel_add(t, item[2], gyro=item[3])
+                if item[4]:
+                    leveler_update(t, item[2], item[3])
+            else:
+                mag_add(t, item[2], up=item[3])
+            latest[sensor] = t
+        if 'accel' in latest:
+            self._apply_leveling(latest['accel'])
+        for sensor, t in latest.items():
+            channel = self.channels[sensor]
+            if channel.calibrator.update(t):
+                self._publish_accepted(channel, t)
+            if self._learner_side and (
+                    channel.status_t is None or t - channel.status_t >= _STATUS_REFRESH_S
+                    or t < channel.status_t):
+                channel.status = channel.calibrator.status(t)
+                channel.status_t = t
 
     def _apply_leveling(self, t):
         """Apply the turn-axis levelling while the accelerometer has no fit of its own."""
@@ -700,8 +696,8 @@ class CalibrationProcessor:
         """
         Apply what the learner process sent; send it what is queued, as far as it can take.
 
-        The node calls this on a timer, so that pickling and the socket stay off the
-        message callbacks; without the learner process it does nothing.
+        The node calls it every 50 ms right after a message went out, so that pickling and
+        the socket delay no message; without the learner process it does nothing.
         """
         learner = self._learner
         if learner is None:
@@ -859,57 +855,54 @@ class CalibrationProcessor:
                                       self._api)
         self._learner_params = _merged(self._learner_params, params)
         self._tell_learner('reconfigure', params)
-        with self._calibrator_lock:
-            self.stale_timeout_s = stale_timeout_s
-            self.save_min_interval_s = save_min_interval_s
-            self.calibration_file = str(params.get('calibration_file', self.calibration_file))
-            if 'markers' in params:
-                self.markers_enabled = bool((params['markers'] or {}).get('enabled', False))
-            for sensor, (settings, config) in rebuilt.items():
-                channel = self.channels[sensor]
-                if settings == channel.settings and config == channel.config:
-                    continue
-                self._drain()
-                kept = channel.applied if channel.applied.model != 'identity' else None
-                channel.settings, channel.config = settings, config
-                channel.calibrator = self._new_calibrator(sensor, config, kept)
-                if self._frozen:
-                    channel.calibrator.freeze(True)
-                channel.status = None
+        self.stale_timeout_s = stale_timeout_s
+        self.save_min_interval_s = save_min_interval_s
+        self.calibration_file = str(params.get('calibration_file', self.calibration_file))
+        if 'markers' in params:
+            self.markers_enabled = bool((params['markers'] or {}).get('enabled', False))
+        for sensor, (settings, config) in rebuilt.items():
+            channel = self.channels[sensor]
+            if settings == channel.settings and config == channel.config:
+                continue
+            self._drain()
+            kept = channel.applied if channel.applied.model != 'identity' else None
+            channel.settings, channel.config = settings, config
+            channel.calibrator = self._new_calibrator(sensor, config, kept)
+            if self._frozen:
+                channel.calibrator.freeze(True)
+            channel.status = None
 
     # ----------------------------------------------------------------- commands
 
     def reset(self):
         """Forget every learned calibration and window; identity is applied until a new fit."""
-        with self._calibrator_lock:
-            self._queue.clear()
-            for channel in self.channels.values():
-                channel.calibrator.reset()
-                if self._frozen:
-                    channel.calibrator.freeze(True)
-                channel.last_accept_t = None
-                channel.status = None
-                # The learner's figures of before the reset would show until its next status.
-                channel.learner_counts = None
-                channel.display.clear()
-            self._frames = {'imu': None, 'mag': None}
-            self._last_stamp = {'imu': None, 'mag': None}
-            self._mag_planar = None
-            self._last_mag = None
-            self._forget_gravity()
-            self._save_pending = False
-            self._bump_epochs(SENSORS)
+        self._queue.clear()
+        for channel in self.channels.values():
+            channel.calibrator.reset()
+            if self._frozen:
+                channel.calibrator.freeze(True)
+            channel.last_accept_t = None
+            channel.status = None
+            # The learner's figures of before the reset would show until its next status.
+            channel.learner_counts = None
+            channel.display.clear()
+        self._frames = {'imu': None, 'mag': None}
+        self._last_stamp = {'imu': None, 'mag': None}
+        self._mag_planar = None
+        self._last_mag = None
+        self._forget_gravity()
+        self._save_pending = False
+        self._bump_epochs(SENSORS)
         self._tell_learner('reset')
         return 'calibration reset to identity; the file keeps the last saved one until a ' \
                'new fit is saved'
 
     def freeze(self, frozen):
         """Stop (True) or resume (False) adapting; the accepted calibration stays applied."""
-        with self._calibrator_lock:
-            self._frozen = bool(frozen)
-            for channel in self.channels.values():
-                channel.calibrator.freeze(self._frozen)
-                channel.status = None
+        self._frozen = bool(frozen)
+        for channel in self.channels.values():
+            channel.calibrator.freeze(self._frozen)
+            channel.status = None
         self._tell_learner('freeze', self._frozen)
         return 'frozen: adapting stopped, calibration kept' if frozen else 'adapting again'
 
@@ -924,10 +917,9 @@ class CalibrationProcessor:
 
     def load(self, estimates):
         """Apply ``{sensor: CalibrationEstimate}`` (e.g. read from a file) to the calibrators."""
-        with self._calibrator_lock:
-            for sensor, estimate in estimates.items():
-                self._load_into(self.channels[sensor], estimate)
-            self._bump_epochs(estimates)
+        for sensor, estimate in estimates.items():
+            self._load_into(self.channels[sensor], estimate)
+        self._bump_epochs(estimates)
         self._tell_learner('load', estimates)
 
     def save(self, path=None):
@@ -997,11 +989,10 @@ class CalibrationProcessor:
         if self._background:
             self.exchange_with_learner()
         statuses = []
-        with self._calibrator_lock:
-            for sensor, channel in self.channels.items():
-                received = receive_times.get(sensor, receive_times.get(
-                    'mag' if sensor == 'mag' else 'imu'))
-                statuses.append(self._sensor_status(channel, now_s, received))
+        for sensor, channel in self.channels.items():
+            received = receive_times.get(sensor, receive_times.get(
+                'mag' if sensor == 'mag' else 'imu'))
+            statuses.append(self._sensor_status(channel, now_s, received))
         statuses.append((LEVELS[self.file_level], 'calib3d: calibration file',
                          self.file_message, self.hardware_id,
                          [('path', str(self.calibration_file)), ('saves', str(self.saves)),
@@ -1126,31 +1117,29 @@ class CalibrationProcessor:
         channel.status = None
 
     def _drop_incompatible(self, channel, dim):
-        with self._calibrator_lock:
-            if channel.applied.model != 'identity':
-                kind = 'planar' if dim == 2 else '3D'
-                channel.warning = (f'loaded {channel.applied.dim}D calibration does not fit '
-                                   f'the {kind} input; learning afresh')
-            channel.calibrator = self._new_calibrator(channel.sensor, channel.config, None)
-            if self._frozen:
-                channel.calibrator.freeze(True)
-            self._bump_epochs([channel.sensor])
+        if channel.applied.model != 'identity':
+            kind = 'planar' if dim == 2 else '3D'
+            channel.warning = (f'loaded {channel.applied.dim}D calibration does not fit '
+                               f'the {kind} input; learning afresh')
+        channel.calibrator = self._new_calibrator(channel.sensor, channel.config, None)
+        if self._frozen:
+            channel.calibrator.freeze(True)
+        self._bump_epochs([channel.sensor])
         self._tell_learner('drop_incompatible', dim)
 
     def _restart_windows(self):
         # Samples of the old time base would make the new refit schedule meaningless.
-        with self._calibrator_lock:
-            self._queue.clear()
-            for channel in self.channels.values():
-                kept = channel.applied
-                channel.calibrator.reset()
-                if kept.model != 'identity':
-                    channel.calibrator.load(kept)
-                if self._frozen:
-                    channel.calibrator.freeze(True)
-                channel.status = None
-            self._last_mag = None
-            self._forget_gravity()
+        self._queue.clear()
+        for channel in self.channels.values():
+            kept = channel.applied
+            channel.calibrator.reset()
+            if kept.model != 'identity':
+                channel.calibrator.load(kept)
+            if self._frozen:
+                channel.calibrator.freeze(True)
+            channel.status = None
+        self._last_mag = None
+        self._forget_gravity()
         # Not an epoch: both sides keep the accepted calibrations, the learner's latest too.
         self._tell_learner('restart_windows')
 
