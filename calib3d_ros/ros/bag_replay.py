@@ -13,7 +13,6 @@ pins that this gives the bytes of the message path.
 """
 from dataclasses import dataclass, field as dataclass_field
 import difflib
-from pathlib import Path
 import time
 
 from calib3d_ros.ros.calibration_processor import CalibrationProcessor, default_parameters
@@ -25,7 +24,6 @@ from calib3d_ros.storage.bags import (
     BagError, BagWriter, list_topics, open_bag_reader, reader_topics, type_name,
     TYPESTORE)
 from rclpy.serialization import deserialize_message
-from rosbags.highlevel import AnyReader
 from sensor_msgs.msg import Imu, MagneticField
 import yaml
 
@@ -374,11 +372,7 @@ def _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, varian
 
 def _raw_records(path, topics):
     """Yield ``(topic, log_time_ns, cdr_bytes)`` of ``topics`` in time order (ROS 1 converted)."""
-    try:
-        reader = AnyReader([Path(path)], default_typestore=TYPESTORE)
-        reader.open()
-    except Exception as error:  # noqa: B902 - rosbags raises several unrelated types
-        raise BagError(f'{path}: not a readable bag: {error}') from None
+    reader = open_bag_reader(path)
     try:
         yield from _reader_records(reader, path, topics)
     finally:

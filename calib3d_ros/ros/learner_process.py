@@ -54,8 +54,8 @@ class LearnerProcess:
              str(child_socket.fileno())],
             pass_fds=(child_socket.fileno(),), env=env, stdin=subprocess.DEVNULL)
         child_socket.close()
-        self._socket = parent_socket
-        self._connection = Connection(os.dup(parent_socket.fileno()))
+        # The connection takes the descriptor over (and closes it).
+        self._connection = Connection(parent_socket.detach())
         # Connection.poll builds a selector per call (tens of microseconds): poll the socket.
         self._readable = select.poll()
         self._readable.register(self._connection.fileno(), select.POLLIN)
@@ -141,7 +141,6 @@ class LearnerProcess:
         except subprocess.TimeoutExpired:
             pass
         self._connection.close()
-        self._socket.close()
 
 
 def _lower_priority():
