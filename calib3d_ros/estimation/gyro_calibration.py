@@ -286,10 +286,7 @@ class GyroCalibrator:
 
     def apply(self, raw):
         """Return ``matrix @ (raw - bias)`` with the last accepted calibration."""
-        raw = np.asarray(raw, dtype=float)
-        if self._estimate.model == 'identity':
-            return raw.copy()
-        return self._estimate.apply(raw)
+        return self.applier()(raw)
 
     def applier(self):
         """Return a function doing ``apply`` with the calibration accepted now (bound once)."""

@@ -335,23 +335,14 @@ class OnlineCalibrator:
 
     def apply(self, raw):
         """Return the raw vector(s) calibrated with the last accepted fit (planar keeps z)."""
-        raw = np.asarray(raw, dtype=float)
-        result = raw.copy()
-        estimate = self._estimate
-        if estimate.model == 'identity':
-            return result
-        if estimate.planar:
-            result[..., :2] = estimate.apply(raw[..., :2])
-        elif raw.shape[-1] == 3:
-            result = estimate.apply(raw)
-        return result
+        return self.applier()(raw)
 
     def applier(self):
         """
         Return a function doing ``apply`` with the calibration accepted now, for vectors.
 
         The message path applies one calibration to every sample until the next accept: the
-        estimate's arrays are bound once, the arithmetic is ``apply``'s (same bits).
+        estimate's arrays are bound once (``apply`` is this, made per call).
         """
         estimate = self._estimate
         if estimate.model == 'identity':

@@ -227,8 +227,8 @@ class _SensorChannel:
             self._cov_out_sum = _array_sum(self._cov_out)
             self._cov_out_bytes = self._cov_out.astype(_F8, copy=False).tobytes()
             self._cov_estimate, self._cov_key = estimate, cov_key
-        # The calibrators' appliers bind the estimate's arrays once (calibrator.apply looks
-        # them up per call, ~2 us); the same arithmetic, so the same bits.
+        # The calibrators' appliers bind the estimate's arrays once per accepted fit
+        # (calibrator.apply makes one per call).
         apply_of = self._apply_of
         if apply_of is None or apply_of[0] is not calibrator or apply_of[1] is not estimate \
                 or apply_of[2] is not estimate.offset or apply_of[3] is not estimate.matrix:
