@@ -11,7 +11,12 @@ at 100 Hz is far below a micrometre.
 Frames: world ENU (x east, y north, z up), body x forward / y left / z up, rotations body to
 ENU. Specific force = R^T (a + g e_z), so at rest it reads +g on the body's up axis.
 Gait figures are from SENSORS.md section 8 ([V] step frequency 1.9 Hz at 1.4 m/s, [U]
-4-5 cm trunk excursion, swing amplitudes).
+4-5 cm trunk excursion, swing amplitudes). The trunk's vertical excursion follows the inverted
+pendulum of Zijlstra & Hof (2003, Gait & Posture 18:1-10): a leg of length l vaulting over
+the stance foot lifts the trunk by h with ``step = 2 c sqrt(2 l h - h^2)``, where their
+empirical factor c = 1.25 makes up for the double-support phase the pendulum leaves out. So
+a longer step, or a shorter leg, bounces more (4.5 cm for a 0.71 m step on a 0.92 m leg),
+as a walker's trunk does, and the step length can be told from the acceleration.
 """
 from dataclasses import dataclass, field as dataclass_field
 import math
@@ -23,6 +28,8 @@ GRAVITY = 9.81
 STEP_FREQUENCY_HZ = 1.9
 WALK_SPEED_M_S = 1.35
 PLACEMENTS = ('hip', 'wrist', 'foot', 'hand')
+LEG_LENGTH_M = 0.92
+PENDULUM_STEP_FACTOR = 1.25
 # max of 256 tau^4 (1 - tau)^4 (1 - 2 tau), at tau = 0.3333
 SIGNED_BUMP_PEAK = 0.20809836
 
@@ -317,19 +324,37 @@ def _gait(t, timeline, step_frequency):
     return w, phase, strikes
 
 
+def trunk_bounce(step_length_m, leg_length_m=LEG_LENGTH_M):
+    """
+    Return the trunk's peak-to-peak vertical excursion (m) for a step on a leg (Zijlstra-Hof).
+
+    Inverts ``step = 2 c sqrt(2 l h - h^2)`` (c = ``PENDULUM_STEP_FACTOR``) for h.
+    """
+    half_chord = step_length_m / (2.0 * PENDULUM_STEP_FACTOR)
+    if not (0.0 < half_chord < leg_length_m):
+        raise MotionError(f'a {step_length_m:.2f} m step cannot be taken on a '
+                          f'{leg_length_m:.2f} m leg')
+    return leg_length_m - math.sqrt(leg_length_m ** 2 - half_chord ** 2)
+
+
 def walking_motion(t, plan, placement='hip', speed=WALK_SPEED_M_S,
                    step_frequency=STEP_FREQUENCY_HZ, initial_heading_deg=0.0,
-                   mount_euler_deg=(0.0, 3.0, -2.0), arm_swing_deg=15.0, rng=None, **plan_kw):
+                   mount_euler_deg=(0.0, 3.0, -2.0), arm_swing_deg=15.0, rng=None,
+                   leg_length_m=LEG_LENGTH_M, **plan_kw):
     """
     Return the MotionTruth of a person walking ``plan`` with the board on the hip or wrist.
 
-    The trunk bounces 4.5 cm peak-to-peak once per step, sways 2 cm sideways and rocks
+    The trunk bounces once per step by ``trunk_bounce`` of the step length (speed / step
+    frequency; 4.5 cm peak-to-peak for the default walker), sways 2 cm sideways and rocks
     (pitch 2 deg per step, roll 3 deg and yaw 4 deg per stride); everything scales with the
     walking fraction, so the person is perfectly still when stopped. On the wrist the arm
     (0.65 m) swings +-``arm_swing_deg`` once per stride and the forearm twists a few degrees.
     """
     if placement not in ('hip', 'wrist'):
         raise MotionError(f'walking_motion places the board on hip or wrist, not {placement!r}')
+    if step_frequency <= 0.0:
+        raise MotionError(f'step frequency must be positive, not {step_frequency}')
+    bounce_m = trunk_bounce(speed / step_frequency, leg_length_m)
     t = np.asarray(t, float)
     timeline = resolve_plan(plan, speed=speed, **plan_kw)
     rng = np.random.default_rng(0) if rng is None else rng
@@ -339,7 +364,7 @@ def walking_motion(t, plan, placement='hip', speed=WALK_SPEED_M_S,
     east = (ground_speed * psi.cos()).integral(t)
     north = (ground_speed * psi.sin()).integral(t)
     half_phase = 0.5 * phase
-    bounce = -0.0225 * w * phase.cos()
+    bounce = -0.5 * bounce_m * w * phase.cos()
     sway = 0.02 * w * half_phase.sin()
     surge = 0.01 * w * phase.sin()
     cos_psi, sin_psi = psi.cos(), psi.sin()
@@ -354,7 +379,8 @@ def walking_motion(t, plan, placement='hip', speed=WALK_SPEED_M_S,
         roll = math.radians(3.0) * w * (half_phase + 0.4).cos()
         mount = Rotation.from_euler('ZYX', mount_euler_deg, degrees=True)
         return _truth(t, (x, y, z), yaw, pitch, roll, mount, strikes, 'hip',
-                      walked_distance_m=float(ground_speed.integral(t).value[-1]))
+                      walked_distance_m=float(ground_speed.integral(t).value[-1]),
+                      leg_length_m=float(leg_length_m))
     # Wrist of the left arm: shoulder 0.2 m left of the centre line, 1.45 m high.
     arm_length = 0.65
     swing = math.radians(arm_swing_deg) * w * (half_phase + math.pi / 2).sin()
@@ -372,7 +398,8 @@ def walking_motion(t, plan, placement='hip', speed=WALK_SPEED_M_S,
     # The board lies on the back of the wrist, its z axis pointing out to the left.
     mount = Rotation.from_euler('ZYX', [0.0, 0.0, -90.0], degrees=True)
     return _truth(t, (x, y, z), psi, swing, twist, mount, strikes, 'wrist',
-                  walked_distance_m=float(ground_speed.integral(t).value[-1]))
+                  walked_distance_m=float(ground_speed.integral(t).value[-1]),
+                  leg_length_m=float(leg_length_m))
 
 
 def foot_motion(t, plan, speed=WALK_SPEED_M_S, step_frequency=STEP_FREQUENCY_HZ,

@@ -3,7 +3,8 @@ Named simulation scenarios: motion truth plus one board's raw sensor values and 
 
 ``simulate_scenario(name, seed)`` is deterministic for a (name, seed, board, duration). The
 seed draws the board's errors and varies the walk (loop size, speed, step frequency,
-heading), so many seeds give a distribution of outcomes, not one tuned case.
+heading) and the walker's leg length (which sets how much the trunk bounces), so many
+seeds give a distribution of outcomes, not one tuned case.
 """
 from dataclasses import dataclass, field as dataclass_field
 
@@ -17,6 +18,9 @@ BOARDS = ('inemo', 'bodyguard')
 SEA_LEVEL_PRESSURE_PA = 101325.0
 PRESSURE_PA_PER_M = 12.0  # near sea level
 PRESSURE_NOISE_PA = 30.0  # LPS001DL ~0.3 mbar rms [U]
+# Adults' leg length (greater trochanter to floor) spreads by about 5 % (1-sigma) around
+# 0.92 m; +-8 % uniform has a 1-sigma of 4.6 %.
+LEG_LENGTH_SPREAD = 0.08
 
 
 class ScenarioError(ValueError):
@@ -185,7 +189,7 @@ def _rotation_steps(name, rng):
     return steps
 
 
-def _motion(name, spec, rng, duration_s):
+def _motion(name, spec, rng, duration_s, leg_length):
     """Return (MotionTruth, natural duration) sampled at the IMU rate."""
     if spec.placement == 'hand':
         steps = _rotation_steps(name, rng)
@@ -202,7 +206,7 @@ def _motion(name, spec, rng, duration_s):
     t = _time_axis(natural if duration_s is None else duration_s)
     truth = motion.walking_motion(t, plan, placement=spec.placement, speed=speed,
                                   step_frequency=step_frequency, initial_heading_deg=heading,
-                                  rng=rng)
+                                  rng=rng, leg_length_m=leg_length)
     return truth, natural
 
 
@@ -244,9 +248,11 @@ def simulate_scenario(name, seed, board=None, duration_s=None, field_t=49.5e-6,
     if board not in BOARDS:
         raise ScenarioError(f'board must be one of {BOARDS}, not {board!r}')
     rng = np.random.default_rng([int(seed), sorted(SCENARIOS).index(name)])
-    motion_rng, error_rng, noise_rng = (np.random.default_rng(s) for s in
-                                        rng.bit_generator.seed_seq.spawn(3))
-    truth, natural_duration = _motion(name, spec, motion_rng, duration_s)
+    # The fourth stream (the walker's leg) came after the others, which it leaves as they were.
+    motion_rng, error_rng, noise_rng, walker_rng = (np.random.default_rng(s) for s in
+                                                    rng.bit_generator.seed_seq.spawn(4))
+    leg_length = _jitter(walker_rng, motion.LEG_LENGTH_M, LEG_LENGTH_SPREAD)
+    truth, natural_duration = _motion(name, spec, motion_rng, duration_s, leg_length)
     chips = default_chips(board, spec.placement)
     ambient = 20.0 + 6.0 * error_rng.random()
     steps = ((0.3 * truth.t[-1], -12.0),) if name == 'bias_step' else ()
@@ -304,6 +310,8 @@ def simulate_scenario(name, seed, board=None, duration_s=None, field_t=49.5e-6,
         'mag_overflow_samples': int(np.count_nonzero(~valid)),
         'mag_rate_hz': float(mag_rate),
     }
+    if 'leg_length_m' in truth.extra:
+        metadata['leg_length_m'] = truth.extra['leg_length_m']
     if disturbance is not None:
         metadata['disturbance_start_s'] = float(0.45 * truth.t[-1])
         metadata['disturbance_duration_s'] = 15.0
