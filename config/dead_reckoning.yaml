@@ -2,7 +2,9 @@
 /**:
   ros__parameters:
     mode: pdr                       # pdr (hip, trunk, wrist) or zupt (board on the foot)
-    step_length: 0.0                # m; 0.0 = estimate each step (Weinberg)
+    step_length: 0.0                # m; 0.0 = estimate each step (step_length_model)
+    step_length_model: pendulum     # pendulum (trunk rise and cadence) or weinberg
+    leg_length: 0.92                # m, greater trochanter to the floor: measure the wearer
     step_length_constant: 0.48      # Weinberg K: L = K * (a_max - a_min)^0.25, a in m/s^2
     declination: 0.0524             # rad, + east; 3 deg E as in Berlin and the simulator
     heading_offset: 0.0             # rad, walking direction minus the board's x heading

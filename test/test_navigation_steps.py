@@ -1,11 +1,14 @@
 """
-Step detection on the Oxford step-counter validation recordings and the Weinberg length.
+Step detection on the Oxford step-counter validation recordings; pendulum and Weinberg lengths.
 
 Data: Oxford Step Counter DataSet (https://github.com/Oxford-step-counter/DataSet,
 validation/), CC-BY-4.0; used unchanged from ../shared/data/oxford_step_counter.
 """
 from calib3d_ros.navigation.step_detection import (
-    count_steps, StepDetectionError, StepDetector, StepDetectorConfig, weinberg_step_length)
+    count_steps, pendulum_step_length, StepDetectionError, StepDetector, StepDetectorConfig,
+    weinberg_step_length)
+from calib3d_ros.simulation import person_motion
+from calib3d_ros.simulation.scenarios import simulate_scenario
 import numpy as np
 import pytest
 
@@ -32,7 +35,7 @@ def test_synthetic_bounce_gives_one_step_per_cycle_and_weinberg_length():
     amplitude = 3.0
     accel = np.zeros((t.size, 3))
     accel[:, 2] = 9.80665 + amplitude * np.sin(2 * np.pi * frequency * t)
-    config = StepDetectorConfig(step_length_constant=0.5)
+    config = StepDetectorConfig(step_length_model='weinberg', step_length_constant=0.5)
     steps = count_steps(t, accel, config)
     assert abs(len(steps) - 60 * frequency) <= 2
     # The filter attenuates the 1.9 Hz bounce a little; the length follows the range.
@@ -40,6 +43,60 @@ def test_synthetic_bounce_gives_one_step_per_cycle_and_weinberg_length():
     ranges = np.array([s.acceleration_range for s in steps[2:]])
     np.testing.assert_allclose(lengths, 0.5 * ranges ** 0.25)
     assert 1.2 * amplitude < np.median(ranges) < 2.0 * amplitude
+
+
+def _bounce_walk(step_length, leg_length, frequency, seconds=30.0, rate=100.0):
+    """Return (t, accel) of a trunk rising trunk_bounce(step, leg) once per step."""
+    t = np.arange(int(seconds * rate)) / rate
+    rise = person_motion.trunk_bounce(step_length, leg_length)
+    accel = np.zeros((t.size, 3))
+    accel[:, 2] = 9.80665 + 0.5 * rise * (2 * np.pi * frequency) ** 2 \
+        * np.cos(2 * np.pi * frequency * t)
+    return t, accel
+
+
+@pytest.mark.parametrize('step_length, leg_length, frequency',
+                         [(0.71, 0.92, 1.9), (0.60, 0.85, 2.1), (0.85, 1.0, 1.7)])
+def test_pendulum_length_inverts_the_trunk_rise_at_any_cadence(
+        step_length, leg_length, frequency):
+    t, accel = _bounce_walk(step_length, leg_length, frequency)
+    steps = count_steps(t, accel, StepDetectorConfig(leg_length=leg_length))
+    lengths = np.array([s.length for s in steps[5:]])
+    # The detector's low-pass gain is divided out and the cadence averaged over four steps.
+    np.testing.assert_allclose(np.median(lengths), step_length, rtol=0.01)
+    assert np.ptp(lengths) < 0.01 * step_length
+    # Weinberg with the constant that fits the 1.9 Hz walker sees only the bounce.
+    weinberg = count_steps(t, accel, StepDetectorConfig(step_length_model='weinberg'))
+    if frequency != 1.9:
+        assert abs(np.median([s.length for s in weinberg[5:]]) / step_length - 1.0) > 0.03
+
+
+def test_pendulum_step_length_edges():
+    assert pendulum_step_length(0.0, 0.5, 0.9, 3.0) == 0.0
+    assert pendulum_step_length(4.0, 0.0, 0.9, 3.0) == 0.0
+    # A range no pendulum of this leg can make is capped at the rise of a leg length.
+    assert pendulum_step_length(1e6, 0.5, 0.9, 3.0) == pytest.approx(2 * 1.25 * 0.9)
+    with pytest.raises(StepDetectionError):
+        StepDetectorConfig(step_length_model='stride').validate()
+    with pytest.raises(StepDetectionError):
+        StepDetectorConfig(leg_length=0.0).validate()
+    with pytest.raises(person_motion.MotionError):
+        person_motion.trunk_bounce(3.0, 0.9)
+
+
+def test_simulated_walkers_step_length_from_their_leg():
+    # A short-legged walker bounces more for the same step; its own leg length recovers it.
+    recording = simulate_scenario('hip_out_and_back', 1)
+    truth = recording.truth
+    leg = truth.extra['leg_length_m']
+    assert abs(leg / person_motion.LEG_LENGTH_M - 1.0) > 0.05
+    steps = count_steps(recording.imu_t, truth.specific_force_body,
+                        StepDetectorConfig(leg_length=leg))
+    distance = sum(s.length for s in steps)
+    assert len(steps) == len(truth.step_times)
+    assert abs(distance / truth.path_length - 1.0) < 0.02
+    default = count_steps(recording.imu_t, truth.specific_force_body)
+    assert sum(s.length for s in default) / distance - 1.0 > 0.02
 
 
 def test_fixed_step_length_and_standing_still():

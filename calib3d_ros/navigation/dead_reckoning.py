@@ -40,8 +40,14 @@ PARAMETERS = (
     ParameterSpec('mode', 'mode', 'pdr',
                   'pdr: steps x heading (hip, trunk, wrist); zupt: foot-mounted INS'),
     ParameterSpec('step_length', 'step_length', 0.0,
-                  'fixed step length in m; 0 = estimate it from the acceleration (Weinberg)',
-                  0.0, 3.0),
+                  'fixed step length in m; 0 = estimate it from the acceleration '
+                  '(step_length_model)', 0.0, 3.0),
+    ParameterSpec('step_length_model', 'step_length_model', 'pendulum',
+                  "pendulum: the trunk's rise over the stance leg and the cadence "
+                  '(Zijlstra-Hof, needs leg_length); weinberg: K * (a_max - a_min)^0.25'),
+    ParameterSpec('leg_length', 'leg_length', 0.92,
+                  "the wearer's leg length in m (greater trochanter to the floor), for the "
+                  'pendulum step length', 0.4, 1.4),
     ParameterSpec('step_length_constant', 'step_length_constant', 0.48,
                   'Weinberg constant K of L = K * (a_max - a_min)^0.25 (a in m/s^2)',
                   0.05, 2.0),
@@ -101,6 +107,8 @@ class DeadReckoningConfig:
 
     mode: str = 'pdr'
     step_length: float = 0.0
+    step_length_model: str = 'pendulum'
+    leg_length: float = 0.92
     step_length_constant: float = 0.48
     declination_rad: float = 0.0
     heading_offset: float = 0.0
@@ -172,7 +180,8 @@ class DeadReckoningConfig:
         """Return the pedestrian dead-reckoning settings."""
         steps = StepDetectorConfig(
             peak_threshold=self.step_peak_threshold, valley_threshold=self.step_valley_threshold,
-            step_length=self.step_length, step_length_constant=self.step_length_constant)
+            step_length=self.step_length, step_length_model=self.step_length_model,
+            leg_length=self.leg_length, step_length_constant=self.step_length_constant)
         return PdrConfig(orientation=self.orientation_config(), steps=steps,
                          heading_offset=self.heading_offset)
 

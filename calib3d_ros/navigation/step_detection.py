@@ -19,15 +19,33 @@ that rhythm (standing, turning on the spot, the first steps of a walk) still nee
 Such a weak step is the closing one that brings the feet together, which moves the trunk
 about half a step: it counts ``trailing_step_fraction`` of a step length.
 
-Step length, Weinberg (2002, Analog Devices AN-602): ``L = K * (a_max - a_min) ** 0.25`` with
-the peak-to-valley range of the filtered acceleration (m/s^2) over the step, or a fixed
-length when one is configured.
+Step length, a fixed length when one is configured, else from the step's peak-to-valley range
+of the filtered acceleration (m/s^2) by one of two models:
+
+- ``pendulum`` (the default), Zijlstra & Hof (2003, Gait & Posture 18:1-10): the trunk vaults
+  over the stance leg (``leg_length``), rising by h, and ``L = 2 c sqrt(2 l h - h^2)`` with
+  their empirical c = 1.25. The rise is the range divided by the squared angular step
+  frequency (a once-per-step sinusoid) and by the detector's own low-pass gain at that
+  frequency, so a faster cadence with the same bounce is a shorter step. The constant to set
+  per wearer is a length one can measure with a tape: greater trochanter to the floor.
+- ``weinberg`` (2002, Analog Devices AN-602): ``L = K * (a_max - a_min) ** 0.25`` with
+  ``step_length_constant`` K; it sees the bounce but not the cadence.
 """
+from collections import deque
 from dataclasses import dataclass
 import math
 
 from calib3d_ros.navigation.orientation_filter import STANDARD_GRAVITY
 import numpy as np
+
+
+STEP_LENGTH_MODELS = ('pendulum', 'weinberg')
+# Zijlstra & Hof's factor for what the inverted pendulum leaves out (double support).
+PENDULUM_STEP_FACTOR = 1.25
+# The cadence a first step of a walk is assumed to have (a walker's typical 1.9 Hz) until
+# the walk shows its own.
+TYPICAL_STEP_INTERVAL_S = 1.0 / 1.9
+CADENCE_STEPS = 4
 
 
 class StepDetectionError(ValueError):
@@ -46,6 +64,8 @@ class StepDetectorConfig:
     baseline_time_constant: float = 2.0
     gravity: float = STANDARD_GRAVITY
     step_length: float = 0.0
+    step_length_model: str = 'pendulum'
+    leg_length: float = 0.92
     step_length_constant: float = 0.48
     trailing_threshold: float = 0.3
     trailing_window: tuple = (0.6, 1.4)
@@ -55,10 +75,13 @@ class StepDetectorConfig:
         """Raise StepDetectionError when a value is out of range."""
         for name in ('cutoff_hz', 'min_step_interval', 'baseline_time_constant',
                      'max_step_interval', 'gravity',
-                     'step_length_constant'):
+                     'step_length_constant', 'leg_length'):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise StepDetectionError(f'{name} must be finite and > 0, not {value}')
+        if self.step_length_model not in STEP_LENGTH_MODELS:
+            raise StepDetectionError(f'step_length_model must be one of {STEP_LENGTH_MODELS}, '
+                                     f'not {self.step_length_model!r}')
         if not (math.isfinite(self.step_length) and self.step_length >= 0.0):
             raise StepDetectionError('step_length must be finite and >= 0 (0 = estimate)')
         if not self.peak_threshold > self.valley_threshold:
@@ -93,6 +116,21 @@ def weinberg_step_length(acceleration_range, constant):
     return constant * acceleration_range ** 0.25
 
 
+def pendulum_step_length(acceleration_range, step_interval, leg_length, cutoff_hz):
+    """
+    Return the inverted-pendulum step length (m) of a step's filtered acceleration range.
+
+    ``step_interval`` (s) is the step's period and ``cutoff_hz`` the corner of the detector's
+    two one-pole low-pass stages, whose gain at the step frequency is divided out.
+    """
+    if not (acceleration_range > 0.0 and step_interval > 0.0):
+        return 0.0
+    angular_frequency = 2.0 * math.pi / step_interval
+    low_pass_gain = 1.0 / (1.0 + (1.0 / (step_interval * cutoff_hz)) ** 2)
+    rise = min(acceleration_range / (low_pass_gain * angular_frequency ** 2), leg_length)
+    return 2.0 * PENDULUM_STEP_FACTOR * math.sqrt(2.0 * leg_length * rise - rise * rise)
+
+
 class StepDetector:
     """Streaming step detector; ``update(t, accel)`` returns a Step when one completes."""
 
@@ -114,6 +152,8 @@ class StepDetector:
         self._valley_value = math.inf
         self._last_step_time = -math.inf
         self._last_interval = None
+        # Peak times fall on samples: one interval at 100 Hz is 2 % off, four average it out.
+        self._recent_intervals = deque(maxlen=CADENCE_STEPS)
         self.step_count = 0
         self.rejected_inputs = 0
 
@@ -121,6 +161,13 @@ class StepDetector:
     def filtered(self):
         """Return the current low-passed ``|a|`` minus its running mean (m/s^2)."""
         return 0.0 if self._stage2 is None else self._stage2
+
+    @property
+    def cadence_interval(self):
+        """Return the mean of the last few step intervals (s), a typical one before any."""
+        if not self._recent_intervals:
+            return TYPICAL_STEP_INTERVAL_S
+        return sum(self._recent_intervals) / len(self._recent_intervals)
 
     def update(self, t, accel):
         """Feed one accelerometer sample (m/s^2); return the Step it completes, or None."""
@@ -174,8 +221,13 @@ class StepDetector:
         self._last_step_time = peak_time
         self.step_count += 1
         acceleration_range = peak_value - valley_value
+        if self._last_interval is not None:
+            self._recent_intervals.append(self._last_interval)
         if cfg.step_length > 0.0:
             length = cfg.step_length
+        elif cfg.step_length_model == 'pendulum':
+            length = pendulum_step_length(acceleration_range, self.cadence_interval,
+                                          cfg.leg_length, cfg.cutoff_hz)
         else:
             length = weinberg_step_length(acceleration_range, cfg.step_length_constant)
         if peak_value <= cfg.peak_threshold:
