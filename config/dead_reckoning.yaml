@@ -30,3 +30,5 @@
     zupt:
       detector_threshold: 30000.0
       noise: 0.01                   # m/s
+      impact_accel_threshold: 3.0   # m/s^2 of linear acceleration: a heel strike
+      impact_holdoff: 0.1           # s after a heel strike before a stance may begin

@@ -42,17 +42,17 @@ def run_walk(t, accel, gyro, config=None):
 
 
 # Measured (horizontal / 3D % of the path length, path m, stance phases):
-# x-io short 0.31 / 1.52, 24.6 m, 32; x-io long 0.22 / 1.02, 59.6 m, 84;
-# OpenShoe _2 0.12 / 0.30, 81.3 m, 60; OpenShoe _30 0.26 / 0.45, 81.3 m, 59.
+# x-io short 0.12 / 0.56, 25.1 m, 27; x-io long 0.31 / 0.56, 61.9 m, 44;
+# OpenShoe _2 0.10 / 0.52, 82.2 m, 55; OpenShoe _30 0.22 / 0.67, 82.0 m, 59.
 # Goal (issue 6): <= 0.7 % of the distance. The x-io authors report 0.33 % / 0.70 % (3D) for
-# their non-causal method. The height is what keeps the x-io 3D errors above 0.7 %: it drifts
-# about 1 cm a stride, with either sign depending on the sensor (bench/results and the
-# ZuptIns docstring).
+# their non-causal method. Before the heel-strike hold-off and the height gain guard (ZuptIns
+# docstring) the x-io 3D errors were 1.52 % and 1.02 %, and heel strikes split a stance in
+# two (84 stance phases on the long walk).
 WALKS = [
-    ('xio', 'short_walk', (23.0, 26.5), 0.45, 1.8, (26, 38)),
-    ('xio', 'long_walk', (57.0, 64.0), 0.40, 1.2, (75, 95)),
-    ('openshoe', 'Measurement_100521_2', (79.0, 84.0), 0.30, 0.45, (55, 66)),
-    ('openshoe', 'Measurement_100521_30', (79.0, 84.0), 0.40, 0.60, (55, 66)),
+    ('xio', 'short_walk', (23.0, 27.0), 0.3, 0.7, (22, 32)),
+    ('xio', 'long_walk', (57.0, 65.0), 0.45, 0.7, (38, 50)),
+    ('openshoe', 'Measurement_100521_2', (79.0, 85.0), 0.25, 0.7, (50, 64)),
+    ('openshoe', 'Measurement_100521_30', (79.0, 85.0), 0.35, 0.8, (50, 64)),
 ]
 
 
@@ -79,12 +79,25 @@ def test_real_walks_close_the_loop(shared_data, source, name, distance, horizont
 
 def test_xio_short_walk_without_the_standstill_bias(shared_data):
     # Without the zero angular rate update the bias is the first second's mean, which holds a
-    # settling motion: 0.93 % horizontal, the figure before issue 6 (measured), against 0.31 %
-    # with it (test above).
+    # settling motion: 0.66 % horizontal (measured), against 0.12 % with it (test above).
     t, accel, gyro = load_xio(shared_data, 'short_walk')
     ins, positions = run_walk(t, accel, gyro, ZuptConfig(zaru=False))
     assert ins.zaru_updates == 0
-    assert closed_loop_error(positions, horizontal=True).final_error_percent > 0.7
+    assert closed_loop_error(positions, horizontal=True).final_error_percent > 0.45
+
+
+@pytest.mark.parametrize('change', [{'impact_holdoff': 0.0},
+                                    {'height_from_horizontal_zupt': True}])
+def test_xio_short_walk_height_needs_both_stance_guards(shared_data, change):
+    # Measured final height: +0.14 m with both guards, +0.25 m without the heel-strike
+    # hold-off, +0.26 m with the horizontal residual's gain to the height (+0.37 m with
+    # neither): the 3D error 0.56 % becomes 1.05 % / 1.03 %.
+    t, accel, gyro = load_xio(shared_data, 'short_walk')
+    _, guarded = run_walk(t, accel, gyro)
+    _, unguarded = run_walk(t, accel, gyro, ZuptConfig(**change))
+    assert abs(guarded[-1, 2]) < 0.2
+    assert unguarded[-1, 2] > guarded[-1, 2] + 0.08
+    assert closed_loop_error(unguarded).final_error_percent > 0.9
 
 
 def test_standing_still_stays_put_and_moving_is_not_stance():
@@ -101,6 +114,25 @@ def test_standing_still_stays_put_and_moving_is_not_stance():
     assert swinging > ZuptConfig().detector_threshold
 
 
+def test_no_stance_until_the_hold_off_after_an_impact():
+    # A heel strike: one sample of 8 m/s^2 upward on a foot at rest (4 m/s^2 in the two
+    # intervals the trapezoid spreads it over). The detector itself passes again once the
+    # impact has left its 3-sample window; the stance waits for the hold-off after sample 401.
+    stances = {}
+    for holdoff in (0.1, 0.0):
+        ins = ZuptIns(ZuptConfig(impact_holdoff=holdoff))
+        flags = []
+        for k in range(600):
+            accel = [0.0, 0.0, 9.81 + (8.0 if k == 400 else 0.0)]
+            ins.update_imu(k / 200.0, accel, [0.0, 0.0, 0.0])
+            flags.append(ins.stance)
+        stances[holdoff] = np.array(flags)
+    assert stances[0.1][399] and stances[0.0][399]
+    assert stances[0.0][410]
+    assert not np.any(stances[0.1][400:421])
+    assert np.all(stances[0.1][421:])
+
+
 def test_bad_samples_are_skipped():
     ins = ZuptIns()
     assert ins.update_imu(0.0, [0.0, 0.0, 9.81], [0.0, 0.0, 0.0])
@@ -109,6 +141,9 @@ def test_bad_samples_are_skipped():
     assert ins.rejected_inputs == 2
     with pytest.raises(ZuptError):
         ZuptIns(ZuptConfig(detector_window=0))
+    for bad in ({'impact_holdoff': -0.1}, {'impact_accel_threshold': 0.0}):
+        with pytest.raises(ZuptError):
+            ZuptIns(ZuptConfig(**bad))
     for bad in ({'zaru_noise': 0.0}, {'standstill_window': -1.0},
                 {'gyro_noise_density': float('nan')}, {'standstill_gate': 0.0}):
         with pytest.raises(ZuptError):

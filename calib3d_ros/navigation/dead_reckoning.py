@@ -95,6 +95,11 @@ PARAMETERS = (
                   'SHOE stance detector threshold (smaller = stricter)', 1.0, 1e9),
     ParameterSpec('zupt.noise', 'zupt_noise', 0.01,
                   '1-sigma of the zero-velocity pseudo-measurement (m/s)', 1e-4, 1.0),
+    ParameterSpec('zupt.impact_accel_threshold', 'zupt_impact_accel_threshold', 3.0,
+                  'linear acceleration (m/s^2) that marks a heel strike: no stance until '
+                  'zupt.impact_holdoff after it', 0.1, 100.0),
+    ParameterSpec('zupt.impact_holdoff', 'zupt_impact_holdoff', 0.1,
+                  'time (s) after a heel strike before a stance may begin (0 = off)', 0.0, 1.0),
     ParameterSpec('zupt.zaru', 'zupt_zaru', True,
                   'measure the gyro bias whenever the foot stands still (zero angular rate '
                   'update)'),
@@ -127,6 +132,8 @@ class DeadReckoningConfig:
     step_valley_threshold: float = 0.0
     zupt_detector_threshold: float = 3.0e4
     zupt_noise: float = 0.01
+    zupt_impact_accel_threshold: float = 3.0
+    zupt_impact_holdoff: float = 0.1
     zupt_zaru: bool = True
 
     def validate(self):
@@ -189,6 +196,8 @@ class DeadReckoningConfig:
         """Return the foot-mounted INS settings."""
         return ZuptConfig(detector_threshold=self.zupt_detector_threshold,
                           zupt_noise=self.zupt_noise, zaru=bool(self.zupt_zaru),
+                          impact_accel_threshold=self.zupt_impact_accel_threshold,
+                          impact_holdoff=self.zupt_impact_holdoff,
                           declination=self.declination_rad)
 
 

@@ -11,6 +11,29 @@ accelerometer bias is what the stance phases observe best: without it the height
 millimetres per step. Process noise is given as noise densities, so one setting serves any
 sample rate.
 
+Two guards keep the stance updates from turning foot motion into height (issue 6). Most of
+the x-io walks' height error (+0.37 m on the 24.6 m short walk, +0.59 m on the long one) came
+from the first ZUPT of each stance, not from the swing. (1) The SHOE detector (its threshold
+amounts to about 17 deg/s) fires at heel strike, 40-115 ms before the foot is still, while the
+IMU still descends at 0.005-0.02 m/s; the filter took that real motion for drift and moved the
+height by its position-velocity gain (about 0.4 s): about +1.3 cm a stride. No stance is
+declared until ``impact_holdoff`` after the last sample whose linear acceleration (world
+frame, gravity removed) exceeds ``impact_accel_threshold``: the x-io authors' own motion
+criterion (3 m/s^2, 0.1 s margin). (2) The first ZUPT of a stance also meets a horizontal
+velocity residual of 0.03-0.11 m/s (mostly lateral, the same sign on all four walks: the foot
+rolls and settles at contact), and the gain from it to the height, which the filter builds
+from pitch and roll error times the forward motion of the swing, moved the height by +0.10 m
+on the x-io short walk and by -0.08..-0.10 m on the OpenShoe walks. Unless
+``height_from_horizontal_zupt``, that gain is set to zero (a suboptimal gain, so the covariance
+takes the Joseph form); tilt, horizontal position and the biases still learn from the
+horizontal residual, and the height from the vertical one. Closed-loop error % (3D /
+horizontal), x-io short, x-io long, OpenShoe _2, _30: neither 1.52/0.31, 1.02/0.22, 0.30/0.12,
+0.45/0.26; (2) alone 1.05/0.31, 0.87/0.22, 0.22/0.12, 0.43/0.26; (1) alone 1.03/0.12,
+0.72/0.31, 0.63/0.10, 0.71/0.22; both 0.56/0.12, 0.56/0.31, 0.52/0.10, 0.67/0.22. The hold-off
+costs the OpenShoe walks height: their heel-strike updates had hidden a downward drift of the
+swing itself (about -8 mm a stride, not explained by accelerometer or gyro scale factors, a
+gyro-accelerometer delay or the sample times, all tried).
+
 Yaw is not observable from zero-velocity updates; it drifts with the residual gyro bias, and
 on a closed walk the loop error follows the bias error closely (0.1 deg/s over a one-minute
 walk is about 1 % of the distance). Whenever the foot stands still, not just flat for a
@@ -70,6 +93,11 @@ class ZuptConfig:
     alignment itself may have held a slow motion. ``standstill_gyro_rms`` is the largest RMS
     spread of the rate within a block at standstill (walking stances rotate at about 10 deg/s,
     the gyro noise of the walks' IMUs is 0.2-0.6 deg/s).
+
+    ``impact_accel_threshold`` (m/s^2) and ``impact_holdoff`` (s, 0 = off): no stance until
+    the hold-off has passed since the linear acceleration last exceeded the threshold (heel
+    strike). ``height_from_horizontal_zupt`` lets a ZUPT's horizontal residual correct the
+    height (off: see the module docstring).
     """
 
     accel_noise_density: float = 0.05
@@ -93,6 +121,9 @@ class ZuptConfig:
     alignment_max_accel_stddev: float = 0.1
     gravity: float = STANDARD_GRAVITY
     declination: float = 0.0
+    impact_accel_threshold: float = 3.0
+    impact_holdoff: float = 0.1
+    height_from_horizontal_zupt: bool = False
 
     def validate(self):
         """Raise ZuptError when a value is out of range."""
@@ -108,6 +139,10 @@ class ZuptConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ZuptError(f'{name} must be finite and > 0, not {value}')
+        if not (math.isfinite(self.impact_accel_threshold) and self.impact_accel_threshold > 0.0):
+            raise ZuptError('impact_accel_threshold must be finite and > 0')
+        if not (math.isfinite(self.impact_holdoff) and self.impact_holdoff >= 0.0):
+            raise ZuptError('impact_holdoff must be finite and >= 0')
         if int(self.detector_window) < 1:
             raise ZuptError('detector_window must be at least 1 sample')
         if not (math.isfinite(self.alignment_duration) and self.alignment_duration >= 0.0):
@@ -185,6 +220,7 @@ class ZuptIns:
         self.zupt_updates = 0
         self.rejected_inputs = 0
         self._last_stance_position = np.zeros(3)
+        self._last_impact = -math.inf
 
     @property
     def aligned(self):
@@ -375,6 +411,8 @@ class ZuptIns:
         mean_force = 0.5 * (force_world + self._previous_force_world)
         self._previous_force_world = force_world
         acceleration = mean_force - np.array([0.0, 0.0, self._gravity])
+        if float(acceleration @ acceleration) > cfg.impact_accel_threshold ** 2:
+            self._last_impact = self._t
         previous = self._p.copy()
         self._p = self._p + self._v * dt + 0.5 * acceleration * dt * dt
         self._v = self._v + acceleration * dt
@@ -400,7 +438,9 @@ class ZuptIns:
         statistic = shoe_statistic(self._window_accel, np.array(self._window_gyro)
                                    - self._gyro_bias, self._gravity,
                                    cfg.detector_accel_stddev, cfg.detector_gyro_stddev)
-        return statistic < cfg.detector_threshold
+        # At heel strike the detector already passes while the foot still settles.
+        return (statistic < cfg.detector_threshold
+                and self._t - self._last_impact >= cfg.impact_holdoff)
 
     def _detect_standstill(self, t, gyro, stance):
         # Disjoint blocks, not a sliding window: each block is one independent measurement of
@@ -470,8 +510,15 @@ class ZuptIns:
         self._rejected_blocks = []
         return True
 
-    def _apply_update(self, residual, H, R):
-        error, P = kalman_update(np.zeros(self._dim), self._P, residual, R, H)
+    def _apply_update(self, residual, H, R, gain_mask=None):
+        if gain_mask is None:
+            error, P = kalman_update(np.zeros(self._dim), self._P, residual, R, H)
+        else:
+            # A chosen, not the optimal, gain: the Joseph form keeps the covariance right.
+            K = self._P @ H.T @ np.linalg.inv(H @ self._P @ H.T + R) * gain_mask
+            error = K @ residual
+            IKH = np.eye(self._dim) - K @ H
+            P = IKH @ self._P @ IKH.T + K @ R @ K.T
         self._P = 0.5 * (P + P.T)
         self._p = self._p + error[0:3]
         self._v = self._v + error[3:6]
@@ -486,5 +533,11 @@ class ZuptIns:
         H = np.zeros((3, self._dim))
         H[:, 3:6] = np.eye(3)
         R = np.eye(3) * self.config.zupt_noise ** 2
-        self._apply_update(-self._v, H, R)
+        mask = None
+        if not self.config.height_from_horizontal_zupt:
+            # The horizontal residual at a stance's start is mostly the foot settling, not
+            # tilt error: it must not move the height (module docstring).
+            mask = np.ones((self._dim, 3))
+            mask[2, 0:2] = 0.0
+        self._apply_update(-self._v, H, R, mask)
         self.zupt_updates += 1
