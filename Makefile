@@ -29,7 +29,14 @@ test: $(STAMP)
 lint: $(STAMP)
 	$(PY) -m pytest -q -p no:cacheprovider test/test_flake8.py test/test_pep257.py
 
-bench: $(STAMP)
+# The benchmarks compare against packages the library does not need (magcal, imucal, ...).
+BENCH_STAMP := $(VENV)/.bench-installed
+
+$(BENCH_STAMP): $(STAMP) bench/requirements-bench.txt
+	$(PY) -m pip install --quiet --disable-pip-version-check -r bench/requirements-bench.txt
+	touch $(BENCH_STAMP)
+
+bench: $(BENCH_STAMP)
 	$(PY) bench/run_all.py
 
 bags: $(STAMP)
