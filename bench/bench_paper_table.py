@@ -10,12 +10,15 @@ the 2D-compass walks: ``--scenarios compass_2d_walk --seeds 16 --no-known-step-l
 --calibration-params config/calibration_bodyguard.yaml --output
 bench/results/paper_table_compass.md``.
 
-Every walk is also evaluated with the dead reckoning's ``step_length`` set to that walker's
+Every walk is also evaluated with the wearer's leg length given to the dead reckoning
+(``leg_length``, which a user measures with a tape; the default 0.92 m is the simulated
+walkers' mean, and their legs spread +-8 %), and with ``step_length`` set to that walker's
 mean step (distance / heel strikes), as a user sets it after walking a measured distance
-(``--no-known-step-length`` skips it). The simulated walkers differ in speed and step
-frequency but not in how much the trunk bounces, so from the acceleration alone their step
-length is unobservable: on an open path its error is the error. The second table takes it
-out and leaves what the calibration and the heading contribute.
+(``--no-known-step-length`` skips both). The simulated trunk bounces as an inverted pendulum
+over the leg (``person_motion.trunk_bounce``), so the step length can be told from the
+acceleration and the cadence once the leg is known; on an open path a step-length error
+does not cancel. The last table takes it out and leaves what the calibration and the
+heading contribute.
 """
 import argparse
 from concurrent.futures import ProcessPoolExecutor
@@ -37,9 +40,10 @@ RESULTS = REPO_ROOT / 'bench' / 'results' / 'paper_table.md'
 
 def evaluate_one(job):
     """
-    Simulate one walk; return (scenario, seed, {variant: (error %, heading RMSE deg)}, known).
+    Simulate one walk; return (scenario, seed, {variant: (error %, heading RMSE deg)}, ...).
 
-    ``known`` is the same with the walker's mean step length given, or None when not asked.
+    Then the same with the walker's leg length given and with its mean step length given,
+    or two Nones when not asked.
     """
     from calib3d_ros.commands.evaluate import default_dead_reckoning_params, evaluate_bag
     from calib3d_ros.ros.simulated_bag import write_simulated_bag
@@ -56,15 +60,20 @@ def evaluate_one(job):
         write_simulated_bag(recording, bag)
         figures = _figures(evaluate_bag(bag, mode='pdr', with_truth=True,
                                         calibration_params=calibration_params))
-        known = None
+        known = []
         if known_step_length:
-            params = dict(default_dead_reckoning_params())
-            params['step_length'] = (recording.truth.path_length
-                                     / max(len(recording.truth.step_times), 1))
-            known = _figures(evaluate_bag(bag, mode='pdr', with_truth=True,
-                                          dead_reckoning_params=params,
-                                          calibration_params=calibration_params))
-    return scenario, seed, figures, known
+            truth = recording.truth
+            for name, value in (('leg_length', truth.extra['leg_length_m']),
+                                ('step_length',
+                                 truth.path_length / max(len(truth.step_times), 1))):
+                params = dict(default_dead_reckoning_params())
+                params[name] = value
+                known.append(_figures(evaluate_bag(bag, mode='pdr', with_truth=True,
+                                                   dead_reckoning_params=params,
+                                                   calibration_params=calibration_params)))
+        else:
+            known = [None, None]
+    return (scenario, seed, figures, *known)
 
 
 def _figures(report):
@@ -97,8 +106,8 @@ def main(argv=None):
     parser.add_argument('--workers', type=int, default=2)
     parser.add_argument('--known-step-length', action=argparse.BooleanOptionalAction,
                         default=True,
-                        help="also evaluate with each walker's mean step length given "
-                             '(default on; the README quotes both tables)')
+                        help="also evaluate with each walker's leg length and mean step "
+                             'length given (default on; the README quotes all tables)')
     parser.add_argument('--scenarios', default=','.join(SCENARIOS),
                         help='comma-separated simulation scenarios (default: the hip walks)')
     parser.add_argument('--calibration-params', default='', metavar='YAML',
@@ -136,13 +145,18 @@ def main(argv=None):
               '|---|---|' + '---|' * len(COLUMNS)]
     lines += header + _per_walk_rows(results, 2)
     if args.known_step_length:
-        lines += ['', "## With the walker's step length known", '',
-                  "The same walks with `step_length` set to each walker's mean step "
-                  '(distance / heel strikes), as after walking a measured distance once: '
-                  'what is left is the calibration and the heading.', '',
-                  '| variant | median error % | p95 error % | max error % | median heading '
-                  'RMSE deg | paper |', '|---|---|---|---|---|---|']
-        lines += _summary_rows(results, 3) + header + _per_walk_rows(results, 3)
+        for index, title, text in (
+                (3, "## With the wearer's leg length known",
+                 "The same walks with `leg_length` set to each walker's (the step length still "
+                 "estimated, from the trunk's rise and the cadence)."),
+                (4, "## With the walker's step length known",
+                 "The same walks with `step_length` set to each walker's mean step "
+                 '(distance / heel strikes), as after walking a measured distance once: '
+                 'what is left is the calibration and the heading.')):
+            lines += ['', title, '', text, '',
+                      '| variant | median error % | p95 error % | max error % | median heading '
+                      'RMSE deg | paper |', '|---|---|---|---|---|---|']
+            lines += _summary_rows(results, index) + header + _per_walk_rows(results, index)
     Path(args.output).write_text('\n'.join(lines) + '\n')
     print('\n'.join(lines))
     return 0
