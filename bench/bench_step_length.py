@@ -3,11 +3,13 @@ Benchmark: the step-length models on the simulated hip walks, steps alone (no he
 
 For each of the paper table's 21 hip walks (hip_walk_loop, hip_out_and_back, hip_open_path x
 seeds 1..7): the distance the detected steps add up to, against the walked distance, for
-Weinberg (K = 0.48), the pendulum with the default leg (0.92 m) and the pendulum with the
-walker's own leg. Once on the true specific force (the model and the detector alone) and
-once on the raw accelerometer (its scale error included: a hip walk cannot calibrate the
-vertical scale, because gravity is seen from one direction only). The walkers' legs spread
-+-8 % around 0.92 m, their speed +-8 % and their cadence +-4 %.
+Weinberg (K = 0.48, on ``|a|``), the pendulum with the default leg (0.92 m) and with the
+walker's own leg, on the vertical specific force as the dead reckoning gives it (here
+through the true attitude), and the latter on ``|a|`` alone. Once on the true specific force
+(the model and the detector alone) and once on the raw accelerometer (its scale error
+included: a hip walk cannot calibrate the vertical scale, because gravity is seen from one
+direction only). The walkers' legs spread +-8 % around 0.92 m, their speed +-8 % and their
+cadence +-4 %.
 
 Run: ``PYTHONPATH=. .venv/bin/python bench/bench_step_length.py`` (about a minute); writes
 bench/results/step_length.md, or ``--output FILE``.
@@ -17,13 +19,26 @@ from pathlib import Path
 import platform
 import time
 
-from calib3d_ros.navigation.step_detection import count_steps, StepDetectorConfig
+from calib3d_ros.navigation.step_detection import StepDetector, StepDetectorConfig
 from calib3d_ros.simulation.scenarios import simulate_scenario
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIOS = ('hip_walk_loop', 'hip_out_and_back', 'hip_open_path')
-MODELS = ('weinberg', 'pendulum, default leg', "pendulum, walker's leg")
+MODELS = ('weinberg', 'pendulum, default leg', "pendulum, walker's leg",
+          "pendulum, walker's leg, magnitude only")
+
+
+def walked_by_steps(t, accel, vertical, config):
+    """Return the distance the detected steps add up to (m)."""
+    detector = StepDetector(config)
+    distance = 0.0
+    for k in range(t.size):
+        step = detector.update(t[k], accel[k], vertical=None if vertical is None
+                               else vertical[k])
+        if step is not None:
+            distance += step.length
+    return distance
 
 
 def distance_errors(seeds):
@@ -33,13 +48,15 @@ def distance_errors(seeds):
         for seed in range(1, seeds + 1):
             recording = simulate_scenario(scenario, seed)
             truth = recording.truth
-            configs = (StepDetectorConfig(step_length_model='weinberg'), StepDetectorConfig(),
-                       StepDetectorConfig(leg_length=truth.extra['leg_length_m']))
+            own_leg = StepDetectorConfig(leg_length=truth.extra['leg_length_m'])
+            runs = ((StepDetectorConfig(step_length_model='weinberg'), False),
+                    (StepDetectorConfig(), True), (own_leg, True), (own_leg, False))
             for source, accel in (('true specific force', truth.specific_force_body),
                                   ('raw accelerometer', recording.accel)):
-                for model, config in zip(MODELS, configs):
-                    steps = count_steps(recording.imu_t, accel, config)
-                    distance = sum(step.length for step in steps)
+                vertical = truth.rotation.apply(accel)[:, 2]
+                for model, (config, use_vertical) in zip(MODELS, runs):
+                    distance = walked_by_steps(recording.imu_t, accel,
+                                               vertical if use_vertical else None, config)
                     errors.setdefault((source, model), []).append(
                         100.0 * (distance / truth.path_length - 1.0))
     return errors

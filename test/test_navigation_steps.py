@@ -71,6 +71,30 @@ def test_pendulum_length_inverts_the_trunk_rise_at_any_cadence(
         assert abs(np.median([s.length for s in weinberg[5:]]) / step_length - 1.0) > 0.03
 
 
+def test_vertical_range_leaves_the_sideways_sway_out():
+    # A trunk that also sways sideways once per stride: |a| picks up the sway's square at the
+    # step frequency, which fills the bounce's troughs; the vertical channel does not.
+    step_length, leg_length, frequency = 0.71, 0.92, 1.9
+    t, accel = _bounce_walk(step_length, leg_length, frequency)
+    accel[:, 1] = 0.02 * (np.pi * frequency) ** 2 * np.sin(np.pi * frequency * t)
+    config = StepDetectorConfig(leg_length=leg_length)
+    magnitude_only = StepDetector(config)
+    with_vertical = StepDetector(config)
+    lengths = {'magnitude': [], 'vertical': []}
+    for time, sample in zip(t, accel):
+        for key, detector, vertical in (('magnitude', magnitude_only, None),
+                                        ('vertical', with_vertical, sample[2])):
+            step = detector.update(time, sample, vertical=vertical)
+            if step is not None:
+                lengths[key].append(step.length)
+    assert len(lengths['magnitude']) == len(lengths['vertical'])
+    vertical_error = np.median(lengths['vertical'][5:]) / step_length - 1.0
+    magnitude_error = np.median(lengths['magnitude'][5:]) / step_length - 1.0
+    # Measured: +0.003 % and -0.28 % (the sway's square raises the troughs of |a|).
+    assert abs(vertical_error) < 0.001
+    assert magnitude_error < -0.002
+
+
 def test_pendulum_step_length_edges():
     assert pendulum_step_length(0.0, 0.5, 0.9, 3.0) == 0.0
     assert pendulum_step_length(4.0, 0.0, 0.9, 3.0) == 0.0

@@ -26,8 +26,10 @@ of the filtered acceleration (m/s^2) by one of two models:
   over the stance leg (``leg_length``), rising by h, and ``L = 2 c sqrt(2 l h - h^2)`` with
   their empirical c = 1.25. The rise is the range divided by the squared angular step
   frequency (a once-per-step sinusoid) and by the detector's own low-pass gain at that
-  frequency, so a faster cadence with the same bounce is a shorter step. The constant to set
-  per wearer is a length one can measure with a tape: greater trochanter to the floor.
+  frequency, so a faster cadence with the same bounce is a shorter step. The range is taken
+  from the vertical specific force when the caller knows the attitude (the dead reckoning
+  does), else from ``|a|``. The constant to set per wearer is a length one can measure with
+  a tape: greater trochanter to the floor.
 - ``weinberg`` (2002, Analog Devices AN-602): ``L = K * (a_max - a_min) ** 0.25`` with
   ``step_length_constant`` K; it sees the bounce but not the cadence.
 """
@@ -143,9 +145,10 @@ class StepDetector:
     def reset(self):
         """Forget the filter state and the step count."""
         self._t = None
-        self._stage1 = None
-        self._stage2 = None
-        self._baseline = None
+        self._magnitude = _Smoother()
+        self._vertical = _Smoother()
+        self._vertical_low = math.inf
+        self._vertical_high = -math.inf
         self._in_peak = False
         self._peak_value = -math.inf
         self._peak_time = None
@@ -160,7 +163,7 @@ class StepDetector:
     @property
     def filtered(self):
         """Return the current low-passed ``|a|`` minus its running mean (m/s^2)."""
-        return 0.0 if self._stage2 is None else self._stage2
+        return self._magnitude.value
 
     @property
     def cadence_interval(self):
@@ -169,8 +172,15 @@ class StepDetector:
             return TYPICAL_STEP_INTERVAL_S
         return sum(self._recent_intervals) / len(self._recent_intervals)
 
-    def update(self, t, accel):
-        """Feed one accelerometer sample (m/s^2); return the Step it completes, or None."""
+    def update(self, t, accel, vertical=None):
+        """
+        Feed one accelerometer sample (m/s^2); return the Step it completes, or None.
+
+        ``vertical``, the specific force along the world's up (m/s^2) when an attitude is
+        known, gives the step length its range: the trunk's rise is vertical, and ``|a|``
+        also sees the sideways sway (at the step frequency in ``|a|``, a -0.4 % step
+        length). Steps are detected on ``|a|`` either way.
+        """
         accel = np.asarray(accel, dtype=float)
         if not (math.isfinite(t) and np.all(np.isfinite(accel))):
             self.rejected_inputs += 1
@@ -179,30 +189,31 @@ class StepDetector:
             self.rejected_inputs += 1
             return None
         magnitude = math.sqrt(float(accel @ accel))
+        if vertical is None or not math.isfinite(vertical):
+            vertical = magnitude
         if self._t is None:
             self._t = t
-            self._baseline = magnitude
-            self._stage1 = self._stage2 = 0.0
+            self._magnitude.start(magnitude)
+            self._vertical.start(vertical)
             return None
         dt = min(t - self._t, 0.5)
         self._t = t
-        self._baseline += min(1.0, dt / self.config.baseline_time_constant) * (
-            magnitude - self._baseline)
-        value = magnitude - self._baseline
+        baseline_gain = min(1.0, dt / self.config.baseline_time_constant)
         alpha = 1.0 - math.exp(-2.0 * math.pi * self.config.cutoff_hz * dt)
-        self._stage1 += alpha * (value - self._stage1)
-        self._stage2 += alpha * (self._stage1 - self._stage2)
-        return self._detect(t, self._stage2)
+        rise = self._vertical.update(vertical, baseline_gain, alpha)
+        return self._detect(t, self._magnitude.update(magnitude, baseline_gain, alpha), rise)
 
-    def _detect(self, t, value):
+    def _detect(self, t, value, rise):
         cfg = self.config
         if not self._in_peak:
             self._valley_value = min(self._valley_value, value)
+            self._vertical_low = min(self._vertical_low, rise)
             if value > self._peak_threshold(t):
                 self._in_peak = True
                 self._peak_value = value
                 self._peak_time = t
             return None
+        self._vertical_high = max(self._vertical_high, rise)
         if value > self._peak_value:
             self._peak_value = value
             self._peak_time = t
@@ -211,7 +222,9 @@ class StepDetector:
         self._in_peak = False
         peak_time, peak_value, valley_value = self._peak_time, self._peak_value, \
             self._valley_value
+        vertical_range = self._vertical_high - self._vertical_low
         self._valley_value = value
+        self._vertical_low, self._vertical_high = rise, -math.inf
         if peak_time - self._last_step_time < cfg.min_step_interval:
             return None
         if not math.isfinite(valley_value):
@@ -226,7 +239,8 @@ class StepDetector:
         if cfg.step_length > 0.0:
             length = cfg.step_length
         elif cfg.step_length_model == 'pendulum':
-            length = pendulum_step_length(acceleration_range, self.cadence_interval,
+            length = pendulum_step_length(vertical_range if math.isfinite(vertical_range)
+                                          else acceleration_range, self.cadence_interval,
                                           cfg.leg_length, cfg.cutoff_hz)
         else:
             length = weinberg_step_length(acceleration_range, cfg.step_length_constant)
@@ -242,6 +256,26 @@ class StepDetector:
             if low * self._last_interval <= t - self._last_step_time <= high * self._last_interval:
                 return cfg.trailing_threshold * cfg.peak_threshold
         return cfg.peak_threshold
+
+
+class _Smoother:
+    """A signal minus its slow running mean, low-passed by two one-pole stages."""
+
+    __slots__ = ('baseline', 'stage1', 'value')
+
+    def __init__(self):
+        self.baseline = None
+        self.stage1 = self.value = 0.0
+
+    def start(self, sample):
+        self.baseline = sample
+        self.stage1 = self.value = 0.0
+
+    def update(self, sample, baseline_gain, alpha):
+        self.baseline += baseline_gain * (sample - self.baseline)
+        self.stage1 += alpha * (sample - self.baseline - self.stage1)
+        self.value += alpha * (self.stage1 - self.value)
+        return self.value
 
 
 def count_steps(t, accel, config=None):
