@@ -42,7 +42,9 @@ import numpy as np
 
 
 STEP_LENGTH_MODELS = ('pendulum', 'weinberg')
-# Zijlstra & Hof's factor for what the inverted pendulum leaves out (double support).
+# Zijlstra & Hof's factor for what the inverted pendulum leaves out (double support). The
+# simulator's walkers follow the same published figure (person_motion), kept apart on purpose:
+# this one is the estimator's assumption, that one the simulated truth.
 PENDULUM_STEP_FACTOR = 1.25
 # The cadence a first step of a walk is assumed to have (a walker's typical 1.9 Hz) until
 # the walk shows its own.

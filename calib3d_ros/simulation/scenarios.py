@@ -19,7 +19,7 @@ SEA_LEVEL_PRESSURE_PA = 101325.0
 PRESSURE_PA_PER_M = 12.0  # near sea level
 PRESSURE_NOISE_PA = 30.0  # LPS001DL ~0.3 mbar rms [U]
 # Adults' leg length (greater trochanter to floor) spreads by about 5 % (1-sigma) around
-# 0.92 m; +-8 % uniform has a 1-sigma of 4.6 %.
+# 0.92 m [U: an assumption, not a measured population]; +-8 % uniform has a 1-sigma of 4.6 %.
 LEG_LENGTH_SPREAD = 0.08
 
 
