@@ -3,12 +3,13 @@ Benchmark: what makes the raw (uncalibrated) hip walks so far off, one error sou
 
 The paper reports about 10 % of distance without calibration; the simulated hip walks give
 about 40 %. This runs the raw variant alone (``replay --variant raw --dead-reckoning``, the
-package's dead-reckoning parameters) on the paper table's 21 hip walks four times: as
+package's dead-reckoning parameters) on the paper table's 21 hip walks five times: as
 simulated; with the magnetometer's hard iron replaced by the one ST's iNEMO demo hard-codes
-for its board (3 / 13 / 0.2 uT, SENSORS.md); with the gyro's zero-rate offset taken out; and
-with both. Error = final horizontal position error as % of the walked distance.
+for its board (3 / 13 / 0.2 uT, SENSORS.md); with the gyro's zero-rate offset taken out; with
+both; and with that hard iron and the attitude filter's compass gates opened. Error = final
+horizontal position error as % of the walked distance.
 
-Run: ``PYTHONPATH=. .venv/bin/python bench/bench_raw_sources.py`` (about 8 minutes on two
+Run: ``PYTHONPATH=. .venv/bin/python bench/bench_raw_sources.py`` (about 6 minutes on two
 workers); writes bench/results/raw_sources.md, or ``--output FILE``.
 """
 import argparse
@@ -24,7 +25,12 @@ REPO = Path(__file__).resolve().parents[1]
 SCENARIOS = ('hip_walk_loop', 'hip_out_and_back', 'hip_open_path')
 INEMO_DEMO_HARD_IRON_T = np.array([3e-6, 13e-6, 0.2e-6])
 CASES = ('as simulated', "the iNEMO demo's hard iron", 'gyro zero-rate offset removed',
-         "the iNEMO demo's hard iron, gyro offset removed")
+         "the iNEMO demo's hard iron, gyro offset removed",
+         "the iNEMO demo's hard iron, compass gates open")
+# The attitude filter's disturbance gates, opened: an uncalibrated compass's magnitude and
+# inclination swing with the heading, so the gates reject most of it and the heading is the
+# raw gyro's.
+OPEN_GATES = {'mag_magnitude_gate': 1.0, 'mag_inclination_gate': 1.5}
 
 
 def raw_error(job):
@@ -41,11 +47,14 @@ def raw_error(job):
                          + INEMO_DEMO_HARD_IRON_T)
     if 'offset removed' in case:
         recording.gyro = recording.gyro - recording.true_calibration['gyro'].offset
+    params = dict(default_dead_reckoning_params())
+    if 'gates open' in case:
+        params['filter'] = dict(params.get('filter') or {}, **OPEN_GATES)
     with tempfile.TemporaryDirectory() as folder:
         bag = Path(folder) / 'walk'
         write_simulated_bag(recording, bag)
         result = replay_bag(bag, variant='raw', dead_reckoning=True, keep_messages=True,
-                            dead_reckoning_params=default_dead_reckoning_params())
+                            dead_reckoning_params=params)
     end = result.odom[-1].pose.pose.position
     truth = recording.truth.position
     travelled = truth[-1, :2] - truth[0, :2]
