@@ -20,8 +20,6 @@ import math
 
 import numpy as np
 
-_FLOAT64 = np.dtype(np.float64)
-
 
 class StaticDetector:
     """Decide per sample whether the sensor is quasi-static."""
@@ -106,8 +104,8 @@ class StaticDetector:
 
     def update(self, t, accel=None, gyro=None):
         """Add one sample (either may be None); return True when the sensor is static."""
-        return self.update_floats(t, None if accel is None else _float_values(accel),
-                                  None if gyro is None else _float_values(gyro))
+        return self.update_floats(t, None if accel is None else _floats(accel),
+                                  None if gyro is None else _floats(gyro))
 
     def update_floats(self, t, accel, gyro):
         """
@@ -202,23 +200,6 @@ class StaticDetector:
                                      default=self._stored_floor)
         if self._gyro_var < self._block_min:
             self._block_min = self._gyro_var
-
-
-def _float_values(vector):
-    """
-    Return a sample as an indexable sequence of its values as Python floats.
-
-    ``_floats`` written out for what the callers pass: a float64 vector, or 3 Python floats
-    in a tuple (the gyro calibrator) or a list (the online calibrator), used as they are
-    (the detector never changes them).
-    """
-    kind = type(vector)
-    if (kind is tuple or kind is list) and len(vector) == 3 and type(vector[0]) is float \
-            and type(vector[1]) is float and type(vector[2]) is float:
-        return vector
-    if kind is np.ndarray and vector.ndim == 1 and vector.dtype is _FLOAT64:
-        return vector.tolist()
-    return _floats(vector)
 
 
 def _floats(vector):
