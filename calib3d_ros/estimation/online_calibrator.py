@@ -229,12 +229,8 @@ class OnlineCalibrator:
         if self._frozen:
             return False
         estimate = self._estimate
-        # _calibrated() and the radius cached per estimate (_raw_radius), read in place.
-        is_calibrated = estimate.model != 'identity' and estimate.field > 0.0
-        radius = self._radius if is_calibrated and self._radius_of is estimate \
-            else self._raw_radius(values)
-        separation = self.config.min_separation * radius
-        if is_calibrated:
+        separation = self.config.min_separation * self._raw_radius(values)
+        if self._calibrated():
             calibrated = estimate.matrix @ (values - estimate.offset)
             # A tilt-compensated 2D reading swings with the tilt; its horizontal part not.
             magnitude = (self._dim == 2 and horizontal_magnitude(

@@ -588,7 +588,7 @@ class CalibrationProcessor:
         self.channels['mag'].calibrator.gravity_calibration = self.channels['accel'].applied
         # Only what is queued now: a learner slower than the input would otherwise never
         # leave this loop, and never refit.
-        # Bound once: nothing in this loop replaces a calibrator (that needs the lock).
+        # Bound once: nothing in this loop replaces a calibrator (only commands do).
         queue, leveler_update = self._queue, self._leveler.update
         accel_add, gyro_add, mag_add = (self.channels[sensor].calibrator.add_sample
                                         for sensor in ('accel', 'gyro', 'mag'))
