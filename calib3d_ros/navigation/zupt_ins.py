@@ -128,21 +128,17 @@ class ZuptConfig:
     def validate(self):
         """Raise ZuptError when a value is out of range."""
         for name in ('accel_bias_stddev', 'accel_bias_walk', 'gyro_bias_stddev',
-                     'gyro_bias_walk'):
+                     'gyro_bias_walk', 'impact_holdoff'):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ZuptError(f'{name} must be finite and >= 0, not {value}')
         for name in ('accel_noise_density', 'gyro_noise_density', 'zupt_noise',
                      'detector_threshold', 'detector_accel_stddev', 'detector_gyro_stddev',
                      'gravity', 'alignment_max_accel_stddev', 'zaru_noise', 'standstill_window',
-                     'standstill_gyro_rms', 'standstill_gate'):
+                     'standstill_gyro_rms', 'standstill_gate', 'impact_accel_threshold'):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ZuptError(f'{name} must be finite and > 0, not {value}')
-        if not (math.isfinite(self.impact_accel_threshold) and self.impact_accel_threshold > 0.0):
-            raise ZuptError('impact_accel_threshold must be finite and > 0')
-        if not (math.isfinite(self.impact_holdoff) and self.impact_holdoff >= 0.0):
-            raise ZuptError('impact_holdoff must be finite and >= 0')
         if int(self.detector_window) < 1:
             raise ZuptError('detector_window must be at least 1 sample')
         if not (math.isfinite(self.alignment_duration) and self.alignment_duration >= 0.0):
