@@ -19,7 +19,7 @@ from pathlib import Path
 import platform
 import time
 
-from calib3d_ros.navigation.step_detection import StepDetector, StepDetectorConfig
+from calib3d_ros.navigation.step_detection import count_steps, StepDetectorConfig
 from calib3d_ros.simulation.scenarios import simulate_scenario
 import numpy as np
 
@@ -27,18 +27,6 @@ REPO = Path(__file__).resolve().parents[1]
 SCENARIOS = ('hip_walk_loop', 'hip_out_and_back', 'hip_open_path')
 MODELS = ('weinberg', 'pendulum, default leg', "pendulum, walker's leg",
           "pendulum, walker's leg, magnitude only")
-
-
-def walked_by_steps(t, accel, vertical, config):
-    """Return the distance the detected steps add up to (m)."""
-    detector = StepDetector(config)
-    distance = 0.0
-    for k in range(t.size):
-        step = detector.update(t[k], accel[k], vertical=None if vertical is None
-                               else vertical[k])
-        if step is not None:
-            distance += step.length
-    return distance
 
 
 def distance_errors(seeds):
@@ -55,8 +43,9 @@ def distance_errors(seeds):
                                   ('raw accelerometer', recording.accel)):
                 vertical = truth.rotation.apply(accel)[:, 2]
                 for model, (config, use_vertical) in zip(MODELS, runs):
-                    distance = walked_by_steps(recording.imu_t, accel,
-                                               vertical if use_vertical else None, config)
+                    steps = count_steps(recording.imu_t, accel, config,
+                                        vertical if use_vertical else None)
+                    distance = sum(step.length for step in steps)
                     errors.setdefault((source, model), []).append(
                         100.0 * (distance / truth.path_length - 1.0))
     return errors

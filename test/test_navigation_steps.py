@@ -78,15 +78,8 @@ def test_vertical_range_leaves_the_sideways_sway_out():
     t, accel = _bounce_walk(step_length, leg_length, frequency)
     accel[:, 1] = 0.02 * (np.pi * frequency) ** 2 * np.sin(np.pi * frequency * t)
     config = StepDetectorConfig(leg_length=leg_length)
-    magnitude_only = StepDetector(config)
-    with_vertical = StepDetector(config)
-    lengths = {'magnitude': [], 'vertical': []}
-    for time, sample in zip(t, accel):
-        for key, detector, vertical in (('magnitude', magnitude_only, None),
-                                        ('vertical', with_vertical, sample[2])):
-            step = detector.update(time, sample, vertical=vertical)
-            if step is not None:
-                lengths[key].append(step.length)
+    lengths = {key: [step.length for step in count_steps(t, accel, config, vertical)]
+               for key, vertical in (('magnitude', None), ('vertical', accel[:, 2]))}
     assert len(lengths['magnitude']) == len(lengths['vertical'])
     vertical_error = np.median(lengths['vertical'][5:]) / step_length - 1.0
     magnitude_error = np.median(lengths['magnitude'][5:]) / step_length - 1.0

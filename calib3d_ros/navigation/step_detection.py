@@ -280,12 +280,18 @@ class _Smoother:
         return self.value
 
 
-def count_steps(t, accel, config=None):
-    """Return the Steps detected in a whole recording (``t`` (N,), ``accel`` (N, 3))."""
+def count_steps(t, accel, config=None, vertical=None):
+    """
+    Return the Steps detected in a whole recording (``t`` (N,), ``accel`` (N, 3)).
+
+    ``vertical`` (N,), the specific force along the world's up, is ``update``'s.
+    """
     detector = StepDetector(config)
+    times, samples = np.asarray(t, dtype=float), np.asarray(accel, dtype=float)
+    verticals = [None] * len(times) if vertical is None else np.asarray(vertical, float).tolist()
     steps = []
-    for time, sample in zip(np.asarray(t, dtype=float), np.asarray(accel, dtype=float)):
-        step = detector.update(time, sample)
+    for time, sample, up in zip(times, samples, verticals):
+        step = detector.update(time, sample, vertical=up)
         if step is not None:
             steps.append(step)
     return steps
