@@ -6,7 +6,7 @@ Writes bench/results/node.md with, measured in one run:
 1. Processor time per message at 1 kHz IMU + 100 Hz magnetometer while refits run, in
    the replay's inline mode (refits on the message path) and in the node's background
    mode (refits in the learner process, messages paced in real time, the node's 20 Hz
-   exchange with the learner between messages as its timer does it).
+   exchange with the learner between messages, as the node does it after a publish).
 2. End-to-end over DDS: ``calibration_node`` in its own process between a 1 kHz / 100 Hz
    publisher and a subscriber in this process; the subscriber also takes the raw topic
    straight from the publisher, so the node's added latency is the difference of the two
@@ -85,6 +85,13 @@ def message_for(kind, t, values):
     return node_stream.mag_message(t, values)
 
 
+def fits_tried(processor):
+    """Return the fits accepted and rejected so far over all sensors."""
+    return sum(processor.learning_counts(sensor)['fits_accepted']
+               + processor.learning_counts(sensor)['fits_rejected']
+               for sensor in processor.channels)
+
+
 def bench_processor_inline(duration_s=60.0):
     """Time every on_imu / on_mag call with refits inline (the replay's mode)."""
     processor = CalibrationProcessor({'calibration_file': ''})
@@ -95,10 +102,7 @@ def bench_processor_inline(duration_s=60.0):
         started = time.perf_counter()
         (processor.on_imu if kind == 'imu' else processor.on_mag)(msg)
         durations[kind].append(time.perf_counter() - started)
-    fits = sum(processor.learning_counts(sensor)['fits_accepted']
-               + processor.learning_counts(sensor)['fits_rejected']
-               for sensor in processor.channels)
-    return durations, fits
+    return durations, fits_tried(processor)
 
 
 def bench_processor_background(duration_s=20.0):
@@ -112,7 +116,7 @@ def bench_processor_background(duration_s=20.0):
     exchanged = start
     try:
         for kind, t, msg in messages:
-            # The node's timer: samples to the learner process, accepted fits back.
+            # As the node after a publish: samples to the learner, accepted fits back.
             if time.perf_counter() - exchanged >= LEARNER_EXCHANGE_PERIOD_S:
                 processor.exchange_with_learner()
                 exchanged = time.perf_counter()
@@ -126,10 +130,7 @@ def bench_processor_background(duration_s=20.0):
             durations[kind].append(time.perf_counter() - began)
     finally:
         processor.close()
-    fits = sum(processor.learning_counts(sensor)['fits_accepted']
-               + processor.learning_counts(sensor)['fits_rejected']
-               for sensor in processor.channels)
-    return durations, fits, late / len(messages)
+    return durations, fits_tried(processor), late / len(messages)
 
 
 DDS_PATHS = ('direct', 'relay', 'node')
