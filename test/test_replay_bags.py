@@ -5,17 +5,12 @@ Synthetic bags are written from the known-truth stream of test_node_stream.py; e
 found in bags/ is replayed too (none there: those tests skip).
 """
 import math
-import os
 from pathlib import Path
-import signal
 
 from calib3d_ros.__main__ import main as cli_main
-from calib3d_ros.ros import learner_process
 from calib3d_ros.ros.bag_replay import (
-    LEARNERS, parse_parameters_file, replay_bag, ReplayError, VARIANTS)
-from calib3d_ros.ros.calibration_processor import CalibrationProcessor
+    parse_parameters_file, replay_bag, ReplayError, VARIANTS)
 from calib3d_ros.ros.conversions import stamp_to_nanoseconds
-from calib3d_ros.ros.learner_process import LearnerLostError, prestart_lockstep_learner
 from calib3d_ros.storage.bags import BagWriter, read_bag, type_name, TYPESTORE
 import numpy as np
 import pytest
@@ -124,58 +119,6 @@ def test_replay_twice_gives_identical_bytes(tmp_path):
         assert replay_bag(path, output, params=FAST_PARAMS, keep_messages=False).complete
     assert _bag_records(outputs[0]) == _bag_records(outputs[1])
     assert (outputs[0] / 'out.mcap').read_bytes() == (outputs[1] / 'out.mcap').read_bytes()
-
-
-def test_the_learner_process_and_inline_learning_write_the_same_bytes(tmp_path):
-    # The process learns while the replay calibrates; the answers still land at the same
-    # messages, so the bag is the same to the bit. One-off checks a command (the freeze)
-    # in its place between the batches.
-    path = write_mcap(tmp_path / 'in', _stream_items(seed=39, duration_s=30.0)[1])
-    for variant in ('continuous', 'one-off'):
-        outputs = {}
-        for learner in LEARNERS:
-            output = tmp_path / f'{variant}-{learner}' / 'out'
-            output.parent.mkdir()
-            result = replay_bag(path, output, params=FAST_PARAMS, keep_messages=False,
-                                variant=variant, one_off_duration_s=15.0, learner=learner)
-            assert result.complete
-            outputs[learner] = (_bag_records(output), result.states)
-        assert outputs['process'] == outputs['inline']
-        assert outputs['inline'][1]['mag'] == ('converged' if variant == 'continuous'
-                                               else 'frozen')
-    with pytest.raises(ReplayError, match='learner'):
-        replay_bag(path, learner='thread')
-
-
-def test_a_replay_leaves_its_learner_ready_for_the_next(tmp_path):
-    path = write_mcap(tmp_path / 'in', _stream_items(seed=41, duration_s=5.0)[1])
-    prestart_lockstep_learner()
-    idle = learner_process._idle_lockstep_child
-    assert replay_bag(path, params=FAST_PARAMS).complete
-    # The same child, idle again: its imports are not paid twice.
-    assert learner_process._idle_lockstep_child is idle and idle.alive()
-    # One that died while idle is replaced, not used.
-    idle.kill()
-    assert replay_bag(path, params=FAST_PARAMS).complete
-    assert learner_process._idle_lockstep_child is not idle
-    assert learner_process._idle_lockstep_child.alive()
-
-
-def test_a_learner_process_lost_mid_replay_is_an_error_not_a_hang():
-    processor = CalibrationProcessor(FAST_PARAMS | {'calibration_file': ''},
-                                     lockstep='process', learn_batch=4)
-    child = processor._lockstep_learner._child
-    os.kill(child.pid, signal.SIGKILL)
-    child._process.wait(timeout=10)
-    stream, items = _stream_items(seed=42, duration_s=2.0)
-    with pytest.raises(LearnerLostError, match='ended'):
-        for topic, msg in items:
-            if topic == TOPICS['imu']:
-                processor.on_imu(msg)
-            else:
-                processor.on_mag(msg)
-    with pytest.raises(LearnerLostError):
-        processor.close()
 
 
 def test_kept_messages_do_not_change_the_bytes(tmp_path):

@@ -305,9 +305,6 @@ def add_arguments(parser):
 
 def run(args):
     """Run the evaluation; return the exit code."""
-    from calib3d_ros.ros.learner_process import prestart_lockstep_learner
-    # One learner child, started while this process imports, serves every variant's replay.
-    prestart_lockstep_learner()
     try:
         params = _load_params(args.params) if args.params else None
     except UnknownParameterError as error:

@@ -29,9 +29,6 @@ def add_arguments(parser):
                              'or raw (no calibration applied)')
     parser.add_argument('--one-off-duration', type=float, default=60.0, metavar='S',
                         help='seconds of bag time to adapt before freezing (one-off)')
-    parser.add_argument('--learner', choices=('process', 'inline'), default='process',
-                        help='learn in a child process beside the replay (default, faster '
-                             'with two cores) or inline in this one; the outputs are the same')
 
 
 def run(args):
@@ -41,9 +38,6 @@ def run(args):
     2: the parameter file names a parameter or node that does not exist (a usage error,
     like a misspelt option); 1: anything else that stops the replay.
     """
-    from calib3d_ros.ros.learner_process import prestart_lockstep_learner
-    # The learner child imports while this process does: neither waits for the other.
-    prestart_lockstep_learner()
     from calib3d_ros.ros.bag_replay import (
         parse_parameters_file, replay_bag, ReplayError, UnknownParameterError)
     try:
@@ -57,8 +51,7 @@ def run(args):
     try:
         result = replay_bag(args.input_bag, args.output, params=params,
                             dead_reckoning=args.dead_reckoning, variant=args.variant,
-                            one_off_duration_s=args.one_off_duration, keep_messages=False,
-                            learner=args.learner)
+                            one_off_duration_s=args.one_off_duration, keep_messages=False)
     except ReplayError as error:
         print(f'replay: {error}', file=sys.stderr)
         return 1

@@ -20,7 +20,6 @@ from calib3d_ros.ros.cdr_messages import (
     calibrate_imu_cdr, calibrate_mag_cdr, deterministic_cdr, diagnostics_cdr,
     DIAGNOSTICS_TYPE, IMU_TYPE, MAG_TYPE)
 from calib3d_ros.ros.conversions import nanoseconds_to_stamp
-from calib3d_ros.ros.learner_process import LearnerLostError
 from calib3d_ros.storage.bags import (
     BagError, BagWriter, list_topics, open_bag_reader, reader_topics, type_name,
     TYPESTORE)
@@ -39,11 +38,9 @@ CALIBRATION_NODE = 'calibration_node'
 # A section whose last name is this similar to calibration_node is taken for a typo of it,
 # not for another node's section (dead_reckoning_node scores 0.51, calibration_nodee 0.97).
 _SECTION_TYPO_RATIO = 0.8
-# A replay hands its queued samples to the lockstep learner in batches of this many (an
-# IMU message queues two): what the learner accepts applies from the next batch on, so the
-# calibration lags by at most two batches (about 0.25 s at 1 kHz), as it lags in the node.
-REPLAY_LEARN_BATCH = 256
-LEARNERS = ('process', 'inline')
+# In a replay the queued samples are learned in batches of this many messages: the
+# calibration applied lags by at most this many samples, and the replay runs faster.
+REPLAY_LEARN_BATCH = 16
 
 
 class ReplayError(Exception):
@@ -210,7 +207,7 @@ def _pick(topics, suffix, msgtype):
 
 def replay_bag(input_bag, output_bag=None, params=None, dead_reckoning=False,
                variant='continuous', one_off_duration_s=60.0, keep_messages=True,
-               dead_reckoning_params=None, initial_calibration=None, learner='process'):
+               dead_reckoning_params=None, initial_calibration=None):
     """
     Run the calibration over a bag and return a ReplayResult.
 
@@ -219,15 +216,11 @@ def replay_bag(input_bag, output_bag=None, params=None, dead_reckoning=False,
     from a known calibration instead of identity. ``variant``: 'continuous' adapts all the
     time, 'one-off' adapts for the first ``one_off_duration_s`` of bag time then freezes,
     'raw' applies no calibration (input screened for bad values, then passed through).
-    ``learner`` 'process' learns in a child process beside the replay (faster on two
-    cores), 'inline' in this one: the outputs are the same to the bit.
     A bag that breaks part-way is processed up to the break: ``result.error`` says why.
     Raise ReplayError when the replay cannot start.
     """
     if variant not in VARIANTS:
         raise ReplayError(f'variant must be one of {VARIANTS}, not {variant!r}')
-    if learner not in LEARNERS:
-        raise ReplayError(f'learner must be one of {LEARNERS}, not {learner!r}')
     try:
         # Opened once for the topics and the messages (an open parses the metadata and
         # the message definitions: 20-40 ms, a twentieth of a short bag's replay).
@@ -237,16 +230,14 @@ def replay_bag(input_bag, output_bag=None, params=None, dead_reckoning=False,
     try:
         return _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, variant,
                               one_off_duration_s, keep_messages, dead_reckoning_params,
-                              initial_calibration, learner)
-    except LearnerLostError as error:
-        raise ReplayError(str(error)) from None
+                              initial_calibration)
     finally:
         reader.close()
 
 
 def _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, variant,
                    one_off_duration_s, keep_messages, dead_reckoning_params,
-                   initial_calibration, learner):
+                   initial_calibration):
     """Do ``replay_bag`` on the bag's open AnyReader ``reader``."""
     imu_topic, mag_topic = _raw_topics(reader_topics(reader))
     if imu_topic is None and mag_topic is None:
@@ -258,12 +249,10 @@ def _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, varian
         for sensor in ('accel', 'gyro', 'mag'):
             processor_params[sensor] = dict(processor_params.get(sensor) or {}, enabled=False)
     try:
-        processor = CalibrationProcessor(processor_params, lockstep=learner,
+        processor = CalibrationProcessor(processor_params, background=False,
                                          learn_batch=REPLAY_LEARN_BATCH)
     except ValueError as error:
         raise ReplayError(f'parameters: {error}') from None
-    except OSError as error:
-        raise ReplayError(f'cannot start the learner process: {error}') from None
     if initial_calibration:
         processor.load(initial_calibration)
     navigator = _make_dead_reckoning(dead_reckoning_params) if dead_reckoning else None
@@ -365,18 +354,16 @@ def _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, varian
     except BagError as error:
         result.error = str(error)
     finally:
-        try:
-            processor.close()
-        finally:
-            if last_ns is not None:
-                emit_diagnostics(last_ns)
-            if writer is not None:
-                writer.__exit__(None, None, None)
+        processor.close()
+        if last_ns is not None:
+            emit_diagnostics(last_ns)
+        if writer is not None:
+            writer.__exit__(None, None, None)
     result.wall_time_s = time.perf_counter() - started
     result.bag_duration_s = (last_ns - first_ns) * 1e-9 if first_ns is not None else 0.0
     result.estimates = processor.estimates()
-    result.states = {sensor: processor.learning_counts(sensor)['state']
-                     for sensor in processor.channels}
+    result.states = {sensor: channel.calibrator.state
+                     for sensor, channel in processor.channels.items()}
     counts['skipped'] = {sensor: {k: v for k, v in channel.skipped.items() if v}
                          for sensor, channel in processor.channels.items()}
     result.counts = counts

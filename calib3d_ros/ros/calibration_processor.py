@@ -8,13 +8,11 @@ both drive it, so a bag replay runs exactly the code that runs on the robot.
 
 Learning is kept off the message path: a message is calibrated with the current snapshot
 of the accepted estimates and its raw sample is queued for the calibrators. With
-``background=False`` (tests) the queue is drained right after each message, which
+``background=False`` (replay, tests) the queue is drained right after each message, which
 is deterministic; with ``background=True`` (the live node) the queue goes in batches to a
 learner process (learner_process), whose accepted estimates come back and are applied
 from then on, so neither a refit nor the interpreter lock delays a message. There the
-channels' calibrators only apply: they are loaded with what the learner accepts. A replay
-uses ``lockstep``: the same learner, answering batch by batch, its answer to a batch applied
-when the next goes, so that it learns while the replay calibrates and stays deterministic.
+channels' calibrators only apply: they are loaded with what the learner accepts.
 
 Each magnetometer sample is queued with an up direction: for a 3D magnetometer the
 averaged specific force (gravity_alignment.UpTracker, for the band's tilt); for a 2D
@@ -37,7 +35,7 @@ from calib3d_ros.estimation.turn_axis_leveling import TurnAxisLeveler
 from calib3d_ros.ros.conversions import (
     covariance_to_matrix, make_imu, make_magnetic_field, stamp_to_seconds,
     vector3_to_array)
-from calib3d_ros.ros.learner_process import LearnerProcess, LockstepLearner
+from calib3d_ros.ros.learner_process import LearnerProcess
 from calib3d_ros.storage.calibration_file import (
     CalibrationFileError, load_calibration, save_calibration)
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -79,9 +77,6 @@ LEARNER_SEND_FROM_MESSAGE_PATH = 2000
 LEARNER_RESTART_INTERVAL_S = 5.0
 # How long ``flush`` (the ~/save service) waits for the learner to catch up.
 LEARNER_SYNC_TIMEOUT_S = 5.0
-# Lockstep: the answer to a batch is applied when the next one is handed over, so the
-# learner works on one batch while the message path calibrates the next.
-LOCKSTEP_BATCHES_AHEAD = 1
 _F8 = np.dtype('<f8')
 
 
@@ -279,17 +274,14 @@ class CalibrationProcessor:
     """
 
     def __init__(self, params=None, background=False, api=None, load_file=True,
-                 learn_batch=1, learner_side=False, lockstep=None):
+                 learn_batch=1, learner_side=False):
         """
         Build the calibrators, load the calibration file and start the learner if asked.
 
         Without the learner process, queued samples are learned every ``learn_batch``
         messages (1: after each message); larger batches make an offline replay faster and
         stay deterministic. ``learner_side`` is the learner process's own processor: it
-        reports what it accepts instead of applying it to messages. ``lockstep`` ('process'
-        or 'inline', implies ``background``) hands every ``learn_batch`` queued samples to a
-        LockstepLearner and applies its answer to a batch when the next batch goes: in a
-        child process, or here with the same outputs.
+        reports what it accepts instead of applying it to messages.
         """
         self._api = api or load_calibrator_api()
         self._learn_batch = max(1, int(learn_batch))
@@ -340,11 +332,7 @@ class CalibrationProcessor:
                 sensor, settings, config, self._new_calibrator(sensor, config, None))
             if sensor in initial:
                 self._load_into(self.channels[sensor], initial[sensor])
-        if lockstep not in (None, 'process', 'inline'):
-            raise ValueError(f"lockstep must be None, 'process' or 'inline', not {lockstep!r}")
-        self._lockstep = lockstep
-        self._lockstep_learner = None
-        self._background = bool(background) or lockstep is not None
+        self._background = bool(background)
         if self._background:
             self._start_learner()
 
@@ -586,9 +574,6 @@ class CalibrationProcessor:
         if not self._background:
             if len(self._queue) >= self._learn_batch:
                 self._drain()
-        elif self._lockstep_learner is not None:
-            if len(self._queue) >= self._learn_batch:
-                self._hand_over(LOCKSTEP_BATCHES_AHEAD)
         elif len(self._queue) >= LEARNER_SEND_FROM_MESSAGE_PATH:
             self.exchange_with_learner()
 
@@ -673,9 +658,6 @@ class CalibrationProcessor:
         Return True when all of it was learned (False: the learner process did not answer
         within LEARNER_SYNC_TIMEOUT_S or is being started again).
         """
-        if self._lockstep_learner is not None:
-            self._hand_over(0)
-            return True
         if self._background:
             return self._sync_learner()
         self._drain()
@@ -685,13 +667,6 @@ class CalibrationProcessor:
         """Stop the learner process (if any) after it has learned what is queued."""
         if not self._background:
             self.drain_guarded()
-            return
-        if self._lockstep_learner is not None:
-            # Statuses stay the learner's last (background stays set): the calibrators here
-            # only applied, and know nothing of the learning.
-            self._hand_over(0)
-            learner, self._lockstep_learner = self._lockstep_learner, None
-            learner.stop()
             return
         if self._learner is not None:
             self._sync_learner()
@@ -709,14 +684,9 @@ class CalibrationProcessor:
         self._learner_started_s = time.monotonic()
         estimates = {sensor: channel.applied for sensor, channel in self.channels.items()
                      if channel.applied.model != 'identity' and channel.applied.accepted}
-        init = ('init', self._learner_params, self._api, estimates, self._frozen,
-                dict(self._epochs))
-        if self._lockstep is not None:
-            # No fallback: a replay that cannot start its learner says so (OSError).
-            self._lockstep_learner = LockstepLearner(init, in_process=self._lockstep == 'inline')
-            return
         try:
-            self._learner = LearnerProcess(init)
+            self._learner = LearnerProcess(('init', self._learner_params, self._api, estimates,
+                                            self._frozen, dict(self._epochs)))
         except OSError as error:
             self._learner = None
             self.learning_errors += 1
@@ -727,11 +697,8 @@ class CalibrationProcessor:
         Apply what the learner process sent; send it what is queued, as far as it can take.
 
         The node calls it every 50 ms right after a message went out, so that pickling and
-        the socket delay no message; without the learner process (or in lockstep, where the
-        message path exchanges) it does nothing.
+        the socket delay no message; without the learner process it does nothing.
         """
-        if self._lockstep is not None:
-            return
         learner = self._learner
         if learner is None:
             if self._background and time.monotonic() - self._learner_started_s \
@@ -754,16 +721,6 @@ class CalibrationProcessor:
                 return False
         return True
 
-    def _hand_over(self, batches_ahead):
-        """Lockstep: hand the queue over as one batch; apply all but ``batches_ahead`` answers."""
-        learner = self._lockstep_learner
-        if self._queue:
-            items = list(self._queue)
-            self._queue.clear()
-            learner.send(('samples', items))
-        while learner.unanswered > batches_ahead:
-            self._take_learner_message(learner.take_reply())
-
     def _take_portable_batch(self):
         queue = self._queue
         return [queue.popleft() for _ in range(min(LEARNER_BATCH, len(queue)))]
@@ -776,10 +733,6 @@ class CalibrationProcessor:
     def _tell_learner(self, kind, *args):
         # Samples queued before a command are learned before it, as inline, as far as the
         # in-flight bound lets them go now (a learner far behind learns the rest after it).
-        if self._lockstep_learner is not None:
-            self._hand_over(LOCKSTEP_BATCHES_AHEAD)
-            self._lockstep_learner.send((kind,) + args)
-            return
         if self._learner is None or not self._send_queued():
             return
         if not self._learner.send((kind,) + args):

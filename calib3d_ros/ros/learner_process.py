@@ -14,18 +14,9 @@ child drains each batch through the same ``CalibrationProcessor._drain`` as repl
 sends back what ``_publish_accepted`` saw, status snapshots, error counts and an
 acknowledgement per batch. Messages are tuples, pickled by ``multiprocessing.connection``.
 
-A replay runs the same learner in lockstep (``LockstepLearner``): the child answers every
-batch on its own, in order, at normal priority, and the parent applies the answer to batch k
-when it hands over batch k + 1. The parent calibrates while the child learns, and every
-accepted fit still takes effect at the same message, whatever either process's timing, so
-the output stays deterministic. ``in_process`` runs the very same steps in the parent: the
-same answers at the same points (a test compares the two).
-
 The child is started with ``python -m calib3d_ros.ros.learner_process FD`` rather than by
 ``multiprocessing``: a spawned child would import the node's own ``__main__`` (rclpy and
-the message packages) and a forked one would inherit the middleware's threads. Its imports
-take most of a second, so ``prestart_lockstep_learner`` starts one ahead (the replay command
-does so before its own imports) and a finished replay leaves its child idle for the next.
+the message packages) and a forked one would inherit the middleware's threads.
 """
 from collections import deque
 from multiprocessing.connection import Connection
@@ -45,24 +36,13 @@ MAX_BATCHES_IN_FLIGHT = 8
 # about 0.2 ms of p99 in alternating rounds.
 LEARNER_NICE = 19
 STOP_TIMEOUT_S = 5.0
-# A lockstep child that has not answered a batch for this long is taken for hung: a batch is
-# milliseconds of work, a refit well under a second.
-LOCKSTEP_REPLY_TIMEOUT_S = 60.0
-
-
-class LearnerLostError(RuntimeError):
-    """The lockstep learner child ended or stopped answering: a replay cannot go on."""
 
 
 class LearnerProcess:
     """Parent-side handle of the learner child: start, send, receive, stop."""
 
-    def __init__(self, init_message=None):
-        """
-        Start the child and hand it ``init_message`` (its parameters and estimates).
-
-        Without one the child waits, its imports done, until ``send`` gives it one.
-        """
+    def __init__(self, init_message):
+        """Start the child and hand it ``init_message`` (its parameters and estimates)."""
         parent_socket, child_socket = socket.socketpair()
         env = dict(os.environ)
         # The child imports what this interpreter can import (tests put test/ on the path).
@@ -80,8 +60,7 @@ class LearnerProcess:
         self._readable = select.poll()
         self._readable.register(self._connection.fileno(), select.POLLIN)
         self._in_flight = deque()
-        if init_message is not None:
-            self.send(init_message)
+        self.send(init_message)
 
     @property
     def pid(self):
@@ -177,66 +156,13 @@ def _lower_priority():
         pass
 
 
-def new_learner(params, api, estimates, frozen, epochs):
-    """Return the learner side's CalibrationProcessor for an ``init`` message's contents."""
+def serve(connection):
+    """Run the learner on ``connection`` until told to stop or the parent goes away."""
     from calib3d_ros.ros.calibration_processor import CalibrationProcessor
+    _, params, api, estimates, frozen, epochs = connection.recv()
     learner = CalibrationProcessor(params, background=False, api=api, load_file=False,
                                    learner_side=True)
     learner.start_learning(estimates, frozen, epochs)
-    return learner
-
-
-def lockstep_reply(learner, message):
-    """Run one lockstep message on ``learner``: a batch gets its report, a command none."""
-    kind = message[0]
-    if kind == 'samples':
-        learner.queue_portable(message[1])
-        learner.drain_guarded()
-        return ('results', 1) + learner.take_learner_report()
-    learner.learner_command(kind, *message[1:])
-    return None
-
-
-def serve(connection):
-    """
-    Run learner sessions on ``connection`` until told to stop or the parent goes away.
-
-    A session starts with an ``init`` message; one with the lockstep flag set (a replay's)
-    is followed by the next session after its ``stop``, any other is the node's and the last.
-    """
-    # Imported before the first message, so that a child started ahead is ready at once.
-    from calib3d_ros.ros.calibration_processor import load_calibrator_api
-    load_calibrator_api()
-    while True:
-        try:
-            init = connection.recv()
-        except (EOFError, OSError):
-            return
-        learner = new_learner(*init[1:6])
-        if not (len(init) > 6 and init[6]):
-            _lower_priority()
-            _serve_node(connection, learner)
-            return
-        if not _serve_lockstep(connection, learner):
-            return
-
-
-def _serve_lockstep(connection, learner):
-    """Answer each message on its own, in order; True after ``stop``, False at the end."""
-    while True:
-        try:
-            message = connection.recv()
-            if message[0] == 'stop':
-                connection.send(('stopped',))
-                return True
-            reply = lockstep_reply(learner, message)
-            if reply is not None:
-                connection.send(reply)
-        except (EOFError, OSError):
-            return False
-
-
-def _serve_node(connection, learner):
     while True:
         try:
             messages = [connection.recv()]
@@ -273,122 +199,12 @@ def _serve_node(connection, learner):
             return
 
 
-_idle_lockstep_child = None
-
-
-def prestart_lockstep_learner():
-    """Start a lockstep child now (if none waits) so that the next replay finds it ready."""
-    global _idle_lockstep_child
-    if _idle_lockstep_child is None or not _idle_lockstep_child.alive():
-        try:
-            _idle_lockstep_child = LearnerProcess()
-        except OSError:
-            _idle_lockstep_child = None
-
-
-def _take_idle_lockstep_child():
-    global _idle_lockstep_child
-    child, _idle_lockstep_child = _idle_lockstep_child, None
-    if child is not None and child.alive():
-        return child
-    return LearnerProcess()
-
-
-def _keep_idle_lockstep_child(child):
-    global _idle_lockstep_child
-    if _idle_lockstep_child is None:
-        _idle_lockstep_child = child
-    else:
-        child.kill()
-
-
-class LockstepLearner:
-    """
-    A learner that answers every batch, in order: what keeps a replay deterministic.
-
-    ``send`` hands over batches (``('samples', items)``) and commands in order;
-    ``take_reply`` returns the report of the oldest batch not taken yet, waiting for the
-    child if need be. With ``in_process`` the learner runs here, step for step the same.
-    Raise LearnerLostError when the child ends or stops answering.
-    """
-
-    def __init__(self, init_message, in_process=False):
-        """Start (or take the idle) child and hand it ``init_message`` with the lockstep flag."""
-        self._replies = deque()
-        self._unanswered = 0
-        self._child = None
-        self._learner = None
-        if in_process:
-            self._learner = new_learner(*init_message[1:6])
-            return
-        self._child = _take_idle_lockstep_child()
-        self._send(tuple(init_message[:6]) + (True,))
-
-    @property
-    def unanswered(self):
-        """Return how many batches were handed over and their reports not taken yet."""
-        return self._unanswered
-
-    def send(self, message):
-        """Hand over a batch (``('samples', items)``) or a command."""
-        if message[0] == 'samples':
-            self._unanswered += 1
-        if self._learner is not None:
-            reply = lockstep_reply(self._learner, message)
-            if reply is not None:
-                self._replies.append(reply)
-            return
-        self._send(message)
-
-    def take_reply(self):
-        """Return the oldest batch's report (``('results', 1, accepted, statuses, errors)``)."""
-        deadline = time.monotonic() + LOCKSTEP_REPLY_TIMEOUT_S
-        if not self._replies and self._child is None:
-            raise LearnerLostError('the learner process was lost before')
-        while not self._replies:
-            received = self._child.receive(timeout=0.5)
-            self._replies.extend(message for message in received if message[0] == 'results')
-            if self._replies:
-                break
-            if not self._child.alive() or time.monotonic() > deadline:
-                self._lost('did not answer' if self._child.alive() else
-                           f'ended (exit code {self._child.exit_code})')
-        self._unanswered -= 1
-        return self._replies.popleft()
-
-    def stop(self):
-        """End the session; a child that stopped cleanly waits idle for the next replay."""
-        child, self._child = self._child, None
-        if child is None:
-            return
-        if child.send(('stop',)):
-            deadline = time.monotonic() + STOP_TIMEOUT_S
-            while time.monotonic() < deadline and child.alive():
-                if any(message[0] == 'stopped' for message in child.receive(timeout=0.05)):
-                    _keep_idle_lockstep_child(child)
-                    return
-        child.kill()
-
-    def _send(self, message):
-        if self._child is None:
-            raise LearnerLostError('the learner process was lost before')
-        sent = (self._child.send_batch(message[1]) if message[0] == 'samples'
-                else self._child.send(message))
-        if not sent:
-            self._lost(f'ended (exit code {self._child.exit_code})')
-
-    def _lost(self, what):
-        child, self._child = self._child, None
-        child.kill()
-        raise LearnerLostError(f'the learner process {what}; the replay cannot go on '
-                               'deterministically')
-
-
 def main(argv=None):
     """Child entry: ``python -m calib3d_ros.ros.learner_process FD``."""
     argv = sys.argv[1:] if argv is None else argv
     # Ctrl-C reaches the whole process group; the parent decides when learning ends.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _lower_priority()
     connection = Connection(int(argv[0]))
     try:
         serve(connection)
