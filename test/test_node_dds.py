@@ -373,6 +373,82 @@ def test_node_process_saves_at_ctrl_c(rclpy_context, tmp_path):
         feeder.destroy_node()
 
 
+def test_node_process_serves_services_parameters_and_timers_between_messages(rclpy_context,
+                                                                             tmp_path):
+    # The node process serves services, parameter changes and the diagnostics timer on the
+    # thread of the message path (its own main, as ros2 run starts it): all of them must
+    # answer while messages flow, and no message may be lost to them.
+    import os
+    from pathlib import Path
+    import subprocess
+    import sys
+    from rcl_interfaces.msg import Parameter as ParameterMsg, ParameterType, ParameterValue
+    from rcl_interfaces.srv import GetParameters, SetParameters
+    from rclpy.node import Node
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    process = subprocess.Popen(
+        [sys.executable, '-m', 'calib3d_ros.ros.calibration_node', '--ros-args',
+         '-r', '__ns:=/fastloop', '-p', f'calibration_file:={tmp_path / "c.yaml"}',
+         '-p', 'diagnostics_period_s:=0.2'],
+        env=env, stderr=subprocess.PIPE, text=True)
+    peer = Node('fastloop_peer', context=rclpy_context, namespace='/fastloop')
+    try:
+        executor = SingleThreadedExecutor(context=rclpy_context)
+        executor.add_node(peer)
+        imu = peer.create_publisher(Imu, 'imu/data_raw', 10)
+        mag = peer.create_publisher(MagneticField, 'imu/mag', 10)
+        echoes, diagnostics = [], []
+        peer.create_subscription(MagneticField, 'imu/mag_calibrated', echoes.append, 100)
+        peer.create_subscription(DiagnosticArray, '/diagnostics', diagnostics.append, 10)
+        freeze = peer.create_client(SetBool, 'calibration_node/freeze')
+        set_parameters = peer.create_client(SetParameters, 'calibration_node/set_parameters')
+        get_parameters = peer.create_client(GetParameters, 'calibration_node/get_parameters')
+        deadline = time.monotonic() + 30.0
+        while imu.get_subscription_count() == 0 or mag.get_subscription_count() == 0 \
+                or not freeze.service_is_ready() or not set_parameters.service_is_ready():
+            assert time.monotonic() < deadline, 'node process never came up'
+            executor.spin_once(timeout_sec=0.05)
+        # Matched on this side is not yet matched on the node's: the first best-effort
+        # message could still be dropped there.
+        settle_until = time.monotonic() + 1.0
+        while time.monotonic() < settle_until:
+            executor.spin_once(timeout_sec=0.05)
+
+        def call(client, request):
+            future = client.call_async(request)
+            executor.spin_until_future_complete(future, timeout_sec=WAIT_S)
+            assert future.done(), 'no answer while messages flow'
+            return future.result()
+
+        stream = make_stream(default_truth(), duration_s=6.0, imu_rate=50.0, seed=30)
+        for index, (kind, msg) in enumerate(messages(stream)):
+            (imu if kind == 'imu' else mag).publish(msg)
+            if kind == 'mag':
+                target, wait_until = len(echoes) + 1, time.monotonic() + 5.0
+                while len(echoes) < target and time.monotonic() < wait_until:
+                    executor.spin_once(timeout_sec=0.01)
+            if index == 100:
+                assert call(freeze, SetBool.Request(data=True)).success
+            if index == 150:
+                change = ParameterMsg(name='stale_timeout_s', value=ParameterValue(
+                    type=ParameterType.PARAMETER_DOUBLE, double_value=3.5))
+                assert call(set_parameters, SetParameters.Request(
+                    parameters=[change])).results[0].successful
+        assert len(echoes) == len(stream.mag_t)
+        values = call(get_parameters, GetParameters.Request(names=['stale_timeout_s'])).values
+        assert values[0].double_value == 3.5
+        wait_until = time.monotonic() + 5.0
+        while not any('frozen' in status.message or any(
+                kv.key == 'state' and kv.value == 'frozen' for kv in status.values)
+                for array in diagnostics for status in array.status):
+            assert time.monotonic() < wait_until, 'diagnostics never said frozen'
+            executor.spin_once(timeout_sec=0.05)
+    finally:
+        process.terminate()
+        process.communicate(timeout=30)
+        peer.destroy_node()
+
+
 @pytest.mark.parametrize('override, reason', [
     ('mag.window_size:=2', 'out of range'),
     ('mag.window_size:=2.5', "expecting type 'INTEGER'"),
