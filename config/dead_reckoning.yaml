@@ -14,6 +14,7 @@
       min_distance: 0.2             # m between two poses of the published path
     filter:
       estimate_gyro_bias: false     # the calibration node removes the gyro bias
+      startup_gyro_bias: false      # true on a raw gyro only: zero it at its first 1 s of rest
       gyro_noise: 0.003             # rad/s/sqrt(Hz)
       gyro_bias_walk: 2.0e-05       # rad/s^2/sqrt(Hz)
       accel_noise: 0.02             # rad, one averaged gravity observation

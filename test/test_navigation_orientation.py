@@ -227,3 +227,59 @@ def test_uncalibrated_readings_are_left_out_and_calibrated_ones_restart_the_head
     plain.update_imu(0.0, accel, np.zeros(3))
     plain.update_mag(0.0, raw_reading)
     assert abs(math.degrees(plain.heading - yaw)) > 10.0
+
+
+def resting_then_tumbling(rest_s, duration_s, seed):
+    """Return t, rotations and rates: ``rest_s`` still at the start, then the tumble."""
+    t, truth, rates = tumbling_truth(duration_s, seed)
+    rest = int(rest_s * RATE_HZ)
+    still = Rotation.concatenate([truth[0]] * rest)
+    return (np.arange(t.size + rest) / RATE_HZ, Rotation.concatenate([still, truth]),
+            np.vstack([np.zeros((rest, 3)), rates]))
+
+
+def test_startup_rest_zeroes_a_raw_gyro():
+    # A raw analog gyro's zero-rate offset: a few deg/s per axis (SENSORS.md, sensor_errors).
+    bias = np.radians([2.0, -3.0, 3.5])
+    t, truth, rates = resting_then_tumbling(2.0, 60.0, seed=5)
+    rng = np.random.default_rng(6)
+    accel = truth.inv().apply(GRAVITY) + rng.normal(0, 0.02, (t.size, 3))
+    gyro = rates + bias + rng.normal(0, 0.003, (t.size, 3))
+    mag = truth.inv().apply(FIELD)
+    tilt_errors = {}
+    for zeroing in (False, True):
+        config = OrientationFilterConfig(startup_gyro_bias=zeroing, accel_max_turn_rate=10.0)
+        orientation_filter, estimates = run_filter(config, t, accel, gyro, mag)
+        up = estimates.inv().apply([0.0, 0.0, 1.0])
+        true_up = truth.inv().apply([0.0, 0.0, 1.0])
+        tilt = np.degrees(np.arccos(np.clip(np.sum(up * true_up, axis=1), -1.0, 1.0)))
+        tilt_errors[zeroing] = float(np.sqrt(np.mean(tilt[int(5 * RATE_HZ):] ** 2)))
+        if zeroing:
+            np.testing.assert_allclose(orientation_filter.gyro_bias, bias, atol=1e-3)
+            assert 1.0 <= orientation_filter.startup_bias_time < 2.0
+            errors = np.degrees((estimates * truth.inv()).magnitude())
+            assert errors[int(5 * RATE_HZ):].max() < 2.0
+        else:
+            assert orientation_filter.startup_bias_time is None
+            np.testing.assert_array_equal(orientation_filter.gyro_bias, np.zeros(3))
+    # Uncorrected, the offset tilts the filter faster than gravity pulls it back, and the
+    # innovation gate then turns most tilt corrections away.
+    assert tilt_errors[False] > 5.0 * tilt_errors[True]
+
+
+def test_startup_zeroing_waits_for_a_rest():
+    # Moving from the first sample: no window of rest, so no bias (the motion is not an
+    # offset); the rest after it sets the bias.
+    t, truth, rates = tumbling_truth(10.0, seed=7)
+    bias = np.radians([1.0, 1.0, -2.0])
+    gyro = np.vstack([rates, np.zeros((300, 3))]) + bias
+    accel = np.vstack([truth.inv().apply(GRAVITY), np.tile(truth[-1].inv().apply(GRAVITY),
+                                                           (300, 1))])
+    orientation_filter = OrientationFilter(OrientationFilterConfig(startup_gyro_bias=True))
+    for k in range(t.size):
+        orientation_filter.update_imu(t[k], accel[k], gyro[k])
+    assert orientation_filter.startup_bias_time is None
+    for k in range(t.size, gyro.shape[0]):
+        orientation_filter.update_imu(k / RATE_HZ, accel[k], gyro[k])
+    assert orientation_filter.startup_bias_time >= t[-1] + 1.0
+    np.testing.assert_allclose(orientation_filter.gyro_bias, bias, atol=1e-9)

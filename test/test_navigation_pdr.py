@@ -48,6 +48,27 @@ def test_calibrated_sensors_beat_raw_ones(walk):
     assert raw.heading_rmse_deg > 2.0 * calibrated.heading_rmse_deg
 
 
+def test_startup_zeroing_keeps_a_raw_gyro_offset_out_of_the_walk(walk):
+    # Accelerometer and magnetometer calibrated, the gyro with its raw zero-rate offset
+    # (a few deg/s): measured 69 % of distance and 116 deg heading RMSE without zeroing
+    # (the tilt runs away, the compass fails its inclination gate), 0.9 % / 0.7 deg with it.
+    cal = walk.true_calibration
+    accel, mag = cal['accel'].apply(walk.accel), cal['mag'].apply(walk.mag)
+    gyro = cal['gyro'].apply(walk.gyro) + cal['gyro'].offset
+    raw, _ = run(walk, accel, gyro, walk.mag_t, mag)
+    zeroed, dr = run(walk, accel, gyro, walk.mag_t, mag, startup_gyro_bias=True)
+    assert raw.heading_rmse_deg > 30.0
+    assert zeroed.final_error_percent < 2.5
+    assert zeroed.heading_rmse_deg < 2.0
+    # The walk starts with 2 s standing: the first second of it sets the bias.
+    assert dr.engine.orientation_filter.startup_bias_time < 2.0
+    # Within one count of the gyro's 12-bit ADC (0.24 deg/s): at rest the noise hardly
+    # dithers the counts.
+    np.testing.assert_allclose(dr.gyro_bias, cal['gyro'].offset, atol=np.radians(0.24))
+    assert DeadReckoningConfig.from_parameters(
+        {'filter.startup_gyro_bias': True}).orientation_config().startup_gyro_bias
+
+
 def test_unknown_mode_or_parameter_is_refused():
     with pytest.raises(DeadReckoningError):
         DeadReckoningConfig(mode='wheel').validate()

@@ -59,6 +59,9 @@ PARAMETERS = (
                   math.pi),
     ParameterSpec('filter.estimate_gyro_bias', 'estimate_gyro_bias', False,
                   'let the attitude filter estimate a residual gyro bias'),
+    ParameterSpec('filter.startup_gyro_bias', 'startup_gyro_bias', False,
+                  'zero the gyro at the first rest of 1 s (a raw gyro; leave off behind the '
+                  'calibration node, which removes the bias itself)'),
     ParameterSpec('filter.gyro_noise', 'gyro_noise', 0.003,
                   'gyro noise density (rad/s/sqrt(Hz)) of the attitude filter', 1e-5, 1.0),
     ParameterSpec('filter.gyro_bias_walk', 'gyro_bias_walk', 2e-5,
@@ -118,6 +121,7 @@ class DeadReckoningConfig:
     declination_rad: float = 0.0
     heading_offset: float = 0.0
     estimate_gyro_bias: bool = False
+    startup_gyro_bias: bool = False
     gyro_noise: float = 0.003
     gyro_bias_walk: float = 2e-5
     accel_noise: float = 0.02
@@ -173,7 +177,8 @@ class DeadReckoningConfig:
         """Return the attitude filter settings."""
         return OrientationFilterConfig(
             gyro_noise=self.gyro_noise, gyro_bias_walk=self.gyro_bias_walk,
-            estimate_gyro_bias=bool(self.estimate_gyro_bias), accel_noise=self.accel_noise,
+            estimate_gyro_bias=bool(self.estimate_gyro_bias),
+            startup_gyro_bias=bool(self.startup_gyro_bias), accel_noise=self.accel_noise,
             accel_gate=self.accel_gate,
             gravity_reference_time_constant=self.gravity_reference_time_constant,
             mag_heading_noise=self.mag_heading_noise,

@@ -31,7 +31,14 @@ the attitude as a unit quaternion (body to ENU) and, optionally, a residual gyro
 
 What it estimates itself: attitude and, with ``estimate_gyro_bias``, a residual gyro bias
 (observable about the vertical only from the magnetometer). Turn it off to see the raw cost
-of an uncalibrated gyro.
+of an uncalibrated gyro. With ``startup_gyro_bias`` it zeroes the gyro at its first rest of
+``startup_rest_s`` seconds, as a standalone AHRS does at power-up (imu_calib's apply_calib,
+phidgets' zeroing): fed a raw gyro without it, an offset of a few deg/s tilts the attitude
+faster than the gravity correction (with the gyro noise as its only process noise) will
+follow, its innovation gate then refuses nearly every tilt correction, and the tilted
+magnetometer fails its inclination gate. It is off by default because the calibration node
+normally feeds this filter: its gyro calibration lands a few seconds in, and a bias taken
+from the stream before that would be removed twice.
 """
 from dataclasses import dataclass
 import math
@@ -63,6 +70,10 @@ class OrientationFilterConfig:
     gyro_bias_walk: float = 2e-5
     initial_gyro_bias_stddev: float = 0.01
     estimate_gyro_bias: bool = False
+    startup_gyro_bias: bool = False
+    startup_rest_s: float = 1.0
+    startup_rest_rate: float = 0.05
+    startup_rest_accel: float = 0.3
     gravity: float = STANDARD_GRAVITY
     accel_time_constant: float = 1.0
     accel_noise: float = 0.02
@@ -91,7 +102,8 @@ class OrientationFilterConfig:
                     'mag_time_constant', 'mag_heading_noise',
                     'mag_magnitude_gate', 'mag_inclination_gate',
                     'mag_reference_time_constant', 'mag_recovery_s', 'correction_rate',
-                    'mag_max_relative_stddev')
+                    'mag_max_relative_stddev', 'startup_rest_s', 'startup_rest_rate',
+                    'startup_rest_accel')
         for name in positive:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
@@ -234,6 +246,8 @@ class OrientationFilter:
         self._tilt_recovering = False
         self._turn_rate_average = 0.0
         self._mag_t = None
+        self._startup_bias_time = None
+        self._restart_startup_rest()
         self._forget_heading()
         self._next_accel_correction = -math.inf
         self._next_mag_correction = -math.inf
@@ -281,6 +295,11 @@ class OrientationFilter:
         return self._gyro_bias.copy()
 
     @property
+    def startup_bias_time(self):
+        """Return when the start-up rest set the gyro bias (s), or None (not yet, or off)."""
+        return self._startup_bias_time
+
+    @property
     def attitude_covariance(self):
         """Return the 3x3 covariance of the world-frame attitude error (rad^2)."""
         return self._P[:3, :3].copy()
@@ -322,6 +341,8 @@ class OrientationFilter:
         self._t = t
         self._propagate(gyro, dt)
         self._average_accel(accel, gyro, dt)
+        if self.config.startup_gyro_bias and self._startup_bias_time is None:
+            self._track_startup_rest(t, accel, gyro)
         if t >= self._next_accel_correction:
             self._next_accel_correction = t + 1.0 / self.config.correction_rate
             self._correct_tilt()
@@ -418,6 +439,47 @@ class OrientationFilter:
         yaw_rate = float(self._matrix[2] @ rate)
         alpha = min(1.0, dt / cfg.accel_time_constant)
         self._turn_rate_average += alpha * (yaw_rate - self._turn_rate_average)
+
+    def _restart_startup_rest(self):
+        self._rest_t0 = None
+        self._rest_count = 0
+        self._rest_gyro_sum = np.zeros(3)
+        self._rest_accel_sum = np.zeros(3)
+
+    def _track_startup_rest(self, t, accel, gyro):
+        cfg = self.config
+        if self._rest_count:
+            # Against the window's own mean, not zero: the offset being measured is several
+            # deg/s, the noise of one sample a fraction of one. A steady turn looks like an
+            # offset to the gyro; the accelerometer sees gravity move in the body (not about
+            # the vertical: a steady turn on the spot of startup_rest_s would pass).
+            mean_rate = self._rest_gyro_sum / self._rest_count
+            mean_accel = self._rest_accel_sum / self._rest_count
+            if (float(np.max(np.abs(gyro - mean_rate))) > cfg.startup_rest_rate
+                    or float(np.max(np.abs(accel - mean_accel))) > cfg.startup_rest_accel):
+                self._restart_startup_rest()
+        if not self._rest_count:
+            self._rest_t0 = t
+        self._rest_count += 1
+        self._rest_gyro_sum += gyro
+        self._rest_accel_sum += accel
+        duration = t - self._rest_t0
+        if duration < cfg.startup_rest_s or self._rest_count < 2:
+            return
+        bias = self._rest_gyro_sum / self._rest_count
+        # The window was integrated with the old bias: the board did not turn, so what the
+        # filter turned meanwhile is the bias's doing. Level the tilt again from the mean
+        # gravity and take the bias's yaw out of the heading.
+        yaw_drift = float(self._matrix[2] @ (bias - self._gyro_bias)) * duration
+        heading = self.heading - yaw_drift
+        mean_accel = self._rest_accel_sum / self._rest_count
+        self._q = tilt_quaternion_from_accel(mean_accel)
+        self._matrix = quaternion_to_matrix(self._q)
+        self.set_heading(heading)
+        self._accel_average = self._matrix @ mean_accel
+        self._gyro_bias = bias
+        self._startup_bias_time = t
+        self._restart_startup_rest()
 
     def _average_accel(self, accel, gyro, dt):
         alpha = min(1.0, dt / self.config.accel_time_constant)
