@@ -3,7 +3,7 @@ import math
 
 from calib3d_ros.navigation.evaluation import (
     closed_loop_error, error_against_distance, evaluate_trajectory, EvaluationError,
-    heading_rmse_deg, path_length)
+    heading_rmse_deg, heading_rmse_walked_deg, path_length)
 import numpy as np
 import pytest
 
@@ -49,6 +49,23 @@ def test_heading_rmse_wraps():
     truth = np.full(t.size, math.pi - 0.01)
     estimate = np.full(t.size, -math.pi + 0.01)
     assert heading_rmse_deg(t, estimate, t, truth) == pytest.approx(math.degrees(0.02))
+
+
+def test_heading_wrong_while_standing_costs_nothing_walked():
+    # Ten seconds standing with the heading 150 deg off (an uncalibrated compass at a cold
+    # start), then ten seconds walking east at 1 m/s with it 2 deg off.
+    t = np.linspace(0.0, 20.0, 2001)
+    positions = np.zeros((t.size, 3))
+    positions[:, 0] = np.clip(t - 10.0, 0.0, None)
+    truth = np.zeros(t.size)
+    estimate = np.where(t < 10.0, math.radians(150.0), math.radians(2.0))
+    walked = heading_rmse_walked_deg(t, estimate, t, positions, truth)
+    assert walked == pytest.approx(2.0, abs=0.05)
+    assert heading_rmse_deg(t, estimate, t, truth) > 100.0
+    metrics = evaluate_trajectory(t, positions, t, positions, estimate, truth)
+    assert metrics.heading_rmse_walked_deg == pytest.approx(walked)
+    # Standing only: no distance to weigh by.
+    assert math.isnan(heading_rmse_walked_deg(t, estimate, t, np.zeros((t.size, 3)), truth))
 
 
 def test_closed_loop_error_and_path_length():

@@ -72,14 +72,18 @@ class EvaluationReport:
         reference = 'closed loop' if self.closed_loop else 'ground truth'
         lines = [f'Position error, {self.mode.upper()}, {Path(self.bag).name} ({reference})',
                  f'{"variant":<12}{"distance m":>11}{"final m":>9}{"% dist":>8}{"ATE m":>8}'
-                 f'{"heading RMSE deg":>18}{"paper":>10}']
+                 f'{"heading RMSE deg":>18}{"walked":>8}{"paper":>10}']
         for name in self.variants:
             m = self.variants[name].metrics
             lines.append(f'{name:<12}{m.distance_m:>11.1f}{m.final_error_m:>9.2f}'
                          f'{m.final_error_percent:>8.2f}{_fmt(m.ate_m):>8}'
-                         f'{_fmt(m.heading_rmse_deg):>18}{PAPER_FIGURES[name]:>10}')
+                         f'{_fmt(m.heading_rmse_deg):>18}{_fmt(m.heading_rmse_walked_deg):>8}'
+                         f'{PAPER_FIGURES[name]:>10}')
         lines.append('paper: % of distance travelled on its walks; ATE without rotation '
                      'alignment (the odom frame is ENU from the start point).')
+        if not self.closed_loop:
+            lines.append('heading RMSE: over the whole recording, standing included; walked: '
+                         'weighted by the distance walked meanwhile (what costs position).')
         return '\n'.join(lines)
 
     def to_dict(self):

@@ -33,6 +33,7 @@ class TrajectoryMetrics:
     distance_m: float
     heading_rmse_deg: float = float('nan')
     samples: int = 0
+    heading_rmse_walked_deg: float = float('nan')
 
     def to_dict(self):
         """Return the metrics as plain floats (JSON-ready, NaN as None)."""
@@ -98,6 +99,30 @@ def heading_rmse_deg(est_t, est_headings, true_t, true_headings):
     return float(np.degrees(np.sqrt(np.mean(error ** 2))))
 
 
+def heading_rmse_walked_deg(est_t, est_headings, true_t, true_positions, true_headings):
+    """
+    Return the RMS heading error (degrees) weighted by the true distance walked meanwhile.
+
+    What turns a heading error into position error: a heading wrong while the wearer stands
+    (a cold start's uncalibrated compass at the start) costs nothing, one while walking costs
+    1.75 % of the distance per degree. NaN when the truth does not move.
+    """
+    est_t = np.asarray(est_t, dtype=float)
+    est_headings = np.asarray(est_headings, dtype=float)
+    true_t = np.asarray(true_t, dtype=float)
+    inside = (est_t >= true_t[0]) & (est_t <= true_t[-1]) & np.isfinite(est_headings)
+    if np.count_nonzero(inside) < 2:
+        raise EvaluationError('the estimated and true headings do not overlap in time')
+    times = est_t[inside]
+    truth = interpolate_headings(times, true_t, true_headings)
+    error = wrap_angles(est_headings[inside] - truth)
+    positions = interpolate_positions(times, true_t, true_positions)[:, :2]
+    walked = np.concatenate([[0.0], np.linalg.norm(np.diff(positions, axis=0), axis=1)])
+    if not walked.sum() > 0.0:
+        return float('nan')
+    return float(np.degrees(np.sqrt(np.sum(walked * error ** 2) / walked.sum())))
+
+
 def evaluate_trajectory(est_t, est_positions, true_t, true_positions, est_headings=None,
                         true_headings=None, horizontal=True):
     """Return the TrajectoryMetrics of an estimate against ground truth."""
@@ -109,9 +134,11 @@ def evaluate_trajectory(est_t, est_positions, true_t, true_positions, est_headin
     span = (true_t_in >= est_t_in[0]) & (true_t_in <= est_t_in[-1])
     distance = path_length(true_in[span], horizontal) if np.count_nonzero(span) > 1 else \
         path_length(truth, horizontal)
-    heading = float('nan')
+    heading = heading_walked = float('nan')
     if est_headings is not None and true_headings is not None:
         heading = heading_rmse_deg(est_t, est_headings, true_t, true_headings)
+        heading_walked = heading_rmse_walked_deg(est_t, est_headings, true_t, true_positions,
+                                                 true_headings)
     final = float(errors[-1])
     return TrajectoryMetrics(
         final_error_m=final,
@@ -120,7 +147,8 @@ def evaluate_trajectory(est_t, est_positions, true_t, true_positions, est_headin
         max_error_m=float(np.max(errors)),
         distance_m=distance,
         heading_rmse_deg=heading,
-        samples=int(errors.size))
+        samples=int(errors.size),
+        heading_rmse_walked_deg=heading_walked)
 
 
 def closed_loop_error(positions, horizontal=False):
