@@ -317,21 +317,38 @@ def test_markers_are_published_when_enabled(rclpy_context, tmp_path):
         harness.close()
 
 
-def test_node_process_saves_at_ctrl_c(rclpy_context, tmp_path):
+def _start_node_process(namespace, *parameters):
+    """Start calibration_node as ros2 run does (its own main) with ``name:=value`` params."""
     import os
     from pathlib import Path
-    import signal
     import subprocess
     import sys
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    command = [sys.executable, '-m', 'calib3d_ros.ros.calibration_node', '--ros-args',
+               '-r', f'__ns:={namespace}']
+    for parameter in parameters:
+        command += ['-p', parameter]
+    return subprocess.Popen(command, env=env, stderr=subprocess.PIPE, text=True)
+
+
+def _publish_and_await_mag_echo(executor, imu, mag, echoes, kind, msg):
+    """Publish one message; after a magnetometer one, wait (5 s at most) for its echo."""
+    (imu if kind == 'imu' else mag).publish(msg)
+    if kind == 'mag':
+        # Lock-step on the magnetometer echo so the best-effort queue never drops.
+        target, wait_until = len(echoes) + 1, time.monotonic() + 5.0
+        while len(echoes) < target and time.monotonic() < wait_until:
+            executor.spin_once(timeout_sec=0.01)
+
+
+def test_node_process_saves_at_ctrl_c(rclpy_context, tmp_path):
+    from pathlib import Path
+    import signal
     from rclpy.node import Node
     path = tmp_path / 'calibration.yaml'
-    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
-    process = subprocess.Popen(
-        [sys.executable, '-m', 'calib3d_ros.ros.calibration_node', '--ros-args',
-         '-r', '__ns:=/shutdown', '-p', f'calibration_file:={path}',
-         '-p', 'save_min_interval_s:=1000.0', '-p', 'mag.refit_period_s:=2.0',
-         '-p', 'mag.window_size:=400'],
-        env=env, stderr=subprocess.PIPE, text=True)
+    process = _start_node_process('/shutdown', f'calibration_file:={path}',
+                                  'save_min_interval_s:=1000.0', 'mag.refit_period_s:=2.0',
+                                  'mag.window_size:=400')
     feeder = Node('shutdown_feeder', context=rclpy_context, namespace='/shutdown')
     try:
         executor = SingleThreadedExecutor(context=rclpy_context)
@@ -346,12 +363,7 @@ def test_node_process_saves_at_ctrl_c(rclpy_context, tmp_path):
             executor.spin_once(timeout_sec=0.05)
         for kind, msg in messages(make_stream(default_truth(), duration_s=20.0,
                                               imu_rate=50.0, seed=29)):
-            (imu if kind == 'imu' else mag).publish(msg)
-            if kind == 'mag':
-                # Lock-step on the magnetometer echo so the best-effort queue never drops.
-                target, wait_until = len(echoes) + 1, time.monotonic() + 5.0
-                while len(echoes) < target and time.monotonic() < wait_until:
-                    executor.spin_once(timeout_sec=0.01)
+            _publish_and_await_mag_echo(executor, imu, mag, echoes, kind, msg)
         # The first accepted fit saves at once; the rate limit holds every later one back
         # until the shutdown save.
         before = path.stat().st_mtime_ns if path.exists() else None
@@ -378,19 +390,11 @@ def test_node_process_serves_services_parameters_and_timers_between_messages(rcl
     # The node process serves services, parameter changes and the diagnostics timer on the
     # thread of the message path (its own main, as ros2 run starts it): all of them must
     # answer while messages flow, and no message may be lost to them.
-    import os
-    from pathlib import Path
-    import subprocess
-    import sys
     from rcl_interfaces.msg import Parameter as ParameterMsg, ParameterType, ParameterValue
     from rcl_interfaces.srv import GetParameters, SetParameters
     from rclpy.node import Node
-    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
-    process = subprocess.Popen(
-        [sys.executable, '-m', 'calib3d_ros.ros.calibration_node', '--ros-args',
-         '-r', '__ns:=/fastloop', '-p', f'calibration_file:={tmp_path / "c.yaml"}',
-         '-p', 'diagnostics_period_s:=0.2'],
-        env=env, stderr=subprocess.PIPE, text=True)
+    process = _start_node_process('/fastloop', f'calibration_file:={tmp_path / "c.yaml"}',
+                                  'diagnostics_period_s:=0.2')
     peer = Node('fastloop_peer', context=rclpy_context, namespace='/fastloop')
     try:
         executor = SingleThreadedExecutor(context=rclpy_context)
@@ -422,11 +426,7 @@ def test_node_process_serves_services_parameters_and_timers_between_messages(rcl
 
         stream = make_stream(default_truth(), duration_s=6.0, imu_rate=50.0, seed=30)
         for index, (kind, msg) in enumerate(messages(stream)):
-            (imu if kind == 'imu' else mag).publish(msg)
-            if kind == 'mag':
-                target, wait_until = len(echoes) + 1, time.monotonic() + 5.0
-                while len(echoes) < target and time.monotonic() < wait_until:
-                    executor.spin_once(timeout_sec=0.01)
+            _publish_and_await_mag_echo(executor, imu, mag, echoes, kind, msg)
             if index == 100:
                 assert call(freeze, SetBool.Request(data=True)).success
             if index == 150:
@@ -455,16 +455,9 @@ def test_node_process_serves_services_parameters_and_timers_between_messages(rcl
     ('mag.min_samples:=5000', 'min_samples must be within'),
 ])
 def test_node_refuses_to_start_on_bad_parameters_with_one_line(tmp_path, override, reason):
-    import os
-    from pathlib import Path
-    import subprocess
-    import sys
-    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
-    done = subprocess.run(
-        [sys.executable, '-m', 'calib3d_ros.ros.calibration_node', '--ros-args',
-         '-p', override, '-p', f'calibration_file:={tmp_path / "c.yaml"}'],
-        env=env, capture_output=True, text=True, timeout=60)
-    assert done.returncode == 1
-    lines = [line for line in done.stderr.splitlines() if 'refusing to start' in line]
-    assert len(lines) == 1 and reason in lines[0], done.stderr
-    assert 'Traceback' not in done.stderr
+    process = _start_node_process('/', override, f'calibration_file:={tmp_path / "c.yaml"}')
+    _, stderr = process.communicate(timeout=60)
+    assert process.returncode == 1
+    lines = [line for line in stderr.splitlines() if 'refusing to start' in line]
+    assert len(lines) == 1 and reason in lines[0], stderr
+    assert 'Traceback' not in stderr
