@@ -20,23 +20,26 @@ from the arrays, no bag: about 1 s a walk); writes bench/results/raw_decompositi
 """
 import argparse
 from concurrent.futures import ProcessPoolExecutor
+import importlib
 from pathlib import Path
 import platform
 import sys
-import tempfile
 import time
 
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+# The raw-variant replay and its error measure are bench_raw_sources', its walks too.
+sys.path.insert(0, str(REPO / 'bench'))
+raw_sources = importlib.import_module('bench_raw_sources')
+SCENARIOS = raw_sources.SCENARIOS
 
-SCENARIOS = ('hip_walk_loop', 'hip_out_and_back', 'hip_open_path')
 SOURCES = ('accel offset', 'accel scale/cross', 'gyro offset', 'gyro scale/cross',
            'mag hard iron', 'mag soft iron', 'temperature drift', 'noise')
 # Hard irons measured on real LSM303 boards (SENSORS.md): ST's iNEMO demo firmware hard-codes
 # 3 / 13 / 0.2 uT; Pololu's stored min/max of one unit give +1 / -3.3 / -31 uT.
-MEASURED_HARD_IRON_T = {'iNEMO demo': np.array([3e-6, 13e-6, 0.2e-6]),
+MEASURED_HARD_IRON_T = {'iNEMO demo': raw_sources.INEMO_DEMO_HARD_IRON_T,
                         'Pololu unit': np.array([1e-6, -3.3e-6, -31e-6])}
 STARTUP_ZEROING = {'filter.startup_gyro_bias': True}
 
@@ -56,22 +59,19 @@ def _cases():
 CASES = _cases()
 
 
+# Each sensor's offset and distortion, by the source names above.
+OFFSET_SOURCE = {'accel': 'accel offset', 'gyro': 'gyro offset', 'mag': 'mag hard iron'}
+DISTORTION_SOURCE = {'accel': 'accel scale/cross', 'gyro': 'gyro scale/cross',
+                     'mag': 'mag soft iron'}
+
+
 def zero_sources(models, removed):
     """Zero the ``removed`` sources of an inemo_error_models dict in place; return it."""
-    accel, gyro, mag = models['accel'], models['gyro'], models['mag']
-    if 'accel offset' in removed:
-        accel.offset = np.zeros(3)
-    if 'accel scale/cross' in removed:
-        accel.distortion = np.eye(3)
-    if 'gyro offset' in removed:
-        gyro.offset = np.zeros(3)
-    if 'gyro scale/cross' in removed:
-        gyro.distortion = np.eye(3)
-    if 'mag hard iron' in removed:
-        mag.offset = np.zeros(3)
-    if 'mag soft iron' in removed:
-        mag.distortion = np.eye(3)
-    for model in models.values():
+    for sensor, model in models.items():
+        if OFFSET_SOURCE[sensor] in removed:
+            model.offset = np.zeros(model.dim)
+        if DISTORTION_SOURCE[sensor] in removed:
+            model.distortion = np.eye(model.dim)
         if 'temperature drift' in removed:
             model.offset_per_kelvin = np.zeros(model.dim)
             model.scale_per_kelvin = 0.0
@@ -123,21 +123,9 @@ def raw_error(job):
         positions, _, _ = run_dead_reckoning(
             recording.imu_t, recording.accel, recording.gyro, recording.mag_t, recording.mag,
             DeadReckoningConfig.from_parameters(flat))
-        end = positions[-1, :2]
+        error = raw_sources.final_error_percent(positions[-1, :2], recording)
     else:
-        from calib3d_ros.ros.bag_replay import replay_bag
-        from calib3d_ros.ros.simulated_bag import write_simulated_bag
-
-        with tempfile.TemporaryDirectory() as folder:
-            bag = Path(folder) / 'walk'
-            write_simulated_bag(recording, bag)
-            result = replay_bag(bag, variant='raw', dead_reckoning=True, keep_messages=True,
-                                dead_reckoning_params=params)
-        last = result.odom[-1].pose.pose.position
-        end = np.array([last.x, last.y])
-    truth = recording.truth.position
-    travelled = truth[-1, :2] - truth[0, :2]
-    error = 100.0 * np.linalg.norm(end - travelled) / recording.truth.path_length
+        error = raw_sources.raw_replay_error_percent(recording, params)
     return case, scenario, seed, error
 
 

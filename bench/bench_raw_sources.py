@@ -33,11 +33,31 @@ CASES = ('as simulated', "the iNEMO demo's hard iron", 'gyro zero-rate offset re
 OPEN_GATES = {'mag_magnitude_gate': 1.0, 'mag_inclination_gate': 1.5}
 
 
+def final_error_percent(end_xy, recording):
+    """Return the distance from ``end_xy`` to the walk's true end, % of the walked distance."""
+    truth = recording.truth.position
+    travelled = truth[-1, :2] - truth[0, :2]
+    return 100.0 * float(np.linalg.norm(np.asarray(end_xy) - travelled)) \
+        / recording.truth.path_length
+
+
+def raw_replay_error_percent(recording, dead_reckoning_params):
+    """Return ``final_error_percent`` of the raw variant, replayed from a bag of ``recording``."""
+    from calib3d_ros.ros.bag_replay import replay_bag
+    from calib3d_ros.ros.simulated_bag import write_simulated_bag
+
+    with tempfile.TemporaryDirectory() as folder:
+        bag = Path(folder) / 'walk'
+        write_simulated_bag(recording, bag)
+        result = replay_bag(bag, variant='raw', dead_reckoning=True, keep_messages=True,
+                            dead_reckoning_params=dead_reckoning_params)
+    end = result.odom[-1].pose.pose.position
+    return final_error_percent((end.x, end.y), recording)
+
+
 def raw_error(job):
     """Return (case, final error % of distance) of one walk's raw variant."""
     from calib3d_ros.commands.evaluate import default_dead_reckoning_params
-    from calib3d_ros.ros.bag_replay import replay_bag
-    from calib3d_ros.ros.simulated_bag import write_simulated_bag
     from calib3d_ros.simulation.scenarios import simulate_scenario
 
     scenario, seed, case = job
@@ -50,16 +70,7 @@ def raw_error(job):
     params = dict(default_dead_reckoning_params())
     if 'gates open' in case:
         params['filter'] = dict(params.get('filter') or {}, **OPEN_GATES)
-    with tempfile.TemporaryDirectory() as folder:
-        bag = Path(folder) / 'walk'
-        write_simulated_bag(recording, bag)
-        result = replay_bag(bag, variant='raw', dead_reckoning=True, keep_messages=True,
-                            dead_reckoning_params=params)
-    end = result.odom[-1].pose.pose.position
-    truth = recording.truth.position
-    travelled = truth[-1, :2] - truth[0, :2]
-    error = np.linalg.norm(np.array([end.x, end.y]) - travelled)
-    return case, 100.0 * error / recording.truth.path_length
+    return case, raw_replay_error_percent(recording, params)
 
 
 def main(argv=None):
