@@ -86,16 +86,22 @@ def position_errors(est_t, est_positions, true_t, true_positions, horizontal=Tru
     return np.linalg.norm(difference, axis=1)
 
 
-def heading_rmse_deg(est_t, est_headings, true_t, true_headings):
-    """Return the RMS heading error (degrees) over the common time span."""
+def _heading_errors(est_t, est_headings, true_t, true_headings, min_samples=1):
+    """Return ``(times, errors rad)`` of the finite estimated headings inside the truth's span."""
     est_t = np.asarray(est_t, dtype=float)
     est_headings = np.asarray(est_headings, dtype=float)
     true_t = np.asarray(true_t, dtype=float)
     inside = (est_t >= true_t[0]) & (est_t <= true_t[-1]) & np.isfinite(est_headings)
-    if not np.any(inside):
+    if np.count_nonzero(inside) < min_samples:
         raise EvaluationError('the estimated and true headings do not overlap in time')
-    truth = interpolate_headings(est_t[inside], true_t, true_headings)
-    error = wrap_angles(est_headings[inside] - truth)
+    times = est_t[inside]
+    truth = interpolate_headings(times, true_t, true_headings)
+    return times, wrap_angles(est_headings[inside] - truth)
+
+
+def heading_rmse_deg(est_t, est_headings, true_t, true_headings):
+    """Return the RMS heading error (degrees) over the common time span."""
+    _, error = _heading_errors(est_t, est_headings, true_t, true_headings)
     return float(np.degrees(np.sqrt(np.mean(error ** 2))))
 
 
@@ -107,15 +113,7 @@ def heading_rmse_walked_deg(est_t, est_headings, true_t, true_positions, true_he
     (a cold start's uncalibrated compass at the start) costs nothing, one while walking costs
     1.75 % of the distance per degree. NaN when the truth does not move.
     """
-    est_t = np.asarray(est_t, dtype=float)
-    est_headings = np.asarray(est_headings, dtype=float)
-    true_t = np.asarray(true_t, dtype=float)
-    inside = (est_t >= true_t[0]) & (est_t <= true_t[-1]) & np.isfinite(est_headings)
-    if np.count_nonzero(inside) < 2:
-        raise EvaluationError('the estimated and true headings do not overlap in time')
-    times = est_t[inside]
-    truth = interpolate_headings(times, true_t, true_headings)
-    error = wrap_angles(est_headings[inside] - truth)
+    times, error = _heading_errors(est_t, est_headings, true_t, true_headings, min_samples=2)
     positions = interpolate_positions(times, true_t, true_positions)[:, :2]
     walked = np.concatenate([[0.0], np.linalg.norm(np.diff(positions, axis=0), axis=1)])
     if not walked.sum() > 0.0:
