@@ -284,6 +284,10 @@ class OrientationFilter:
         """Return the attitude body to ENU as a 3x3 matrix."""
         return self._matrix.copy()
 
+    def vertical_of(self, vector):
+        """Return the world-vertical (up) component of a body-frame vector, without a copy."""
+        return float(self._matrix[2] @ vector)
+
     @property
     def heading(self):
         """Return the ENU heading of the body x axis (rad, counter-clockwise from east)."""
@@ -436,7 +440,7 @@ class OrientationFilter:
             F[:3, 3:] = -self._matrix * dt
             Q[3:, 3:] = np.eye(3) * (cfg.gyro_bias_walk ** 2 * dt)
         _, self._P = kalman_predict(np.zeros(self._dim), self._P, F=F, Q=Q)
-        yaw_rate = float(self._matrix[2] @ rate)
+        yaw_rate = self.vertical_of(rate)
         alpha = min(1.0, dt / cfg.accel_time_constant)
         self._turn_rate_average += alpha * (yaw_rate - self._turn_rate_average)
 
@@ -470,7 +474,7 @@ class OrientationFilter:
         # The window was integrated with the old bias: the board did not turn, so what the
         # filter turned meanwhile is the bias's doing. Level the tilt again from the mean
         # gravity and take the bias's yaw out of the heading.
-        yaw_drift = float(self._matrix[2] @ (bias - self._gyro_bias)) * duration
+        yaw_drift = self.vertical_of(bias - self._gyro_bias) * duration
         heading = self.heading - yaw_drift
         mean_accel = self._rest_accel_sum / self._rest_count
         self._q = tilt_quaternion_from_accel(mean_accel)

@@ -109,8 +109,8 @@ class PedestrianDeadReckoning:
         # Steps are reported a little after their peak: keep enough history to look back.
         while self._headings and self._headings[0][0] < t - 3.0 * self.config.heading_window:
             self._headings.popleft()
-        up_in_body = self.orientation_filter.rotation_matrix[2]
-        step = self.step_detector.update(t, accel, vertical=float(up_in_body @ accel))
+        step = self.step_detector.update(
+            t, accel, vertical=self.orientation_filter.vertical_of(accel))
         if step is None:
             if (self._last_step_time is not None
                     and t - self._last_step_time > self.config.steps.max_step_interval):
