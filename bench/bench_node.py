@@ -87,9 +87,8 @@ def message_for(kind, t, values):
 
 def fits_tried(processor):
     """Return the fits accepted and rejected so far over all sensors."""
-    return sum(processor.learning_counts(sensor)['fits_accepted']
-               + processor.learning_counts(sensor)['fits_rejected']
-               for sensor in processor.channels)
+    return sum(counts['fits_accepted'] + counts['fits_rejected']
+               for counts in map(processor.learning_counts, processor.channels))
 
 
 def bench_processor_inline(duration_s=60.0):
