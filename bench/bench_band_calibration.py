@@ -14,11 +14,10 @@ import time
 
 from calib3d_ros.estimation.calibration_model import CalibrationEstimate
 from calib3d_ros.estimation.online_calibrator import CalibratorConfig, make_calibrator
-from calib3d_ros.simulation.scenarios import simulate_scenario
+from calib3d_ros.simulation.scenarios import HIP_WALK_SCENARIOS as SCENARIOS, simulate_scenario
 import numpy as np
 from scipy.spatial.transform import Slerp
 
-SCENARIOS = ('hip_walk_loop', 'hip_out_and_back', 'hip_open_path')
 RESULTS = Path(__file__).resolve().parent / 'results' / 'band_calibration.md'
 
 

@@ -13,11 +13,10 @@ import time
 
 from calib3d_ros.estimation.calibrator_config import CalibratorConfig
 from calib3d_ros.estimation.gyro_calibration import GyroCalibrator
-from calib3d_ros.simulation.scenarios import simulate_scenario
+from calib3d_ros.simulation.scenarios import HIP_WALK_SCENARIOS as SCENARIOS, simulate_scenario
 import numpy as np
 
 DEG = np.pi / 180.0
-SCENARIOS = ('hip_walk_loop', 'hip_out_and_back', 'hip_open_path')
 CHECK_AT_S = 63.0  # 60 s of walking after the 3 s the simulated person stands first
 
 

@@ -19,10 +19,10 @@ import platform
 import tempfile
 import time
 
+from calib3d_ros.simulation.scenarios import HIP_WALK_SCENARIOS as SCENARIOS
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-SCENARIOS = ('hip_walk_loop', 'hip_out_and_back', 'hip_open_path')
 INEMO_DEMO_HARD_IRON_T = np.array([3e-6, 13e-6, 0.2e-6])
 CASES = ('as simulated', "the iNEMO demo's hard iron", 'gyro zero-rate offset removed',
          "the iNEMO demo's hard iron, gyro offset removed",

@@ -20,11 +20,10 @@ import platform
 import time
 
 from calib3d_ros.navigation.step_detection import count_steps, StepDetectorConfig
-from calib3d_ros.simulation.scenarios import simulate_scenario
+from calib3d_ros.simulation.scenarios import HIP_WALK_SCENARIOS as SCENARIOS, simulate_scenario
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-SCENARIOS = ('hip_walk_loop', 'hip_out_and_back', 'hip_open_path')
 MODELS = ('weinberg', 'pendulum, default leg', "pendulum, walker's leg",
           "pendulum, walker's leg, magnitude only")
 

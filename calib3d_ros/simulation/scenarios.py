@@ -126,7 +126,9 @@ def _jitter(rng, nominal, fraction):
 # turns full circle (out and back, an open path) gets; the calibration session learns it.
 CALIBRATION_GESTURE = (motion.Segment('stop', 2.0), motion.Segment('turn_in_place', 360.0),
                        motion.Segment('turn_in_place', -360.0), motion.Segment('stop', 2.0))
-GESTURE_SCENARIOS = ('hip_walk_loop', 'hip_out_and_back', 'hip_open_path', 'compass_2d_walk')
+# The paper table's hip-worn walks: a loop, out and back, an open path.
+HIP_WALK_SCENARIOS = ('hip_walk_loop', 'hip_out_and_back', 'hip_open_path')
+GESTURE_SCENARIOS = HIP_WALK_SCENARIOS + ('compass_2d_walk',)
 
 
 def _walk_plan(name, rng):
