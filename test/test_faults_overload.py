@@ -195,15 +195,18 @@ def test_memory_stays_flat_under_sustained_input(learner):
 
 def test_slow_learner_still_refits():
     # A learner slower than the input drains batch by batch and refits between them: its
-    # status comes back while the input goes on, not only once the input ends.
-    t, accel, gyro, mag = _sustained_stream(20_000)
+    # status comes back while the input goes on, not only once the input ends. The feed
+    # goes on until it has seen that (or 200 s of input): with both cores busy elsewhere the
+    # nice-19 learner may get no time at all for the first seconds.
+    t, accel, gyro, mag = _sustained_stream(200_000)
     imu_cov, mag_cov = np.eye(3) * 1e-4, np.eye(3) * 1e-14
     processor = CalibrationProcessor({'calibration_file': ''}, load_file=False,
                                      background=True, api=SLOW_API)
-    seen_during_feed = []
+    seen_during_feed = set()
     try:
-        assert processor.flush()    # the learner process is up
-        for index in range(20_000):
+        # The learner process is up (at nice 19 on busy cores its start can take a while).
+        assert _wait_for(processor.flush, timeout_s=120.0)
+        for index in range(t.size):
             if index % 20 == 0:
                 time.sleep(0.002)   # 10 kHz: five times what the slow learner takes
             processor.calibrate_imu(t[index], 'imu_link', accel[index], gyro[index], imu_cov,
@@ -211,9 +214,14 @@ def test_slow_learner_still_refits():
             if index % MAG_EVERY == 0:
                 processor.calibrate_mag(t[index] + 0.0005, 'imu_link', mag[index], mag_cov)
             if index % 1000 == 0:
-                seen_during_feed.append(processor.learning_counts('accel')['samples_seen'])
+                seen_during_feed.add(processor.learning_counts('accel')['samples_seen'])
+                if len(seen_during_feed) >= 3 and sum(processor.learning_dropped.values()):
+                    break
+        fed = index + 1
     finally:
         processor.close()
     assert sum(processor.learning_dropped.values()) > 0     # it really fell behind
-    # Learning went on during the feed: several different counts came back.
-    assert len(set(seen_during_feed)) >= 3
+    # Learning went on during the feed: several different counts came back, and the feed
+    # stopped for that, not because the input ran out.
+    assert len(seen_during_feed) >= 3
+    assert fed < t.size
