@@ -5,7 +5,8 @@ For each scenario and seed: simulate the walk, write it as a bag, run ``evaluate
 (raw / one-off / continuous / cold-start, each a replay of the calibration node's and the
 dead-reckoning node's code) and collect the error as % of distance. Writes
 bench/results/paper_table.md. Usage: ``python bench/bench_paper_table.py [--seeds 7]
-[--no-known-step-length] [--scenarios A,B] [--calibration-params YAML] [--output FILE]``;
+[--no-known-step-length] [--scenarios A,B] [--calibration-params YAML] [--no-gesture]
+[--output FILE]``;
 the 2D-compass walks: ``--scenarios compass_2d_walk --seeds 16 --no-known-step-length
 --calibration-params config/calibration_bodyguard.yaml --output
 bench/results/paper_table_compass.md``.
@@ -49,12 +50,12 @@ def evaluate_one(job):
     from calib3d_ros.ros.simulated_bag import write_simulated_bag
     from calib3d_ros.simulation.scenarios import simulate_scenario
 
-    scenario, seed, known_step_length, calibration_yaml = job
+    scenario, seed, known_step_length, calibration_yaml, gesture = job
     calibration_params = None
     if calibration_yaml:
         from calib3d_ros.ros.bag_replay import parse_parameters_file
         calibration_params = parse_parameters_file(calibration_yaml)
-    recording = simulate_scenario(scenario, seed)
+    recording = simulate_scenario(scenario, seed, gesture=None if gesture else False)
     with tempfile.TemporaryDirectory() as folder:
         bag = Path(folder) / 'walk'
         write_simulated_bag(recording, bag)
@@ -112,12 +113,15 @@ def main(argv=None):
                         help='comma-separated simulation scenarios (default: the hip walks)')
     parser.add_argument('--calibration-params', default='', metavar='YAML',
                         help="calibration_node parameters, e.g. a board's config file")
+    parser.add_argument('--gesture', action=argparse.BooleanOptionalAction, default=True,
+                        help='start each hip walk with the calibration gesture (default); '
+                             '--no-gesture: the wearer walks off at once')
     parser.add_argument('--output', default=str(RESULTS))
     args = parser.parse_args(argv)
     scenarios = tuple(name for name in args.scenarios.split(',') if name)
 
     started = time.monotonic()
-    jobs = [(scenario, seed, args.known_step_length, args.calibration_params)
+    jobs = [(scenario, seed, args.known_step_length, args.calibration_params, args.gesture)
             for scenario in scenarios for seed in range(1, args.seeds + 1)]
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
         results = list(pool.map(evaluate_one, jobs))
@@ -126,6 +130,8 @@ def main(argv=None):
         flag += f' --scenarios {args.scenarios}'
     if args.calibration_params:
         flag += f' --calibration-params {args.calibration_params}'
+    if not args.gesture:
+        flag += ' --no-gesture'
     lines = ["# The paper's position-error test on simulated hip walks", '',
              f'`python bench/bench_paper_table.py --seeds {args.seeds}{flag}` on '
              f'{platform.machine()} '

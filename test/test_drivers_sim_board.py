@@ -157,6 +157,8 @@ def test_simulate_command_writes_a_bag_and_reports_bad_input(tmp_path, capsys):
     assert calib3d_main(['simulate', 'nonsense', '--output', str(tmp_path / 'x')]) == 2
     assert 'unknown scenario' in capsys.readouterr().err
     assert calib3d_main(['simulate', 'full_rotations', '--output', str(output)]) == 2
+    assert calib3d_main(['simulate', 'hip_walk_loop', '--no-gesture', '--duration', '3',
+                         '--output', str(tmp_path / 'walk')]) == 0
 
 
 def test_real_recording_conversion_keeps_its_licence(tmp_path, shared_data):

@@ -118,6 +118,22 @@ def test_simulation_is_deterministic_and_seeds_differ():
     assert first.imu_t.size == 2000
 
 
+def test_a_hip_walk_without_the_gesture_is_the_same_walk_begun_at_once(recordings):
+    with_gesture = recordings['hip_walk_loop']
+    walk = simulate_scenario('hip_walk_loop', 7, gesture=False)
+    assert walk.path_length_m == pytest.approx(with_gesture.path_length_m)
+
+    # The gesture is two turns on the spot (720 deg of yaw) before the first step.
+    def yaw_before_first_step(recording):
+        truth = recording.truth
+        before = truth.t < truth.step_times[0]
+        return np.degrees(np.abs(truth.angular_velocity_body[before]).sum(axis=0).max()
+                          * (truth.t[1] - truth.t[0]))
+    assert yaw_before_first_step(with_gesture) > 700.0
+    assert yaw_before_first_step(walk) < 20.0
+    assert walk.truth.step_times[0] < with_gesture.truth.step_times[0] - 10.0
+
+
 def test_bad_requests_are_refused_with_a_reason():
     with pytest.raises(ValueError, match='unknown scenario'):
         simulate_scenario('moonwalk', 1)

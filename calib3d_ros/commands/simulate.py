@@ -6,6 +6,7 @@ one bag; ``--all-bags --output-dir bags`` regenerates the committed bags (and co
 real recording); ``--from-recording xio_fusion_sensor_data --output BAG`` converts a real
 recording of ../shared/data into a bag; ``--list`` shows the scenarios.
 """
+import argparse
 import csv
 from pathlib import Path
 import shutil
@@ -39,6 +40,9 @@ def add_arguments(parser):
     parser.add_argument('--board', choices=('inemo', 'bodyguard'),
                         help="board to simulate (default: the scenario's own)")
     parser.add_argument('--duration', type=float, help='seconds (default: the whole scenario)')
+    parser.add_argument('--gesture', action=argparse.BooleanOptionalAction, default=None,
+                        help='start the walk with the calibration gesture (default: as the '
+                             'scenario does; the hip walks do); --no-gesture walks off at once')
     parser.add_argument('--odom-every', type=int, default=1,
                         help='ground truth on every N-th IMU sample (default 1)')
     parser.add_argument('--all-bags', action='store_true',
@@ -70,7 +74,7 @@ def run(args):
         return _fail('--odom-every must be at least 1')
     try:
         recording = simulate_scenario(args.scenario, args.seed, board=args.board,
-                                      duration_s=args.duration)
+                                      duration_s=args.duration, gesture=args.gesture)
     except ScenarioError as error:
         return _fail(str(error))
     if Path(args.output).exists():

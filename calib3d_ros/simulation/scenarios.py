@@ -131,8 +131,12 @@ HIP_WALK_SCENARIOS = ('hip_walk_loop', 'hip_out_and_back', 'hip_open_path')
 GESTURE_SCENARIOS = HIP_WALK_SCENARIOS + ('compass_2d_walk',)
 
 
-def _walk_plan(name, rng):
-    """Return (plan, speed, step frequency, initial heading deg) of a walking scenario."""
+def _walk_plan(name, rng, gesture=None):
+    """
+    Return (plan, speed, step frequency, initial heading deg) of a walking scenario.
+
+    ``gesture``: start with CALIBRATION_GESTURE (None: as the scenario does).
+    """
     speed = _jitter(rng, motion.WALK_SPEED_M_S, 0.08)
     step_frequency = _jitter(rng, motion.STEP_FREQUENCY_HZ, 0.04)
     heading = 360.0 * rng.random()
@@ -169,7 +173,7 @@ def _walk_plan(name, rng):
         plan.append(motion.Segment('walk', 20.0))
     else:
         raise ScenarioError(f'{name} is not a walking scenario')
-    if name in GESTURE_SCENARIOS:
+    if name in GESTURE_SCENARIOS if gesture is None else gesture:
         plan = list(CALIBRATION_GESTURE) + plan
     return plan, speed, step_frequency, heading
 
@@ -191,14 +195,14 @@ def _rotation_steps(name, rng):
     return steps
 
 
-def _motion(name, spec, rng, duration_s, leg_length):
+def _motion(name, spec, rng, duration_s, leg_length, gesture=None):
     """Return (MotionTruth, natural duration) sampled at the IMU rate."""
     if spec.placement == 'hand':
         steps = _rotation_steps(name, rng)
         natural = motion.rotations_duration(steps)
         t = _time_axis(natural if duration_s is None else duration_s)
         return motion.handheld_rotations(t, steps, rng=rng), natural
-    plan, speed, step_frequency, heading = _walk_plan(name, rng)
+    plan, speed, step_frequency, heading = _walk_plan(name, rng, gesture)
     if spec.placement == 'foot':
         natural = motion.foot_plan_duration(plan, speed=speed, step_frequency=step_frequency)
         t = _time_axis(natural if duration_s is None else duration_s)
@@ -236,12 +240,14 @@ def default_chips(board, placement):
 
 
 def simulate_scenario(name, seed, board=None, duration_s=None, field_t=49.5e-6,
-                      inclination_deg=68.0, declination_deg=3.0):
+                      inclination_deg=68.0, declination_deg=3.0, gesture=None):
     """
     Return the SimulatedRecording of scenario ``name`` with random ``seed``.
 
     ``board`` defaults to the scenario's own board ('inemo', or 'bodyguard' for
     compass_2d_walk). ``duration_s`` cuts the scenario short or extends it standing still.
+    ``gesture`` False leaves out the calibration gesture the hip walks start with (the same
+    walk otherwise: a wearer who walks off at once); True adds it to any walk.
     """
     if name not in SCENARIOS:
         raise ScenarioError(f'unknown scenario {name!r}; choose one of {sorted(SCENARIOS)}')
@@ -254,7 +260,7 @@ def simulate_scenario(name, seed, board=None, duration_s=None, field_t=49.5e-6,
     motion_rng, error_rng, noise_rng, walker_rng = (np.random.default_rng(s) for s in
                                                     rng.bit_generator.seed_seq.spawn(4))
     leg_length = _jitter(walker_rng, motion.LEG_LENGTH_M, LEG_LENGTH_SPREAD)
-    truth, natural_duration = _motion(name, spec, motion_rng, duration_s, leg_length)
+    truth, natural_duration = _motion(name, spec, motion_rng, duration_s, leg_length, gesture)
     chips = default_chips(board, spec.placement)
     ambient = 20.0 + 6.0 * error_rng.random()
     steps = ((0.3 * truth.t[-1], -12.0),) if name == 'bias_step' else ()
