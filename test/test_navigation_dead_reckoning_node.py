@@ -6,6 +6,7 @@ from builtin_interfaces.msg import Time
 from calib3d_ros.navigation.dead_reckoning import DeadReckoningError
 from calib3d_ros.ros.conversions import make_imu, make_magnetic_field, seconds_to_stamp
 from calib3d_ros.ros.dead_reckoning_processor import DeadReckoningProcessor
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry
 import numpy as np
 import pytest
@@ -54,6 +55,31 @@ def test_processor_outputs_enu_odometry_and_skips_bad_input():
     assert len(processor.path().poses) >= 1
 
 
+def test_processor_status_says_stale_initialising_and_skipped_input():
+    processor = DeadReckoningProcessor()
+    level, message, values = processor.diagnostic_status(None)
+    assert level == DiagnosticStatus.STALE and 'no imu/data_calibrated' in message
+    processor.on_imu(imu_message(1.0))
+    level, message, values = processor.diagnostic_status(0.1)
+    assert level == DiagnosticStatus.WARN and message.startswith('initialising')
+    for k in range(1, 300):
+        if k % 3 == 0:
+            processor.on_mag(mag_message(1.0 + 0.01 * k))
+        processor.on_imu(imu_message(1.0 + 0.01 * k))
+    processor.on_imu(imu_message(2.0))                                  # time went back
+    processor.on_imu(imu_message(5.0, accel=(math.nan, 0.0, 9.8)))
+    level, message, values = processor.diagnostic_status(0.1)
+    assert level == DiagnosticStatus.WARN and message.startswith('tracking: 0 steps')
+    assert 'skipped bad input: 1 imu skipped bad value, 1 imu skipped time' in message
+    assert dict(values)['imu_in'] == '302' and dict(values)['heading_reference'] == 'magnetometer'
+    # Reported once: the next status is clean again.
+    assert processor.diagnostic_status(0.1)[0] == DiagnosticStatus.OK
+    level, message, _ = processor.diagnostic_status(3.5)
+    assert level == DiagnosticStatus.STALE and message == 'stale: no IMU data for 3.5 s'
+    array = processor.diagnostics(0.1)
+    assert [s.name for s in array.status] == ['calib3d: dead reckoning']
+
+
 def test_processor_refuses_bad_parameters():
     with pytest.raises(DeadReckoningError):
         DeadReckoningProcessor({'mode': 'flying'})
@@ -74,8 +100,10 @@ def test_node_publishes_odometry_over_dds(rclpy_context):
     imu_publisher = peer.create_publisher(Imu, 'imu/data_calibrated', qos_profile_sensor_data)
     mag_publisher = peer.create_publisher(MagneticField, 'imu/mag_calibrated',
                                           qos_profile_sensor_data)
-    received = []
+    received, statuses = [], []
     peer.create_subscription(Odometry, 'odom', received.append, 50)
+    peer.create_subscription(DiagnosticArray, '/diagnostics',
+                             lambda array: statuses.extend(array.status), 10)
     executor = SingleThreadedExecutor(context=rclpy_context)
     executor.add_node(node)
     executor.add_node(peer)
@@ -85,13 +113,14 @@ def test_node_publishes_odometry_over_dds(rclpy_context):
         assert node.set_parameters([Parameter('step_length', value=0.7)])[0].successful
         deadline = time.monotonic() + 10.0
         k = 0
-        while time.monotonic() < deadline and len(received) < 20:
+        while time.monotonic() < deadline and (len(received) < 20 or not statuses):
             t = 5.0 + 0.01 * k
             mag_publisher.publish(mag_message(t))
             imu_publisher.publish(imu_message(t))
             k += 1
             executor.spin_once(timeout_sec=0.02)
         assert len(received) >= 20, 'no odometry within 10 s'
+        assert statuses and statuses[-1].name == 'calib3d: dead reckoning'
         odom = received[-1]
         assert odom.header.frame_id == 'odom' and odom.child_frame_id == 'base_link'
         assert isinstance(odom.header.stamp, Time) and odom.header.stamp.sec >= 5
@@ -112,3 +141,60 @@ def test_processor_zupt_mode_aligns_at_rest_then_reports():
     last = outputs[-1]
     assert abs(last.pose.pose.position.x) < 1e-6 and abs(last.twist.twist.linear.z) < 1e-3
     assert last.twist.covariance[0] > 0.0
+
+
+def test_processor_turns_the_path_into_enu_when_the_heading_becomes_known():
+    from calib3d_ros.simulation.scenarios import simulate_scenario
+
+    walk = simulate_scenario('hip_out_and_back', 1)
+    cal = walk.true_calibration
+    accel, gyro, mag = (cal[s].apply(getattr(walk, s)) for s in ('accel', 'gyro', 'mag'))
+    field_scale = float(np.linalg.norm(mag, axis=1).mean())
+    trusted_from = walk.mag_t[0] + 45.0
+    processor = DeadReckoningProcessor({
+        'declination': math.radians(walk.metadata['declination_deg']),
+        'step_length': walk.path_length_m / walk.truth.step_times.size,
+        'path': {'min_distance': 0.0}})
+    header = Header(frame_id='imu_link')
+    odom, mag_index = [], 0
+    for k, t in enumerate(walk.imu_t):
+        while mag_index < walk.mag_t.size and walk.mag_t[mag_index] <= t:
+            # Before trusted_from: the covariance of a magnetometer not calibrated yet.
+            sigma = 1.0 if walk.mag_t[mag_index] < trusted_from else 0.01
+            header.stamp = seconds_to_stamp(walk.mag_t[mag_index])
+            processor.on_mag(make_magnetic_field(header, mag[mag_index],
+                                                 np.eye(3) * (sigma * field_scale) ** 2))
+            mag_index += 1
+        header.stamp = seconds_to_stamp(t)
+        out = processor.on_imu(make_imu(header, accel[k], gyro[k]))
+        if out is not None:
+            odom.append((t, out, out.pose.pose.position.x, out.pose.pose.position.y))
+        if len(odom) == 3000:
+            relative = processor.diagnostic_status(0.01)
+    angle = processor.dead_reckoning.track_rotation
+    level, message, values = relative
+    assert level == DiagnosticStatus.WARN and dict(values)['state'] == 'relative heading'
+    assert 'magnetometer not calibrated yet' in message and 'turns into ENU' in message
+    assert dict(values)['track_rotation_deg'] == 'none'
+    level, message, values = processor.diagnostic_status(0.01)
+    assert level == DiagnosticStatus.OK and message.startswith('tracking: ')
+    assert dict(values)['heading_reference'] == 'magnetometer'
+    assert float(dict(values)['track_rotation_deg']) == pytest.approx(math.degrees(angle),
+                                                                      abs=0.1)
+    assert angle is not None and abs(angle) > math.radians(10.0)
+    # Published odometry stays as it went out; the path's copy of it is turned.
+    before = [o for o in odom if o[0] < trusted_from]
+    assert len(before) > 3000
+    assert all((o[1].pose.pose.position.x, o[1].pose.pose.position.y) == (o[2], o[3])
+               for o in before)
+    path = processor.path().poses
+    t_last, _, x, y = before[-1]
+    turned = next(p for p in path if p.header.stamp == seconds_to_stamp(t_last))
+    expected = (math.cos(angle) * x - math.sin(angle) * y,
+                math.sin(angle) * x + math.cos(angle) * y)
+    assert (turned.pose.position.x, turned.pose.position.y) == pytest.approx(expected)
+    truth_end = walk.truth.position[-1, :2]
+    end = np.array([path[-1].pose.position.x, path[-1].pose.position.y])
+    assert np.linalg.norm(end - truth_end) < 0.025 * walk.path_length_m
+    # The turned path ends where the odometry does.
+    assert end == pytest.approx([odom[-1][2], odom[-1][3]])

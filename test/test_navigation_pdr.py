@@ -90,3 +90,31 @@ def test_planar_compass_walk_with_calibrated_sensors():
     assert metrics.final_error_percent < 2.5
     assert metrics.heading_rmse_deg < 1.5
     assert dr.engine.orientation_filter.mag_updates > 300
+
+
+def test_steps_before_the_first_trusted_heading_are_turned_into_enu(walk):
+    # Calibrated sensors, but the magnetometer's readings of the first 45 s come with the
+    # covariance the calibration node gives an uncalibrated one (1-sigma of a whole field):
+    # the first 40 m are walked along the gyro's arbitrary start heading.
+    cal = walk.true_calibration
+    accel, gyro, mag = (cal[s].apply(getattr(walk, s)) for s in ('accel', 'gyro', 'mag'))
+    field_scale = np.linalg.norm(mag, axis=1).mean()
+    covariance = np.tile(np.eye(3) * 1e-4 * field_scale ** 2, (walk.mag_t.size, 1, 1))
+    untrusted = walk.mag_t < walk.mag_t[0] + 45.0
+    covariance[untrusted] = np.eye(3) * field_scale ** 2
+    truth = walk.truth
+    config = DeadReckoningConfig(
+        declination_rad=np.radians(walk.metadata['declination_deg']),
+        step_length=walk.path_length_m / truth.step_times.size)
+    positions, headings, dr = run_dead_reckoning(walk.imu_t, accel, gyro, walk.mag_t, mag,
+                                                 config, mag_covariance=covariance)
+    steps = np.linalg.norm(np.diff(truth.position[:, :2], axis=0), axis=1)
+    walked = np.concatenate(([0.0], np.cumsum(steps)))
+    walked_before = np.interp(walk.mag_t[~untrusted][0], truth.t, walked)
+    metrics = evaluate_trajectory(walk.imu_t, positions, truth.t, truth.position,
+                                  headings, heading_of(truth))
+    # Measured: 39 m of the 120 m walked before the heading was known, the track then
+    # turned by 20 deg, 1.2 % of distance at the end (without the turn the test fails).
+    assert walked_before > 30.0
+    assert abs(dr.track_rotation) > np.radians(10.0)
+    assert metrics.final_error_percent < 2.5

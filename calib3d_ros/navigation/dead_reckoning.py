@@ -261,8 +261,10 @@ class DeadReckoning:
         """
         Return True once the attitude is initialised and outputs mean something.
 
-        PDR: tilt known and heading set by the magnetometer, or no magnetometer reading
-        within MAG_WAIT_S of the first sample. ZUPT: the alignment at rest is done.
+        PDR: tilt known and heading set by the magnetometer, or MAG_WAIT_S after the first
+        sample without one (no magnetometer, or none trusted yet): the yaw is then relative
+        to the start, its covariance says so, and the first heading turns the track into
+        ENU (``track_rotation``). ZUPT: the alignment at rest is done.
         """
         if self.config.mode == 'zupt':
             return self._engine.aligned
@@ -271,6 +273,24 @@ class DeadReckoning:
             return False
         return (orientation_filter.heading_initialized
                 or self._last_t - self._first_t >= MAG_WAIT_S)
+
+    @property
+    def heading_absolute(self):
+        """Return True once a trusted magnetometer reading gave the heading (else relative)."""
+        if self.config.mode == 'pdr':
+            return self._engine.orientation_filter.heading_initialized
+        return self._engine.heading_from_magnetometer
+
+    @property
+    def track_rotation(self):
+        """
+        Return the yaw (rad) the PDR track was turned by when the heading became known.
+
+        None before that, and always in ZUPT mode (its heading is set at the alignment).
+        """
+        if self.config.mode == 'pdr':
+            return self._engine.track_rotation
+        return None
 
     @property
     def position(self):
@@ -352,9 +372,12 @@ class DeadReckoning:
         return self._engine
 
 
-def run_dead_reckoning(t, accel, gyro, mag_t=None, mag=None, config=None):
+def run_dead_reckoning(t, accel, gyro, mag_t=None, mag=None, config=None,
+                       mag_covariance=None):
     """
     Run DeadReckoning over whole arrays; return ``(positions (N,3), headings (N,), dr)``.
+
+    ``mag_covariance`` (M,3,3), one per reading, says how far each is trusted (None: all).
 
     ``headings`` are the ENU yaw of the body x axis. Rows before the estimator is ready
     (``DeadReckoning.ready``) are NaN, as the node publishes nothing then. Magnetometer
@@ -371,7 +394,8 @@ def run_dead_reckoning(t, accel, gyro, mag_t=None, mag=None, config=None):
     mag_count = 0 if mag_t is None else len(mag_t)
     for k in range(t.size):
         while mag_index < mag_count and mag_t[mag_index] <= t[k]:
-            dr.update_mag(float(mag_t[mag_index]), mag[mag_index])
+            dr.update_mag(float(mag_t[mag_index]), mag[mag_index],
+                          None if mag_covariance is None else mag_covariance[mag_index])
             mag_index += 1
         dr.update_imu(float(t[k]), accel[k], gyro[k])
         if dr.ready:

@@ -224,6 +224,11 @@ class ZuptIns:
         return self._aligned
 
     @property
+    def heading_from_magnetometer(self):
+        """Return True when a trusted magnetometer reading set the heading at the alignment."""
+        return self._heading_from_mag
+
+    @property
     def position(self):
         """Return the ENU position in metres relative to the start."""
         return self._p.copy()

@@ -3,12 +3,14 @@ dead_reckoning_node: calibrated IMU and magnetometer in, ``odom`` and ``path`` o
 
 Subscribes ``imu/data_calibrated`` (sensor_msgs/Imu) and ``imu/mag_calibrated``
 (sensor_msgs/MagneticField) with the sensor-data QoS, publishes ``odom`` (nav_msgs/Odometry,
-frame ``odom`` = ENU, at the IMU rate, input stamps) and ``path`` (nav_msgs/Path, reliable).
-The logic is DeadReckoningProcessor; this module only wires it to ROS.
+frame ``odom`` = ENU, at the IMU rate, input stamps), ``path`` (nav_msgs/Path, reliable)
+and its status on ``/diagnostics`` at 1 Hz. The logic is DeadReckoningProcessor; this module
+only wires it to ROS.
 """
 from calib3d_ros.navigation.dead_reckoning import DeadReckoningError, PARAMETERS
 from calib3d_ros.ros.dead_reckoning_processor import (
     DeadReckoningProcessor, DEFAULT_CHILD_FRAME_ID, DEFAULT_FRAME_ID)
+from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry, Path
 from rcl_interfaces.msg import (
     FloatingPointRange, ParameterDescriptor, ParameterType, SetParametersResult)
@@ -43,11 +45,13 @@ class DeadReckoningNode(Node):
         reliable = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
         self.odom_publisher = self.create_publisher(Odometry, 'odom', reliable)
         self.path_publisher = self.create_publisher(Path, 'path', QoSProfile(depth=2))
+        self.diagnostics_publisher = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self._last_imu_s = None
         self.create_subscription(Imu, 'imu/data_calibrated', self._on_imu,
                                  qos_profile_sensor_data)
         self.create_subscription(MagneticField, 'imu/mag_calibrated', self._on_mag,
                                  qos_profile_sensor_data)
-        self.create_timer(PATH_PERIOD_S, self._publish_path)
+        self.create_timer(PATH_PERIOD_S, self._publish_path_and_status)
 
     def _current_parameters(self, overrides=None):
         names = [spec.name for spec in PARAMETERS] + ['frame_id', 'child_frame_id',
@@ -67,7 +71,11 @@ class DeadReckoningNode(Node):
         self.processor = processor
         return SetParametersResult(successful=True)
 
+    def _now_s(self):
+        return self.get_clock().now().nanoseconds * 1e-9
+
     def _on_imu(self, msg):
+        self._last_imu_s = self._now_s()
         odom = self.processor.on_imu(msg)
         if odom is not None:
             self.odom_publisher.publish(odom)
@@ -75,10 +83,13 @@ class DeadReckoningNode(Node):
     def _on_mag(self, msg):
         self.processor.on_mag(msg)
 
-    def _publish_path(self):
+    def _publish_path_and_status(self):
         path = self.processor.path()
         if path.poses:
             self.path_publisher.publish(path)
+        now = self.get_clock().now()
+        since = None if self._last_imu_s is None else now.nanoseconds * 1e-9 - self._last_imu_s
+        self.diagnostics_publisher.publish(self.processor.diagnostics(since, now.to_msg()))
 
 
 def _descriptor(spec):

@@ -10,7 +10,9 @@ import math
 
 from calib3d_ros.navigation.dead_reckoning import (
     DeadReckoning, DeadReckoningConfig, DeadReckoningError, PARAMETERS)
+from calib3d_ros.navigation.orientation_filter import quaternion_multiply
 from calib3d_ros.ros.conversions import imu_to_arrays, magnetic_field_to_arrays
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry, Path
 import numpy as np
@@ -21,6 +23,10 @@ OUTPUT_KEYS = ('frame_id', 'child_frame_id', 'path.min_distance', 'path.max_pose
 # Used when the estimator has no velocity uncertainty of its own (PDR): about a tenth of
 # walking speed, 1-sigma.
 PDR_VELOCITY_VARIANCE = 0.15 ** 2
+# Without IMU input for this long (s) the status is STALE, as the calibration node's.
+STALE_TIMEOUT_S = 2.0
+DIAGNOSTIC_NAME = 'calib3d: dead reckoning'
+_INPUT_SKIPS = ('imu_skipped_bad_value', 'imu_skipped_time', 'mag_skipped')
 
 
 def flatten_parameters(params, prefix=''):
@@ -69,6 +75,7 @@ class DeadReckoningProcessor:
         self._last_stamp = None
         self.counts = dict.fromkeys(('imu_in', 'odom_out', 'imu_skipped_bad_value',
                                      'imu_skipped_time', 'mag_in', 'mag_skipped'), 0)
+        self._counts_reported = dict(self.counts)
 
     def reset(self):
         """Restart at the origin (a new walk), keeping the configuration."""
@@ -117,8 +124,115 @@ class DeadReckoningProcessor:
         # An all-zero covariance means "unknown" (sensor_msgs/MagneticField): no gate then.
         if not covariance.any():
             covariance = None
+        aligned_before = self.dead_reckoning.track_rotation is not None
         used = bool(self.dead_reckoning.update_mag(t, field, covariance))
+        if not aligned_before and self.dead_reckoning.track_rotation is not None:
+            self._rotate_path(self.dead_reckoning.track_rotation)
         return used
+
+    def _rotate_path(self, angle):
+        """Turn the path so far about the start by ``angle`` (the heading became known)."""
+        c, s = math.cos(angle), math.sin(angle)
+        yaw = np.array([0.0, 0.0, math.sin(0.5 * angle), math.cos(0.5 * angle)])
+        rotated = []
+        # New poses: the old ones are the published odometry's own (a replay keeps those).
+        for old in self._path_poses:
+            pose = PoseStamped()
+            pose.header = old.header
+            x, y = old.pose.position.x, old.pose.position.y
+            pose.pose.position.x, pose.pose.position.y = c * x - s * y, s * x + c * y
+            pose.pose.position.z = old.pose.position.z
+            q = old.pose.orientation
+            (pose.pose.orientation.x, pose.pose.orientation.y, pose.pose.orientation.z,
+             pose.pose.orientation.w) = (float(v) for v in quaternion_multiply(
+                 yaw, np.array([q.x, q.y, q.z, q.w])))
+            rotated.append(pose)
+        self._path_poses = rotated
+        if self._last_path_position is not None:
+            x, y, z = self._last_path_position
+            self._last_path_position = np.array([c * x - s * y, s * x + c * y, z])
+
+    def diagnostics(self, seconds_since_imu, stamp=None):
+        """
+        Return a DiagnosticArray with the dead reckoning's status (see ``diagnostic_status``).
+
+        ``seconds_since_imu``: how long ago the last Imu arrived (None: never).
+        """
+        array = DiagnosticArray()
+        if stamp is not None:
+            array.header.stamp = stamp
+        level, message, values = self.diagnostic_status(seconds_since_imu)
+        array.status = [DiagnosticStatus(
+            level=level, name=DIAGNOSTIC_NAME, message=message,
+            values=[KeyValue(key=key, value=value) for key, value in values])]
+        return array
+
+    def diagnostic_status(self, seconds_since_imu):
+        """
+        Return ``(level byte, message, [(key, value), ...])``: why the pose can be trusted.
+
+        STALE without IMU input; WARN while initialising, while the heading is only relative
+        to the start (no trusted magnetometer reading yet) and when bad input was skipped
+        since the last status; OK while tracking with an absolute heading.
+        """
+        dr = self.dead_reckoning
+        pdr = self.config.mode == 'pdr'
+        untrusted = dr.engine.orientation_filter.mag_untrusted if pdr else 0
+        if seconds_since_imu is None:
+            level, state = DiagnosticStatus.STALE, 'stale'
+            message = 'stale: no imu/data_calibrated received yet'
+        elif seconds_since_imu > STALE_TIMEOUT_S:
+            level, state = DiagnosticStatus.STALE, 'stale'
+            message = f'stale: no IMU data for {seconds_since_imu:.1f} s'
+        elif not dr.ready:
+            level, state = DiagnosticStatus.WARN, 'initialising'
+            message = ('aligning: hold the foot still' if not pdr
+                       else 'initialising: tilt and first magnetometer reading')
+        elif not dr.heading_absolute:
+            level, state = DiagnosticStatus.WARN, 'relative heading'
+            if untrusted:
+                message = (f'heading relative to the start: magnetometer not calibrated yet '
+                           f'({untrusted} readings left out)')
+            else:
+                message = 'heading relative to the start: no trusted magnetometer reading'
+            if pdr:
+                message += '; the track turns into ENU when one comes'
+        else:
+            level, state = DiagnosticStatus.OK, 'tracking'
+            unit = 'steps' if pdr else 'stances'
+            message = f'tracking: {dr.step_count} {unit}, {dr.distance_travelled:.1f} m'
+        skipped_now = {key: self.counts[key] - self._counts_reported[key] for key in _INPUT_SKIPS
+                       if self.counts[key] != self._counts_reported[key]}
+        self._counts_reported = dict(self.counts)
+        if skipped_now and level != DiagnosticStatus.STALE:
+            level = max(level, DiagnosticStatus.WARN)
+            message += '; skipped bad input: ' + ', '.join(
+                f'{count} {key.replace("_", " ")}' for key, count in sorted(skipped_now.items()))
+        position = dr.position
+        covariance = dr.position_covariance
+        yaw_variance = float(dr.orientation_covariance[2, 2])
+        rotation = dr.track_rotation
+        horizontal_stddev = math.sqrt(max(0.0, covariance[0, 0] + covariance[1, 1]))
+        values = [
+            ('mode', self.config.mode), ('state', state),
+            ('heading_reference', 'magnetometer' if dr.heading_absolute else 'start'),
+            ('position_m', ', '.join(f'{v:.2f}' for v in position)),
+            ('position_stddev_m', f'{horizontal_stddev:.2f}'),
+            ('heading_deg', f'{math.degrees(dr.heading):.1f}'),
+            ('heading_stddev_deg', f'{math.degrees(math.sqrt(max(0.0, yaw_variance))):.1f}'),
+            ('distance_m', f'{dr.distance_travelled:.1f}'), ('steps', str(dr.step_count)),
+            ('track_rotation_deg',
+             'none' if rotation is None else f'{math.degrees(rotation):.1f}'),
+        ]
+        values += [(key, str(count)) for key, count in self.counts.items()]
+        if pdr:
+            attitude = dr.engine.orientation_filter
+            values += [('mag_updates', str(attitude.mag_updates)),
+                       ('mag_rejected_disturbed', str(attitude.mag_rejections)),
+                       ('mag_untrusted', str(untrusted)),
+                       ('tilt_updates', str(attitude.accel_updates)),
+                       ('tilt_rejected', str(attitude.accel_rejections))]
+        return level, message, values
 
     def path(self):
         """Return the decimated nav_msgs/Path of the walk so far (frame ``frame_id``)."""
