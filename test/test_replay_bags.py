@@ -256,15 +256,23 @@ def test_command_line_replay(synthetic_bag, tmp_path, capsys):
     assert code == 1 and 'no such bag' in capsys.readouterr().err
 
 
-def test_dead_reckoning_writes_odom_or_says_why(tmp_path):
+def test_dead_reckoning_writes_odom_and_its_status(tmp_path):
+    from calib3d_ros.ros.dead_reckoning_processor import DIAGNOSTIC_NAME
+
     path = write_mcap(tmp_path / 'in', _stream_items(seed=39, duration_s=8.0)[1])
-    try:
-        result = replay_bag(path, tmp_path / 'out', dead_reckoning=True)
-    except ReplayError as error:
-        assert 'dead_reckoning_processor' in str(error)
-        return
+    result = replay_bag(path, tmp_path / 'out', dead_reckoning=True)
     assert result.counts['odom_out'] > 0
-    assert '/odom' in {topic for topic, _, _ in _bag_records(tmp_path / 'out')}
+    records = _bag_records(tmp_path / 'out')
+    assert '/odom' in {topic for topic, _, _ in records}
+    # The status goes into the same /diagnostics arrays as the calibrators', once a second;
+    # written straight to CDR or built as messages, they are the same.
+    diagnostics = [msg for topic, _, msg in records if topic == '/diagnostics']
+    status = next(s for s in diagnostics[-1].status if s.name == DIAGNOSTIC_NAME)
+    assert {v.key: v.value for v in status.values}['mode'] == 'pdr'
+    kept = replay_bag(path, tmp_path / 'kept', dead_reckoning=True, keep_messages=True)
+    assert DIAGNOSTIC_NAME in {s.name for s in kept.diagnostics[-1].status}
+    assert [msg for topic, _, msg in _bag_records(tmp_path / 'kept')
+            if topic == '/diagnostics'] == diagnostics
 
 
 def _bags_in_repository():

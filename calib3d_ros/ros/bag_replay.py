@@ -4,9 +4,9 @@ Replay a bag through the calibration node's own code path, offline and determini
 ``replay_bag`` reads the raw IMU and magnetometer topics of a rosbag2 (sqlite3 or mcap) or
 ROS 1 bag, runs CalibrationProcessor on every message as fast as the CPU allows, and
 optionally writes an mcap bag with the calibrated topics, ``/diagnostics`` once per second
-of bag time and, with dead reckoning, ``/odom``, all with the input stamps. Time inside the
-replay is the bag's: receive times are the recorded log times, never the wall clock, so the
-same bag always gives the same bytes.
+of bag time and, with dead reckoning, ``/odom`` and its status (in ``/diagnostics``), all
+with the input stamps. Time inside the replay is the bag's: receive times are the recorded
+log times, never the wall clock, so the same bag always gives the same bytes.
 
 For speed the Imu and MagneticField messages stay CDR bytes (``cdr_messages``); a test
 pins that this gives the bytes of the message path.
@@ -19,7 +19,7 @@ from calib3d_ros.ros.calibration_processor import CalibrationProcessor, default_
 from calib3d_ros.ros.cdr_messages import (
     calibrate_imu_cdr, calibrate_mag_cdr, deterministic_cdr, diagnostics_cdr,
     DIAGNOSTICS_TYPE, IMU_TYPE, MAG_TYPE)
-from calib3d_ros.ros.conversions import nanoseconds_to_stamp
+from calib3d_ros.ros.conversions import diagnostic_status_messages, nanoseconds_to_stamp
 from calib3d_ros.storage.bags import (
     BagError, BagWriter, list_topics, open_bag_reader, reader_topics, type_name,
     TYPESTORE)
@@ -282,11 +282,19 @@ def _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, varian
         if writer is not None:
             writer.write(topic, msg, log_time_ns)
 
+    def navigation_statuses(log_time_ns):
+        if navigator is None:
+            return []
+        received = receive_times['imu']
+        return navigator.diagnostic_statuses(
+            None if received is None else log_time_ns * 1e-9 - received)
+
     def emit_diagnostics(log_time_ns):
         counts['diagnostics_out'] += 1
         if keep_messages:
             array = processor.diagnostics(log_time_ns * 1e-9, receive_times,
                                           stamp=nanoseconds_to_stamp(log_time_ns))
+            array.status += diagnostic_status_messages(navigation_statuses(log_time_ns))
             result.diagnostics.append(array)
             emit('/diagnostics', array, log_time_ns)
         else:
@@ -294,6 +302,7 @@ def _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, varian
             # build than to encode. (Built even without a writer: reporting resets the
             # counts of skipped samples the next status reports.)
             statuses = processor.diagnostic_statuses(log_time_ns * 1e-9, receive_times)
+            statuses += navigation_statuses(log_time_ns)
             if writer is not None:
                 writer.write_serialized('/diagnostics', DIAGNOSTICS_TYPE,
                                         diagnostics_cdr(log_time_ns, statuses), log_time_ns)

@@ -33,12 +33,12 @@ from calib3d_ros.estimation.gravity_alignment import UpTracker
 from calib3d_ros.estimation.tilt_tracking import TiltTracker
 from calib3d_ros.estimation.turn_axis_leveling import TurnAxisLeveler
 from calib3d_ros.ros.conversions import (
-    covariance_to_matrix, make_imu, make_magnetic_field, stamp_to_seconds,
-    vector3_to_array)
+    covariance_to_matrix, diagnostic_status_messages, make_imu, make_magnetic_field,
+    stamp_to_seconds, vector3_to_array)
 from calib3d_ros.ros.learner_process import LearnerProcess
 from calib3d_ros.storage.calibration_file import (
     CalibrationFileError, load_calibration, save_calibration)
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import numpy as np
 
 DEFAULT_CALIBRATION_FILE = '~/.ros/calib3d_ros/calibration.yaml'
@@ -972,11 +972,7 @@ class CalibrationProcessor:
         array = DiagnosticArray()
         if stamp is not None:
             array.header.stamp = stamp
-        array.status = [
-            DiagnosticStatus(level=level, name=name, message=message, hardware_id=hardware_id,
-                             values=[KeyValue(key=k, value=v) for k, v in values])
-            for level, name, message, hardware_id, values in
-            self.diagnostic_statuses(now_s, receive_times)]
+        array.status = diagnostic_status_messages(self.diagnostic_statuses(now_s, receive_times))
         return array
 
     def diagnostic_statuses(self, now_s, receive_times):

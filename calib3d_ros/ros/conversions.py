@@ -6,6 +6,7 @@ Only message packages are imported here (no rclpy node machinery), so bag tools 
 import math
 
 from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Vector3
 import numpy as np
 from sensor_msgs.msg import Imu, MagneticField
@@ -107,3 +108,15 @@ def all_finite(*arrays):
 def is_planar_field(field):
     """Return True for a 2D compass reading: finite x, y and NaN z."""
     return math.isnan(field[2]) and math.isfinite(field[0]) and math.isfinite(field[1])
+
+
+def diagnostic_status_messages(statuses):
+    """
+    Return DiagnosticStatus messages of ``(level, name, message, hardware_id, values)`` tuples.
+
+    ``level`` is a DiagnosticStatus byte, ``values`` a list of (key, value) strings: the
+    plain form the processors report in (a bag replay encodes it straight to CDR).
+    """
+    return [DiagnosticStatus(level=level, name=name, message=message, hardware_id=hardware_id,
+                             values=[KeyValue(key=k, value=v) for k, v in values])
+            for level, name, message, hardware_id, values in statuses]

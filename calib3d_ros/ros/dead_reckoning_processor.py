@@ -11,8 +11,9 @@ import math
 from calib3d_ros.navigation.dead_reckoning import (
     DeadReckoning, DeadReckoningConfig, DeadReckoningError, PARAMETERS)
 from calib3d_ros.navigation.orientation_filter import quaternion_multiply
-from calib3d_ros.ros.conversions import imu_to_arrays, magnetic_field_to_arrays
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from calib3d_ros.ros.conversions import (
+    diagnostic_status_messages, imu_to_arrays, magnetic_field_to_arrays)
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry, Path
 import numpy as np
@@ -161,11 +162,13 @@ class DeadReckoningProcessor:
         array = DiagnosticArray()
         if stamp is not None:
             array.header.stamp = stamp
-        level, message, values = self.diagnostic_status(seconds_since_imu)
-        array.status = [DiagnosticStatus(
-            level=level, name=DIAGNOSTIC_NAME, message=message,
-            values=[KeyValue(key=key, value=value) for key, value in values])]
+        array.status = diagnostic_status_messages(self.diagnostic_statuses(seconds_since_imu))
         return array
+
+    def diagnostic_statuses(self, seconds_since_imu):
+        """Return ``diagnostics``' statuses as CalibrationProcessor.diagnostic_statuses does."""
+        level, message, values = self.diagnostic_status(seconds_since_imu)
+        return [(level, DIAGNOSTIC_NAME, message, '', values)]
 
     def diagnostic_status(self, seconds_since_imu):
         """
