@@ -141,6 +141,8 @@ def test_processor_zupt_mode_aligns_at_rest_then_reports():
     last = outputs[-1]
     assert abs(last.pose.pose.position.x) < 1e-6 and abs(last.twist.twist.linear.z) < 1e-3
     assert last.twist.covariance[0] > 0.0
+    # No magnetometer: the yaw is relative to the start, and the covariance says so.
+    assert last.pose.covariance[35] >= math.pi ** 2
 
 
 def test_processor_turns_the_path_into_enu_when_the_heading_becomes_known():

@@ -176,3 +176,33 @@ def test_simulated_foot_walks_perfect_and_calibrated_sensors():
     assert median['perfect'] < 0.15
     assert median['calibrated'] < 0.3
     assert median['raw'] > 3.0 * median['calibrated']
+
+
+def test_a_heading_found_after_the_alignment_turns_the_walk_into_enu():
+    from calib3d_ros.navigation.dead_reckoning import DeadReckoningConfig, run_dead_reckoning
+    from calib3d_ros.simulation.scenarios import simulate_scenario
+
+    # The magnetometer is not trusted during the alignment and the first 20 s (the covariance
+    # the calibration node gives one it has not calibrated), then it is.
+    recording = simulate_scenario('foot_walk', 0)
+    calibration = recording.true_calibration
+    accel, gyro, mag = (calibration[s].apply(getattr(recording, s))
+                        for s in ('accel', 'gyro', 'mag'))
+    field_scale = float(np.linalg.norm(mag, axis=1).mean())
+    sigma = np.where(recording.mag_t < recording.mag_t[0] + 20.0, 1.0, 0.01)
+    covariance = np.eye(3) * (sigma[:, None, None] * field_scale) ** 2
+    config = DeadReckoningConfig(mode='zupt',
+                                 declination_rad=np.radians(recording.metadata['declination_deg']))
+    positions, headings, dr = run_dead_reckoning(recording.imu_t, accel, gyro, recording.mag_t,
+                                                 mag, config, mag_covariance=covariance)
+    truth = recording.truth
+    true_positions = np.column_stack([np.interp(recording.imu_t, truth.t, truth.position[:, k])
+                                      for k in range(2)])
+    errors = np.linalg.norm(positions[:, :2] - true_positions, axis=1)
+    assert dr.track_rotation is not None and abs(dr.track_rotation) > np.radians(10.0)
+    assert dr.heading_absolute
+    # Measured: turned by -176 deg; before that the walk ran the wrong way (35 m off at
+    # 20 s), over the second half it is within 0.19 m of the truth.
+    before = np.searchsorted(recording.imu_t, recording.mag_t[0] + 19.0)
+    assert errors[before] > 5.0
+    assert errors[recording.imu_t.size // 2:].max() < 0.5

@@ -284,13 +284,12 @@ class DeadReckoning:
     @property
     def track_rotation(self):
         """
-        Return the yaw (rad) the PDR track was turned by when the heading became known.
+        Return the yaw (rad) the track was turned by when the heading became known; None before.
 
-        None before that, and always in ZUPT mode (its heading is set at the alignment).
+        PDR: at the first trusted magnetometer reading. ZUPT: at the alignment, or at the
+        first stance with trusted readings after it.
         """
-        if self.config.mode == 'pdr':
-            return self._engine.track_rotation
-        return None
+        return self._engine.track_rotation
 
     @property
     def position(self):

@@ -47,8 +47,12 @@ walks that second holds a settling motion and the bias from it was 0.3-0.5 deg/s
 
 The first ``alignment_duration`` at rest (if there is one) gives the initial gyro bias, the
 local gravity magnitude and the tilt; a magnetometer reading during that time, if any, sets
-the absolute heading (later readings are ignored: the field near a floor is rarely clean).
-Without a magnetometer the frame's x axis is the initial forward direction of the board.
+the absolute heading. Without one (no magnetometer, or none trusted yet: the calibration node
+has not calibrated it) the frame's x axis starts as the board's initial forward direction,
+and the first stance with LATE_HEADING_READINGS trusted readings that agree within
+LATE_HEADING_SPREAD sets the heading then: the whole state (position, velocity, attitude and
+their covariance) turns about the start into ENU, as the PDR track does. After that,
+readings are ignored: the field near a floor is rarely clean, and yaw is the gyro's.
 Everything is causal: the estimate at a sample uses no later sample.
 """
 from collections import deque
@@ -62,6 +66,12 @@ from calib3d_ros.navigation.orientation_filter import (
 from filterpy.kalman import predict as kalman_predict, update as kalman_update
 import numpy as np
 from scipy.spatial.transform import Rotation
+
+
+# A heading found after the alignment comes from this many trusted readings of one stance,
+# agreeing within this spread (rad): a foot on the floor meets rebar and furniture legs.
+LATE_HEADING_READINGS = 5
+LATE_HEADING_SPREAD = math.radians(3.0)
 
 
 class ZuptError(ValueError):
@@ -188,7 +198,10 @@ class ZuptIns:
         self._alignment_t = []
         self._alignment_start = None
         self._pending_mag = []
+        self._stance_mag_headings = []
         self._heading_from_mag = False
+        # The yaw (rad) the state was turned by when the heading became known; None before.
+        self.track_rotation = None
         self._gravity = self.config.gravity
         self._gyro_bias = np.zeros(3)
         self._accel_bias = np.zeros(3)
@@ -295,7 +308,7 @@ class ZuptIns:
 
     def update_mag(self, t, field, covariance=None):
         """
-        Use a magnetometer reading (any unit; z may be NaN) for the initial heading only.
+        Use a magnetometer reading (any unit; z may be NaN) for the heading, once.
 
         A reading too uncertain for a heading (``covariance``, see orientation_filter) is not used.
         """
@@ -308,7 +321,42 @@ class ZuptIns:
         if not self._aligned:
             self._pending_mag.append(field)
             return True
-        return False
+        if not self._stance:
+            return False
+        field_world = self._matrix @ field
+        self._stance_mag_headings.append(math.atan2(field_world[1], field_world[0]))
+        if len(self._stance_mag_headings) < LATE_HEADING_READINGS:
+            return True
+        headings = np.array(self._stance_mag_headings)
+        mean = math.atan2(float(np.sin(headings).mean()), float(np.cos(headings).mean()))
+        if float(np.max(np.abs(wrap_angle(headings - mean)))) > LATE_HEADING_SPREAD:
+            self._stance_mag_headings = []
+            return False
+        self._turn_about_vertical(wrap_angle(self._magnetic_north() - mean))
+        self._heading_from_mag = True
+        return True
+
+    def _magnetic_north(self):
+        return math.atan2(math.cos(self.config.declination), math.sin(self.config.declination))
+
+    def _turn_about_vertical(self, angle):
+        """Turn the navigation state about the start's vertical by ``angle`` (rad)."""
+        self.track_rotation = angle
+        c, s = math.cos(angle), math.sin(angle)
+        turn = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        self._q = quaternion_multiply(rotation_vector_to_quaternion([0.0, 0.0, angle]), self._q)
+        self._matrix = quaternion_to_matrix(self._q)
+        self._p = turn @ self._p
+        self._v = turn @ self._v
+        self._last_stance_position = turn @ self._last_stance_position
+        if self._previous_force_world is not None:
+            self._previous_force_world = turn @ self._previous_force_world
+        # Position, velocity and attitude errors are world-frame vectors; the biases are the
+        # body's and stay.
+        frame = np.eye(self._dim)
+        for block in (slice(0, 3), slice(3, 6), slice(6, 9)):
+            frame[block, block] = turn
+        self._P = frame @ self._P @ frame.T
 
     def update_imu(self, t, accel, gyro):
         """
@@ -345,6 +393,7 @@ class ZuptIns:
             self._last_stance_position = self._p.copy()
         elif self._stance:
             self._moved_since_stance = True
+            self._stance_mag_headings = []
         self._stance = stance
         return True
 
@@ -372,11 +421,11 @@ class ZuptIns:
         self._matrix = quaternion_to_matrix(self._q)
         if self._pending_mag:
             field_world = self._matrix @ np.mean(self._pending_mag, axis=0)
-            north = math.atan2(math.cos(cfg.declination), math.sin(cfg.declination))
-            yaw = wrap_angle(north - math.atan2(field_world[1], field_world[0]))
+            yaw = wrap_angle(self._magnetic_north() - math.atan2(field_world[1], field_world[0]))
             self._q = quaternion_multiply(rotation_vector_to_quaternion([0.0, 0.0, yaw]), self._q)
             self._matrix = quaternion_to_matrix(self._q)
             self._heading_from_mag = True
+            self.track_rotation = yaw
         variances = [1e-8] * 3 + [1e-6] * 3 + [1e-4, 1e-4, 1e-6]
         if self._dim == 15:
             gyro_bias_var = cfg.gyro_bias_stddev ** 2

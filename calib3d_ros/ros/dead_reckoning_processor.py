@@ -255,6 +255,11 @@ class DeadReckoningProcessor:
         velocity_body = matrix.T @ dr.velocity
         position_cov = dr.position_covariance
         attitude_cov = dr.orientation_covariance
+        if not dr.heading_absolute:
+            # The frame is ENU only once a heading is known: until then the yaw could be
+            # anything, and so could the direction of the position from the start.
+            attitude_cov[2, 2] = max(float(attitude_cov[2, 2]), math.pi ** 2)
+            position_cov[:2, :2] += np.eye(2) * float(position[:2] @ position[:2])
         # One sum is finite exactly when every term is (NaN and inf propagate).
         if not math.isfinite(float(position.sum() + velocity_body.sum() + quaternion.sum()
                                    + position_cov.sum() + attitude_cov.sum())):
