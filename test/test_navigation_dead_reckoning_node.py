@@ -143,6 +143,9 @@ def test_processor_zupt_mode_aligns_at_rest_then_reports():
     assert last.twist.covariance[0] > 0.0
     # No magnetometer: the yaw is relative to the start, and the covariance says so.
     assert last.pose.covariance[35] >= math.pi ** 2
+    level, message, values = processor.diagnostic_status(0.01)
+    assert level == DiagnosticStatus.WARN and 'no trusted magnetometer reading' in message
+    assert float(dict(values)['heading_stddev_deg']) >= 180.0
 
 
 def test_processor_turns_the_path_into_enu_when_the_heading_becomes_known():

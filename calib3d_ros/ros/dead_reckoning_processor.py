@@ -198,8 +198,7 @@ class DeadReckoningProcessor:
                            f'({untrusted} readings left out)')
             else:
                 message = 'heading relative to the start: no trusted magnetometer reading'
-            if pdr:
-                message += '; the track turns into ENU when one comes'
+            message += '; the track turns into ENU when one comes'
         else:
             level, state = DiagnosticStatus.OK, 'tracking'
             unit = 'steps' if pdr else 'stances'
@@ -212,8 +211,8 @@ class DeadReckoningProcessor:
             message += '; skipped bad input: ' + ', '.join(
                 f'{count} {key.replace("_", " ")}' for key, count in sorted(skipped_now.items()))
         position = dr.position
-        covariance = dr.position_covariance
-        yaw_variance = float(dr.orientation_covariance[2, 2])
+        covariance, attitude_covariance = self._pose_covariances(position)
+        yaw_variance = float(attitude_covariance[2, 2])
         rotation = dr.track_rotation
         horizontal_stddev = math.sqrt(max(0.0, covariance[0, 0] + covariance[1, 1]))
         values = [
@@ -253,13 +252,7 @@ class DeadReckoningProcessor:
         matrix = dr.rotation_matrix
         # The twist of nav_msgs/Odometry is in the child (body) frame.
         velocity_body = matrix.T @ dr.velocity
-        position_cov = dr.position_covariance
-        attitude_cov = dr.orientation_covariance
-        if not dr.heading_absolute:
-            # The frame is ENU only once a heading is known: until then the yaw could be
-            # anything, and so could the direction of the position from the start.
-            attitude_cov[2, 2] = max(float(attitude_cov[2, 2]), math.pi ** 2)
-            position_cov[:2, :2] += np.eye(2) * float(position[:2] @ position[:2])
+        position_cov, attitude_cov = self._pose_covariances(position)
         # One sum is finite exactly when every term is (NaN and inf propagate).
         if not math.isfinite(float(position.sum() + velocity_body.sum() + quaternion.sum()
                                    + position_cov.sum() + attitude_cov.sum())):
@@ -288,6 +281,18 @@ class DeadReckoningProcessor:
         twist_cov[3:, 3:] = gyro_cov if math.isfinite(float(gyro_cov.sum())) else 0.0
         odom.twist.covariance = _covariance_field(twist_cov)
         return odom
+
+    def _pose_covariances(self, position):
+        """Return the (position, attitude) covariances, 3x3 each, of the ENU pose."""
+        dr = self.dead_reckoning
+        position_cov = dr.position_covariance
+        attitude_cov = dr.orientation_covariance
+        if not dr.heading_absolute:
+            # The frame is ENU only once a heading is known: until then the yaw could be
+            # anything, and so could the direction of the position from the start.
+            attitude_cov[2, 2] = max(float(attitude_cov[2, 2]), math.pi ** 2)
+            position_cov[:2, :2] += np.eye(2) * float(position[:2] @ position[:2])
+        return position_cov, attitude_cov
 
     def _extend_path(self, odom):
         position = odom.pose.pose.position
