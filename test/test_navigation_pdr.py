@@ -118,3 +118,7 @@ def test_steps_before_the_first_trusted_heading_are_turned_into_enu(walk):
     assert walked_before > 30.0
     assert abs(dr.track_rotation) > np.radians(10.0)
     assert metrics.final_error_percent < 2.5
+    # Once the track is turned the covariance forgets the unknown yaw: measured 1.9 m
+    # horizontal 1-sigma for the 1.5 m final error (16 m when each step kept the pi^2).
+    sigma = np.sqrt(np.trace(dr.position_covariance[:2, :2]))
+    assert metrics.final_error_m < 2.0 * sigma < 20.0

@@ -11,7 +11,9 @@ turn. The position is 2D (z = 0): step models carry no height.
 Until a magnetometer reading gives the heading (none trusted yet: the calibration node has
 not calibrated the magnetometer), steps go along the gyro's heading from an arbitrary start.
 The shape of that track is right, only its yaw is unknown, so when the first heading arrives
-the track so far is turned about the start by the heading's correction, into ENU. A wearer
+the track so far is turned about the start by the heading's correction, into ENU, and its
+covariance becomes the steps' length part plus the new heading's variance about the start
+(before, each step had widened it by the variance of an unknown yaw). A wearer
 who starts walking straight away (no calibration gesture) is then placed from the first
 step, not from the first compass fit: on the simulated hip loop without the gesture the
 cold start's error fell from 31-35 % to 0.8-2.1 % of distance.
@@ -67,6 +69,9 @@ class PedestrianDeadReckoning:
         self._position = np.zeros(3)
         self._velocity = np.zeros(3)
         self._covariance = np.zeros((3, 3))
+        # The step-length part of the covariance alone: a heading found later replaces the
+        # rest (module docstring).
+        self._along_covariance = np.zeros((3, 3))
         self._headings = deque()
         self._last_step_time = None
         self._t = None
@@ -127,7 +132,13 @@ class PedestrianDeadReckoning:
         rotation = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
         self._position = rotation @ self._position
         self._velocity = rotation @ self._velocity
-        self._covariance = rotation @ self._covariance @ rotation.T
+        # Before, the heading's variance was that of an unknown yaw (pi^2 and more) and each
+        # step widened the position across the track by it. The track's yaw is now known to
+        # the new heading's variance, which moves the whole track about the start at once.
+        self._along_covariance = rotation @ self._along_covariance @ rotation.T
+        lever = np.array([-self._position[1], self._position[0], 0.0])
+        heading_var = float(self.orientation_filter.attitude_covariance[2, 2])
+        self._covariance = self._along_covariance + heading_var * np.outer(lever, lever)
         # The step under way averages headings from before the turn too.
         self._headings = deque((t, c * cos_h - s * sin_h, s * cos_h + c * sin_h)
                                for t, cos_h, sin_h in self._headings)
@@ -176,5 +187,6 @@ class PedestrianDeadReckoning:
         along = (self.config.step_length_stddev * step.length) ** 2
         across = step.length ** 2 * heading_var
         normal = np.array([-direction[1], direction[0], 0.0])
-        self._covariance = (self._covariance + along * np.outer(direction, direction)
-                            + across * np.outer(normal, normal))
+        along_part = along * np.outer(direction, direction)
+        self._along_covariance = self._along_covariance + along_part
+        self._covariance = self._covariance + along_part + across * np.outer(normal, normal)
