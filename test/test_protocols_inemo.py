@@ -1,7 +1,7 @@
 """UM1017 (iNEMO V2) frames, commands, stream parser and host session."""
 from calib3d_ros.protocols import inemo_v2
 from calib3d_ros.protocols.sequence_counter import SequenceCounter
-from hypothesis import given, settings, strategies as st
+from hypothesis import example, given, settings, strategies as st
 import pytest
 
 MODE = inemo_v2.OutMode(inemo_v2.SELECT_ALL_SENSORS, True, 100)
@@ -102,6 +102,8 @@ def test_parser_never_raises_and_stays_bounded(chunks):
 
 @settings(max_examples=200, deadline=None)
 @given(st.binary(max_size=200), st.integers(0, 26))
+# Found by CI: 0x41 (a trace frame's control byte) with a length that swallowed two frames.
+@example(garbage=b'A\x1d\x00', cut=0)
 def test_garbage_then_frames_are_recovered(garbage, cut):
     parser = inemo_v2.StreamParser(mode=MODE)
     frames = parser.feed(garbage + data_frame(7)[:cut] + b''.join(

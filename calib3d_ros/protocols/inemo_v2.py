@@ -341,8 +341,12 @@ class StreamParser(BoundedStreamParser):
             if not followed:
                 return None
             return (frame, size) if self._looks_like_frame_start(size) else 'skip'
-        if control == CONTROL_ACK and message_id in VARIABLE_ACKS and not _printable(
-                frame.payload):
+        if control == CONTROL_TRACE and self._holds_data_header(size):
+            # Firmware text never holds a data header (its length byte is not printable):
+            # garbage starting with 0x41 that would swallow the data frames after it.
+            return 'skip'
+        if (control == CONTROL_TRACE or (control == CONTROL_ACK and message_id in VARIABLE_ACKS)) \
+                and not _printable(frame.payload):
             if not followed:
                 return None
             return (frame, size) if self._looks_like_frame_start(size) else 'skip'
