@@ -336,9 +336,7 @@ class DeadReckoning:
     @property
     def orientation_covariance(self):
         """Return the 3x3 attitude covariance (rad^2, world-frame error)."""
-        if self.config.mode == 'pdr':
-            return self._engine.orientation_filter.attitude_covariance
-        return self._engine.attitude_covariance
+        return self._attitude_source.attitude_covariance
 
     @property
     def distance_travelled(self):

@@ -209,6 +209,11 @@ def relative_stddev(field, covariance, body_to_world=None):
     return math.sqrt(variance) / magnitude
 
 
+def magnetic_north_angle(declination):
+    """Return the ENU angle (rad, from east) of magnetic north; declination positive east."""
+    return math.atan2(math.cos(declination), math.sin(declination))
+
+
 def heading_of(rotation_matrix):
     """Return the ENU heading (rad, counter-clockwise from east) of the body x axis."""
     return math.atan2(rotation_matrix[1, 0], rotation_matrix[0, 0])
@@ -553,8 +558,7 @@ class OrientationFilter:
         self._tilt_hold_until = self._t + self.config.accel_hold
 
     def _expected_north_angle(self):
-        # Magnetic north in ENU, declination positive east of true north.
-        return math.atan2(math.cos(self.config.declination), math.sin(self.config.declination))
+        return magnetic_north_angle(self.config.declination)
 
     def _initialize_heading(self, field_world, planar):
         angle = math.atan2(field_world[1], field_world[0])

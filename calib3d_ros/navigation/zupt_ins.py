@@ -60,9 +60,9 @@ from dataclasses import dataclass
 import math
 
 from calib3d_ros.navigation.orientation_filter import (
-    OrientationFilterConfig, quaternion_multiply, quaternion_to_matrix, relative_stddev,
-    rotation_vector_to_quaternion, skew, STANDARD_GRAVITY, tilt_quaternion_from_accel,
-    wrap_angle)
+    magnetic_north_angle, OrientationFilterConfig, quaternion_multiply, quaternion_to_matrix,
+    relative_stddev, rotation_vector_to_quaternion, skew, STANDARD_GRAVITY,
+    tilt_quaternion_from_accel, wrap_angle)
 from filterpy.kalman import predict as kalman_predict, update as kalman_update
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -332,19 +332,21 @@ class ZuptIns:
         if float(np.max(np.abs(wrap_angle(headings - mean)))) > LATE_HEADING_SPREAD:
             self._stance_mag_headings = []
             return False
-        self._turn_about_vertical(wrap_angle(self._magnetic_north() - mean))
-        self._heading_from_mag = True
+        self._take_heading(mean)
         return True
 
-    def _magnetic_north(self):
-        return math.atan2(math.cos(self.config.declination), math.sin(self.config.declination))
+    def _take_heading(self, field_angle):
+        """Turn the state so the horizontal field at ``field_angle`` (ENU) is magnetic north."""
+        self._turn_about_vertical(wrap_angle(magnetic_north_angle(self.config.declination)
+                                             - field_angle))
+        self._heading_from_mag = True
 
     def _turn_about_vertical(self, angle):
         """Turn the navigation state about the start's vertical by ``angle`` (rad)."""
         self.track_rotation = angle
-        c, s = math.cos(angle), math.sin(angle)
-        turn = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        self._q = quaternion_multiply(rotation_vector_to_quaternion([0.0, 0.0, angle]), self._q)
+        yaw = rotation_vector_to_quaternion([0.0, 0.0, angle])
+        turn = quaternion_to_matrix(yaw)
+        self._q = quaternion_multiply(yaw, self._q)
         self._matrix = quaternion_to_matrix(self._q)
         self._p = turn @ self._p
         self._v = turn @ self._v
@@ -421,11 +423,7 @@ class ZuptIns:
         self._matrix = quaternion_to_matrix(self._q)
         if self._pending_mag:
             field_world = self._matrix @ np.mean(self._pending_mag, axis=0)
-            yaw = wrap_angle(self._magnetic_north() - math.atan2(field_world[1], field_world[0]))
-            self._q = quaternion_multiply(rotation_vector_to_quaternion([0.0, 0.0, yaw]), self._q)
-            self._matrix = quaternion_to_matrix(self._q)
-            self._heading_from_mag = True
-            self.track_rotation = yaw
+            self._take_heading(math.atan2(field_world[1], field_world[0]))
         variances = [1e-8] * 3 + [1e-6] * 3 + [1e-4, 1e-4, 1e-6]
         if self._dim == 15:
             gyro_bias_var = cfg.gyro_bias_stddev ** 2

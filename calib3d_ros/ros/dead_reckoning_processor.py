@@ -10,7 +10,8 @@ import math
 
 from calib3d_ros.navigation.dead_reckoning import (
     DeadReckoning, DeadReckoningConfig, DeadReckoningError, PARAMETERS)
-from calib3d_ros.navigation.orientation_filter import quaternion_multiply
+from calib3d_ros.navigation.orientation_filter import (
+    quaternion_multiply, rotation_vector_to_quaternion)
 from calib3d_ros.ros.conversions import (
     diagnostic_status_messages, imu_to_arrays, magnetic_field_to_arrays)
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -134,7 +135,7 @@ class DeadReckoningProcessor:
     def _rotate_path(self, angle):
         """Turn the path so far about the start by ``angle`` (the heading became known)."""
         c, s = math.cos(angle), math.sin(angle)
-        yaw = np.array([0.0, 0.0, math.sin(0.5 * angle), math.cos(0.5 * angle)])
+        yaw = rotation_vector_to_quaternion([0.0, 0.0, angle])
         rotated = []
         # New poses: the old ones are the published odometry's own (a replay keeps those).
         for old in self._path_poses:
