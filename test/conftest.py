@@ -3,6 +3,7 @@ import os
 from pathlib import Path
 import random
 
+import numpy as np
 import pytest
 
 os.environ.setdefault('ROS_PYTHON_CHECK_FIELDS', '1')
@@ -34,3 +35,20 @@ def shared_data():
     if not SHARED_DATA.is_dir():
         pytest.skip('../shared/data is not present')
     return SHARED_DATA
+
+
+def calibrated_with_late_compass(recording, trusted_after_s):
+    """
+    Return ``(accel, gyro, mag, mag covariances (M, 3, 3))`` of a simulated recording.
+
+    The sensors are calibrated with the recording's true calibration. The magnetometer's
+    covariance is what the calibration node gives one it has not calibrated yet (1-sigma of
+    a whole field) for the first ``trusted_after_s`` seconds of readings, a hundredth of the
+    field after: a cold start whose compass is calibrated then.
+    """
+    calibration = recording.true_calibration
+    accel, gyro, mag = (calibration[s].apply(getattr(recording, s))
+                        for s in ('accel', 'gyro', 'mag'))
+    field_scale = float(np.linalg.norm(mag, axis=1).mean())
+    sigma = np.where(recording.mag_t < recording.mag_t[0] + trusted_after_s, 1.0, 0.01)
+    return accel, gyro, mag, np.eye(3) * (sigma[:, None, None] * field_scale) ** 2

@@ -6,6 +6,7 @@ from builtin_interfaces.msg import Time
 from calib3d_ros.navigation.dead_reckoning import DeadReckoningError
 from calib3d_ros.ros.conversions import make_imu, make_magnetic_field, seconds_to_stamp
 from calib3d_ros.ros.dead_reckoning_processor import DeadReckoningProcessor
+from conftest import calibrated_with_late_compass
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry
 import numpy as np
@@ -152,9 +153,7 @@ def test_processor_turns_the_path_into_enu_when_the_heading_becomes_known():
     from calib3d_ros.simulation.scenarios import simulate_scenario
 
     walk = simulate_scenario('hip_out_and_back', 1)
-    cal = walk.true_calibration
-    accel, gyro, mag = (cal[s].apply(getattr(walk, s)) for s in ('accel', 'gyro', 'mag'))
-    field_scale = float(np.linalg.norm(mag, axis=1).mean())
+    accel, gyro, mag, covariance = calibrated_with_late_compass(walk, 45.0)
     trusted_from = walk.mag_t[0] + 45.0
     processor = DeadReckoningProcessor({
         'declination': math.radians(walk.metadata['declination_deg']),
@@ -164,11 +163,9 @@ def test_processor_turns_the_path_into_enu_when_the_heading_becomes_known():
     odom, mag_index = [], 0
     for k, t in enumerate(walk.imu_t):
         while mag_index < walk.mag_t.size and walk.mag_t[mag_index] <= t:
-            # Before trusted_from: the covariance of a magnetometer not calibrated yet.
-            sigma = 1.0 if walk.mag_t[mag_index] < trusted_from else 0.01
             header.stamp = seconds_to_stamp(walk.mag_t[mag_index])
             processor.on_mag(make_magnetic_field(header, mag[mag_index],
-                                                 np.eye(3) * (sigma * field_scale) ** 2))
+                                                 covariance[mag_index]))
             mag_index += 1
         header.stamp = seconds_to_stamp(t)
         out = processor.on_imu(make_imu(header, accel[k], gyro[k]))

@@ -3,6 +3,7 @@ from calib3d_ros.navigation.dead_reckoning import (
     DeadReckoningConfig, DeadReckoningError, run_dead_reckoning)
 from calib3d_ros.navigation.evaluation import evaluate_trajectory
 from calib3d_ros.simulation.scenarios import heading_of, simulate_scenario
+from conftest import calibrated_with_late_compass
 import numpy as np
 import pytest
 
@@ -96,12 +97,7 @@ def test_steps_before_the_first_trusted_heading_are_turned_into_enu(walk):
     # Calibrated sensors, but the magnetometer's readings of the first 45 s come with the
     # covariance the calibration node gives an uncalibrated one (1-sigma of a whole field):
     # the first 40 m are walked along the gyro's arbitrary start heading.
-    cal = walk.true_calibration
-    accel, gyro, mag = (cal[s].apply(getattr(walk, s)) for s in ('accel', 'gyro', 'mag'))
-    field_scale = np.linalg.norm(mag, axis=1).mean()
-    covariance = np.tile(np.eye(3) * 1e-4 * field_scale ** 2, (walk.mag_t.size, 1, 1))
-    untrusted = walk.mag_t < walk.mag_t[0] + 45.0
-    covariance[untrusted] = np.eye(3) * field_scale ** 2
+    accel, gyro, mag, covariance = calibrated_with_late_compass(walk, 45.0)
     truth = walk.truth
     config = DeadReckoningConfig(
         declination_rad=np.radians(walk.metadata['declination_deg']),
@@ -110,7 +106,8 @@ def test_steps_before_the_first_trusted_heading_are_turned_into_enu(walk):
                                                  config, mag_covariance=covariance)
     steps = np.linalg.norm(np.diff(truth.position[:, :2], axis=0), axis=1)
     walked = np.concatenate(([0.0], np.cumsum(steps)))
-    walked_before = np.interp(walk.mag_t[~untrusted][0], truth.t, walked)
+    first_trusted = walk.mag_t[walk.mag_t >= walk.mag_t[0] + 45.0][0]
+    walked_before = np.interp(first_trusted, truth.t, walked)
     metrics = evaluate_trajectory(walk.imu_t, positions, truth.t, truth.position,
                                   headings, heading_of(truth))
     # Measured: 39 m of the 120 m walked before the heading was known, the track then

@@ -10,6 +10,7 @@ the same spot, so the final position is the error.
 """
 from calib3d_ros.navigation.evaluation import closed_loop_error
 from calib3d_ros.navigation.zupt_ins import shoe_statistic, ZuptConfig, ZuptError, ZuptIns
+from conftest import calibrated_with_late_compass
 import numpy as np
 import pytest
 
@@ -185,12 +186,7 @@ def test_a_heading_found_after_the_alignment_turns_the_walk_into_enu():
     # The magnetometer is not trusted during the alignment and the first 20 s (the covariance
     # the calibration node gives one it has not calibrated), then it is.
     recording = simulate_scenario('foot_walk', 0)
-    calibration = recording.true_calibration
-    accel, gyro, mag = (calibration[s].apply(getattr(recording, s))
-                        for s in ('accel', 'gyro', 'mag'))
-    field_scale = float(np.linalg.norm(mag, axis=1).mean())
-    sigma = np.where(recording.mag_t < recording.mag_t[0] + 20.0, 1.0, 0.01)
-    covariance = np.eye(3) * (sigma[:, None, None] * field_scale) ** 2
+    accel, gyro, mag, covariance = calibrated_with_late_compass(recording, 20.0)
     config = DeadReckoningConfig(mode='zupt',
                                  declination_rad=np.radians(recording.metadata['declination_deg']))
     positions, headings, dr = run_dead_reckoning(recording.imu_t, accel, gyro, recording.mag_t,

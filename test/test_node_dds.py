@@ -331,6 +331,21 @@ def _start_node_process(namespace, *parameters):
     return subprocess.Popen(command, env=env, stderr=subprocess.PIPE, text=True)
 
 
+def _raw_feeder(rclpy_context, node):
+    """
+    Return ``(executor, imu, mag, echoes)`` for a peer ``node`` of a node process.
+
+    The publishers send the raw topics; ``echoes`` collects the calibrated magnetometer.
+    """
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    executor.add_node(node)
+    imu = node.create_publisher(Imu, 'imu/data_raw', 10)
+    mag = node.create_publisher(MagneticField, 'imu/mag', 10)
+    echoes = []
+    node.create_subscription(MagneticField, 'imu/mag_calibrated', echoes.append, 100)
+    return executor, imu, mag, echoes
+
+
 def _publish_and_await_mag_echo(executor, imu, mag, echoes, kind, msg):
     """Publish one message; after a magnetometer one, wait (5 s at most) for its echo."""
     (imu if kind == 'imu' else mag).publish(msg)
@@ -351,12 +366,7 @@ def test_node_process_saves_at_ctrl_c(rclpy_context, tmp_path):
                                   'mag.window_size:=400')
     feeder = Node('shutdown_feeder', context=rclpy_context, namespace='/shutdown')
     try:
-        executor = SingleThreadedExecutor(context=rclpy_context)
-        executor.add_node(feeder)
-        imu = feeder.create_publisher(Imu, 'imu/data_raw', 10)
-        mag = feeder.create_publisher(MagneticField, 'imu/mag', 10)
-        echoes = []
-        feeder.create_subscription(MagneticField, 'imu/mag_calibrated', echoes.append, 100)
+        executor, imu, mag, echoes = _raw_feeder(rclpy_context, feeder)
         deadline = time.monotonic() + 30.0
         while imu.get_subscription_count() == 0 or mag.get_subscription_count() == 0:
             assert time.monotonic() < deadline, 'node process never subscribed'
@@ -397,12 +407,8 @@ def test_node_process_serves_services_parameters_and_timers_between_messages(rcl
                                   'diagnostics_period_s:=0.2')
     peer = Node('fastloop_peer', context=rclpy_context, namespace='/fastloop')
     try:
-        executor = SingleThreadedExecutor(context=rclpy_context)
-        executor.add_node(peer)
-        imu = peer.create_publisher(Imu, 'imu/data_raw', 10)
-        mag = peer.create_publisher(MagneticField, 'imu/mag', 10)
-        echoes, diagnostics = [], []
-        peer.create_subscription(MagneticField, 'imu/mag_calibrated', echoes.append, 100)
+        executor, imu, mag, echoes = _raw_feeder(rclpy_context, peer)
+        diagnostics = []
         peer.create_subscription(DiagnosticArray, '/diagnostics', diagnostics.append, 10)
         freeze = peer.create_client(SetBool, 'calibration_node/freeze')
         set_parameters = peer.create_client(SetParameters, 'calibration_node/set_parameters')
