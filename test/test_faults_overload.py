@@ -29,6 +29,12 @@ def test_the_learning_queue_is_bounded_and_drops_are_reported(monkeypatch):
     status = [s for s in processor.diagnostics(5.0, {'imu': 5.0, 'mag': 5.0}).status
               if s.name.endswith('mag')][0]
     assert {v.key: v.value for v in status.values}['learning_dropped'] == '350'
+    # The message says so once, with what the user can change; the level stays.
+    assert 'learning behind: 350 samples left out' in status.message
+    assert 'learner_priority is idle' in status.message
+    again = [s for s in processor.diagnostics(6.0, {'imu': 6.0, 'mag': 6.0}).status
+             if s.name.endswith('mag')][0]
+    assert 'learning behind' not in again.message and again.level == status.level
 
 
 class BrokenMagCalibrator(OnlineCalibrator):

@@ -37,16 +37,36 @@ def learner_processor():
     processor.close()
 
 
+def _scheduling_of_every_thread(pid):
+    threads = [int(tid) for tid in os.listdir(f'/proc/{pid}/task')]
+    return {(os.sched_getscheduler(tid), os.getpriority(os.PRIO_PROCESS, tid))
+            for tid in threads}, len(threads)
+
+
 def test_the_learner_process_runs_below_the_message_path(learner_processor):
     pid = learner_processor._learner.pid
     assert pid != os.getpid()
     assert learner_processor.flush()
-    assert os.sched_getscheduler(pid) == os.SCHED_BATCH
-    assert os.getpriority(os.PRIO_PROCESS, pid) >= min(19, os.getpriority(os.PRIO_PROCESS, 0) + 10)
+    # Every thread, numpy's included: they start after the child lowered itself.
+    scheduling, threads = _scheduling_of_every_thread(pid)
+    assert threads >= 1
+    assert {policy for policy, _ in scheduling} == {os.SCHED_IDLE}
     # Ctrl-C reaches the whole process group: the node decides when learning ends.
     os.kill(pid, signal.SIGINT)
     assert learner_processor.flush()
     assert learner_processor._learner.alive()
+
+
+def test_a_batch_learner_keeps_a_share_of_a_busy_machine_at_nice_19():
+    processor = CalibrationProcessor(dict(FAST, learner_priority='batch'), background=True,
+                                     load_file=False)
+    try:
+        assert processor.flush()
+        scheduling, _ = _scheduling_of_every_thread(processor._learner.pid)
+        assert {policy for policy, _ in scheduling} == {os.SCHED_BATCH}
+        assert {nice for _, nice in scheduling} == {19}
+    finally:
+        processor.close()
 
 
 def test_what_the_learner_accepts_is_applied_and_matches_inline_learning():

@@ -459,6 +459,7 @@ def test_node_process_serves_services_parameters_and_timers_between_messages(rcl
     ('mag.window_size:=2', 'out of range'),
     ('mag.window_size:=2.5', "expecting type 'INTEGER'"),
     ('mag.min_samples:=5000', 'min_samples must be within'),
+    ('learner_priority:=realtime', 'learner_priority must be one of'),
 ])
 def test_node_refuses_to_start_on_bad_parameters_with_one_line(tmp_path, override, reason):
     process = _start_node_process('/', override, f'calibration_file:={tmp_path / "c.yaml"}')

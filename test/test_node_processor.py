@@ -417,6 +417,8 @@ def test_unusable_parameters_are_refused_with_the_name():
         make_processor(gyro={'saturation': -1.0})
     with pytest.raises(ProcessorConfigError, match='stale_timeout_s'):
         make_processor(stale_timeout_s=0.0)
+    with pytest.raises(ProcessorConfigError, match="learner_priority .* not 'fast'"):
+        make_processor(learner_priority='fast')
 
 
 def test_disabled_sensor_passes_raw_values_through():

@@ -69,6 +69,10 @@ NODE_PARAMETERS = {
                              True),
     'markers.enabled': ('publish ~/markers (window samples and fitted ellipsoid)', None,
                         False),
+    'learner_priority': ('scheduling of the learning process: idle (SCHED_IDLE, only CPU '
+                         'time nothing else wants: the lowest message latency) or batch '
+                         '(SCHED_BATCH at nice 19: keeps learning on a machine that is never '
+                         'idle)', None, True),
     'input_queue_depth': ('history depth of the best-effort sensor-data subscriptions '
                           '(qos_profile_sensor_data has 5, 5 ms at 1 kHz: a node descheduled '
                           'longer loses messages)', (1, 100_000), True),
@@ -143,6 +147,7 @@ class CalibrationNode(Node):
                 'stale_timeout_s': defaults['stale_timeout_s'],
                 'diagnostics_period_s': 1.0,
                 'markers.enabled': False,
+                'learner_priority': defaults['learner_priority'],
                 'input_queue_depth': DEFAULT_INPUT_QUEUE_DEPTH}
         for name, value in flat.items():
             description, limits, read_only = NODE_PARAMETERS[name]

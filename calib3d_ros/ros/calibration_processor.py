@@ -35,7 +35,7 @@ from calib3d_ros.estimation.turn_axis_leveling import TurnAxisLeveler
 from calib3d_ros.ros.conversions import (
     covariance_to_matrix, diagnostic_status_messages, make_imu, make_magnetic_field,
     stamp_to_seconds, vector3_to_array)
-from calib3d_ros.ros.learner_process import LearnerProcess
+from calib3d_ros.ros.learner_process import LEARNER_PRIORITIES, LearnerProcess
 from calib3d_ros.storage.calibration_file import (
     CalibrationFileError, load_calibration, save_calibration)
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -77,6 +77,8 @@ LEARNER_SEND_FROM_MESSAGE_PATH = 2000
 LEARNER_RESTART_INTERVAL_S = 5.0
 # How long ``flush`` (the ~/save service) waits for the learner to catch up.
 LEARNER_SYNC_TIMEOUT_S = 5.0
+# The learner process's scheduling (learner_process.LEARNER_PRIORITIES).
+DEFAULT_LEARNER_PRIORITY = 'idle'
 _F8 = np.dtype('<f8')
 
 
@@ -111,7 +113,8 @@ def default_parameters(api=None):
                 block[item.name] = getattr(config, item.name)
         params[sensor] = block
     params.update(calibration_file=DEFAULT_CALIBRATION_FILE, save_min_interval_s=60.0,
-                  stale_timeout_s=2.0, markers={'enabled': False})
+                  stale_timeout_s=2.0, markers={'enabled': False},
+                  learner_priority=DEFAULT_LEARNER_PRIORITY)
     return params
 
 
@@ -159,6 +162,10 @@ def validate_parameters(params, api=None):
     if not save_min_interval_s >= 0.0:
         raise ProcessorConfigError(
             f'save_min_interval_s must be >= 0, not {save_min_interval_s}')
+    learner_priority = params.get('learner_priority', DEFAULT_LEARNER_PRIORITY)
+    if learner_priority not in LEARNER_PRIORITIES:
+        raise ProcessorConfigError(f'learner_priority must be one of {LEARNER_PRIORITIES}, '
+                                   f'not {learner_priority!r}')
     return {sensor: build_sensor_config(sensor, params[sensor], api)
             for sensor in SENSORS if sensor in params}
 
@@ -175,6 +182,7 @@ class _SensorChannel:
         self.saturated = 0
         self.skipped_reported = dict(self.skipped)
         self.saturated_reported = 0
+        self.dropped_reported = 0
         self.last_accept_t = None
         self.status = None
         self.status_t = None
@@ -292,6 +300,7 @@ class CalibrationProcessor:
         self.save_min_interval_s = float(params.get('save_min_interval_s', 60.0))
         self.stale_timeout_s = float(params.get('stale_timeout_s', 2.0))
         self.markers_enabled = bool((params.get('markers') or {}).get('enabled', False))
+        self.learner_priority = params.get('learner_priority', DEFAULT_LEARNER_PRIORITY)
         self.hardware_id = str(params.get('hardware_id', ''))
         self.file_level = 'OK'
         self.file_message = 'no calibration file configured'
@@ -686,7 +695,8 @@ class CalibrationProcessor:
                      if channel.applied.model != 'identity' and channel.applied.accepted}
         try:
             self._learner = LearnerProcess(('init', self._learner_params, self._api, estimates,
-                                            self._frozen, dict(self._epochs)))
+                                            self._frozen, dict(self._epochs)),
+                                           self.learner_priority)
         except OSError as error:
             self._learner = None
             self.learning_errors += 1
@@ -1028,6 +1038,12 @@ class CalibrationProcessor:
         if saturated_now and level != 'STALE':
             level = _worse(level, 'WARN')
             message += f'; {saturated_now} saturated samples not used for learning'
+        dropped_now = self.learning_dropped[channel.sensor] - channel.dropped_reported
+        channel.dropped_reported = self.learning_dropped[channel.sensor]
+        if dropped_now and level != 'STALE':
+            # Not a fault of the data, and what is applied stays right: no level change.
+            message += (f'; learning behind: {dropped_now} samples left out (CPU busy; '
+                        f'learner_priority is {self.learner_priority})')
         applied = channel.applied
         # The calibrator's own numbers (in its display unit) win; these fill what it lacks.
         for key, value in {

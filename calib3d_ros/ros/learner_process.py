@@ -31,9 +31,14 @@ import time
 # Batches the parent may have sent and not had acknowledged: bounded (about 80 kB), so the
 # socket's buffer (about 200 kB) never fills and a send never blocks the node.
 MAX_BATCHES_IN_FLIGHT = 8
-# Lower than any sensor pipeline: SCHED_BATCH (no wake-up preemption) at nice 19, which
-# still learns on a saturated machine (SCHED_IDLE would not); nice 10 cost the node's hop
-# about 0.2 ms of p99 in alternating rounds.
+# How the child runs below the message path (the node's learner_priority). 'idle'
+# (SCHED_IDLE) takes only CPU time no other task wants; the kernel places a waking message
+# path on a core that runs only such work as on a free one, and preempts it at once. The
+# node's hop p99 was 1.80-1.93 ms against 2.35-2.40 ms with 'batch' (SCHED_BATCH at nice
+# 19) in alternating DDS rounds (README). 'batch' keeps about 1.5 % of a saturated core
+# where 'idle' gets 0.3 %. An unprivileged process cannot go back from SCHED_IDLE, so the
+# choice is made once, at the start.
+LEARNER_PRIORITIES = ('idle', 'batch')
 LEARNER_NICE = 19
 STOP_TIMEOUT_S = 5.0
 
@@ -41,8 +46,15 @@ STOP_TIMEOUT_S = 5.0
 class LearnerProcess:
     """Parent-side handle of the learner child: start, send, receive, stop."""
 
-    def __init__(self, init_message):
-        """Start the child and hand it ``init_message`` (its parameters and estimates)."""
+    def __init__(self, init_message, priority='idle'):
+        """
+        Start the child and hand it ``init_message`` (its parameters and estimates).
+
+        ``priority`` is one of LEARNER_PRIORITIES.
+        """
+        if priority not in LEARNER_PRIORITIES:
+            raise ValueError(f'learner priority must be one of {LEARNER_PRIORITIES}, '
+                             f'not {priority!r}')
         parent_socket, child_socket = socket.socketpair()
         env = dict(os.environ)
         # The child imports what this interpreter can import (tests put test/ on the path).
@@ -51,7 +63,7 @@ class LearnerProcess:
             + [env.get('PYTHONPATH', '')])
         self._process = subprocess.Popen(
             [sys.executable, '-m', 'calib3d_ros.ros.learner_process',
-             str(child_socket.fileno())],
+             str(child_socket.fileno()), priority],
             pass_fds=(child_socket.fileno(),), env=env, stdin=subprocess.DEVNULL)
         child_socket.close()
         # The connection takes the descriptor over (and closes it).
@@ -143,26 +155,38 @@ class LearnerProcess:
         self._connection.close()
 
 
-def _lower_priority():
+def _lower_priority(priority):
+    """Put every thread of this process under ``priority`` (LEARNER_PRIORITIES)."""
     # Inherited from a node started with chrt: a learner at the node's real-time priority
     # would preempt the message path it is meant to stay out of the way of.
+    policy = os.SCHED_IDLE if priority == 'idle' else os.SCHED_BATCH
     try:
-        os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
-    except (AttributeError, OSError):
-        pass
-    try:
-        os.nice(LEARNER_NICE)
+        threads = [int(tid) for tid in os.listdir('/proc/self/task')]
     except OSError:
-        pass
+        threads = [0]
+    for thread in threads:
+        try:
+            os.sched_setscheduler(thread, policy, os.sched_param(0))
+        except (AttributeError, OSError):
+            pass
+    if os.getpriority(os.PRIO_PROCESS, 0) < LEARNER_NICE:
+        try:
+            os.nice(LEARNER_NICE)
+        except OSError:
+            pass
 
 
-def serve(connection):
+def serve(connection, priority='idle'):
     """Run the learner on ``connection`` until told to stop or the parent goes away."""
     from calib3d_ros.ros.calibration_processor import CalibrationProcessor
     _, params, api, estimates, frozen, epochs = connection.recv()
     learner = CalibrationProcessor(params, background=False, api=api, load_file=False,
                                    learner_side=True)
     learner.start_learning(estimates, frozen, epochs)
+    if priority != 'batch':
+        # Only now: the imports above take seconds of CPU, which an idle-class process on a
+        # saturated machine would not get for minutes.
+        _lower_priority(priority)
     while True:
         try:
             messages = [connection.recv()]
@@ -200,14 +224,14 @@ def serve(connection):
 
 
 def main(argv=None):
-    """Child entry: ``python -m calib3d_ros.ros.learner_process FD``."""
+    """Child entry: ``python -m calib3d_ros.ros.learner_process FD [idle|batch]``."""
     argv = sys.argv[1:] if argv is None else argv
     # Ctrl-C reaches the whole process group; the parent decides when learning ends.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _lower_priority()
+    _lower_priority('batch')
     connection = Connection(int(argv[0]))
     try:
-        serve(connection)
+        serve(connection, argv[1] if len(argv) > 1 else 'idle')
     finally:
         connection.close()
     return 0
