@@ -81,8 +81,11 @@ NODE_PARAMETERS = {
 DEFAULT_INPUT_QUEUE_DEPTH = 50
 # At most this many queued messages are taken in one callback (see _drain_input).
 MAX_MESSAGES_PER_CALLBACK = 64
-# How often samples go to the learner process and its accepted fits come back.
-LEARNER_EXCHANGE_PERIOD_S = 0.05
+# How often samples go to the learner process and its accepted fits come back. A short
+# exchange delays the message behind it less: every 10 ms the node's hop p99 was 1.91 /
+# 2.01 ms against 2.42 / 2.76 ms every 50 ms (IMU / mag, 5 alternating rounds, lower in
+# each), for about 8 % more CPU per message (node and learner, median of 3 runs each).
+LEARNER_EXCHANGE_PERIOD_S = 0.01
 
 
 class CalibrationNode(Node):

@@ -68,7 +68,7 @@ _PROCESSOR_KEYS = ('enabled', 'saturation')
 _DISPLAY_SAMPLES = 300
 _DISPLAY_DECIMATION = {'accel': 5, 'gyro': 5, 'mag': 1}
 _STATUS_REFRESH_S = 0.2
-# Queued samples sent to the learner process in one message (about 60 ms at 1 kHz).
+# Queued samples sent to the learner process in one message at most (60 ms at 1 kHz).
 LEARNER_BATCH = 128
 # The node exchanges with the learner right after it has published a message; a processor
 # driven without that does it on the message path once this many samples wait.
@@ -706,7 +706,7 @@ class CalibrationProcessor:
         """
         Apply what the learner process sent; send it what is queued, as far as it can take.
 
-        The node calls it every 50 ms right after a message went out, so that pickling and
+        The node calls it every 10 ms right after a message went out, so that pickling and
         the socket delay no message; without the learner process it does nothing.
         """
         learner = self._learner
