@@ -183,7 +183,7 @@ def serve(connection, priority='idle'):
     learner = CalibrationProcessor(params, background=False, api=api, load_file=False,
                                    learner_side=True)
     learner.start_learning(estimates, frozen, epochs)
-    if priority != 'batch':
+    if priority == 'idle':
         # Only now: the imports above take seconds of CPU, which an idle-class process on a
         # saturated machine would not get for minutes.
         _lower_priority(priority)
