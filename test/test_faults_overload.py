@@ -31,10 +31,31 @@ def test_the_learning_queue_is_bounded_and_drops_are_reported(monkeypatch):
     assert {v.key: v.value for v in status.values}['learning_dropped'] == '350'
     # The message says so once, with what the user can change; the level stays.
     assert 'learning behind: 350 samples left out' in status.message
-    assert 'learner_priority is idle' in status.message
+    assert 'learning slower than the input' in status.message
     again = [s for s in processor.diagnostics(6.0, {'imu': 6.0, 'mag': 6.0}).status
              if s.name.endswith('mag')][0]
     assert 'learning behind' not in again.message and again.level == status.level
+
+
+def test_a_learner_process_that_falls_behind_names_the_priority_to_change(monkeypatch):
+    monkeypatch.setattr(calibration_processor, 'MAX_QUEUED_SAMPLES', 50)
+    # A learner process that takes no batch: samples wait in the node until the bound.
+    monkeypatch.setattr(learner_process, 'MAX_BATCHES_IN_FLIGHT', 0)
+    # close() waits that long for the learner to learn what is queued, which it never will.
+    monkeypatch.setattr(calibration_processor, 'LEARNER_SYNC_TIMEOUT_S', 0.5)
+    processor = CalibrationProcessor({'calibration_file': ''}, background=True,
+                                     load_file=False)
+    try:
+        for index in range(200):
+            processor.calibrate_mag(0.01 * index + 1.0, 'imu_link', np.array([5e-5, 0, 0]),
+                                    np.eye(3) * 1e-14)
+            processor.exchange_with_learner()
+        status = [s for s in processor.diagnostics(5.0, {'imu': 5.0, 'mag': 5.0}).status
+                  if s.name.endswith('mag')][0]
+    finally:
+        processor.close()
+    assert 'learning behind: 150 samples left out (CPU busy; learner_priority is idle)' \
+        in status.message
 
 
 class BrokenMagCalibrator(OnlineCalibrator):

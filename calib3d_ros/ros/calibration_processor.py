@@ -1042,8 +1042,10 @@ class CalibrationProcessor:
         channel.dropped_reported = self.learning_dropped[channel.sensor]
         if dropped_now and level != 'STALE':
             # Not a fault of the data, and what is applied stays right: no level change.
-            message += (f'; learning behind: {dropped_now} samples left out (CPU busy; '
-                        f'learner_priority is {self.learner_priority})')
+            # Only the node's learner process has a priority a user could change.
+            why = (f'CPU busy; learner_priority is {self.learner_priority}'
+                   if self._background else 'learning slower than the input')
+            message += f'; learning behind: {dropped_now} samples left out ({why})'
         applied = channel.applied
         # The calibrator's own numbers (in its display unit) win; these fill what it lacks.
         for key, value in {
