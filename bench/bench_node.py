@@ -23,6 +23,7 @@ Run: ``PYTHONPATH=. .venv/bin/python bench/bench_node.py [--dds-seconds 30] [--d
 dds`` runs and prints section 3 or 2 alone (the results file is untouched).
 """
 import argparse
+import faulthandler
 import importlib
 import os
 from pathlib import Path
@@ -133,6 +134,8 @@ def bench_processor_background(duration_s=20.0):
 
 
 DDS_PATHS = ('direct', 'relay', 'node')
+# Discovery (up to 30 s), the hop process's shutdown (up to 40 s) and margin.
+DDS_RUN_HANG_S = 120.0
 
 
 def dds_run(duration_s, path, priority=0):
@@ -205,7 +208,18 @@ def dds_run(duration_s, path, priority=0):
     mag_publisher = node.create_publisher(MagneticField, 'imu/mag', QoSProfile(depth=100))
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
-    spinner = threading.Thread(target=executor.spin, daemon=True)
+    # Twice this run hung with its hop process defunct and this process spinning (cause not
+    # found): past the deadline every thread's stack is printed and the bench exits.
+    faulthandler.dump_traceback_later(duration_s + DDS_RUN_HANG_S, exit=True)
+    # Stopped by a flag and joined before anything is destroyed, rather than an
+    # executor.spin() that shutdown() may leave running.
+    spinning = threading.Event()
+    spinning.set()
+
+    def spin():
+        while spinning.is_set():
+            executor.spin_once(timeout_sec=0.1)
+    spinner = threading.Thread(target=spin, daemon=True)
     spinner.start()
     deadline = time.monotonic() + 30.0
     wanted = 2 if through_node else 1
@@ -225,6 +239,9 @@ def dds_run(duration_s, path, priority=0):
         (imu_publisher if kind == 'imu' else mag_publisher).publish(bytes(data))
         sent[kind].append(stamp_ns)
     time.sleep(1.0)
+    hop_ended_early = node_process is not None and node_process.poll() is not None
+    spinning.clear()
+    spinner.join(timeout=5.0)
     executor.shutdown(timeout_sec=1.0)
     node.destroy_node()
     rclpy.try_shutdown(context=context)
@@ -237,6 +254,10 @@ def dds_run(duration_s, path, priority=0):
             # the measurement is complete, the process is not needed any more.
             node_process.kill()
             node_process.wait(timeout=20)
+    faulthandler.cancel_dump_traceback_later()
+    if hop_ended_early:
+        raise RuntimeError(f'{path} process ended during the run (exit code '
+                           f'{node_process.returncode}): {" ".join(command)}')
     return sent, received, received_direct
 
 
