@@ -86,6 +86,29 @@ def test_fit_bad_input_and_rejected_fit(tmp_path, capsys):
     assert capsys.readouterr().err.startswith('fit: rejected')
 
 
+def test_a_sphere_on_a_cap_reports_the_soft_iron_it_leaves_out(tmp_path):
+    # A compass seen over a 30 deg cap with 3 % soft iron: the sphere's offset is off by
+    # ~2.6 uT, far beyond the noise's 1-sigma alone.
+    rng = np.random.default_rng(4)
+    offset = np.array([5.0, -3.0, 4.0])
+    soft_iron = synthetic.soft_iron_matrix(rng, 0.03)
+    cap = synthetic.make_samples(synthetic.wrist_directions(1500, rng, angle_deg=30.0), offset,
+                                 soft_iron, 50.0, 0.25, rng).raw
+    source = _write_csv(tmp_path / 'cap.csv', cap)
+    ratios = {}
+    for name, extra in (('default', []), ('none', ['--soft-iron-sigma', '0'])):
+        output = tmp_path / f'{name}.yaml'
+        assert main(['fit', '--sensor', 'mag', str(source), '--output', str(output)]
+                    + extra) == 0
+        data = yaml.safe_load(output.read_text())
+        assert data['model'] == 'sphere'
+        ratios[name] = np.abs((np.array(data['offset']) - offset)
+                              / np.array(data['offset_stddev'])).max()
+    # The node's 0.03 by default: the error within its 1-sigma; without it, tens of sigma.
+    assert ratios['default'] < 2.0
+    assert ratios['none'] > 20.0
+
+
 def test_fit_reads_a_bag(tmp_path):
     from calib3d_ros.ros.conversions import make_magnetic_field, seconds_to_stamp
     from calib3d_ros.storage.bags import BagWriter

@@ -2,7 +2,7 @@
 ``fit``: one calibration from a recording, written as YAML (the calibration-file schema).
 
 ``fit --sensor {accel,gyro,mag} INPUT --output OUT.yaml [--model ...] [--field F]
-[--planar]``. INPUT is a CSV with a header ``t,x,y,z`` (``t,x,y`` with ``--planar``) in
+[--planar] [--soft-iron-sigma S]``. INPUT is a CSV with a header ``t,x,y,z`` (``t,x,y`` with ``--planar``) in
 any consistent unit, or a rosbag2 bag with ``--topic`` (Imu: linear acceleration for
 accel, angular velocity for gyro; MagneticField for mag). Exit 0 on an accepted fit; on
 bad input or a rejected fit, exit 1 (2 for usage errors) with a one-line reason on stderr;
@@ -13,6 +13,7 @@ from pathlib import Path
 import sys
 
 from calib3d_ros.estimation.calibration_model import SENSORS
+from calib3d_ros.estimation.calibrator_config import CalibratorConfig
 from calib3d_ros.estimation.ellipsoid_fit import fit_calibration
 from calib3d_ros.estimation.paper_sphere_fit import paper_sphere_fit
 import numpy as np
@@ -43,6 +44,10 @@ def add_arguments(parser):
     parser.add_argument('--noise', type=float,
                         help='per-axis noise sigma of the samples, input units '
                         '(default: estimated from the residuals)')
+    parser.add_argument('--soft-iron-sigma', type=float, metavar='S',
+                        help='soft iron a sphere or axis fit leaves out (a fraction, per gain '
+                        'ratio or coupling), taken into the reported 1-sigma; default: what '
+                        'calibration_node uses for the sensor (mag 0.03, accel 0)')
     parser.add_argument('--method', default='ours', choices=('ours', 'paper'),
                         help="'paper': the source paper's iterative sphere fit (baseline)")
 
@@ -83,8 +88,15 @@ def _fit(samples, args):
             raise ValueError("the paper's method is 3D only")
         return paper_sphere_fit(samples, args.sensor, asymmetric=args.model in ('axis', 'full'),
                                 field=args.field)
+    soft_iron_sigma = args.soft_iron_sigma
+    if soft_iron_sigma is None:
+        # The node's default: the same samples then get the same 1-sigma offline and online.
+        # Without it a sphere fitted to part of the sphere reports the noise's 1-sigma alone
+        # (0.03 uT on the x-io recording, whose sphere fits leave a 2.6 % residual).
+        soft_iron_sigma = CalibratorConfig.default(args.sensor).soft_iron_sigma
     return fit_calibration(samples, args.sensor, model=args.model, field=args.field,
-                           noise_sigma=args.noise, planar=args.planar)
+                           noise_sigma=args.noise, planar=args.planar,
+                           soft_iron_sigma=soft_iron_sigma)
 
 
 def _gyro_rest_bias(samples):
