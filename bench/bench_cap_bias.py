@@ -23,7 +23,7 @@ import numpy as np
 RESULTS = Path(__file__).resolve().parent / 'results' / 'cap_bias.md'
 FIELD = 50.0
 HARD_IRON = np.array([5.0, -3.0, 4.0])
-# (title, cap half-angle deg, samples, noise as a fraction of the field, soft iron, fit options)
+# (title, cap half-angle deg, samples, noise as a fraction of the field, soft iron)
 FULL_CASES = [
     ('+-40 deg', 40.0, 1500, 0.005, 0.0),
     ('+-45 deg', 45.0, 1500, 0.005, 0.0),
@@ -37,8 +37,8 @@ FULL_CASES = [
     ('+-45 deg, noise 1 %', 45.0, 1500, 0.01, 0.0),
 ]
 MODEL_CASES = [
-    ('sphere, soft_iron_sigma 0.03', dict(model='sphere', soft_iron_sigma=0.03)),
-    ('full ellipsoid', dict(model='full')),
+    ('sphere, soft_iron_sigma 0.03', {'model': 'sphere', 'soft_iron_sigma': 0.03}),
+    ('full ellipsoid', {'model': 'full'}),
 ]
 SOFT_IRON_SIGMA_CASES = [('soft_iron_sigma 0.03 (default)', 0.03), ('soft_iron_sigma 0', 0.0)]
 
