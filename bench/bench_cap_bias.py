@@ -39,6 +39,7 @@ FULL_CASES = [
 MODEL_CASES = [
     ('sphere, soft_iron_sigma 0.03', {'model': 'sphere', 'soft_iron_sigma': 0.03}),
     ('full ellipsoid', {'model': 'full'}),
+    ('full ellipsoid, bias_correction', {'model': 'full', 'bias_correction': True}),
 ]
 SOFT_IRON_SIGMA_CASES = [('soft_iron_sigma 0.03 (default)', 0.03), ('soft_iron_sigma 0', 0.0)]
 
@@ -81,21 +82,25 @@ def main():
              f'Python {platform.python_version()}. Caps about the earth field direction of '
              '`synthetic_samples` (x east, y north, z up; the cap axis has y and z parts), '
              f'field {FIELD:g}, hard iron {tuple(HARD_IRON.tolist())}. x / y / z per cell.', '',
-             '## The full ellipsoid (`model: full`)', '',
-             '| cap | samples | noise | soft iron | fits ok | error / 1-sigma: mean | '
-             'error / 1-sigma: std | error mean | error RMSE |',
-             '|---|---|---|---|---|---|---|---|---|']
+             '## The full ellipsoid (`model: full`), without and with `bias_correction`', '',
+             '| cap | samples | noise | soft iron | correction | fits ok | '
+             'error / 1-sigma: mean | error / 1-sigma: std | error mean | error RMSE |',
+             '|---|---|---|---|---|---|---|---|---|---|']
     for title, angle, count, noise, soft_iron in FULL_CASES:
-        errors, sigmas, accepted = offset_errors(args.seeds, angle, count, noise, soft_iron,
-                                                 model='full')
-        ratio = errors / sigmas
-        lines.append(
-            f'| {title} | {count} | {noise:.1%} | {soft_iron:.0%} | {accepted}/{args.seeds} | '
-            f'{triple(ratio.mean(axis=0))} | {triple(ratio.std(axis=0))} | '
-            f'{triple(errors.mean(axis=0), 3)} | '
-            f'{triple(np.sqrt((errors ** 2).mean(axis=0)), 3)} |')
+        for correction in (False, True):
+            errors, sigmas, accepted = offset_errors(args.seeds, angle, count, noise,
+                                                     soft_iron, model='full',
+                                                     bias_correction=correction)
+            ratio = errors / sigmas
+            lines.append(
+                f'| {title} | {count} | {noise:.1%} | {soft_iron:.0%} | '
+                f'{"on" if correction else "off"} | {accepted}/{args.seeds} | '
+                f'{triple(ratio.mean(axis=0))} | {triple(ratio.std(axis=0))} | '
+                f'{triple(errors.mean(axis=0), 3)} | '
+                f'{triple(np.sqrt((errors ** 2).mean(axis=0)), 3)} |')
     lines += ['', 'A mean of error / 1-sigma far from 0 with a std near 1 is a bias the '
-              'reported 1-sigma does not cover.', '',
+              'reported 1-sigma does not cover. The correction (a parametric bootstrap, '
+              '`ellipsoid_fit.bias_corrected`) applies below 45 % coverage only.', '',
               '## Sphere or full ellipsoid on a +-45 deg cap with 3 % soft iron', '',
               '| fit | fits ok | error RMSE | RMS of error / 1-sigma |', '|---|---|---|---|']
     for title, options in MODEL_CASES:

@@ -162,3 +162,19 @@ def test_fit_runs_as_a_module(tmp_path):
         env=environment, cwd=str(tmp_path))
     assert result.returncode == 0, result.stderr
     assert yaml.safe_load(output.read_text())['status'] == 'ok'
+
+
+def test_fit_corrects_a_cap_fit_for_its_bias_unless_told_not_to(tmp_path):
+    rng = np.random.default_rng(1)
+    soft_iron = synthetic.soft_iron_matrix(rng, 0.03)
+    cap = synthetic.make_samples(synthetic.wrist_directions(1500, rng, angle_deg=45.0),
+                                 [5.0, -3.0, 4.0], soft_iron, 50.0, 0.25, rng).raw
+    source = _write_csv(tmp_path / 'cap.csv', cap)
+    extras = {}
+    for name, extra in (('default', []), ('off', ['--no-bias-correction'])):
+        output = tmp_path / f'{name}.yaml'
+        assert main(['fit', '--sensor', 'mag', str(source), '--output', str(output), '--model',
+                     'full'] + extra) == 0
+        extras[name] = yaml.safe_load(output.read_text()).get('extra', {})
+    assert extras['default']['bias_correction']['replicates'] == 8
+    assert 'bias_correction' not in extras['off']

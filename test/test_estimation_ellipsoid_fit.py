@@ -332,3 +332,44 @@ def test_soft_iron_a_sphere_leaves_out_is_in_its_reported_sigma(angle_deg):
             ratios.extend((estimate.offset - OFFSET) / estimate.offset_stddev)
     assert np.sqrt(np.mean(np.square(plain))) > 10.0
     assert 0.7 < np.sqrt(np.mean(np.square(informed))) < 1.5
+
+
+def test_the_bias_correction_takes_the_cap_bias_out():
+    # A full ellipsoid on +-45 deg caps lies about 2 of its 1-sigma off along the cap's axis
+    # (README, bench_cap_bias.py); the bootstrap's correction takes most of that out.
+    offset = np.array([5.0, -3.0, 4.0])
+    axis = synthetic.EARTH_FIELD_DIRECTION
+    plain, corrected = [], []
+    for seed in range(12):
+        rng = np.random.default_rng(seed)
+        soft_iron = synthetic.soft_iron_matrix(rng, 0.03)
+        samples = synthetic.make_samples(synthetic.wrist_directions(1500, rng, 45.0), offset,
+                                         soft_iron, 50.0, 0.25, rng).raw
+        estimate = fit_calibration(samples, 'mag', model='full')
+        fixed = fit_calibration(samples, 'mag', model='full', bias_correction=True)
+        assert fixed.accepted and 'bias_correction' in fixed.extra
+        assert np.all(np.linalg.eigvalsh(fixed.matrix) > 0.0)
+        assert np.all(fixed.offset_stddev > estimate.offset_stddev)
+        plain.append(float((estimate.offset - offset) @ axis))
+        corrected.append(float((fixed.offset - offset) @ axis))
+    plain, corrected = np.array(plain), np.array(corrected)
+    # Along the axis, in the field's units (of 50): -1.44 mean before, +0.19 after.
+    assert plain.mean() < -1.0
+    assert abs(corrected.mean()) < 0.25 * abs(plain.mean())
+    assert np.sqrt(np.mean(corrected ** 2)) < 0.6 * np.sqrt(np.mean(plain ** 2))
+    # Deterministic: the same samples, the same correction.
+    again = fit_calibration(samples, 'mag', model='full', bias_correction=True)
+    assert np.array_equal(again.offset, fixed.offset)
+
+
+def test_the_bias_correction_leaves_wide_coverage_and_spheres_alone():
+    rng = np.random.default_rng(2)
+    around = synthetic.make_samples(synthetic.full_sphere_directions(1500, rng),
+                                    [5.0, -3.0, 4.0], synthetic.soft_iron_matrix(rng, 0.03),
+                                    50.0, 0.25, rng).raw
+    assert 'bias_correction' not in fit_calibration(around, 'mag',
+                                                    bias_correction=True).extra
+    cap = synthetic.make_samples(synthetic.wrist_directions(1500, rng, 45.0), [5.0, -3.0, 4.0],
+                                 np.eye(3), 50.0, 0.25, rng).raw
+    sphere = fit_calibration(cap, 'mag', model='sphere', bias_correction=True)
+    assert sphere.accepted and 'bias_correction' not in sphere.extra

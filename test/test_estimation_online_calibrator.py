@@ -289,3 +289,24 @@ def test_config_defaults_and_validation():
             replace(CalibratorConfig.default('mag'), **change).validate()
     with pytest.raises(ValueError):
         OnlineCalibrator(CalibratorConfig.default('gyro'))
+
+
+def test_a_fit_to_a_cap_is_bias_corrected_before_it_is_applied():
+    rng = np.random.default_rng(5)
+    matrix = synthetic.soft_iron_matrix(rng, 0.03)
+    samples = _stream(rng, 3000, directions=synthetic.wrist_directions(3000, rng, 45.0),
+                      matrix=matrix)
+    applied = {}
+    for correct in (True, False):
+        config = replace(CalibratorConfig.default('mag'), bias_correction=correct)
+        calibrator = OnlineCalibrator(config)
+        _feed(calibrator, samples, 0.0)
+        applied[correct] = calibrator.estimate
+    assert CalibratorConfig.default('mag').bias_correction
+    assert applied[True].model == applied[False].model == 'full'
+    assert 'bias_correction' in applied[True].extra
+    assert 'bias_correction' not in applied[False].extra
+    axis = synthetic.EARTH_FIELD_DIRECTION
+    along = {correct: abs(float((estimate.offset - OFFSET) @ axis))
+             for correct, estimate in applied.items()}
+    assert along[True] < 0.5 * along[False]

@@ -2,12 +2,14 @@
 ``fit``: one calibration from a recording, written as YAML (the calibration-file schema).
 
 ``fit --sensor {accel,gyro,mag} INPUT --output OUT.yaml [--model ...] [--field F]
-[--planar] [--soft-iron-sigma S]``. INPUT is a CSV with a header ``t,x,y,z`` (``t,x,y`` with ``--planar``) in
-any consistent unit, or a rosbag2 bag with ``--topic`` (Imu: linear acceleration for
-accel, angular velocity for gyro; MagneticField for mag). Exit 0 on an accepted fit; on
+[--planar] [--soft-iron-sigma S] [--no-bias-correction]``. INPUT is a CSV with a header
+``t,x,y,z`` (``t,x,y`` with ``--planar``) in any consistent unit, or a rosbag2 bag with
+``--topic`` (Imu: linear acceleration for accel, angular velocity for gyro; MagneticField
+for mag). Exit 0 on an accepted fit; on
 bad input or a rejected fit, exit 1 (2 for usage errors) with a one-line reason on stderr;
 a rejected fit is still written so the reason is kept with the numbers.
 """
+import argparse
 import csv
 from pathlib import Path
 import sys
@@ -48,6 +50,11 @@ def add_arguments(parser):
                         help='soft iron a sphere or axis fit leaves out (a fraction, per gain '
                         'ratio or coupling), taken into the reported 1-sigma; default: what '
                         'calibration_node uses for the sensor (mag 0.03, accel 0)')
+    parser.add_argument('--bias-correction', action=argparse.BooleanOptionalAction,
+                        default=True,
+                        help='take the noise-induced bias out of an axis or full ellipsoid '
+                        'fitted to part of the sphere (coverage under 45 %%, about a +-50 '
+                        'deg cap; default on)')
     parser.add_argument('--method', default='ours', choices=('ours', 'paper'),
                         help="'paper': the source paper's iterative sphere fit (baseline)")
 
@@ -96,7 +103,8 @@ def _fit(samples, args):
         soft_iron_sigma = CalibratorConfig.default(args.sensor).soft_iron_sigma
     return fit_calibration(samples, args.sensor, model=args.model, field=args.field,
                            noise_sigma=args.noise, planar=args.planar,
-                           soft_iron_sigma=soft_iron_sigma)
+                           soft_iron_sigma=soft_iron_sigma,
+                           bias_correction=args.bias_correction)
 
 
 def _gyro_rest_bias(samples):

@@ -34,6 +34,8 @@ class CalibratorConfig:
     only; 0 = the leakage from the data alone, which a fit of a few dozen samples with little
     sway gets wrong, even its sign). ``soft_iron_sigma`` is the soft iron a sphere or axis
     fit leaves out (ellipsoid_fit.fit_calibration), taken into its reported uncertainty.
+    ``bias_correction`` takes the noise-induced bias out of an axis or full ellipsoid fit to
+    part of the sphere before it is applied (ellipsoid_fit.bias_corrected).
     """
 
     sensor: str
@@ -58,6 +60,7 @@ class CalibratorConfig:
     planar_inclination: float = 1.183
     planar_inclination_sigma: float = 0.05
     soft_iron_sigma: float = 0.0
+    bias_correction: bool = False
 
     @classmethod
     def default(cls, sensor):
@@ -74,8 +77,9 @@ class CalibratorConfig:
             # band (a ring of ~2 pi x the horizontal field) then fills within a lap.
             # Soft iron of a few % (SENSORS.md: LSM303DLH, HMC6352 boards): what a sphere
             # fitted to part of the sphere cannot see, in its reported 1-sigma.
+            # An ellipsoid fitted to a +-45 deg cap lies 2.2 of its 1-sigma off (README).
             return cls(sensor='mag', min_separation=0.01, min_samples=50,
-                       soft_iron_sigma=0.03)
+                       soft_iron_sigma=0.03, bias_correction=True)
         if sensor == 'gyro':
             return cls(sensor='gyro', model='gyro', window_size=3000, refit_period_s=1.0,
                        min_samples=200, min_coverage=0.0, max_rms_residual=0.0,

@@ -41,7 +41,7 @@ from calib3d_ros.estimation.calibrator_config import (
     CalibratorConfig, CalibratorStatus, format_values, STATES)
 from calib3d_ros.estimation.coverage import hint_from_cells, occupied_cells
 from calib3d_ros.estimation.ellipsoid_fit import (
-    algebraic_sphere, fit_calibration, FitError, FitPrior)
+    algebraic_sphere, bias_corrected, fit_calibration, FitError, FitPrior)
 from calib3d_ros.estimation.gravity_alignment import MIN_ALIGNED_SAMPLES, tilt_alignment
 from calib3d_ros.estimation.gyro_calibration import GyroCalibrator
 from calib3d_ros.estimation.ring import ring_geometry
@@ -265,8 +265,10 @@ class OnlineCalibrator:
                 and t - self._episode_start_t >= self.config.relearn_after_s
                 and len(self._relearn) >= self.config.min_samples):
             self._last_fit_t = t
-            candidate = self._fit(self._relearn.samples, self._relearn.aux)
+            samples = self._relearn.samples
+            candidate = self._fit(samples, self._relearn.aux)
             if candidate.accepted:
+                candidate = self._bias_corrected(candidate, samples)
                 self._window.replace_all(self._relearn.times, self._relearn.samples,
                                          self._relearn.aux)
                 self._end_episode()
@@ -282,14 +284,16 @@ class OnlineCalibrator:
             return False
         self._last_fit_t = t
         self._new_since_fit = 0
-        candidate = self._fit(self._window.samples, self._window.aux)
+        samples = self._window.samples
+        candidate = self._fit(samples, self._window.aux)
         if candidate.accepted and not self._improves(candidate):
             # Sound but less certain than what is applied: kept as the candidate for the
             # status, not applied and not a rejection.
             self._candidate = candidate
             return False
         if candidate.accepted:
-            return self._accept(candidate, t)
+            # Only what is applied: a refit every second would cost the bootstrap's refits.
+            return self._accept(self._bias_corrected(candidate, samples), t)
         self._candidate = candidate
         self.fits_rejected += 1
         return False
@@ -498,11 +502,20 @@ class OnlineCalibrator:
             self._first_norm = float(np.linalg.norm(values))
         return self._first_norm
 
+    def _gates(self):
+        return {'min_samples': self.config.min_samples,
+                'min_coverage': self.config.min_coverage,
+                'max_rms_residual': self.config.max_rms_residual or None,
+                'max_offset_ratio': self.config.max_offset_ratio or None}
+
+    def _bias_corrected(self, candidate, samples):
+        if not self.config.bias_correction or self._dim != 3:
+            return candidate
+        return bias_corrected(candidate, samples, field=self.config.field_or_none,
+                              gates=self._gates())
+
     def _fit(self, samples, ups):
-        gates = {'min_samples': self.config.min_samples,
-                 'min_coverage': self.config.min_coverage,
-                 'max_rms_residual': self.config.max_rms_residual or None,
-                 'max_offset_ratio': self.config.max_offset_ratio or None}
+        gates = self._gates()
         # A planar compass with ups fits its tilt leakage too (tilt_tracking.py).
         tilt = {} if self._dim != 2 else planar_fit_arguments(ups, self.config)
         candidate = fit_calibration(samples, self.config.sensor, model=self.config.model,

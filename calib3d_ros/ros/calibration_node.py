@@ -56,6 +56,9 @@ SENSOR_PARAMETERS = {
                            'parameter filter.planar_mag_inclination', (-1.57, 1.57)),
     'planar_inclination_sigma': ('2D compass only: 1-sigma (rad) of that prior; 0.0 = the '
                                  'leakage from the data alone', (0.0, 1.0)),
+    'bias_correction': ('take the noise-induced bias out of an axis or full ellipsoid fitted '
+                        'to part of the sphere before applying it (a parametric bootstrap '
+                        'of 8 refits)', None),
     'soft_iron_sigma': ('soft iron (per gain ratio or coupling) a sphere or axis fit leaves '
                         'out, taken into its reported uncertainty; 0.0 = none', (0.0, 1.0)),
 }
