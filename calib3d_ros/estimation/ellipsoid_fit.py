@@ -348,27 +348,45 @@ def bias_corrected(estimate, samples, field=None, robust=True, gates=None,
 
     ``estimate`` is an unregularised fit of ``samples`` with the other arguments as given
     to fit_calibration. Only an accepted 3D axis or full ellipsoid with coverage below
-    BIAS_CORRECTION_MAX_COVERAGE is corrected; any other comes back as it is.
+    BIAS_CORRECTION_MAX_COVERAGE is corrected (``bias_correction_applies``); any other, and
+    one whose bias could not be estimated, comes back as it is.
 
     The samples pulled onto the fitted surface (along their calibrated direction) stand in
     for the true ones; BIAS_CORRECTION_REPLICATES sets of them with the fit's own noise
     added are fitted with the same model, and their mean's shift from the estimate is the
     bias at the estimate (first order), subtracted from offset, matrix and field. The noise
     is seeded, so the same samples give the same result. Measured on +-45 deg caps (1,500
-    samples, 0.5 % noise, 20 seeds): the offset's mean error went from 2.3 to 0.15 of its
-    1-sigma and its RMSE halved; the 1-sigma grows by the replicates' own scatter. Returned
-    unchanged when a replicate fails or the corrected matrix is not positive definite.
+    samples, 0.5 % noise, 30 seeds, bench_cap_bias.py): the offset's mean error went from
+    2.2 to 0.3 of its 1-sigma and its RMSE halved; the 1-sigma grows by the replicates' own
+    scatter.
     """
-    if not (estimate.accepted and estimate.model in ('axis', 'full') and estimate.dim == 3
-            and estimate.coverage < BIAS_CORRECTION_MAX_COVERAGE
-            and not estimate.extra.get('band')):
+    if not bias_correction_applies(estimate):
         return estimate
+    shift = estimate_bias_shift(estimate, samples, field, robust, gates, refine)
+    return estimate if shift is None else shifted_by(estimate, shift)
+
+
+def bias_correction_applies(estimate):
+    """Return True for an estimate ``bias_corrected`` would correct."""
+    return (estimate.accepted and estimate.model in ('axis', 'full') and estimate.dim == 3
+            and estimate.coverage < BIAS_CORRECTION_MAX_COVERAGE
+            and not estimate.extra.get('band'))
+
+
+def estimate_bias_shift(estimate, samples, field=None, robust=True, gates=None,
+                        refine='gauss-newton'):
+    """
+    Return the bootstrap's correction of ``estimate`` as a dict, or None.
+
+    Keys: ``offset_shift`` (dim,), ``matrix_shift`` (dim, dim), ``field_shift`` (0 with a
+    known ``field``), ``replicates``. None when a replicate is not accepted.
+    """
     points = np.asarray(samples, dtype=float)
     points = points[np.all(np.isfinite(points), axis=1)]
     calibrated = (points - estimate.offset) @ estimate.matrix.T
     norms = np.linalg.norm(calibrated, axis=1)
     if not (norms > 0.0).all():
-        return estimate
+        return None
     on_surface = (calibrated * (estimate.field / norms)[:, None]) @ np.linalg.inv(
         estimate.matrix).T + estimate.offset
     noise = float(estimate.extra.get('noise_sigma') or estimate.rms_residual)
@@ -379,23 +397,33 @@ def bias_corrected(estimate, samples, field=None, robust=True, gates=None,
             on_surface + rng.normal(scale=noise, size=on_surface.shape), estimate.sensor,
             estimate.model, field, noise, False, robust, gates, refine, None, None, None, None)
         if not replicate.accepted:
-            return estimate
+            return None
         offsets.append(replicate.offset)
         matrices.append(replicate.matrix)
         fields.append(replicate.field)
-    offset = 2.0 * estimate.offset - np.mean(offsets, axis=0)
-    matrix = _symmetrise(2.0 * estimate.matrix - np.mean(matrices, axis=0))
+    return {'offset_shift': estimate.offset - np.mean(offsets, axis=0),
+            'matrix_shift': _symmetrise(estimate.matrix - np.mean(matrices, axis=0)),
+            'field_shift': 0.0 if field is not None else estimate.field - float(np.mean(fields)),
+            'replicates': BIAS_CORRECTION_REPLICATES}
+
+
+def shifted_by(estimate, shift):
+    """
+    Return ``estimate`` with the correction ``shift`` (estimate_bias_shift) applied.
+
+    Unchanged when the corrected matrix is not positive definite.
+    """
+    matrix = estimate.matrix + shift['matrix_shift']
     if not np.linalg.eigvalsh(matrix).min() > 0.0:
         return estimate
     # The bias estimate carries the replicates' scatter over their count.
-    inflation = 1.0 + 1.0 / BIAS_CORRECTION_REPLICATES
+    inflation = 1.0 + 1.0 / shift['replicates']
     extra = dict(estimate.extra)
-    extra['bias_correction'] = {'offset_shift': (offset - estimate.offset).tolist(),
-                                'replicates': BIAS_CORRECTION_REPLICATES}
+    extra['bias_correction'] = {'offset_shift': np.asarray(shift['offset_shift']).tolist(),
+                                'replicates': int(shift['replicates'])}
     return replace(
-        estimate, offset=offset, matrix=matrix,
-        field=estimate.field if field is not None
-        else float(2.0 * estimate.field - np.mean(fields)),
+        estimate, offset=estimate.offset + shift['offset_shift'], matrix=matrix,
+        field=estimate.field + shift['field_shift'],
         offset_stddev=estimate.offset_stddev * math.sqrt(inflation),
         covariance=None if estimate.covariance is None else estimate.covariance * inflation,
         extra=extra)

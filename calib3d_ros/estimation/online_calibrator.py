@@ -41,7 +41,8 @@ from calib3d_ros.estimation.calibrator_config import (
     CalibratorConfig, CalibratorStatus, format_values, STATES)
 from calib3d_ros.estimation.coverage import hint_from_cells, occupied_cells
 from calib3d_ros.estimation.ellipsoid_fit import (
-    algebraic_sphere, bias_corrected, fit_calibration, FitError, FitPrior)
+    algebraic_sphere, bias_correction_applies, estimate_bias_shift, fit_calibration, FitError,
+    FitPrior, shifted_by)
 from calib3d_ros.estimation.gravity_alignment import MIN_ALIGNED_SAMPLES, tilt_alignment
 from calib3d_ros.estimation.gyro_calibration import GyroCalibrator
 from calib3d_ros.estimation.ring import ring_geometry
@@ -81,6 +82,12 @@ BAND_SHAPE_SIGMA = 0.02
 # sigma remains for a compass without ups, where the ring's tilt and that offset trade.
 FRESH_BAND_OFFSET_SIGMA = 0.5
 BAND_OFFSET_SIGMA = 0.05
+# A bias correction estimated this recently for the same model and about the same coverage
+# is applied again instead of bootstrapped anew: applied fits follow each other every refit
+# on a disturbed or turning board, and 8 refits each made the magnetic-disturbance bag's
+# replay 1.7x as long.
+BIAS_SHIFT_REUSE_S = 10.0
+BIAS_SHIFT_REUSE_COVERAGE = 0.05
 
 
 def make_calibrator(config, initial=None):
@@ -124,6 +131,8 @@ class OnlineCalibrator:
         self._relearn = None
         self._estimate = CalibrationEstimate.identity(self.config.sensor)
         self._band_reference = None
+        # (t, model, coverage, shift) of the last bootstrap (ellipsoid_fit.estimate_bias_shift).
+        self._bias_shift = None
         self._candidate = None
         self._loaded = False
         self._frozen = False
@@ -268,7 +277,7 @@ class OnlineCalibrator:
             samples = self._relearn.samples
             candidate = self._fit(samples, self._relearn.aux)
             if candidate.accepted:
-                candidate = self._bias_corrected(candidate, samples)
+                candidate = self._bias_corrected(candidate, samples, t)
                 self._window.replace_all(self._relearn.times, self._relearn.samples,
                                          self._relearn.aux)
                 self._end_episode()
@@ -293,7 +302,7 @@ class OnlineCalibrator:
             return False
         if candidate.accepted:
             # Only what is applied: a refit every second would cost the bootstrap's refits.
-            return self._accept(self._bias_corrected(candidate, samples), t)
+            return self._accept(self._bias_corrected(candidate, samples, t), t)
         self._candidate = candidate
         self.fits_rejected += 1
         return False
@@ -508,11 +517,20 @@ class OnlineCalibrator:
                 'max_rms_residual': self.config.max_rms_residual or None,
                 'max_offset_ratio': self.config.max_offset_ratio or None}
 
-    def _bias_corrected(self, candidate, samples):
-        if not self.config.bias_correction or self._dim != 3:
+    def _bias_corrected(self, candidate, samples, t):
+        if not (self.config.bias_correction and self._dim == 3
+                and bias_correction_applies(candidate)):
             return candidate
-        return bias_corrected(candidate, samples, field=self.config.field_or_none,
-                              gates=self._gates())
+        cached = self._bias_shift
+        if (cached is None or cached[1] != candidate.model
+                or not 0.0 <= t - cached[0] < BIAS_SHIFT_REUSE_S
+                or abs(cached[2] - candidate.coverage) > BIAS_SHIFT_REUSE_COVERAGE):
+            shift = estimate_bias_shift(candidate, samples, field=self.config.field_or_none,
+                                        gates=self._gates())
+            if shift is None:
+                return candidate
+            cached = self._bias_shift = (t, candidate.model, candidate.coverage, shift)
+        return shifted_by(candidate, cached[3])
 
     def _fit(self, samples, ups):
         gates = self._gates()
