@@ -5,9 +5,9 @@
 [--planar] [--soft-iron-sigma S] [--no-bias-correction]``. INPUT is a CSV with a header
 ``t,x,y,z`` (``t,x,y`` with ``--planar``) in any consistent unit, or a rosbag2 bag with
 ``--topic`` (Imu: linear acceleration for accel, angular velocity for gyro; MagneticField
-for mag). Exit 0 on an accepted fit; on
-bad input or a rejected fit, exit 1 (2 for usage errors) with a one-line reason on stderr;
-a rejected fit is still written so the reason is kept with the numbers.
+for mag). Exit 0 on an accepted fit; on bad input or a rejected fit, exit 1 (2 for usage
+errors) with a one-line reason on stderr; a rejected fit is still written so the reason is
+kept with the numbers.
 """
 import argparse
 import csv

@@ -35,7 +35,8 @@ from calib3d_ros.estimation.turn_axis_leveling import TurnAxisLeveler
 from calib3d_ros.ros.conversions import (
     covariance_to_matrix, diagnostic_status_messages, make_imu, make_magnetic_field,
     stamp_to_seconds, vector3_to_array)
-from calib3d_ros.ros.learner_process import LEARNER_PRIORITIES, LearnerProcess
+from calib3d_ros.ros.learner_process import (
+    DEFAULT_LEARNER_PRIORITY, LEARNER_PRIORITIES, LearnerProcess)
 from calib3d_ros.storage.calibration_file import (
     CalibrationFileError, load_calibration, save_calibration)
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -77,8 +78,6 @@ LEARNER_SEND_FROM_MESSAGE_PATH = 2000
 LEARNER_RESTART_INTERVAL_S = 5.0
 # How long ``flush`` (the ~/save service) waits for the learner to catch up.
 LEARNER_SYNC_TIMEOUT_S = 5.0
-# The learner process's scheduling (learner_process.LEARNER_PRIORITIES).
-DEFAULT_LEARNER_PRIORITY = 'idle'
 _F8 = np.dtype('<f8')
 
 

@@ -39,6 +39,7 @@ MAX_BATCHES_IN_FLIGHT = 8
 # where 'idle' gets 0.3 %. An unprivileged process cannot go back from SCHED_IDLE, so the
 # choice is made once, at the start.
 LEARNER_PRIORITIES = ('idle', 'batch')
+DEFAULT_LEARNER_PRIORITY = 'idle'
 LEARNER_NICE = 19
 STOP_TIMEOUT_S = 5.0
 
@@ -46,7 +47,7 @@ STOP_TIMEOUT_S = 5.0
 class LearnerProcess:
     """Parent-side handle of the learner child: start, send, receive, stop."""
 
-    def __init__(self, init_message, priority='idle'):
+    def __init__(self, init_message, priority=DEFAULT_LEARNER_PRIORITY):
         """
         Start the child and hand it ``init_message`` (its parameters and estimates).
 
@@ -176,7 +177,7 @@ def _lower_priority(priority):
             pass
 
 
-def serve(connection, priority='idle'):
+def serve(connection, priority=DEFAULT_LEARNER_PRIORITY):
     """Run the learner on ``connection`` until told to stop or the parent goes away."""
     from calib3d_ros.ros.calibration_processor import CalibrationProcessor
     _, params, api, estimates, frozen, epochs = connection.recv()
@@ -231,7 +232,7 @@ def main(argv=None):
     _lower_priority('batch')
     connection = Connection(int(argv[0]))
     try:
-        serve(connection, argv[1] if len(argv) > 1 else 'idle')
+        serve(connection, argv[1] if len(argv) > 1 else DEFAULT_LEARNER_PRIORITY)
     finally:
         connection.close()
     return 0
