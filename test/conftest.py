@@ -16,6 +16,23 @@ SHARED_DATA = REPO_ROOT.parent / 'shared' / 'data'
 BAGS_DIR = REPO_ROOT / 'bags'
 
 
+# One learner sync waits LEARNER_SYNC_TIMEOUT_S (5 s). The learner runs SCHED_IDLE, so a
+# machine whose cores are both busy (a benchmark beside the tests) can starve it for longer
+# than that without anything being wrong: a test that needs the learner to catch up waits
+# for several syncs.
+LEARNER_CATCH_UP_S = 60.0
+
+
+def flush_learner(processor, budget_s=LEARNER_CATCH_UP_S):
+    """Return True once ``processor.flush()`` succeeds, retrying for up to ``budget_s``."""
+    import time
+    deadline = time.monotonic() + budget_s
+    while not processor.flush():
+        if time.monotonic() >= deadline:
+            return False
+    return True
+
+
 @pytest.fixture
 def rclpy_context():
     """Yield an initialised rclpy context of its own, shut down after the test."""

@@ -8,6 +8,7 @@ from calib3d_ros.estimation.online_calibrator import (
     CalibratorConfig, GyroCalibrator, OnlineCalibrator)
 from calib3d_ros.ros import calibration_processor, learner_process
 from calib3d_ros.ros.calibration_processor import CalibrationProcessor
+from conftest import flush_learner
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -102,7 +103,7 @@ def test_a_failing_learner_is_counted_and_calibration_goes_on():
         for index in range(100):
             assert processor.calibrate_mag(1.0 + 0.01 * index, 'imu_link', field,
                                            np.eye(3) * 1e-14) is not None
-        processor.flush()
+        assert flush_learner(processor)
         assert processor.learning_errors >= 1
         assert 'simulated estimator bug' in processor.last_learning_error
         assert processor._learner.alive()
@@ -133,7 +134,7 @@ def test_a_killed_learner_process_is_reported_and_started_again(monkeypatch):
                                                mag_cov) is not None
         assert 'learner process ended' in processor.last_learning_error
         assert processor._learner is not None and processor._learner.pid != first
-        assert processor.flush()
+        assert flush_learner(processor)
         assert processor.learning_counts('mag')['samples_seen'] > 0
     finally:
         processor.close()

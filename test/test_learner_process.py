@@ -15,6 +15,7 @@ import time
 
 from calib3d_ros.estimation.calibration_model import CalibrationEstimate
 from calib3d_ros.ros.calibration_processor import CalibrationProcessor
+from conftest import flush_learner
 import numpy as np
 import pytest
 from test_node_stream import default_truth, make_stream, messages
@@ -46,14 +47,14 @@ def _scheduling_of_every_thread(pid):
 def test_the_learner_process_runs_below_the_message_path(learner_processor):
     pid = learner_processor._learner.pid
     assert pid != os.getpid()
-    assert learner_processor.flush()
+    assert flush_learner(learner_processor)
     # Every thread, numpy's included: they start after the child lowered itself.
     scheduling, threads = _scheduling_of_every_thread(pid)
     assert threads >= 1
     assert {policy for policy, _ in scheduling} == {os.SCHED_IDLE}
     # Ctrl-C reaches the whole process group: the node decides when learning ends.
     os.kill(pid, signal.SIGINT)
-    assert learner_processor.flush()
+    assert flush_learner(learner_processor)
     assert learner_processor._learner.alive()
 
 
@@ -61,7 +62,7 @@ def test_a_batch_learner_keeps_a_share_of_a_busy_machine_at_nice_19():
     processor = CalibrationProcessor(dict(FAST, learner_priority='batch'), background=True,
                                      load_file=False)
     try:
-        assert processor.flush()
+        assert flush_learner(processor)
         scheduling, _ = _scheduling_of_every_thread(processor._learner.pid)
         assert {policy for policy, _ in scheduling} == {os.SCHED_BATCH}
         assert {nice for _, nice in scheduling} == {19}
@@ -77,7 +78,7 @@ def test_what_the_learner_accepts_is_applied_and_matches_inline_learning():
     background = CalibrationProcessor(FAST, background=True, load_file=False)
     try:
         _feed(background, stream)
-        assert background.flush()
+        assert flush_learner(background)
         learned, reference = background.estimates()['mag'], inline.estimates()['mag']
         assert reference.model == learned.model == 'full' and learned.accepted
         # Batched learning refits at slightly different moments: the same calibration to
@@ -98,7 +99,7 @@ def test_reset_discards_what_the_learner_accepted_before_it(learner_processor):
     _feed(learner_processor, stream)
     # No flush: fits accepted before the reset may still be on their way back.
     learner_processor.reset()
-    assert learner_processor.flush()
+    assert flush_learner(learner_processor)
     assert all(estimate.model == 'identity'
                for estimate in learner_processor.estimates().values())
     assert learner_processor.learning_counts('mag')['state'] == 'collecting'
@@ -120,7 +121,7 @@ def test_freeze_stops_the_learner_and_close_learns_what_was_queued():
         shifted = make_stream(default_truth(), duration_s=12.0, seed=24)
         shifted.mag_raw += 5e-6     # a new hard iron the frozen calibration must not follow
         _feed(processor, shifted)
-        assert processor.flush()
+        assert flush_learner(processor)
         assert processor.estimates()['mag'] is not None
         np.testing.assert_array_equal(processor.estimates()['mag'].offset, learned.offset)
         assert processor.learning_counts('mag')['state'] == 'frozen'
@@ -138,7 +139,7 @@ def test_a_loaded_calibration_reaches_the_learner():
                                      field=9.81)
         processor.load({'accel': loaded})
         _feed(processor, make_stream(default_truth(), duration_s=2.0, seed=25))
-        assert processor.flush()
+        assert flush_learner(processor)
         assert processor.estimates()['accel'] is loaded
         # Without the load the learner would still be collecting.
         assert processor.learning_counts('accel')['state'] == 'converged'

@@ -12,6 +12,7 @@ from calib3d_ros.estimation.calibration_model import CalibrationEstimate
 from calib3d_ros.ros.calibration_processor import (
     CalibrationProcessor, ProcessorConfigError, SKIP_REASONS)
 from calib3d_ros.storage.calibration_file import load_calibration, save_calibration
+from conftest import flush_learner
 from diagnostic_msgs.msg import DiagnosticStatus
 import numpy as np
 import pytest
@@ -435,7 +436,7 @@ def test_background_worker_learns_off_the_message_path():
     processor = make_processor(background=True)
     try:
         feed(processor, make_stream(default_truth(), duration_s=8.0, seed=14))
-        processor.flush()
+        assert flush_learner(processor)
         assert processor.estimates()['mag'].model == 'axis'
     finally:
         processor.close()
