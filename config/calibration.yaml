@@ -22,7 +22,6 @@
       saturation: 156.9           # per-axis clip level of the chip (16 g)
     gyro:
       enabled: true
-      model: gyro                 # bias from rest, bias + scale from motion
       window_size: 3000
       refit_period_s: 1.0
       min_samples: 200

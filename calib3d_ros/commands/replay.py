@@ -40,14 +40,17 @@ def run(args):
     """
     from calib3d_ros.ros.bag_replay import (
         parse_parameters_file, replay_bag, ReplayError, UnknownParameterError)
+    warnings = []
     try:
-        params = parse_parameters_file(args.params) if args.params else None
+        params = parse_parameters_file(args.params, warnings) if args.params else None
     except UnknownParameterError as error:
         print(f'replay: {error}', file=sys.stderr)
         return 2
     except ReplayError as error:
         print(f'replay: {error}', file=sys.stderr)
         return 1
+    for warning in warnings:
+        print(f'replay: warning: {warning}', file=sys.stderr)
     try:
         result = replay_bag(args.input_bag, args.output, params=params,
                             dead_reckoning=args.dead_reckoning, variant=args.variant,

@@ -16,6 +16,14 @@ STATES = ('collecting', 'converged', 'disturbed', 'rejected', 'frozen')
 STANDARD_GRAVITY = 9.80665
 
 
+# GyroCalibrator fits bias and scale from rest and motion: no ellipsoid, so no field, gates,
+# coverage, disturbance or bias-correction settings. Only a 2D compass has a tilt prior.
+_GYRO_SETTINGS = frozenset({'window_size', 'refit_period_s', 'min_samples', 'min_new_samples',
+                            'static_accel_std', 'static_gyro_std', 'static_window_s',
+                            'display_unit', 'display_scale'})
+_PLANAR_SETTINGS = frozenset({'planar_inclination', 'planar_inclination_sigma'})
+
+
 @dataclass
 class CalibratorConfig:
     """
@@ -61,6 +69,24 @@ class CalibratorConfig:
     planar_inclination_sigma: float = 0.05
     soft_iron_sigma: float = 0.0
     bias_correction: bool = False
+
+    @classmethod
+    def setting_names(cls, sensor):
+        """
+        Return the names of the fields ``sensor``'s calibrator reads, in field order.
+
+        The node offers exactly these as parameters: a setting the calibrator ignores
+        (the gyro's known field, an accelerometer's planar prior) would be a knob that
+        does nothing.
+        """
+        if sensor not in SENSORS:
+            raise ValueError(f'sensor must be one of {SENSORS}, not {sensor!r}')
+        names = [item.name for item in fields(cls) if item.name != 'sensor']
+        if sensor == 'gyro':
+            return tuple(name for name in names if name in _GYRO_SETTINGS)
+        if sensor == 'accel':
+            return tuple(name for name in names if name not in _PLANAR_SETTINGS)
+        return tuple(names)
 
     @classmethod
     def default(cls, sensor):

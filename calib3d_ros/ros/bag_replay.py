@@ -15,6 +15,8 @@ from dataclasses import dataclass, field as dataclass_field
 import difflib
 import time
 
+from calib3d_ros.estimation.calibration_model import SENSORS
+from calib3d_ros.estimation.calibrator_config import CalibratorConfig
 from calib3d_ros.ros.calibration_processor import CalibrationProcessor, default_parameters
 from calib3d_ros.ros.cdr_messages import (
     calibrate_imu_cdr, calibrate_mag_cdr, deterministic_cdr, diagnostics_cdr,
@@ -81,7 +83,7 @@ class ReplayResult:
         return not self.error
 
 
-def parse_parameters_file(path):
+def parse_parameters_file(path, warnings=None):
     """
     Return the calibration node's parameters of a ROS parameter YAML as a nested dict.
 
@@ -90,9 +92,13 @@ def parse_parameters_file(path):
     with the reason on a file that cannot be used, UnknownParameterError (naming the nearest
     valid name) on a parameter calibration_node does not have, on a section name that looks
     like a misspelt calibration_node, or when no section applies to calibration_node.
+    A setting that sensor's calibrator does not read (``gyro.known_field``: earlier
+    versions declared every setting for every sensor, so a parameter dump may hold it) is
+    left out, with a line saying so appended to the list ``warnings`` when given.
     """
     document = _load_parameter_document(path)
     known = calibration_parameter_names()
+    inapplicable = inapplicable_setting_names()
     flat = {}
     applied = []
     for node_name, section in document.items():
@@ -104,6 +110,12 @@ def parse_parameters_file(path):
                                                            dict):
             raise ReplayError(f'{path}: {name} has no ros__parameters mapping')
         section_flat = _flatten(section['ros__parameters'])
+        for ignored in [key for key in section_flat if key in inapplicable]:
+            del section_flat[ignored]
+            if warnings is not None:
+                sensor = ignored.split('.')[0]
+                warnings.append(f'{path}: {name}: {ignored!r} is ignored: the {sensor} '
+                                'calibrator has no such setting')
         check_parameter_names(path, name, section_flat, known, CALIBRATION_NODE)
         flat.update(section_flat)
         applied.append(name)
@@ -132,6 +144,13 @@ def calibration_parameter_names():
     # the table keeps the replay and the node agreeing on what exists.
     from calib3d_ros.ros.calibration_node import NODE_PARAMETERS
     return set(_flatten(default_parameters())) | set(NODE_PARAMETERS) | {'use_sim_time'}
+
+
+def inapplicable_setting_names():
+    """Return the dotted ``sensor.setting`` names of settings that sensor does not read."""
+    every = CalibratorConfig.setting_names('mag') + CalibratorConfig.setting_names('accel')
+    return {f'{sensor}.{setting}' for sensor in SENSORS for setting in every
+            if setting not in CalibratorConfig.setting_names(sensor)}
 
 
 def check_parameter_names(path, section, flat, known, node):

@@ -107,14 +107,22 @@ def default_parameters(api=None):
     for sensor in SENSORS:
         config = config_class.default(sensor)
         block = {'enabled': True, 'saturation': DEFAULT_SATURATION[sensor]}
-        for item in fields(config):
-            if item.name != 'sensor':
-                block[item.name] = getattr(config, item.name)
+        for name in setting_names(config_class, sensor):
+            block[name] = getattr(config, name)
         params[sensor] = block
     params.update(calibration_file=DEFAULT_CALIBRATION_FILE, save_min_interval_s=60.0,
                   stale_timeout_s=2.0, markers={'enabled': False},
                   learner_priority=DEFAULT_LEARNER_PRIORITY)
     return params
+
+
+def setting_names(config_class, sensor):
+    """Return the calibrator settings offered as ``sensor.*`` parameters."""
+    names = getattr(config_class, 'setting_names', None)
+    if names is not None:
+        return names(sensor)
+    # A configuration class without the method (a test's stand-in): all of its fields.
+    return tuple(item.name for item in fields(config_class) if item.name != 'sensor')
 
 
 def build_sensor_config(sensor, block, api=None):
@@ -132,7 +140,7 @@ def build_sensor_config(sensor, block, api=None):
     if not settings.saturation > 0.0 or not math.isfinite(settings.saturation):
         raise ProcessorConfigError(f'{sensor}.saturation must be finite and > 0')
     default = config_class.default(sensor)
-    known = {item.name for item in fields(default)} - {'sensor'}
+    known = set(setting_names(config_class, sensor))
     unknown = sorted(set(block) - known)
     if unknown:
         raise ProcessorConfigError(
