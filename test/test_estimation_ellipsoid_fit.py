@@ -334,17 +334,21 @@ def test_soft_iron_a_sphere_leaves_out_is_in_its_reported_sigma(angle_deg):
     assert 0.7 < np.sqrt(np.mean(np.square(informed))) < 1.5
 
 
-def test_the_bias_correction_takes_the_cap_bias_out():
+@pytest.mark.parametrize('count', [1500, 3000])
+def test_the_bias_correction_takes_the_cap_bias_out(count):
     # A full ellipsoid on +-45 deg caps lies about 2 of its 1-sigma off along the cap's axis
-    # (README, bench_cap_bias.py); the bootstrap's correction takes most of that out.
+    # (README, bench_cap_bias.py); the bootstrap's correction takes it out. With more
+    # samples the bias is larger, and a correction by the bias at the fit itself would
+    # overshoot (3,000 samples: about +0.6 after -2.4): it is the bias at the once-corrected
+    # point that is taken out.
     offset = np.array([5.0, -3.0, 4.0])
     axis = synthetic.EARTH_FIELD_DIRECTION
     plain, corrected = [], []
     for seed in range(12):
         rng = np.random.default_rng(seed)
         soft_iron = synthetic.soft_iron_matrix(rng, 0.03)
-        samples = synthetic.make_samples(synthetic.wrist_directions(1500, rng, 45.0), offset,
-                                         soft_iron, 50.0, 0.25, rng).raw
+        samples = synthetic.make_samples(synthetic.wrist_directions(count, rng, 45.0),
+                                         offset, soft_iron, 50.0, 0.25, rng).raw
         estimate = fit_calibration(samples, 'mag', model='full')
         fixed = fit_calibration(samples, 'mag', model='full', bias_correction=True)
         assert fixed.accepted and 'bias_correction' in fixed.extra
@@ -353,10 +357,11 @@ def test_the_bias_correction_takes_the_cap_bias_out():
         plain.append(float((estimate.offset - offset) @ axis))
         corrected.append(float((fixed.offset - offset) @ axis))
     plain, corrected = np.array(plain), np.array(corrected)
-    # Along the axis, in the field's units (of 50): -1.44 mean before, +0.19 after.
+    # Along the axis, in the field's units (of 50): -1.44 mean before, +0.04 after (1,500
+    # samples); -2.39 and -0.14 (3,000).
     assert plain.mean() < -1.0
-    assert abs(corrected.mean()) < 0.25 * abs(plain.mean())
-    assert np.sqrt(np.mean(corrected ** 2)) < 0.6 * np.sqrt(np.mean(plain ** 2))
+    assert abs(corrected.mean()) < 0.1 * abs(plain.mean())
+    assert np.sqrt(np.mean(corrected ** 2)) < 0.5 * np.sqrt(np.mean(plain ** 2))
     # Deterministic: the same samples, the same correction.
     again = fit_calibration(samples, 'mag', model='full', bias_correction=True)
     assert np.array_equal(again.offset, fixed.offset)

@@ -357,8 +357,8 @@ def bias_corrected(estimate, samples, field=None, robust=True, gates=None,
     bias at the estimate (first order), subtracted from offset, matrix and field. The noise
     is seeded, so the same samples give the same result. Measured on +-45 deg caps (1,500
     samples, 0.5 % noise, 30 seeds, bench_cap_bias.py): the offset's mean error went from
-    2.2 to 0.3 of its 1-sigma and its RMSE halved; the 1-sigma grows by the replicates' own
-    scatter.
+    2.2 to 0.1 of its 1-sigma and its RMSE to 0.4x; the 1-sigma grows by the replicates' own
+    scatter. The bias is the one at the once-corrected estimate (estimate_bias_shift).
     """
     if not bias_correction_applies(estimate):
         return estimate
@@ -379,17 +379,47 @@ def estimate_bias_shift(estimate, samples, field=None, robust=True, gates=None,
     Return the bootstrap's correction of ``estimate`` as a dict, or None.
 
     Keys: ``offset_shift`` (dim,), ``matrix_shift`` (dim, dim), ``field_shift`` (0 with a
-    known ``field``), ``replicates``. None when a replicate is not accepted.
+    known ``field``), ``replicates``, ``levels``. None when a replicate is not accepted.
+
+    The bias is taken at the once-corrected estimate, not at ``estimate``: the fit lies
+    where the bias is larger than at the truth, so its own bias over-corrects (+-45 deg cap,
+    3,000 samples: the mean error went from -1.1 / +1.7 to +0.37 / -0.52 units of 50). At
+    the once-corrected point it is +0.04 / -0.03 (bench_cap_bias.py); a third level
+    swings back (+0.14 / -0.18). The same noise draws serve both levels.
     """
     points = np.asarray(samples, dtype=float)
     points = points[np.all(np.isfinite(points), axis=1)]
+    noise = float(estimate.extra.get('noise_sigma') or estimate.rms_residual)
+    first = _replicate_means(estimate, points, field, noise, robust, gates, refine)
+    if first is None:
+        return None
+    once = _corrected(estimate, estimate, first, field)
+    if once is None:
+        return None
+    second = _replicate_means(once, points, field, noise, robust, gates, refine)
+    if second is None:
+        return None
+    # Subtract from ``estimate`` the bias found at ``once``: (mean of its replicates) - once.
+    return {'offset_shift': once.offset - second[0],
+            'matrix_shift': _symmetrise(once.matrix - second[1]),
+            'field_shift': 0.0 if field is not None else once.field - second[2],
+            'replicates': BIAS_CORRECTION_REPLICATES, 'levels': 2}
+
+
+def _replicate_means(estimate, points, field, noise, robust, gates, refine):
+    """
+    Return the mean (offset, matrix, field) of the bootstrap fits about ``estimate``.
+
+    The samples ``points`` are pulled onto its surface along their calibrated direction;
+    BIAS_CORRECTION_REPLICATES copies get noise of 1-sigma ``noise`` (seeded) and are fitted
+    with its model. None when a sample maps to the centre or a replicate is not accepted.
+    """
     calibrated = (points - estimate.offset) @ estimate.matrix.T
     norms = np.linalg.norm(calibrated, axis=1)
     if not (norms > 0.0).all():
         return None
     on_surface = (calibrated * (estimate.field / norms)[:, None]) @ np.linalg.inv(
         estimate.matrix).T + estimate.offset
-    noise = float(estimate.extra.get('noise_sigma') or estimate.rms_residual)
     rng = np.random.default_rng(BIAS_CORRECTION_SEED)
     offsets, matrices, fields = [], [], []
     for _ in range(BIAS_CORRECTION_REPLICATES):
@@ -401,10 +431,17 @@ def estimate_bias_shift(estimate, samples, field=None, robust=True, gates=None,
         offsets.append(replicate.offset)
         matrices.append(replicate.matrix)
         fields.append(replicate.field)
-    return {'offset_shift': estimate.offset - np.mean(offsets, axis=0),
-            'matrix_shift': _symmetrise(estimate.matrix - np.mean(matrices, axis=0)),
-            'field_shift': 0.0 if field is not None else estimate.field - float(np.mean(fields)),
-            'replicates': BIAS_CORRECTION_REPLICATES}
+    return np.mean(offsets, axis=0), np.mean(matrices, axis=0), float(np.mean(fields))
+
+
+def _corrected(estimate, about, means, field):
+    """Return ``estimate`` moved by ``about`` minus the replicate ``means``, or None (not PD)."""
+    matrix = estimate.matrix + _symmetrise(about.matrix - means[1])
+    if not np.linalg.eigvalsh(matrix).min() > 0.0:
+        return None
+    return replace(estimate, offset=estimate.offset + (about.offset - means[0]), matrix=matrix,
+                   field=estimate.field + (0.0 if field is not None
+                                           else about.field - means[2]))
 
 
 def shifted_by(estimate, shift):
@@ -420,7 +457,8 @@ def shifted_by(estimate, shift):
     inflation = 1.0 + 1.0 / shift['replicates']
     extra = dict(estimate.extra)
     extra['bias_correction'] = {'offset_shift': np.asarray(shift['offset_shift']).tolist(),
-                                'replicates': int(shift['replicates'])}
+                                'replicates': int(shift['replicates']),
+                                'levels': int(shift.get('levels', 1))}
     return replace(
         estimate, offset=estimate.offset + shift['offset_shift'], matrix=matrix,
         field=estimate.field + shift['field_shift'],

@@ -84,8 +84,8 @@ FRESH_BAND_OFFSET_SIGMA = 0.5
 BAND_OFFSET_SIGMA = 0.05
 # A bias correction estimated this recently for the same model and about the same coverage
 # is applied again instead of bootstrapped anew: applied fits follow each other every refit
-# on a disturbed or turning board, and 8 refits each made the magnetic-disturbance bag's
-# replay 1.7x as long.
+# on a disturbed or turning board, and a bootstrap for each (then 8 refits) made the
+# magnetic-disturbance bag's replay 1.7x as long.
 BIAS_SHIFT_REUSE_S = 10.0
 BIAS_SHIFT_REUSE_COVERAGE = 0.05
 

@@ -58,7 +58,7 @@ SENSOR_PARAMETERS = {
                                  'leakage from the data alone', (0.0, 1.0)),
     'bias_correction': ('take the noise-induced bias out of an axis or full ellipsoid fitted '
                         'to part of the sphere before applying it (a parametric bootstrap '
-                        'of 8 refits)', None),
+                        'of two levels of 8 refits)', None),
     'soft_iron_sigma': ('soft iron (per gain ratio or coupling) a sphere or axis fit leaves '
                         'out, taken into its reported uncertainty; 0.0 = none', (0.0, 1.0)),
 }
