@@ -336,8 +336,11 @@ def _fit_calibration(samples, sensor, model, field, noise_sigma, planar, robust,
     misfit = result.get('misfit')
     if misfit is None:
         return estimate
+    # The full fit made first (spans_the_sphere) is this very fit: the same samples, starts
+    # and arguments (soft_iron_sigma leaves the richest model alone).
     return _replace_misfit(estimate, misfit, lambda: _finish(
-        _fit_normalised(normalised, dim, 'full', field, scale, noise_sigma, robust, refine),
+        fitted_full if fitted_full is not None else _fit_normalised(
+            normalised, dim, 'full', field, scale, noise_sigma, robust, refine),
         sensor, dim, field, centre, scale, count, gate_values, dict(extra)))
 
 
@@ -1806,7 +1809,14 @@ def _fit_normalised(points, dim, model_name, field, scale, noise_sigma, robust, 
         _, residual, weights, jacobian, directions, steps, normal = solution
         misfit = None
         if check_misfit and name in ('axis', 'sphere'):
-            misfit = _lack_of_fit(starts, model, parameters)
+            # The full ellipsoid fitted first (spans_the_sphere) is the fit the check needs
+            # when the starts hold every sample, it is a full one (not what the chain fell
+            # back to) and its radius is free: the same model, start, samples, iterations.
+            same_fit = (fitted_full is not None and starts.stride == 1
+                        and fitted_full['model'].name == 'full'
+                        and fitted_full['model'].fixed_radius is None)
+            misfit = _lack_of_fit(starts, model, parameters,
+                                  fitted_full['parameters'] if same_fit else None)
         unmodelled = None
         if soft_iron_sigma and prior is None and not leaky:
             unmodelled = _unmodelled_shape_covariance(starts.columns, model, parameters,
@@ -1881,7 +1891,7 @@ def _unmodelled_shape_covariance(columns, model, parameters, sigma):
     return sigma ** 2 * (alias @ alias.T)
 
 
-def _lack_of_fit(starts, model, parameters):
+def _lack_of_fit(starts, model, parameters, full_parameters=None):
     """
     Return ``(residual ratio, F)`` when the fitted simpler ``model`` misfits, else None.
 
@@ -1890,14 +1900,17 @@ def _lack_of_fit(starts, model, parameters):
     the sphere fits worse than a sphere), over the full fit's inliers: nested least-squares
     models, so the extra residual of the simpler one per extra parameter, over the full
     one's residual per degree of freedom, is F-distributed when the simpler model is right.
+    ``full_parameters``: that full fit when already made on the same samples.
     """
     full = _Model('full', 3)
-    try:
-        centre, unit_matrix = starts.get('full')
-        full_parameters, _ = _iterate(starts.columns, full, full.pack(centre, unit_matrix),
-                                      starts.robust, starts.robust, start_only=True)
-    except FitError:
-        return None
+    if full_parameters is None:
+        try:
+            centre, unit_matrix = starts.get('full')
+            full_parameters, _ = _iterate(starts.columns, full,
+                                          full.pack(centre, unit_matrix), starts.robust,
+                                          starts.robust, start_only=True)
+        except FitError:
+            return None
     full_centre, full_shape, full_radius = full.unpack(full_parameters)
     if not np.all(np.isfinite(full_parameters)) or not full_radius > 0.0:
         return None
