@@ -52,6 +52,8 @@ node_stream = importlib.import_module('test_node_stream')
 
 RESULTS = REPO / 'bench' / 'results' / 'node.md'
 BAGS = REPO / 'bags'
+# Replays of each bag, their median reported: one replay swings by a third on a shared machine.
+REPLAY_REPEATS = 3
 IMU_RATE = 1000.0
 MAG_RATE = 100.0
 # The header stamp of an Imu / MagneticField CDR payload: right after the 4-byte
@@ -301,14 +303,27 @@ def bench_dds(duration_s, repeats=3, priority=0):
     return rounds
 
 
-def bench_replay():
-    """Return one row per bag: duration, wall time, speed factor, calibrator share."""
+def bench_replay(repeats=REPLAY_REPEATS):
+    """
+    Return one row per bag: duration, wall time, speed factor, messages, CPU time, its factor.
+
+    Times are the medians of ``repeats`` replays. The CPU time is this process's (the replay
+    is single-threaded): on a shared machine the wall time also holds the time other work
+    took the core, the CPU time does not.
+    """
     rows = []
     for bag in sorted(p for p in BAGS.iterdir() if (p / 'metadata.yaml').is_file()):
-        with tempfile.TemporaryDirectory() as directory:
-            result = replay_bag(bag, Path(directory) / 'out', keep_messages=False)
-        rows.append((bag.name, result.bag_duration_s, result.wall_time_s, result.speed_factor,
-                     result.counts['imu_in'] + result.counts['mag_in']))
+        walls, cpus = [], []
+        for _ in range(repeats):
+            with tempfile.TemporaryDirectory() as directory:
+                cpu_started = time.process_time()
+                result = replay_bag(bag, Path(directory) / 'out', keep_messages=False)
+                cpus.append(time.process_time() - cpu_started)
+            walls.append(result.wall_time_s)
+        wall, cpu = float(np.median(walls)), float(np.median(cpus))
+        duration = result.bag_duration_s
+        rows.append((bag.name, duration, wall, duration / wall,
+                     result.counts['imu_in'] + result.counts['mag_in'], cpu, duration / cpu))
     return rows
 
 
@@ -404,12 +419,17 @@ def bench_accuracy():
 def replay_lines(replay, calibrators_alone):
     """Return the markdown lines of section 3 (replay speed)."""
     lines = ['## 3. replay speed (bag time / wall time), goal >= 100x', '',
-             '| bag | bag s | wall s | speed | messages |', '|---|---|---|---|---|']
-    for name, duration, wall, speed, count in replay:
-        lines.append(f'| {name} | {duration:.1f} | {wall:.2f} | {speed:.0f}x | {count} |')
+             f'Median of {REPLAY_REPEATS} replays a bag; the CPU time is the replaying '
+             "process's (the wall time also holds what other work on the machine took).", '',
+             '| bag | bag s | wall s | speed | messages | CPU s | speed in CPU time |',
+             '|---|---|---|---|---|---|---|']
+    for name, duration, wall, speed, count, cpu, cpu_speed in replay:
+        lines.append(f'| {name} | {duration:.1f} | {wall:.2f} | {speed:.0f}x | {count} | '
+                     f'{cpu:.2f} | {cpu_speed:.0f}x |')
     speeds = [row[3] for row in replay]
     if speeds:
-        lines += ['', f'Median speed factor: {np.median(speeds):.0f}x.', '']
+        lines += ['', f'Median speed factor: {np.median(speeds):.0f}x (in CPU time '
+                  f'{np.median([row[6] for row in replay]):.0f}x).', '']
     bag_s, wall_s = calibrators_alone
     lines += [f'The three online calibrators alone (add_sample + update, no ROS, no I/O) take '
               f'{wall_s:.2f} s for the {bag_s:.0f} s of hip_walk_loop: {bag_s / wall_s:.0f}x '
