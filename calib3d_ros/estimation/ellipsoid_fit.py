@@ -356,12 +356,12 @@ def bias_corrected(estimate, samples, field=None, robust=True, gates=None,
 
     The samples pulled onto the fitted surface (along their calibrated direction) stand in
     for the true ones; BIAS_CORRECTION_REPLICATES sets of them with the fit's own noise
-    added are fitted with the same model, and their mean's shift from the estimate is the
-    bias at the estimate (first order), subtracted from offset, matrix and field. The noise
-    is seeded, so the same samples give the same result. Measured on +-45 deg caps (1,500
-    samples, 0.5 % noise, 30 seeds, bench_cap_bias.py): the offset's mean error went from
-    2.2 to 0.1 of its 1-sigma and its RMSE to 0.4x; the 1-sigma grows by the replicates' own
-    scatter. The bias is the one at the once-corrected estimate (estimate_bias_shift).
+    added are fitted with the same model, and their mean's shift is the bias there. It is
+    taken at the once-corrected estimate (estimate_bias_shift) and subtracted from offset,
+    matrix and field. The noise is seeded, so the same samples give the same result.
+    Measured on +-45 deg caps (1,500 samples, 0.5 % noise, 30 seeds, bench_cap_bias.py):
+    the offset's mean error went from 2.2 to 0.1 of its 1-sigma and its RMSE to 0.4x; the
+    1-sigma grows by the replicates' own scatter.
     """
     if not bias_correction_applies(estimate):
         return estimate
@@ -396,7 +396,7 @@ def estimate_bias_shift(estimate, samples, field=None, robust=True, gates=None,
     first = _replicate_means(estimate, points, field, noise, robust, gates, refine)
     if first is None:
         return None
-    once = _corrected(estimate, estimate, first, field)
+    once = _moved_by_bias(estimate, first, field)
     if once is None:
         return None
     second = _replicate_means(once, points, field, noise, robust, gates, refine)
@@ -437,14 +437,15 @@ def _replicate_means(estimate, points, field, noise, robust, gates, refine):
     return np.mean(offsets, axis=0), np.mean(matrices, axis=0), float(np.mean(fields))
 
 
-def _corrected(estimate, about, means, field):
-    """Return ``estimate`` moved by ``about`` minus the replicate ``means``, or None (not PD)."""
-    matrix = estimate.matrix + _symmetrise(about.matrix - means[1])
+def _moved_by_bias(estimate, means, field):
+    """Return ``estimate`` less the bias its replicates' ``means`` show, or None (not PD)."""
+    matrix = estimate.matrix + _symmetrise(estimate.matrix - means[1])
     if not np.linalg.eigvalsh(matrix).min() > 0.0:
         return None
-    return replace(estimate, offset=estimate.offset + (about.offset - means[0]), matrix=matrix,
+    return replace(estimate, offset=estimate.offset + (estimate.offset - means[0]),
+                   matrix=matrix,
                    field=estimate.field + (0.0 if field is not None
-                                           else about.field - means[2]))
+                                           else estimate.field - means[2]))
 
 
 def shifted_by(estimate, shift):
