@@ -293,6 +293,20 @@ def test_out_of_range_parameters_are_rejected_with_a_reason(harness, name, value
     assert harness.node.get_parameter(name).value == before
 
 
+def test_a_parameter_the_node_does_not_have_is_named_in_a_warning(rclpy_context, tmp_path):
+    # ROS drops an override no node declares: a typo would leave the default in force.
+    running = Harness(rclpy_context, tmp_path / 'calibration.yaml',
+                      **{'mag.windw_size': 500, 'gyro.known_field': 0.0})
+    try:
+        assert running.node.unused_parameters == [
+            "'gyro.known_field' is ignored: the gyro calibrator has no such setting",
+            "'mag.windw_size' is not a calibration_node parameter and is ignored; did you "
+            "mean 'mag.window_size'?"]
+        assert running.node.get_parameter('mag.window_size').value == 400
+    finally:
+        running.close()
+
+
 def test_valid_parameter_change_applies_and_keeps_the_calibration(harness):
     result = harness.node.set_parameters([Parameter('mag.window_size', value=800)])[0]
     assert result.successful, result.reason

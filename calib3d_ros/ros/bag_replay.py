@@ -15,9 +15,9 @@ from dataclasses import dataclass, field as dataclass_field
 import difflib
 import time
 
-from calib3d_ros.estimation.calibration_model import SENSORS
-from calib3d_ros.estimation.calibrator_config import CalibratorConfig
-from calib3d_ros.ros.calibration_processor import CalibrationProcessor, default_parameters
+from calib3d_ros.ros.calibration_processor import (
+    CalibrationProcessor, default_parameters, inapplicable_setting_names, nearest_name,
+    unused_parameter_messages)
 from calib3d_ros.ros.cdr_messages import (
     calibrate_imu_cdr, calibrate_mag_cdr, deterministic_cdr, diagnostics_cdr,
     DIAGNOSTICS_TYPE, IMU_TYPE, MAG_TYPE)
@@ -113,9 +113,8 @@ def parse_parameters_file(path, warnings=None):
         for ignored in [key for key in section_flat if key in inapplicable]:
             del section_flat[ignored]
             if warnings is not None:
-                sensor = ignored.split('.')[0]
-                warnings.append(f'{path}: {name}: {ignored!r} is ignored: the {sensor} '
-                                'calibrator has no such setting')
+                warnings += [f'{path}: {name}: {line}'
+                             for line in unused_parameter_messages([ignored], known)]
         check_parameter_names(path, name, section_flat, known, CALIBRATION_NODE)
         flat.update(section_flat)
         applied.append(name)
@@ -146,13 +145,6 @@ def calibration_parameter_names():
     return set(_flatten(default_parameters())) | set(NODE_PARAMETERS) | {'use_sim_time'}
 
 
-def inapplicable_setting_names():
-    """Return the dotted ``sensor.setting`` names of settings that sensor does not read."""
-    every = CalibratorConfig.setting_names('mag') + CalibratorConfig.setting_names('accel')
-    return {f'{sensor}.{setting}' for sensor in SENSORS for setting in every
-            if setting not in CalibratorConfig.setting_names(sensor)}
-
-
 def check_parameter_names(path, section, flat, known, node):
     """
     Raise UnknownParameterError for the first name of ``flat`` that is not in ``known``.
@@ -165,12 +157,6 @@ def check_parameter_names(path, section, flat, known, node):
             raise UnknownParameterError(
                 f"{path}: {section}: '{name}' is not a {node} parameter; did you mean "
                 f"'{nearest_name(name, known)}'?")
-
-
-def nearest_name(name, candidates):
-    """Return the candidate most similar to ``name`` (difflib ratio)."""
-    matches = difflib.get_close_matches(name, sorted(candidates), n=1, cutoff=0.0)
-    return matches[0] if matches else ''
 
 
 def _refuse_misspelt_section(path, name):
