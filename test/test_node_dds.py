@@ -300,7 +300,7 @@ def test_a_parameter_the_node_does_not_have_is_named_in_a_warning(rclpy_context,
     try:
         assert running.node.unused_parameters == [
             "'gyro.known_field' is ignored: the gyro calibrator has no such setting",
-            "'mag.windw_size' is not a calibration_node parameter and is ignored; did you "
+            "'mag.windw_size' is not a parameter of calibration_node and is ignored; did you "
             "mean 'mag.window_size'?"]
         assert running.node.get_parameter('mag.window_size').value == 400
     finally:

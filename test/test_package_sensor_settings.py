@@ -96,7 +96,7 @@ def test_every_setting_read_is_a_parameter_and_the_gyro_has_no_idle_ones(monkeyp
     assert {'planar_inclination', 'planar_inclination_sigma'} <= RecordingConfig.reads['mag']
 
 
-def test_a_setting_the_sensor_does_not_read_is_refused_by_the_node_and_skipped_by_replay(
+def test_a_setting_the_sensor_does_not_read_is_refused_by_the_processor_and_skipped_by_replay(
         tmp_path):
     with pytest.raises(ProcessorConfigError, match='gyro.known_field is not a parameter'):
         CalibrationProcessor({'calibration_file': '', 'gyro': {'known_field': 1.0}},

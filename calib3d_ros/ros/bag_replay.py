@@ -16,12 +16,12 @@ import difflib
 import time
 
 from calib3d_ros.ros.calibration_processor import (
-    CalibrationProcessor, default_parameters, inapplicable_setting_names, nearest_name,
-    unused_parameter_messages)
+    CalibrationProcessor, default_parameters, inapplicable_setting_names)
 from calib3d_ros.ros.cdr_messages import (
     calibrate_imu_cdr, calibrate_mag_cdr, deterministic_cdr, diagnostics_cdr,
     DIAGNOSTICS_TYPE, IMU_TYPE, MAG_TYPE)
 from calib3d_ros.ros.conversions import diagnostic_status_messages, nanoseconds_to_stamp
+from calib3d_ros.ros.parameter_names import nearest_name, unused_parameter_messages
 from calib3d_ros.storage.bags import (
     BagError, BagWriter, list_topics, open_bag_reader, reader_topics, type_name,
     TYPESTORE)
@@ -113,8 +113,8 @@ def parse_parameters_file(path, warnings=None):
         for ignored in [key for key in section_flat if key in inapplicable]:
             del section_flat[ignored]
             if warnings is not None:
-                warnings += [f'{path}: {name}: {line}'
-                             for line in unused_parameter_messages([ignored], known)]
+                warnings += [f'{path}: {name}: {line}' for line in unused_parameter_messages(
+                    [ignored], known, CALIBRATION_NODE, inapplicable)]
         check_parameter_names(path, name, section_flat, known, CALIBRATION_NODE)
         flat.update(section_flat)
         applied.append(name)

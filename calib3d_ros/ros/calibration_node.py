@@ -15,9 +15,10 @@ import time
 
 from calib3d_ros.estimation.calibration_model import SENSORS
 from calib3d_ros.ros.calibration_processor import (
-    CalibrationProcessor, default_parameters, load_calibrator_api, ProcessorConfigError,
-    unused_parameter_messages, validate_parameters)
+    CalibrationProcessor, default_parameters, inapplicable_setting_names, load_calibrator_api,
+    ProcessorConfigError, validate_parameters)
 from calib3d_ros.ros.cdr_messages import calibrate_imu_cdr, calibrate_mag_cdr, diagnostics_cdr
+from calib3d_ros.ros.driver_common import warn_of_unused_overrides
 from calib3d_ros.ros.markers import calibration_markers
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import (
@@ -103,7 +104,7 @@ class CalibrationNode(Node):
         super().__init__('calibration_node', **kwargs)
         self._api = calibrator_api or load_calibrator_api()
         self._declare_parameters()
-        self._warn_of_unused_overrides()
+        self.unused_parameters = warn_of_unused_overrides(self, inapplicable_setting_names())
         params = self._parameters_as_nested_dict()
         params['hardware_id'] = self.get_namespace()
         self.processor = CalibrationProcessor(params, background=True, api=self._api)
@@ -160,16 +161,6 @@ class CalibrationNode(Node):
             description, limits, read_only = NODE_PARAMETERS[name]
             self.declare_parameter(name, value,
                                    _descriptor(description, value, limits, read_only))
-
-    def _warn_of_unused_overrides(self):
-        """Log each given parameter (file, -p, launch) the node does not have: ROS drops it."""
-        # rclpy keeps the overrides meant for this node (its sections of a parameter file,
-        # ``/**`` included) in this attribute; without it there is nothing to check.
-        overrides = getattr(self, '_parameter_overrides', None) or {}
-        self.unused_parameters = unused_parameter_messages(
-            overrides, self.list_parameters([], 0).names)
-        for line in self.unused_parameters:
-            self.get_logger().warning(line)
 
     def _parameters_as_nested_dict(self, overrides=()):
         names = self.list_parameters([], 0).names

@@ -22,7 +22,6 @@ planar fit can take out what the hip's sway and mounting tilt leak into the read
 """
 from collections import deque
 from dataclasses import dataclass, fields, replace
-import difflib
 import math
 from pathlib import Path
 import threading
@@ -127,37 +126,11 @@ def setting_names(config_class, sensor):
 
 
 def inapplicable_setting_names():
-    """Return the dotted ``sensor.setting`` names of settings that sensor does not read."""
+    """Return ``{sensor.setting: reason}`` for the settings that sensor does not read."""
     every = CalibratorConfig.setting_names('mag') + CalibratorConfig.setting_names('accel')
-    return {f'{sensor}.{setting}' for sensor in SENSORS for setting in every
+    return {f'{sensor}.{setting}': f'the {sensor} calibrator has no such setting'
+            for sensor in SENSORS for setting in every
             if setting not in CalibratorConfig.setting_names(sensor)}
-
-
-def nearest_name(name, candidates):
-    """Return the candidate most similar to ``name`` (difflib ratio)."""
-    matches = difflib.get_close_matches(name, sorted(candidates), n=1, cutoff=0.0)
-    return matches[0] if matches else ''
-
-
-def unused_parameter_messages(names, known):
-    """
-    Return one line per name in ``names`` that is not in ``known``: why it does nothing.
-
-    A setting another sensor has (``gyro.known_field``) says so; anything else may be a
-    typo, and a known name like it is suggested (a shared ``/**`` section also holds other
-    nodes' parameters, which resemble none).
-    """
-    inapplicable = inapplicable_setting_names()
-    messages = []
-    for name in sorted(set(names) - set(known)):
-        if name in inapplicable:
-            messages.append(f"'{name}' is ignored: the {name.split('.')[0]} calibrator has "
-                            'no such setting')
-            continue
-        line = f"'{name}' is not a calibration_node parameter and is ignored"
-        similar = difflib.get_close_matches(name, sorted(known), n=1, cutoff=0.8)
-        messages.append(line + (f"; did you mean '{similar[0]}'?" if similar else ''))
-    return messages
 
 
 def build_sensor_config(sensor, block, api=None):

@@ -10,6 +10,7 @@ only wires it to ROS.
 from calib3d_ros.navigation.dead_reckoning import DeadReckoningError, PARAMETERS
 from calib3d_ros.ros.dead_reckoning_processor import (
     DeadReckoningProcessor, DEFAULT_CHILD_FRAME_ID, DEFAULT_FRAME_ID)
+from calib3d_ros.ros.driver_common import warn_of_unused_overrides
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry, Path
 from rcl_interfaces.msg import (
@@ -40,6 +41,7 @@ class DeadReckoningNode(Node):
         self.declare_parameter('path.min_distance', 0.2, ParameterDescriptor(
             description='minimum distance (m) between two poses of the published path',
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=100.0)]))
+        self.unused_parameters = warn_of_unused_overrides(self)
         self.processor = DeadReckoningProcessor(self._current_parameters())
         self.add_on_set_parameters_callback(self._on_set_parameters)
         reliable = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)

@@ -6,6 +6,7 @@ without DDS.
 """
 from dataclasses import dataclass
 
+from calib3d_ros.ros.parameter_names import unused_parameter_messages
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 import numpy as np
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
@@ -87,11 +88,28 @@ def declare_validated_parameters(node, specs):
     Raise ValueError with the reason when a start value (``--ros-args -p``) is unusable.
     """
     values = declare_parameters(node, specs)
+    node.unused_parameters = warn_of_unused_overrides(node)
     node.add_on_set_parameters_callback(parameters_callback(specs))
     reason = validate_values(specs, values)
     if reason:
         raise ValueError(reason)
     return values
+
+
+def warn_of_unused_overrides(node, inapplicable=()):
+    """
+    Log each parameter override ``node`` does not declare; return the lines.
+
+    Call it once every parameter is declared. rclpy keeps the overrides meant for this node
+    (its sections of a parameter file, ``/**`` included, ``-p``, a launch file's) in this
+    attribute; without it there is nothing to check.
+    """
+    overrides = getattr(node, '_parameter_overrides', None) or {}
+    lines = unused_parameter_messages(overrides, node.list_parameters([], 0).names,
+                                      node.get_name(), inapplicable)
+    for line in lines:
+        node.get_logger().warning(line)
+    return lines
 
 
 def diagonal_covariance(std):
