@@ -536,14 +536,18 @@ class OnlineCalibrator:
         gates = self._gates()
         # A planar compass with ups fits its tilt leakage too (tilt_tracking.py).
         tilt = {} if self._dim != 2 else planar_fit_arguments(ups, self.config)
-        candidate = fit_calibration(samples, self.config.sensor, model=self.config.model,
-                                    field=self.config.field_or_none, planar=self._dim == 2,
-                                    gates=gates, soft_iron_sigma=self.config.soft_iron_sigma
-                                    or None, **tilt)
+
+        def unregularised():
+            return fit_calibration(samples, self.config.sensor, model=self.config.model,
+                                   field=self.config.field_or_none, planar=self._dim == 2,
+                                   gates=gates, soft_iron_sigma=self.config.soft_iron_sigma
+                                   or None, **tilt)
+
         ring = ring_geometry(samples) if self._band_fit_applies() else None
         if ring is None:
-            return candidate
+            return unregularised()
         if not ring.closed():
+            candidate = unregularised()
             if ring.planar() and candidate.accepted:
                 return replace(candidate, status='rejected', extra=dict(
                     candidate.extra, gate='degenerate'),
@@ -573,7 +577,9 @@ class OnlineCalibrator:
                                field=self.config.field_or_none, gates=gates, prior=prior)
         if not band.accepted:
             # On a flat ring the unregularised candidate is a sphere slid along the normal.
-            return candidate if candidate.accepted and not ring.planar() else band
+            # (Made only here: an accepted band fit replaces it, and it costs a fit.)
+            candidate = None if ring.planar() else unregularised()
+            return candidate if candidate is not None and candidate.accepted else band
         band.extra['band'] = True
         # What is known along the axis: the reference's own uncertainty there, at most a
         # fresh board's hard iron.
