@@ -170,3 +170,18 @@ def test_real_recording_conversion_keeps_its_licence(tmp_path, shared_data):
     first = next(read_bag(output, ['/imu/data_raw'])).msg
     assert first.linear_acceleration.z == pytest.approx(0.9970807 * 9.80665)
     assert first.angular_velocity.y == pytest.approx(np.radians(-0.1517251))
+
+
+def test_an_unknown_parameter_is_named_in_a_warning(rclpy_context):
+    # As in every node of the package (driver_common.declare_validated_parameters).
+    sim = SimBoardNode(context=rclpy_context, parameter_overrides=[
+        Parameter('scenarioo', value='compass_2d_walk'), Parameter('baud', value=9600)])
+    try:
+        # A name like none of the node's own (another node's, from a shared /** section)
+        # gets no suggestion.
+        assert sim.unused_parameters == [
+            "'baud' is not a parameter of sim_board and is ignored",
+            "'scenarioo' is not a parameter of sim_board and is ignored; did you mean "
+            "'scenario'?"]
+    finally:
+        sim.destroy_node()

@@ -202,25 +202,16 @@ def test_processor_turns_the_path_into_enu_when_the_heading_becomes_known():
     assert end == pytest.approx([odom[-1][2], odom[-1][3]])
 
 
-def test_unknown_parameters_given_to_the_nodes_are_named_in_warnings(rclpy_context):
+def test_an_unknown_parameter_is_named_in_a_warning(rclpy_context):
     # ROS drops an override no node declares; a typo would leave the default in force.
     from calib3d_ros.ros.dead_reckoning_node import DeadReckoningNode
-    from calib3d_ros.ros.sim_board_node import SimBoardNode
     from rclpy.parameter import Parameter
 
     node = DeadReckoningNode(context=rclpy_context, parameter_overrides=[
         Parameter('step_lenght', value=0.7), Parameter('mode', value='pdr')])
-    sim = SimBoardNode(context=rclpy_context, parameter_overrides=[
-        Parameter('scenarioo', value='compass_2d_walk'), Parameter('baud', value=9600)])
     try:
         assert node.unused_parameters == [
             "'step_lenght' is not a parameter of dead_reckoning_node and is ignored; did you "
             "mean 'step_length'?"]
-        # A name like none of the node's own (another node's, from a shared /** section).
-        assert sim.unused_parameters == [
-            "'baud' is not a parameter of sim_board and is ignored",
-            "'scenarioo' is not a parameter of sim_board and is ignored; did you mean "
-            "'scenario'?"]
     finally:
         node.destroy_node()
-        sim.destroy_node()

@@ -3,13 +3,14 @@ Names given to a node that it does not have: what to tell the user.
 
 ROS drops a parameter override no node declares without a word, so a typo in a parameter
 file leaves the default in force unnoticed. Every node of this package logs one line per
-such override at start (``driver_common.warn_of_unused_overrides``); ``replay --params``
-refuses them. No rclpy here: the replay uses the same wording.
+such override at start (``driver_common.warn_of_unused_overrides``). ``replay --params``
+refuses a typo, and leaves out another sensor's setting with the same wording as the
+nodes'. No rclpy here, for the replay's sake.
 """
 import difflib
 
 # A known name this similar (difflib ratio) to an unknown one is suggested: 'mag.windw_size'
-# scores 0.97 against 'mag.window_size', a driver's 'accel.range_g' 0.67 against the
+# scores 0.97 against 'mag.window_size', a driver's 'accel.range_g' 0.69 against the
 # calibration node's 'accel.refresh_age_s' (a shared /** section holds other nodes' names).
 SUGGESTION_MIN_RATIO = 0.8
 
