@@ -382,7 +382,8 @@ def estimate_bias_shift(estimate, samples, field=None, robust=True, gates=None,
     Return the bootstrap's correction of ``estimate`` as a dict, or None.
 
     Keys: ``offset_shift`` (dim,), ``matrix_shift`` (dim, dim), ``field_shift`` (0 with a
-    known ``field``), ``replicates``, ``levels``. None when a replicate is not accepted.
+    known ``field``), ``replicates``, ``levels``. None when a replicate is not accepted or
+    the once-corrected matrix is not positive definite.
 
     The bias is taken at the once-corrected estimate, not at ``estimate``: the fit lies
     where the bias is larger than at the truth, so its own bias over-corrects (+-45 deg cap,
@@ -396,17 +397,23 @@ def estimate_bias_shift(estimate, samples, field=None, robust=True, gates=None,
     first = _replicate_means(estimate, points, field, noise, robust, gates, refine)
     if first is None:
         return None
-    once = _moved_by_bias(estimate, first, field)
-    if once is None:
+    once = shifted_by(estimate, _shift_against(estimate, first, field))
+    if once is estimate:
+        # The once-corrected matrix is not positive definite: no point to take the bias at.
         return None
     second = _replicate_means(once, points, field, noise, robust, gates, refine)
     if second is None:
         return None
-    # Subtract from ``estimate`` the bias found at ``once``: (mean of its replicates) - once.
-    return {'offset_shift': once.offset - second[0],
-            'matrix_shift': _symmetrise(once.matrix - second[1]),
-            'field_shift': 0.0 if field is not None else once.field - second[2],
-            'replicates': BIAS_CORRECTION_REPLICATES, 'levels': 2}
+    # Subtract from ``estimate`` the bias found at ``once``.
+    return dict(_shift_against(once, second, field), levels=2)
+
+
+def _shift_against(estimate, means, field):
+    """Return the shift that takes out the bias ``means`` - ``estimate`` (a shifted_by dict)."""
+    return {'offset_shift': estimate.offset - means[0],
+            'matrix_shift': _symmetrise(estimate.matrix - means[1]),
+            'field_shift': 0.0 if field is not None else estimate.field - means[2],
+            'replicates': BIAS_CORRECTION_REPLICATES}
 
 
 def _replicate_means(estimate, points, field, noise, robust, gates, refine):
@@ -435,17 +442,6 @@ def _replicate_means(estimate, points, field, noise, robust, gates, refine):
         matrices.append(replicate.matrix)
         fields.append(replicate.field)
     return np.mean(offsets, axis=0), np.mean(matrices, axis=0), float(np.mean(fields))
-
-
-def _moved_by_bias(estimate, means, field):
-    """Return ``estimate`` less the bias its replicates' ``means`` show, or None (not PD)."""
-    matrix = estimate.matrix + _symmetrise(estimate.matrix - means[1])
-    if not np.linalg.eigvalsh(matrix).min() > 0.0:
-        return None
-    return replace(estimate, offset=estimate.offset + (estimate.offset - means[0]),
-                   matrix=matrix,
-                   field=estimate.field + (0.0 if field is not None
-                                           else estimate.field - means[2]))
 
 
 def shifted_by(estimate, shift):

@@ -518,8 +518,7 @@ class OnlineCalibrator:
                 'max_offset_ratio': self.config.max_offset_ratio or None}
 
     def _bias_corrected(self, candidate, samples, t):
-        if not (self.config.bias_correction and self._dim == 3
-                and bias_correction_applies(candidate)):
+        if not (self.config.bias_correction and bias_correction_applies(candidate)):
             return candidate
         cached = self._bias_shift
         if (cached is None or cached[1] != candidate.model
