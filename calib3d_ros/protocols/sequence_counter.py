@@ -1,5 +1,12 @@
-"""Lost-frame counting from a wrapping 16-bit frame counter (both boards send one)."""
+"""
+Lost messages, from a frame counter or from the stamps.
+
+Both boards send a wrapping 16-bit frame counter; a stream that has none (a topic
+downstream of a driver) shows its holes in its stamps.
+"""
+from collections import deque
 from dataclasses import dataclass
+import statistics
 
 
 @dataclass
@@ -34,3 +41,51 @@ class SequenceCounter:
     def reset(self):
         """Forget the last counter (acquisition restarted on purpose)."""
         self.last = None
+
+
+class StampGapCounter:
+    """
+    Find the holes in a steady stream that carries no counter, from its stamps alone.
+
+    A hole is a step of at least ``gap_ratio`` periods: messages lost on the way, or a
+    source clock that jumped (a driver re-anchoring its stamps); both leave an integrator
+    a step that long. The period is the median of the last steps, so a hole does not
+    stretch it and a rate that really changes is followed within half the history. Stamps
+    that repeat or go back (a restarted stream) are left to the caller.
+    """
+
+    def __init__(self, gap_ratio=1.8, history=15):
+        """Create a counter; ``gap_ratio`` > 1 periods make a gap, over ``history`` steps."""
+        if not gap_ratio > 1.0:
+            raise ValueError(f'gap_ratio must exceed 1, not {gap_ratio}')
+        self.gap_ratio = float(gap_ratio)
+        self._steps = deque(maxlen=int(history))
+        self._period = None
+        self._last = None
+        self.gaps = 0
+        self.longest_gap_s = 0.0
+
+    @property
+    def period(self):
+        """Return the current period estimate (s), or None before two stamps."""
+        return self._period
+
+    def update(self, stamp_s):
+        """Record a stamp (s); return the step before it (s) when that is a gap, else 0."""
+        last, self._last = self._last, stamp_s
+        if last is None or not stamp_s > last:
+            return 0.0
+        step = stamp_s - last
+        self._steps.append(step)
+        self._period = statistics.median(self._steps)
+        if step < self.gap_ratio * self._period:
+            return 0.0
+        self.gaps += 1
+        self.longest_gap_s = max(self.longest_gap_s, step)
+        return step
+
+    def reset(self):
+        """Forget the stream (a new walk); the totals stay."""
+        self._steps.clear()
+        self._period = None
+        self._last = None

@@ -12,6 +12,7 @@ from calib3d_ros.navigation.dead_reckoning import (
     DeadReckoning, DeadReckoningConfig, DeadReckoningError, PARAMETERS)
 from calib3d_ros.navigation.orientation_filter import (
     quaternion_multiply, rotation_vector_to_quaternion)
+from calib3d_ros.protocols.sequence_counter import StampGapCounter
 from calib3d_ros.ros.conversions import (
     diagnostic_status_messages, imu_to_arrays, magnetic_field_to_arrays)
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -22,6 +23,8 @@ import numpy as np
 DEFAULT_FRAME_ID = 'odom'
 DEFAULT_CHILD_FRAME_ID = 'base_link'
 OUTPUT_KEYS = ('frame_id', 'child_frame_id', 'path.min_distance', 'path.max_poses')
+# dead_reckoning_node's subscription settings: accepted in a parameter file, no effect here.
+NODE_KEYS = ('input_queue_depth',)
 # Used when the estimator has no velocity uncertainty of its own (PDR): about a tenth of
 # walking speed, 1-sigma.
 PDR_VELOCITY_VARIANCE = 0.15 ** 2
@@ -56,10 +59,12 @@ class DeadReckoningProcessor:
     def __init__(self, params=None):
         """Create the estimator from ``params`` (None = defaults)."""
         flat = flatten_parameters(params)
-        known = {spec.name for spec in PARAMETERS} | set(OUTPUT_KEYS)
+        known = {spec.name for spec in PARAMETERS} | set(OUTPUT_KEYS) | set(NODE_KEYS)
         unknown = sorted(set(flat) - known)
         if unknown:
             raise DeadReckoningError('unknown dead-reckoning parameters: ' + ', '.join(unknown))
+        for name in NODE_KEYS:
+            flat.pop(name, None)
         self.frame_id = str(flat.pop('frame_id', DEFAULT_FRAME_ID))
         self.child_frame_id = str(flat.pop('child_frame_id', DEFAULT_CHILD_FRAME_ID))
         self.path_min_distance = float(flat.pop('path.min_distance', 0.2))
@@ -76,8 +81,13 @@ class DeadReckoningProcessor:
         self._last_path_position = None
         self._last_stamp = None
         self.counts = dict.fromkeys(('imu_in', 'odom_out', 'imu_skipped_bad_value',
-                                     'imu_skipped_time', 'mag_in', 'mag_skipped'), 0)
+                                     'imu_skipped_time', 'imu_gaps', 'mag_in',
+                                     'mag_skipped'), 0)
         self._counts_reported = dict(self.counts)
+        # Every IMU sample is integrated, so a hole in the stream (lost messages, a jumping
+        # stamp) is a hole in the attitude and maybe a missed step: the status says so.
+        self._imu_gaps = StampGapCounter()
+        self._longest_gap_since_status_s = 0.0
 
     def reset(self):
         """Restart at the origin (a new walk), keeping the configuration."""
@@ -85,6 +95,7 @@ class DeadReckoningProcessor:
         self._path_poses = []
         self._last_path_position = None
         self._last_stamp = None
+        self._imu_gaps.reset()
 
     def on_imu(self, msg):
         """Process a calibrated Imu; return the Odometry at its stamp, or None if skipped."""
@@ -100,6 +111,10 @@ class DeadReckoningProcessor:
             self.counts['imu_skipped_bad_value'] += 1
             return None
         self._last_stamp = t
+        gap_s = self._imu_gaps.update(t)
+        if gap_s:
+            self.counts['imu_gaps'] += 1
+            self._longest_gap_since_status_s = max(self._longest_gap_since_status_s, gap_s)
         if not self.dead_reckoning.ready:
             return None
         odom = self._odometry(msg.header.stamp, gyro, gyro_cov)
@@ -176,8 +191,9 @@ class DeadReckoningProcessor:
         Return ``(level byte, message, [(key, value), ...])``: why the pose can be trusted.
 
         STALE without IMU input; WARN while initialising, while the heading is only relative
-        to the start (no trusted magnetometer reading yet) and when bad input was skipped
-        since the last status; OK while tracking with an absolute heading.
+        to the start (no trusted magnetometer reading yet) and when bad input was skipped or
+        the IMU stamps had a gap since the last status; OK while tracking with an absolute
+        heading.
         """
         dr = self.dead_reckoning
         pdr = self.config.mode == 'pdr'
@@ -206,11 +222,18 @@ class DeadReckoningProcessor:
             message = f'tracking: {dr.step_count} {unit}, {dr.distance_travelled:.1f} m'
         skipped_now = {key: self.counts[key] - self._counts_reported[key] for key in _INPUT_SKIPS
                        if self.counts[key] != self._counts_reported[key]}
-        self._counts_reported = dict(self.counts)
         if skipped_now and level != DiagnosticStatus.STALE:
             level = max(level, DiagnosticStatus.WARN)
             message += '; skipped bad input: ' + ', '.join(
                 f'{count} {key.replace("_", " ")}' for key, count in sorted(skipped_now.items()))
+        gaps_now = self.counts['imu_gaps'] - self._counts_reported['imu_gaps']
+        if gaps_now and level != DiagnosticStatus.STALE:
+            level = max(level, DiagnosticStatus.WARN)
+            message += (f'; {gaps_now} gap{"s" * (gaps_now != 1)} in the IMU stamps (longest '
+                        f'{self._longest_gap_since_status_s:.3f} s): messages lost or a '
+                        f'jumping clock')
+        self._longest_gap_since_status_s = 0.0
+        self._counts_reported = dict(self.counts)
         position = dr.position
         covariance, attitude_covariance = self._pose_covariances(position)
         yaw_variance = float(attitude_covariance[2, 2])
@@ -228,6 +251,7 @@ class DeadReckoningProcessor:
              'none' if rotation is None else f'{math.degrees(rotation):.1f}'),
         ]
         values += [(key, str(count)) for key, count in self.counts.items()]
+        values.append(('imu_longest_gap_s', f'{self._imu_gaps.longest_gap_s:.3f}'))
         if pdr:
             attitude = dr.engine.orientation_filter
             values += [('mag_updates', str(attitude.mag_updates)),
