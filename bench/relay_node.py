@@ -14,7 +14,8 @@ Run: ``python bench/relay_node.py [--raw] --ros-args -r __ns:=/board0``.
 """
 import sys
 
-from calib3d_ros.ros.calibration_node import DEFAULT_INPUT_QUEUE_DEPTH, sensor_data_qos
+from calib3d_ros.ros.calibration_node import DEFAULT_INPUT_QUEUE_DEPTH
+from calib3d_ros.ros.driver_common import sensor_data_qos
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node

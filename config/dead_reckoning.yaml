@@ -10,6 +10,7 @@
     heading_offset: 0.0             # rad, walking direction minus the board's x heading
     frame_id: odom
     child_frame_id: base_link
+    input_queue_depth: 200          # queued inputs a descheduled node can catch up on
     path:
       min_distance: 0.2             # m between two poses of the published path
     filter:

@@ -81,6 +81,29 @@ def test_processor_status_says_stale_initialising_and_skipped_input():
     assert [s.name for s in array.status] == ['calib3d: dead reckoning']
 
 
+def test_processor_status_reports_a_hole_in_the_imu_stamps_once():
+    # Every sample is integrated: a run of lost messages is a hole in the attitude and maybe
+    # a missed step, so the status says so (once), and its key-values keep the totals.
+    processor = DeadReckoningProcessor()
+    stamps = [1.0 + 0.01 * k for k in range(400) if not 250 <= k < 262]
+    for k, t in enumerate(stamps):
+        if k % 3 == 0:
+            processor.on_mag(mag_message(t))
+        processor.on_imu(imu_message(t))
+    level, message, values = processor.diagnostic_status(0.1)
+    assert level == DiagnosticStatus.WARN and message.startswith('tracking: 0 steps')
+    assert message.endswith('; 1 gap in the IMU stamps (longest 0.130 s): messages lost or a '
+                            'jumping clock')
+    assert dict(values)['imu_gaps'] == '1' and dict(values)['imu_longest_gap_s'] == '0.130'
+    assert processor.diagnostic_status(0.1)[0] == DiagnosticStatus.OK
+    assert dict(processor.diagnostic_status(0.1)[2])['imu_gaps'] == '1'
+
+
+def test_processor_accepts_the_node_only_queue_depth():
+    # A dead_reckoning_node parameter file (input_queue_depth included) works offline too.
+    DeadReckoningProcessor({'input_queue_depth': 20, 'step_length': 0.7})
+
+
 def test_processor_refuses_bad_parameters():
     with pytest.raises(DeadReckoningError):
         DeadReckoningProcessor({'mode': 'flying'})
@@ -112,6 +135,10 @@ def test_node_publishes_odometry_over_dds(rclpy_context):
         result = node.set_parameters([Parameter('mode', value='wheel')])[0]
         assert not result.successful and 'mode' in result.reason
         assert node.set_parameters([Parameter('step_length', value=0.7)])[0].successful
+        # A shallow best-effort queue lost messages whenever the node was descheduled.
+        depths = {sub.topic_name: sub.qos_profile.depth for sub in node.subscriptions}
+        assert depths == {'/imu/data_calibrated': 200, '/imu/mag_calibrated': 200}
+        assert not node.set_parameters([Parameter('input_queue_depth', value=5)])[0].successful
         deadline = time.monotonic() + 10.0
         k = 0
         while time.monotonic() < deadline and (len(received) < 20 or not statuses):

@@ -8,7 +8,6 @@ The logic lives in CalibrationProcessor; this node declares the parameters, wire
 timers and services, and saves the calibration at shutdown. Learning runs in a child
 process below the node's priority (learner_process); the message thread only applies.
 """
-import copy
 import gc
 import sys
 import time
@@ -18,7 +17,7 @@ from calib3d_ros.ros.calibration_processor import (
     CalibrationProcessor, default_parameters, inapplicable_setting_names, load_calibrator_api,
     ProcessorConfigError, validate_parameters)
 from calib3d_ros.ros.cdr_messages import calibrate_imu_cdr, calibrate_mag_cdr, diagnostics_cdr
-from calib3d_ros.ros.driver_common import warn_of_unused_overrides
+from calib3d_ros.ros.driver_common import sensor_data_qos, warn_of_unused_overrides
 from calib3d_ros.ros.markers import calibration_markers
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import (
@@ -27,7 +26,7 @@ import rclpy
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Imu, MagneticField
 from std_srvs.srv import SetBool, Trigger
 from visualization_msgs.msg import MarkerArray
@@ -284,13 +283,6 @@ def nest_parameters(flat):
             node = node.setdefault(part, {})
         node[parts[-1]] = value
     return nested
-
-
-def sensor_data_qos(depth):
-    """Return rclpy's sensor-data profile (best effort, keep last) with ``depth`` history."""
-    profile = copy.copy(qos_profile_sensor_data)
-    profile.depth = int(depth)
-    return profile
 
 
 def _descriptor(description, value, limits, read_only=False):

@@ -10,18 +10,21 @@ only wires it to ROS.
 from calib3d_ros.navigation.dead_reckoning import DeadReckoningError, PARAMETERS
 from calib3d_ros.ros.dead_reckoning_processor import (
     DeadReckoningProcessor, DEFAULT_CHILD_FRAME_ID, DEFAULT_FRAME_ID)
-from calib3d_ros.ros.driver_common import warn_of_unused_overrides
+from calib3d_ros.ros.driver_common import sensor_data_qos, warn_of_unused_overrides
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry, Path
 from rcl_interfaces.msg import (
-    FloatingPointRange, ParameterDescriptor, ParameterType, SetParametersResult)
+    FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, SetParametersResult)
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Imu, MagneticField
 
 PATH_PERIOD_S = 1.0
+# History of the best-effort input subscriptions. The stock sensor-data depth of 5 is 50 ms
+# at 100 Hz; with both cores of a 2-core machine taken it lost messages (README: Under load).
+DEFAULT_INPUT_QUEUE_DEPTH = 200
 # Settings that rebuild the estimator: changing them restarts the walk at the origin.
 RESTARTING = {spec.name for spec in PARAMETERS} | {'child_frame_id', 'frame_id'}
 
@@ -41,6 +44,12 @@ class DeadReckoningNode(Node):
         self.declare_parameter('path.min_distance', 0.2, ParameterDescriptor(
             description='minimum distance (m) between two poses of the published path',
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=100.0)]))
+        self.declare_parameter('input_queue_depth', DEFAULT_INPUT_QUEUE_DEPTH, ParameterDescriptor(
+            description='history depth of the best-effort input subscriptions: messages a '
+                        'descheduled node can catch up on (each lost one is a hole in the '
+                        'integration; the status counts them)',
+            read_only=True,
+            integer_range=[IntegerRange(from_value=1, to_value=100_000, step=1)]))
         self.unused_parameters = warn_of_unused_overrides(self)
         self.processor = DeadReckoningProcessor(self._current_parameters())
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -49,10 +58,9 @@ class DeadReckoningNode(Node):
         self.path_publisher = self.create_publisher(Path, 'path', QoSProfile(depth=2))
         self.diagnostics_publisher = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self._last_imu_s = None
-        self.create_subscription(Imu, 'imu/data_calibrated', self._on_imu,
-                                 qos_profile_sensor_data)
-        self.create_subscription(MagneticField, 'imu/mag_calibrated', self._on_mag,
-                                 qos_profile_sensor_data)
+        input_qos = sensor_data_qos(self.get_parameter('input_queue_depth').value)
+        self.create_subscription(Imu, 'imu/data_calibrated', self._on_imu, input_qos)
+        self.create_subscription(MagneticField, 'imu/mag_calibrated', self._on_mag, input_qos)
         self.create_timer(PATH_PERIOD_S, self._publish_path_and_status)
 
     def _current_parameters(self, overrides=None):

@@ -1,9 +1,10 @@
 """
-Pieces both board drivers share: parameter declaration, covariances, rate meter, diagnostics.
+Pieces the drivers (and partly the other nodes) share: parameters, covariances, rate, QoS.
 
 Message types only (no node classes), so the drivers stay thin and these parts are tested
 without DDS.
 """
+import copy
 from dataclasses import dataclass
 
 from calib3d_ros.ros.parameter_names import unused_parameter_messages
@@ -11,6 +12,7 @@ from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 import numpy as np
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
+from rclpy.qos import qos_profile_sensor_data
 
 
 @dataclass(frozen=True)
@@ -165,3 +167,10 @@ OK = DiagnosticStatus.OK
 WARN = DiagnosticStatus.WARN
 ERROR = DiagnosticStatus.ERROR
 STALE = DiagnosticStatus.STALE
+
+
+def sensor_data_qos(depth):
+    """Return rclpy's sensor-data profile (best effort, keep last) with ``depth`` history."""
+    profile = copy.copy(qos_profile_sensor_data)
+    profile.depth = int(depth)
+    return profile
