@@ -117,6 +117,8 @@ CASES = [
     ('evaluate-binary-params', ['evaluate', '{bag}', '--params', '{d}/binary.yaml'],
      'cannot read'),
     ('evaluate-truncated-bag', ['evaluate', '{d}/truncated_bag'], 'not a readable bag'),
+    ('demo-bad-yaml-params', ['demo', '--dead-reckoning-params', '{d}/bad_yaml.yaml',
+                              '--output-dir', '{d}/demo1'], 'not valid YAML'),
     ('stability-wrong-columns', ['stability', '{d}/wrong_columns.csv', '--sensor', 'mag'],
      'header lacks'),
     ('simulate-unknown-scenario', ['simulate', 'nosuch', '--output', '{d}/s1'],
@@ -138,6 +140,11 @@ EXIT_2_CASES = [
                              '{d}/typo_section.yaml'],
      "section 'calibration_nodee' is neither '/**' nor a calibration_node; did you mean "
      "'calibration_node'?"),
+    # Checked before the live walk starts.
+    ('demo-typo-params', ['demo', '--dead-reckoning-params',
+                          '{d}/typo_dead_reckoning_key.yaml', '--output', '{d}/demo2'],
+     "'filter.gyro_nois' is not a dead_reckoning_node parameter; did you mean "
+     "'filter.gyro_noise'?"),
     ('replay-no-calibration-section', ['replay', '{bag}', '--output', '{d}/u4', '--params',
                                        '{d}/no_calibration_section.yaml'],
      "no '/**' or 'calibration_node' section (sections: 'dead_reckoning_node')"),

@@ -55,6 +55,10 @@ def add_arguments(parser):
                         help='cut the scenario to this many seconds (0 = whole scenario)')
     parser.add_argument('--output-dir', default='demo_output',
                         help='where the bag, calibration file, report and plots go')
+    parser.add_argument('--dead-reckoning-params', metavar='DR.yaml',
+                        help='dead_reckoning_node parameter file for the live node and the '
+                             'offline variants (default: the node defaults live, '
+                             'config/dead_reckoning.yaml offline)')
     parser.add_argument('--skip-variants', action='store_true',
                         help='skip the offline three-variant position-error table')
 
@@ -65,6 +69,14 @@ def run(args):
     if args.speed <= 0.0 or not math.isfinite(args.speed):
         print('demo: --speed must be a positive number', file=sys.stderr)
         return 2
+    from calib3d_ros.commands.evaluate import (
+        checked_dead_reckoning_params, default_dead_reckoning_params_path)
+
+    dead_reckoning_file = args.dead_reckoning_params or default_dead_reckoning_params_path()
+    # Checked before the live run: a misspelt name must not cost the walk.
+    dead_reckoning_params, code = checked_dead_reckoning_params('demo', dead_reckoning_file)
+    if code:
+        return code
     output.mkdir(parents=True, exist_ok=True)
     bag_path = output / 'recorded'
     if bag_path.exists():
@@ -76,11 +88,13 @@ def run(args):
     print(f'calib3d_ros demo: {args.scenario} (seed {args.seed}) at {args.speed:g}x real time, '
           f'ROS_DOMAIN_ID={environment["ROS_DOMAIN_ID"]}, output in {output}', flush=True)
     try:
-        live = _run_live_pipeline(args, output, bag_path, calibration_file, environment)
+        live = _run_live_pipeline(args, output, bag_path, calibration_file, environment,
+                                  dead_reckoning_file)
     except DemoError as error:
         print(f'demo: {error}', file=sys.stderr)
         return 1
-    report_lines = _report(args, bag_path, calibration_file, output, live)
+    report_lines = _report(args, bag_path, calibration_file, output, live,
+                           dead_reckoning_params)
     report_path = output / 'report.md'
     report_path.write_text('\n'.join(report_lines) + '\n')
     print(f'\nreport written to {report_path}')
@@ -101,8 +115,10 @@ def _isolated_environment():
     return environment
 
 
-def _node_command(module, parameters):
+def _node_command(module, parameters, params_file=None):
     command = [sys.executable, '-m', f'calib3d_ros.ros.{module}', '--ros-args']
+    if params_file:
+        command += ['--params-file', str(params_file)]
     for name, value in parameters.items():
         command += ['-p', f'{name}:={_parameter_text(value)}']
     return command
@@ -114,11 +130,13 @@ def _parameter_text(value):
     return str(value)
 
 
-def _run_live_pipeline(args, output, bag_path, calibration_file, environment):
+def _run_live_pipeline(args, output, bag_path, calibration_file, environment,
+                       dead_reckoning_file):
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
     from calib3d_ros.ros.bag_recorder_node import BagRecorderNode
+    from calib3d_ros.ros.dead_reckoning_processor import DIAGNOSTIC_NAME
     from calib3d_ros.ros.demo_monitor_node import DemoMonitorNode
 
     port = output / 'board_port'
@@ -140,7 +158,9 @@ def _run_live_pipeline(args, output, bag_path, calibration_file, environment):
             sim_time, port=str(port), **{'reopen.max_backoff_s': 0.1})),
         'calibration_node': _node_command('calibration_node', dict(
             sim_time, calibration_file=str(calibration_file))),
-        'dead_reckoning_node': _node_command('dead_reckoning_node', sim_time),
+        # The file the offline variants use too, so live and offline differ only in timing.
+        'dead_reckoning_node': _node_command('dead_reckoning_node', sim_time,
+                                             dead_reckoning_file),
     }
     rclpy.init(args=['--ros-args', '-p', 'use_sim_time:=true'])
     recorder = BagRecorderNode(bag_path, RECORDED_TOPICS, latched_topics=LATCHED_TOPICS)
@@ -189,7 +209,8 @@ def _run_live_pipeline(args, output, bag_path, calibration_file, environment):
         raise DemoError('no imu/data_raw was recorded: the driver never published; see '
                         f'{logs}')
     return {'counts': dict(recorder.counts), 'wall_s': time.monotonic() - started,
-            'last_status': monitor.last_status_lines()}
+            'last_status': monitor.last_status_lines(),
+            'dead_reckoning_values': monitor.last_values(DIAGNOSTIC_NAME)}
 
 
 def _start(name, command, logs, environment):
@@ -242,7 +263,7 @@ def _tail(logs, name, lines=15):
         return '(no log)'
 
 
-def _report(args, bag_path, calibration_file, output, live):
+def _report(args, bag_path, calibration_file, output, live, dead_reckoning_params):
     lines = [f'# calib3d_ros demo: {args.scenario}, seed {args.seed}', '']
     counts = live['counts']
     lines.append(f'Live run: {live["wall_s"]:.0f} s wall; messages recorded: '
@@ -265,6 +286,8 @@ def _report(args, bag_path, calibration_file, output, live):
                      f'distance, ATE {metrics.ate_m:.2f} m')
     else:
         lines.append('(no odometry recorded)')
+    lines.append(_dead_reckoning_input_line(live.get('dead_reckoning_values', {}),
+                                            counts.get('/imu/data_calibrated', 0)))
     if not args.skip_variants:
         from calib3d_ros.commands.evaluate import evaluate_bag
         from calib3d_ros.navigation.evaluation import EvaluationError
@@ -272,13 +295,24 @@ def _report(args, bag_path, calibration_file, output, live):
         lines += ['', "## Position error: raw / one-off / continuous (the paper's test)", '']
         print('\nreplaying the recording for the three variants ...', flush=True)
         try:
-            report = evaluate_bag(bag_path, mode='pdr', plots_dir=output / 'plots')
+            report = evaluate_bag(bag_path, mode='pdr', plots_dir=output / 'plots',
+                                  dead_reckoning_params=dead_reckoning_params)
             lines += ['```', report.format_table(), '```', '']
             lines += [f'- plot: {path}' for path in report.plots]
         except (EvaluationError, BagError) as error:
             lines.append(f'(evaluation failed: {error})')
     print('\n'.join(lines))
     return lines
+
+
+def _dead_reckoning_input_line(values, calibrated_recorded):
+    if 'imu_in' not in values:
+        return 'dead-reckoning input: no status from dead_reckoning_node'
+    taken = int(values['imu_in'])
+    return (f'dead-reckoning input: {taken} calibrated IMU messages taken of '
+            f'{calibrated_recorded} recorded ({calibrated_recorded - taken} not received); '
+            f'{values.get("imu_gaps", "?")} gaps in their stamps, the longest '
+            f'{values.get("imu_longest_gap_s", "?")} s')
 
 
 def _read_recording(bag_path):

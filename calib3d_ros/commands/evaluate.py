@@ -309,14 +309,9 @@ def add_arguments(parser):
 
 def run(args):
     """Run the evaluation; return the exit code."""
-    try:
-        params = _load_params(args.params) if args.params else None
-    except UnknownParameterError as error:
-        print(f'evaluate: {error}', file=sys.stderr)
-        return 2
-    except (ReplayError, OSError, ValueError) as error:
-        print(f'evaluate: {error}', file=sys.stderr)
-        return 1
+    params, code = checked_dead_reckoning_params('evaluate', args.params)
+    if code:
+        return code
     try:
         report = evaluate_bag(args.bag, mode=args.mode, plots_dir=args.plots,
                               one_off_duration_s=args.one_off_duration,
@@ -334,8 +329,27 @@ def run(args):
     return 0
 
 
-def default_dead_reckoning_params():
-    """Return the parameters of config/dead_reckoning.yaml (source tree or install), or {}."""
+def checked_dead_reckoning_params(command, path):
+    """
+    Return ``(parameters, 0)`` of a dead_reckoning_node file (None without ``path``).
+
+    On a file that cannot be used, print ``command: reason`` and return ``(None, code)``:
+    2 for a misspelt name (a usage error), 1 otherwise.
+    """
+    if not path:
+        return None, 0
+    try:
+        return load_dead_reckoning_params(path), 0
+    except UnknownParameterError as error:
+        reason, code = error, 2
+    except (ReplayError, OSError, ValueError) as error:
+        reason, code = error, 1
+    print(f'{command}: {reason}', file=sys.stderr)
+    return None, code
+
+
+def default_dead_reckoning_params_path():
+    """Return the path of config/dead_reckoning.yaml (source tree or install), or None."""
     candidates = [Path(__file__).resolve().parents[2] / 'config' / 'dead_reckoning.yaml']
     try:
         from ament_index_python.packages import get_package_share_directory
@@ -343,13 +357,16 @@ def default_dead_reckoning_params():
                           / 'dead_reckoning.yaml')
     except (ImportError, LookupError, ValueError, OSError):
         pass
-    for path in candidates:
-        if path.is_file():
-            return _load_params(path)
-    return {}
+    return next((path for path in candidates if path.is_file()), None)
 
 
-def _load_params(path):
+def default_dead_reckoning_params():
+    """Return the parameters of config/dead_reckoning.yaml (source tree or install), or {}."""
+    path = default_dead_reckoning_params_path()
+    return load_dead_reckoning_params(path) if path is not None else {}
+
+
+def load_dead_reckoning_params(path):
     """
     Return the first ros__parameters block of a dead_reckoning_node parameter file.
 
@@ -359,7 +376,8 @@ def _load_params(path):
     """
     from calib3d_ros.navigation.dead_reckoning import PARAMETERS
     from calib3d_ros.ros.bag_replay import check_parameter_names
-    from calib3d_ros.ros.dead_reckoning_processor import flatten_parameters, OUTPUT_KEYS
+    from calib3d_ros.ros.dead_reckoning_processor import (
+        flatten_parameters, NODE_KEYS, OUTPUT_KEYS)
     try:
         with open(path, encoding='utf-8') as stream:
             data = yaml.safe_load(stream) or {}
@@ -369,7 +387,7 @@ def _load_params(path):
         raise ValueError(f'{path}: not valid YAML: {" ".join(str(error).split())}') from None
     if not isinstance(data, dict):
         raise ValueError(f'{path}: expected a mapping of node names to ros__parameters')
-    known = {spec.name for spec in PARAMETERS} | set(OUTPUT_KEYS)
+    known = {spec.name for spec in PARAMETERS} | set(OUTPUT_KEYS) | set(NODE_KEYS)
     for name, value in data.items():
         if isinstance(value, dict) and isinstance(value.get('ros__parameters'), dict):
             params = value['ros__parameters']

@@ -18,6 +18,7 @@ class DemoMonitorNode(Node):
         self.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, qos)
         self.create_subscription(Odometry, 'ground_truth/odom', self._on_truth, qos)
         self._status = {}
+        self._values = {}
         self._last_position = None
         self.distance_m = 0.0
         self.sim_time_s = 0.0
@@ -27,6 +28,7 @@ class DemoMonitorNode(Node):
             if 'calib3d' in status.name:
                 level = status.level[0] if isinstance(status.level, bytes) else status.level
                 self._status[status.name] = (int(level), status.message)
+                self._values[status.name] = {item.key: item.value for item in status.values}
 
     def _on_truth(self, msg):
         position = msg.pose.pose.position
@@ -40,6 +42,10 @@ class DemoMonitorNode(Node):
         """Return 'name: LEVEL message' for every calibrator seen."""
         return [f'{name}: {LEVEL_NAMES.get(level, level)} {message}'
                 for name, (level, message) in sorted(self._status.items())]
+
+    def last_values(self, name):
+        """Return the key-values of the last status called ``name`` ({} before any)."""
+        return dict(self._values.get(name, {}))
 
     def progress_line(self, wall_s, counts):
         """Return one progress line for the terminal."""
