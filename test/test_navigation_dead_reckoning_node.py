@@ -97,6 +97,12 @@ def test_processor_status_reports_a_hole_in_the_imu_stamps_once():
     assert dict(values)['imu_gaps'] == '1' and dict(values)['imu_longest_gap_s'] == '0.130'
     assert processor.diagnostic_status(0.1)[0] == DiagnosticStatus.OK
     assert dict(processor.diagnostic_status(0.1)[2])['imu_gaps'] == '1'
+    # Two lost samples (30 ms) cost next to nothing: counted, not warned about.
+    for t in (5.0, 5.03, 5.04):
+        processor.on_imu(imu_message(t))
+    level, message, values = processor.diagnostic_status(0.1)
+    assert level == DiagnosticStatus.OK and 'gap' not in message
+    assert dict(values)['imu_gaps'] == '2'
 
 
 def test_processor_accepts_the_node_only_queue_depth():

@@ -31,6 +31,10 @@ PDR_VELOCITY_VARIANCE = 0.15 ** 2
 # Without IMU input for this long (s) the status is STALE, as the calibration node's.
 STALE_TIMEOUT_S = 2.0
 DIAGNOSTIC_NAME = 'calib3d: dead reckoning'
+# A hole in the IMU stamps at least this long (s) makes the status WARN: about a fifth of a
+# walking step, long enough to blur a heel strike. Shorter ones are only counted: a lost
+# sample or a stamp that jitters by a period costs the integration next to nothing.
+GAP_WARN_S = 0.1
 _INPUT_SKIPS = ('imu_skipped_bad_value', 'imu_skipped_time', 'mag_skipped')
 
 
@@ -192,7 +196,7 @@ class DeadReckoningProcessor:
 
         STALE without IMU input; WARN while initialising, while the heading is only relative
         to the start (no trusted magnetometer reading yet) and when bad input was skipped or
-        the IMU stamps had a gap since the last status; OK while tracking with an absolute
+        the IMU stamps had a gap of GAP_WARN_S or more since the last status; OK while tracking with an absolute
         heading.
         """
         dr = self.dead_reckoning
@@ -227,7 +231,7 @@ class DeadReckoningProcessor:
             message += '; skipped bad input: ' + ', '.join(
                 f'{count} {key.replace("_", " ")}' for key, count in sorted(skipped_now.items()))
         gaps_now = self.counts['imu_gaps'] - self._counts_reported['imu_gaps']
-        if gaps_now and level != DiagnosticStatus.STALE:
+        if self._longest_gap_since_status_s >= GAP_WARN_S and level != DiagnosticStatus.STALE:
             level = max(level, DiagnosticStatus.WARN)
             message += (f'; {gaps_now} gap{"s" * (gaps_now != 1)} in the IMU stamps (longest '
                         f'{self._longest_gap_since_status_s:.3f} s): messages lost or a '
