@@ -196,8 +196,8 @@ class DeadReckoningProcessor:
 
         STALE without IMU input; WARN while initialising, while the heading is only relative
         to the start (no trusted magnetometer reading yet) and when bad input was skipped or
-        the IMU stamps had a gap of GAP_WARN_S or more since the last status; OK while tracking with an absolute
-        heading.
+        the IMU stamps had a gap of GAP_WARN_S or more since the last status; OK while
+        tracking with an absolute heading.
         """
         dr = self.dead_reckoning
         pdr = self.config.mode == 'pdr'
