@@ -105,6 +105,49 @@ def test_processor_status_reports_a_hole_in_the_imu_stamps_once():
     assert dict(values)['imu_gaps'] == '2'
 
 
+def test_the_cdr_path_gives_the_message_path_odometry_byte_for_byte():
+    # The node and the replay take and give bytes; the message path is the reference.
+    from calib3d_ros.ros.cdr_messages import deterministic_cdr
+    from calib3d_ros.storage.bags import TYPESTORE
+    from rclpy.serialization import serialize_message
+
+    rng = np.random.default_rng(5)
+    by_message = DeadReckoningProcessor({'child_frame_id': 'hip_board'})
+    by_bytes = DeadReckoningProcessor({'child_frame_id': 'hip_board'})
+    outputs = 0
+    for k in range(400):
+        t = 3.0 + 0.01 * k
+        accel = GRAVITY + rng.normal(0.0, 0.3, 3)
+        gyro = rng.normal(0.0, 0.2, 3)
+        imu = imu_message(t, accel=accel, gyro=gyro)
+        imu.angular_velocity_covariance = list(np.eye(3).ravel() * 1e-4)
+        if k % 4 == 0:
+            mag = mag_message(t, field=FIELD + rng.normal(0.0, 2e-7, 3))
+            assert by_message.on_mag(mag) == by_bytes.on_mag_cdr(serialize_message(mag))
+        odom = by_message.on_imu(imu)
+        data = serialize_message(imu)
+        if k % 50 == 7:
+            # Big-endian CDR goes through the message path, with the same result.
+            data = bytes(TYPESTORE.serialize_cdr(TYPESTORE.deserialize_cdr(
+                bytes(data), 'sensor_msgs/msg/Imu'), 'sensor_msgs/msg/Imu',
+                little_endian=False))
+        out = by_bytes.on_imu_cdr(data)
+        assert (odom is None) == (out is None)
+        if odom is not None:
+            outputs += 1
+            assert out.cdr == deterministic_cdr(odom)
+            assert out.t == pytest.approx(t, abs=1e-9)
+            assert out.floats[0:3].tolist() == [odom.pose.pose.position.x,
+                                                odom.pose.pose.position.y,
+                                                odom.pose.pose.position.z]
+    assert outputs > 300
+    assert by_bytes.counts == by_message.counts
+    assert [p.pose for p in by_bytes.path().poses] == [p.pose for p in by_message.path().poses]
+    assert by_bytes.on_imu_cdr(b'\x00\x01\x00\x00 garbage') is None
+    assert by_bytes.on_mag_cdr(b'nonsense') is False
+    assert by_bytes.counts['imu_skipped_bad_value'] == 1 and by_bytes.counts['mag_skipped'] == 1
+
+
 def test_processor_accepts_the_node_only_queue_depth():
     # A dead_reckoning_node parameter file (input_queue_depth included) works offline too.
     DeadReckoningProcessor({'input_queue_depth': 20, 'step_length': 0.7})

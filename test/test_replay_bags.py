@@ -271,6 +271,15 @@ def test_dead_reckoning_writes_odom_and_its_status(tmp_path):
     assert {v.key: v.value for v in status.values}['mode'] == 'pdr'
     kept = replay_bag(path, tmp_path / 'kept', dead_reckoning=True, keep_messages=True)
     assert DIAGNOSTIC_NAME in {s.name for s in kept.diagnostics[-1].status}
+    # The track (what evaluate reads) is the odometry's own stamps and poses.
+    assert kept.odom and kept.track == [
+        (o.header.stamp.sec + o.header.stamp.nanosec * 1e-9, o.pose.pose.position.x,
+         o.pose.pose.position.y, o.pose.pose.position.z, o.pose.pose.orientation.x,
+         o.pose.pose.orientation.y, o.pose.pose.orientation.z, o.pose.pose.orientation.w)
+        for o in kept.odom]
+    lean = replay_bag(path, dead_reckoning=True, keep_messages=False, keep_diagnostics=True)
+    assert lean.track == kept.track and not lean.odom and not lean.imu
+    assert len(lean.diagnostics) == len(kept.diagnostics)
     assert [msg for topic, _, msg in _bag_records(tmp_path / 'kept')
             if topic == '/diagnostics'] == diagnostics
 

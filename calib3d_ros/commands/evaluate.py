@@ -106,7 +106,8 @@ def read_ground_truth(bag_path):
             pose = item.msg.pose.pose
             t.append(stamp_to_seconds(item.msg.header.stamp))
             positions.append((pose.position.x, pose.position.y, pose.position.z))
-            headings.append(_yaw_of_x_axis(pose.orientation))
+            q = pose.orientation
+            headings.append(_yaw_of_x_axis(q.x, q.y, q.z, q.w))
         elif not calibration:
             calibration = _parse_calibration(item.msg.data)
     return np.array(t), np.array(positions).reshape(-1, 3), np.array(headings), calibration
@@ -158,14 +159,15 @@ def evaluate_bag(bag_path, mode='pdr', plots_dir=None, one_off_duration_s=60.0,
                                'initial_calibration': true_calibration}
     variants = {}
     for variant in runs:
+        # The track and the diagnostics are all it needs: no message objects.
         result = replay_bag(bag_path, params=calibration_params, dead_reckoning=True,
-                            dead_reckoning_params=params, **runs[variant])
-        if not result.odom:
+                            dead_reckoning_params=params, keep_messages=False,
+                            keep_diagnostics=True, **runs[variant])
+        if not result.track:
             raise EvaluationError(f'{bag_path}: the {variant} replay gave no odometry')
-        t = np.array([stamp_to_seconds(o.header.stamp) for o in result.odom])
-        positions = np.array([(o.pose.pose.position.x, o.pose.pose.position.y,
-                               o.pose.pose.position.z) for o in result.odom])
-        headings = np.array([_yaw_of_x_axis(o.pose.pose.orientation) for o in result.odom])
+        track = np.array(result.track)
+        t, positions = track[:, 0], track[:, 1:4]
+        headings = np.array([_yaw_of_x_axis(*q) for q in track[:, 4:8].tolist()])
         if closed_loop:
             metrics = closed_loop_error(positions, horizontal=(mode == 'pdr'))
         else:
@@ -397,9 +399,8 @@ def load_dead_reckoning_params(path):
     raise ValueError(f'{path}: no ros__parameters block')
 
 
-def _yaw_of_x_axis(q):
+def _yaw_of_x_axis(x, y, z, w):
     # Heading of the body x axis in ENU, from the quaternion (x, y, z, w).
-    x, y, z, w = q.x, q.y, q.z, q.w
     return math.atan2(2.0 * (x * y + z * w), 1.0 - 2.0 * (y * y + z * z))
 
 

@@ -19,12 +19,13 @@ from calib3d_ros.ros.calibration_processor import (
     CalibrationProcessor, default_parameters, inapplicable_setting_names)
 from calib3d_ros.ros.cdr_messages import (
     calibrate_imu_cdr, calibrate_mag_cdr, deterministic_cdr, diagnostics_cdr,
-    DIAGNOSTICS_TYPE, IMU_TYPE, MAG_TYPE)
+    DIAGNOSTICS_TYPE, IMU_TYPE, MAG_TYPE, ODOMETRY_TYPE)
 from calib3d_ros.ros.conversions import diagnostic_status_messages, nanoseconds_to_stamp
 from calib3d_ros.ros.parameter_names import nearest_name, unused_parameter_messages
 from calib3d_ros.storage.bags import (
     BagError, BagWriter, list_topics, open_bag_reader, reader_topics, type_name,
     TYPESTORE)
+from nav_msgs.msg import Odometry
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import Imu, MagneticField
 import yaml
@@ -63,6 +64,8 @@ class ReplayResult:
     imu: list = dataclass_field(default_factory=list)
     mag: list = dataclass_field(default_factory=list)
     odom: list = dataclass_field(default_factory=list)
+    # (t, x, y, z, qx, qy, qz, qw) of every odometry output, kept messages or not.
+    track: list = dataclass_field(default_factory=list)
     diagnostics: list = dataclass_field(default_factory=list)
     estimates: dict = dataclass_field(default_factory=dict)
     states: dict = dataclass_field(default_factory=dict)
@@ -212,7 +215,7 @@ def _pick(topics, suffix, msgtype):
 
 def replay_bag(input_bag, output_bag=None, params=None, dead_reckoning=False,
                variant='continuous', one_off_duration_s=60.0, keep_messages=True,
-               dead_reckoning_params=None, initial_calibration=None):
+               dead_reckoning_params=None, initial_calibration=None, keep_diagnostics=None):
     """
     Run the calibration over a bag and return a ReplayResult.
 
@@ -221,6 +224,9 @@ def replay_bag(input_bag, output_bag=None, params=None, dead_reckoning=False,
     from a known calibration instead of identity. ``variant``: 'continuous' adapts all the
     time, 'one-off' adapts for the first ``one_off_duration_s`` of bag time then freezes,
     'raw' applies no calibration (input screened for bad values, then passed through).
+    ``keep_messages`` keeps every output as a message object in the result;
+    ``keep_diagnostics`` (default: as ``keep_messages``) keeps only the DiagnosticArrays.
+    ``result.track`` holds every odometry's stamp, position and orientation either way.
     A bag that breaks part-way is processed up to the break: ``result.error`` says why.
     Raise ReplayError when the replay cannot start.
     """
@@ -235,14 +241,15 @@ def replay_bag(input_bag, output_bag=None, params=None, dead_reckoning=False,
     try:
         return _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, variant,
                               one_off_duration_s, keep_messages, dead_reckoning_params,
-                              initial_calibration)
+                              initial_calibration,
+                              keep_messages if keep_diagnostics is None else keep_diagnostics)
     finally:
         reader.close()
 
 
 def _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, variant,
                    one_off_duration_s, keep_messages, dead_reckoning_params,
-                   initial_calibration):
+                   initial_calibration, keep_diagnostics):
     """Do ``replay_bag`` on the bag's open AnyReader ``reader``."""
     imu_topic, mag_topic = _raw_topics(reader_topics(reader))
     if imu_topic is None and mag_topic is None:
@@ -296,7 +303,7 @@ def _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, varian
 
     def emit_diagnostics(log_time_ns):
         counts['diagnostics_out'] += 1
-        if keep_messages:
+        if keep_diagnostics:
             array = processor.diagnostics(log_time_ns * 1e-9, receive_times,
                                           stamp=nanoseconds_to_stamp(log_time_ns))
             array.status += diagnostic_status_messages(navigation_statuses(log_time_ns))
@@ -321,16 +328,16 @@ def _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, varian
         counts['imu_out'] += 1
         if writer is not None:
             writer.write_serialized(out_topics['imu'], IMU_TYPE, out, log_ns)
-        if keep_messages or navigator is not None:
-            msg = deserialize_message(out, Imu)
+        if keep_messages:
+            result.imu.append(deserialize_message(out, Imu))
+        odom = navigator.on_imu_cdr(out) if navigator is not None else None
+        if odom is not None:
+            counts['odom_out'] += 1
+            result.track.append((odom.t, *odom.floats[0:7].tolist()))
             if keep_messages:
-                result.imu.append(msg)
-            odom = navigator.on_imu(msg) if navigator is not None else None
-            if odom is not None:
-                counts['odom_out'] += 1
-                if keep_messages:
-                    result.odom.append(odom)
-                emit(out_topics['odom'], odom, log_ns)
+                result.odom.append(deserialize_message(odom.cdr, Odometry))
+            if writer is not None:
+                writer.write_serialized(out_topics['odom'], ODOMETRY_TYPE, odom.cdr, log_ns)
 
     def handle_mag(data, log_ns):
         counts['mag_in'] += 1
@@ -341,12 +348,10 @@ def _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, varian
         counts['mag_out'] += 1
         if writer is not None:
             writer.write_serialized(out_topics['mag'], MAG_TYPE, out, log_ns)
-        if keep_messages or navigator is not None:
-            msg = deserialize_message(out, MagneticField)
-            if keep_messages:
-                result.mag.append(msg)
-            if navigator is not None:
-                navigator.on_mag(msg)
+        if keep_messages:
+            result.mag.append(deserialize_message(out, MagneticField))
+        if navigator is not None:
+            navigator.on_mag_cdr(out)
 
     handlers = {imu_topic: handle_imu, mag_topic: handle_mag}
     try:

@@ -1,5 +1,5 @@
 """
-Imu, MagneticField and DiagnosticArray as CDR bytes, without rclpy message objects.
+Imu, MagneticField, Odometry and DiagnosticArray as CDR bytes, without rclpy messages.
 
 Building an rclpy Imu (three float64[9] arrays) and serializing it costs more than
 calibrating it, so the node's subscriptions and the replay take the serialized bytes: the
@@ -12,7 +12,8 @@ zeros, so the same input gives the same bytes (a replay is deterministic).
 import struct
 
 from calib3d_ros.ros.calibration_processor import orientation_passed_through
-from calib3d_ros.ros.conversions import nanoseconds_to_stamp
+from calib3d_ros.ros.conversions import (
+    imu_to_arrays, magnetic_field_to_arrays, nanoseconds_to_stamp)
 from calib3d_ros.storage.bags import type_name, TYPESTORE
 import numpy as np
 from rclpy.serialization import deserialize_message, serialize_message
@@ -20,6 +21,7 @@ from sensor_msgs.msg import Imu, MagneticField
 
 IMU_TYPE = 'sensor_msgs/msg/Imu'
 MAG_TYPE = 'sensor_msgs/msg/MagneticField'
+ODOMETRY_TYPE = 'nav_msgs/msg/Odometry'
 DIAGNOSTICS_TYPE = 'diagnostic_msgs/msg/DiagnosticArray'
 # Messages laid out as a Header, then ``n`` more strings, then only float64 fields.
 _STRINGS_BEFORE_FLOATS = {'sensor_msgs/msg/Imu': 0, 'sensor_msgs/msg/MagneticField': 0,
@@ -31,6 +33,7 @@ _MAG_FLOATS = 12
 _NO_ORIENTATION_CDR = np.array([0.0, 0.0, 0.0, 1.0, -1.0] + [0.0] * 8, dtype='<f8').tobytes()
 _F8 = np.dtype('<f8')
 _STAMP_AND_LENGTH = struct.Struct('<iII')
+_STAMP = struct.Struct('<iI')
 # Alignment padding (at most 7 bytes before a float64) is written as zeros.
 _ZEROS = tuple(bytes(count) for count in range(8))
 
@@ -80,6 +83,53 @@ def calibrate_mag_cdr(processor, data):
                      processor.channels['mag'].cov_out_bytes))
 
 
+def imu_arrays_cdr(data):
+    """
+    Return ``(t, sec, nanosec, accel, gyro, gyro_cov)`` of Imu CDR ``data``, or None.
+
+    None only for bytes that are no Imu; other encodings than little-endian plain CDR go
+    through the message path.
+    """
+    layout = _float_layout(data, _IMU_FLOATS)
+    if layout is None:
+        msg = _deserialized(data, Imu)
+        if msg is None:
+            return None
+        t, accel, gyro, _, gyro_cov = imu_to_arrays(msg)
+        return t, msg.header.stamp.sec, msg.header.stamp.nanosec, accel, gyro, gyro_cov
+    t, _, _, offset = layout
+    sec, nanosec = _STAMP.unpack_from(data, 4)
+    floats = np.frombuffer(data, dtype=_F8, count=_IMU_FLOATS, offset=offset).copy()
+    return t, sec, nanosec, floats[25:28], floats[13:16], floats[16:25].reshape(3, 3)
+
+
+def magnetic_field_arrays_cdr(data):
+    """Return ``(t, field, covariance)`` of MagneticField CDR ``data``, or None."""
+    layout = _float_layout(data, _MAG_FLOATS)
+    if layout is None:
+        msg = _deserialized(data, MagneticField)
+        return None if msg is None else magnetic_field_to_arrays(msg)
+    floats = np.frombuffer(data, dtype=_F8, count=_MAG_FLOATS, offset=layout[3]).copy()
+    return layout[0], floats[0:3], floats[3:12].reshape(3, 3)
+
+
+def odometry_cdr(sec, nanosec, frame_id, child_frame_id, floats):
+    """
+    Return nav_msgs/Odometry CDR: the Header, child_frame_id, then ``floats`` (85 float64).
+
+    ``floats``: position 3, orientation 4, pose covariance 36, linear 3, angular 3, twist
+    covariance 36, as laid out in the message; padding zeroed, as deterministic_cdr writes.
+    """
+    writer = _CdrWriter()
+    writer.uint32(sec & 0xFFFFFFFF)
+    writer.uint32(nanosec)
+    writer.string(frame_id)
+    writer.string(child_frame_id)
+    writer.buffer += bytes(-(len(writer.buffer) - 4) % 8)
+    writer.buffer += _f8_bytes(np.asarray(floats, dtype=float))
+    return bytes(writer.buffer)
+
+
 def _f8_bytes(array):
     """Return an array's values as little-endian float64 bytes, row-major."""
     return array.astype(_F8, copy=False).tobytes()
@@ -102,13 +152,17 @@ def _float_layout(data, float_count):
 
 
 def _calibrate_via_message(handler, data, message_type):
+    msg = _deserialized(data, message_type)
+    out = None if msg is None else handler(msg)
+    return None if out is None else deterministic_cdr(out)
+
+
+def _deserialized(data, message_type):
     # Big-endian or odd encodings are rare: the general path handles them.
     try:
-        msg = deserialize_message(bytes(data), message_type)
+        return deserialize_message(bytes(data), message_type)
     except Exception:  # noqa: B902 - rclpy raises several types on malformed bytes
         return None
-    out = handler(msg)
-    return None if out is None else deterministic_cdr(out)
 
 
 def deterministic_cdr(msg):

@@ -59,8 +59,11 @@ class DeadReckoningNode(Node):
         self.diagnostics_publisher = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self._last_imu_s = None
         input_qos = sensor_data_qos(self.get_parameter('input_queue_depth').value)
-        self.create_subscription(Imu, 'imu/data_calibrated', self._on_imu, input_qos)
-        self.create_subscription(MagneticField, 'imu/mag_calibrated', self._on_mag, input_qos)
+        # Serialized in and out, as the calibration node: rclpy's message objects cost
+        # more than the dead reckoning (DeadReckoningProcessor.on_imu_cdr).
+        self.create_subscription(Imu, 'imu/data_calibrated', self._on_imu, input_qos, raw=True)
+        self.create_subscription(MagneticField, 'imu/mag_calibrated', self._on_mag, input_qos,
+                                 raw=True)
         self.create_timer(PATH_PERIOD_S, self._publish_path_and_status)
 
     def _current_parameters(self, overrides=None):
@@ -84,14 +87,14 @@ class DeadReckoningNode(Node):
     def _now_s(self):
         return self.get_clock().now().nanoseconds * 1e-9
 
-    def _on_imu(self, msg):
+    def _on_imu(self, data):
         self._last_imu_s = self._now_s()
-        odom = self.processor.on_imu(msg)
+        odom = self.processor.on_imu_cdr(data)
         if odom is not None:
-            self.odom_publisher.publish(odom)
+            self.odom_publisher.publish(odom.cdr)
 
-    def _on_mag(self, msg):
-        self.processor.on_mag(msg)
+    def _on_mag(self, data):
+        self.processor.on_mag_cdr(data)
 
     def _publish_path_and_status(self):
         path = self.processor.path()

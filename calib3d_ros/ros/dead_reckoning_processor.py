@@ -7,12 +7,16 @@ at the start), the orientation is body to ENU, the twist is in the child (body) 
 nav_msgs/Odometry defines it. Every output is stamped with its input's stamp.
 """
 import math
+from typing import NamedTuple
 
+from builtin_interfaces.msg import Time
 from calib3d_ros.navigation.dead_reckoning import (
     DeadReckoning, DeadReckoningConfig, DeadReckoningError, PARAMETERS)
 from calib3d_ros.navigation.orientation_filter import (
     quaternion_multiply, rotation_vector_to_quaternion)
 from calib3d_ros.protocols.sequence_counter import StampGapCounter
+from calib3d_ros.ros.cdr_messages import (
+    imu_arrays_cdr, magnetic_field_arrays_cdr, odometry_cdr)
 from calib3d_ros.ros.conversions import (
     diagnostic_status_messages, imu_to_arrays, magnetic_field_to_arrays)
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -36,6 +40,14 @@ DIAGNOSTIC_NAME = 'calib3d: dead reckoning'
 # sample or a stamp that jitters by a period costs the integration next to nothing.
 GAP_WARN_S = 0.1
 _INPUT_SKIPS = ('imu_skipped_bad_value', 'imu_skipped_time', 'mag_skipped')
+
+
+class OdometryOutput(NamedTuple):
+    """One odometry: stamp (s), odometry_cdr's 85 floats, and the Odometry's CDR bytes."""
+
+    t: float
+    floats: np.ndarray
+    cdr: bytes
 
 
 def flatten_parameters(params, prefix=''):
@@ -103,8 +115,40 @@ class DeadReckoningProcessor:
 
     def on_imu(self, msg):
         """Process a calibrated Imu; return the Odometry at its stamp, or None if skipped."""
-        self.counts['imu_in'] += 1
         t, accel, gyro, _, gyro_cov = imu_to_arrays(msg)
+        stamp = msg.header.stamp
+        floats = self.on_imu_arrays(t, stamp.sec, stamp.nanosec, accel, gyro, gyro_cov)
+        return None if floats is None else self._odometry_message(stamp, floats)
+
+    def on_imu_cdr(self, data):
+        """
+        Process calibrated Imu CDR bytes; return an OdometryOutput, or None if skipped.
+
+        Its ``cdr`` is ``deterministic_cdr(on_imu(msg))`` byte for byte, made without
+        message objects (they cost the node and the replay more than the dead reckoning
+        itself).
+        """
+        fields = imu_arrays_cdr(data)
+        if fields is None:
+            self.counts['imu_in'] += 1
+            self.counts['imu_skipped_bad_value'] += 1
+            return None
+        t, sec, nanosec, accel, gyro, gyro_cov = fields
+        floats = self.on_imu_arrays(t, sec, nanosec, accel, gyro, gyro_cov)
+        if floats is None:
+            return None
+        return OdometryOutput(
+            t, floats, odometry_cdr(sec, nanosec, self.frame_id, self.child_frame_id, floats))
+
+    def on_imu_arrays(self, t, sec, nanosec, accel, gyro, gyro_cov):
+        """
+        Process one calibrated IMU sample stamped ``sec``, ``nanosec`` (``t`` in seconds).
+
+        Return the odometry as the 85 floats of ``cdr_messages.odometry_cdr`` (position,
+        orientation, pose covariance, body velocity, rate, twist covariance), or None when
+        the sample was skipped or there is no pose to give yet.
+        """
+        self.counts['imu_in'] += 1
         if not math.isfinite(float(accel.sum() + gyro.sum() + t)):
             self.counts['imu_skipped_bad_value'] += 1
             return None
@@ -121,18 +165,31 @@ class DeadReckoningProcessor:
             self._longest_gap_since_status_s = max(self._longest_gap_since_status_s, gap_s)
         if not self.dead_reckoning.ready:
             return None
-        odom = self._odometry(msg.header.stamp, gyro, gyro_cov)
-        if odom is None:
+        floats = self._odometry_floats(gyro, gyro_cov)
+        if floats is None:
             self.counts['imu_skipped_bad_value'] += 1
             return None
-        self._extend_path(odom)
+        self._extend_path(sec, nanosec, floats)
         self.counts['odom_out'] += 1
-        return odom
+        return floats
 
     def on_mag(self, msg):
         """Process a calibrated MagneticField (z NaN for a 2D compass); return True if used."""
-        self.counts['mag_in'] += 1
         t, field, covariance = magnetic_field_to_arrays(msg)
+        return self.on_mag_arrays(t, field, covariance)
+
+    def on_mag_cdr(self, data):
+        """Process calibrated MagneticField CDR bytes; return True if used."""
+        fields = magnetic_field_arrays_cdr(data)
+        if fields is None:
+            self.counts['mag_in'] += 1
+            self.counts['mag_skipped'] += 1
+            return False
+        return self.on_mag_arrays(*fields)
+
+    def on_mag_arrays(self, t, field, covariance):
+        """Process one calibrated field reading (z NaN for a 2D compass); True if used."""
+        self.counts['mag_in'] += 1
         if not (math.isfinite(t) and math.isfinite(field[0]) and math.isfinite(field[1])):
             self.counts['mag_skipped'] += 1
             return False
@@ -274,7 +331,7 @@ class DeadReckoningProcessor:
         path.poses = list(self._path_poses)
         return path
 
-    def _odometry(self, stamp, gyro, gyro_cov):
+    def _odometry_floats(self, gyro, gyro_cov):
         dr = self.dead_reckoning
         position = dr.position
         quaternion = dr.quaternion
@@ -286,21 +343,9 @@ class DeadReckoningProcessor:
         if not math.isfinite(float(position.sum() + velocity_body.sum() + quaternion.sum()
                                    + position_cov.sum() + attitude_cov.sum())):
             return None
-        odom = Odometry()
-        odom.header.stamp = stamp
-        odom.header.frame_id = self.frame_id
-        odom.child_frame_id = self.child_frame_id
-        pose = odom.pose.pose
-        pose.position.x, pose.position.y, pose.position.z = (float(v) for v in position)
-        (pose.orientation.x, pose.orientation.y, pose.orientation.z,
-         pose.orientation.w) = (float(v) for v in quaternion)
         pose_cov = np.zeros((6, 6))
         pose_cov[:3, :3] = position_cov
         pose_cov[3:, 3:] = attitude_cov
-        odom.pose.covariance = _covariance_field(pose_cov)
-        twist = odom.twist.twist
-        twist.linear.x, twist.linear.y, twist.linear.z = (float(v) for v in velocity_body)
-        twist.angular.x, twist.angular.y, twist.angular.z = (float(v) for v in gyro)
         twist_cov = np.zeros((6, 6))
         if self.config.mode == 'zupt':
             world_cov = dr.engine.velocity_covariance
@@ -308,7 +353,23 @@ class DeadReckoningProcessor:
         else:
             twist_cov[:3, :3] = np.eye(3) * PDR_VELOCITY_VARIANCE
         twist_cov[3:, 3:] = gyro_cov if math.isfinite(float(gyro_cov.sum())) else 0.0
-        odom.twist.covariance = _covariance_field(twist_cov)
+        return np.concatenate((position, quaternion, _covariance_field(pose_cov),
+                               velocity_body, gyro, _covariance_field(twist_cov)))
+
+    def _odometry_message(self, stamp, floats):
+        odom = Odometry()
+        odom.header.stamp = stamp
+        odom.header.frame_id = self.frame_id
+        odom.child_frame_id = self.child_frame_id
+        pose = odom.pose.pose
+        pose.position.x, pose.position.y, pose.position.z = floats[0:3].tolist()
+        (pose.orientation.x, pose.orientation.y, pose.orientation.z,
+         pose.orientation.w) = floats[3:7].tolist()
+        odom.pose.covariance = floats[7:43]
+        twist = odom.twist.twist
+        twist.linear.x, twist.linear.y, twist.linear.z = floats[43:46].tolist()
+        twist.angular.x, twist.angular.y, twist.angular.z = floats[46:49].tolist()
+        odom.twist.covariance = floats[49:85]
         return odom
 
     def _pose_covariances(self, position):
@@ -323,16 +384,18 @@ class DeadReckoningProcessor:
             position_cov[:2, :2] += np.eye(2) * float(position[:2] @ position[:2])
         return position_cov, attitude_cov
 
-    def _extend_path(self, odom):
-        position = odom.pose.pose.position
-        current = np.array([position.x, position.y, position.z])
+    def _extend_path(self, sec, nanosec, floats):
+        current = floats[0:3]
         if (self._last_path_position is not None
                 and np.linalg.norm(current - self._last_path_position) < self.path_min_distance):
             return
-        self._last_path_position = current
+        self._last_path_position = current.copy()
         pose = PoseStamped()
-        pose.header = odom.header
-        pose.pose = odom.pose.pose
+        pose.header.stamp = Time(sec=sec, nanosec=nanosec)
+        pose.header.frame_id = self.frame_id
+        pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = current.tolist()
+        (pose.pose.orientation.x, pose.pose.orientation.y, pose.pose.orientation.z,
+         pose.pose.orientation.w) = floats[3:7].tolist()
         self._path_poses.append(pose)
         if len(self._path_poses) > self.path_max_poses:
             # Keep the start and thin the rest: a long walk stays a whole, coarser path.
