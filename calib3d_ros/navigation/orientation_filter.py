@@ -47,6 +47,8 @@ from filterpy.kalman import predict as kalman_predict, update as kalman_update
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+_EYE3 = np.eye(3)
+
 STANDARD_GRAVITY = 9.80665
 UP = np.array([0.0, 0.0, 1.0])
 # Averaged accelerometer magnitudes within this fraction of g may become the gravity reference.
@@ -438,13 +440,17 @@ class OrientationFilter:
         self._q /= math.sqrt(float(self._q @ self._q))
         self._matrix = quaternion_to_matrix(self._q)
         cfg = self.config
-        F = np.eye(self._dim)
-        Q = np.zeros((self._dim, self._dim))
-        Q[:3, :3] = np.eye(3) * (cfg.gyro_noise ** 2 * dt)
-        if self._dim == 6:
+        if self._dim == 3:
+            # F = I: the prediction is P + Q, what kalman_predict computes through two
+            # matrix products (a sixth of the dead reckoning's time per sample).
+            self._P = self._P + _EYE3 * (cfg.gyro_noise ** 2 * dt)
+        else:
+            F = np.eye(6)
+            Q = np.zeros((6, 6))
+            Q[:3, :3] = _EYE3 * (cfg.gyro_noise ** 2 * dt)
             F[:3, 3:] = -self._matrix * dt
-            Q[3:, 3:] = np.eye(3) * (cfg.gyro_bias_walk ** 2 * dt)
-        _, self._P = kalman_predict(np.zeros(self._dim), self._P, F=F, Q=Q)
+            Q[3:, 3:] = _EYE3 * (cfg.gyro_bias_walk ** 2 * dt)
+            _, self._P = kalman_predict(np.zeros(6), self._P, F=F, Q=Q)
         yaw_rate = self.vertical_of(rate)
         alpha = min(1.0, dt / cfg.accel_time_constant)
         self._turn_rate_average += alpha * (yaw_rate - self._turn_rate_average)
