@@ -81,3 +81,27 @@ def test_true_calibration_row_is_the_floor(short_walk_bag):
     assert truth.metrics.heading_rmse_deg < 3.0 < raw.metrics.heading_rmse_deg
     assert truth.estimates['mag'].reason == 'simulation ground truth'
     assert TRUTH_VARIANT in report.format_table() and 'floor' in report.format_table()
+
+
+def test_variants_in_parallel_processes_give_the_same_report(short_walk_bag):
+    # Each replay is deterministic: run in a pool of processes or one after the other here,
+    # the report must be the same to the last bit.
+    path, _ = short_walk_bag
+    kwargs = {'one_off_duration_s': 21.0, 'with_truth': True,
+              'dead_reckoning_params': {'declination': 0.0524}}
+    in_pool = evaluate_bag(path, jobs=2, **kwargs).to_dict()
+    here = evaluate_bag(path, jobs=1, **kwargs).to_dict()
+    assert json.dumps(in_pool, sort_keys=True) == json.dumps(here, sort_keys=True)
+    assert list(in_pool['variants']) == list(VARIANTS) + [TRUTH_VARIANT]
+
+
+def test_a_failing_replay_in_the_pool_is_raised_as_itself(short_walk_bag):
+    from calib3d_ros.commands.evaluate import _VariantRunner
+    from calib3d_ros.ros.bag_replay import ReplayError
+    path, _ = short_walk_bag
+    with _VariantRunner(path, {'mag': {'window_size': 1}}, {}, jobs=2) as runner:
+        runner.submit('raw', {'variant': 'raw'})
+        with pytest.raises(ReplayError, match='window_size'):
+            runner.result('raw')
+    with pytest.raises(ReplayError, match='window_size'):
+        evaluate_bag(path, calibration_params={'mag': {'window_size': 1}}, jobs=2)

@@ -6,9 +6,13 @@ node's code (``replay_bag``) and compares the odometry with ``/ground_truth/odom
 ``--closed-loop``, with the start point of a walk that returned to it. Prints the table with
 the paper's figures beside it and writes PNG plots.
 """
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field as dataclass_field
 import json
 import math
+import multiprocessing
+import os
 from pathlib import Path
 import re
 import sys
@@ -115,7 +119,7 @@ def read_ground_truth(bag_path):
 
 def evaluate_bag(bag_path, mode='pdr', plots_dir=None, one_off_duration_s=60.0,
                  closed_loop=False, dead_reckoning_params=None, calibration_params=None,
-                 with_truth=False):
+                 with_truth=False, jobs=None):
     """
     Run the variants on ``bag_path`` and return an EvaluationReport.
 
@@ -127,8 +131,11 @@ def evaluate_bag(bag_path, mode='pdr', plots_dir=None, one_off_duration_s=60.0,
 
     ``dead_reckoning_params`` are dead_reckoning_node parameters (``mode`` is set from
     ``mode``; None = the package's config/dead_reckoning.yaml, e.g. its declination);
-    ``calibration_params`` the calibration node's. Raise EvaluationError when the
-    bag has no ground truth (and ``closed_loop`` is False) or gives no odometry.
+    ``calibration_params`` the calibration node's. The variants replay in ``jobs``
+    processes at once (None: one per CPU this process may use; 1: one after the other, in
+    this process); each replay is deterministic, so the report is the same either way.
+    Raise EvaluationError when the bag has no ground truth (and ``closed_loop`` is False)
+    or gives no odometry.
     """
     if mode not in MODES:
         raise EvaluationError(f'mode must be one of {MODES}, not {mode!r}')
@@ -140,32 +147,32 @@ def evaluate_bag(bag_path, mode='pdr', plots_dir=None, one_off_duration_s=60.0,
         dead_reckoning_params = default_dead_reckoning_params()
     params = dict(dead_reckoning_params)
     params['mode'] = mode
-    # The calibration session: what the node learns in the first one_off_duration_s. A
-    # one-off calibration is made like that once and then applied frozen to the walk; a
-    # continuous calibrator starts from it (the file it saved last time) and keeps adapting.
-    session = replay_bag(bag_path, params=calibration_params, variant='one-off',
-                         one_off_duration_s=one_off_duration_s, keep_messages=False)
-    prior = {sensor: estimate for sensor, estimate in session.estimates.items()
-             if estimate.accepted and estimate.model != 'identity'}
-    runs = {
-        'raw': {'variant': 'raw'},
-        'one-off': {'variant': 'one-off', 'one_off_duration_s': 0.0,
-                    'initial_calibration': prior},
-        'continuous': {'variant': 'continuous', 'initial_calibration': prior},
-        'cold-start': {'variant': 'continuous'},
-    }
+    runs = {'raw': {'variant': 'raw'}, 'cold-start': {'variant': 'continuous'}}
     if with_truth and true_calibration:
         runs[TRUTH_VARIANT] = {'variant': 'one-off', 'one_off_duration_s': 0.0,
                                'initial_calibration': true_calibration}
+    with _VariantRunner(bag_path, calibration_params, params, jobs) as runner:
+        # These need no calibration session: they replay while it runs.
+        pending = {variant: runner.submit(variant, run) for variant, run in runs.items()}
+        # The calibration session: what the node learns in the first one_off_duration_s. A
+        # one-off calibration is made like that once and then applied frozen to the walk; a
+        # continuous calibrator starts from it (the file it saved last time) and keeps
+        # adapting.
+        session = replay_bag(bag_path, params=calibration_params, variant='one-off',
+                             one_off_duration_s=one_off_duration_s, keep_messages=False)
+        prior = {sensor: estimate for sensor, estimate in session.estimates.items()
+                 if estimate.accepted and estimate.model != 'identity'}
+        for variant, run in (('one-off', {'variant': 'one-off', 'one_off_duration_s': 0.0,
+                                          'initial_calibration': prior}),
+                             ('continuous', {'variant': 'continuous',
+                                             'initial_calibration': prior})):
+            pending[variant] = runner.submit(variant, run)
+        outcomes = {variant: runner.result(variant)
+                    for variant in (*VARIANTS, TRUTH_VARIANT) if variant in pending}
     variants = {}
-    for variant in runs:
-        # The track and the diagnostics are all it needs: no message objects.
-        result = replay_bag(bag_path, params=calibration_params, dead_reckoning=True,
-                            dead_reckoning_params=params, keep_messages=False,
-                            keep_diagnostics=True, **runs[variant])
-        if not result.track:
+    for variant, (track, estimates, history) in outcomes.items():
+        if not len(track):
             raise EvaluationError(f'{bag_path}: the {variant} replay gave no odometry')
-        track = np.array(result.track)
         t, positions = track[:, 0], track[:, 1:4]
         headings = np.array([_yaw_of_x_axis(*q) for q in track[:, 4:8].tolist()])
         if closed_loop:
@@ -175,8 +182,7 @@ def evaluate_bag(bag_path, mode='pdr', plots_dir=None, one_off_duration_s=60.0,
                                           headings, truth_headings)
         variants[variant] = VariantResult(
             variant=variant, t=t, positions=positions, headings=headings, metrics=metrics,
-            estimates=dict(result.estimates),
-            calibration_history=_calibration_history(result.diagnostics))
+            estimates=estimates, calibration_history=history)
     report = EvaluationReport(bag=str(bag_path), mode=mode, closed_loop=closed_loop,
                               variants=variants, true_calibration=true_calibration,
                               truth_t=truth_t if truth_t.size else None,
@@ -184,6 +190,69 @@ def evaluate_bag(bag_path, mode='pdr', plots_dir=None, one_off_duration_s=60.0,
     if plots_dir is not None:
         report.plots = write_plots(report, plots_dir)
     return report
+
+
+def replay_variant(bag_path, calibration_params, dead_reckoning_params, run):
+    """
+    Replay one variant with dead reckoning; return ``(track, estimates, history)``.
+
+    ``track`` is the (N, 8) array of ``ReplayResult.track``, ``history`` the calibration's
+    offsets over time from its diagnostics (``_calibration_history``).
+    """
+    result = replay_bag(bag_path, params=calibration_params, dead_reckoning=True,
+                        dead_reckoning_params=dead_reckoning_params, keep_messages=False,
+                        keep_diagnostics=True, **run)
+    return (np.array(result.track).reshape(-1, 8), dict(result.estimates),
+            _calibration_history(result.diagnostics))
+
+
+class _VariantRunner:
+    """Run ``replay_variant`` calls in a process pool, or here when that is not possible."""
+
+    def __init__(self, bag_path, calibration_params, dead_reckoning_params, jobs):
+        self._arguments = (str(bag_path), calibration_params, dead_reckoning_params)
+        if jobs is None:
+            jobs = len(os.sched_getaffinity(0)) if hasattr(os, 'sched_getaffinity') \
+                else (os.cpu_count() or 1)
+        self._pool = None
+        self._runs, self._futures, self._results = {}, {}, {}
+        if jobs > 1:
+            try:
+                # forkserver, not fork: the caller may hold middleware threads (the demo).
+                self._pool = ProcessPoolExecutor(
+                    max_workers=min(jobs, len(VARIANTS)),
+                    mp_context=multiprocessing.get_context('forkserver'))
+            except (OSError, ValueError):
+                self._pool = None
+
+    def submit(self, variant, run):
+        """Start the replay of ``variant`` (here and now without a pool)."""
+        self._runs[variant] = run
+        if self._pool is not None:
+            try:
+                self._futures[variant] = self._pool.submit(replay_variant, *self._arguments,
+                                                           run)
+                return
+            except (BrokenProcessPool, OSError, RuntimeError):
+                self._pool = None
+        self._results[variant] = replay_variant(*self._arguments, run)
+
+    def result(self, variant):
+        """Return ``replay_variant``'s result for ``variant``; a lost worker's is redone here."""
+        if variant not in self._results:
+            try:
+                self._results[variant] = self._futures[variant].result()
+            except BrokenProcessPool:
+                self._results[variant] = replay_variant(*self._arguments, self._runs[variant])
+        return self._results[variant]
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc_info):
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=exc_info[0] is not None)
+        return False
 
 
 def write_plots(report, plots_dir):
@@ -302,6 +371,9 @@ def add_arguments(parser):
     parser.add_argument('--params', metavar='YAML',
                         help='dead_reckoning_node parameters file (/**: ros__parameters:); '
                         'default: the package config/dead_reckoning.yaml')
+    parser.add_argument('--jobs', type=int, default=None, metavar='N',
+                        help='variants replayed at once, each in its own process (default: '
+                             'one per CPU; 1: one after the other)')
     parser.add_argument('--plots', metavar='DIR', help='write PNG plots into DIR')
     parser.add_argument('--json', metavar='OUT', help='write the report as JSON')
     parser.add_argument('--with-truth', action='store_true',
@@ -318,7 +390,7 @@ def run(args):
         report = evaluate_bag(args.bag, mode=args.mode, plots_dir=args.plots,
                               one_off_duration_s=args.one_off_duration,
                               closed_loop=args.closed_loop, dead_reckoning_params=params,
-                              with_truth=args.with_truth)
+                              with_truth=args.with_truth, jobs=args.jobs)
     except (EvaluationError, ReplayError, BagError, OSError, ValueError) as error:
         print(f'evaluate: {error}', file=sys.stderr)
         return 1
