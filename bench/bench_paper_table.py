@@ -59,7 +59,7 @@ def evaluate_one(job):
     with tempfile.TemporaryDirectory() as folder:
         bag = Path(folder) / 'walk'
         write_simulated_bag(recording, bag)
-        figures = _figures(evaluate_bag(bag, mode='pdr', with_truth=True,
+        figures = _figures(evaluate_bag(bag, mode='pdr', with_truth=True, jobs=None,
                                         calibration_params=calibration_params))
         known = []
         if known_step_length:
@@ -70,7 +70,7 @@ def evaluate_one(job):
                 params = dict(default_dead_reckoning_params())
                 params[name] = value
                 known.append(_figures(evaluate_bag(bag, mode='pdr', with_truth=True,
-                                                   dead_reckoning_params=params,
+                                                   jobs=None, dead_reckoning_params=params,
                                                    calibration_params=calibration_params)))
         else:
             known = [None, None]

@@ -296,7 +296,7 @@ def _report(args, bag_path, calibration_file, output, live, dead_reckoning_param
         print('\nreplaying the recording for the three variants ...', flush=True)
         try:
             report = evaluate_bag(bag_path, mode='pdr', plots_dir=output / 'plots',
-                                  dead_reckoning_params=dead_reckoning_params)
+                                  dead_reckoning_params=dead_reckoning_params, jobs=None)
             lines += ['```', report.format_table(), '```', '']
             lines += [f'- plot: {path}' for path in report.plots]
         except (EvaluationError, BagError) as error:

@@ -119,7 +119,7 @@ def read_ground_truth(bag_path):
 
 def evaluate_bag(bag_path, mode='pdr', plots_dir=None, one_off_duration_s=60.0,
                  closed_loop=False, dead_reckoning_params=None, calibration_params=None,
-                 with_truth=False, jobs=None):
+                 with_truth=False, jobs=1):
     """
     Run the variants on ``bag_path`` and return an EvaluationReport.
 
@@ -134,6 +134,8 @@ def evaluate_bag(bag_path, mode='pdr', plots_dir=None, one_off_duration_s=60.0,
     ``calibration_params`` the calibration node's. The variants replay in ``jobs``
     processes at once (None: one per CPU this process may use; 1: one after the other, in
     this process); each replay is deterministic, so the report is the same either way.
+    A pool's workers import the caller's ``__main__`` (multiprocessing's forkserver), so a
+    script that passes ``jobs`` other than 1 needs an ``if __name__ == '__main__':`` guard.
     Raise EvaluationError when the bag has no ground truth (and ``closed_loop`` is False)
     or gives no odometry.
     """
@@ -219,9 +221,11 @@ class _VariantRunner:
         if jobs > 1:
             try:
                 # forkserver, not fork: the caller may hold middleware threads (the demo).
-                self._pool = ProcessPoolExecutor(
-                    max_workers=min(jobs, len(VARIANTS)),
-                    mp_context=multiprocessing.get_context('forkserver'))
+                # The server imports the replay once; each worker forks from it ready.
+                context = multiprocessing.get_context('forkserver')
+                context.set_forkserver_preload([__name__])
+                self._pool = ProcessPoolExecutor(max_workers=min(jobs, len(VARIANTS)),
+                                                 mp_context=context)
             except (OSError, ValueError):
                 self._pool = None
 
