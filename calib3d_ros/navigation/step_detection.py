@@ -184,7 +184,7 @@ class StepDetector:
         length). Steps are detected on ``|a|`` either way.
         """
         accel = np.asarray(accel, dtype=float)
-        if not (math.isfinite(t) and np.all(np.isfinite(accel))):
+        if not math.isfinite(float(accel.sum()) + t):
             self.rejected_inputs += 1
             return None
         if self._t is not None and t <= self._t:

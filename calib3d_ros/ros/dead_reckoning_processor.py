@@ -32,6 +32,7 @@ NODE_KEYS = ('input_queue_depth',)
 # Used when the estimator has no velocity uncertainty of its own (PDR): about a tenth of
 # walking speed, 1-sigma.
 PDR_VELOCITY_VARIANCE = 0.15 ** 2
+_PDR_VELOCITY_COVARIANCE = np.eye(3) * PDR_VELOCITY_VARIANCE
 # Without IMU input for this long (s) the status is STALE, as the calibration node's.
 STALE_TIMEOUT_S = 2.0
 DIAGNOSTIC_NAME = 'calib3d: dead reckoning'
@@ -343,18 +344,26 @@ class DeadReckoningProcessor:
         if not math.isfinite(float(position.sum() + velocity_body.sum() + quaternion.sum()
                                    + position_cov.sum() + attitude_cov.sum())):
             return None
-        pose_cov = np.zeros((6, 6))
+        floats = np.zeros(85)
+        floats[0:3] = position
+        floats[3:7] = quaternion
+        # Finite already (the sum above): the covariance blocks go in as they are.
+        pose_cov = floats[7:43].reshape(6, 6)
         pose_cov[:3, :3] = position_cov
         pose_cov[3:, 3:] = attitude_cov
-        twist_cov = np.zeros((6, 6))
+        floats[43:46] = velocity_body
+        floats[46:49] = gyro
+        twist_cov = floats[49:85].reshape(6, 6)
         if self.config.mode == 'zupt':
             world_cov = dr.engine.velocity_covariance
             twist_cov[:3, :3] = matrix.T @ world_cov @ matrix
         else:
-            twist_cov[:3, :3] = np.eye(3) * PDR_VELOCITY_VARIANCE
-        twist_cov[3:, 3:] = gyro_cov if math.isfinite(float(gyro_cov.sum())) else 0.0
-        return np.concatenate((position, quaternion, _covariance_field(pose_cov),
-                               velocity_body, gyro, _covariance_field(twist_cov)))
+            twist_cov[:3, :3] = _PDR_VELOCITY_COVARIANCE
+        if math.isfinite(float(gyro_cov.sum())):
+            twist_cov[3:, 3:] = gyro_cov
+        if not math.isfinite(float(twist_cov.sum())):
+            twist_cov[~np.isfinite(twist_cov)] = 0.0
+        return floats
 
     def _odometry_message(self, stamp, floats):
         odom = Odometry()
@@ -400,9 +409,3 @@ class DeadReckoningProcessor:
         if len(self._path_poses) > self.path_max_poses:
             # Keep the start and thin the rest: a long walk stays a whole, coarser path.
             self._path_poses = self._path_poses[:1] + self._path_poses[1::2]
-
-
-def _covariance_field(matrix):
-    values = np.ascontiguousarray(np.asarray(matrix, dtype=float).reshape(36))
-    values[~np.isfinite(values)] = 0.0
-    return values
