@@ -57,8 +57,7 @@ def add_arguments(parser):
                         help='where the bag, calibration file, report and plots go')
     parser.add_argument('--dead-reckoning-params', metavar='DR.yaml',
                         help='dead_reckoning_node parameter file for the live node and the '
-                             'offline variants (default: the node defaults live, '
-                             'config/dead_reckoning.yaml offline)')
+                             'offline variants (default: config/dead_reckoning.yaml for both)')
     parser.add_argument('--skip-variants', action='store_true',
                         help='skip the offline three-variant position-error table')
 

@@ -452,10 +452,8 @@ def load_dead_reckoning_params(path):
     the nearest valid name, unreadable YAML a ReplayError, instead of failing minutes later
     (or, for YAML, with a traceback).
     """
-    from calib3d_ros.navigation.dead_reckoning import PARAMETERS
     from calib3d_ros.ros.bag_replay import check_parameter_names
-    from calib3d_ros.ros.dead_reckoning_processor import (
-        flatten_parameters, NODE_KEYS, OUTPUT_KEYS)
+    from calib3d_ros.ros.dead_reckoning_processor import flatten_parameters, PARAMETER_NAMES
     try:
         with open(path, encoding='utf-8') as stream:
             data = yaml.safe_load(stream) or {}
@@ -465,11 +463,10 @@ def load_dead_reckoning_params(path):
         raise ValueError(f'{path}: not valid YAML: {" ".join(str(error).split())}') from None
     if not isinstance(data, dict):
         raise ValueError(f'{path}: expected a mapping of node names to ros__parameters')
-    known = {spec.name for spec in PARAMETERS} | set(OUTPUT_KEYS) | set(NODE_KEYS)
     for name, value in data.items():
         if isinstance(value, dict) and isinstance(value.get('ros__parameters'), dict):
             params = value['ros__parameters']
-            check_parameter_names(path, name, flatten_parameters(params), known,
+            check_parameter_names(path, name, flatten_parameters(params), PARAMETER_NAMES,
                                   'dead_reckoning_node')
             return params
     raise ValueError(f'{path}: no ros__parameters block')

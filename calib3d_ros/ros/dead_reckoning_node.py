@@ -23,7 +23,8 @@ from sensor_msgs.msg import Imu, MagneticField
 
 PATH_PERIOD_S = 1.0
 # History of the best-effort input subscriptions. The stock sensor-data depth of 5 is 50 ms
-# at 100 Hz; with both cores of a 2-core machine taken it lost messages (README: Under load).
+# at 100 Hz; with both cores of a 2-core machine taken it lost hundreds a walk (README: The
+# live pipeline on a busy machine).
 DEFAULT_INPUT_QUEUE_DEPTH = 200
 # Settings that rebuild the estimator: changing them restarts the walk at the origin.
 RESTARTING = {spec.name for spec in PARAMETERS} | {'child_frame_id', 'frame_id'}

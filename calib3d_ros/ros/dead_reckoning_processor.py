@@ -29,6 +29,9 @@ DEFAULT_CHILD_FRAME_ID = 'base_link'
 OUTPUT_KEYS = ('frame_id', 'child_frame_id', 'path.min_distance', 'path.max_poses')
 # dead_reckoning_node's subscription settings: accepted in a parameter file, no effect here.
 NODE_KEYS = ('input_queue_depth',)
+# Every name a dead_reckoning_node parameter file may hold (evaluate checks files with it).
+PARAMETER_NAMES = frozenset({spec.name for spec in PARAMETERS} | set(OUTPUT_KEYS)
+                            | set(NODE_KEYS))
 # Used when the estimator has no velocity uncertainty of its own (PDR): about a tenth of
 # walking speed, 1-sigma.
 PDR_VELOCITY_VARIANCE = 0.15 ** 2
@@ -76,8 +79,7 @@ class DeadReckoningProcessor:
     def __init__(self, params=None):
         """Create the estimator from ``params`` (None = defaults)."""
         flat = flatten_parameters(params)
-        known = {spec.name for spec in PARAMETERS} | set(OUTPUT_KEYS) | set(NODE_KEYS)
-        unknown = sorted(set(flat) - known)
+        unknown = sorted(set(flat) - PARAMETER_NAMES)
         if unknown:
             raise DeadReckoningError('unknown dead-reckoning parameters: ' + ', '.join(unknown))
         for name in NODE_KEYS:
