@@ -378,3 +378,31 @@ def test_the_bias_correction_leaves_wide_coverage_and_spheres_alone():
                                  np.eye(3), 50.0, 0.25, rng).raw
     sphere = fit_calibration(cap, 'mag', model='sphere', bias_correction=True)
     assert sphere.accepted and 'bias_correction' not in sphere.extra
+
+
+def test_the_gain_an_offset_only_fit_leaves_out_is_in_its_reported_sigma():
+    # An accelerometer still in three poses with 1.5 % gain and cross-axis errors: the
+    # known-radius fit's offset moves by the gain error, far beyond the noise's 1-sigma;
+    # with the error's size given the reported 1-sigma covers it.
+    poses = np.array([[0.0, 0.0, 1.0], [-0.97, 0.2, 0.15], [0.56, -0.04, 0.83]])
+    poses /= np.linalg.norm(poses, axis=1, keepdims=True)
+    offset = np.array([-0.4, 0.05, 0.01])
+    plain, informed = [], []
+    for seed in range(16):
+        rng = np.random.default_rng(seed)
+        matrix = np.eye(3) + rng.normal(scale=0.015, size=(3, 3))
+        matrix = 0.5 * (matrix + matrix.T)
+        directions = np.repeat(poses, 30, axis=0)
+        raw = offset + np.linalg.solve(matrix, 9.80665 * directions.T).T \
+            + rng.normal(scale=0.015, size=directions.shape)
+        for ratios, sigma in ((plain, None), (informed, 0.02)):
+            estimate = fit_calibration(raw, 'accel', model='offset', field=9.80665,
+                                       soft_iron_sigma=sigma)
+            ratios.extend((estimate.offset - offset) / estimate.offset_stddev)
+        gated = fit_calibration(raw, 'accel', model='offset', field=9.80665,
+                                soft_iron_sigma=0.02, gates={'max_offset_stddev': 0.05})
+        # (Three poses may also fix no offset at all: three spheres that do not meet.)
+        assert not gated.accepted
+        assert gated.extra['gate'] in ('max_offset_stddev', 'max_rms_residual')
+    assert np.sqrt(np.mean(np.square(plain))) > 5.0
+    assert 0.3 < np.sqrt(np.mean(np.square(informed))) < 1.5

@@ -310,3 +310,62 @@ def test_a_fit_to_a_cap_is_bias_corrected_before_it_is_applied():
     along = {correct: abs(float((estimate.offset - OFFSET) @ axis))
              for correct, estimate in applied.items()}
     assert along[True] < 0.5 * along[False]
+
+
+def _accelerometer_on_poses(poses, seed, gain_sigma=0.015):
+    """Feed a hand-held accelerometer with a small gain / cross-axis error, 5 s a pose."""
+    rng = np.random.default_rng(seed)
+    gravity = 9.80665
+    offset = np.array([-0.4, 0.05, 0.01])
+    matrix = np.eye(3) + rng.normal(scale=gain_sigma, size=(3, 3))
+    matrix = 0.5 * (matrix + matrix.T)
+    calibrator = OnlineCalibrator(CalibratorConfig.default('accel'))
+    t = 0.0
+    for pose in poses:
+        pose = np.asarray(pose, dtype=float) / np.linalg.norm(pose)
+        for step in range(500):
+            # The hand wobbles by a degree or two: enough distinct samples for the window.
+            direction = pose + 0.01 * np.sin(0.03 * step + np.array([0.0, 2.0, 4.0]))
+            direction /= np.linalg.norm(direction)
+            raw = offset + np.linalg.solve(matrix, gravity * direction) \
+                + rng.normal(scale=0.015, size=3)
+            calibrator.add_sample(t, raw, gyro=rng.normal(scale=0.002, size=3))
+            calibrator.update(t)
+            t += 0.01
+        for _ in range(50):  # turned to the next pose
+            calibrator.add_sample(t, raw + rng.normal(scale=3.0, size=3),
+                                  gyro=rng.normal(scale=1.0, size=3))
+            t += 0.01
+    return calibrator, offset, t
+
+
+# Face up, on its side, tilted: none of them has much of y, as on the magnetic-disturbance
+# bag, where an offset-only fit to such poses was applied 1.4 m/s^2 off.
+_FEW_POSES = ([0.0, 0.0, 1.0], [-0.97, 0.2, 0.15], [0.56, -0.04, 0.83])
+
+
+@pytest.mark.parametrize('seed', range(4))
+def test_an_accelerometer_on_a_few_poses_applies_no_offset_beyond_its_sigma(seed):
+    calibrator, offset, t = _accelerometer_on_poses(_FEW_POSES, seed)
+    # The three poses together do not fix y: that fit is refused, not applied.
+    candidate = calibrator.candidate
+    assert candidate.extra['gate'] == 'max_offset_stddev'
+    assert candidate.reason.startswith('offset not fixed yet: 1-sigma y')
+    status = calibrator.status(t)
+    assert status.level == 'WARN' and 'offset not fixed yet' in status.message
+    # What a single wobbling pose gave on the way may be applied: within its 1-sigma,
+    # and that 1-sigma within the gate.
+    estimate = calibrator.estimate
+    if estimate.model != 'identity':
+        assert np.all(np.abs(estimate.offset - offset) < 2.5 * estimate.offset_stddev)
+        assert np.max(estimate.offset_stddev) <= 0.05 * 9.80665
+
+
+def test_an_accelerometer_on_six_poses_is_applied_within_its_sigma():
+    poses = ([0, 0, 1], [0, 0, -1], [1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0])
+    calibrator, offset, _ = _accelerometer_on_poses(poses, 3)
+    estimate = calibrator.estimate
+    assert estimate.accepted and estimate.model != 'identity'
+    error = np.abs(estimate.offset - offset)
+    assert np.all(error < 0.05)
+    assert np.all(error < 3.0 * estimate.offset_stddev)

@@ -35,13 +35,15 @@ class CalibratorConfig:
     field beyond which a sample counts as disturbed; a disturbance that stays consistent
     for ``relearn_after_s`` triggers a refit on the samples since it began (a bias step).
     ``static_*`` gate the accelerometer (and the gyro bias) on quasi-static samples.
-    ``max_rms_residual`` (relative to the field) and ``max_offset_ratio`` (offset / field)
-    are acceptance gates; 0 disables them. ``planar_inclination`` (rad, positive down, the
+    ``max_rms_residual`` (relative to the field), ``max_offset_ratio`` (offset / field)
+    and ``max_offset_stddev`` (the largest offset 1-sigma / field) are acceptance gates; 0
+    disables them. ``planar_inclination`` (rad, positive down, the
     dead reckoning's ``filter.planar_mag_inclination``) with its 1-sigma
     ``planar_inclination_sigma`` is a prior on the tilt leakage of a 2D compass fit (mag
     only; 0 = the leakage from the data alone, which a fit of a few dozen samples with little
     sway gets wrong, even its sign). ``soft_iron_sigma`` is the soft iron a sphere or axis
-    fit leaves out (ellipsoid_fit.fit_calibration), taken into its reported uncertainty.
+    fit leaves out (ellipsoid_fit.fit_calibration), taken into its reported uncertainty;
+    for an accelerometer, the scale and cross-axis error an offset-only fit leaves out.
     ``bias_correction`` takes the noise-induced bias out of an axis or full ellipsoid fit to
     part of the sphere before it is applied (ellipsoid_fit.bias_corrected).
     """
@@ -55,6 +57,7 @@ class CalibratorConfig:
     min_coverage: float = 0.1
     max_rms_residual: float = 0.03
     max_offset_ratio: float = 4.0
+    max_offset_stddev: float = 0.0
     disturbance_tolerance: float = 0.15
     min_separation: float = 0.02
     refresh_age_s: float = 60.0
@@ -96,6 +99,13 @@ class CalibratorConfig:
                        known_field=STANDARD_GRAVITY, min_samples=20, min_coverage=0.0,
                        max_rms_residual=0.02, max_offset_ratio=0.2,
                        disturbance_tolerance=0.1,
+                       # An offset-only fit to three or four orientations put its offset
+                       # 1.4 m/s^2 (8 deg of tilt) off, 15 times its noise-only 1-sigma: a
+                       # 1-2 % gain error leaks into it (README, "The accelerometer's offset
+                       # on a few orientations"). 2 %: within the MMA7260's +-7.5 % and the
+                       # LSM303DLH units simulated; such a fit is applied once its offset
+                       # is known to 5 % of gravity (2.9 deg of tilt) on every axis.
+                       soft_iron_sigma=0.02, max_offset_stddev=0.05,
                        min_separation=0.003, min_new_samples=3, relearn_after_s=30.0,
                        display_unit='m/s^2', display_scale=1.0)
         if sensor == 'mag':
@@ -142,6 +152,8 @@ class CalibratorConfig:
                f'min_coverage must be within 0..1, not {self.min_coverage}')
         _check(self.max_offset_ratio >= 0.0,
                f'max_offset_ratio must be >= 0 (0 = no gate), not {self.max_offset_ratio}')
+        _check(self.max_offset_stddev >= 0.0,
+               f'max_offset_stddev must be >= 0 (0 = no gate), not {self.max_offset_stddev}')
         _check(self.max_rms_residual >= 0.0,
                f'max_rms_residual must be >= 0, not {self.max_rms_residual}')
         _check(self.sensor == 'gyro' or 0.0 < self.disturbance_tolerance < 1.0,

@@ -69,6 +69,7 @@ DEFAULT_GATES = {
     'max_offset_ratio': None,     # |offset| / fitted radius (None: raw counts may sit
                                   # on an ADC mid-scale far larger than the field)
     'max_matrix_ratio': 3.0,      # largest / smallest principal gain of the matrix
+    'max_offset_stddev': None,    # largest offset 1-sigma / fitted radius (None: no gate)
     'field_range': None,          # (low, high) bounds of the fitted radius, input units
 }
 
@@ -1876,16 +1877,24 @@ def _unmodelled_shape_covariance(columns, model, parameters, sigma):
     _, jacobian, _ = richest.residual_and_jacobian(
         columns, richest.pack(centre, shape_matrix / radius))
     # The richest model's parameters: c, R, then its shapes, whose leading ones are the
-    # simpler model's. A known radius (the offset model) is no parameter and no source.
-    own = list(range(dim)) if model.fixed_radius is not None else list(
-        range(dim + 1 + own_shapes))
-    left_out = list(range(dim + 1 + own_shapes, richest.size))
+    # simpler model's. A known radius (the offset model) is the known field seen through
+    # the sensor's own gain, which is as uncertain as its shape: R is a source too, its
+    # 1-sigma that relative gain error times R. (On three or four orientations of an
+    # accelerometer, the offset a gain error of 1-2 % moves is 10-15 times the 1-sigma
+    # of the noise alone: README, "The accelerometer's offset on a few orientations".)
+    fixed = model.fixed_radius is not None
+    own = list(range(dim)) if fixed else list(range(dim + 1 + own_shapes))
+    left_out = ([dim] if fixed else []) + list(range(dim + 1 + own_shapes, richest.size))
+    source_sigma = np.full(len(left_out), sigma)
+    if fixed:
+        source_sigma[0] = sigma * radius
     information = _gram(jacobian)
     try:
         alias = _solve(information[np.ix_(own, own)], information[np.ix_(own, left_out)])
     except np.linalg.LinAlgError:
         return None
-    return sigma ** 2 * (alias @ alias.T)
+    alias = alias * source_sigma
+    return alias @ alias.T
 
 
 def _lack_of_fit(starts, model, parameters, full_parameters=None):
@@ -2044,7 +2053,8 @@ def _finish(result, sensor, dim, field, centre_shift, scale, count, gates, extra
     # its gate is taken against the whole field, as a 3D magnetometer's is.
     total_ratio = math.hypot(1.0, parameters[-1]) if model.leakage else 1.0
     reason, gate = _check_gates(gates, inlier_count, count, model.size, coverage,
-                                relative_rms, offset, radius, gain_ratio, hint, total_ratio)
+                                relative_rms, offset, radius, gain_ratio, hint, total_ratio,
+                                offset_stddev)
     if singular and regulariser is None:
         reason = (f'the {model.name} model is not identifiable from these samples '
                   '(singular covariance)')
@@ -2106,13 +2116,14 @@ def _symmetrise(matrix):
 
 
 def _check_gates(gates, inlier_count, count, parameter_count, coverage, relative_rms,
-                 offset, radius, matrix_ratio, hint, total_ratio=1.0):
+                 offset, radius, matrix_ratio, hint, total_ratio=1.0, offset_stddev=None):
     """
     Return (reason, gate name) of the first failed gate, or ('', '') when all pass.
 
     ``matrix_ratio`` is the largest over the smallest principal gain of the raw matrix.
     ``total_ratio`` is the whole field over the fitted radius (a tilt-compensated planar
     fit's radius is the horizontal field): the residual gate is taken against the whole.
+    ``offset_stddev`` is the offset's 1-sigma per axis (for ``max_offset_stddev``).
     """
     min_samples = gates['min_samples'] or max(10, 4 * parameter_count)
     if inlier_count < min_samples:
@@ -2137,6 +2148,15 @@ def _check_gates(gates, inlier_count, count, parameter_count, coverage, relative
         low, high = gates['field_range']
         if not low <= radius <= high:
             return (f'field {radius:.4g} outside {low:.4g}..{high:.4g}', 'field_range')
+    limit = gates.get('max_offset_stddev')
+    if limit is not None and offset_stddev is not None:
+        # Not a bad fit: samples from too few orientations to fix the offset in every
+        # direction (with the model error in its 1-sigma), which more orientations cure.
+        worst = int(np.argmax(offset_stddev))
+        if not offset_stddev[worst] <= limit * radius:
+            return (f'offset not fixed yet: 1-sigma {"xyz"[worst]} '
+                    f'{offset_stddev[worst]:.3g} > {limit * radius:.3g} ({limit:.0%} of the '
+                    'field)' + (f', {hint}' if hint else ''), 'max_offset_stddev')
     return '', ''
 
 

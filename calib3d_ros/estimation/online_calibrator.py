@@ -63,7 +63,7 @@ _CLEAR_BELOW = 0.1
 # quarter of the field leaves the tolerance in only some orientations, and ending the
 # episode whenever the board faces the others let the new offset leak into the window.
 _SPREAD_FRACTION = 0.5
-_COLLECTING_GATES = ('min_samples', 'min_coverage', 'degenerate')
+_COLLECTING_GATES = ('min_samples', 'min_coverage', 'degenerate', 'max_offset_stddev')
 # Rotation hints remembered per cell mask (a mask is 80 bytes).
 _HINT_CACHE_SIZE = 256
 # 1-sigma of the soft-iron shape around the applied calibration in a band (regularised)
@@ -515,7 +515,8 @@ class OnlineCalibrator:
         return {'min_samples': self.config.min_samples,
                 'min_coverage': self.config.min_coverage,
                 'max_rms_residual': self.config.max_rms_residual or None,
-                'max_offset_ratio': self.config.max_offset_ratio or None}
+                'max_offset_ratio': self.config.max_offset_ratio or None,
+                'max_offset_stddev': self.config.max_offset_stddev or None}
 
     def _bias_corrected(self, candidate, samples, t):
         if not (self.config.bias_correction and bias_correction_applies(candidate)):

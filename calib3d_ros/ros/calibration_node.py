@@ -46,6 +46,10 @@ SENSOR_PARAMETERS = {
     'min_coverage': ('fraction 0..1 of directions that must be covered to accept a fit',
                      (0.0, 1.0)),
     'max_rms_residual': ('largest RMS residual / field of an accepted fit', (0.0, FLOAT_MAX)),
+    'max_offset_stddev': ('largest offset 1-sigma / field of an applied fit, on any axis '
+                          '(model error included, see soft_iron_sigma); a fit above it is '
+                          'not applied and the sensor keeps collecting; 0.0 = no gate',
+                          (0.0, FLOAT_MAX)),
     'disturbance_tolerance': ('relative field deviation flagged as a disturbance '
                               '(magnet, steel, motion)', (0.0, FLOAT_MAX)),
     'saturation': ('per-axis reading at which the chip clips (same unit as the topic); '
@@ -59,8 +63,10 @@ SENSOR_PARAMETERS = {
     'bias_correction': ('take the noise-induced bias out of an axis or full ellipsoid fitted '
                         'to part of the sphere before applying it (a parametric bootstrap '
                         'of two levels of 8 refits)', None),
-    'soft_iron_sigma': ('soft iron (per gain ratio or coupling) a sphere or axis fit leaves '
-                        'out, taken into its reported uncertainty; 0.0 = none', (0.0, 1.0)),
+    'soft_iron_sigma': ('shape error (per gain ratio or coupling; mag: soft iron, accel: '
+                        'scale and cross-axis, and the gain of an offset-only fit) a simpler '
+                        'fit leaves out, taken into its reported uncertainty; 0.0 = none',
+                        (0.0, 1.0)),
 }
 NODE_PARAMETERS = {
     'calibration_file': ('calibration YAML loaded at start and saved atomically; empty: '
