@@ -100,6 +100,20 @@ def test_collecting_rejects_and_controls():
         GyroCalibrator(CalibratorConfig.default('mag'))
 
 
+def test_too_little_motion_and_no_rest_is_collecting_not_an_error():
+    # A wrist that never rests and has turned for a few seconds only: nothing is wrong with
+    # the data, there is not enough of it. The status is WARN with what is missing.
+    t, gyro, _, mag = _motion(6.0, 0.0, 3)
+    calibrator = _run(t, gyro, None, mag)
+    assert calibrator.estimate.model == 'identity'
+    assert calibrator.candidate is not None and not calibrator.candidate.accepted
+    assert calibrator.state == 'collecting'
+    status = calibrator.status(t[-1])
+    assert status.level == 'WARN'
+    assert status.message.startswith('collecting: 0.0 s at rest')
+    assert 'motion does not determine the scale yet' in status.message
+
+
 HIP_FIELD = 49.5e-6 * np.array([np.cos(np.radians(68.0)), 0.0, -np.sin(np.radians(68.0))])
 HIP_BIAS = np.array([0.02, -0.03, 0.015])
 HIP_Z_SCALE = 0.978

@@ -68,6 +68,8 @@ _MIN_MAG_ROWS = 10
 # Rows integrated with a bias further than this from the current one are dropped; the
 # integration point moves only when the estimate moved by a quarter of it.
 _MAX_LINEARISATION_ERROR = 0.02  # rad/s
+# The gate of a solve refused for too little data so far (state 'collecting').
+_COLLECTING_GATE = 'collecting'
 _MAX_MOTION_BIAS_STD = 0.01      # rad/s: without rest, apply the mag-motion bias below this
 _MAG_WINDOW_S = 60.0
 _MAG_NOISE = 0.005               # per-axis 1-sigma of a mag sample, relative to |m|
@@ -278,7 +280,11 @@ class GyroCalibrator:
         """Return one of 'collecting', 'converged', 'rejected', 'frozen'."""
         if self._frozen:
             return 'frozen'
-        if self._candidate is not None and not self._candidate.accepted:
+        candidate = self._candidate
+        if candidate is not None and not candidate.accepted:
+            if candidate.extra.get('gate') == _COLLECTING_GATE \
+                    and self._estimate.model == 'identity':
+                return 'collecting'
             return 'rejected'
         if self._estimate.model != 'identity':
             return 'converged'
@@ -328,7 +334,8 @@ class GyroCalibrator:
         elif state == 'collecting':
             level = 'WARN'
             message = (f'collecting: {rest_s:.1f} s at rest, {len(self._rows)} motion '
-                       'intervals; hold still for a second or turn the sensor')
+                       'intervals; ' + (self._candidate.reason if self._candidate is not None
+                                        else 'hold still for a second or turn the sensor'))
         else:
             level = 'OK'
             message = 'converged: ' + (estimate.reason or 'bias from rest')
@@ -732,7 +739,7 @@ class GyroCalibrator:
             rest_info[:3, 3:] = rest_info[3:, :3] = np.diag(np.sum(-means / variances, axis=0))
             rest_info[3:, 3:] = np.eye(3) * float(np.sum(1.0 / variances))
         if not self._rows and not self._rest:
-            return self._rejected('no rest and no motion data yet')
+            return self._not_yet('no rest and no motion data yet')
         current_scale = np.diag(self._estimate.matrix).copy()
         information = rest_info + self._motion_info
         rhs = rest_rhs + self._motion_rhs
@@ -763,7 +770,7 @@ class GyroCalibrator:
                 if np.linalg.eigvalsh(mag_info)[0] > 1.0 / _MAX_LINEARISATION_ERROR ** 2:
                     # Not good enough to apply, but a better point to integrate around.
                     self._update_mag_offset(np.linalg.solve(mag_info, mag_rhs))
-                return self._rejected(
+                return self._not_yet(
                     'motion does not determine the scale yet (1-sigma '
                     f'{np.max(scale_std):.1%}) nor the bias, and no rest seen: hold still '
                     'for a second')
@@ -860,10 +867,14 @@ class GyroCalibrator:
         new_scale[axis] = estimate
         return new_scale, axis, sigma, total
 
-    def _rejected(self, reason):
+    def _rejected(self, reason, gate=None):
         return CalibrationEstimate(sensor='gyro', model='identity', offset=np.zeros(3),
                                    matrix=np.eye(3), field=0.0, status='rejected',
-                                   reason=reason)
+                                   reason=reason, extra={'gate': gate} if gate else {})
+
+    def _not_yet(self, reason):
+        # Too little data, not bad data: the status says collecting (WARN), not ERROR.
+        return self._rejected(reason, gate=_COLLECTING_GATE)
 
 
 def _norm(vector):
