@@ -52,7 +52,12 @@ def _vector(text):
 
 
 def applied_offsets(result):
-    """Return [(t, offset, offset 1-sigma)] of the accelerometer, one per status second."""
+    """
+    Return [(t, offset, offset 1-sigma, source)] of the accelerometer, one per second.
+
+    ``source`` is 'levelling' while the turn-axis levelling's offset is applied (a hip
+    walk's accelerometer, offset only, from the gyro's turn axis), else 'fit'.
+    """
     series = []
     for array in result.diagnostics:
         t = array.header.stamp.sec + 1e-9 * array.header.stamp.nanosec
@@ -60,25 +65,27 @@ def applied_offsets(result):
             if status.name != 'calib3d: accel':
                 continue
             values = {item.key: item.value for item in status.values}
+            source = 'levelling' if 'levelled' in status.message else 'fit'
             if values.get('model', 'identity') == 'identity':
-                series.append((t, None, None))
+                series.append((t, None, None, None))
             else:
                 series.append((t, _vector(values['offset']),
-                               _vector(values['offset_stddev'])))
+                               _vector(values['offset_stddev']), source))
     return series
 
 
 def summarise(series, truth):
-    """Return (share applied, largest error, median error of the 2nd half, RMS err/sigma)."""
-    applied = [(t, offset, sigma) for t, offset, sigma in series if offset is not None]
-    if not applied:
-        return 0.0, float('nan'), float(np.linalg.norm(truth)), float('nan')
-    errors = [float(np.linalg.norm(offset - truth)) for _, offset, _ in applied]
-    ratios = np.concatenate([(offset - truth) / sigma for _, offset, sigma in applied])
+    """Return (share applied, sources, largest error, late median error, RMS err/sigma)."""
+    applied = [item for item in series if item[1] is not None]
     half = series[len(series) // 2:]
     late = [float(np.linalg.norm((offset if offset is not None else 0.0) - truth))
-            for _, offset, _ in half]
-    return (len(applied) / len(series), max(errors), float(np.median(late)),
+            for _, offset, _, _ in half]
+    if not applied:
+        return 0.0, '-', float('nan'), float(np.median(late)), float('nan')
+    errors = [float(np.linalg.norm(offset - truth)) for _, offset, _, _ in applied]
+    ratios = np.concatenate([(offset - truth) / sigma for _, offset, sigma, _ in applied])
+    sources = ', '.join(sorted({source for _, _, _, source in applied}))
+    return (len(applied) / len(series), sources, max(errors), float(np.median(late)),
             float(np.sqrt(np.mean(np.square(ratios)))))
 
 
@@ -93,10 +100,10 @@ def main():
         for label, params in CASES:
             result = replay_bag(bag, None, params=params, keep_messages=False,
                                 keep_diagnostics=True)
-            share, largest, late, ratio = summarise(applied_offsets(result), truth)
-            rows.append((bag.name, label, share, largest, late, ratio,
+            share, sources, largest, late, ratio = summarise(applied_offsets(result), truth)
+            rows.append((bag.name, label, share, sources, largest, late, ratio,
                          float(np.linalg.norm(truth))))
-            print(f'{bag.name:24s} {label:48s} applied {share:4.0%} largest '
+            print(f'{bag.name:24s} {label:48s} applied {share:4.0%} ({sources}) largest '
                   f'{largest:.3f} late {late:.3f} err/sigma {ratio:.2f}', flush=True)
     lines = [
         '# The applied accelerometer offset against the truth', '',
@@ -105,15 +112,18 @@ def main():
         '`python bench/bench_accel_offset.py`; every simulated bag in `bags/`, replayed '
         "through the calibration node's code. Errors in m/s^2 (|applied - true offset|; "
         'identity counts as offset 0).', '',
-        '| bag | calibration node | offset applied, share of the seconds | largest error '
-        'while applied | median error, second half | RMS error / 1-sigma while applied | '
-        '|true offset| |',
-        '|---|---|---|---|---|---|---|']
-    for name, label, share, largest, late, ratio, size in rows:
-        lines.append(f'| {name} | {label} | {share:.0%} | {largest:.3f} | {late:.3f} | '
-                     f'{ratio:.2f} | {size:.3f} |')
+        '| bag | calibration node | offset applied, share of the seconds | from | largest '
+        'error while applied | median error, second half | RMS error / 1-sigma while '
+        'applied | |true offset| |',
+        '|---|---|---|---|---|---|---|---|']
+    for name, label, share, sources, largest, late, ratio, size in rows:
+        lines.append(f'| {name} | {label} | {share:.0%} | {sources} | {largest:.3f} | '
+                     f'{late:.3f} | {ratio:.2f} | {size:.3f} |')
     lines += ['', 'An error / 1-sigma RMS near 1 is an honest 1-sigma; far above 1, the node '
-              'applied an offset it believed far better known than it was.', '']
+              'applied an offset it believed far better known than it was. "levelling": the '
+              "hip walks' turn-axis levelling (offset only, from the gyro's turn axis), "
+              'which sets the offset across the vertical and leaves its vertical part, '
+              'which a hip walk cannot see; a fit of its own is refused there.', '']
     RESULTS.write_text('\n'.join(lines))
     print(f'wrote {RESULTS}')
 
