@@ -180,3 +180,51 @@ def test_turn_scale_needs_full_turns_and_a_calibrated_compass():
     raw = field @ np.diag([1.04, 0.97, 1.01]) + [15e-6, -20e-6, 10e-6]
     estimate = _run(t, gyro, accel, raw).estimate
     assert 'scale kept' in estimate.reason and estimate.matrix[2, 2] == 1.0
+
+
+def test_a_slow_turn_taken_for_rest_is_no_bias_step():
+    # A still board, then seconds of a slow turn (0.6 deg/s, as on full_rotations) whose
+    # noise is a little up: the rest detector takes them for rest. Their mean is 0.011
+    # rad/s off the bias, 15 of its white-noise 1-sigma: without the motion in its 1-sigma
+    # it looked like a bias step, and the calibrator dropped the good rest before it.
+    rng = np.random.default_rng(5)
+    calibrator = GyroCalibrator(CalibratorConfig.default('gyro'))
+    t = 0.0
+    for _ in range(600):
+        calibrator.add_sample(t, BIAS + rng.normal(scale=0.009, size=3))
+        calibrator.update(t)
+        t += DT
+    still = calibrator.estimate.offset.copy()
+
+    def feed(count, rate, noise):
+        nonlocal t
+        for _ in range(count):
+            calibrator.add_sample(t, BIAS + rate + rng.normal(scale=noise, size=3))
+            calibrator.update(t)
+            t += DT
+
+    moving = np.array([0.8, -0.6, 0.5])
+    feed(100, moving, 0.05)
+    feed(300, np.array([0.0, 0.011, 0.0]), 0.013)
+    feed(150, moving, 0.05)
+    estimate = calibrator.estimate
+    assert np.all(np.abs(still - BIAS) < 0.0015)
+    assert np.all(np.abs(estimate.offset - BIAS) < 3.0 * estimate.offset_stddev)
+    assert abs(estimate.offset[1] - BIAS[1]) < 0.002
+
+
+def test_a_gyro_whose_output_never_varies_is_no_crash():
+    # A stuck chip or a synthetic stream: the rest's spread is zero. The solve used to give
+    # non-finite values, and CalibrationEstimate raised out of the replay.
+    calibrator = GyroCalibrator(CalibratorConfig.default('gyro'))
+    up, field = np.array([0.0, 0.0, 9.80665]), np.array([2e-5, -1e-5, 4e-5])
+    t = 10.0
+    for k in range(400):
+        calibrator.add_sample(t, BIAS, accel_calibrated=up,
+                              mag_calibrated=field if k % 10 == 5 else None)
+        calibrator.update(t)
+        t += DT
+    estimate = calibrator.estimate
+    assert np.all(np.isfinite(estimate.offset)) and np.all(np.isfinite(estimate.matrix))
+    if estimate.model != 'identity':
+        assert np.allclose(estimate.offset, BIAS)

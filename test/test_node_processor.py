@@ -552,3 +552,38 @@ def test_hip_worn_2d_compass_calibrates_with_its_tilt():
     # and is refused for its residual; with it, within the accelerometer's tilt error.
     assert np.linalg.norm(estimate.offset - truth.offset) < 1.2e-6
     assert estimate.extra['inclination_deg'] == pytest.approx(68.0, abs=5.0)
+
+
+def test_the_gyro_learns_from_no_disturbed_magnetometer():
+    # A field a magnet bends does not turn with the body: while the magnetometer's
+    # calibrator sees a disturbance, the gyro's samples come without the field.
+    processor = CalibrationProcessor({'calibration_file': ''})
+    seen = []
+    gyro_calibrator = processor.channels['gyro'].calibrator
+    original = gyro_calibrator.add_sample
+
+    def recording(t, raw, accel_calibrated=None, mag_calibrated=None):
+        seen.append(mag_calibrated is not None)
+        return original(t, raw, accel_calibrated=accel_calibrated,
+                        mag_calibrated=mag_calibrated)
+
+    def feed(start):
+        for k in range(100):
+            t = start + 0.01 * k
+            processor.calibrate_imu(t, 'imu_link', np.array([0.0, 0.0, 9.80665]),
+                                    np.array([0.02, -0.01, 0.03]), np.eye(3) * 1e-4,
+                                    np.eye(3) * 4e-6)
+            if k % 10 == 5:
+                processor.calibrate_mag(t + 0.001, 'imu_link', np.array([2e-5, -1e-5, 4e-5]),
+                                        np.eye(3) * 1e-14)
+        processor.flush()
+
+    gyro_calibrator.add_sample = recording
+    feed(10.0)
+    assert any(seen[20:])
+    mag_calibrator = processor.channels['mag'].calibrator
+    mag_calibrator._episode_start_t = 11.0
+    assert mag_calibrator.disturbed_now
+    seen.clear()
+    feed(11.0)
+    assert len(seen) == 100 and not any(seen)

@@ -58,6 +58,17 @@ _REST_MAX_MAG_TURN = 0.01        # rad/s, relative field change per second
 _BIAS_DRIFT_PER_S = 2e-5         # rad/s per second of age (~0.07 deg/s per minute)
 _REST_MAX_AGE_S = 600.0
 _BIAS_STEP_SIGMA = 5.0           # newest rest this many sigma from the rest: a step, relearn
+# A rest segment whose spread exceeds the quietest one by more than this factor was not
+# still: a slow turn (0.5 deg/s about the field passes the magnetometer's check) or sway.
+# Its excess is motion, which a mean over a second does not average out, so the excess
+# deviation itself goes into the 1-sigma of its mean. On full_rotations two such segments
+# (true rates 0.009-0.011 rad/s, spread 1.7-1.8x the quietest) had each looked like a bias
+# step of 7 sigma, and the calibrator threw away every good rest before them.
+_REST_SPREAD_SLACK = 1.3
+# A rest spread is taken as at least this (rad/s, far below any MEMS gyro's noise): a gyro
+# whose output does not vary at all (stuck, or a synthetic stream) otherwise gets a rest
+# weight of 1e20 and a solve without finite values.
+_MIN_REST_SPREAD = 1e-4
 # Bias from the magnetometer in motion, scale kept: the raw field is preintegrated over
 # ~1 s intervals with its hard-iron offset estimated jointly (the offset does not rotate
 # with the body), so an uncalibrated magnetometer still serves. Its soft iron (up to ~8 %
@@ -127,6 +138,8 @@ class GyroCalibrator:
         self._motion_info = np.zeros((6, 6))
         self._motion_rhs = np.zeros(6)
         self._rest = deque(maxlen=50)
+        # The lowest spread of a rest segment so far: the gyro's own noise, nearly.
+        self._quietest_spread = None
         # The per-sample state (rest sums, intervals, the mag preintegration) is kept in
         # Python floats: numpy costs ~1 us per operation on a 3-vector, and add_sample runs
         # for every IMU sample.
@@ -419,6 +432,8 @@ class GyroCalibrator:
             spread = max(self._rest_sq / self._rest_count - float(mean @ mean), 0.0) / 3.0
             self._rest.append((mean, math.sqrt(spread), self._rest_count, duration,
                                self._last_t))
+            if self._quietest_spread is None or math.sqrt(spread) < self._quietest_spread:
+                self._quietest_spread = math.sqrt(spread)
             self._new_rows += 1
         if not force or duration >= _MIN_REST_S:
             self._rest_start = None if not force else self._last_t
@@ -441,9 +456,17 @@ class GyroCalibrator:
         rates = []
         for mean, spread, count, duration, end_t in self._rest:
             age = max(t - end_t, 0.0)
-            sigma = math.sqrt(max(spread, 1e-9) ** 2 / count + (drift * age) ** 2)
+            sigma = math.sqrt(self._rest_mean_variance(spread, count) + (drift * age) ** 2)
             rates.append((mean, sigma, count, duration))
         return rates
+
+    def _rest_mean_variance(self, spread, count):
+        """Return the variance of a rest segment's mean: its noise, and motion beyond it."""
+        variance = max(spread, _MIN_REST_SPREAD) ** 2 / count
+        quietest = self._quietest_spread
+        if quietest is not None:
+            variance += max(spread * spread - (_REST_SPREAD_SLACK * quietest) ** 2, 0.0)
+        return variance
 
     def _observed_drift_rate(self):
         """
@@ -462,7 +485,8 @@ class GyroCalibrator:
             return _BIAS_DRIFT_PER_S
         mean_a, spread_a, count_a, _, end_a = earlier[-1]
         elapsed = end_b - end_a
-        noise = 2.0 * math.sqrt(spread_a ** 2 / count_a + spread_b ** 2 / count_b)
+        noise = 2.0 * math.sqrt(self._rest_mean_variance(spread_a, count_a)
+                                + self._rest_mean_variance(spread_b, count_b))
         excess = max(float(np.max(np.abs(mean_b - mean_a))) - noise, 0.0)
         return max(_BIAS_DRIFT_PER_S, excess / elapsed)
 
@@ -799,6 +823,9 @@ class GyroCalibrator:
             else:
                 reason = f'bias from {source}, scale kept' + (
                     f' (motion scale 1-sigma {np.max(scale_std):.1%})' if self._rows else '')
+        if not (np.isfinite(bias).all() and np.isfinite(scale).all()):
+            # (A gyro whose output never varies gave this: a stuck chip, a synthetic stream.)
+            return self._rejected('the solve gave no finite bias or scale')
         bias_std = np.sqrt(np.clip(np.diag(bias_cov), 0.0, np.inf))
         axes = self._axes[:self._axes_count]
         coverage = coverage_fraction(np.vstack([axes, -axes])) if self._axes_count else 0.0

@@ -327,6 +327,11 @@ class OnlineCalibrator:
         return self._window.samples
 
     @property
+    def disturbed_now(self):
+        """Return True while calibrated magnitudes are off the field (a disturbance)."""
+        return self._episode_start_t is not None or self._disturbed_level > _DISTURBED_ABOVE
+
+    @property
     def state(self):
         """Return one of 'collecting', 'converged', 'disturbed', 'rejected', 'frozen'."""
         if self._frozen:
