@@ -1,4 +1,5 @@
 """Gyro calibration: bias at rest, bias and scale from world-fixed vectors in motion."""
+from calib3d_ros.estimation import gyro_calibration
 from calib3d_ros.estimation.calibration_model import CalibrationEstimate
 from calib3d_ros.estimation.online_calibrator import CalibratorConfig, GyroCalibrator
 from calib3d_ros.estimation.synthetic_samples import EARTH_FIELD_DIRECTION
@@ -228,3 +229,25 @@ def test_a_gyro_whose_output_never_varies_is_no_crash():
     assert np.all(np.isfinite(estimate.offset)) and np.all(np.isfinite(estimate.matrix))
     if estimate.model != 'identity':
         assert np.allclose(estimate.offset, BIAS)
+
+
+def test_the_drift_since_a_stop_is_not_divided_by_its_segments():
+    # Five 1 s segments of one stop drifted alike since: the bias 1-sigma a minute later
+    # holds the whole drift allowance, not a fifth of its variance.
+    rng = np.random.default_rng(6)
+    calibrator = GyroCalibrator(CalibratorConfig.default('gyro'))
+    t = 0.0
+    for _ in range(600):
+        calibrator.add_sample(t, BIAS + rng.normal(scale=0.009, size=3))
+        calibrator.update(t)
+        t += DT
+    rests = calibrator.estimate.extra['rest_segments']
+    for k in range(6000):
+        rate = np.array([0.8 * np.sin(0.01 * k), -0.6, 0.5 * np.cos(0.02 * k)])
+        calibrator.add_sample(t, BIAS + rate + rng.normal(scale=0.05, size=3))
+        calibrator.update(t)
+        t += DT
+    estimate = calibrator.estimate
+    assert rests >= 4 and estimate.extra['rest_segments'] == rests
+    allowance = gyro_calibration._BIAS_DRIFT_PER_S * 60.0
+    assert np.all(estimate.offset_stddev > 0.9 * allowance)

@@ -460,6 +460,30 @@ class GyroCalibrator:
             rates.append((mean, sigma, count, duration))
         return rates
 
+    def _common_drift(self, rates):
+        """
+        Return how far the bias may have drifted since the rest the solve leans on (rad/s).
+
+        ``_rest_rates`` gives each segment its drift since it ended, as if independent; but
+        segments of one stop drifted alike, and the normal equations would divide that
+        drift by their number (on a warming board the bias 1-sigma came out 2-3 times too
+        small). This is the drift rate times the segments' weighted age.
+        """
+        if not rates:
+            return 0.0
+        weights = np.array([1.0 / rate[1] ** 2 for rate in rates])
+        ages = np.array([max(self._last_t - segment[4], 0.0) for segment in self._rest])
+        return self._observed_drift_rate() * float(weights @ ages / weights.sum())
+
+    def _drift_covariance(self, d_covariance, rest_info, common_drift, scale):
+        """Return the bias covariance of the rest's common drift, through the solve."""
+        if not common_drift > 0.0:
+            return np.zeros((3, 3))
+        # The share of d that comes from the rest rows, per axis.
+        share = d_covariance @ rest_info[3:, 3:] / scale[:, None]
+        result = common_drift ** 2 * (share @ share.T)
+        return 0.5 * (result + result.T)
+
     def _rest_mean_variance(self, spread, count):
         """Return the variance of a rest segment's mean: its noise, and motion beyond it."""
         variance = max(spread, _MIN_REST_SPREAD) ** 2 / count
@@ -762,6 +786,7 @@ class GyroCalibrator:
             rest_info[:3, :3] = np.diag(np.sum(means * means / variances, axis=0))
             rest_info[:3, 3:] = rest_info[3:, :3] = np.diag(np.sum(-means / variances, axis=0))
             rest_info[3:, 3:] = np.eye(3) * float(np.sum(1.0 / variances))
+        common_drift = self._common_drift(rates)
         if not self._rows and not self._rest:
             return self._not_yet('no rest and no motion data yet')
         current_scale = np.diag(self._estimate.matrix).copy()
@@ -780,7 +805,8 @@ class GyroCalibrator:
             scale, scaled_bias = solution[:3], solution[3:]
             bias = scaled_bias / scale
             jacobian = np.hstack([np.diag(-scaled_bias / scale ** 2), np.diag(1.0 / scale)])
-            bias_cov = jacobian @ covariance @ jacobian.T
+            bias_cov = jacobian @ covariance @ jacobian.T + self._drift_covariance(
+                covariance[3:, 3:], rest_info, common_drift, scale)
             self._move_linearisation(scaled_bias)
             reason = 'bias and scale from motion' + (' and rest' if self._rest else '')
         else:
@@ -808,7 +834,8 @@ class GyroCalibrator:
                 scaled_bias = scaled_cov @ (-rest_info[3:, :3] @ scale + mag_rhs)
             self._update_mag_offset(scaled_bias)
             bias = scaled_bias / scale
-            bias_cov = scaled_cov / np.outer(scale, scale)
+            bias_cov = (scaled_cov / np.outer(scale, scale)
+                        + self._drift_covariance(scaled_cov, rest_info, common_drift, scale))
             mag_used = len(self._mag_rows) >= _MIN_MAG_ROWS
             source = ('rest and magnetometer motion' if self._rest and mag_used
                       else 'rest' if self._rest else 'magnetometer motion')
