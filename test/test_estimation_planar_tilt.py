@@ -187,3 +187,19 @@ def test_malformed_tilt_arguments_are_refused():
     with pytest.raises(ValueError, match='gauss-newton'):
         fit_calibration(raw, 'mag', planar=True, ups=ups, inclination_prior=(1.2, 0.05),
                         refine='scipy')
+
+
+def test_the_ups_own_error_is_in_the_offsets_sigma():
+    # Ups from a tracker are off by a fraction of a degree, and that error times the
+    # vertical field does not average out: given its size, the offset's 1-sigma holds it.
+    rng = np.random.default_rng(7)
+    raw, ups, _ = hip_compass_walk(rng)
+    tilted = Rotation.from_rotvec(np.radians(0.6) * np.array([1.0, -1.0, 0.0]) / np.sqrt(2))
+    off_ups = tilted.apply(ups)
+    exact = fit_calibration(raw, 'mag', planar=True, ups=off_ups)
+    informed = fit_calibration(raw, 'mag', planar=True, ups=off_ups, up_sigma=np.radians(0.6))
+    assert np.allclose(informed.offset, exact.offset)
+    error = np.abs(informed.offset - OFFSET)
+    assert np.any(error > 3.0 * exact.offset_stddev)
+    assert np.all(error < 2.5 * informed.offset_stddev)
+    assert informed.extra['up_sigma_deg'] == pytest.approx(0.6)

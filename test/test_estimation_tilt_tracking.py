@@ -115,7 +115,9 @@ def test_bad_parameters_are_refused():
 def test_planar_fit_arguments_fill_missing_ups_and_add_the_prior():
     ups = np.array([[0.0, 0.0, 1.0], [0.1, 0.0, 1.0], [np.nan] * 3])
     arguments = planar_fit_arguments(ups)
-    assert set(arguments) == {'ups'}
+    # The tracker's own error goes with its ups, for the offset's 1-sigma.
+    assert set(arguments) == {'ups', 'up_sigma'}
+    assert arguments['up_sigma'] == pytest.approx(np.radians(0.6))
     filled = arguments['ups']
     assert np.all(np.isfinite(filled))
     assert filled[2] == pytest.approx(0.5 * (ups[0] + ups[1] / np.linalg.norm(ups[1])))

@@ -196,6 +196,7 @@ class FitPrior:
 def fit_calibration(samples, sensor, model='auto', field=None, noise_sigma=None,
                     planar=False, robust=True, gates=None, refine='gauss-newton',
                     prior=None, ups=None, inclination_prior=None, soft_iron_sigma=None,
+                    up_sigma=None,
                     bias_correction=False):
     """
     Fit a calibration to raw samples and say how far it can be trusted.
@@ -222,6 +223,8 @@ def fit_calibration(samples, sensor, model='auto', field=None, noise_sigma=None,
     coupling), and what it can move the fitted parameters by joins their covariance. On
     full coverage that is nothing; on a cap the offset trades with the shape, and a sphere's
     1-sigma without it is the noise's alone while soft iron puts its offset far off.
+    ``up_sigma`` (rad, with ``ups``; None = exact ups): the ups' own error (a tilt tracker's),
+    which times the vertical field joins the offset's covariance.
     ``bias_correction``: an accepted axis or full ellipsoid fitted to part of the sphere
     (coverage below BIAS_CORRECTION_MAX_COVERAGE, no prior, 3D) has the noise-induced bias
     of a geometric fit on part of a surface taken out, estimated by a parametric bootstrap
@@ -231,14 +234,15 @@ def fit_calibration(samples, sensor, model='auto', field=None, noise_sigma=None,
     human ``reason``. Raises ValueError on malformed arguments (shape, model, field).
     """
     estimate = _fit_calibration(samples, sensor, model, field, noise_sigma, planar, robust,
-                                gates, refine, prior, ups, inclination_prior, soft_iron_sigma)
+                                gates, refine, prior, ups, inclination_prior, soft_iron_sigma,
+                                up_sigma)
     if not bias_correction or prior is not None:
         return estimate
     return bias_corrected(estimate, samples, field, robust, gates, refine)
 
 
 def _fit_calibration(samples, sensor, model, field, noise_sigma, planar, robust, gates,
-                     refine, prior, ups, inclination_prior, soft_iron_sigma):
+                     refine, prior, ups, inclination_prior, soft_iron_sigma, up_sigma=None):
     """Do ``fit_calibration`` without its bias correction."""
     if ups is None:
         if inclination_prior is not None:
@@ -286,6 +290,9 @@ def _fit_calibration(samples, sensor, model, field, noise_sigma, planar, robust,
     extra = {'dropped_nonfinite': dropped}
     if up_columns is not None:
         extra['dropped_no_up'] = dropped_no_up
+        if up_sigma:
+            # Read by _finish: the ups' own error, in the offset's 1-sigma.
+            extra['up_sigma_deg'] = math.degrees(float(up_sigma))
     min_samples = gate_values['min_samples'] or max(10, 4 * _parameter_count(model, dim))
     if count < min_samples:
         return _rejected(sensor, dim, field, count,
@@ -2002,6 +2009,14 @@ def _finish(result, sensor, dim, field, centre_shift, scale, count, gates, extra
         covariance = covariance + result['unmodelled']
         extra['soft_iron_sigma'] = True
     centre, shape_matrix, fitted_radius = model.unpack(parameters)
+    if model.leakage and not singular and extra.get('up_sigma_deg'):
+        # The leakage comes out with ups that are themselves off (up_sigma). Times the
+        # vertical field that error follows the walk's tilt rather than averaging out, so
+        # it is in the offset's 1-sigma.
+        vertical = abs(float(parameters[-1])) * fitted_radius
+        covariance = covariance.copy()
+        covariance[:dim, :dim] += (math.radians(extra['up_sigma_deg']) * vertical) ** 2 \
+            * np.eye(dim)
     raw_matrix = shape_matrix / (fitted_radius * scale)
     offset = centre_shift + scale * centre
     eigen = result.get('eigen')

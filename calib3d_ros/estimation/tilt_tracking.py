@@ -47,6 +47,8 @@ from calib3d_ros.estimation.gravity_alignment import carry_world_vector
 import numpy as np
 
 STANDARD_GRAVITY = 9.80665
+# The 1-sigma (rad) of the tracked up, for the planar fit's offset uncertainty.
+TRACKED_UP_SIGMA = math.radians(0.6)
 # The attitude filter's tilt correction: its steady gain with the default noise figures is
 # about 0.045 per 10 Hz correction, a time constant of 2.2 s.
 CORRECTION_TIME_CONSTANT_S = 2.2
@@ -187,7 +189,10 @@ def planar_fit_arguments(ups, config=None):
         directions = ups[known] / np.linalg.norm(ups[known], axis=1)[:, None]
         ups = ups.copy()
         ups[~known] = directions.mean(axis=0)
-    arguments = {'ups': ups}
+    # The tracker's ups are about 0.6 deg off (median 0.3-1.0 deg on the compass walks,
+    # above): on compass_2d_walk the offset was 0.65 uT off with a 1-sigma of 0.15 uT
+    # that left this out (bench_applied_calibration.py).
+    arguments = {'ups': ups, 'up_sigma': TRACKED_UP_SIGMA}
     if config is not None and config.planar_inclination_sigma > 0.0:
         arguments['inclination_prior'] = (config.planar_inclination,
                                           config.planar_inclination_sigma)
