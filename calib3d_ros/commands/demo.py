@@ -342,8 +342,10 @@ def _parse_truth(text):
 
 
 def _calibration_table(found, truth):
-    header = ('| sensor | model | offset found | offset true | offset error | 1-sigma | '
-              'scale error RMS |')
+    # The simulated offsets follow the board's temperature: the found one, learnt to the
+    # end, is compared with the truth at the end of the walk (the simulator's offset_end).
+    header = ('| sensor | model | offset found | offset true (at the end) | offset error | '
+              '1-sigma | scale error RMS |')
     lines = [header, '|' + '---|' * 7]
     for sensor in ('accel', 'gyro', 'mag'):
         estimate = found.get(sensor)
@@ -354,12 +356,13 @@ def _calibration_table(found, truth):
             continue
         factor, unit = SENSOR_UNITS[sensor]
         dim = min(estimate.dim, true.dim)
-        error = np.linalg.norm(estimate.offset[:dim] - true.offset[:dim]) * factor
+        true_offset = np.asarray(true.extra.get('offset_end', true.offset), dtype=float)
+        error = np.linalg.norm(estimate.offset[:dim] - true_offset[:dim]) * factor
         sigma = np.linalg.norm(np.where(np.isfinite(estimate.offset_stddev[:dim]),
                                         estimate.offset_stddev[:dim], np.nan)) * factor
         lines.append(
             f'| {sensor} | {estimate.model} | {_vector(estimate.offset[:dim] * factor)} | '
-            f'{_vector(true.offset[:dim] * factor)} | {error:.3g} {unit} | {sigma:.2g} {unit} '
+            f'{_vector(true_offset[:dim] * factor)} | {error:.3g} {unit} | {sigma:.2g} {unit} '
             f'| {100.0 * _scale_error(estimate, true):.2f} % |')
     return lines
 
