@@ -14,8 +14,11 @@ The accelerometer is also replayed as up to session 13, side by side: the noise-
 offset-only fit to three or four orientations trades the offset against the sensor's gain
 error in the directions those orientations do not span: on the magnetic-disturbance bag
 that applied an offset 1.4 m/s^2 off (8 deg of tilt) with a 1-sigma of 0.06. Writes
-bench/results/applied_calibration.md. Usage: ``python bench/bench_applied_calibration.py``.
+bench/results/applied_calibration.md. Usage: ``python bench/bench_applied_calibration.py
+[--walks N]``; ``--walks`` also simulates N seeds of each hip walk of the paper table
+(loop, out and back, open path) and summarises their error / 1-sigma per sensor.
 """
+import argparse
 from pathlib import Path
 import platform
 import sys
@@ -116,8 +119,60 @@ def summarise(series, truth_of):
             float(np.sqrt(np.mean(np.square(ratios)))))
 
 
+def sensor_ratios(result, document, temperatures, sensors=SENSORS):
+    """Return {sensor: summarise(...)} of one replay."""
+    summaries = {}
+    for sensor in sensors:
+        block = document[sensor]
+
+        def truth_of(t, block=block, sensor=sensor):
+            return truth_at(block, temperatures, t) * TRUTH_SCALE[sensor]
+
+        summaries[sensor] = summarise(applied_offsets(result, sensor), truth_of)
+    return summaries
+
+
+def simulated_walks(seeds):
+    """Return [(scenario, seed, {sensor: summary})] of the paper table's hip walks."""
+    from calib3d_ros.ros.bag_replay import replay_bag
+    from calib3d_ros.ros.simulated_bag import write_simulated_bag
+    from calib3d_ros.simulation.scenarios import simulate_scenario
+    import tempfile
+    walks = []
+    for scenario in ('hip_walk_loop', 'hip_out_and_back', 'hip_open_path'):
+        for seed in range(1, seeds + 1):
+            with tempfile.TemporaryDirectory() as folder:
+                bag = Path(folder) / 'walk'
+                write_simulated_bag(simulate_scenario(scenario, seed), bag)
+                document, temperatures = bag_truth(bag)
+                result = replay_bag(bag, None, keep_messages=False, keep_diagnostics=True)
+            walks.append((scenario, seed, sensor_ratios(result, document, temperatures)))
+            print(scenario, seed, {sensor: round(summary[4], 2)
+                                   for sensor, summary in walks[-1][2].items()}, flush=True)
+    return walks
+
+
+def walk_lines(walks):
+    """Return the markdown of the simulated walks' error / 1-sigma."""
+    lines = [f"## {len(walks)} simulated hip walks (the paper table's scenarios)", '',
+             '| sensor | RMS error / 1-sigma while applied: median | max | walks with an '
+             'offset applied |', '|---|---|---|---|']
+    for sensor in SENSORS:
+        ratios = [summaries[sensor][4] for _, _, summaries in walks
+                  if summaries[sensor][0] > 0.0]
+        if ratios:
+            lines.append(f'| {sensor} | {np.median(ratios):.2f} | {max(ratios):.2f} | '
+                         f'{len(ratios)} of {len(walks)} |')
+    return lines + ['', 'The accelerometer of a hip walk is levelled (offset only): its '
+                    'offset along up carries the scale along up by design, which its '
+                    '1-sigma does not cover.', '']
+
+
 def main():
     from calib3d_ros.ros.bag_replay import replay_bag
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument('--walks', type=int, default=0, metavar='N')
+    args = parser.parse_args()
     started = time.time()
     rows = []
     for bag in sorted(path for path in (REPO_ROOT / 'bags').iterdir()
@@ -129,25 +184,23 @@ def main():
                                        ACCEL_BEFORE + (('accel',),)):
             result = replay_bag(bag, None, params=params, keep_messages=False,
                                 keep_diagnostics=True)
-            for sensor in sensors:
-                block = document[sensor]
-
-                def truth_of(t, block=block, sensor=sensor):
-                    return truth_at(block, temperatures, t) * TRUTH_SCALE[sensor]
-
-                summary = summarise(applied_offsets(result, sensor), truth_of)
+            for sensor, summary in sensor_ratios(result, document, temperatures,
+                                                 sensors).items():
                 rows.append((sensor, bag.name, label) + summary)
                 share, sources, largest, late, ratio = summary
                 print(f'{sensor:5s} {bag.name:22s} {label:40s} applied {share:4.0%} '
                       f'({sources}) largest {largest:.4g} late {late:.4g} '
                       f'err/sigma {ratio:.2f}', flush=True)
+    walks = simulated_walks(args.walks) if args.walks else []
     lines = [
         '# The applied offsets against the truth', '',
         f'Measured {time.strftime("%Y-%m-%d %H:%M")} on {platform.machine()} '
         f'({platform.python_version()}) in {time.time() - started:.0f} s by '
         '`python bench/bench_applied_calibration.py`; every simulated bag in `bags/`, '
         "replayed through the calibration node's code. Error = |applied - true offset| "
-        '(identity counts as offset 0; the gyro bias at the logged temperature).', '']
+        '(identity counts as offset 0; the gyro bias at the logged temperature)'
+        + (f'; and {3 * args.walks} simulated hip walks (`--walks {args.walks}`).'
+           if args.walks else '.'), '']
     for sensor in SENSORS:
         lines += [f'## {sensor} (offset in {UNITS[sensor]})', '',
                   '| bag | calibration node | offset applied, share of the seconds | from | '
@@ -158,6 +211,8 @@ def main():
                 lines.append(f'| {name} | {label} | {share:.0%} | {sources} | {largest:.4g} '
                              f'| {late:.4g} | {ratio:.2f} |')
         lines.append('')
+    if walks:
+        lines += walk_lines(walks)
     lines += ['An error / 1-sigma RMS near 1 is an honest 1-sigma; far above 1, the node '
               'applied an offset it believed far better known than it was. "levelling": the '
               "hip walks' turn-axis levelling of the accelerometer (offset only, from the "
