@@ -183,18 +183,24 @@ def test_turn_scale_needs_full_turns_and_a_calibrated_compass():
     assert 'scale kept' in estimate.reason and estimate.matrix[2, 2] == 1.0
 
 
-def test_a_slow_turn_taken_for_rest_is_no_bias_step():
-    # A still board, then seconds of a slow turn (0.6 deg/s, as on full_rotations) whose
-    # noise is a little up: the rest detector takes them for rest. Their mean is 0.011
-    # rad/s off the bias, 15 of its white-noise 1-sigma: without the motion in its 1-sigma
-    # it looked like a bias step, and the calibrator dropped the good rest before it.
-    rng = np.random.default_rng(5)
+def _still_for_six_seconds(rng):
+    """Return a gyro calibrator fed 6 s of a still board, and the time after them."""
     calibrator = GyroCalibrator(CalibratorConfig.default('gyro'))
     t = 0.0
     for _ in range(600):
         calibrator.add_sample(t, BIAS + rng.normal(scale=0.009, size=3))
         calibrator.update(t)
         t += DT
+    return calibrator, t
+
+
+def test_a_slow_turn_taken_for_rest_is_no_bias_step():
+    # A still board, then seconds of a slow turn (0.6 deg/s, as on full_rotations) whose
+    # noise is a little up: the rest detector takes them for rest. Their mean is 0.011
+    # rad/s off the bias, 15 of its white-noise 1-sigma: without the motion in its 1-sigma
+    # it looked like a bias step, and the calibrator dropped the good rest before it.
+    rng = np.random.default_rng(5)
+    calibrator, t = _still_for_six_seconds(rng)
     still = calibrator.estimate.offset.copy()
 
     def feed(count, rate, noise):
@@ -235,12 +241,7 @@ def test_the_drift_since_a_stop_is_not_divided_by_its_segments():
     # Five 1 s segments of one stop drifted alike since: the bias 1-sigma a minute later
     # holds the whole drift allowance, not a fifth of its variance.
     rng = np.random.default_rng(6)
-    calibrator = GyroCalibrator(CalibratorConfig.default('gyro'))
-    t = 0.0
-    for _ in range(600):
-        calibrator.add_sample(t, BIAS + rng.normal(scale=0.009, size=3))
-        calibrator.update(t)
-        t += DT
+    calibrator, t = _still_for_six_seconds(rng)
     rests = calibrator.estimate.extra['rest_segments']
     for k in range(6000):
         rate = np.array([0.8 * np.sin(0.01 * k), -0.6, 0.5 * np.cos(0.02 * k)])
