@@ -100,7 +100,7 @@ class CalibratorConfig:
                        max_rms_residual=0.02, max_offset_ratio=0.2,
                        disturbance_tolerance=0.1,
                        # An offset-only fit to three or four orientations put its offset
-                       # 1.4 m/s^2 (8 deg of tilt) off, 15 times its noise-only 1-sigma: a
+                       # 1.4 m/s^2 (8 deg of tilt) off, 21 times its noise-only 1-sigma: a
                        # 1-2 % gain error leaks into it (README, "The accelerometer's offset
                        # on a few orientations"). 2 %: within the MMA7260's +-7.5 % and the
                        # LSM303DLH units simulated; such a fit is applied once its offset
