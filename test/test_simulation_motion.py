@@ -83,6 +83,24 @@ def test_standing_still_reads_gravity_up_and_no_rotation(recordings):
     assert truth.specific_force_body[0] == pytest.approx(motion.GRAVITY * up_in_body)
 
 
+def test_a_walker_may_sway_while_standing_and_walks_the_same(recordings):
+    # Postural sway at the stops (bench_standing_sway.py); the walk itself, the sensors'
+    # errors and the path are those of the walker who stands still.
+    still = recordings['hip_walk_loop']
+    swaying = simulate_scenario('hip_walk_loop', 7, standing_sway_deg=0.5)
+    assert swaying.path_length_m == pytest.approx(still.path_length_m)
+    lead_in = slice(0, 200)
+    rates = np.degrees(swaying.truth.angular_velocity_body[lead_in])
+    assert 0.3 < np.sqrt(np.mean(rates[:, :2] ** 2)) < 2.0
+    assert np.abs(still.truth.angular_velocity_body[lead_in]).max() < 1e-12
+    none = simulate_scenario('hip_walk_loop', 7, standing_sway_deg=0.0)
+    assert np.array_equal(none.gyro, still.gyro)
+    # The sway's rates are its orientation's.
+    truth = swaying.truth
+    error = (integrate_orientation(truth, 0, 1500).inv() * truth.rotation[1500]).magnitude()
+    assert np.degrees(error) < 0.05
+
+
 def test_the_loop_closes_and_the_foot_rests_in_stance(recordings):
     loop = recordings['hip_walk_loop'].truth
     assert np.linalg.norm(loop.position[-1, :2] - loop.position[0, :2]) < 0.05

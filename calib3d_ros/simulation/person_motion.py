@@ -340,14 +340,17 @@ def trunk_bounce(step_length_m, leg_length_m=LEG_LENGTH_M):
 def walking_motion(t, plan, placement='hip', speed=WALK_SPEED_M_S,
                    step_frequency=STEP_FREQUENCY_HZ, initial_heading_deg=0.0,
                    mount_euler_deg=(0.0, 3.0, -2.0), arm_swing_deg=15.0, rng=None,
-                   leg_length_m=LEG_LENGTH_M, **plan_kw):
+                   leg_length_m=LEG_LENGTH_M, standing_sway_deg=0.0, **plan_kw):
     """
     Return the MotionTruth of a person walking ``plan`` with the board on the hip or wrist.
 
     The trunk bounces once per step by ``trunk_bounce`` of the step length (speed / step
     frequency; 4.5 cm peak-to-peak for the default walker), sways 2 cm sideways and rocks
     (pitch 2 deg per step, roll 3 deg and yaw 4 deg per stride); everything scales with the
-    walking fraction, so the person is perfectly still when stopped. On the wrist the arm
+    walking fraction, so the person is perfectly still when stopped, unless
+    ``standing_sway_deg`` > 0 (hip only): then the trunk sways while standing, in pitch and
+    roll by that amplitude at 0.23 / 0.31 Hz plus half of it at 0.61 / 0.53 Hz, and in yaw by
+    half of it at 0.17 Hz (random phases), fading in as the walk stops. On the wrist the arm
     (0.65 m) swings +-``arm_swing_deg`` once per stride and the forearm twists a few degrees.
     """
     if placement not in ('hip', 'wrist'):
@@ -377,6 +380,14 @@ def walking_motion(t, plan, placement='hip', speed=WALK_SPEED_M_S,
         yaw = psi + math.radians(4.0) * w * half_phase.sin()
         pitch = math.radians(2.0) * w * (phase + 0.6).sin()
         roll = math.radians(3.0) * w * (half_phase + 0.4).cos()
+        if standing_sway_deg > 0.0:
+            # Drawn only when asked: the walks without sway keep their random streams.
+            sway_yaw, sway_pitch, sway_roll = _standing_sway(
+                t, math.radians(standing_sway_deg), rng)
+            standing = 1.0 - w
+            yaw = yaw + standing * sway_yaw
+            pitch = pitch + standing * sway_pitch
+            roll = roll + standing * sway_roll
         mount = Rotation.from_euler('ZYX', mount_euler_deg, degrees=True)
         return _truth(t, (x, y, z), yaw, pitch, roll, mount, strikes, 'hip',
                       walked_distance_m=float(ground_speed.integral(t).value[-1]),
@@ -400,6 +411,19 @@ def walking_motion(t, plan, placement='hip', speed=WALK_SPEED_M_S,
     return _truth(t, (x, y, z), psi, swing, twist, mount, strikes, 'wrist',
                   walked_distance_m=float(ground_speed.integral(t).value[-1]),
                   leg_length_m=float(leg_length_m))
+
+
+def _standing_sway(t, amplitude, rng):
+    """Return (yaw, pitch, roll) jets of a standing person's postural sway (rad)."""
+    def oscillation(scale, frequency):
+        rate = 2.0 * math.pi * frequency
+        angle = rate * t + 2.0 * math.pi * rng.random()
+        return Jet(scale * np.sin(angle), scale * rate * np.cos(angle),
+                   -scale * rate * rate * np.sin(angle))
+
+    pitch = oscillation(amplitude, 0.23) + oscillation(0.5 * amplitude, 0.61)
+    roll = oscillation(amplitude, 0.31) + oscillation(0.5 * amplitude, 0.53)
+    return oscillation(0.5 * amplitude, 0.17), pitch, roll
 
 
 def foot_motion(t, plan, speed=WALK_SPEED_M_S, step_frequency=STEP_FREQUENCY_HZ,

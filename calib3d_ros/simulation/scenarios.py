@@ -195,7 +195,7 @@ def _rotation_steps(name, rng):
     return steps
 
 
-def _motion(name, spec, rng, duration_s, leg_length, gesture=None):
+def _motion(name, spec, rng, duration_s, leg_length, gesture=None, standing_sway_deg=0.0):
     """Return (MotionTruth, natural duration) sampled at the IMU rate."""
     if spec.placement == 'hand':
         steps = _rotation_steps(name, rng)
@@ -212,7 +212,8 @@ def _motion(name, spec, rng, duration_s, leg_length, gesture=None):
     t = _time_axis(natural if duration_s is None else duration_s)
     truth = motion.walking_motion(t, plan, placement=spec.placement, speed=speed,
                                   step_frequency=step_frequency, initial_heading_deg=heading,
-                                  rng=rng, leg_length_m=leg_length)
+                                  rng=rng, leg_length_m=leg_length,
+                                  standing_sway_deg=standing_sway_deg)
     return truth, natural
 
 
@@ -240,7 +241,8 @@ def default_chips(board, placement):
 
 
 def simulate_scenario(name, seed, board=None, duration_s=None, field_t=49.5e-6,
-                      inclination_deg=68.0, declination_deg=3.0, gesture=None):
+                      inclination_deg=68.0, declination_deg=3.0, gesture=None,
+                      standing_sway_deg=0.0):
     """
     Return the SimulatedRecording of scenario ``name`` with random ``seed``.
 
@@ -248,6 +250,7 @@ def simulate_scenario(name, seed, board=None, duration_s=None, field_t=49.5e-6,
     compass_2d_walk). ``duration_s`` cuts the scenario short or extends it standing still.
     ``gesture`` False leaves out the calibration gesture the hip walks start with (the same
     walk otherwise: a wearer who walks off at once); True adds it to any walk.
+    ``standing_sway_deg`` > 0 makes a hip-worn walker sway while standing (walking_motion).
     """
     if name not in SCENARIOS:
         raise ScenarioError(f'unknown scenario {name!r}; choose one of {sorted(SCENARIOS)}')
@@ -260,7 +263,8 @@ def simulate_scenario(name, seed, board=None, duration_s=None, field_t=49.5e-6,
     motion_rng, error_rng, noise_rng, walker_rng = (np.random.default_rng(s) for s in
                                                     rng.bit_generator.seed_seq.spawn(4))
     leg_length = _jitter(walker_rng, motion.LEG_LENGTH_M, LEG_LENGTH_SPREAD)
-    truth, natural_duration = _motion(name, spec, motion_rng, duration_s, leg_length, gesture)
+    truth, natural_duration = _motion(name, spec, motion_rng, duration_s, leg_length, gesture,
+                                      standing_sway_deg)
     chips = default_chips(board, spec.placement)
     ambient = 20.0 + 6.0 * error_rng.random()
     steps = ((0.3 * truth.t[-1], -12.0),) if name == 'bias_step' else ()
