@@ -60,6 +60,9 @@ class FakeStatus:
 class FakeCalibrator:
     """Window + axis-aligned ellipsoid fit every refit period; gyro: mean of the window."""
 
+    # It tracks no disturbance (OnlineCalibrator.disturbed_now).
+    disturbed_now = False
+
     def __init__(self, config, initial=None):
         """Start empty, or from ``initial``."""
         self.config = config

@@ -460,18 +460,17 @@ class GyroCalibrator:
             rates.append((mean, sigma, count, duration))
         return rates
 
-    def _common_drift(self, rates):
+    def _common_drift(self, weights):
         """
         Return how far the bias may have drifted since the rest the solve leans on (rad/s).
+
+        ``weights`` are the rest segments' 1 / sigma^2 (``_rest_rates``), in their order.
 
         ``_rest_rates`` gives each segment its drift since it ended, as if independent; but
         segments of one stop drifted alike, and the normal equations would divide that
         drift by their number (on a warming board the bias 1-sigma came out 2-3 times too
         small). This is the drift rate times the segments' weighted age.
         """
-        if not rates:
-            return 0.0
-        weights = np.array([1.0 / rate[1] ** 2 for rate in rates])
         ages = np.array([max(self._last_t - segment[4], 0.0) for segment in self._rest])
         return self._observed_drift_rate() * float(weights @ ages / weights.sum())
 
@@ -786,7 +785,7 @@ class GyroCalibrator:
             rest_info[:3, :3] = np.diag(np.sum(means * means / variances, axis=0))
             rest_info[:3, 3:] = rest_info[3:, :3] = np.diag(np.sum(-means / variances, axis=0))
             rest_info[3:, 3:] = np.eye(3) * float(np.sum(1.0 / variances))
-        common_drift = self._common_drift(rates)
+        common_drift = self._common_drift(1.0 / variances[:, 0]) if rates else 0.0
         if not self._rows and not self._rest:
             return self._not_yet('no rest and no motion data yet')
         current_scale = np.diag(self._estimate.matrix).copy()

@@ -624,10 +624,8 @@ class CalibrationProcessor:
                 # A field that a magnet or steel bends does not turn with the body only: the
                 # gyro learns nothing from it (on the magnetic-disturbance bag its bias went
                 # 0.006 rad/s off, 4 of its 1-sigma, from the magnet's passes).
-                # (A test's stand-in calibrator may not have the property.)
-                disturbed = getattr(mag_calibrator, 'disturbed_now', False)
                 gyro_add(t, item[2], accel_calibrated=item[3],
-                         mag_calibrated=None if disturbed else item[4])
+                         mag_calibrated=None if mag_calibrator.disturbed_now else item[4])
             elif sensor == 'accel':
                 accel_add(t, item[2], gyro=item[3])
                 if item[4]:
