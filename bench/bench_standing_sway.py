@@ -1,20 +1,23 @@
 """
-Hip walks whose stops sway: the gyro bias and the position error, rest-spread rule or not.
+Hip walks whose stops sway: the gyro bias and the position error, with and without sway.
 
-The simulated walkers stand perfectly still at their stops, and the gyro calibrator learns
-its bias there. A person standing sways (postural sway; ``simulate_scenario(...,
-standing_sway_deg=...)``: pitch and roll by that amplitude at 0.23 / 0.31 Hz plus half of it
-at 0.61 / 0.53 Hz, yaw by half at 0.17 Hz). This runs the paper table's three hip scenarios
-for N seeds three ways: still stops; swaying stops (0.5 deg: trunk rates of about 0.85
-deg/s RMS); and swaying stops with the rest-spread rule of session 14 switched off (a rest
-segment's spread beyond 1.3x the quietest counted as motion in its mean's 1-sigma;
-``gyro_calibration._REST_SPREAD_SLACK``). Per walk: the gyro bias error over the second half
-(median, against the truth at the logged temperature), its error / 1-sigma, and the
-continuous variant's position error of ``evaluate`` (the dead reckoning's defaults). Writes
-bench/results/standing_sway.md. Usage: ``python bench/bench_standing_sway.py [--seeds 4]``.
+The simulated walkers stand perfectly still at their stops unless told otherwise, and the
+gyro calibrator learns its bias there. A person standing sways (postural sway;
+``simulate_scenario(..., standing_sway_deg=...)``: pitch and roll by that amplitude at
+0.23 / 0.31 Hz plus half of it at 0.61 / 0.53 Hz, yaw by half at 0.17 Hz). This runs the
+paper table's three hip scenarios for N seeds: with still stops; with stops swaying 0.5 deg
+(trunk rates of about 0.85 deg/s RMS) and 1 deg; and with 1 deg of sway and the gyro's
+noise taken from the quietest rest only, as until session 15 (now also from the steps
+between a segment's samples, which a sway barely changes: a walker who only ever stood
+swaying has no quiet rest to compare with).
+Per walk: the gyro bias error over the second half (median, against the truth at the logged
+temperature), its error / 1-sigma, and the continuous variant's position error of
+``evaluate`` (the dead reckoning's defaults). Writes bench/results/standing_sway.md.
+Usage: ``python bench/bench_standing_sway.py [--seeds 4]``.
 """
 import argparse
 from concurrent.futures import ProcessPoolExecutor
+import math
 from pathlib import Path
 import platform
 import sys
@@ -29,8 +32,10 @@ sys.path.insert(0, str(REPO_ROOT / 'bench'))
 
 RESULTS = REPO_ROOT / 'bench' / 'results' / 'standing_sway.md'
 SCENARIOS = ('hip_walk_loop', 'hip_out_and_back', 'hip_open_path')
-CASES = (('still stops', 0.0, True), ('stops swaying 0.5 deg', 0.5, True),
-         ('stops swaying 0.5 deg, rest-spread rule off', 0.5, False))
+# (label, sway amplitude deg, the gyro noise from the quietest rest only)
+CASES = (('still stops', 0.0, False), ('stops swaying 0.5 deg', 0.5, False),
+         ('stops swaying 1 deg', 1.0, False),
+         ('stops swaying 1 deg, noise from the quietest rest only', 1.0, True))
 
 
 def run_one(job):
@@ -42,8 +47,14 @@ def run_one(job):
     from calib3d_ros.ros.simulated_bag import write_simulated_bag
     from calib3d_ros.simulation.scenarios import simulate_scenario
 
-    label, sway_deg, rule, scenario, seed = job
-    gyro_calibration._REST_SPREAD_SLACK = 1.3 if rule else float('inf')
+    label, sway_deg, quietest_only, scenario, seed = job
+    calibrator = gyro_calibration.GyroCalibrator
+    # A worker runs several jobs: the method is wrapped once and switched per job.
+    if not hasattr(calibrator, 'bench_own_rest_mean_variance'):
+        calibrator.bench_own_rest_mean_variance = calibrator._rest_mean_variance
+    own = calibrator.bench_own_rest_mean_variance
+    calibrator._rest_mean_variance = own if not quietest_only else (
+        lambda self, spread, count, turn, noise: own(self, spread, count, turn, math.inf))
     recording = simulate_scenario(scenario, seed, standing_sway_deg=sway_deg)
     with tempfile.TemporaryDirectory() as folder:
         bag = Path(folder) / 'walk'
@@ -62,7 +73,7 @@ def main():
     parser.add_argument('--workers', type=int, default=2)
     args = parser.parse_args()
     started = time.time()
-    jobs = [(label, sway, rule, scenario, seed) for label, sway, rule in CASES
+    jobs = [(label, sway, quietest, scenario, seed) for label, sway, quietest in CASES
             for scenario in SCENARIOS for seed in range(1, args.seeds + 1)]
     with ProcessPoolExecutor(args.workers) as pool:
         results = list(pool.map(run_one, jobs))

@@ -252,3 +252,55 @@ def test_the_drift_since_a_stop_is_not_divided_by_its_segments():
     assert rests >= 4 and estimate.extra['rest_segments'] == rests
     allowance = gyro_calibration._BIAS_DRIFT_PER_S * 60.0
     assert np.all(estimate.offset_stddev > 0.9 * allowance)
+
+
+def _stops_swaying_or_turning(sway_deg=0.0, turn_rate=0.0, seed=0, seconds=60.0):
+    """
+    Return times, raw gyro, accel and field of a hip walk with a 6 s stop every 12 s.
+
+    Walking rocks the board 2-3 deg at 1.8 Hz. At a stop the trunk sways by ``sway_deg``
+    (pitch 0.23 Hz, roll 0.31 Hz, yaw half of it at 0.17 Hz), or pitches steadily at
+    ``turn_rate`` rad/s; the board is never perfectly still.
+    """
+    rng = np.random.default_rng(seed)
+    t = np.arange(int(seconds / DT)) * DT
+    phase = t % 12.0
+    stopped = (phase > 6.0).astype(float)
+    sway = np.radians(sway_deg) * stopped
+    pitch = (np.radians(2.0) * (1.0 - stopped) * np.sin(2.0 * np.pi * 1.8 * t)
+             + sway * np.sin(2.0 * np.pi * 0.23 * t) + turn_rate * stopped * (phase - 6.0))
+    roll = (np.radians(3.0) * (1.0 - stopped) * np.cos(np.pi * 1.8 * t)
+            + sway * np.sin(2.0 * np.pi * 0.31 * t + 1.0))
+    yaw = 0.5 * sway * np.sin(2.0 * np.pi * 0.17 * t + 2.0) + 0.3 * np.floor(t / 12.0)
+    attitude = Rotation.from_euler('ZYX', np.column_stack([yaw, pitch, roll]))
+    rate = (attitude[:-1].inv() * attitude[1:]).as_rotvec() / DT
+    rate = np.vstack([rate, rate[-1]])
+    gyro = rate + HIP_BIAS + rng.normal(scale=0.009, size=rate.shape)
+    accel = attitude.inv().apply([0.0, 0.0, 9.81]) + rng.normal(scale=0.05, size=rate.shape)
+    field = attitude.inv().apply(HIP_FIELD) + rng.normal(scale=0.2e-6, size=rate.shape)
+    held = np.round(np.floor(t * 30.0 + 1e-9) / 30.0 / DT).astype(int)
+    return t, gyro, accel, field[held]
+
+
+def test_a_swaying_stop_is_rest_with_its_turn_in_the_1_sigma():
+    # A person standing sways by a degree; the field turns faster than 0.01 rad/s over most
+    # of its seconds. Refusing those left this walk one rest segment and a bias 0.025
+    # rad/s off; counted with their turn they give the bias to a few mrad/s.
+    estimate = _run(*_stops_swaying_or_turning(sway_deg=1.0)).estimate
+    assert estimate.extra['rest_segments'] >= 10
+    error = np.abs(estimate.offset - HIP_BIAS)
+    assert np.all(error < 0.005)
+    assert np.all(error < 3.0 * estimate.offset_stddev)
+
+
+def test_a_slow_steady_turn_at_every_stop_is_no_confident_bias():
+    # Every "rest" pitches at 0.04 rad/s with a quiet gyro. The old turn check, between the
+    # ends of a segment, never saw the 1.0 s segments after a stop's first: the bias came
+    # out 0.04 off with a 1-sigma of 0.0006. Their shared turn is now counted once.
+    estimate = _run(*_stops_swaying_or_turning(turn_rate=0.04)).estimate
+    error = np.abs(estimate.offset - HIP_BIAS)
+    assert np.all(error < 3.0 * estimate.offset_stddev)
+    # Beyond 0.05 rad/s a turn is no rest at all.
+    calibrator = _run(*_stops_swaying_or_turning(turn_rate=0.08))
+    assert calibrator.estimate.model == 'identity'
+    assert 'no rest seen' in calibrator.candidate.reason

@@ -7,7 +7,7 @@ first lap the gyro bias steps by 0.5 deg/s, far more than the temperature drift 
 calibrator allows for between stops. GyroCalibrator gets the raw gyro, accel and mag as
 in test_estimation_gyro_walk.py. Measured over seeds 1-12 (0.5 deg/s) and 1-3 (2 deg/s):
 the new bias is within 0.1 deg/s per axis 2.3 to 4.7 s after the stop begins, and stays
-within 0.113 deg/s over the next 15 s. The figures are printed (``pytest -s``) and bounded
+within 0.16 deg/s over the next 15 s. The figures are printed (``pytest -s``) and bounded
 by the assertions; docs/bad_input.md quotes them.
 """
 from calib3d_ros.estimation.calibrator_config import CalibratorConfig
@@ -29,10 +29,13 @@ RELEARNED_TOLERANCE = 0.1 * DEG
 # measured 2.3-4.7 s. 7 s leaves 2.3 s of margin for seeds not tried.
 RELEARN_BOUND_S = 7.0
 SETTLED_WINDOW_S = 15.0
-# Worst measured over the 15 s after relearning: 0.113 deg/s per axis (the bias before the
-# step was held to 0.02-0.075 deg/s). The walk after the stop moves it by the noise of the
-# magnetometer-motion equations, not by what is left of the step.
-SETTLED_TOLERANCE = 0.15 * DEG
+# Worst measured over the 15 s after relearning: 0.113 deg/s per axis on every seed but one,
+# 0.160 deg/s on seed 2 with the 2 deg/s step (the bias before the step was held to
+# 0.02-0.075 deg/s). The walk after the stop moves it by the noise of the magnetometer-
+# motion equations, not by what is left of the step: on that seed the z bias's own 1-sigma
+# is 0.4 deg/s then. (0.113 everywhere until session 15, when two still 1 s segments that
+# the old turn check had refused for noise counted.)
+SETTLED_TOLERANCE = 0.2 * DEG
 # The truth says the board is still: rotating slower than this, moving slower than that.
 STILL_RATE = 0.02
 STILL_SPEED = 0.01

@@ -51,9 +51,19 @@ _ACCEL_STILL_TOLERANCE = 0.03    # |a| within 3 % of its median counts as quasi-
 _REST_NOISE_RATIO = 2.5
 _REST_GYRO_CAP = 0.1             # rad/s, RMS norm of the windowed deviation
 _REST_WINDOW_S = 0.2
-# A slow steady turn has a quiet gyro too; the magnetometer (raw is fine: the hard iron
-# cancels in a difference) must not turn faster than this during a rest segment.
-_REST_MAX_MAG_TURN = 0.01        # rad/s, relative field change per second
+# A slow steady turn has a quiet gyro too, and so has a person standing: postural sway
+# turns the trunk back and forth by a degree at 0.2-0.6 Hz. The magnetometer (raw is fine:
+# the hard iron cancels in a difference) sees how fast the field turned over a rest segment
+# (a least-squares slope of its readings), and that rate is how far the segment's mean is
+# off the bias, whether a steady turn or a sway caught mid-swing. A slope within its own
+# noise (chi-square of 3 axes at 99 %) is no turn; beyond it, the rate goes into the
+# 1-sigma of the segment's mean on every axis (a steady turn puts all of it on one). A
+# segment turning faster than _REST_MAX_MAG_TURN is no rest. Refusing every segment above
+# 0.01 rad/s (sessions 6-14) had left swaying walkers with no rest for minutes
+# (bench_standing_sway), and that check, made between the ends of a segment, never saw
+# the 1.0 s segments of a stop after its first.
+_REST_TURN_SIGNIFICANCE = 11.34
+_REST_MAX_MAG_TURN = 0.05        # rad/s, relative field change per second
 # The bias wanders with temperature; an old rest segment says less about the bias now.
 _BIAS_DRIFT_PER_S = 2e-5         # rad/s per second of age (~0.07 deg/s per minute)
 _REST_MAX_AGE_S = 600.0
@@ -145,11 +155,17 @@ class GyroCalibrator:
         # for every IMU sample.
         self._rest_sum = [0.0, 0.0, 0.0]
         self._rest_sq = 0.0
+        # Squared steps between consecutive rest samples: the white noise alone (a sway at
+        # 0.2-0.6 Hz changes the rate by 2e-4 rad/s in a 10 ms step; the noise, 1e-2).
+        self._rest_step_sq = 0.0
+        self._rest_steps = 0
         self._rest_count = 0
         self._rest_start = None
-        self._rest_mag_first = None
-        self._rest_mag_last = None
-        self._rest_mag_turn = 0.0
+        # Running sums of the rest segment's field readings against time, relative to its
+        # first reading (_track_rest_mag).
+        self._rest_mag_sums = None
+        self._rest_mag_origin = None
+        self._rest_mag_previous = None
         self._intervals = {}
         self._mag_pre = None
         self._mag_last = None
@@ -227,7 +243,7 @@ class GyroCalibrator:
         static = self._static.update_floats(t, accel, gyro)
         if static or self._rest_start is not None:
             # (Moving with no open rest segment, _track_rest has nothing to do.)
-            self._track_rest(t, dt, gyro, static, mag)
+            self._track_rest(t, dt, gyro, static, mag, previous_gyro)
         if dt <= 0.0 or dt > _MAX_INTERVAL_S or previous_gyro is None:
             self._intervals.clear()
             self._mag_pre = None
@@ -376,62 +392,107 @@ class GyroCalibrator:
 
     # ----------------------------------------------------------------- rest
 
-    def _track_rest(self, t, dt, gyro, static, mag):
+    def _track_rest(self, t, dt, gyro, static, mag, previous_gyro):
         if static:
             if self._rest_start is None:
                 self._rest_start = t
                 self._rest_sum = [0.0, 0.0, 0.0]
                 self._rest_sq = 0.0
+                self._rest_step_sq = 0.0
+                self._rest_steps = 0
                 self._rest_count = 0
-                self._rest_mag_first = self._rest_mag_last = None
-                self._rest_mag_turn = 0.0
+                previous_gyro = None
+                self._rest_mag_sums = self._rest_mag_previous = None
             rest_sum = self._rest_sum
             rest_sum[0] += gyro[0]
             rest_sum[1] += gyro[1]
             rest_sum[2] += gyro[2]
             self._rest_sq += gyro[0] * gyro[0] + gyro[1] * gyro[1] + gyro[2] * gyro[2]
+            if previous_gyro is not None and 0.0 < dt <= _MAX_INTERVAL_S:
+                x, y, z = (gyro[0] - previous_gyro[0], gyro[1] - previous_gyro[1],
+                           gyro[2] - previous_gyro[2])
+                self._rest_step_sq += x * x + y * y + z * z
+                self._rest_steps += 1
             self._rest_count += 1
             self._track_rest_mag(t, mag)
         else:
             self._close_rest_segment()
 
     def _track_rest_mag(self, t, mag):
-        """Follow how fast the field turns during a rest segment (smoothed ends)."""
-        if mag is None or not _norm3(mag) > 0.0:
+        """Add a new field reading to the rest segment's sums (readings held are skipped)."""
+        if mag is None or mag == self._rest_mag_previous:
             return
-        if self._rest_mag_first is None:
-            self._rest_mag_first = [t, mag, 1]
-            self._rest_mag_last = mag
-            return
-        # mag is a 3-tuple of floats (_finite_or_none); the per-axis sums are written out
-        # (a generator per sum cost more than the rest of the sample's rest tracking).
-        first_t, first_sum, first_count = self._rest_mag_first
-        if t - first_t < 0.3:
-            self._rest_mag_first = [first_t, (first_sum[0] + mag[0], first_sum[1] + mag[1],
-                                              first_sum[2] + mag[2]), first_count + 1]
-        previous = self._rest_mag_last
-        self._rest_mag_last = last = (previous[0] + 0.1 * (mag[0] - previous[0]),
-                                      previous[1] + 0.1 * (mag[1] - previous[1]),
-                                      previous[2] + 0.1 * (mag[2] - previous[2]))
-        elapsed = t - first_t
-        if elapsed > 1.0:
-            _, total, count = self._rest_mag_first
-            start = (total[0] / count, total[1] / count, total[2] / count)
-            change = _norm3((last[0] - start[0], last[1] - start[1], last[2] - start[2])) \
-                / _norm3(start)
-            self._rest_mag_turn = change / (elapsed - 0.3)
+        self._rest_mag_previous = mag
+        sums = self._rest_mag_sums
+        if sums is None:
+            if not _norm3(mag) > 0.0:
+                return
+            self._rest_mag_origin = (t, mag)
+            sums = self._rest_mag_sums = [0.0] * 12
+        # mag is a 3-tuple of floats (_finite_or_none); the sums are written out (a
+        # generator per sum cost more than the rest of the sample's rest tracking).
+        origin_t, origin = self._rest_mag_origin
+        s = t - origin_t
+        x, y, z = mag[0] - origin[0], mag[1] - origin[1], mag[2] - origin[2]
+        sums[0] += 1.0
+        sums[1] += s
+        sums[2] += s * s
+        sums[3] += x
+        sums[4] += y
+        sums[5] += z
+        sums[6] += s * x
+        sums[7] += s * y
+        sums[8] += s * z
+        sums[9] += x * x
+        sums[10] += y * y
+        sums[11] += z * z
+
+    def _rest_mag_turn(self):
+        """
+        Return how fast the field turned during the rest segment (rad/s), 0 within noise.
+
+        The least-squares slope of the readings against time, less its noise, relative to
+        the field; the noise is the readings' scatter about the line.
+        """
+        sums = self._rest_mag_sums
+        if sums is None or sums[0] < 5.0:
+            return 0.0
+        count, sum_t, sum_tt = sums[0], sums[1], sums[2]
+        time_spread = count * sum_tt - sum_t * sum_t
+        if not time_spread > 0.0:
+            return 0.0
+        slope_sq = residual = 0.0
+        mean = [0.0, 0.0, 0.0]
+        for axis in range(3):
+            total, moment, square = sums[3 + axis], sums[6 + axis], sums[9 + axis]
+            slope = (count * moment - sum_t * total) / time_spread
+            slope_sq += slope * slope
+            residual += square - total * total / count - slope * slope * time_spread / count
+            mean[axis] = self._rest_mag_origin[1][axis] + total / count
+        slope_variance = max(residual, 0.0) / (3.0 * (count - 2.0)) * count / time_spread
+        if slope_sq <= _REST_TURN_SIGNIFICANCE * slope_variance:
+            return 0.0
+        return math.sqrt((slope_sq - 3.0 * slope_variance) / (_norm3(mean) ** 2))
 
     def _close_rest_segment(self, force=False):
-        """Store the current still segment (mean, spread, count, duration) if long enough."""
+        """
+        Store the current still segment if long enough and not turning fast.
+
+        Kept as (mean, spread, count, duration, end time, field turn rate, step noise).
+        """
         if self._rest_start is None or self._last_t is None:
             return
         duration = self._last_t - self._rest_start
+        turn = self._rest_mag_turn() if duration >= _MIN_REST_S else 0.0
         if (duration >= _MIN_REST_S and self._rest_count >= 10
-                and self._rest_mag_turn <= _REST_MAX_MAG_TURN):
+                and turn <= _REST_MAX_MAG_TURN):
             mean = np.array(self._rest_sum) / self._rest_count
             spread = max(self._rest_sq / self._rest_count - float(mean @ mean), 0.0) / 3.0
+            # Per axis: a step between two samples has twice the noise's variance.
+            noise = (math.sqrt(self._rest_step_sq / (6.0 * self._rest_steps))
+                     if self._rest_steps >= 10 else math.inf)
             self._rest.append((mean, math.sqrt(spread), self._rest_count, duration,
-                               self._last_t))
+                               self._last_t, turn, noise))
             if self._quietest_spread is None or math.sqrt(spread) < self._quietest_spread:
                 self._quietest_spread = math.sqrt(spread)
             self._new_rows += 1
@@ -439,9 +500,10 @@ class GyroCalibrator:
             self._rest_start = None if not force else self._last_t
             self._rest_sum = [0.0, 0.0, 0.0]
             self._rest_sq = 0.0
+            self._rest_step_sq = 0.0
+            self._rest_steps = 0
             self._rest_count = 0
-            self._rest_mag_first = self._rest_mag_last = None
-            self._rest_mag_turn = 0.0
+            self._rest_mag_sums = self._rest_mag_previous = None
 
     def _rest_rates(self, t):
         """
@@ -454,41 +516,50 @@ class GyroCalibrator:
             self._rest.popleft()
         drift = self._observed_drift_rate()
         rates = []
-        for mean, spread, count, duration, end_t in self._rest:
+        for mean, spread, count, duration, end_t, turn, noise in self._rest:
             age = max(t - end_t, 0.0)
-            sigma = math.sqrt(self._rest_mean_variance(spread, count) + (drift * age) ** 2)
+            sigma = math.sqrt(self._rest_mean_variance(spread, count, turn, noise)
+                              + (drift * age) ** 2)
             rates.append((mean, sigma, count, duration))
         return rates
 
-    def _common_drift(self, weights):
+    def _common_rest_error(self, weights):
         """
-        Return how far the bias may have drifted since the rest the solve leans on (rad/s).
+        Return the error all the rest the solve leans on may share (rad/s, 1-sigma).
 
         ``weights`` are the rest segments' 1 / sigma^2 (``_rest_rates``), in their order.
 
-        ``_rest_rates`` gives each segment its drift since it ended, as if independent; but
-        segments of one stop drifted alike, and the normal equations would divide that
-        drift by their number (on a warming board the bias 1-sigma came out 2-3 times too
-        small). This is the drift rate times the segments' weighted age.
+        ``_rest_rates`` gives each segment its drift since it ended and its field's turn, as
+        if independent; but segments of one stop drifted alike, and the 1.0 s segments of
+        one slow steady turn are off alike, and the normal equations would divide either by
+        their number (on a warming board the bias 1-sigma came out 2-3 times too small; on
+        a turn of 0.04 rad/s taken for rest, 4 times). This is the drift rate times the
+        segments' weighted age, and their weighted turn rate, each counted once.
         """
         ages = np.array([max(self._last_t - segment[4], 0.0) for segment in self._rest])
-        return self._observed_drift_rate() * float(weights @ ages / weights.sum())
+        turns = np.array([segment[5] for segment in self._rest])
+        total = weights.sum()
+        return math.hypot(self._observed_drift_rate() * float(weights @ ages / total),
+                          float(weights @ turns / total))
 
-    def _drift_covariance(self, d_covariance, rest_info, common_drift, scale):
-        """Return the bias covariance of the rest's common drift, through the solve."""
-        if not common_drift > 0.0:
+    def _common_error_covariance(self, d_covariance, rest_info, common_error, scale):
+        """Return the bias covariance of the rest's common error, through the solve."""
+        if not common_error > 0.0:
             return np.zeros((3, 3))
         # The share of d that comes from the rest rows, per axis.
         share = d_covariance @ rest_info[3:, 3:] / scale[:, None]
-        result = common_drift ** 2 * (share @ share.T)
+        result = common_error ** 2 * (share @ share.T)
         return 0.5 * (result + result.T)
 
-    def _rest_mean_variance(self, spread, count):
+    def _rest_mean_variance(self, spread, count, turn, noise):
         """Return the variance of a rest segment's mean: its noise, and motion beyond it."""
         variance = max(spread, _MIN_REST_SPREAD) ** 2 / count
+        variance += turn * turn
+        # The gyro's noise: the quietest rest's spread, or the segment's own steps when a
+        # walker who only ever stood swaying has given no quiet rest to compare with.
         quietest = self._quietest_spread
-        if quietest is not None:
-            variance += max(spread * spread - (_REST_SPREAD_SLACK * quietest) ** 2, 0.0)
+        floor = min(math.inf if quietest is None else quietest, noise)
+        variance += max(spread * spread - (_REST_SPREAD_SLACK * floor) ** 2, 0.0)
         return variance
 
     def _observed_drift_rate(self):
@@ -502,14 +573,15 @@ class GyroCalibrator:
         # pieces of one stop are too close in time to show a drift.
         if not self._rest:
             return _BIAS_DRIFT_PER_S
-        mean_b, spread_b, count_b, _, end_b = self._rest[-1]
+        mean_b, spread_b, count_b, _, end_b, turn_b, noise_b = self._rest[-1]
         earlier = [segment for segment in self._rest if end_b - segment[4] >= 10.0]
         if not earlier:
             return _BIAS_DRIFT_PER_S
-        mean_a, spread_a, count_a, _, end_a = earlier[-1]
+        mean_a, spread_a, count_a, _, end_a, turn_a, noise_a = earlier[-1]
         elapsed = end_b - end_a
-        noise = 2.0 * math.sqrt(self._rest_mean_variance(spread_a, count_a)
-                                + self._rest_mean_variance(spread_b, count_b))
+        noise = 2.0 * math.sqrt(
+            self._rest_mean_variance(spread_a, count_a, turn_a, noise_a)
+            + self._rest_mean_variance(spread_b, count_b, turn_b, noise_b))
         excess = max(float(np.max(np.abs(mean_b - mean_a))) - noise, 0.0)
         return max(_BIAS_DRIFT_PER_S, excess / elapsed)
 
@@ -785,7 +857,7 @@ class GyroCalibrator:
             rest_info[:3, :3] = np.diag(np.sum(means * means / variances, axis=0))
             rest_info[:3, 3:] = rest_info[3:, :3] = np.diag(np.sum(-means / variances, axis=0))
             rest_info[3:, 3:] = np.eye(3) * float(np.sum(1.0 / variances))
-        common_drift = self._common_drift(1.0 / variances[:, 0]) if rates else 0.0
+        common_error = self._common_rest_error(1.0 / variances[:, 0]) if rates else 0.0
         if not self._rows and not self._rest:
             return self._not_yet('no rest and no motion data yet')
         current_scale = np.diag(self._estimate.matrix).copy()
@@ -804,8 +876,8 @@ class GyroCalibrator:
             scale, scaled_bias = solution[:3], solution[3:]
             bias = scaled_bias / scale
             jacobian = np.hstack([np.diag(-scaled_bias / scale ** 2), np.diag(1.0 / scale)])
-            bias_cov = jacobian @ covariance @ jacobian.T + self._drift_covariance(
-                covariance[3:, 3:], rest_info, common_drift, scale)
+            bias_cov = jacobian @ covariance @ jacobian.T + self._common_error_covariance(
+                covariance[3:, 3:], rest_info, common_error, scale)
             self._move_linearisation(scaled_bias)
             reason = 'bias and scale from motion' + (' and rest' if self._rest else '')
         else:
@@ -834,7 +906,8 @@ class GyroCalibrator:
             self._update_mag_offset(scaled_bias)
             bias = scaled_bias / scale
             bias_cov = (scaled_cov / np.outer(scale, scale)
-                        + self._drift_covariance(scaled_cov, rest_info, common_drift, scale))
+                        + self._common_error_covariance(scaled_cov, rest_info, common_error,
+                                                        scale))
             mag_used = len(self._mag_rows) >= _MIN_MAG_ROWS
             source = ('rest and magnetometer motion' if self._rest and mag_used
                       else 'rest' if self._rest else 'magnetometer motion')
