@@ -6,6 +6,11 @@
       saturation: 19.6133         # MMA7260QT g-select 2 g
     gyro:
       saturation: 5.236           # ENC-03R +-300 deg/s
+      # The ENC-03R's bias is modelled to drift with temperature 2.5x the iNEMO gyros' (0.15
+      # against 0.06 deg/s per K, unverified figures: simulation/sensor_errors.py): with the
+      # default 2e-5 rad/s per s its bias error on the compass_2d_walk bag was 1.85x its
+      # 1-sigma (RMS), 1.04x with this.
+      bias_drift_per_s: 5.0e-5
     mag:
       saturation: 0.0002          # HMC6352 +-2 Oe; z is NaN, the planar model is used
       # The board's HMC6352 soft iron (a few %) is identifiable from a walk's turns (gain

@@ -1,5 +1,6 @@
 """Gyro calibration: bias at rest, bias and scale from world-fixed vectors in motion."""
-from calib3d_ros.estimation import gyro_calibration
+from dataclasses import replace
+
 from calib3d_ros.estimation.calibration_model import CalibrationEstimate
 from calib3d_ros.estimation.online_calibrator import CalibratorConfig, GyroCalibrator
 from calib3d_ros.estimation.synthetic_samples import EARTH_FIELD_DIRECTION
@@ -183,9 +184,9 @@ def test_turn_scale_needs_full_turns_and_a_calibrated_compass():
     assert 'scale kept' in estimate.reason and estimate.matrix[2, 2] == 1.0
 
 
-def _still_for_six_seconds(rng):
+def _still_for_six_seconds(rng, config=None):
     """Return a gyro calibrator fed 6 s of a still board, and the time after them."""
-    calibrator = GyroCalibrator(CalibratorConfig.default('gyro'))
+    calibrator = GyroCalibrator(config or CalibratorConfig.default('gyro'))
     t = 0.0
     for _ in range(600):
         calibrator.add_sample(t, BIAS + rng.normal(scale=0.009, size=3))
@@ -237,11 +238,14 @@ def test_a_gyro_whose_output_never_varies_is_no_crash():
         assert np.allclose(estimate.offset, BIAS)
 
 
-def test_the_drift_since_a_stop_is_not_divided_by_its_segments():
+@pytest.mark.parametrize('drift', [2e-5, 1e-4])
+def test_the_drift_since_a_stop_is_not_divided_by_its_segments(drift):
     # Five 1 s segments of one stop drifted alike since: the bias 1-sigma a minute later
-    # holds the whole drift allowance, not a fifth of its variance.
+    # holds the whole drift allowance, not a fifth of its variance. The allowance is the
+    # board's setting (the Bodyguard's ENC-03R drifts faster than the iNEMO's gyros).
     rng = np.random.default_rng(6)
-    calibrator, t = _still_for_six_seconds(rng)
+    config = replace(CalibratorConfig.default('gyro'), bias_drift_per_s=drift)
+    calibrator, t = _still_for_six_seconds(rng, config)
     rests = calibrator.estimate.extra['rest_segments']
     for k in range(6000):
         rate = np.array([0.8 * np.sin(0.01 * k), -0.6, 0.5 * np.cos(0.02 * k)])
@@ -250,8 +254,13 @@ def test_the_drift_since_a_stop_is_not_divided_by_its_segments():
         t += DT
     estimate = calibrator.estimate
     assert rests >= 4 and estimate.extra['rest_segments'] == rests
-    allowance = gyro_calibration._BIAS_DRIFT_PER_S * 60.0
-    assert np.all(estimate.offset_stddev > 0.9 * allowance)
+    assert np.all(estimate.offset_stddev > 0.9 * drift * 60.0)
+    assert np.all(estimate.offset_stddev < 2.0 * drift * 60.0 + 2e-3)
+
+
+def test_a_negative_drift_allowance_is_refused():
+    with pytest.raises(ValueError, match='bias_drift_per_s must be >= 0'):
+        replace(CalibratorConfig.default('gyro'), bias_drift_per_s=-1e-5).validate()
 
 
 def _stops_swaying_or_turning(sway_deg=0.0, turn_rate=0.0, seed=0, seconds=60.0):

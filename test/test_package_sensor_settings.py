@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 from test_node_stream import default_truth, make_stream, messages
 
-SETTINGS = set(CalibratorConfig.setting_names('mag'))
+SETTINGS = {name for sensor in ('accel', 'gyro', 'mag')
+            for name in CalibratorConfig.setting_names(sensor)}
 
 
 class RecordingConfig(CalibratorConfig):

@@ -20,7 +20,8 @@ STANDARD_GRAVITY = 9.80665
 # coverage, disturbance or bias-correction settings. Only a 2D compass has a tilt prior.
 _GYRO_SETTINGS = frozenset({'window_size', 'refit_period_s', 'min_samples', 'min_new_samples',
                             'static_accel_std', 'static_gyro_std', 'static_window_s',
-                            'display_unit', 'display_scale'})
+                            'display_unit', 'display_scale', 'bias_drift_per_s'})
+_GYRO_ONLY_SETTINGS = frozenset({'bias_drift_per_s'})
 _PLANAR_SETTINGS = frozenset({'planar_inclination', 'planar_inclination_sigma'})
 
 
@@ -46,6 +47,8 @@ class CalibratorConfig:
     for an accelerometer, the scale and cross-axis error an offset-only fit leaves out.
     ``bias_correction`` takes the noise-induced bias out of an axis or full ellipsoid fit to
     part of the sphere before it is applied (ellipsoid_fit.bias_corrected).
+    ``bias_drift_per_s`` (gyro only, rad/s per second) is how fast the gyro bias may wander
+    with temperature at least: the 1-sigma an old rest loses with its age.
     """
 
     sensor: str
@@ -72,6 +75,8 @@ class CalibratorConfig:
     planar_inclination_sigma: float = 0.05
     soft_iron_sigma: float = 0.0
     bias_correction: bool = False
+    # The iNEMO V2's gyros, modelled at 0.06 deg/s per K, on a board warming ~1 K a minute.
+    bias_drift_per_s: float = 2e-5
 
     @classmethod
     def setting_names(cls, sensor):
@@ -87,6 +92,7 @@ class CalibratorConfig:
         names = [item.name for item in fields(cls) if item.name != 'sensor']
         if sensor == 'gyro':
             return tuple(name for name in names if name in _GYRO_SETTINGS)
+        names = [name for name in names if name not in _GYRO_ONLY_SETTINGS]
         if sensor == 'accel':
             return tuple(name for name in names if name not in _PLANAR_SETTINGS)
         return tuple(names)
@@ -163,6 +169,8 @@ class CalibratorConfig:
         _check(self.refresh_age_s > 0.0, f'refresh_age_s must be > 0, not {self.refresh_age_s}')
         _check(self.relearn_after_s >= 0.0,
                f'relearn_after_s must be >= 0, not {self.relearn_after_s}')
+        _check(self.bias_drift_per_s >= 0.0,
+               f'bias_drift_per_s must be >= 0, not {self.bias_drift_per_s}')
         _check(self.min_new_samples >= 1,
                f'min_new_samples must be >= 1, not {self.min_new_samples}')
         _check(abs(self.planar_inclination) < 0.5 * math.pi,

@@ -64,8 +64,8 @@ _REST_WINDOW_S = 0.2
 # the 1.0 s segments of a stop after its first.
 _REST_TURN_SIGNIFICANCE = 11.34
 _REST_MAX_MAG_TURN = 0.05        # rad/s, relative field change per second
-# The bias wanders with temperature; an old rest segment says less about the bias now.
-_BIAS_DRIFT_PER_S = 2e-5         # rad/s per second of age (~0.07 deg/s per minute)
+# The bias wanders with temperature; an old rest segment says less about the bias now, by
+# config.bias_drift_per_s at least (rad/s per second of age; 2e-5, ~0.07 deg/s per minute).
 _REST_MAX_AGE_S = 600.0
 _BIAS_STEP_SIGMA = 5.0           # newest rest this many sigma from the rest: a step, relearn
 # A rest segment whose spread exceeds the quietest one by more than this factor was not
@@ -566,24 +566,25 @@ class GyroCalibrator:
         """
         Return how fast the bias may wander now, rad/s per s.
 
-        At least ``_BIAS_DRIFT_PER_S``; more when the last two rest segments differ by more
-        than their noise (a board warming up drifts ten times faster than that).
+        At least ``config.bias_drift_per_s``; more when the last two rest segments differ by
+        more than their noise (a board warming up drifts ten times faster than that).
         """
+        floor = self.config.bias_drift_per_s
         # Compare the newest rest with the latest one at least 10 s older: consecutive
         # pieces of one stop are too close in time to show a drift.
         if not self._rest:
-            return _BIAS_DRIFT_PER_S
+            return floor
         mean_b, spread_b, count_b, _, end_b, turn_b, noise_b = self._rest[-1]
         earlier = [segment for segment in self._rest if end_b - segment[4] >= 10.0]
         if not earlier:
-            return _BIAS_DRIFT_PER_S
+            return floor
         mean_a, spread_a, count_a, _, end_a, turn_a, noise_a = earlier[-1]
         elapsed = end_b - end_a
         noise = 2.0 * math.sqrt(
             self._rest_mean_variance(spread_a, count_a, turn_a, noise_a)
             + self._rest_mean_variance(spread_b, count_b, turn_b, noise_b))
         excess = max(float(np.max(np.abs(mean_b - mean_a))) - noise, 0.0)
-        return max(_BIAS_DRIFT_PER_S, excess / elapsed)
+        return max(floor, excess / elapsed)
 
     def _forget_before_bias_step(self, t):
         """Drop the older rest and motion data when the newest rest contradicts them."""

@@ -127,7 +127,8 @@ def setting_names(config_class, sensor):
 
 def inapplicable_setting_names():
     """Return ``{sensor.setting: reason}`` for the settings that sensor does not read."""
-    every = CalibratorConfig.setting_names('mag') + CalibratorConfig.setting_names('accel')
+    every = set(CalibratorConfig.setting_names('mag') + CalibratorConfig.setting_names('accel')
+                + CalibratorConfig.setting_names('gyro'))
     return {f'{sensor}.{setting}': f'the {sensor} calibrator has no such setting'
             for sensor in SENSORS for setting in every
             if setting not in CalibratorConfig.setting_names(sensor)}
