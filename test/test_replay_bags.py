@@ -222,6 +222,13 @@ def test_replay_refuses_what_it_cannot_start(tmp_path, synthetic_bag):
         replay_bag(path, output_bag=path)
     with pytest.raises(ReplayError, match='window_size'):
         replay_bag(path, params={'mag': {'window_size': 1}})
+    # A dotted name at the top of the nested dict was dropped without a word, its default
+    # left in force.
+    with pytest.raises(ReplayError, match=r"'gyro.bias_drift_per_s' is not a calibration_node "
+                                          r"parameter; nest it: \{'gyro'"):
+        replay_bag(path, params={'gyro.bias_drift_per_s': 5e-5})
+    with pytest.raises(ReplayError, match="'no_such' is not a calibration_node parameter$"):
+        replay_bag(path, params={'no_such': 1})
 
 
 def test_parameters_file_both_forms(tmp_path):

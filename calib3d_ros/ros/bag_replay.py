@@ -213,6 +213,19 @@ def _pick(topics, suffix, msgtype):
     return candidates[0] if candidates else None
 
 
+def _check_top_level_names(params):
+    """Refuse a key of a nested parameter dict that calibration_node does not have."""
+    known = {name.split('.')[0] for name in calibration_parameter_names()}
+    unknown = sorted(str(key) for key in (params or {}) if key not in known)
+    if not unknown:
+        return
+    name = unknown[0]
+    head, _, rest = name.partition('.')
+    hint = (f"; nest it: {{'{head}': {{'{rest}': ...}}}}" if rest and head in known
+            else '')
+    raise ReplayError(f'parameters: {name!r} is not a calibration_node parameter{hint}')
+
+
 def replay_bag(input_bag, output_bag=None, params=None, dead_reckoning=False,
                variant='continuous', one_off_duration_s=60.0, keep_messages=True,
                dead_reckoning_params=None, initial_calibration=None, keep_diagnostics=None):
@@ -232,6 +245,7 @@ def replay_bag(input_bag, output_bag=None, params=None, dead_reckoning=False,
     """
     if variant not in VARIANTS:
         raise ReplayError(f'variant must be one of {VARIANTS}, not {variant!r}')
+    _check_top_level_names(params)
     try:
         # Opened once for the topics and the messages (an open parses the metadata and
         # the message definitions: 20-40 ms, a twentieth of a short bag's replay).
