@@ -313,3 +313,30 @@ def test_a_slow_steady_turn_at_every_stop_is_no_confident_bias():
     calibrator = _run(*_stops_swaying_or_turning(turn_rate=0.08))
     assert calibrator.estimate.model == 'identity'
     assert 'no rest seen' in calibrator.candidate.reason
+
+
+@pytest.mark.parametrize('file_error', [0.0, 0.05])
+def test_a_loaded_calibration_is_a_prior_until_a_rest_contradicts_it(file_error):
+    # A node restarted from its file on a swaying walker: its first refit, from swaying
+    # rest, used to replace the file's bias outright (4.3 mrad/s off against the file's 0).
+    # A file bias that is 0.05 rad/s off (a step since it was saved) is dropped at the
+    # first stop, which contradicts it, and the walk's own bias is learnt as from nothing.
+    t, gyro, accel, field = _stops_swaying_or_turning(sway_deg=1.0, seconds=24.0)
+    fresh = _run(t, gyro, accel, field).estimate
+    calibrator = GyroCalibrator(CalibratorConfig.default('gyro'))
+    calibrator.load(CalibrationEstimate(
+        sensor='gyro', model='gyro', offset=HIP_BIAS + file_error, matrix=np.eye(3),
+        field=0.0, offset_stddev=np.full(3, 1e-3)))
+    for index in range(len(t)):
+        calibrator.add_sample(t[index], gyro[index], accel_calibrated=accel[index],
+                              mag_calibrated=field[index])
+        calibrator.update(t[index])
+    estimate = calibrator.estimate
+    error = np.abs(estimate.offset - HIP_BIAS)
+    assert np.max(np.abs(fresh.offset - HIP_BIAS)) > 0.003
+    if file_error == 0.0:
+        assert estimate.reason.endswith('the loaded calibration as a prior')
+        assert np.all(error < 0.001) and np.all(error < 3.0 * estimate.offset_stddev)
+    else:
+        assert 'prior' not in estimate.reason
+        np.testing.assert_allclose(estimate.offset, fresh.offset, atol=2e-3)

@@ -142,6 +142,9 @@ class GyroCalibrator:
         self._turn_scale = None
         self._frozen = False
         self._loaded = False
+        # A loaded calibration is a prior on the bias: [bias, its covariance, the time it was
+        # first used (its age counts the drift from then)], until a rest contradicts it.
+        self._prior = None
         self._rows = deque()
         # Normal equations of the motion rows in the window, kept as running sums so a
         # refit costs O(1) in the window length (a row leaving the window is subtracted).
@@ -203,6 +206,11 @@ class GyroCalibrator:
         self._estimate = estimate
         self._linear_d = np.diag(estimate.matrix) * estimate.offset
         self._loaded = estimate.model != 'identity'
+        self._prior = None
+        covariance = _bias_covariance(estimate)
+        if self._loaded and np.all(np.isfinite(covariance)) \
+                and np.all(np.diag(covariance) > 0.0):
+            self._prior = [np.array(estimate.offset, dtype=float), covariance, None]
 
     # ----------------------------------------------------------------- samples
 
@@ -586,9 +594,40 @@ class GyroCalibrator:
         excess = max(float(np.max(np.abs(mean_b - mean_a))) - noise, 0.0)
         return max(floor, excess / elapsed)
 
+    def _prior_bias(self):
+        """
+        Return the loaded calibration's bias and its covariance now, or None.
+
+        Its covariance grows by the drift since it was first used: a file from yesterday
+        is as old as the first sample after loading it says, no older.
+        """
+        prior = self._prior
+        if prior is None:
+            return None
+        if prior[2] is None or self._last_t < prior[2]:
+            prior[2] = self._last_t
+        drift = self._observed_drift_rate() * (self._last_t - prior[2])
+        return prior[0], prior[1] + drift * drift * _EYE3
+
+    def _prior_information(self, scale):
+        """Return (information, information @ d) of the prior on d = scale * bias, or None."""
+        prior = self._prior_bias()
+        if prior is None:
+            return None
+        bias, covariance = prior
+        information = np.linalg.inv(np.outer(scale, scale) * covariance)
+        return information, information @ (scale * bias)
+
     def _forget_before_bias_step(self, t):
         """Drop the older rest and motion data when the newest rest contradicts them."""
         rates = self._rest_rates(t)
+        if self._prior is not None and rates:
+            # A loaded calibration the newest rest contradicts is a bias step since.
+            bias, covariance = self._prior_bias()
+            sigma = np.sqrt(np.diag(covariance))
+            if np.max(np.abs(rates[-1][0] - bias) / np.hypot(rates[-1][1], sigma)) \
+                    > _BIAS_STEP_SIGMA:
+                self._prior = None
         if len(rates) < 2:
             return False
         newest_mean, newest_sigma = rates[-1][0], rates[-1][1]
@@ -864,6 +903,10 @@ class GyroCalibrator:
         current_scale = np.diag(self._estimate.matrix).copy()
         information = rest_info + self._motion_info
         rhs = rest_rhs + self._motion_rhs
+        prior = self._prior_information(current_scale)
+        if prior is not None:
+            information[3:, 3:] += prior[0]
+            rhs[3:] += prior[1]
         scale_std = np.full(3, np.inf)
         covariance = None
         if self._rows:
@@ -887,6 +930,9 @@ class GyroCalibrator:
             mag_info, mag_rhs = self._mag_bias_information()
             reduced_info = rest_info[3:, 3:] + mag_info
             reduced_rhs = -rest_info[3:, :3] @ current_scale + mag_rhs
+            if prior is not None:
+                reduced_info = reduced_info + prior[0]
+                reduced_rhs = reduced_rhs + prior[1]
             if not self._rest and not (
                     np.linalg.eigvalsh(mag_info)[0] > 1.0 / _MAX_MOTION_BIAS_STD ** 2):
                 if np.linalg.eigvalsh(mag_info)[0] > 1.0 / _MAX_LINEARISATION_ERROR ** 2:
@@ -903,7 +949,9 @@ class GyroCalibrator:
             if turn is not None:
                 # The rest rows tie d to the scale (d = diag(mean) s): solve d again.
                 scale, axis, scale_std[axis], turned = turn
-                scaled_bias = scaled_cov @ (-rest_info[3:, :3] @ scale + mag_rhs)
+                rescaled = self._prior_information(scale)
+                scaled_bias = scaled_cov @ (-rest_info[3:, :3] @ scale + mag_rhs
+                                            + (0.0 if rescaled is None else rescaled[1]))
             self._update_mag_offset(scaled_bias)
             bias = scaled_bias / scale
             bias_cov = (scaled_cov / np.outer(scale, scale)
@@ -923,6 +971,8 @@ class GyroCalibrator:
             else:
                 reason = f'bias from {source}, scale kept' + (
                     f' (motion scale 1-sigma {np.max(scale_std):.1%})' if self._rows else '')
+        if prior is not None:
+            reason += ', the loaded calibration as a prior'
         if not (np.isfinite(bias).all() and np.isfinite(scale).all()):
             # (A gyro whose output never varies gave this: a stuck chip, a synthetic stream.)
             return self._rejected('the solve gave no finite bias or scale')
@@ -1007,6 +1057,14 @@ class GyroCalibrator:
 def _norm(vector):
     """Return the Euclidean norm of a 3-vector (np.linalg.norm costs ~4 us a call)."""
     return math.sqrt(float(vector @ vector))
+
+
+def _bias_covariance(estimate):
+    """Return an estimate's 3x3 bias covariance (from its 1-sigma when it has none)."""
+    covariance = estimate.covariance
+    if covariance is not None and np.shape(covariance) == (3, 3):
+        return np.asarray(covariance, dtype=float)
+    return np.diag(np.asarray(estimate.offset_stddev, dtype=float) ** 2)
 
 
 def _norm3(vector):
