@@ -340,3 +340,19 @@ def test_a_loaded_calibration_is_a_prior_until_a_rest_contradicts_it(file_error)
     else:
         assert 'prior' not in estimate.reason
         np.testing.assert_allclose(estimate.offset, fresh.offset, atol=2e-3)
+
+
+def test_an_update_after_time_went_backwards_is_no_crash():
+    # A sample older than the last restarts the segments; an update before the next sample
+    # used to solve with no current time and raise (TypeError).
+    rng = np.random.default_rng(7)
+    calibrator, t = _still_for_six_seconds(rng)
+    applied = calibrator.estimate.offset.copy()
+    calibrator.add_sample(t - 3.0, BIAS)
+    assert calibrator.update(t + 5.0) is False
+    np.testing.assert_array_equal(calibrator.estimate.offset, applied)
+    for k in range(300):
+        calibrator.add_sample(t - 3.0 + 0.01 * (k + 1), BIAS + rng.normal(scale=0.009, size=3))
+        calibrator.update(t - 3.0 + 0.01 * (k + 1))
+    assert calibrator.state == 'converged'
+    assert np.all(np.abs(calibrator.estimate.offset - BIAS) < 0.002)

@@ -275,7 +275,8 @@ class GyroCalibrator:
 
     def update(self, t):
         """Re-solve when due; return True when a new calibration was accepted."""
-        if self._frozen:
+        # (No sample since time went backwards: the segments restart with the next one.)
+        if self._frozen or self._last_t is None:
             return False
         if self._last_fit_t is not None and t < self._last_fit_t:
             self._last_fit_t = None
