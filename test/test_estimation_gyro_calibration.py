@@ -356,3 +356,18 @@ def test_an_update_after_time_went_backwards_is_no_crash():
         calibrator.update(t - 3.0 + 0.01 * (k + 1))
     assert calibrator.state == 'converged'
     assert np.all(np.abs(calibrator.estimate.offset - BIAS) < 0.002)
+
+
+def test_a_loaded_covariance_that_is_not_positive_definite_is_no_crash():
+    # The prior's covariance is inverted in every solve; a file may hold a singular one.
+    singular = np.full((3, 3), 1e-6)
+    calibrator = GyroCalibrator(CalibratorConfig.default('gyro'))
+    calibrator.load(CalibrationEstimate(
+        sensor='gyro', model='gyro', offset=BIAS, matrix=np.eye(3), field=0.0,
+        offset_stddev=np.full(3, 1e-3), covariance=singular))
+    rng = np.random.default_rng(8)
+    for k in range(300):
+        calibrator.add_sample(0.01 * k, BIAS + rng.normal(scale=0.009, size=3))
+        calibrator.update(0.01 * k)
+    assert calibrator.estimate.reason.endswith('the loaded calibration as a prior')
+    assert np.all(np.abs(calibrator.estimate.offset - BIAS) < 0.002)

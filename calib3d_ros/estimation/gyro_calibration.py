@@ -210,6 +210,10 @@ class GyroCalibrator:
         covariance = _bias_covariance(estimate)
         if self._loaded and np.all(np.isfinite(covariance)) \
                 and np.all(np.diag(covariance) > 0.0):
+            covariance = 0.5 * (covariance + covariance.T)
+            if not np.all(np.linalg.eigvalsh(covariance) > 0.0):
+                # A file's covariance that is not positive definite: its 1-sigmas only.
+                covariance = np.diag(np.diag(covariance))
             self._prior = [np.array(estimate.offset, dtype=float), covariance, None]
 
     # ----------------------------------------------------------------- samples
