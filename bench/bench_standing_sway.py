@@ -54,7 +54,7 @@ def run_one(job):
         calibrator.bench_own_rest_mean_variance = calibrator._rest_mean_variance
     own = calibrator.bench_own_rest_mean_variance
     calibrator._rest_mean_variance = own if not quietest_only else (
-        lambda self, spread, count, turn, noise: own(self, spread, count, turn, math.inf))
+        lambda self, segment: own(self, segment._replace(noise=math.inf)))
     recording = simulate_scenario(scenario, seed, standing_sway_deg=sway_deg)
     with tempfile.TemporaryDirectory() as folder:
         bag = Path(folder) / 'walk'

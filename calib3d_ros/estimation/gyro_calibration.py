@@ -22,6 +22,7 @@ The scale about that axis still shows, in how far the magnetometer says each tur
 """
 from collections import deque
 import math
+from typing import NamedTuple
 
 from calib3d_ros.estimation.calibration_model import CalibrationEstimate
 from calib3d_ros.estimation.calibrator_config import CalibratorStatus, format_values
@@ -107,6 +108,18 @@ _MAX_PENDING_STEPS = 4096
 
 _EYE3 = np.eye(3)
 _FLOAT64 = np.dtype(np.float64)
+
+
+class _RestSegment(NamedTuple):
+    """One still stretch (1-2 s) of gyro samples, as kept for the solve."""
+
+    mean: np.ndarray      # mean raw rate (3,)
+    spread: float         # RMS deviation per axis about the mean
+    count: int
+    duration: float
+    end_t: float
+    turn: float           # the field's turn rate over it, 0 within noise (_rest_mag_turn)
+    noise: float          # white noise per axis from the sample-to-sample steps (or inf)
 
 
 class GyroCalibrator:
@@ -354,11 +367,7 @@ class GyroCalibrator:
         estimate = self._estimate
         if estimate.model == 'identity':
             return raw_cov.copy()
-        bias_cov = estimate.covariance
-        if bias_cov is None or np.shape(bias_cov) != (3, 3):
-            stddev = np.where(np.isfinite(estimate.offset_stddev), estimate.offset_stddev, 0.0)
-            bias_cov = np.diag(stddev ** 2)
-        result = estimate.matrix @ (raw_cov + bias_cov) @ estimate.matrix.T
+        result = estimate.matrix @ (raw_cov + _bias_covariance(estimate)) @ estimate.matrix.T
         return 0.5 * (result + result.T)
 
     def status(self, t):
@@ -366,7 +375,7 @@ class GyroCalibrator:
         state = self.state
         estimate = self._estimate
         unit, scale = self.config.display_unit, self.config.display_scale
-        rest_s = sum(segment[3] for segment in self._rest)
+        rest_s = sum(segment.duration for segment in self._rest)
 
         if state == 'frozen':
             level, message = 'OK', 'frozen: adaptation stopped, calibration kept'
@@ -491,7 +500,7 @@ class GyroCalibrator:
         """
         Store the current still segment if long enough and not turning fast.
 
-        Kept as (mean, spread, count, duration, end time, field turn rate, step noise).
+        Kept as a _RestSegment.
         """
         if self._rest_start is None or self._last_t is None:
             return
@@ -500,14 +509,15 @@ class GyroCalibrator:
         if (duration >= _MIN_REST_S and self._rest_count >= 10
                 and turn <= _REST_MAX_MAG_TURN):
             mean = np.array(self._rest_sum) / self._rest_count
-            spread = max(self._rest_sq / self._rest_count - float(mean @ mean), 0.0) / 3.0
+            spread = math.sqrt(
+                max(self._rest_sq / self._rest_count - float(mean @ mean), 0.0) / 3.0)
             # Per axis: a step between two samples has twice the noise's variance.
             noise = (math.sqrt(self._rest_step_sq / (6.0 * self._rest_steps))
                      if self._rest_steps >= 10 else math.inf)
-            self._rest.append((mean, math.sqrt(spread), self._rest_count, duration,
-                               self._last_t, turn, noise))
-            if self._quietest_spread is None or math.sqrt(spread) < self._quietest_spread:
-                self._quietest_spread = math.sqrt(spread)
+            self._rest.append(_RestSegment(mean, spread, self._rest_count, duration,
+                                           self._last_t, turn, noise))
+            if self._quietest_spread is None or spread < self._quietest_spread:
+                self._quietest_spread = spread
             self._new_rows += 1
         if not force or duration >= _MIN_REST_S:
             self._rest_start = None if not force else self._last_t
@@ -525,15 +535,14 @@ class GyroCalibrator:
         The 1-sigma is the white-noise error of the mean plus the drift the bias may have
         made since the segment ended; segments older than ``_REST_MAX_AGE_S`` are dropped.
         """
-        while self._rest and t - self._rest[0][4] > _REST_MAX_AGE_S:
+        while self._rest and t - self._rest[0].end_t > _REST_MAX_AGE_S:
             self._rest.popleft()
         drift = self._observed_drift_rate()
         rates = []
-        for mean, spread, count, duration, end_t, turn, noise in self._rest:
-            age = max(t - end_t, 0.0)
-            sigma = math.sqrt(self._rest_mean_variance(spread, count, turn, noise)
-                              + (drift * age) ** 2)
-            rates.append((mean, sigma, count, duration))
+        for segment in self._rest:
+            age = max(t - segment.end_t, 0.0)
+            sigma = math.sqrt(self._rest_mean_variance(segment) + (drift * age) ** 2)
+            rates.append((segment.mean, sigma, segment.count, segment.duration))
         return rates
 
     def _common_rest_error(self, weights):
@@ -549,8 +558,8 @@ class GyroCalibrator:
         a turn of 0.04 rad/s taken for rest, 4 times). This is the drift rate times the
         segments' weighted age, and their weighted turn rate, each counted once.
         """
-        ages = np.array([max(self._last_t - segment[4], 0.0) for segment in self._rest])
-        turns = np.array([segment[5] for segment in self._rest])
+        ages = np.array([max(self._last_t - segment.end_t, 0.0) for segment in self._rest])
+        turns = np.array([segment.turn for segment in self._rest])
         total = weights.sum()
         return math.hypot(self._observed_drift_rate() * float(weights @ ages / total),
                           float(weights @ turns / total))
@@ -564,14 +573,15 @@ class GyroCalibrator:
         result = common_error ** 2 * (share @ share.T)
         return 0.5 * (result + result.T)
 
-    def _rest_mean_variance(self, spread, count, turn, noise):
+    def _rest_mean_variance(self, segment):
         """Return the variance of a rest segment's mean: its noise, and motion beyond it."""
-        variance = max(spread, _MIN_REST_SPREAD) ** 2 / count
-        variance += turn * turn
+        spread = segment.spread
+        variance = max(spread, _MIN_REST_SPREAD) ** 2 / segment.count
+        variance += segment.turn * segment.turn
         # The gyro's noise: the quietest rest's spread, or the segment's own steps when a
         # walker who only ever stood swaying has given no quiet rest to compare with.
         quietest = self._quietest_spread
-        floor = min(math.inf if quietest is None else quietest, noise)
+        floor = min(math.inf if quietest is None else quietest, segment.noise)
         variance += max(spread * spread - (_REST_SPREAD_SLACK * floor) ** 2, 0.0)
         return variance
 
@@ -587,17 +597,15 @@ class GyroCalibrator:
         # pieces of one stop are too close in time to show a drift.
         if not self._rest:
             return floor
-        mean_b, spread_b, count_b, _, end_b, turn_b, noise_b = self._rest[-1]
-        earlier = [segment for segment in self._rest if end_b - segment[4] >= 10.0]
+        newest = self._rest[-1]
+        earlier = [segment for segment in self._rest if newest.end_t - segment.end_t >= 10.0]
         if not earlier:
             return floor
-        mean_a, spread_a, count_a, _, end_a, turn_a, noise_a = earlier[-1]
-        elapsed = end_b - end_a
-        noise = 2.0 * math.sqrt(
-            self._rest_mean_variance(spread_a, count_a, turn_a, noise_a)
-            + self._rest_mean_variance(spread_b, count_b, turn_b, noise_b))
-        excess = max(float(np.max(np.abs(mean_b - mean_a))) - noise, 0.0)
-        return max(floor, excess / elapsed)
+        older = earlier[-1]
+        noise = 2.0 * math.sqrt(self._rest_mean_variance(older)
+                                + self._rest_mean_variance(newest))
+        excess = max(float(np.max(np.abs(newest.mean - older.mean))) - noise, 0.0)
+        return max(floor, excess / (newest.end_t - older.end_t))
 
     def _prior_bias(self):
         """
@@ -986,7 +994,7 @@ class GyroCalibrator:
         coverage = coverage_fraction(np.vstack([axes, -axes])) if self._axes_count else 0.0
         estimate = CalibrationEstimate(
             sensor='gyro', model='gyro', offset=bias, matrix=np.diag(scale), field=0.0,
-            samples_used=len(self._rows) + sum(segment[2] for segment in self._rest),
+            samples_used=len(self._rows) + sum(segment.count for segment in self._rest),
             offset_stddev=bias_std, coverage=coverage, reason=reason, covariance=bias_cov,
             extra={'scale_stddev': [float(v) for v in scale_std],
                    'rest_segments': len(self._rest), 'motion_intervals': len(self._rows)})
@@ -1065,11 +1073,17 @@ def _norm(vector):
 
 
 def _bias_covariance(estimate):
-    """Return an estimate's 3x3 bias covariance (from its 1-sigma when it has none)."""
+    """
+    Return an estimate's 3x3 bias covariance.
+
+    From its 1-sigma when it has none, an axis without a finite 1-sigma counting 0 (a
+    loaded prior then needs every variance > 0, so such an estimate gives none).
+    """
     covariance = estimate.covariance
     if covariance is not None and np.shape(covariance) == (3, 3):
         return np.asarray(covariance, dtype=float)
-    return np.diag(np.asarray(estimate.offset_stddev, dtype=float) ** 2)
+    stddev = np.asarray(estimate.offset_stddev, dtype=float)
+    return np.diag(np.where(np.isfinite(stddev), stddev, 0.0) ** 2)
 
 
 def _norm3(vector):
