@@ -215,8 +215,11 @@ def _pick(topics, suffix, msgtype):
 
 def _check_top_level_names(params):
     """Refuse a key of a nested parameter dict that calibration_node does not have."""
+    if not params:
+        # (The names come from the node module: 70 ms to import, for nothing to check.)
+        return
     known = {name.split('.')[0] for name in calibration_parameter_names()}
-    unknown = sorted(str(key) for key in (params or {}) if key not in known)
+    unknown = sorted(str(key) for key in params if key not in known)
     if not unknown:
         return
     name = unknown[0]
