@@ -149,10 +149,20 @@ def _hip_walk(gesture, seconds=70.0, seed=0):
     roll = np.radians(3.0) * walking * np.cos(np.pi * 1.8 * t)
     attitude = Rotation.from_euler('ZYX', np.column_stack([yaw, pitch, roll])) \
         * Rotation.from_euler('ZYX', [0.0, 3.0, -2.0], degrees=True)
+    return _hip_board_readings(t, attitude, rng, gyro_noise=0.003,
+                               gyro_gain=[1.0, 1.0, 1.0 / HIP_Z_SCALE])
+
+
+def _hip_board_readings(t, attitude, rng, gyro_noise, gyro_gain=1.0):
+    """
+    Return times, raw gyro, accel and the held field of a board with this attitude.
+
+    The gyro reads HIP_BIAS plus ``gyro_gain`` times the body rate; the field is held
+    between the compass's 30 Hz readings, as the node passes it.
+    """
     rate = (attitude[:-1].inv() * attitude[1:]).as_rotvec() / DT
     rate = np.vstack([rate, rate[-1]])
-    gyro = (rate * [1.0, 1.0, 1.0 / HIP_Z_SCALE] + HIP_BIAS
-            + rng.normal(scale=0.003, size=rate.shape))
+    gyro = rate * gyro_gain + HIP_BIAS + rng.normal(scale=gyro_noise, size=rate.shape)
     accel = attitude.inv().apply([0.0, 0.0, 9.81]) + rng.normal(scale=0.05, size=rate.shape)
     field = attitude.inv().apply(HIP_FIELD) + rng.normal(scale=0.2e-6, size=rate.shape)
     held = np.round(np.floor(t * 30.0 + 1e-9) / 30.0 / DT).astype(int)
@@ -282,13 +292,7 @@ def _stops_swaying_or_turning(sway_deg=0.0, turn_rate=0.0, seed=0, seconds=60.0)
             + sway * np.sin(2.0 * np.pi * 0.31 * t + 1.0))
     yaw = 0.5 * sway * np.sin(2.0 * np.pi * 0.17 * t + 2.0) + 0.3 * np.floor(t / 12.0)
     attitude = Rotation.from_euler('ZYX', np.column_stack([yaw, pitch, roll]))
-    rate = (attitude[:-1].inv() * attitude[1:]).as_rotvec() / DT
-    rate = np.vstack([rate, rate[-1]])
-    gyro = rate + HIP_BIAS + rng.normal(scale=0.009, size=rate.shape)
-    accel = attitude.inv().apply([0.0, 0.0, 9.81]) + rng.normal(scale=0.05, size=rate.shape)
-    field = attitude.inv().apply(HIP_FIELD) + rng.normal(scale=0.2e-6, size=rate.shape)
-    held = np.round(np.floor(t * 30.0 + 1e-9) / 30.0 / DT).astype(int)
-    return t, gyro, accel, field[held]
+    return _hip_board_readings(t, attitude, rng, gyro_noise=0.009)
 
 
 def test_a_swaying_stop_is_rest_with_its_turn_in_the_1_sigma():
