@@ -167,7 +167,10 @@ def dds_run(duration_s, path, priority=0):
 
     env = dict(os.environ, ROS_DOMAIN_ID=str(random.Random().randint(120, 200)),
                ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONPATH=str(REPO))
-    workdir = tempfile.mkdtemp(prefix='bench_node_')
+    # The node saves its calibration here at shutdown; removed after it has ended (or at
+    # exit, should the run fail).
+    scratch = tempfile.TemporaryDirectory(prefix='bench_node_')
+    workdir = scratch.name
     through_node = path != 'direct'
     node_process = None
     if path == 'node':
@@ -256,6 +259,7 @@ def dds_run(duration_s, path, priority=0):
             # the measurement is complete, the process is not needed any more.
             node_process.kill()
             node_process.wait(timeout=20)
+    scratch.cleanup()
     faulthandler.cancel_dump_traceback_later()
     if hop_ended_early:
         raise RuntimeError(f'{path} process ended during the run (exit code '
