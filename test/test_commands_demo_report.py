@@ -20,3 +20,65 @@ def test_the_found_offset_is_compared_with_the_truth_at_the_end():
     error, unit = cells[4].split()
     # 1.7e-4 rad/s is 0.0099 deg/s; against the start it would be 0.13 deg/s.
     assert float(error) < 0.02 and unit == 'deg/s'
+
+
+def _cells(lines, sensor):
+    row = next(line for line in lines if line.startswith(f'| {sensor} |'))
+    return [cell.strip() for cell in row.strip('|').split('|')]
+
+
+def test_a_levelled_offset_is_judged_by_the_direction_it_leaves():
+    # A hip board's accelerometer, z up, 3 % scale error on z: levelling puts that scale
+    # into the z offset (0.3 m/s^2 off the true offset), and the direction is still right.
+    rng = np.random.default_rng(4)
+    gravity = np.array([0.0, 0.0, 9.80665])
+    true_matrix = np.diag([1.0, 1.0, 1.0 / 1.03])
+    true_offset = np.array([0.1, -0.05, 0.2])
+    sway = rng.normal(scale=0.05, size=(500, 3))
+    raw = (gravity + sway) @ np.linalg.inv(true_matrix).T + true_offset
+    levelled_offset = true_offset + np.array([0.0, 0.0, 0.03 * 9.80665])
+    truth = CalibrationEstimate(sensor='accel', model='full', offset=true_offset,
+                                matrix=true_matrix, field=9.80665)
+    found = CalibrationEstimate(sensor='accel', model='offset', offset=levelled_offset,
+                                matrix=np.eye(3), field=9.80665,
+                                offset_stddev=np.array([0.05, 0.05, 0.2]))
+    cells = _cells(_calibration_table({'accel': found}, {'accel': truth}, {'accel': raw}),
+                   'accel')
+    assert float(cells[4].split()[0]) > 0.29
+    error, unit = cells[7].split()
+    assert unit == 'deg' and float(error) < 0.01
+    # Across the vertical only x and y count: 0.05 / 9.8 rad is 0.41 deg.
+    sigma, unit = cells[8].split()
+    assert unit == 'deg' and abs(float(sigma) - 0.41) < 0.02
+
+
+def test_a_fitted_matrix_gets_no_offset_only_1_sigma_and_a_compass_is_judged_in_plane():
+    rng = np.random.default_rng(5)
+    heading = rng.uniform(0.0, 2.0 * np.pi, 400)
+    field = 20e-6 * np.column_stack([np.cos(heading), np.sin(heading)])
+    true_offset = np.array([5e-6, -3e-6])
+    raw = np.column_stack([field + true_offset, np.full(len(field), np.nan)])
+    truth = CalibrationEstimate(sensor='mag', model='ellipse', offset=true_offset,
+                                matrix=np.eye(2), field=20e-6)
+    # Offset 1 uT off along x on a 20 uT circle: up to 2.9 deg of heading, 2.0 deg RMS.
+    found = CalibrationEstimate(sensor='mag', model='ellipse',
+                                offset=true_offset + np.array([1e-6, 0.0]),
+                                matrix=np.eye(2), field=20e-6,
+                                offset_stddev=np.full(2, 1e-6))
+    cells = _cells(_calibration_table({'mag': found}, {'mag': truth}, {'mag': raw}), 'mag')
+    error, unit = cells[7].split()
+    assert unit == 'deg' and abs(float(error) - 2.0) < 0.15
+    assert cells[8] == '-'
+    circle = CalibrationEstimate(sensor='mag', model='circle', offset=found.offset,
+                                 matrix=np.eye(2), field=20e-6,
+                                 offset_stddev=np.full(2, 1e-6))
+    cells = _cells(_calibration_table({'mag': circle}, {'mag': truth}, {'mag': raw}), 'mag')
+    # 1 uT per axis: in the plane, 1 uT across a 20 uT field is 2.86 deg.
+    assert cells[8].endswith('deg') and abs(float(cells[8].split()[0]) - 2.86) < 0.05
+
+
+def test_the_output_columns_stay_empty_without_samples():
+    truth = CalibrationEstimate(sensor='gyro', model='gyro', offset=np.zeros(3),
+                                matrix=np.eye(3), field=0.0)
+    cells = _cells(_calibration_table({'gyro': truth}, {'gyro': truth}, {}), 'gyro')
+    assert cells[7:] == ['-', '-']

@@ -41,6 +41,12 @@ RECORDED_TOPICS = {
 LATCHED_TOPICS = ('/ground_truth/calibration',)
 SENSOR_UNITS = {'accel': (1.0, 'm/s^2'), 'gyro': (180.0 / math.pi, 'deg/s'),
                 'mag': (1e6, 'uT')}
+# The report judges each calibration also by its output over the walk's last this many
+# seconds, where the simulator's offset is the one at the end.
+OUTPUT_ERROR_SPAN_S = 30.0
+# Models whose output direction error (or, for the gyro, rate error) the offset's 1-sigma
+# describes completely.
+DIRECTION_BY_OFFSET_MODELS = ('offset', 'sphere', 'circle')
 
 
 def add_arguments(parser):
@@ -268,13 +274,13 @@ def _report(args, bag_path, calibration_file, output, live, dead_reckoning_param
     lines.append(f'Live run: {live["wall_s"]:.0f} s wall; messages recorded: '
                  + ', '.join(f'{topic} {count}' for topic, count in sorted(counts.items())))
     lines += ['', "## Calibration found by calibration_node vs the simulator's truth", '']
-    truth, odom, truth_odom = _read_recording(bag_path)
+    truth, odom, truth_odom, recent_raw = _read_recording(bag_path)
     try:
         found = load_calibration(calibration_file)
     except CalibrationFileError as error:
         found = {}
         lines.append(f'(no saved calibration: {error})')
-    lines += _calibration_table(found, truth)
+    lines += _calibration_table(found, truth, recent_raw)
     lines += ['', 'Last diagnostics:'] + [f'- {line}' for line in live['last_status']]
     lines += ['', '## Dead reckoning of the live pipeline (continuous calibration)', '']
     if len(odom[0]) > 1 and len(truth_odom[0]) > 1:
@@ -315,20 +321,39 @@ def _dead_reckoning_input_line(values, calibrated_recorded):
 
 
 def _read_recording(bag_path):
+    """Return the truth, the odometry and its truth, and the raw samples of the last part."""
     truth = {}
     odom = ([], [])
     truth_odom = ([], [])
-    topics = ['/ground_truth/calibration', '/odom', '/ground_truth/odom']
+    raw = {'accel': [], 'gyro': [], 'mag': []}
+    topics = ['/ground_truth/calibration', '/odom', '/ground_truth/odom', '/imu/data_raw',
+              '/imu/mag']
     for item in read_bag(bag_path, topics=topics):
-        if item.topic == '/ground_truth/calibration' and not truth:
-            truth = _parse_truth(item.msg.data)
+        msg = item.msg
+        if item.topic == '/ground_truth/calibration':
+            truth = truth or _parse_truth(msg.data)
+            continue
+        stamp = msg.header.stamp
+        t = stamp.sec + stamp.nanosec * 1e-9
+        if item.topic == '/imu/data_raw':
+            for sensor, vector in (('accel', msg.linear_acceleration),
+                                   ('gyro', msg.angular_velocity)):
+                raw[sensor].append((t, vector.x, vector.y, vector.z))
+            continue
+        if item.topic == '/imu/mag':
+            field = msg.magnetic_field
+            raw['mag'].append((t, field.x, field.y, field.z))
             continue
         target = odom if item.topic == '/odom' else truth_odom
-        stamp = item.msg.header.stamp
-        position = item.msg.pose.pose.position
-        target[0].append(stamp.sec + stamp.nanosec * 1e-9)
+        position = msg.pose.pose.position
+        target[0].append(t)
         target[1].append((position.x, position.y, position.z))
-    return truth, odom, truth_odom
+    recent = {}
+    for sensor, rows in raw.items():
+        if rows:
+            rows = np.array(rows)
+            recent[sensor] = rows[rows[:, 0] >= rows[-1, 0] - OUTPUT_ERROR_SPAN_S, 1:]
+    return truth, odom, truth_odom, recent
 
 
 def _parse_truth(text):
@@ -341,18 +366,25 @@ def _parse_truth(text):
         return {}
 
 
-def _calibration_table(found, truth):
+def _calibration_table(found, truth, recent_raw=None):
+    """
+    Return the markdown table of the calibration found against the simulator's truth.
+
+    ``recent_raw`` ({sensor: raw samples (N, dim) of the walk's last part}) adds the error
+    of the calibrated output on them, beside the 1-sigma the found offset predicts for it.
+    """
     # The simulated offsets follow the board's temperature: the found one, learnt to the
     # end, is compared with the truth at the end of the walk (the simulator's offset_end).
     header = ('| sensor | model | offset found | offset true (at the end) | offset error | '
-              '1-sigma | scale error RMS |')
-    lines = [header, '|' + '---|' * 7]
+              f'1-sigma | scale error RMS | output error, last {OUTPUT_ERROR_SPAN_S:.0f} s '
+              '(RMS) | its 1-sigma |')
+    lines = [header, '|' + '---|' * 9]
     for sensor in ('accel', 'gyro', 'mag'):
         estimate = found.get(sensor)
         true = truth.get(sensor)
         if estimate is None or true is None:
             lines.append(f'| {sensor} | {"-" if estimate is None else estimate.model} | '
-                         + ' | '.join(['-'] * 5) + ' |')
+                         + ' | '.join(['-'] * 7) + ' |')
             continue
         factor, unit = SENSOR_UNITS[sensor]
         dim = min(estimate.dim, true.dim)
@@ -360,11 +392,72 @@ def _calibration_table(found, truth):
         error = np.linalg.norm(estimate.offset[:dim] - true_offset[:dim]) * factor
         sigma = np.linalg.norm(np.where(np.isfinite(estimate.offset_stddev[:dim]),
                                         estimate.offset_stddev[:dim], np.nan)) * factor
+        output = _output_error(sensor, estimate, true, (recent_raw or {}).get(sensor))
         lines.append(
             f'| {sensor} | {estimate.model} | {_vector(estimate.offset[:dim] * factor)} | '
             f'{_vector(true_offset[:dim] * factor)} | {error:.3g} {unit} | {sigma:.2g} {unit} '
-            f'| {100.0 * _scale_error(estimate, true):.2f} % |')
+            f'| {100.0 * _scale_error(estimate, true):.2f} % | {output[0]} | {output[1]} |')
+    if recent_raw:
+        lines += ['', 'Output error: the calibrated vectors of the same raw samples, found '
+                  'against true (the misalignment, which no field fit sees, left out); '
+                  'accelerometer and magnetometer by their direction (a levelled '
+                  "accelerometer's offset also takes in the scale along up, which leaves "
+                  'the direction right), the gyro by its rate (its scale error included). '
+                  "Its 1-sigma is what the found offset's 1-sigma gives for it, where that "
+                  'describes it: for an offset or a sphere, not where a fitted matrix has '
+                  'a part (its uncertainty is not kept with the calibration).']
     return lines
+
+
+def _output_error(sensor, estimate, true, raw):
+    """
+    Return ``(error, 1-sigma)`` cells: the RMS error of the calibrated ``raw`` (N, dim).
+
+    The truth maps raw to the frame a field fit can see (its symmetric factor, at the end
+    temperature); accel and mag are judged by direction (deg), the gyro by rate (deg/s).
+    The 1-sigma propagates the found offset's covariance through the found matrix (its
+    part across the vector, for a direction).
+    """
+    dim = min(estimate.dim, true.dim)
+    if raw is None or not len(raw):
+        return '-', '-'
+    raw = np.asarray(raw, dtype=float)[:, :dim]
+    raw = raw[np.isfinite(raw).all(axis=1)]
+    stddev = np.asarray(estimate.offset_stddev[:dim], dtype=float)
+    if not len(raw) or not np.isfinite(stddev).all():
+        return '-', '-'
+    extra = true.extra
+    symmetric = np.asarray(extra.get('symmetric_matrix', true.matrix), dtype=float)[:dim, :dim]
+    warming = float(extra.get('scale_per_kelvin', 0.0)) * (
+        float(extra.get('temperature_c_end', extra.get('reference_temperature_c', 0.0)))
+        - float(extra.get('reference_temperature_c', 0.0)))
+    true_offset = np.asarray(extra.get('offset_end', true.offset), dtype=float)[:dim]
+    expected = (raw - true_offset) @ symmetric.T / (1.0 + warming)
+    matrix = estimate.matrix[:dim, :dim]
+    calibrated = (raw - estimate.offset[:dim]) @ matrix.T
+    offset_covariance = matrix @ np.diag(stddev ** 2) @ matrix.T
+    # Only an offset (or a sphere, whose scale leaves directions alone) is described by the
+    # offset's 1-sigma; a fitted matrix's own uncertainty is not kept with the calibration.
+    described = estimate.model in DIRECTION_BY_OFFSET_MODELS
+    factor, unit = (SENSOR_UNITS[sensor][0], SENSOR_UNITS[sensor][1]) if sensor == 'gyro' \
+        else (None, 'deg')
+    if sensor == 'gyro':
+        error = np.sqrt(np.mean(np.sum((calibrated - expected) ** 2, axis=1))) * factor
+        predicted = math.sqrt(np.trace(offset_covariance)) * factor
+        return f'{error:.2g} {unit}', f'{predicted:.2g} {unit}' if described else '-'
+    norms = np.linalg.norm(calibrated, axis=1)
+    keep = (norms > 0.0) & (np.linalg.norm(expected, axis=1) > 0.0)
+    calibrated, expected, norms = calibrated[keep], expected[keep], norms[keep]
+    if not len(norms):
+        return '-', '-'
+    cosine = np.sum(calibrated * expected, axis=1) / (norms * np.linalg.norm(expected, axis=1))
+    error = math.degrees(math.sqrt(np.mean(np.arccos(np.clip(cosine, -1.0, 1.0)) ** 2)))
+    units = calibrated / norms[:, None]
+    # The offset's variance across each calibrated vector: its trace less the part along it.
+    across = (np.trace(offset_covariance)
+              - np.einsum('ni,ij,nj->n', units, offset_covariance, units)) / norms ** 2
+    predicted = math.degrees(math.sqrt(np.mean(np.clip(across, 0.0, None))))
+    return f'{error:.2g} {unit}', f'{predicted:.2g} {unit}' if described else '-'
 
 
 def _scale_error(estimate, true):
