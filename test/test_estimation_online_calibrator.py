@@ -6,7 +6,7 @@ from calib3d_ros.estimation.calibration_model import CalibrationEstimate
 from calib3d_ros.estimation.coverage import coverage_fraction, rotation_hint
 from calib3d_ros.estimation.ellipsoid_fit import algebraic_sphere
 from calib3d_ros.estimation.online_calibrator import (
-    CalibratorConfig, GyroCalibrator, make_calibrator, OnlineCalibrator)
+    _poorly_observed_axes, CalibratorConfig, GyroCalibrator, make_calibrator, OnlineCalibrator)
 import numpy as np
 import pytest
 
@@ -70,6 +70,34 @@ def test_collecting_says_how_far_and_where_to_turn():
     assert status.message.startswith('collecting:')
     assert '% coverage' in status.message and 'rotate about' in status.message
     assert np.allclose(calibrator.apply([1.0, 2.0, 3.0]), [1.0, 2.0, 3.0])
+
+
+def test_collecting_with_samples_enough_says_how_much_coverage_is_missing():
+    # The wrist: plenty of samples, too narrow a cap. "659/50 samples" read as if samples
+    # were missing; the coverage a fit needs is.
+    rng = np.random.default_rng(1)
+    calibrator = OnlineCalibrator(CalibratorConfig.default('mag'))
+    t = _feed(calibrator, _stream(rng, 400, synthetic.wrist_directions(400, rng, 10.0)), 0.0)
+    assert calibrator.state == 'collecting'
+    message = calibrator.status(t).message
+    assert 'of the 10% a fit needs' in message and '/' not in message
+    assert 'rotate about' in message
+
+
+def test_a_band_names_only_the_axis_left_open():
+    # The demo's band fit: x and y offsets shrank their prior little but are known to 2 uT
+    # (4 % of the field), z is held by its prior (27 uT); the shape terms all involve z.
+    estimate = CalibrationEstimate(
+        sensor='mag', model='full', offset=OFFSET, matrix=np.eye(3), field=49.5e-6,
+        offset_stddev=np.array([1.9e-6, 1.7e-6, 27e-6]),
+        extra={'band': True, 'poorly_observed': ['offset x', 'offset y', 'offset z',
+                                                 'yy-zz gain', 'xz coupling',
+                                                 'yz coupling']})
+    assert _poorly_observed_axes(estimate) == 'z'
+    # Offsets alone, none known: all of them.
+    loose = replace(estimate, offset_stddev=np.full(3, 30e-6),
+                    extra={'poorly_observed': ['offset x', 'offset y']})
+    assert _poorly_observed_axes(loose) == 'x, y'
 
 
 def test_status_coverage_follows_the_window_and_the_centre():

@@ -42,7 +42,7 @@ from calib3d_ros.estimation.calibrator_config import (
 from calib3d_ros.estimation.coverage import hint_from_cells, occupied_cells
 from calib3d_ros.estimation.ellipsoid_fit import (
     algebraic_sphere, bias_correction_applies, estimate_bias_shift, fit_calibration, FitError,
-    FitPrior, shifted_by)
+    FitPrior, PRIOR_MAX_OFFSET_STD, shifted_by)
 from calib3d_ros.estimation.gravity_alignment import MIN_ALIGNED_SAMPLES, tilt_alignment
 from calib3d_ros.estimation.gyro_calibration import GyroCalibrator
 from calib3d_ros.estimation.ring import ring_geometry
@@ -428,16 +428,24 @@ class OnlineCalibrator:
         elif state == 'collecting':
             level = 'OK' if calibrated else 'WARN'
             count = 0 if self._window is None else len(self._window)
-            message = (f'collecting: {coverage:.0%} coverage, {count}/'
-                       f'{self.config.min_samples} samples')
-            if hint:
+            gate = None if self._candidate is None else self._candidate.extra.get('gate')
+            if count < self.config.min_samples or gate in (None, 'min_samples'):
+                message = (f'collecting: {coverage:.0%} coverage, {count}/'
+                           f'{self.config.min_samples} samples')
+            elif gate == 'min_coverage':
+                # Samples enough: what is missing is the spread, and how much of it.
+                message = (f'collecting: {coverage:.0%} coverage of the '
+                           f'{self.config.min_coverage:.0%} a fit needs, {count} samples')
+            else:
+                message = f'collecting: {count} samples; {self._candidate.reason}'
+            if hint and hint not in message:
                 message += ', ' + hint
         else:
             level = 'OK'
             message = 'converged' if since or not self._loaded else (
                 'converged: loaded calibration, not yet refitted')
             if estimate.extra.get('band'):
-                poorly = _poorly_observed_axes(estimate.extra.get('poorly_observed', ()))
+                poorly = _poorly_observed_axes(estimate)
                 message += ' (band)'
                 if poorly:
                     message += f': {poorly} poorly observed, tilt the sensor to refine'
@@ -742,18 +750,25 @@ def _align_to_gravity(estimate, samples, ups, gravity_calibration):
         np.clip(0.5 * (np.trace(rotation) - 1.0), -1.0, 1.0))))
 
 
-def _poorly_observed_axes(names):
+def _poorly_observed_axes(estimate):
     """
-    Return the body axes ('z') that the poorly observed parameter names have in common.
+    Return the body axes ('z') that a band fit's poorly observed parameters have in common.
 
     A band leaves 'yy-zz gain', 'xz coupling', 'yz coupling' (and the z offset) open: all
     involve z, the axis the sensor has to be tilted towards. Without a common axis, all.
+    An offset counts only while its 1-sigma is above what makes an offset direction
+    observed (PRIOR_MAX_OFFSET_STD of the field): a prior that the data shrank little may
+    have been tight already, and naming that axis would send the user to tilt for nothing.
     """
+    observed_stddev = PRIOR_MAX_OFFSET_STD * estimate.field
     involved = []
-    for name in names:
+    for name in estimate.extra.get('poorly_observed', ()):
         words = name.split()
         if words[0] == 'offset':
-            involved.append({words[1]})
+            axis = 'xyz'.index(words[1])
+            stddev = estimate.offset_stddev[axis] if axis < estimate.dim else math.inf
+            if not stddev <= observed_stddev:
+                involved.append({words[1]})
         elif words[0] != 'radius':
             involved.append(set(words[0].replace('-', '')) & set('xyz'))
     if not involved:
