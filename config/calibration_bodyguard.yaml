@@ -11,6 +11,10 @@
       # default 2e-5 rad/s per s its bias error on the compass_2d_walk bag was 1.85x its
       # 1-sigma (RMS), 1.04x with this.
       bias_drift_per_s: 5.0e-5
+      # Three single-axis ENC-03R parts: 4 % scale (linearity +-5 % FS) and 2 % couplings,
+      # as simulated; the rate's covariance carries them until the scale is estimated.
+      scale_sigma: 0.04
+      coupling_sigma: 0.02
     mag:
       saturation: 0.0002          # HMC6352 +-2 Oe; z is NaN, the planar model is used
       # The board's HMC6352 soft iron (a few %) is identifiable from a walk's turns (gain

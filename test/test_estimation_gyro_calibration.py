@@ -65,6 +65,8 @@ def test_bias_and_scale_from_motion_and_rest():
     assert 'scale' in estimate.reason
     assert np.all(np.abs(np.diag(estimate.matrix) - SCALE) < 4 * scale_stddev)
     assert np.all(scale_stddev < 0.005)
+    # The rate covariance then carries the estimated scale's 1-sigma, not the tolerance.
+    np.testing.assert_allclose(calibrator.rate_error_variances()[:3], scale_stddev ** 2)
     assert np.all(np.abs(estimate.offset - BIAS) < 4 * estimate.offset_stddev)
     status = calibrator.status(t[-1])
     assert status.level == 'OK' and status.message.startswith('converged')
@@ -171,9 +173,13 @@ def _hip_board_readings(t, attitude, rng, gyro_noise, gyro_gain=1.0):
 
 def test_hip_turns_give_the_scale_about_the_turn_axis():
     t, gyro, accel, field = _hip_walk(gesture=True)
-    estimate = _run(t, gyro, accel, field).estimate
+    calibrator = _run(t, gyro, accel, field)
+    estimate = calibrator.estimate
     # Two full turns of a calibrated compass: the z scale to 0.5 %, x and y kept.
     assert 'scale about z from' in estimate.reason
+    sx, sy, sz, _ = calibrator.rate_error_variances()
+    assert sx == sy == pytest.approx(0.02 ** 2)
+    assert sz == pytest.approx(estimate.extra['scale_stddev'][2] ** 2)
     assert abs(estimate.matrix[2, 2] - HIP_Z_SCALE) < 0.005
     np.testing.assert_allclose(np.diag(estimate.matrix)[:2], 1.0)
     assert np.all(np.abs(estimate.offset - HIP_BIAS) < np.radians(0.05))
@@ -375,3 +381,19 @@ def test_a_loaded_covariance_that_is_not_positive_definite_is_no_crash():
         calibrator.update(0.01 * k)
     assert calibrator.estimate.reason.endswith('the loaded calibration as a prior')
     assert np.all(np.abs(calibrator.estimate.offset - BIAS) < 0.002)
+
+
+def test_the_rate_covariance_carries_the_scale_and_couplings_not_estimated():
+    # The hip walk's turns (1-2 rad/s) times a 2 % scale tolerance are 20-40 mrad/s: a
+    # covariance of the bias and noise alone was 3.5-7.5 times too small (RMS, hip bag).
+    config = replace(CalibratorConfig.default('gyro'), scale_sigma=0.03, coupling_sigma=0.015)
+    calibrator = GyroCalibrator(config)
+    assert calibrator.rate_error_variances() == pytest.approx((9e-4, 9e-4, 9e-4, 2.25e-4))
+    calibrator.load(CalibrationEstimate(
+        sensor='gyro', model='gyro', offset=np.zeros(3), matrix=np.eye(3), field=0.0,
+        offset_stddev=np.full(3, 1e-3),
+        extra={'applied_scale_stddev': [0.004, float('nan'), 0.2]}))
+    # A file's 1-sigma where it is one and smaller than the tolerance, else the tolerance.
+    assert calibrator.rate_error_variances() == pytest.approx((1.6e-5, 9e-4, 9e-4, 2.25e-4))
+    with pytest.raises(ValueError, match='scale_sigma'):
+        replace(config, scale_sigma=-0.01).validate()

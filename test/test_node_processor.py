@@ -225,6 +225,27 @@ def test_header_and_covariance_include_the_calibration_uncertainty():
     assert cov[1, 1] == pytest.approx(1e-4)
 
 
+def test_a_turning_gyro_carries_its_scale_tolerance_in_the_covariance():
+    # The real gyro calibrator, nothing estimated yet: 2 % scale and 1 % couplings (the
+    # defaults) times the rate, on the diagonal, in the message and in the CDR bytes alike.
+    from calib3d_ros.ros.cdr_messages import calibrate_imu_cdr, deterministic_cdr
+    from rclpy.serialization import serialize_message
+    by_message = CalibrationProcessor({'calibration_file': ''})
+    by_bytes = CalibrationProcessor({'calibration_file': ''})
+    msg = imu_message(1.0, [0.0, 0.0, 9.8], [0.0, 0.0, 2.0])
+    out = by_message.on_imu(msg)
+    cov = np.asarray(out.angular_velocity_covariance).reshape(3, 3)
+    np.testing.assert_allclose(np.diag(cov), 4e-6 + np.array([1e-4 * 4.0, 1e-4 * 4.0,
+                                                              4e-4 * 4.0]))
+    assert cov[0, 1] == 0.0
+    assert calibrate_imu_cdr(by_bytes, serialize_message(msg)) == deterministic_cdr(out)
+    still = by_message.on_imu(imu_message(1.01, [0.0, 0.0, 9.8], [0.0, 0.0, 0.0]))
+    assert np.allclose(np.diag(np.reshape(still.angular_velocity_covariance, (3, 3))), 4e-6)
+    raw = CalibrationProcessor({'calibration_file': '', 'gyro': {'enabled': False}})
+    passed = raw.on_imu(msg)
+    assert np.allclose(np.diag(np.reshape(passed.angular_velocity_covariance, (3, 3))), 4e-6)
+
+
 def test_an_uncalibrated_magnetometer_says_its_offset_is_unknown(tmp_path):
     # Until a fit is accepted the output is the raw reading, whose hard iron may be as large
     # as the field: the covariance widens by the field's size (a heading filter downstream

@@ -394,3 +394,43 @@ def test_command_line_refuses_bad_parameters_and_existing_output(synthetic_bag, 
     assert cli_main(['replay', str(path), '--output', str(tmp_path / 'o2'),
                      '--params', str(tmp_path / 'absent.yaml')]) == 1
     assert 'cannot read' in capsys.readouterr().err
+
+
+def _vectors(msg, field):
+    vector = getattr(msg, field)
+    return np.array([vector.x, vector.y, vector.z])
+
+
+def test_the_calibrated_gyro_covariance_covers_its_error_on_the_hip_walk():
+    # The calibration's part of the published rate covariance (output less input) against
+    # the error of the calibrated rate from the true body rate (the simulator's calibration,
+    # misalignment included, at the end temperature), over the last 30 s of the walk. Bias
+    # and noise alone gave 5.4 / 3.5 / 7.5 times the 1-sigma (RMS): a turning hip's rate
+    # times the scale and couplings nobody estimated. Now 0.72 / 0.59 / 1.08.
+    from calib3d_ros.commands.demo import _parse_truth
+    bag = BAGS_DIR / 'hip_walk_loop'
+    if not (bag / 'metadata.yaml').is_file():
+        pytest.skip('bags/hip_walk_loop is not there')
+    result = replay_bag(bag, None, keep_messages=True)
+    truth, raw = None, {}
+    for item in read_bag(bag, topics=['/imu/data_raw', '/ground_truth/calibration']):
+        if item.topic == '/ground_truth/calibration':
+            truth = _parse_truth(item.msg.data)['gyro']
+            continue
+        raw[stamp_to_nanoseconds(item.msg.header.stamp)] = (
+            _vectors(item.msg, 'angular_velocity'),
+            np.diag(np.reshape(item.msg.angular_velocity_covariance, (3, 3))))
+    end = stamp_to_nanoseconds(result.imu[-1].header.stamp)
+    offset = np.asarray(truth.extra['offset_end'])
+    scores = []
+    for msg in result.imu:
+        stamp = stamp_to_nanoseconds(msg.header.stamp)
+        if stamp < end - 30_000_000_000:
+            continue
+        rate, raw_variance = raw[stamp]
+        error = _vectors(msg, 'angular_velocity') - truth.matrix @ (rate - offset)
+        variance = np.diag(np.reshape(msg.angular_velocity_covariance, (3, 3))) - raw_variance
+        scores.append(error / np.sqrt(variance))
+    rms = np.sqrt(np.mean(np.square(scores), axis=0))
+    assert len(scores) > 2000
+    assert np.all(rms < 1.5) and np.all(rms > 0.3), rms

@@ -20,8 +20,9 @@ STANDARD_GRAVITY = 9.80665
 # coverage, disturbance or bias-correction settings. Only a 2D compass has a tilt prior.
 _GYRO_SETTINGS = frozenset({'window_size', 'refit_period_s', 'min_samples', 'min_new_samples',
                             'static_accel_std', 'static_gyro_std', 'static_window_s',
-                            'display_unit', 'display_scale', 'bias_drift_per_s'})
-_GYRO_ONLY_SETTINGS = frozenset({'bias_drift_per_s'})
+                            'display_unit', 'display_scale', 'bias_drift_per_s',
+                            'scale_sigma', 'coupling_sigma'})
+_GYRO_ONLY_SETTINGS = frozenset({'bias_drift_per_s', 'scale_sigma', 'coupling_sigma'})
 _PLANAR_SETTINGS = frozenset({'planar_inclination', 'planar_inclination_sigma'})
 
 
@@ -49,6 +50,9 @@ class CalibratorConfig:
     part of the sphere before it is applied (ellipsoid_fit.bias_corrected).
     ``bias_drift_per_s`` (gyro only, rad/s per second) is how fast the gyro bias may wander
     with temperature at least: the 1-sigma an old rest loses with its age.
+    ``scale_sigma`` and ``coupling_sigma`` (gyro only) are the 1-sigma of a scale factor the
+    calibration has not estimated and of the axis couplings and misalignment it never
+    estimates: the calibrated rate's covariance carries them times the rate.
     """
 
     sensor: str
@@ -77,6 +81,9 @@ class CalibratorConfig:
     bias_correction: bool = False
     # The iNEMO V2's gyros, modelled at 0.06 deg/s per K, on a board warming ~1 K a minute.
     bias_drift_per_s: float = 2e-5
+    # The iNEMO V2's gyros as simulated (SENSORS.md: scale 2 %, cross-axis 1 %, unverified).
+    scale_sigma: float = 0.02
+    coupling_sigma: float = 0.01
 
     @classmethod
     def setting_names(cls, sensor):
@@ -171,6 +178,9 @@ class CalibratorConfig:
                f'relearn_after_s must be >= 0, not {self.relearn_after_s}')
         _check(self.bias_drift_per_s >= 0.0,
                f'bias_drift_per_s must be >= 0, not {self.bias_drift_per_s}')
+        for name in ('scale_sigma', 'coupling_sigma'):
+            _check(0.0 <= getattr(self, name) < 1.0,
+                   f'{name} must be within 0..1, not {getattr(self, name)}')
         _check(self.min_new_samples >= 1,
                f'min_new_samples must be >= 1, not {self.min_new_samples}')
         _check(abs(self.planar_inclination) < 0.5 * math.pi,

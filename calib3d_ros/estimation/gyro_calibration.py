@@ -190,6 +190,7 @@ class GyroCalibrator:
         self._linear_d = np.zeros(3)
         self._rate_model_of = None
         self._rate_model = None
+        self._rate_variances_of = None
         self._mag_offset = np.zeros(3)
         # Unit rotation axes of the motion rows, a ring of the newest window_size (the
         # coverage does not depend on their order; converting a deque of 3000 arrays to one
@@ -361,8 +362,42 @@ class GyroCalibrator:
             return (asarray(raw, dtype=float) - offset) @ matrix_t
         return apply
 
+    def rate_error_variances(self):
+        """
+        Return ``(sx^2, sy^2, sz^2, c^2)``: the variance a calibrated rate w gets per w^2.
+
+        Axis i's rate carries ``s_i^2 w_i^2 + c^2 (|w|^2 - w_i^2)`` on top of
+        ``calibrated_covariance``: the applied scale's 1-sigma (estimated, or the sensor's
+        ``scale_sigma`` while not) and ``coupling_sigma`` for the couplings and misalignment
+        the model leaves out. On a hip walk's turns (1-2 rad/s) that is the largest part.
+        """
+        estimate = self._estimate
+        cached = self._rate_variances_of
+        if cached is None or cached[0] is not estimate:
+            scale_std = self._applied_scale_stddev(estimate)
+            coupling = self.config.coupling_sigma
+            self._rate_variances_of = cached = (estimate, tuple(
+                float(v) ** 2 for v in scale_std) + (coupling * coupling,))
+        return cached[1]
+
+    def _applied_scale_stddev(self, estimate):
+        """Return the 1-sigma (3,) of the scale ``estimate`` applies."""
+        stored = estimate.extra.get('applied_scale_stddev') if estimate.model != 'identity' \
+            else None
+        prior = np.full(3, self.config.scale_sigma)
+        if stored is None or len(stored) != 3:
+            return prior
+        # (A hand-edited file's value that is not a 1-sigma: the sensor's tolerance.)
+        stored = np.asarray(stored, dtype=float)
+        return np.where(np.isfinite(stored) & (stored >= 0.0), np.minimum(stored, prior),
+                        prior)
+
     def calibrated_covariance(self, raw_cov):
-        """Return the rate covariance: noise through the scale plus the bias uncertainty."""
+        """
+        Return the rate covariance: noise through the scale plus the bias uncertainty.
+
+        The part that grows with the rate is ``rate_error_variances``'s.
+        """
         raw_cov = np.asarray(raw_cov, dtype=float).reshape(3, 3)
         estimate = self._estimate
         if estimate.model == 'identity':
@@ -928,7 +963,11 @@ class GyroCalibrator:
                 scale_std = np.sqrt(np.clip(np.diag(covariance)[:3], 0.0, np.inf))
             except np.linalg.LinAlgError:
                 covariance = None
+        # The 1-sigma of the scale applied: what this solve estimates, else what the kept
+        # scale had (the sensor's tolerance until a solve has estimated it).
+        applied_scale_std = self._applied_scale_stddev(self._estimate)
         if covariance is not None and np.all(scale_std < _MAX_SCALE_STD):
+            applied_scale_std = scale_std.copy()
             solution = covariance @ rhs
             scale, scaled_bias = solution[:3], solution[3:]
             bias = scaled_bias / scale
@@ -962,6 +1001,7 @@ class GyroCalibrator:
             if turn is not None:
                 # The rest rows tie d to the scale (d = diag(mean) s): solve d again.
                 scale, axis, scale_std[axis], turned = turn
+                applied_scale_std[axis] = scale_std[axis]
                 rescaled = self._prior_information(scale)
                 scaled_bias = scaled_cov @ (-rest_info[3:, :3] @ scale + mag_rhs
                                             + (0.0 if rescaled is None else rescaled[1]))
@@ -997,6 +1037,7 @@ class GyroCalibrator:
             samples_used=len(self._rows) + sum(segment.count for segment in self._rest),
             offset_stddev=bias_std, coverage=coverage, reason=reason, covariance=bias_cov,
             extra={'scale_stddev': [float(v) for v in scale_std],
+                   'applied_scale_stddev': [float(v) for v in applied_scale_std],
                    'rest_segments': len(self._rest), 'motion_intervals': len(self._rows)})
         if not (np.all(scale > _SCALE_BOUNDS[0]) and np.all(scale < _SCALE_BOUNDS[1])):
             estimate.status = 'rejected'

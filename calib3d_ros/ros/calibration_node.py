@@ -67,6 +67,15 @@ SENSOR_PARAMETERS = {
                         'scale and cross-axis, and the gain of an offset-only fit) a simpler '
                         'fit leaves out, taken into its reported uncertainty; 0.0 = none',
                         (0.0, 1.0)),
+    'bias_drift_per_s': ('least rate (rad/s per second) at which the bias may wander '
+                         'with temperature: the 1-sigma an old rest loses with its age',
+                         (0.0, 1.0)),
+    'scale_sigma': ("1-sigma of a scale factor not estimated yet (the sensor's tolerance); "
+                    "the calibrated rate's covariance carries it times the rate",
+                    (0.0, 0.999)),
+    'coupling_sigma': ('1-sigma of the axis couplings and misalignment, which the gyro model '
+                       "does not estimate; in the rate's covariance times the other axes' "
+                       'rates', (0.0, 0.999)),
 }
 NODE_PARAMETERS = {
     'calibration_file': ('calibration YAML loaded at start and saved atomically; empty: '

@@ -24,6 +24,7 @@ from collections import deque
 from dataclasses import dataclass, fields, replace
 import math
 from pathlib import Path
+import struct
 import threading
 import time
 
@@ -79,6 +80,7 @@ LEARNER_RESTART_INTERVAL_S = 5.0
 # How long ``flush`` (the ~/save service) waits for the learner to catch up.
 LEARNER_SYNC_TIMEOUT_S = 5.0
 _F8 = np.dtype('<f8')
+_NINE_F8 = struct.Struct('<9d')
 
 
 class ProcessorConfigError(ValueError):
@@ -209,6 +211,8 @@ class _SensorChannel:
         self.learner_counts = None
         self._cov_estimate = self._cov_key = self._cov_out = self._cov_out_bytes = None
         self._cov_out_sum = 0.0
+        self._cov_out_floats = None
+        self._rate_variances_of = None
         self._in_cov_key = self._in_cov_sum = None
         self._field_scale = None
         self._apply_of = self._apply = None
@@ -250,6 +254,7 @@ class _SensorChannel:
                 self._add_uncalibrated_variance(self._cov_out, values)
             self._cov_out_sum = _array_sum(self._cov_out)
             self._cov_out_bytes = self._cov_out.astype(_F8, copy=False).tobytes()
+            self._cov_out_floats = None
             self._cov_estimate, self._cov_key = estimate, cov_key
         # The calibrators' appliers bind the estimate's arrays once per accepted fit
         # (calibrator.apply makes one per call).
@@ -260,6 +265,40 @@ class _SensorChannel:
             self._apply = calibrator.apply if make is None else make()
             self._apply_of = (calibrator, estimate, estimate.offset, estimate.matrix)
         return self._apply(values), self._cov_out, self._cov_out_sum
+
+    def with_rate_variance(self, rate, cov_out, cov_sum, as_array=True):
+        """
+        Return ``(covariance, its sum)`` of a calibrated gyro rate (floats) with the scale part.
+
+        The calibrator's ``rate_error_variances`` times the rate go onto the diagonal of
+        ``calibrate_shared``'s covariance, and ``cov_out_bytes`` follows (the covariance is
+        None unless ``as_array``). Unchanged when the channel is disabled or the
+        calibrator has no such figures.
+        """
+        calibrator = self.calibrator
+        if not self.settings.enabled:
+            return cov_out, cov_sum
+        of = self._rate_variances_of
+        if of is None or of[0] is not calibrator:
+            self._rate_variances_of = of = (
+                calibrator, getattr(calibrator, 'rate_error_variances', None))
+        if of[1] is None:
+            return cov_out, cov_sum
+        sx, sy, sz, coupling = of[1]()
+        x, y, z = rate[0] * rate[0], rate[1] * rate[1], rate[2] * rate[2]
+        total = x + y + z
+        dx = sx * x + coupling * (total - x)
+        dy = sy * y + coupling * (total - y)
+        dz = sz * z + coupling * (total - z)
+        base = self._cov_out_floats
+        if base is None:
+            base = self._cov_out_floats = self._cov_out.reshape(-1).tolist()
+        floats = base.copy()
+        floats[0] += dx
+        floats[4] += dy
+        floats[8] += dz
+        self._cov_out_bytes = _NINE_F8.pack(*floats)
+        return (np.array(floats).reshape(3, 3) if as_array else None), cov_sum + (dx + dy + dz)
 
     @property
     def cov_out_bytes(self):
@@ -400,11 +439,14 @@ class CalibrationProcessor:
             return None
         return result[0], result[1], result[2].copy(), result[3].copy()
 
-    def calibrate_imu_shared(self, t, frame_id, accel, gyro, accel_cov, gyro_cov):
+    def calibrate_imu_shared(self, t, frame_id, accel, gyro, accel_cov, gyro_cov,
+                             covariances=True):
         """
         Return ``calibrate_imu``'s result with the covariances shared: do not change them.
 
-        The channels' ``cov_out_bytes`` then hold their float64 bytes (the CDR path).
+        The channels' ``cov_out_bytes`` then hold their float64 bytes (the CDR path, which
+        passes ``covariances=False`` and gets None for the gyro's: it changes with the rate,
+        and forming the array would cost a microsecond per message for nothing).
         """
         accel_channel, gyro_channel = self.channels['accel'], self.channels['gyro']
         # The screening runs on Python floats: numpy costs about a microsecond per call on
@@ -435,6 +477,8 @@ class CalibrationProcessor:
         gyro_out, gyro_cov_out, gyro_cov_sum = gyro_channel.calibrate_shared(
             gyro, gyro_cov, gyro_cov_key)
         gyro_out_values, accel_out_values = gyro_out.tolist(), accel_out.tolist()
+        gyro_cov_out, gyro_cov_sum = gyro_channel.with_rate_variance(
+            gyro_out_values, gyro_cov_out, gyro_cov_sum, covariances)
         if not math.isfinite(_sum(accel_out_values) + _sum(gyro_out_values) + accel_cov_sum
                              + gyro_cov_sum):
             accel_channel.skip('nonfinite')

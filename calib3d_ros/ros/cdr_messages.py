@@ -53,7 +53,7 @@ def calibrate_imu_cdr(processor, data):
     floats = np.frombuffer(data, dtype=_F8, count=_IMU_FLOATS, offset=offset).copy()
     result = processor.calibrate_imu_shared(
         t, frame_id, floats[25:28], floats[13:16], floats[28:37].reshape(3, 3),
-        floats[16:25].reshape(3, 3))
+        floats[16:25].reshape(3, 3), covariances=False)
     if result is None:
         return None
     accel, gyro = result[0], result[1]
