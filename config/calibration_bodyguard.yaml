@@ -4,6 +4,7 @@
   ros__parameters:
     accel:
       saturation: 19.6133         # MMA7260QT g-select 2 g
+      uncalibrated_offset_sigma: 0.4   # zero-g offset 40 mg as simulated
     gyro:
       saturation: 5.236           # ENC-03R +-300 deg/s
       # The ENC-03R's bias is modelled to drift with temperature 2.5x the iNEMO gyros' (0.15
@@ -15,6 +16,7 @@
       # as simulated; the rate's covariance carries them until the scale is estimated.
       scale_sigma: 0.04
       coupling_sigma: 0.02
+      uncalibrated_offset_sigma: 0.052   # null offset 3 deg/s as simulated
     mag:
       saturation: 0.0002          # HMC6352 +-2 Oe; z is NaN, the planar model is used
       # The board's HMC6352 soft iron (a few %) is identifiable from a walk's turns (gain

@@ -225,22 +225,34 @@ def test_header_and_covariance_include_the_calibration_uncertainty():
     assert cov[1, 1] == pytest.approx(1e-4)
 
 
-def test_a_turning_gyro_carries_its_scale_tolerance_in_the_covariance():
+def test_a_turning_or_uncalibrated_gyro_carries_its_tolerances_in_the_covariance():
     # The real gyro calibrator, nothing estimated yet: 2 % scale and 1 % couplings (the
     # defaults) times the rate, on the diagonal, in the message and in the CDR bytes alike.
     from calib3d_ros.ros.cdr_messages import calibrate_imu_cdr, deterministic_cdr
     from rclpy.serialization import serialize_message
+    # Nothing is calibrated yet either: the zero-rate level's 2 deg/s (0.035 rad/s) and the
+    # zero-g offset's 0.3 m/s^2 are in the covariance too.
     by_message = CalibrationProcessor({'calibration_file': ''})
     by_bytes = CalibrationProcessor({'calibration_file': ''})
     msg = imu_message(1.0, [0.0, 0.0, 9.8], [0.0, 0.0, 2.0])
     out = by_message.on_imu(msg)
     cov = np.asarray(out.angular_velocity_covariance).reshape(3, 3)
-    np.testing.assert_allclose(np.diag(cov), 4e-6 + np.array([1e-4 * 4.0, 1e-4 * 4.0,
-                                                              4e-4 * 4.0]))
+    np.testing.assert_allclose(np.diag(cov), 4e-6 + 0.035 ** 2 + np.array(
+        [1e-4 * 4.0, 1e-4 * 4.0, 4e-4 * 4.0]))
     assert cov[0, 1] == 0.0
+    accel_cov = np.reshape(out.linear_acceleration_covariance, (3, 3))
+    np.testing.assert_allclose(np.diag(accel_cov), 1e-4 + 0.09)
     assert calibrate_imu_cdr(by_bytes, serialize_message(msg)) == deterministic_cdr(out)
     still = by_message.on_imu(imu_message(1.01, [0.0, 0.0, 9.8], [0.0, 0.0, 0.0]))
-    assert np.allclose(np.diag(np.reshape(still.angular_velocity_covariance, (3, 3))), 4e-6)
+    assert np.allclose(np.diag(np.reshape(still.angular_velocity_covariance, (3, 3))),
+                       4e-6 + 0.035 ** 2)
+    # Once a bias is known, only its 1-sigma is left of it.
+    by_message.load({'gyro': CalibrationEstimate(
+        sensor='gyro', model='gyro', offset=np.zeros(3), matrix=np.eye(3), field=0.0,
+        offset_stddev=np.full(3, 1e-3))})
+    still = by_message.on_imu(imu_message(1.02, [0.0, 0.0, 9.8], [0.0, 0.0, 0.0]))
+    assert np.allclose(np.diag(np.reshape(still.angular_velocity_covariance, (3, 3))),
+                       4e-6 + 1e-6)
     raw = CalibrationProcessor({'calibration_file': '', 'gyro': {'enabled': False}})
     passed = raw.on_imu(msg)
     assert np.allclose(np.diag(np.reshape(passed.angular_velocity_covariance, (3, 3))), 4e-6)

@@ -21,8 +21,10 @@ STANDARD_GRAVITY = 9.80665
 _GYRO_SETTINGS = frozenset({'window_size', 'refit_period_s', 'min_samples', 'min_new_samples',
                             'static_accel_std', 'static_gyro_std', 'static_window_s',
                             'display_unit', 'display_scale', 'bias_drift_per_s',
-                            'scale_sigma', 'coupling_sigma'})
+                            'scale_sigma', 'coupling_sigma', 'uncalibrated_offset_sigma'})
 _GYRO_ONLY_SETTINGS = frozenset({'bias_drift_per_s', 'scale_sigma', 'coupling_sigma'})
+# The magnetometer's uncalibrated output has its own rule (the field's size, processor).
+_NOT_MAG_SETTINGS = frozenset({'uncalibrated_offset_sigma'})
 _PLANAR_SETTINGS = frozenset({'planar_inclination', 'planar_inclination_sigma'})
 
 
@@ -53,6 +55,9 @@ class CalibratorConfig:
     ``scale_sigma`` and ``coupling_sigma`` (gyro only) are the 1-sigma of a scale factor the
     calibration has not estimated and of the axis couplings and misalignment it never
     estimates: the calibrated rate's covariance carries them times the rate.
+    ``uncalibrated_offset_sigma`` (accel and gyro) is the 1-sigma of the offset before any
+    calibration is applied (the sensor's tolerance): the output's covariance carries it
+    until then, so that a filter downstream does not take raw values for calibrated ones.
     """
 
     sensor: str
@@ -84,6 +89,7 @@ class CalibratorConfig:
     # The iNEMO V2's gyros as simulated (SENSORS.md: scale 2 %, cross-axis 1 %, unverified).
     scale_sigma: float = 0.02
     coupling_sigma: float = 0.01
+    uncalibrated_offset_sigma: float = 0.0
 
     @classmethod
     def setting_names(cls, sensor):
@@ -102,7 +108,7 @@ class CalibratorConfig:
         names = [name for name in names if name not in _GYRO_ONLY_SETTINGS]
         if sensor == 'accel':
             return tuple(name for name in names if name not in _PLANAR_SETTINGS)
-        return tuple(names)
+        return tuple(name for name in names if name not in _NOT_MAG_SETTINGS)
 
     @classmethod
     def default(cls, sensor):
@@ -120,6 +126,8 @@ class CalibratorConfig:
                        # is known to 5 % of gravity (2.9 deg of tilt) on every axis.
                        soft_iron_sigma=0.02, max_offset_stddev=0.05,
                        min_separation=0.003, min_new_samples=3, relearn_after_s=30.0,
+                       # The LSM303DLH's zero-g offset as simulated (30 mg).
+                       uncalibrated_offset_sigma=0.3,
                        display_unit='m/s^2', display_scale=1.0)
         if sensor == 'mag':
             # 1 % of the field between samples (twice the noise) and 50 samples: a walking
@@ -135,6 +143,8 @@ class CalibratorConfig:
                        max_offset_ratio=0.0,
                        disturbance_tolerance=0.0, min_separation=0.0,
                        relearn_after_s=0.0, static_gyro_std=0.01,
+                       # The LPR430AL / LY330ALH zero-rate level as simulated (2 deg/s).
+                       uncalibrated_offset_sigma=0.035,
                        display_unit='rad/s', display_scale=1.0)
         raise ValueError(f'sensor must be one of {SENSORS}, not {sensor!r}')
 
@@ -178,6 +188,8 @@ class CalibratorConfig:
                f'relearn_after_s must be >= 0, not {self.relearn_after_s}')
         _check(self.bias_drift_per_s >= 0.0,
                f'bias_drift_per_s must be >= 0, not {self.bias_drift_per_s}')
+        _check(self.uncalibrated_offset_sigma >= 0.0,
+               f'uncalibrated_offset_sigma must be >= 0, not {self.uncalibrated_offset_sigma}')
         for name in ('scale_sigma', 'coupling_sigma'):
             _check(0.0 <= getattr(self, name) < 1.0,
                    f'{name} must be within 0..1, not {getattr(self, name)}')

@@ -73,6 +73,9 @@ SENSOR_PARAMETERS = {
     'scale_sigma': ("1-sigma of a scale factor not estimated yet (the sensor's tolerance); "
                     "the calibrated rate's covariance carries it times the rate",
                     (0.0, 0.999)),
+    'uncalibrated_offset_sigma': ('1-sigma of the offset (bias) before any calibration is '
+                                  "applied, the sensor's tolerance, in the output "
+                                  'covariance until then; 0.0 = noise only', (0.0, FLOAT_MAX)),
     'coupling_sigma': ('1-sigma of the axis couplings and misalignment, which the gyro model '
                        "does not estimate; in the rate's covariance times the other axes' "
                        'rates', (0.0, 0.999)),
