@@ -84,6 +84,21 @@ def test_collecting_with_samples_enough_says_how_much_coverage_is_missing():
     assert 'rotate about' in message
 
 
+def test_an_accelerometer_that_never_stands_still_asks_for_rest_not_motion():
+    # A wrist that never stops: every sample is refused as moving, and "0/20 samples,
+    # move the sensor" sent the user the wrong way.
+    rng = np.random.default_rng(2)
+    calibrator = OnlineCalibrator(CalibratorConfig.default('accel'))
+    for index in range(300):
+        accel = np.array([0.0, 0.0, 9.81]) + rng.normal(scale=2.0, size=3)
+        calibrator.add_sample(0.01 * index, accel, gyro=rng.normal(scale=1.0, size=3))
+        calibrator.update(0.01 * index)
+    message = calibrator.status(3.0).message
+    assert message.startswith('collecting: 0/20 still samples (')
+    assert 'taken while moving), hold the sensor still' in message
+    assert 'move the sensor' not in message
+
+
 def test_a_band_names_only_the_axis_left_open():
     # The demo's band fit: x and y offsets shrank their prior little but are known to 2 uT
     # (4 % of the field), z is held by its prior (27 uT); the shape terms all involve z.

@@ -326,7 +326,11 @@ def test_every_repository_bag_replays(bag, tmp_path):
     assert written['imu'] == result.counts['imu_out']
     assert written['mag'] == result.counts['mag_out']
     assert written['diagnostics'] == result.counts['diagnostics_out'] > 0
-    assert 'real time' in format_summary(result)
+    summary = format_summary(result)
+    assert 'real time' in summary
+    # Each sensor's state comes with why (its last /diagnostics message).
+    assert set(result.status_messages) == {'accel', 'gyro', 'mag'}
+    assert all(f'    {message}' in summary for message in result.status_messages.values())
 
 
 def test_fast_path_gives_the_bytes_of_the_message_path():

@@ -83,6 +83,9 @@ def format_summary(result):
                      f'rms {estimate.rms_residual:.3g}, coverage {estimate.coverage:.2f}')
         if estimate.model != 'identity':
             lines.append(f'    matrix {_vector(estimate.matrix)}')
+        message = result.status_messages.get(sensor)
+        if message:
+            lines.append(f'    {message}')
         skipped = counts.get('skipped', {}).get(sensor)
         if skipped:
             lines.append('    skipped: ' + ', '.join(f'{n} {k}' for k, n in

@@ -433,7 +433,14 @@ class OnlineCalibrator:
             level = 'OK' if calibrated else 'WARN'
             count = 0 if self._window is None else len(self._window)
             gate = None if self._candidate is None else self._candidate.extra.get('gate')
-            if count < self.config.min_samples or gate in (None, 'min_samples'):
+            moving = self.samples_rejected_motion
+            # An accelerometer learns only while still: there more motion would not help.
+            needs_rest = count < self.config.min_samples and 2 * moving > self.samples_seen
+            if needs_rest:
+                message = (f'collecting: {count}/{self.config.min_samples} still samples '
+                           f'({moving} taken while moving), hold the sensor still in a few '
+                           'orientations')
+            elif count < self.config.min_samples or gate in (None, 'min_samples'):
                 message = (f'collecting: {coverage:.0%} coverage, {count}/'
                            f'{self.config.min_samples} samples')
             elif gate == 'min_coverage':
@@ -442,7 +449,7 @@ class OnlineCalibrator:
                            f'{self.config.min_coverage:.0%} a fit needs, {count} samples')
             else:
                 message = f'collecting: {count} samples; {self._candidate.reason}'
-            if hint and hint not in message:
+            if hint and hint not in message and not needs_rest:
                 message += ', ' + hint
         else:
             level = 'OK'

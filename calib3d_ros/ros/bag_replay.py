@@ -69,6 +69,8 @@ class ReplayResult:
     diagnostics: list = dataclass_field(default_factory=list)
     estimates: dict = dataclass_field(default_factory=dict)
     states: dict = dataclass_field(default_factory=dict)
+    # {sensor: the message of its last /diagnostics status}: why the state is what it is.
+    status_messages: dict = dataclass_field(default_factory=dict)
     counts: dict = dataclass_field(default_factory=dict)
     topics: dict = dataclass_field(default_factory=dict)
     bag_duration_s: float = 0.0
@@ -400,6 +402,10 @@ def _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, varian
     result.estimates = processor.estimates()
     result.states = {sensor: channel.calibrator.state
                      for sensor, channel in processor.channels.items()}
+    # (The last diagnostics, emitted above, left each channel its status.)
+    result.status_messages = {sensor: channel.status.message
+                              for sensor, channel in processor.channels.items()
+                              if channel.status is not None}
     counts['skipped'] = {sensor: {k: v for k, v in channel.skipped.items() if v}
                          for sensor, channel in processor.channels.items()}
     result.counts = counts
