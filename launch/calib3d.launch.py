@@ -1,11 +1,14 @@
 """
 Start one board: its driver, the calibration node and the dead-reckoning node.
 
-    ros2 launch calib3d_ros calib3d.launch.py board:=inemo port:=/dev/ttyACM0 namespace:=wrist
+    ros2 launch calib3d_ros calib3d.launch.py board:=inemo port:=/dev/ttyACM0 namespace:=wrist \
+        placement:=wrist
     ros2 launch calib3d_ros calib3d.launch.py board:=sim use_sim_time:=true
 
 Every node runs in ``namespace`` (one namespace per board) with the config/*.yaml files
 of the package share directory; ``use_sim_time`` makes them follow /clock (bag replay).
+``placement`` adds config/placement_<placement>.yaml where the body part needs other
+settings (a wrist's magnetometer coverage and step model, a foot's zero-velocity INS).
 """
 import os
 
@@ -22,8 +25,12 @@ BOARDS = {
     'bodyguard': ('bodyguard_driver', 'bodyguard.yaml', 'calibration_bodyguard.yaml'),
     'sim': ('sim_board', 'sim_board.yaml', 'calibration_sim.yaml'),
 }
+# placement: the overlay loaded after the board's files by both nodes (None: the defaults).
+PLACEMENTS = {'hip': None, 'trunk': None, 'wrist': 'placement_wrist.yaml',
+              'foot': 'placement_foot.yaml'}
 ARGUMENTS = {
     'board': ('inemo', 'inemo, bodyguard or sim'),
+    'placement': ('hip', 'where the board is worn: hip, trunk, wrist or foot'),
     'namespace': ('', 'namespace of every node of this board, e.g. wrist'),
     'port': ('', "serial device of the board ('' = the driver config's port)"),
     'use_sim_time': ('false', 'true: follow /clock (bag replay, simulator with clock)'),
@@ -47,7 +54,12 @@ def _board_nodes(context):
     if board not in BOARDS:
         raise RuntimeError(f'board must be one of {sorted(BOARDS)}, not {board!r}')
     driver, driver_config, calibration_config = BOARDS[board]
+    placement = argument('placement')
+    if placement not in PLACEMENTS:
+        raise RuntimeError(f'placement must be one of {sorted(PLACEMENTS)}, not {placement!r}')
     config_dir = os.path.join(get_package_share_directory(PACKAGE), 'config')
+    overlay = [os.path.join(config_dir, PLACEMENTS[placement])] if PLACEMENTS[placement] \
+        else []
     namespace = argument('namespace')
     common = {'use_sim_time': argument('use_sim_time').lower() in ('true', '1', 'yes')}
     driver_overrides = dict(common)
@@ -63,9 +75,10 @@ def _board_nodes(context):
         Node(package=PACKAGE, executable='calibration_node', name='calibration_node',
              namespace=namespace, output='screen',
              parameters=[os.path.join(config_dir, 'calibration.yaml'),
-                         os.path.join(config_dir, calibration_config),
+                         os.path.join(config_dir, calibration_config), *overlay,
                          calibration_overrides]),
         Node(package=PACKAGE, executable='dead_reckoning_node', name='dead_reckoning_node',
              namespace=namespace, output='screen',
-             parameters=[os.path.join(config_dir, 'dead_reckoning.yaml'), common]),
+             parameters=[os.path.join(config_dir, 'dead_reckoning.yaml'), *overlay,
+                         common]),
     ]

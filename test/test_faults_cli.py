@@ -231,3 +231,20 @@ def test_an_unknown_command_is_a_usage_error(capsys):
         main(['nosuchcommand'])
     assert exit_info.value.code == 2
     assert "invalid choice: 'nosuchcommand'" in capsys.readouterr().err
+
+
+def test_a_parameter_file_for_several_nodes_gives_evaluate_its_own_sections(tmp_path):
+    # A launch-style file: the calibration node's section must not be read as the dead
+    # reckoning's (it raised "'mag.min_coverage' is not a dead_reckoning_node parameter").
+    from calib3d_ros.commands.evaluate import load_dead_reckoning_params
+    path = tmp_path / 'both.yaml'
+    path.write_text('/**:\n  ros__parameters:\n    declination: 0.1\n'
+                    '    filter:\n      gyro_noise: 0.004\n      accel_gate: 0.5\n'
+                    '/**/calibration_node:\n  ros__parameters:\n'
+                    '    mag:\n      min_coverage: 0.05\n'
+                    '/**/dead_reckoning_node:\n  ros__parameters:\n'
+                    '    filter:\n      gyro_noise: 0.005\n')
+    assert load_dead_reckoning_params(path) == {
+        'declination': 0.1, 'filter': {'gyro_noise': 0.005, 'accel_gate': 0.5}}
+    wrist = Path(__file__).resolve().parents[1] / 'config' / 'placement_wrist.yaml'
+    assert load_dead_reckoning_params(wrist) == {'step_length_model': 'weinberg'}

@@ -42,7 +42,7 @@ def test_launch_file_compiles_and_names_existing_executables_and_configs():
         assert (REPO_ROOT / 'config' / calibration_config).is_file()
     assert {'calibration_node', 'dead_reckoning_node'} <= scripts
     assert set(_launch_constant('ARGUMENTS')) == {
-        'board', 'namespace', 'port', 'use_sim_time', 'calibration_file'}
+        'board', 'placement', 'namespace', 'port', 'use_sim_time', 'calibration_file'}
 
 
 @pytest.mark.skipif(importlib.util.find_spec('launch_ros') is None,
@@ -70,3 +70,42 @@ def test_calibration_config_is_accepted_by_the_node(config, rclpy_context, tmp_p
                 assert node.get_parameter(f'{sensor}.{name}').value == value
     finally:
         node.destroy_node()
+
+
+def test_every_placement_names_an_overlay_that_exists():
+    placements = _launch_constant('PLACEMENTS')
+    assert set(placements) == {'hip', 'trunk', 'wrist', 'foot'}
+    for overlay in placements.values():
+        assert overlay is None or (REPO_ROOT / 'config' / overlay).is_file()
+
+
+def test_the_wrist_and_foot_overlays_reach_both_nodes(rclpy_context, tmp_path):
+    # Loaded as the launch file loads them, after the base files: their '/**/<node>'
+    # sections must reach the node of that name only.
+    from calib3d_ros.ros.dead_reckoning_node import DeadReckoningNode
+    config = REPO_ROOT / 'config'
+    expected = {'placement_wrist.yaml': ({'mag.min_coverage': 0.05},
+                                         {'step_length_model': 'weinberg', 'mode': 'pdr'}),
+                'placement_foot.yaml': ({'mag.min_coverage': 0.1}, {'mode': 'zupt'})}
+    for overlay, (calibration, dead_reckoning) in expected.items():
+        files = ['--params-file', str(config / 'calibration.yaml'),
+                 '--params-file', str(config / 'calibration_sim.yaml'),
+                 '--params-file', str(config / overlay)]
+        node = CalibrationNode(context=rclpy_context, cli_args=[
+            '--ros-args', *files, '-p', f'calibration_file:={tmp_path / "c.yaml"}'])
+        try:
+            for name, value in calibration.items():
+                assert node.get_parameter(name).value == value, (overlay, name)
+        finally:
+            node.destroy_node()
+        node = DeadReckoningNode(context=rclpy_context, cli_args=[
+            '--ros-args', '--params-file', str(config / 'dead_reckoning.yaml'),
+            '--params-file', str(config / overlay)])
+        try:
+            for name, value in dead_reckoning.items():
+                assert node.get_parameter(name).value == value, (overlay, name)
+        finally:
+            node.destroy_node()
+    # replay --params takes the wrist overlay's calibration section.
+    assert parse_parameters_file(config / 'placement_wrist.yaml') == {
+        'mag': {'min_coverage': 0.05}}

@@ -446,11 +446,14 @@ def default_dead_reckoning_params():
 
 def load_dead_reckoning_params(path):
     """
-    Return the first ros__parameters block of a dead_reckoning_node parameter file.
+    Return the dead_reckoning_node parameters of a ROS parameter file as a nested dict.
 
-    Checked here, before any replay runs: a misspelt name raises UnknownParameterError with
-    the nearest valid name, unreadable YAML a ReplayError, instead of failing minutes later
-    (or, for YAML, with a traceback).
+    Sections ``/**`` and any node name ending in ``dead_reckoning_node`` are merged in file
+    order (a file for several nodes, such as config/placement_wrist.yaml, keeps the others'
+    sections to them); a file with neither gives its first section, as a file written for
+    this node alone under another name. Checked here, before any replay runs: a misspelt
+    name raises UnknownParameterError with the nearest valid name, unreadable YAML a
+    ValueError, instead of failing minutes later (or, for YAML, with a traceback).
     """
     from calib3d_ros.ros.bag_replay import check_parameter_names
     from calib3d_ros.ros.dead_reckoning_processor import flatten_parameters, PARAMETER_NAMES
@@ -463,13 +466,28 @@ def load_dead_reckoning_params(path):
         raise ValueError(f'{path}: not valid YAML: {" ".join(str(error).split())}') from None
     if not isinstance(data, dict):
         raise ValueError(f'{path}: expected a mapping of node names to ros__parameters')
-    for name, value in data.items():
-        if isinstance(value, dict) and isinstance(value.get('ros__parameters'), dict):
-            params = value['ros__parameters']
-            check_parameter_names(path, name, flatten_parameters(params), PARAMETER_NAMES,
-                                  'dead_reckoning_node')
-            return params
-    raise ValueError(f'{path}: no ros__parameters block')
+    sections = [(str(name), value['ros__parameters']) for name, value in data.items()
+                if isinstance(value, dict) and isinstance(value.get('ros__parameters'), dict)]
+    if not sections:
+        raise ValueError(f'{path}: no ros__parameters block')
+    chosen = [(name, params) for name, params in sections
+              if name == '/**' or name.rstrip('/').endswith('dead_reckoning_node')]
+    merged = {}
+    for name, params in chosen or sections[:1]:
+        check_parameter_names(path, name, flatten_parameters(params), PARAMETER_NAMES,
+                              'dead_reckoning_node')
+        _merge_into(merged, params)
+    return merged
+
+
+def _merge_into(target, source):
+    for key, value in source.items():
+        if isinstance(value, dict):
+            if not isinstance(target.get(key), dict):
+                target[key] = {}
+            _merge_into(target[key], value)
+        else:
+            target[key] = value
 
 
 def _yaw_of_x_axis(x, y, z, w):
