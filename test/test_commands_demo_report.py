@@ -82,3 +82,20 @@ def test_the_output_columns_stay_empty_without_samples():
                                 matrix=np.eye(3), field=0.0)
     cells = _cells(_calibration_table({'gyro': truth}, {'gyro': truth}, {}), 'gyro')
     assert cells[7:] == ['-', '-']
+
+
+def test_the_gyro_rate_error_is_set_against_its_published_1_sigma():
+    # Turning at 1 rad/s about z with a 2 % z scale nobody estimated: 0.02 rad/s off
+    # (1.15 deg/s); the published 1-sigma holds 2 % of scale and 1 % of coupling from x and
+    # y each (with the defaults): sqrt(4e-4 + 2e-4) rad/s, 1.40 deg/s.
+    raw = np.tile([0.01, -0.02, 1.03], (200, 1))
+    truth = CalibrationEstimate(sensor='gyro', model='gyro', offset=[0.01, -0.02, 0.03],
+                                matrix=np.diag([1.0, 1.0, 1.02]), field=0.0)
+    found = CalibrationEstimate(sensor='gyro', model='gyro', offset=[0.01, -0.02, 0.03],
+                                matrix=np.eye(3), field=0.0, offset_stddev=np.zeros(3))
+    cells = _cells(_calibration_table({'gyro': found}, {'gyro': truth}, {'gyro': raw}),
+                   'gyro')
+    error, unit = cells[7].split()
+    assert unit == 'deg/s' and abs(float(error) - 1.15) < 0.06  # (two digits)
+    sigma, unit = cells[8].split()
+    assert unit == 'deg/s' and abs(float(sigma) - 1.40) < 0.06

@@ -402,10 +402,13 @@ def _calibration_table(found, truth, recent_raw=None):
                   'against true (the misalignment, which no field fit sees, left out); '
                   'accelerometer and magnetometer by their direction (a levelled '
                   "accelerometer's offset also takes in the scale along up, which leaves "
-                  'the direction right), the gyro by its rate (its scale error included). '
-                  "Its 1-sigma is what the found offset's 1-sigma gives for it, where that "
-                  'describes it: for an offset or a sphere, not where a fitted matrix has '
-                  'a part (its uncertainty is not kept with the calibration).']
+                  'the direction right), the gyro by its rate against the true body rate '
+                  '(scale, couplings and misalignment included). Its 1-sigma is what the '
+                  "found offset's 1-sigma gives for it, where that describes it: for an "
+                  'offset or a sphere, not where a fitted matrix has a part (its '
+                  'uncertainty is not kept with the calibration); for the gyro, what its '
+                  'published rate covariance gives (bias, and the scale and couplings '
+                  'times the rate).']
     return lines
 
 
@@ -442,9 +445,15 @@ def _output_error(sensor, estimate, true, raw):
     factor, unit = (SENSOR_UNITS[sensor][0], SENSOR_UNITS[sensor][1]) if sensor == 'gyro' \
         else (None, 'deg')
     if sensor == 'gyro':
+        # Against the true body rate, misalignment included: the published rate covariance
+        # covers the scale and couplings (gyro.scale_sigma, coupling_sigma), so its 1-sigma
+        # is given, with the defaults of those two.
+        expected = (raw - true_offset) @ np.asarray(true.matrix, dtype=float).T / (
+            1.0 + warming)
         error = np.sqrt(np.mean(np.sum((calibrated - expected) ** 2, axis=1))) * factor
-        predicted = math.sqrt(np.trace(offset_covariance)) * factor
-        return f'{error:.2g} {unit}', f'{predicted:.2g} {unit}' if described else '-'
+        predicted = math.sqrt(np.mean(_rate_variance(estimate, calibrated)
+                                      + np.trace(offset_covariance))) * factor
+        return f'{error:.2g} {unit}', f'{predicted:.2g} {unit}'
     norms = np.linalg.norm(calibrated, axis=1)
     keep = (norms > 0.0) & (np.linalg.norm(expected, axis=1) > 0.0)
     calibrated, expected, norms = calibrated[keep], expected[keep], norms[keep]
@@ -458,6 +467,19 @@ def _output_error(sensor, estimate, true, raw):
               - np.einsum('ni,ij,nj->n', units, offset_covariance, units)) / norms ** 2
     predicted = math.degrees(math.sqrt(np.mean(np.clip(across, 0.0, None))))
     return f'{error:.2g} {unit}', f'{predicted:.2g} {unit}' if described else '-'
+
+
+def _rate_variance(estimate, rates):
+    """Return the scale and coupling variance (N,) the node publishes for calibrated rates."""
+    from calib3d_ros.estimation.calibrator_config import CalibratorConfig
+    from calib3d_ros.estimation.gyro_calibration import GyroCalibrator
+    calibrator = GyroCalibrator(CalibratorConfig.default('gyro'))
+    if estimate.accepted and estimate.model == 'gyro' and estimate.dim == 3:
+        calibrator.load(estimate)
+    *scale, coupling = calibrator.rate_error_variances()
+    squares = rates * rates
+    # Summed over the axes, c^2 (|w|^2 - w_i^2) is 2 c^2 |w|^2.
+    return squares @ np.array(scale) + 2.0 * coupling * squares.sum(axis=1)
 
 
 def _scale_error(estimate, true):
