@@ -395,5 +395,9 @@ def test_the_rate_covariance_carries_the_scale_and_couplings_not_estimated():
         extra={'applied_scale_stddev': [0.004, float('nan'), 0.2]}))
     # A file's 1-sigma where it is one and smaller than the tolerance, else the tolerance.
     assert calibrator.rate_error_variances() == pytest.approx((1.6e-5, 9e-4, 9e-4, 2.25e-4))
+    for edited in ('abc', [0.1, 0.2], None, {'x': 1}, [[0.1, 0.2, 0.3]]):
+        # A hand-edited file: no crash on the message path, the tolerance instead.
+        calibrator.load(replace(calibrator.estimate, extra={'applied_scale_stddev': edited}))
+        assert calibrator.rate_error_variances()[:3] == pytest.approx((9e-4,) * 3)
     with pytest.raises(ValueError, match='scale_sigma'):
         replace(config, scale_sigma=-0.01).validate()

@@ -385,10 +385,11 @@ class GyroCalibrator:
         stored = estimate.extra.get('applied_scale_stddev') if estimate.model != 'identity' \
             else None
         prior = np.full(3, self.config.scale_sigma)
-        if stored is None or len(stored) != 3:
+        # (A hand-edited file's value that is not three 1-sigmas: the sensor's tolerance.)
+        try:
+            stored = np.asarray(stored, dtype=float).reshape(3)
+        except (TypeError, ValueError):
             return prior
-        # (A hand-edited file's value that is not a 1-sigma: the sensor's tolerance.)
-        stored = np.asarray(stored, dtype=float)
         return np.where(np.isfinite(stored) & (stored >= 0.0), np.minimum(stored, prior),
                         prior)
 
