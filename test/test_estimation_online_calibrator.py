@@ -113,6 +113,10 @@ def test_a_band_names_only_the_axis_left_open():
     loose = replace(estimate, offset_stddev=np.full(3, 30e-6),
                     extra={'poorly_observed': ['offset x', 'offset y']})
     assert _poorly_observed_axes(loose) == 'x, y'
+    # A hand-edited file: what is not a parameter name is skipped, never raised.
+    for edited in (['offset w', '', 'offset', 7, 'xz coupling'], 'offset z', None, 3):
+        assert _poorly_observed_axes(replace(estimate, extra={'poorly_observed': edited})) \
+            in ('', 'x, z')
 
 
 def test_status_coverage_follows_the_window_and_the_centre():

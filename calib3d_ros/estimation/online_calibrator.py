@@ -772,15 +772,17 @@ def _poorly_observed_axes(estimate):
     have been tight already, and naming that axis would send the user to tilt for nothing.
     """
     observed_stddev = PRIOR_MAX_OFFSET_STD * estimate.field
+    names = estimate.extra.get('poorly_observed', ())
     involved = []
-    for name in estimate.extra.get('poorly_observed', ()):
-        words = name.split()
-        if words[0] == 'offset':
+    # (A hand-edited file may hold anything here: what is not a parameter name is skipped.)
+    for words in (name.split() for name in (names if isinstance(names, (list, tuple)) else ())
+                  if isinstance(name, str) and name.split()):
+        if words[0] == 'offset' and len(words) > 1 and words[1] in ('x', 'y', 'z'):
             axis = 'xyz'.index(words[1])
             stddev = estimate.offset_stddev[axis] if axis < estimate.dim else math.inf
             if not stddev <= observed_stddev:
                 involved.append({words[1]})
-        elif words[0] != 'radius':
+        elif words[0] not in ('offset', 'radius'):
             involved.append(set(words[0].replace('-', '')) & set('xyz'))
     if not involved:
         return ''
