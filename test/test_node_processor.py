@@ -623,3 +623,14 @@ def test_the_gyro_learns_from_no_disturbed_magnetometer():
     seen.clear()
     feed(11.0)
     assert len(seen) == 100 and not any(seen)
+
+
+def test_a_misspelt_top_level_parameter_is_refused_by_name():
+    # 'calibraton_file' silently ignored would load and save the default file instead.
+    with pytest.raises(ProcessorConfigError, match="'calibraton_file' is not a calibration "
+                       "processor parameter; did you mean 'calibration_file'"):
+        CalibrationProcessor({'calibraton_file': ''})
+    processor = CalibrationProcessor({'calibration_file': '', 'stale_timeout_s': 3.0})
+    with pytest.raises(ProcessorConfigError, match="did you mean 'stale_timeout_s'"):
+        processor.reconfigure({'stale_timeout': 5.0})
+    assert processor.stale_timeout_s == 3.0

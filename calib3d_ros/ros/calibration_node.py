@@ -15,7 +15,7 @@ import time
 from calib3d_ros.estimation.calibration_model import SENSORS
 from calib3d_ros.ros.calibration_processor import (
     CalibrationProcessor, default_parameters, inapplicable_setting_names, load_calibrator_api,
-    ProcessorConfigError, validate_parameters)
+    processor_parameters, ProcessorConfigError, validate_parameters)
 from calib3d_ros.ros.cdr_messages import calibrate_imu_cdr, calibrate_mag_cdr, diagnostics_cdr
 from calib3d_ros.ros.driver_common import sensor_data_qos, warn_of_unused_overrides
 from calib3d_ros.ros.markers import calibration_markers
@@ -122,7 +122,7 @@ class CalibrationNode(Node):
         self._api = calibrator_api or load_calibrator_api()
         self._declare_parameters()
         self.unused_parameters = warn_of_unused_overrides(self, inapplicable_setting_names())
-        params = self._parameters_as_nested_dict()
+        params = processor_parameters(self._parameters_as_nested_dict())
         params['hardware_id'] = self.get_namespace()
         self.processor = CalibrationProcessor(params, background=True, api=self._api)
         level = self.processor.file_level
@@ -195,7 +195,7 @@ class CalibrationNode(Node):
 
     def _apply_parameters(self, parameters):
         try:
-            self.processor.reconfigure(self._parameters_as_nested_dict())
+            self.processor.reconfigure(processor_parameters(self._parameters_as_nested_dict()))
         except ProcessorConfigError as error:
             self.get_logger().error(f'parameters not applied: {error}')
 

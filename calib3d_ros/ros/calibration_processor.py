@@ -38,6 +38,7 @@ from calib3d_ros.ros.conversions import (
     stamp_to_seconds, vector3_to_array)
 from calib3d_ros.ros.learner_process import (
     DEFAULT_LEARNER_PRIORITY, LEARNER_PRIORITIES, LearnerProcess)
+from calib3d_ros.ros.parameter_names import nearest_name
 from calib3d_ros.storage.calibration_file import (
     CalibrationFileError, load_calibration, save_calibration)
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -85,6 +86,28 @@ _NINE_F8 = struct.Struct('<9d')
 
 class ProcessorConfigError(ValueError):
     """Node parameters that cannot be used; the message says which and why."""
+
+
+# The top-level keys of the processor's parameter dict; the node's own (use_sim_time, the
+# diagnostics period, its queue depth) stay with the node (processor_parameters).
+PROCESSOR_KEYS = (*SENSORS, 'calibration_file', 'save_min_interval_s', 'stale_timeout_s',
+                  'markers', 'learner_priority', 'hardware_id')
+
+
+def processor_parameters(params):
+    """Return the part of a node's nested parameter dict that the processor takes."""
+    return {key: value for key, value in params.items() if key in PROCESSOR_KEYS}
+
+
+def _refuse_unknown_keys(params):
+    # A typo ('calibraton_file') would leave the default in force: the default file path,
+    # loaded and saved without the caller knowing.
+    for key in params:
+        if key not in PROCESSOR_KEYS:
+            raise ProcessorConfigError(
+                f'{key!r} is not a calibration processor parameter; did you mean '
+                f'{nearest_name(str(key), PROCESSOR_KEYS)!r}? (known: '
+                + ', '.join(PROCESSOR_KEYS) + ')')
 
 
 @dataclass
@@ -349,6 +372,7 @@ class CalibrationProcessor:
         self._api = api or load_calibrator_api()
         self._learn_batch = max(1, int(learn_batch))
         params = dict(params or {})
+        _refuse_unknown_keys(params)
         configs = validate_parameters({sensor: params.get(sensor) for sensor in SENSORS}
                                       | params, self._api)
         self.calibration_file = str(params.get('calibration_file', DEFAULT_CALIBRATION_FILE))
@@ -923,6 +947,7 @@ class CalibrationProcessor:
         starts from the calibration applied now. Raise ProcessorConfigError and change
         nothing when any value is unusable.
         """
+        _refuse_unknown_keys(params)
         stale_timeout_s = float(params.get('stale_timeout_s', self.stale_timeout_s))
         save_min_interval_s = float(params.get('save_min_interval_s', self.save_min_interval_s))
         rebuilt = validate_parameters(dict(params, stale_timeout_s=stale_timeout_s,
