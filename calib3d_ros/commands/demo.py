@@ -416,10 +416,9 @@ def _output_error(sensor, estimate, true, raw):
     """
     Return ``(error, 1-sigma)`` cells: the RMS error of the calibrated ``raw`` (N, dim).
 
-    The truth maps raw to the frame a field fit can see (its symmetric factor, at the end
-    temperature); accel and mag are judged by direction (deg), the gyro by rate (deg/s).
-    The 1-sigma propagates the found offset's covariance through the found matrix (its
-    part across the vector, for a direction).
+    Accel and mag are judged by direction (deg) in the frame a field fit can see (the
+    truth's symmetric factor, at the end temperature), with the 1-sigma the found offset's
+    covariance gives across the vector; the gyro by rate (deg/s), see _rate_error_cells.
     """
     dim = min(estimate.dim, true.dim)
     if raw is None or not len(raw):
@@ -430,30 +429,35 @@ def _output_error(sensor, estimate, true, raw):
     if not len(raw) or not np.isfinite(stddev).all():
         return '-', '-'
     extra = true.extra
-    symmetric = np.asarray(extra.get('symmetric_matrix', true.matrix), dtype=float)[:dim, :dim]
     warming = float(extra.get('scale_per_kelvin', 0.0)) * (
         float(extra.get('temperature_c_end', extra.get('reference_temperature_c', 0.0)))
         - float(extra.get('reference_temperature_c', 0.0)))
-    true_offset = np.asarray(extra.get('offset_end', true.offset), dtype=float)[:dim]
-    expected = (raw - true_offset) @ symmetric.T / (1.0 + warming)
+    # The raw samples less the true offset, in the true scale at the end temperature.
+    true_raw = (raw - np.asarray(extra.get('offset_end', true.offset), dtype=float)[:dim]) / (
+        1.0 + warming)
     matrix = estimate.matrix[:dim, :dim]
     calibrated = (raw - estimate.offset[:dim]) @ matrix.T
     offset_covariance = matrix @ np.diag(stddev ** 2) @ matrix.T
-    # Only an offset (or a sphere, whose scale leaves directions alone) is described by the
-    # offset's 1-sigma; a fitted matrix's own uncertainty is not kept with the calibration.
-    described = estimate.model in DIRECTION_BY_OFFSET_MODELS
-    factor, unit = (SENSOR_UNITS[sensor][0], SENSOR_UNITS[sensor][1]) if sensor == 'gyro' \
-        else (None, 'deg')
     if sensor == 'gyro':
-        # Against the true body rate, misalignment included: the published rate covariance
-        # covers the scale and couplings (gyro.scale_sigma, coupling_sigma), so its 1-sigma
-        # is given, with the defaults of those two.
-        expected = (raw - true_offset) @ np.asarray(true.matrix, dtype=float).T / (
-            1.0 + warming)
-        error = np.sqrt(np.mean(np.sum((calibrated - expected) ** 2, axis=1))) * factor
-        predicted = math.sqrt(np.mean(_rate_variance(estimate, calibrated)
-                                      + np.trace(offset_covariance))) * factor
-        return f'{error:.2g} {unit}', f'{predicted:.2g} {unit}'
+        return _rate_error_cells(estimate, true, true_raw, calibrated, offset_covariance)
+    symmetric = np.asarray(extra.get('symmetric_matrix', true.matrix), dtype=float)[:dim, :dim]
+    return _direction_error_cells(estimate, true_raw @ symmetric.T, calibrated,
+                                  offset_covariance)
+
+
+def _rate_error_cells(estimate, true, true_raw, calibrated, offset_covariance):
+    # Against the true body rate, misalignment included: the published rate covariance
+    # covers the scale and couplings (gyro.scale_sigma, coupling_sigma), so its 1-sigma is
+    # given, with the defaults of those two.
+    factor, unit = SENSOR_UNITS['gyro']
+    expected = true_raw @ np.asarray(true.matrix, dtype=float).T
+    error = np.sqrt(np.mean(np.sum((calibrated - expected) ** 2, axis=1))) * factor
+    predicted = math.sqrt(np.mean(_rate_variance(estimate, calibrated)
+                                  + np.trace(offset_covariance))) * factor
+    return f'{error:.2g} {unit}', f'{predicted:.2g} {unit}'
+
+
+def _direction_error_cells(estimate, expected, calibrated, offset_covariance):
     norms = np.linalg.norm(calibrated, axis=1)
     keep = (norms > 0.0) & (np.linalg.norm(expected, axis=1) > 0.0)
     calibrated, expected, norms = calibrated[keep], expected[keep], norms[keep]
@@ -461,12 +465,16 @@ def _output_error(sensor, estimate, true, raw):
         return '-', '-'
     cosine = np.sum(calibrated * expected, axis=1) / (norms * np.linalg.norm(expected, axis=1))
     error = math.degrees(math.sqrt(np.mean(np.arccos(np.clip(cosine, -1.0, 1.0)) ** 2)))
+    # Only an offset (or a sphere, whose scale leaves directions alone) is described by the
+    # offset's 1-sigma; a fitted matrix's own uncertainty is not kept with the calibration.
+    if estimate.model not in DIRECTION_BY_OFFSET_MODELS:
+        return f'{error:.2g} deg', '-'
     units = calibrated / norms[:, None]
     # The offset's variance across each calibrated vector: its trace less the part along it.
     across = (np.trace(offset_covariance)
               - np.einsum('ni,ij,nj->n', units, offset_covariance, units)) / norms ** 2
     predicted = math.degrees(math.sqrt(np.mean(np.clip(across, 0.0, None))))
-    return f'{error:.2g} {unit}', f'{predicted:.2g} {unit}' if described else '-'
+    return f'{error:.2g} deg', f'{predicted:.2g} deg'
 
 
 def _rate_variance(estimate, rates):
