@@ -109,3 +109,62 @@ def test_the_wrist_and_foot_overlays_reach_both_nodes(rclpy_context, tmp_path):
     # replay --params takes the wrist overlay's calibration section.
     assert parse_parameters_file(config / 'placement_wrist.yaml') == {
         'mag': {'min_coverage': 0.05}}
+
+
+def _stand_in_launch_modules(monkeypatch, values):
+    """Put minimal launch / launch_ros / ament_index modules in place (not on PyPI here)."""
+    import sys
+    import types
+
+    def module(name, **members):
+        made = types.ModuleType(name)
+        made.__dict__.update(members)
+        monkeypatch.setitem(sys.modules, name, made)
+
+    class Recorded:
+        def __init__(self, *args, **kwargs):
+            self.args, self.kwargs = args, kwargs
+
+    class LaunchConfiguration:
+        def __init__(self, name):
+            self.name = name
+
+        def perform(self, context):
+            return values[self.name]
+
+    module('launch', LaunchDescription=Recorded)
+    module('launch.actions', DeclareLaunchArgument=Recorded, OpaqueFunction=Recorded)
+    module('launch.substitutions', LaunchConfiguration=LaunchConfiguration)
+    module('launch_ros')
+    module('launch_ros.actions', Node=Recorded)
+    module('ament_index_python')
+    module('ament_index_python.packages',
+           get_package_share_directory=lambda package: f'/share/{package}')
+
+
+def test_the_launch_file_gives_each_node_its_files_and_placement(monkeypatch):
+    # launch_ros is not installable here (the skip above): its logic runs on stand-ins.
+    values = {'board': 'sim', 'placement': 'wrist', 'namespace': 'left', 'port': '',
+              'use_sim_time': 'true', 'calibration_file': ''}
+    _stand_in_launch_modules(monkeypatch, values)
+    spec = importlib.util.spec_from_file_location('calib3d_launch_logic', LAUNCH_FILE)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    entities = module.generate_launch_description().args[0]
+    assert [entity.kwargs['default_value'] for entity in entities[:-1]] == [
+        default for default, _ in module.ARGUMENTS.values()]
+    nodes_of = entities[-1].kwargs['function']
+    config = '/share/calib3d_ros/config/'
+    for placement, overlay in module.PLACEMENTS.items():
+        values['placement'] = placement
+        extra = [config + overlay] if overlay else []
+        driver, calibration, dead_reckoning = (node.kwargs for node in nodes_of(None))
+        assert driver['executable'] == 'sim_board' and driver['namespace'] == 'left'
+        assert calibration['parameters'] == [
+            config + 'calibration.yaml', config + 'calibration_sim.yaml', *extra,
+            {'use_sim_time': True}]
+        assert dead_reckoning['parameters'] == [config + 'dead_reckoning.yaml', *extra,
+                                                {'use_sim_time': True}]
+    values['placement'] = 'knee'
+    with pytest.raises(RuntimeError, match='placement must be one of'):
+        nodes_of(None)
