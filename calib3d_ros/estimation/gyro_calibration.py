@@ -169,19 +169,8 @@ class GyroCalibrator:
         # The per-sample state (rest sums, intervals, the mag preintegration) is kept in
         # Python floats: numpy costs ~1 us per operation on a 3-vector, and add_sample runs
         # for every IMU sample.
-        self._rest_sum = [0.0, 0.0, 0.0]
-        self._rest_sq = 0.0
-        # Squared steps between consecutive rest samples: the white noise alone (a sway at
-        # 0.2-0.6 Hz changes the rate by 2e-4 rad/s in a 10 ms step; the noise, 1e-2).
-        self._rest_step_sq = 0.0
-        self._rest_steps = 0
-        self._rest_count = 0
-        self._rest_start = None
-        # Running sums of the rest segment's field readings against time, relative to its
-        # first reading (_track_rest_mag).
-        self._rest_mag_sums = None
+        self._start_rest_segment(None)
         self._rest_mag_origin = None
-        self._rest_mag_previous = None
         self._intervals = {}
         self._mag_pre = None
         self._mag_last = None
@@ -454,14 +443,8 @@ class GyroCalibrator:
     def _track_rest(self, t, dt, gyro, static, mag, previous_gyro):
         if static:
             if self._rest_start is None:
-                self._rest_start = t
-                self._rest_sum = [0.0, 0.0, 0.0]
-                self._rest_sq = 0.0
-                self._rest_step_sq = 0.0
-                self._rest_steps = 0
-                self._rest_count = 0
+                self._start_rest_segment(t)
                 previous_gyro = None
-                self._rest_mag_sums = self._rest_mag_previous = None
             rest_sum = self._rest_sum
             rest_sum[0] += gyro[0]
             rest_sum[1] += gyro[1]
@@ -557,13 +540,21 @@ class GyroCalibrator:
                 self._quietest_spread = spread
             self._new_rows += 1
         if not force or duration >= _MIN_REST_S:
-            self._rest_start = None if not force else self._last_t
-            self._rest_sum = [0.0, 0.0, 0.0]
-            self._rest_sq = 0.0
-            self._rest_step_sq = 0.0
-            self._rest_steps = 0
-            self._rest_count = 0
-            self._rest_mag_sums = self._rest_mag_previous = None
+            self._start_rest_segment(None if not force else self._last_t)
+
+    def _start_rest_segment(self, start_t):
+        """Empty the rest segment's sums; one starts at ``start_t`` (None: none open)."""
+        self._rest_start = start_t
+        self._rest_sum = [0.0, 0.0, 0.0]
+        self._rest_sq = 0.0
+        # Squared steps between consecutive rest samples: the white noise alone (a sway at
+        # 0.2-0.6 Hz changes the rate by 2e-4 rad/s in a 10 ms step; the noise, 1e-2).
+        self._rest_step_sq = 0.0
+        self._rest_steps = 0
+        self._rest_count = 0
+        # Running sums of the segment's field readings against time, relative to its first
+        # reading (_track_rest_mag).
+        self._rest_mag_sums = self._rest_mag_previous = None
 
     def _rest_rates(self, t):
         """
