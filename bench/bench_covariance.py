@@ -114,13 +114,6 @@ def bench_bag(bag, params):
     return figures
 
 
-def _merged(board, change):
-    merged = {sensor: dict(board.get(sensor) or {}) for sensor in SENSORS}
-    for sensor, block in change.items():
-        merged[sensor].update(block)
-    return {**board, **merged}
-
-
 def _cell(values):
     if values is None:
         return '-'
@@ -131,6 +124,7 @@ def main():
     """Replay every simulated bag twice, print and write the results table."""
     from bench_applied_calibration import bag_truth
     from calib3d_ros.ros.bag_replay import parse_parameters_file
+    from calib3d_ros.ros.parameter_names import merged_parameters
     started = time.perf_counter()
     board_params = parse_parameters_file(BOARD_CONFIG)
     rows = []
@@ -141,7 +135,7 @@ def main():
             continue
         board = board_params if len(truth['mag']['offset']) == 2 else {}
         now = bench_bag(bag, board or None)
-        before = bench_bag(bag, _merged(board, BEFORE))
+        before = bench_bag(bag, merged_parameters(board, BEFORE))
         for key in sorted(now, key=lambda k: (SENSORS.index(k[0]), k[1] != 'first')):
             rows.append((bag.name, *key, before.get(key), now[key]))
         print(bag.name, 'done', flush=True)

@@ -457,6 +457,7 @@ def load_dead_reckoning_params(path):
     """
     from calib3d_ros.ros.bag_replay import check_parameter_names
     from calib3d_ros.ros.dead_reckoning_processor import flatten_parameters, PARAMETER_NAMES
+    from calib3d_ros.ros.parameter_names import merged_parameters
     try:
         with open(path, encoding='utf-8') as stream:
             data = yaml.safe_load(stream) or {}
@@ -476,18 +477,8 @@ def load_dead_reckoning_params(path):
     for name, params in chosen or sections[:1]:
         check_parameter_names(path, name, flatten_parameters(params), PARAMETER_NAMES,
                               'dead_reckoning_node')
-        _merge_into(merged, params)
+        merged = merged_parameters(merged, params)
     return merged
-
-
-def _merge_into(target, source):
-    for key, value in source.items():
-        if isinstance(value, dict):
-            if not isinstance(target.get(key), dict):
-                target[key] = {}
-            _merge_into(target[key], value)
-        else:
-            target[key] = value
 
 
 def _yaw_of_x_axis(x, y, z, w):

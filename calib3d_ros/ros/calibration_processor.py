@@ -38,7 +38,7 @@ from calib3d_ros.ros.conversions import (
     stamp_to_seconds, vector3_to_array)
 from calib3d_ros.ros.learner_process import (
     DEFAULT_LEARNER_PRIORITY, LEARNER_PRIORITIES, LearnerProcess)
-from calib3d_ros.ros.parameter_names import nearest_name
+from calib3d_ros.ros.parameter_names import merged_parameters, nearest_name
 from calib3d_ros.storage.calibration_file import (
     CalibrationFileError, load_calibration, save_calibration)
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -953,7 +953,7 @@ class CalibrationProcessor:
         rebuilt = validate_parameters(dict(params, stale_timeout_s=stale_timeout_s,
                                            save_min_interval_s=save_min_interval_s),
                                       self._api)
-        self._learner_params = _merged(self._learner_params, params)
+        self._learner_params = merged_parameters(self._learner_params, params)
         self._tell_learner('reconfigure', params)
         self.stale_timeout_s = stale_timeout_s
         self.save_min_interval_s = save_min_interval_s
@@ -1260,16 +1260,6 @@ def _calibrator_counts(calibrator):
             'samples_seen': getattr(calibrator, 'samples_seen', 0),
             'fits_accepted': getattr(calibrator, 'fits_accepted', 0),
             'fits_rejected': getattr(calibrator, 'fits_rejected', 0)}
-
-
-def _merged(base, changes):
-    """Return nested dict ``base`` with ``changes`` applied (nested dicts merged)."""
-    result = dict(base)
-    for key, value in changes.items():
-        if isinstance(value, dict) and isinstance(result.get(key), dict):
-            value = _merged(result[key], value)
-        result[key] = value
-    return result
 
 
 def orientation_passed_through(quaternion, covariance):

@@ -21,6 +21,16 @@ def nearest_name(name, candidates):
     return matches[0] if matches else ''
 
 
+def merged_parameters(base, changes):
+    """Return nested parameter dict ``base`` with ``changes`` applied (nested dicts merged)."""
+    result = dict(base)
+    for key, value in changes.items():
+        if isinstance(value, dict) and isinstance(result.get(key), dict):
+            value = merged_parameters(result[key], value)
+        result[key] = value
+    return result
+
+
 def unused_parameter_messages(names, known, node_name, inapplicable=()):
     """
     Return one line per name in ``names`` that is not in ``known``: why it does nothing.
