@@ -16,7 +16,7 @@ import difflib
 import time
 
 from calib3d_ros.ros.calibration_processor import (
-    CalibrationProcessor, default_parameters, inapplicable_setting_names)
+    CalibrationProcessor, default_parameters, inapplicable_setting_names, PROCESSOR_KEYS)
 from calib3d_ros.ros.cdr_messages import (
     calibrate_imu_cdr, calibrate_mag_cdr, deterministic_cdr, diagnostics_cdr,
     DIAGNOSTICS_TYPE, IMU_TYPE, MAG_TYPE, ODOMETRY_TYPE)
@@ -34,9 +34,11 @@ VARIANTS = ('continuous', 'one-off', 'raw')
 RAW_IMU_SUFFIX = 'imu/data_raw'
 RAW_MAG_SUFFIX = 'imu/mag'
 DIAGNOSTICS_PERIOD_NS = 1_000_000_000
-# Top-level node parameters the processor understands (the rest belongs to other nodes).
-CALIBRATION_KEYS = ('accel', 'gyro', 'mag', 'calibration_file', 'save_min_interval_s',
-                    'stale_timeout_s', 'markers')
+# Top-level node parameters the replay's processor takes (the rest belongs to other nodes):
+# the processor's own, less the learner process's scheduling (a replay learns inline) and
+# the namespace the node fills in.
+CALIBRATION_KEYS = tuple(key for key in PROCESSOR_KEYS
+                         if key not in ('learner_priority', 'hardware_id'))
 CALIBRATION_NODE = 'calibration_node'
 # A section whose last name is this similar to calibration_node is taken for a typo of it,
 # not for another node's section (dead_reckoning_node scores 0.51, calibration_nodee 0.97).
