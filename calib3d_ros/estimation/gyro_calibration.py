@@ -391,8 +391,8 @@ class GyroCalibrator:
         raw_cov = np.asarray(raw_cov, dtype=float).reshape(3, 3)
         estimate = self._estimate
         if estimate.model == 'identity':
-            # No bias known yet: the raw zero-rate level is as uncertain as the tolerance.
-            return raw_cov + np.eye(3) * self.config.uncalibrated_offset_sigma ** 2
+            # (What an uncalibrated rate may be off by is the processor's to add.)
+            return raw_cov.copy()
         result = estimate.matrix @ (raw_cov + _bias_covariance(estimate)) @ estimate.matrix.T
         return 0.5 * (result + result.T)
 

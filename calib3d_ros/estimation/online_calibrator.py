@@ -395,11 +395,8 @@ class OnlineCalibrator:
             stddev = np.where(np.isfinite(estimate.offset_stddev), estimate.offset_stddev, 0.0)
             offset_cov = np.diag(stddev ** 2)
         if estimate.model == 'identity':
-            # Nothing applied yet: the raw offset is as uncertain as the sensor's tolerance
-            # (the magnetometer's, the field's size, is the processor's to add).
-            sigma = self.config.uncalibrated_offset_sigma if self.config.sensor == 'accel' \
-                else 0.0
-            offset_cov = np.eye(dim) * sigma ** 2
+            # (What an uncalibrated output may be off by is the processor's to add.)
+            offset_cov = np.zeros((dim, dim))
         result = raw_cov.copy()
         block = raw_cov[:dim, :dim] + offset_cov
         result[:dim, :dim] = matrix @ block @ matrix.T

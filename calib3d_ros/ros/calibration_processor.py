@@ -273,7 +273,7 @@ class _SensorChannel:
         estimate = calibrator.estimate
         if estimate is not self._cov_estimate or cov_key != self._cov_key:
             self._cov_out = calibrator.calibrated_covariance(cov)
-            if self.sensor == 'mag' and estimate.model == 'identity':
+            if estimate.model == 'identity':
                 self._add_uncalibrated_variance(self._cov_out, values)
             self._cov_out_sum = _array_sum(self._cov_out)
             self._cov_out_bytes = self._cov_out.astype(_F8, copy=False).tobytes()
@@ -329,7 +329,15 @@ class _SensorChannel:
         return self._cov_out_bytes
 
     def _add_uncalibrated_variance(self, cov, values):
-        # A 2D compass (z NaN) has no z row to widen.
+        # Nothing applied yet: the raw offset is as uncertain as the sensor's tolerance, so
+        # that a filter downstream does not take raw values for calibrated ones.
+        if self.sensor != 'mag':
+            # (A configuration class without the setting, a test's stand-in: none.)
+            sigma = getattr(self.config, 'uncalibrated_offset_sigma', 0.0)
+            cov[np.arange(3), np.arange(3)] += sigma * sigma
+            return
+        # A magnetometer's hard iron may be as large as the field, whatever the chip; a 2D
+        # compass (z NaN) has no z row to widen.
         dim = 2 if math.isnan(float(values[2])) else 3
         if self._field_scale is None:
             known = float(self.config.known_field)
