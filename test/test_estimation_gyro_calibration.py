@@ -401,3 +401,21 @@ def test_the_rate_covariance_carries_the_scale_and_couplings_not_estimated():
         assert calibrator.rate_error_variances()[:3] == pytest.approx((9e-4,) * 3)
     with pytest.raises(ValueError, match='scale_sigma'):
         replace(config, scale_sigma=-0.01).validate()
+
+
+def test_the_white_noise_is_measured_at_rest_and_kept_through_motion():
+    # The estimate carries the noise of its rests (0.005 rad/s here), for a driver that
+    # publishes no covariance; motion alone measures none, so a loaded one is kept.
+    t, gyro, accel, mag = _motion(8.0, 8.0, 0)
+    rested = _run(t, gyro, accel, mag).estimate
+    assert rested.extra['noise_stddev'] == pytest.approx(0.005, rel=0.1)
+    t, gyro, _, mag = _motion(90.0, 0.0, 2)
+    calibrator = GyroCalibrator(CalibratorConfig.default('gyro'))
+    calibrator.load(rested)
+    for index in range(len(t)):
+        calibrator.add_sample(t[index], gyro[index], mag_calibrated=mag[index])
+        calibrator.update(t[index])
+    assert calibrator.fits_accepted > 0
+    assert calibrator.estimate.extra['noise_stddev'] == rested.extra['noise_stddev']
+    fresh = _run(t, gyro, None, mag).estimate
+    assert fresh.model == 'gyro' and 'noise_stddev' not in fresh.extra

@@ -634,3 +634,85 @@ def test_a_misspelt_top_level_parameter_is_refused_by_name():
     with pytest.raises(ProcessorConfigError, match="did you mean 'stale_timeout_s'"):
         processor.reconfigure({'stale_timeout': 5.0})
     assert processor.stale_timeout_s == 3.0
+
+
+def test_a_driver_without_covariances_gets_the_noise_the_calibration_measured():
+    # sensor_msgs reads an all-zero covariance as unknown. Published as it came, the
+    # calibrated covariance held the calibration's part alone: at rest a gyro's 1-sigma
+    # of about 1e-3 rad/s against its 2e-3 rad/s of noise.
+    from calib3d_ros.ros.cdr_messages import calibrate_imu_cdr, deterministic_cdr
+    from calib3d_ros.ros.conversions import make_imu, make_magnetic_field
+    from rclpy.serialization import serialize_message
+    from test_node_stream import header
+    zeros = np.zeros((3, 3))
+    stream = make_stream(default_truth(), duration_s=40.0, seed=3, hold_s=2.0)
+    processor = CalibrationProcessor({'calibration_file': ''})
+    first = processor.on_imu(make_imu(header(stream.imu_t[0]), stream.accel_raw[0],
+                                      stream.gyro_raw[0], zeros, zeros))
+    text = values_of(statuses(processor, stream.imu_t[0], {
+        'accel': stream.imu_t[0], 'gyro': stream.imu_t[0], 'mag': None})['calib3d: gyro'])
+    assert text['input_covariance'].startswith('unknown (all zeros): no noise measured')
+    # Nothing calibrated, nothing measured: the offset's tolerance (and the scale's, times
+    # the small rate) alone.
+    np.testing.assert_allclose(np.diag(np.reshape(first.angular_velocity_covariance,
+                                                  (3, 3))), 0.035 ** 2, rtol=1e-3)
+    imu_out, mag_out = [], []
+    for index in range(1, len(stream.imu_t)):
+        imu_out.append(processor.on_imu(make_imu(
+            header(stream.imu_t[index]), stream.accel_raw[index], stream.gyro_raw[index],
+            zeros, zeros)))
+        while len(mag_out) < len(stream.mag_t) and stream.mag_t[len(mag_out)] <= \
+                stream.imu_t[index]:
+            mag_out.append(processor.on_mag(make_magnetic_field(
+                header(stream.mag_t[len(mag_out)]), stream.mag_raw[len(mag_out)], zeros)))
+    gyro = processor.channels['gyro'].applied
+    assert gyro.extra['noise_stddev'] == pytest.approx(0.002, rel=0.15)
+    still = int(np.argmin(np.linalg.norm(stream.gyro_true[-300:], axis=1))) - 300
+    variance = np.diag(np.reshape(imu_out[still].angular_velocity_covariance, (3, 3)))
+    bias_variance = np.square(gyro.offset_stddev)
+    assert np.all(variance >= 0.9 * 0.002 ** 2 + bias_variance), variance
+    assert np.all(variance <= 1.5 * 0.002 ** 2 + 2.0 * bias_variance), variance
+    # A magnetometer fit's residual holds the noise (0.1 uT) and what its model leaves.
+    mag = processor.channels['mag'].applied
+    assert mag.model != 'identity'
+    mag_variance = np.diag(np.reshape(mag_out[-1].magnetic_field_covariance, (3, 3)))
+    assert np.all(mag_variance >= 0.9 * (0.1e-6) ** 2)
+    now = stream.imu_t[-1]
+    texts = {name: values_of(status)['input_covariance'] for name, status in statuses(
+        processor, now, {'accel': now, 'gyro': now, 'mag': now}).items()
+        if name != 'calib3d: calibration file'}
+    assert texts['calib3d: gyro'].startswith('unknown (all zeros): the measured noise, '
+                                             '1-sigma 0.00')
+    assert texts['calib3d: mag'].endswith(' uT per axis')
+    # A driver that gives a covariance keeps it (the noise part is the driver's).
+    given = processor.on_imu(imu_message(now + 0.01, stream.accel_raw[-1],
+                                         stream.gyro_raw[-1]))
+    assert np.all(np.diag(np.reshape(given.angular_velocity_covariance, (3, 3)))
+                  < 4e-6 + 2.0 * bias_variance + 1e-6)
+    assert values_of(statuses(processor, now, {'accel': now, 'gyro': now, 'mag': now})[
+        'calib3d: gyro'])['input_covariance'] == 'given'
+    # The noise travels with the calibration: loaded elsewhere, the same bytes by CDR.
+    loaded = CalibrationProcessor({'calibration_file': ''})
+    loaded.load({sensor: channel.applied for sensor, channel in processor.channels.items()})
+    unknown = make_imu(header(now + 0.02), stream.accel_raw[-1], stream.gyro_raw[-1], zeros,
+                       zeros)
+    by_message = processor.on_imu(unknown)
+    assert calibrate_imu_cdr(loaded, serialize_message(unknown)) == deterministic_cdr(
+        by_message)
+
+
+@pytest.mark.parametrize('stored', ['loud', -1.0, float('nan'), [1e-3, 2e-3], None])
+def test_a_hand_edited_noise_in_the_file_is_left_out(stored):
+    from calib3d_ros.ros.conversions import make_imu
+    from test_node_stream import header
+    processor = CalibrationProcessor({'calibration_file': ''})
+    processor.load({'gyro': CalibrationEstimate(
+        sensor='gyro', model='gyro', offset=np.zeros(3), matrix=np.eye(3), field=0.0,
+        offset_stddev=np.full(3, 1e-3), extra={'noise_stddev': stored})})
+    out = processor.on_imu(make_imu(header(1.0), [0.0, 0.0, 9.8], [0.0, 0.0, 0.0],
+                                    np.zeros((3, 3)), np.zeros((3, 3))))
+    assert np.allclose(np.diag(np.reshape(out.angular_velocity_covariance, (3, 3))), 1e-6)
+    now = 1.0
+    text = values_of(statuses(processor, now, {'accel': now, 'gyro': now, 'mag': None})[
+        'calib3d: gyro'])['input_covariance']
+    assert text.startswith('unknown (all zeros): no noise measured yet')

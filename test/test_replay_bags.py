@@ -438,3 +438,32 @@ def test_the_calibrated_gyro_covariance_covers_its_error_on_the_hip_walk():
     rms = np.sqrt(np.mean(np.square(scores), axis=0))
     assert len(scores) > 2000
     assert np.all(rms < 1.5) and np.all(rms > 0.3), rms
+
+
+def test_the_x_io_recording_publishes_its_measured_gyro_noise():
+    # Its driver gave no covariance (all zeros, unknown): the published gyro covariance
+    # held the calibration's part alone. Now the noise the gyro's rests measured goes in,
+    # set here against the recording's own quietest 1 s windows.
+    bag = BAGS_DIR / 'real_xio_fusion_sensor_data'
+    if not (bag / 'metadata.yaml').is_file():
+        pytest.skip('bags/real_xio_fusion_sensor_data is not there')
+    rates = []
+    for item in read_bag(bag, topics=['/imu/data_raw']):
+        assert not any(item.msg.angular_velocity_covariance)
+        rates.append(_vectors(item.msg, 'angular_velocity'))
+    rates = np.array(rates)
+    scatter = sorted(float(np.max(rates[start:start + 100].std(axis=0)))
+                     for start in range(0, len(rates) - 100, 50))
+    quietest = float(np.median(scatter[:5]))
+    result = replay_bag(bag, None, keep_messages=True)
+    noise = result.estimates['gyro'].extra['noise_stddev']
+    assert 0.8 * quietest < noise < 1.25 * quietest, (noise, quietest)
+    calibrated = [msg for msg in result.imu if stamp_to_nanoseconds(msg.header.stamp)
+                  >= stamp_to_nanoseconds(result.imu[-1].header.stamp) - 30_000_000_000]
+    variances = np.array([np.diag(np.reshape(msg.angular_velocity_covariance, (3, 3)))
+                          for msg in calibrated])
+    assert np.all(variances >= 0.99 * noise ** 2)
+    gyro_status = [status for status in result.diagnostics[-1].status
+                   if status.name == 'calib3d: gyro'][0]
+    text = {item.key: item.value for item in gyro_status.values}['input_covariance']
+    assert text.startswith('unknown (all zeros): the measured noise, 1-sigma 0.00')

@@ -5,6 +5,7 @@ This is the one type every part of the package exchanges: fits return it, the on
 calibrators hold it, the node applies it, the calibration file and ``fit`` write it.
 """
 from dataclasses import dataclass, field as dataclass_field
+import math
 
 import numpy as np
 
@@ -142,6 +143,27 @@ class CalibrationEstimate:
             if isinstance(error, CalibrationError):
                 raise
             raise CalibrationError(f'malformed calibration: {error}') from error
+
+
+def measured_noise_stddev(estimate):
+    """
+    Return the white noise per axis (the input's unit) a calibration measured, or None.
+
+    A gyro's from its rest segments (``extra['noise_stddev']``); any other fit's the RMS of
+    its residual, the samples' scatter about the fitted surface (the noise, and what the
+    model leaves out, so at least the noise). None for the identity and where nothing was
+    measured (a levelled accelerometer has no residual), or for a value that is not a
+    positive number (a hand-edited file).
+    """
+    if estimate.model == 'identity':
+        return None
+    value = (estimate.extra.get('noise_stddev') if estimate.model == 'gyro'
+             else estimate.rms_residual)
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        return None
+    return value if math.isfinite(value) and value > 0.0 else None
 
 
 def _count(value):

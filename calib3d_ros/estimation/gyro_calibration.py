@@ -24,7 +24,8 @@ from collections import deque
 import math
 from typing import NamedTuple
 
-from calib3d_ros.estimation.calibration_model import CalibrationEstimate
+from calib3d_ros.estimation.calibration_model import (
+    CalibrationEstimate, measured_noise_stddev)
 from calib3d_ros.estimation.calibrator_config import CalibratorStatus, format_values
 from calib3d_ros.estimation.coverage import coverage_fraction
 from calib3d_ros.estimation.static_detector import StaticDetector
@@ -1032,11 +1033,30 @@ class GyroCalibrator:
             extra={'scale_stddev': [float(v) for v in scale_std],
                    'applied_scale_stddev': [float(v) for v in applied_scale_std],
                    'rest_segments': len(self._rest), 'motion_intervals': len(self._rows)})
+        noise = self._white_noise_stddev()
+        if noise is not None:
+            estimate.extra['noise_stddev'] = noise
         if not (np.all(scale > _SCALE_BOUNDS[0]) and np.all(scale < _SCALE_BOUNDS[1])):
             estimate.status = 'rejected'
             estimate.reason = (f'scale {format_values(scale)} outside {_SCALE_BOUNDS[0]}..'
                                f'{_SCALE_BOUNDS[1]}')
         return estimate
+
+    def _white_noise_stddev(self):
+        """
+        Return the gyro's white noise per axis (rad/s) measured at rest, or None.
+
+        The median over the window's rest segments of the sample-to-sample steps' noise
+        (a swaying stand leaves it alone, see ``_start_rest_segment``); without a rest in
+        the window, the applied estimate's (an earlier solve's, or the loaded file's).
+        """
+        noises = sorted(segment.noise for segment in self._rest
+                        if math.isfinite(segment.noise))
+        if noises:
+            middle = len(noises) // 2
+            return float(noises[middle] if len(noises) % 2
+                         else 0.5 * (noises[middle - 1] + noises[middle]))
+        return measured_noise_stddev(self._estimate)
 
     def _turn_axis_scale(self, scale, scaled_bias):
         """

@@ -28,7 +28,7 @@ import struct
 import threading
 import time
 
-from calib3d_ros.estimation.calibration_model import SENSORS
+from calib3d_ros.estimation.calibration_model import measured_noise_stddev, SENSORS
 from calib3d_ros.estimation.calibrator_config import CalibratorConfig, format_values
 from calib3d_ros.estimation.gravity_alignment import UpTracker
 from calib3d_ros.estimation.tilt_tracking import TiltTracker
@@ -81,6 +81,8 @@ LEARNER_RESTART_INTERVAL_S = 5.0
 # How long ``flush`` (the ~/save service) waits for the learner to catch up.
 LEARNER_SYNC_TIMEOUT_S = 5.0
 _F8 = np.dtype('<f8')
+# sensor_msgs: a covariance of all zeros is unknown (a driver that gives none).
+_UNKNOWN_COVARIANCE = np.zeros((3, 3)).tobytes()
 _NINE_F8 = struct.Struct('<9d')
 
 
@@ -237,6 +239,8 @@ class _SensorChannel:
         self._cov_out_floats = None
         self._rate_variances_of = None
         self._in_cov_key = self._in_cov_sum = None
+        # None before the first message; then whether its covariance was all zeros.
+        self.input_covariance_unknown = None
         self._field_scale = None
         self._apply_of = self._apply = None
 
@@ -272,7 +276,10 @@ class _SensorChannel:
         calibrator = self.calibrator
         estimate = calibrator.estimate
         if estimate is not self._cov_estimate or cov_key != self._cov_key:
-            self._cov_out = calibrator.calibrated_covariance(cov)
+            self.input_covariance_unknown = cov_key == _UNKNOWN_COVARIANCE
+            noise = measured_noise_stddev(estimate) if self.input_covariance_unknown else None
+            self._cov_out = calibrator.calibrated_covariance(
+                cov if noise is None else _noise_covariance(noise, estimate.dim))
             if estimate.model == 'identity':
                 self._add_uncalibrated_variance(self._cov_out, values)
             self._cov_out_sum = _array_sum(self._cov_out)
@@ -1163,6 +1170,7 @@ class CalibrationProcessor:
         }.items():
             values.setdefault(key, value)
         values['state'] = state
+        values['input_covariance'] = _input_covariance_text(channel)
         values['samples_saturated'] = str(channel.saturated)
         values['learning_dropped'] = str(self.learning_dropped[channel.sensor])
         if self.learning_errors:
@@ -1288,6 +1296,26 @@ def all_finite(*arrays):
     # A sum is NaN or infinite as soon as one term is; values so large that the sum
     # overflows are refused too, which is right for anything a sensor can measure.
     return math.isfinite(sum(_array_sum(a) for a in arrays))
+
+
+def _input_covariance_text(channel):
+    """Say what noise the published covariance holds when the input gives none."""
+    if not channel.input_covariance_unknown:
+        return 'none received yet' if channel.input_covariance_unknown is None else 'given'
+    noise = measured_noise_stddev(channel.applied)
+    if noise is None:
+        return ('unknown (all zeros): no noise measured yet, the output covariance holds '
+                "the calibration's part only")
+    config = channel.calibrator.config
+    return (f'unknown (all zeros): the measured noise, 1-sigma '
+            f'{format_values(noise * config.display_scale)} {config.display_unit} per axis')
+
+
+def _noise_covariance(stddev, dim):
+    """Return the 3x3 raw covariance of white noise ``stddev`` on the ``dim`` axes a fit has."""
+    covariance = np.zeros((3, 3))
+    covariance[range(dim), range(dim)] = stddev * stddev
+    return covariance
 
 
 def _array_sum(array):
