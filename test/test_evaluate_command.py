@@ -52,8 +52,13 @@ def test_three_variants_table_plots_and_json(short_walk_bag, tmp_path):
     for name in VARIANTS:
         assert name in table and PAPER_FIGURES[name] in table
     names = {p.name for p in report.plots}
-    assert {'trajectories.png', 'error_vs_distance.png'} <= names
+    assert {'trajectories.png', 'error_vs_distance.png', 'calibration.png'} <= names
     assert all(p.stat().st_size > 1000 for p in report.plots)
+    # The cold start's history, which the calibration plot draws: offsets with their
+    # 1-sigma, unknown (inf) before the first fit and finite once one is applied.
+    t, offsets, stddevs = report.variants['cold-start'].calibration_history['gyro']
+    assert offsets.shape == stddevs.shape == (t.size, 3)
+    assert np.isinf(stddevs[0]).all() and np.isfinite(stddevs[-1]).all()
     data = report.to_dict()
     json.dumps(data)
     assert data['variants']['raw']['metrics']['final_error_m'] >= 0.0

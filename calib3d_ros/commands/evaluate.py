@@ -14,7 +14,6 @@ import math
 import multiprocessing
 import os
 from pathlib import Path
-import re
 import sys
 
 from calib3d_ros.estimation.calibration_model import CalibrationEstimate
@@ -299,25 +298,84 @@ def write_plots(report, plots_dir):
         axes.legend()
         written.append(_save(figure, plots_dir / 'error_vs_distance.png', pyplot))
 
-    history = report.variants.get('continuous')
-    if history is not None and history.calibration_history:
-        sensors = sorted(history.calibration_history)
-        figure, axes_list = pyplot.subplots(len(sensors), 1, figsize=(7, 2.6 * len(sensors)),
-                                            squeeze=False)
-        for axes, sensor in zip(axes_list[:, 0], sensors):
-            t, offsets = history.calibration_history[sensor]
-            for k in range(offsets.shape[1]):
-                line, = axes.plot(t - t[0], offsets[:, k], label=f'offset {"xyz"[k]}')
-                truth = report.true_calibration.get(sensor)
-                if truth is not None and k < truth.offset.size:
-                    axes.axhline(truth.offset[k], color=line.get_color(), linestyle='--')
-            axes.set_ylabel(f'{sensor} (SI)')
-            axes.grid(True)
-            axes.legend(fontsize='small', ncol=3)
-        axes_list[-1, 0].set_xlabel('time (s); dashed: simulator truth')
-        figure.suptitle('Continuous calibration: offsets converging')
-        written.append(_save(figure, plots_dir / 'calibration.png', pyplot))
+    shown = [name for name in ('cold-start', 'continuous')
+             if name in report.variants and report.variants[name].calibration_history]
+    if shown:
+        written.append(_plot_calibration(report, shown, plots_dir, pyplot))
     return written
+
+
+# (unit, factor from SI) of the calibration plot's axes.
+_PLOT_UNITS = {'accel': ('m/s^2', 1.0), 'gyro': ('deg/s', 180.0 / math.pi), 'mag': ('uT', 1e6)}
+
+
+def _plot_calibration(report, shown, plots_dir, pyplot):
+    """
+    Write calibration.png: each sensor's offset against the truth, with its 1-sigma.
+
+    One column per variant in ``shown``: the cold start learns from nothing, the
+    continuous variant starts from the one-off calibration. With a simulator's truth the
+    lines are the offset's error per axis (the truth taken linearly in time between its
+    values at the start and the end, which the temperature moves), on a symmetric log
+    scale that shows the start's error and the converged one alike; without, the offsets.
+    The shading is the published +-1-sigma about the line's zero (the truth) or about the
+    offset.
+    """
+    sensors = sorted({sensor for name in shown
+                      for sensor in report.variants[name].calibration_history})
+    figure, grid = pyplot.subplots(len(sensors), len(shown),
+                                   figsize=(5.2 * len(shown), 2.6 * len(sensors)),
+                                   squeeze=False, sharex=True)
+    with_truth = False
+    for column, name in enumerate(shown):
+        history = report.variants[name].calibration_history
+        for row, sensor in enumerate(sensors):
+            axes = grid[row, column]
+            unit, factor = _PLOT_UNITS.get(sensor, ('SI', 1.0))
+            if sensor not in history:
+                axes.set_visible(False)
+                continue
+            t, offsets, stddevs = history[sensor]
+            truth = _true_offsets(report.true_calibration.get(sensor), t, offsets.shape[1])
+            with_truth = with_truth or truth is not None
+            shown_values = (offsets if truth is None else offsets - truth) * factor
+            band = np.where(np.isfinite(stddevs), stddevs, np.nan) * factor
+            elapsed = t - t[0]
+            for k in range(offsets.shape[1]):
+                line, = axes.plot(elapsed, shown_values[:, k], label='xyz'[k])
+                centre = 0.0 if truth is not None else shown_values[:, k]
+                axes.fill_between(elapsed, centre - band[:, k], centre + band[:, k],
+                                  color=line.get_color(), alpha=0.15, linewidth=0.0)
+            if truth is not None:
+                settled = np.abs(band[len(band) // 2:])
+                floor = np.nanmedian(settled) if np.isfinite(settled).any() else 0.0
+                axes.set_yscale('symlog', linthresh=floor if floor > 0.0 else 1e-3)
+                axes.axhline(0.0, color='k', linewidth=0.8)
+            axes.set_ylabel(f'{sensor} ({unit})')
+            axes.grid(True)
+            if row == 0:
+                axes.set_title(f'{name}' + (' (from nothing)' if name == 'cold-start'
+                                            else ' (from the one-off calibration)'))
+            if row == 0 and column == 0:
+                axes.legend(fontsize='small', ncol=3)
+    for axes in grid[-1]:
+        axes.set_xlabel('time (s)')
+    figure.suptitle('Calibration offsets: error against the simulator truth, shaded '
+                    '+-1-sigma' if with_truth else
+                    'Calibration offsets over time, shaded +-1-sigma')
+    return _save(figure, plots_dir / 'calibration.png', pyplot)
+
+
+def _true_offsets(truth, t, dim):
+    """Return the true offset (N, dim) at ``t``, linear between start and end, or None."""
+    if truth is None or truth.offset.size < dim:
+        return None
+    start = truth.offset[:dim]
+    end = np.asarray(truth.extra.get('offset_end', start), dtype=float).reshape(-1)
+    end = end[:dim] if end.size >= dim else start
+    span = float(t[-1] - t[0])
+    fraction = (t - t[0]) / span if span > 0.0 else np.zeros_like(t)
+    return start + np.outer(fraction, end - start)
 
 
 def write_recording_bag(recording, path):
@@ -501,7 +559,11 @@ def _parse_calibration(text):
 
 
 def _calibration_history(diagnostics):
-    """Return ``{sensor: (t, offsets (N, dim) in SI)}`` from the calibrator's diagnostics."""
+    """
+    Return ``{sensor: (t, offsets, stddevs)}`` from the calibrators' diagnostics.
+
+    Offsets and their 1-sigma are (N, dim) in SI; a 1-sigma not known yet is inf.
+    """
     history = {}
     for array in diagnostics:
         t = stamp_to_seconds(array.header.stamp)
@@ -513,16 +575,28 @@ def _calibration_history(diagnostics):
             if 'offset' not in values:
                 continue
             scale = DISPLAY_UNITS.get(values.get('unit', ''), 1.0)
-            numbers = [float(v) for v in re.findall(r'[-+]?\d*\.?\d+(?:[eE][-+]?\d+)?',
-                                                    values['offset'])]
-            if len(numbers) in (2, 3):
-                history.setdefault(sensor, []).append((t, np.array(numbers) * scale))
+            numbers = _numbers(values['offset'])
+            if numbers is None or len(numbers) not in (2, 3):
+                continue
+            stddevs = _numbers(values.get('offset_stddev', ''))
+            if stddevs is None or len(stddevs) != len(numbers):
+                stddevs = [math.inf] * len(numbers)
+            history.setdefault(sensor, []).append(
+                (t, np.array(numbers) * scale, np.array(stddevs) * scale))
     result = {}
     for sensor, rows in history.items():
         dims = {r[1].size for r in rows}
         if len(dims) == 1:
-            result[sensor] = (np.array([r[0] for r in rows]), np.array([r[1] for r in rows]))
+            result[sensor] = tuple(np.array([r[k] for r in rows]) for k in range(3))
     return result
+
+
+def _numbers(text):
+    """Return the floats of a key-value's ``[a, b, c]`` (inf and nan too), or None."""
+    try:
+        return [float(item) for item in text.strip().strip('[]').split(',')]
+    except ValueError:
+        return None
 
 
 def _save(figure, path, pyplot):
