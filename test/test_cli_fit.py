@@ -83,7 +83,19 @@ def test_fit_bad_input_and_rejected_fit(tmp_path, capsys):
     garbage = tmp_path / 'garbage.csv'
     garbage.write_text('t,x,y,z\n' + '0,nan,oops,1\n' * 50)
     assert main(['fit', '--sensor', 'mag', str(garbage), '--output', str(output)]) == 1
-    assert capsys.readouterr().err.startswith('fit: rejected')
+    assert capsys.readouterr().err == (
+        'fit: rejected: only 0 valid samples (need 16); 50 of 50 samples left out for a '
+        'missing, non-numeric or non-finite value (the first: sample 1)\n')
+    # Rows short of a column are said too, with the first one's number.
+    rows = _full_sphere().raw[:40]
+    short = tmp_path / 'short.csv'
+    short.write_text('t,x,y,z\n' + ''.join(
+        f'{k},{x},{y}\n' if k == 6 else f'{k},{x},{y},{z}\n'
+        for k, (x, y, z) in enumerate(rows)))
+    assert main(['fit', '--sensor', 'mag', str(short), '--output', str(output)]) == 0
+    assert capsys.readouterr().out.rstrip().endswith(
+        '; 1 of 40 samples left out for a missing, non-numeric or non-finite value (the '
+        'first: sample 7)')
 
 
 def test_a_sphere_on_a_cap_reports_the_soft_iron_it_leaves_out(tmp_path):

@@ -66,6 +66,11 @@ def run(args):
     except InputError as error:
         print(f'fit: {error}', file=sys.stderr)
         return 1
+    unusable = np.flatnonzero(~np.all(np.isfinite(samples), axis=1))
+    # The fit's 'only N valid samples' would not say why the others were left out.
+    left_out = (f'{unusable.size} of {len(samples)} samples left out for a missing, '
+                f'non-numeric or non-finite value (the first: sample {unusable[0] + 1})'
+                if unusable.size else '')
     try:
         estimate = _fit(samples, args)
     except ValueError as error:
@@ -77,12 +82,14 @@ def run(args):
         print(f'fit: cannot write {args.output}: {error}', file=sys.stderr)
         return 1
     if not estimate.accepted:
-        print(f'fit: rejected: {estimate.reason}', file=sys.stderr)
+        print(f'fit: rejected: {estimate.reason}' + (f'; {left_out}' if left_out else ''),
+              file=sys.stderr)
         return 1
     print(f'fit: {estimate.model} fit of {estimate.samples_used} samples, offset '
           f'{np.array2string(estimate.offset, precision=5)} +- '
           f'{np.array2string(estimate.offset_stddev, precision=2)}, coverage '
-          f'{estimate.coverage:.0%}' + (f' ({estimate.reason})' if estimate.reason else ''))
+          f'{estimate.coverage:.0%}' + (f' ({estimate.reason})' if estimate.reason else '')
+          + (f'; {left_out}' if left_out else ''))
     return 0
 
 

@@ -136,6 +136,10 @@ def _open_reader(path):
     path = Path(path)
     if not path.exists():
         raise BagError(f'{path}: no such bag')
+    if path.is_dir() and not (path / 'metadata.yaml').is_file():
+        # rosbags would say "Expected metadata file 'X' does not exist", naming the folder.
+        raise BagError(f'{path}: not a readable bag: the folder has no metadata.yaml (a '
+                       'rosbag2 bag is a folder with one; a ROS 1 bag, a .bag file)')
     try:
         reader = AnyReader([path], default_typestore=TYPESTORE)
         reader.open()
