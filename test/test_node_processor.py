@@ -466,6 +466,15 @@ def test_disabled_sensor_passes_raw_values_through():
         [1e-5, 2e-5, 3e-5]
     status = statuses(processor, 5000.0, {'imu': 5000.0, 'mag': 5000.0})['calib3d: mag']
     assert status.message.startswith('disabled')
+    assert values_of(status)['input_covariance'] == 'given'
+    from calib3d_ros.ros.conversions import make_magnetic_field
+    from test_node_stream import header
+    unknown = processor.on_mag(make_magnetic_field(header(5000.1), [1e-5, 2e-5, 3e-5],
+                                                   np.zeros((3, 3))))
+    assert not any(unknown.magnetic_field_covariance)
+    status = statuses(processor, 5000.1, {'imu': 5000.1, 'mag': 5000.1})['calib3d: mag']
+    assert values_of(status)['input_covariance'] == (
+        'unknown (all zeros): passed through as it came (disabled)')
 
 
 def test_background_worker_learns_off_the_message_path():

@@ -268,6 +268,7 @@ class _SensorChannel:
         float64 bytes (what the CDR path writes).
         """
         if not self.settings.enabled:
+            self.input_covariance_unknown = cov_key == _UNKNOWN_COVARIANCE
             cov_out = np.array(cov, dtype=float)
             self._cov_out_bytes = cov_out.astype(_F8, copy=False).tobytes()
             return np.array(values, dtype=float), cov_out, self.cov_sum(cov, cov_key)
@@ -1302,6 +1303,8 @@ def _input_covariance_text(channel):
     """Say what noise the published covariance holds when the input gives none."""
     if not channel.input_covariance_unknown:
         return 'none received yet' if channel.input_covariance_unknown is None else 'given'
+    if not channel.settings.enabled:
+        return 'unknown (all zeros): passed through as it came (disabled)'
     noise = measured_noise_stddev(channel.applied)
     if noise is None:
         return ('unknown (all zeros): no noise measured yet, the output covariance holds '
