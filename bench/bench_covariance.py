@@ -16,6 +16,11 @@ Side by side, the same replays as until session 16: no scale or couplings in the
 covariance and no offset tolerance in an uncalibrated output (``gyro.scale_sigma``,
 ``gyro.coupling_sigma``, ``<sensor>.uncalibrated_offset_sigma`` all 0). A bag with a 2D
 compass is replayed with ``config/calibration_bodyguard.yaml``, as its board would be.
+
+Then a driver that publishes no covariance (all zeros, unknown in sensor_msgs, as the x-io
+recording's): each bag is copied with its raw covariances zeroed and replayed; the noise the
+calibration measured and put into the published covariance in their place (the gyro's
+rest noise, a fit's RMS residual) is set against the simulator's noise.
 Writes bench/results/covariance.md. Usage: ``python bench/bench_covariance.py``.
 """
 from pathlib import Path
@@ -114,6 +119,33 @@ def bench_bag(bag, params):
     return figures
 
 
+def _without_covariances(bag, copy):
+    """Write ``bag`` to ``copy`` with the covariances of its raw IMU and field zeroed."""
+    from calib3d_ros.storage.bags import BagWriter, read_bag
+    with BagWriter(copy) as writer:
+        for item in read_bag(bag):
+            msg = item.msg
+            if item.topic == '/imu/data_raw':
+                msg.linear_acceleration_covariance = np.zeros(9)
+                msg.angular_velocity_covariance = np.zeros(9)
+            elif item.topic == '/imu/mag':
+                msg.magnetic_field_covariance = np.zeros(9)
+            writer.write(item.topic, msg, item.log_time_ns)
+
+
+def measured_noise(bag, params, truth):
+    """Return {sensor: (measured noise, true noise)} of a replay of ``bag`` without covariances."""
+    import tempfile
+    from calib3d_ros.estimation.calibration_model import measured_noise_stddev
+    from calib3d_ros.ros.bag_replay import replay_bag
+    with tempfile.TemporaryDirectory() as scratch:
+        copy = Path(scratch) / 'bag'
+        _without_covariances(bag, copy)
+        result = replay_bag(copy, None, params=params, keep_messages=False)
+    return {sensor: (measured_noise_stddev(result.estimates[sensor]),
+                     float(np.max(truth[sensor]['extra']['noise_std']))) for sensor in SENSORS}
+
+
 def _cell(values):
     if values is None:
         return '-'
@@ -127,7 +159,7 @@ def main():
     from calib3d_ros.ros.parameter_names import merged_parameters
     started = time.perf_counter()
     board_params = parse_parameters_file(BOARD_CONFIG)
-    rows = []
+    rows, noise_rows = [], []
     for bag in sorted(p for p in (REPO_ROOT / 'bags').iterdir()
                       if (p / 'metadata.yaml').is_file()):
         truth, _ = bag_truth(bag)
@@ -138,6 +170,7 @@ def main():
         before = bench_bag(bag, merged_parameters(board, BEFORE))
         for key in sorted(now, key=lambda k: (SENSORS.index(k[0]), k[1] != 'first')):
             rows.append((bag.name, *key, before.get(key), now[key]))
+        noise_rows.append((bag.name, measured_noise(bag, board or None, truth)))
         print(bag.name, 'done', flush=True)
     lines = [
         '# Published covariances against the output error', '',
@@ -154,6 +187,23 @@ def main():
         '| bag | sensor | window | before | now |', '|---|---|---|---|---|']
     lines += [f'| {bag} | {sensor} | {window} | {_cell(before)} | {_cell(now)} |'
               for bag, sensor, window, before, now in rows]
+    lines += [
+        '', '## A driver that publishes no covariance', '',
+        'Each bag copied with its raw covariances zeroed (unknown) and replayed: the noise '
+        'the calibration measured (1-sigma per axis, SI), which the published covariance '
+        "then holds in the zeros' place, against the simulator's noise (its largest axis). "
+        "The gyro's is its rest segments' white noise; the accelerometer's and "
+        "magnetometer's a fit's RMS residual, which also holds what the model leaves out "
+        '(so at least the noise); "-" where the calibration measured none (a levelled '
+        "accelerometer has no residual: its published covariance stays the calibration's "
+        'part).', '', '| bag | accel measured / true | gyro | mag |', '|---|---|---|---|']
+    for bag, noise in noise_rows:
+        cells = []
+        for sensor in SENSORS:
+            measured, true = noise[sensor]
+            cells.append('-' if measured is None else
+                         f'{measured:.3g} / {true:.3g} ({measured / true:.2f}x)')
+        lines.append(f'| {bag} | ' + ' | '.join(cells) + ' |')
     RESULTS.write_text('\n'.join(lines) + '\n')
     print('\n'.join(lines))
 
