@@ -19,8 +19,9 @@ compass is replayed with ``config/calibration_bodyguard.yaml``, as its board wou
 
 Then a driver that publishes no covariance (all zeros, unknown in sensor_msgs, as the x-io
 recording's): each bag is copied with its raw covariances zeroed and replayed; the noise the
-calibration measured and put into the published covariance in their place (the gyro's
-rest noise, a fit's RMS residual) is set against the simulator's noise.
+node measured and put into the published covariance in their place (from the stream
+itself, ``noise_floor.py``), and its fallback, what the calibration measured (the gyro's
+rest noise, a fit's RMS residual), are set against the simulator's noise.
 Writes bench/results/covariance.md. Usage: ``python bench/bench_covariance.py``.
 """
 from pathlib import Path
@@ -134,7 +135,12 @@ def _without_covariances(bag, copy):
 
 
 def measured_noise(bag, params, truth):
-    """Return {sensor: (measured noise, true noise)} of a replay of ``bag`` without covariances."""
+    """
+    Return {sensor: (published, calibration's, true noise)} of ``bag`` without covariances.
+
+    Published: the node's measurement that went into the covariance; the calibration's:
+    its fallback (None where there is none).
+    """
     import tempfile
     from calib3d_ros.estimation.calibration_model import measured_noise_stddev
     from calib3d_ros.ros.bag_replay import replay_bag
@@ -142,7 +148,8 @@ def measured_noise(bag, params, truth):
         copy = Path(scratch) / 'bag'
         _without_covariances(bag, copy)
         result = replay_bag(copy, None, params=params, keep_messages=False)
-    return {sensor: (measured_noise_stddev(result.estimates[sensor]),
+    return {sensor: (result.published_noise[sensor],
+                     measured_noise_stddev(result.estimates[sensor]),
                      float(np.max(truth[sensor]['extra']['noise_std']))) for sensor in SENSORS}
 
 
@@ -189,20 +196,21 @@ def main():
               for bag, sensor, window, before, now in rows]
     lines += [
         '', '## A driver that publishes no covariance', '',
-        'Each bag copied with its raw covariances zeroed (unknown) and replayed: the noise '
-        'the calibration measured (1-sigma per axis, SI), which the published covariance '
-        "then holds in the zeros' place, against the simulator's noise (its largest axis). "
-        "The gyro's is its rest segments' white noise; the accelerometer's and "
-        "magnetometer's a fit's RMS residual, which also holds what the model leaves out "
-        '(so at least the noise); "-" where the calibration measured none (a levelled '
-        "accelerometer has no residual: its published covariance stays the calibration's "
-        'part).', '', '| bag | accel measured / true | gyro | mag |', '|---|---|---|---|']
+        'Each bag copied with its raw covariances zeroed (unknown) and replayed. "published": '
+        'the white noise (1-sigma per axis) the node measured from the stream itself '
+        '(`noise_floor.py`: third differences, the low decile of their blocks) and put into '
+        "the published covariance in the zeros' place; \"calibration\": the fallback "
+        'before that has its first figure, what the applied calibration measured (the '
+        "gyro's rest segments; a fit's RMS residual, which holds what the model leaves "
+        'out, so at least the noise; "-": none). Each over the simulated noise (its '
+        'largest axis).', '',
+        '| bag | accel: published / calibration | gyro | mag |', '|---|---|---|---|']
     for bag, noise in noise_rows:
         cells = []
         for sensor in SENSORS:
-            measured, true = noise[sensor]
-            cells.append('-' if measured is None else
-                         f'{measured:.3g} / {true:.3g} ({measured / true:.2f}x)')
+            published, calibration, true = noise[sensor]
+            cells.append(' / '.join('-' if value is None else f'{value / true:.2f}x'
+                                    for value in (published, calibration)))
         lines.append(f'| {bag} | ' + ' | '.join(cells) + ' |')
     RESULTS.write_text('\n'.join(lines) + '\n')
     print('\n'.join(lines))

@@ -645,10 +645,11 @@ def test_a_misspelt_top_level_parameter_is_refused_by_name():
     assert processor.stale_timeout_s == 3.0
 
 
-def test_a_driver_without_covariances_gets_the_noise_the_calibration_measured():
+def test_a_driver_without_covariances_gets_the_noise_the_node_measured():
     # sensor_msgs reads an all-zero covariance as unknown. Published as it came, the
     # calibrated covariance held the calibration's part alone: at rest a gyro's 1-sigma
-    # of about 1e-3 rad/s against its 2e-3 rad/s of noise.
+    # of about 1e-3 rad/s against its 2e-3 rad/s of noise. Now the stream's own noise
+    # (noise_floor.py), and before that has a figure, the calibration's.
     from calib3d_ros.ros.cdr_messages import calibrate_imu_cdr, deterministic_cdr
     from calib3d_ros.ros.conversions import make_imu, make_magnetic_field
     from rclpy.serialization import serialize_message
@@ -700,12 +701,16 @@ def test_a_driver_without_covariances_gets_the_noise_the_calibration_measured():
                   < 4e-6 + 2.0 * bias_variance + 1e-6)
     assert values_of(statuses(processor, now, {'accel': now, 'gyro': now, 'mag': now})[
         'calib3d: gyro'])['input_covariance'] == 'given'
-    # The noise travels with the calibration: loaded elsewhere, the same bytes by CDR.
-    loaded = CalibrationProcessor({'calibration_file': ''})
-    loaded.load({sensor: channel.applied for sensor, channel in processor.channels.items()})
+    # The gyro's rest noise travels with the calibration: loaded elsewhere, before that
+    # processor has measured its own stream, it is what goes in; the same bytes by CDR.
+    loaded, twin = (CalibrationProcessor({'calibration_file': ''}) for _ in range(2))
+    for each in (loaded, twin):
+        each.load({sensor: channel.applied for sensor, channel in processor.channels.items()})
     unknown = make_imu(header(now + 0.02), stream.accel_raw[-1], stream.gyro_raw[-1], zeros,
                        zeros)
-    by_message = processor.on_imu(unknown)
+    by_message = twin.on_imu(unknown)
+    assert np.all(np.diag(np.reshape(by_message.angular_velocity_covariance, (3, 3)))
+                  >= gyro.extra['noise_stddev'] ** 2)
     assert calibrate_imu_cdr(loaded, serialize_message(unknown)) == deterministic_cdr(
         by_message)
 

@@ -442,8 +442,9 @@ def test_the_calibrated_gyro_covariance_covers_its_error_on_the_hip_walk():
 
 def test_the_x_io_recording_publishes_its_measured_gyro_noise():
     # Its driver gave no covariance (all zeros, unknown): the published gyro covariance
-    # held the calibration's part alone. Now the noise the gyro's rests measured goes in,
-    # set here against the recording's own quietest 1 s windows.
+    # held the calibration's part alone. Now the noise the node measured goes in, set here
+    # against the recording's own quietest 1 s windows (a handheld board: its motion's
+    # tremor is in most of them).
     bag = BAGS_DIR / 'real_xio_fusion_sensor_data'
     if not (bag / 'metadata.yaml').is_file():
         pytest.skip('bags/real_xio_fusion_sensor_data is not there')
@@ -456,8 +457,11 @@ def test_the_x_io_recording_publishes_its_measured_gyro_noise():
                      for start in range(0, len(rates) - 100, 50))
     quietest = float(np.median(scatter[:5]))
     result = replay_bag(bag, None, keep_messages=True)
-    noise = result.estimates['gyro'].extra['noise_stddev']
+    # The stream's own figure (noise_floor.py), and the rests' the calibration keeps.
+    noise = result.published_noise['gyro']
     assert 0.8 * quietest < noise < 1.25 * quietest, (noise, quietest)
+    rests = result.estimates['gyro'].extra['noise_stddev']
+    assert 0.8 * quietest < rests < 1.25 * quietest, (rests, quietest)
     calibrated = [msg for msg in result.imu if stamp_to_nanoseconds(msg.header.stamp)
                   >= stamp_to_nanoseconds(result.imu[-1].header.stamp) - 30_000_000_000]
     variances = np.array([np.diag(np.reshape(msg.angular_velocity_covariance, (3, 3)))

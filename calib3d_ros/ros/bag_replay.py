@@ -73,6 +73,9 @@ class ReplayResult:
     states: dict = dataclass_field(default_factory=dict)
     # {sensor: the message of its last /diagnostics status}: why the state is what it is.
     status_messages: dict = dataclass_field(default_factory=dict)
+    # {sensor: the white noise (SI, per axis) the node measured and published in place of an
+    # input covariance of all zeros, or None}: sensors whose last input gave none.
+    published_noise: dict = dataclass_field(default_factory=dict)
     counts: dict = dataclass_field(default_factory=dict)
     topics: dict = dataclass_field(default_factory=dict)
     bag_duration_s: float = 0.0
@@ -408,6 +411,9 @@ def _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, varian
     result.status_messages = {sensor: channel.status.message
                               for sensor, channel in processor.channels.items()
                               if channel.status is not None}
+    result.published_noise = {sensor: channel.measured_noise()
+                              for sensor, channel in processor.channels.items()
+                              if channel.input_covariance_unknown}
     counts['skipped'] = {sensor: {k: v for k, v in channel.skipped.items() if v}
                          for sensor, channel in processor.channels.items()}
     result.counts = counts

@@ -31,6 +31,8 @@ import time
 from calib3d_ros.estimation.calibration_model import measured_noise_stddev, SENSORS
 from calib3d_ros.estimation.calibrator_config import CalibratorConfig, format_values
 from calib3d_ros.estimation.gravity_alignment import UpTracker
+from calib3d_ros.estimation.noise_floor import (
+    IMU_BLOCK_SIZE, MAG_BLOCK_SIZE, WhiteNoiseFloor)
 from calib3d_ros.estimation.tilt_tracking import TiltTracker
 from calib3d_ros.estimation.turn_axis_leveling import TurnAxisLeveler
 from calib3d_ros.ros.conversions import (
@@ -241,6 +243,8 @@ class _SensorChannel:
         self._in_cov_key = self._in_cov_sum = None
         # None before the first message; then whether its covariance was all zeros.
         self.input_covariance_unknown = None
+        self.noise_floor = WhiteNoiseFloor(MAG_BLOCK_SIZE if sensor == 'mag' else IMU_BLOCK_SIZE)
+        self._noise_version = None
         self._field_scale = None
         self._apply_of = self._apply = None
 
@@ -276,9 +280,15 @@ class _SensorChannel:
         # most once per refit, so the propagated covariance is nearly always the last one.
         calibrator = self.calibrator
         estimate = calibrator.estimate
-        if estimate is not self._cov_estimate or cov_key != self._cov_key:
-            self.input_covariance_unknown = cov_key == _UNKNOWN_COVARIANCE
-            noise = measured_noise_stddev(estimate) if self.input_covariance_unknown else None
+        unknown = cov_key == _UNKNOWN_COVARIANCE
+        if unknown:
+            # Only a driver without covariances needs the noise measured (and pays for it).
+            self.noise_floor.update(values.tolist() if hasattr(values, 'tolist') else values)
+        if estimate is not self._cov_estimate or cov_key != self._cov_key or (
+                unknown and self.noise_floor.version != self._noise_version):
+            self.input_covariance_unknown = unknown
+            noise = self.measured_noise() if unknown else None
+            self._noise_version = self.noise_floor.version
             self._cov_out = calibrator.calibrated_covariance(
                 cov if noise is None else _noise_covariance(noise, estimate.dim))
             if estimate.model == 'identity':
@@ -330,6 +340,16 @@ class _SensorChannel:
         floats[8] += dz
         self._cov_out_bytes = _NINE_F8.pack(*floats)
         return (np.array(floats).reshape(3, 3) if as_array else None), cov_sum + (dx + dy + dz)
+
+    def measured_noise(self):
+        """
+        Return the white noise per axis (raw units) this sensor was measured to have, or None.
+
+        The stream's own (``noise_floor``), else what the applied calibration measured (a
+        gyro's rests, a fit's residual: ``measured_noise_stddev``).
+        """
+        noise = self.noise_floor.stddev
+        return noise if noise is not None else measured_noise_stddev(self.applied)
 
     @property
     def cov_out_bytes(self):
@@ -1305,7 +1325,7 @@ def _input_covariance_text(channel):
         return 'none received yet' if channel.input_covariance_unknown is None else 'given'
     if not channel.settings.enabled:
         return 'unknown (all zeros): passed through as it came (disabled)'
-    noise = measured_noise_stddev(channel.applied)
+    noise = channel.measured_noise()
     if noise is None:
         return ('unknown (all zeros): no noise measured yet, the output covariance holds '
                 "the calibration's part only")
