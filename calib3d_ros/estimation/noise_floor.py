@@ -17,7 +17,8 @@ Measured (``bench_covariance.py``, the bags copied without covariances): 0.95-1.
 simulated noise for accelerometer, gyro and magnetometer on all five simulated bags, the
 wrist (never at rest) included. On the handheld x-io recording 1.87 mrad/s, where the
 quietest 1 s windows scatter by 1.6-1.9 and the median block, the hand's tremor in it, says
-5.7. The first figure comes after 10 blocks (5 measured): 9 s of a 100 Hz IMU.
+5.7. The first figure comes after 5 measured blocks and the 4 skipped between them: 9 s of
+a 100 Hz IMU.
 
 Pure Python floats, every other block measured: on the x-io replay it costs about 1.5 %
 (only a stream without covariances is measured).
@@ -65,10 +66,7 @@ class WhiteNoiseFloor:
         # Bumped when the figure changes: what is derived from it can be cached.
         self.version = 0
         self._stddev = None
-        self.reset()
-
-    def reset(self):
-        """Forget the history (the figure stays until new blocks replace it)."""
+        # The last three samples, newest first; the block's sums; samples left to skip.
         self._x1 = self._x2 = self._x3 = None
         self._sum = 0.0
         self._count = 0
