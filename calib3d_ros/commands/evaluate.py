@@ -349,8 +349,15 @@ def _plot_calibration(report, shown, plots_dir, pyplot):
             if truth is not None:
                 settled = np.abs(band[len(band) // 2:])
                 floor = np.nanmedian(settled) if np.isfinite(settled).any() else 0.0
-                axes.set_yscale('symlog', linthresh=floor if floor > 0.0 else 1e-3)
+                linthresh = floor if floor > 0.0 else 1e-3
+                axes.set_yscale('symlog', linthresh=linthresh, linscale=2.0)
                 axes.axhline(0.0, color='k', linewidth=0.8)
+                # A decade next to the linear part would print over the 0 label.
+                low, high = axes.get_ylim()
+                zero = axes.transData.transform((0.0, 0.0))[1]
+                axes.set_yticks([v for v in axes.get_yticks() if v == 0.0 or abs(
+                    axes.transData.transform((0.0, v))[1] - zero) >= 14.0])
+                axes.set_ylim(low, high)
             axes.set_ylabel(f'{sensor} ({unit})')
             axes.grid(True)
             if row == 0:
