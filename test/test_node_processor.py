@@ -730,3 +730,49 @@ def test_a_hand_edited_noise_in_the_file_is_left_out(stored):
     text = values_of(statuses(processor, now, {'accel': now, 'gyro': now, 'mag': None})[
         'calib3d: gyro'])['input_covariance']
     assert text.startswith('unknown (all zeros): no noise measured yet')
+
+
+def test_an_element_the_driver_does_not_provide_passes_through_and_teaches_nothing():
+    # sensor_msgs: covariance[0] = -1 means no such data (a gyro-only Imu's acceleration).
+    # Before, the -1 went through the matrix and out as a variance of -0.91, and the zero
+    # vector of such an accelerometer had every message skipped, gyro and all.
+    from calib3d_ros.ros.cdr_messages import calibrate_imu_cdr, deterministic_cdr
+    from calib3d_ros.ros.conversions import make_imu, make_magnetic_field
+    from rclpy.serialization import serialize_message
+    from test_node_stream import header
+    missing = np.diag([-1.0, 0.0, 0.0])
+    by_message, by_bytes = (CalibrationProcessor({'calibration_file': ''}) for _ in range(2))
+    rng = np.random.default_rng(2)
+    bias = np.array([0.02, -0.01, 0.03])
+    for k in range(600):
+        msg = make_imu(header(1.0 + 0.01 * k), [0.0, 0.0, 0.0],
+                       bias + rng.normal(scale=0.002, size=3), missing, np.eye(3) * 4e-6)
+        out = by_message.on_imu(msg)
+        assert calibrate_imu_cdr(by_bytes, serialize_message(msg)) == deterministic_cdr(out)
+    assert [out.linear_acceleration.x, out.linear_acceleration.y,
+            out.linear_acceleration.z] == [0.0, 0.0, 0.0]
+    assert list(out.linear_acceleration_covariance) == list(missing.reshape(-1))
+    # The gyro is calibrated as ever: its bias from the rest, its covariance positive.
+    gyro = by_message.channels['gyro'].applied
+    assert gyro.model == 'gyro' and np.allclose(gyro.offset, bias, atol=1e-3)
+    assert np.all(np.diag(np.reshape(out.angular_velocity_covariance, (3, 3))) > 0.0)
+    channels = by_message.channels
+    assert not any(channels['gyro'].skipped.values())
+    assert by_message.learning_counts('accel')['samples_seen'] == 0
+    now = 7.0
+    texts = {name: values_of(status)['input_covariance'] for name, status in statuses(
+        by_message, now, {'accel': now, 'gyro': now, 'mag': None}).items()
+        if name != 'calib3d: calibration file'}
+    assert texts['calib3d: accel'] == ('not provided (covariance[0] = -1): values passed '
+                                       'through as they came')
+    assert texts['calib3d: gyro'] == 'given'
+    # A gyro or field marked so: as it came, no scale variance added to the -1.
+    gyro_missing = by_message.on_imu(make_imu(header(7.01), [0.0, 0.0, 9.8], [1.0, 2.0, 3.0],
+                                              np.eye(3) * 1e-4, missing))
+    assert [gyro_missing.angular_velocity.x, gyro_missing.angular_velocity.y,
+            gyro_missing.angular_velocity.z] == [1.0, 2.0, 3.0]
+    assert list(gyro_missing.angular_velocity_covariance) == list(missing.reshape(-1))
+    field = by_message.on_mag(make_magnetic_field(header(7.02), [9e-3, 0.0, 0.0], missing))
+    assert field.magnetic_field.x == 9e-3
+    assert list(field.magnetic_field_covariance) == list(missing.reshape(-1))
+    assert by_message.learning_counts('mag')['samples_seen'] == 0

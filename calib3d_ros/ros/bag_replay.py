@@ -413,7 +413,7 @@ def _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, varian
                               if channel.status is not None}
     result.published_noise = {sensor: channel.measured_noise()
                               for sensor, channel in processor.channels.items()
-                              if channel.input_covariance_unknown}
+                              if channel.input_covariance == 'unknown'}
     counts['skipped'] = {sensor: {k: v for k, v in channel.skipped.items() if v}
                          for sensor, channel in processor.channels.items()}
     result.counts = counts

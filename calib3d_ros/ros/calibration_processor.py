@@ -83,8 +83,10 @@ LEARNER_RESTART_INTERVAL_S = 5.0
 # How long ``flush`` (the ~/save service) waits for the learner to catch up.
 LEARNER_SYNC_TIMEOUT_S = 5.0
 _F8 = np.dtype('<f8')
-# sensor_msgs: a covariance of all zeros is unknown (a driver that gives none).
+# sensor_msgs: a covariance of all zeros is unknown (a driver that gives none); -1 first
+# says the element itself is not provided (a gyro-only Imu's linear_acceleration).
 _UNKNOWN_COVARIANCE = np.zeros((3, 3)).tobytes()
+_NOT_PROVIDED = np.array([-1.0], dtype=np.float64).tobytes()
 _NINE_F8 = struct.Struct('<9d')
 
 
@@ -241,8 +243,9 @@ class _SensorChannel:
         self._cov_out_floats = None
         self._rate_variances_of = None
         self._in_cov_key = self._in_cov_sum = None
-        # None before the first message; then whether its covariance was all zeros.
-        self.input_covariance_unknown = None
+        # None before the first message, then what its covariance was: 'given', 'unknown'
+        # (all zeros) or 'not provided' (-1 first: no data, passed through).
+        self.input_covariance = None
         self.noise_floor = WhiteNoiseFloor(MAG_BLOCK_SIZE if sensor == 'mag' else IMU_BLOCK_SIZE)
         self._noise_version = None
         self._field_scale = None
@@ -271,8 +274,10 @@ class _SensorChannel:
         ``cov_key`` is ``cov.tobytes()``; ``cov_out_bytes`` then holds the covariance's
         float64 bytes (what the CDR path writes).
         """
-        if not self.settings.enabled:
-            self.input_covariance_unknown = cov_key == _UNKNOWN_COVARIANCE
+        not_provided = cov_key[:8] == _NOT_PROVIDED
+        if not self.settings.enabled or not_provided:
+            self.input_covariance = 'not provided' if not_provided else (
+                'unknown' if cov_key == _UNKNOWN_COVARIANCE else 'given')
             cov_out = np.array(cov, dtype=float)
             self._cov_out_bytes = cov_out.astype(_F8, copy=False).tobytes()
             return np.array(values, dtype=float), cov_out, self.cov_sum(cov, cov_key)
@@ -286,7 +291,7 @@ class _SensorChannel:
             self.noise_floor.update(values.tolist() if hasattr(values, 'tolist') else values)
         if estimate is not self._cov_estimate or cov_key != self._cov_key or (
                 unknown and self.noise_floor.version != self._noise_version):
-            self.input_covariance_unknown = unknown
+            self.input_covariance = 'unknown' if unknown else 'given'
             noise = self.measured_noise() if unknown else None
             self._noise_version = self.noise_floor.version
             self._cov_out = calibrator.calibrated_covariance(
@@ -317,7 +322,7 @@ class _SensorChannel:
         calibrator has no such figures.
         """
         calibrator = self.calibrator
-        if not self.settings.enabled:
+        if not self.settings.enabled or self.input_covariance == 'not provided':
             return cov_out, cov_sum
         of = self._rate_variances_of
         if of is None or of[0] is not calibrator:
@@ -516,16 +521,20 @@ class CalibrationProcessor:
         accel_values, gyro_values = accel.tolist(), gyro.tolist()
         # Keys of the covariance caches, formed once for the finite check and calibrate.
         accel_cov_key, gyro_cov_key = accel_cov.tobytes(), gyro_cov.tobytes()
+        # An element the driver says it does not provide (covariance[0] = -1) is passed
+        # through and learnt from by nothing; its values are not screened beyond finite.
+        accel_given = accel_cov_key[:8] != _NOT_PROVIDED
+        gyro_given = gyro_cov_key[:8] != _NOT_PROVIDED
         reason = self._screen_header('imu', frame_id, t)
         if reason is None and not math.isfinite(
                 _sum(accel_values) + _sum(gyro_values)
                 + accel_channel.cov_sum(accel_cov, accel_cov_key)
                 + gyro_channel.cov_sum(gyro_cov, gyro_cov_key)):
             reason = 'nonfinite'
-        if reason is None and not any(accel_values):
+        if reason is None and accel_given and not any(accel_values):
             reason = 'zero'
-        if reason is None and (_absurd(accel_values, accel_channel)
-                               or _absurd(gyro_values, gyro_channel)):
+        if reason is None and ((accel_given and _absurd(accel_values, accel_channel))
+                               or (gyro_given and _absurd(gyro_values, gyro_channel))):
             reason = 'absurd'
         if reason is not None:
             accel_channel.skip(reason)
@@ -545,13 +554,14 @@ class CalibrationProcessor:
             gyro_channel.skip('nonfinite')
             return None
         gyro_calibrated = gyro_channel.applied.model != 'identity'
-        self._up.update(t, accel_values, gyro_out_values)
-        if self._mag_planar is not False:
-            # Until the first compass message it is not known which up the mag needs.
-            self._track_tilt(t, accel_out_values, gyro_out_values,
-                             gyro_calibrated and gyro_channel.settings.enabled)
-        accel_ok = self._learnable(accel_channel, accel_values)
-        gyro_ok = self._learnable(gyro_channel, gyro_values)
+        if accel_given and gyro_given:
+            self._up.update(t, accel_values, gyro_out_values)
+            if self._mag_planar is not False:
+                # Until the first compass message it is not known which up the mag needs.
+                self._track_tilt(t, accel_out_values, gyro_out_values,
+                                 gyro_calibrated and gyro_channel.settings.enabled)
+        accel_ok = accel_given and self._learnable(accel_channel, accel_values)
+        gyro_ok = gyro_given and self._learnable(gyro_channel, gyro_values)
         # The learner process is sent lists (they pickle ten times faster than small arrays
         # and queue_portable turns them back into the same bits); inline learning takes the
         # arrays themselves.
@@ -607,15 +617,16 @@ class CalibrationProcessor:
             field_cov = field_cov.copy()
             field_cov[2, :] = field_cov[:, 2] = 0.0
         field_cov_key = field_cov.tobytes()
+        given = field_cov_key[:8] != _NOT_PROVIDED
         reason = self._screen_header('mag', frame_id, t)
         if reason is None and not math.isfinite(_sum(field_values)
                                                 + channel.cov_sum(field_cov, field_cov_key)):
             reason = 'nonfinite'
         if reason is None and self._mag_planar is not None and planar != self._mag_planar:
             reason = 'dimension_changed'
-        if reason is None and not any(field_values):
+        if reason is None and given and not any(field_values):
             reason = 'zero'
-        if reason is None and _absurd(field_values, channel):
+        if reason is None and given and _absurd(field_values, channel):
             reason = 'absurd'
         if reason is not None:
             channel.skip(reason)
@@ -633,7 +644,7 @@ class CalibrationProcessor:
             return None
         if planar:
             out_field[2] = math.nan
-        if self._learnable(channel, field_values):
+        if given and self._learnable(channel, field_values):
             # The up direction the accelerometer saw lets a band fit find its tilt, and a
             # planar fit take out the leakage of the board's tilt.
             up = self._tilt.up_at(t) if planar else self._up.up_at(t)
@@ -642,7 +653,7 @@ class CalibrationProcessor:
                                np.asarray(up, dtype=float).tolist()))
             else:
                 self._enqueue(('mag', t, field, up))
-        if not planar:
+        if not planar and given:
             self._last_mag = (t, out_field, out_values)
         self._after_message()
         return out_field, out_cov
@@ -1321,8 +1332,10 @@ def all_finite(*arrays):
 
 def _input_covariance_text(channel):
     """Say what noise the published covariance holds when the input gives none."""
-    if not channel.input_covariance_unknown:
-        return 'none received yet' if channel.input_covariance_unknown is None else 'given'
+    if channel.input_covariance in (None, 'given'):
+        return channel.input_covariance or 'none received yet'
+    if channel.input_covariance == 'not provided':
+        return 'not provided (covariance[0] = -1): values passed through as they came'
     if not channel.settings.enabled:
         return 'unknown (all zeros): passed through as it came (disabled)'
     noise = channel.measured_noise()
