@@ -776,3 +776,35 @@ def test_an_element_the_driver_does_not_provide_passes_through_and_teaches_nothi
     assert field.magnetic_field.x == 9e-3
     assert list(field.magnetic_field_covariance) == list(missing.reshape(-1))
     assert by_message.learning_counts('mag')['samples_seen'] == 0
+
+
+def test_a_negative_input_variance_is_replaced_by_the_measured_noise_and_warned_about():
+    # Before, a driver's -0.5 went out as a variance of -0.499.
+    from calib3d_ros.ros.conversions import make_imu
+    from test_node_stream import header
+    processor = CalibrationProcessor({'calibration_file': ''})
+    rng = np.random.default_rng(4)
+    broken = np.diag([4e-6, 4e-6, -0.5])
+    outputs = [processor.on_imu(make_imu(
+        header(1.0 + 0.01 * k), [0.0, 0.0, 9.8] + rng.normal(scale=0.01, size=3),
+        [0.01, 0.0, 0.0] + rng.normal(scale=0.002, size=3), np.eye(3) * 1e-4, broken))
+        for k in range(1200)]
+    variances = np.array([np.diag(np.reshape(out.angular_velocity_covariance, (3, 3)))
+                          for out in outputs])
+    assert np.all(variances > 0.0)
+    # The stream's own noise goes in once measured (9 s at 100 Hz).
+    assert processor.channels['gyro'].noise_floor.stddev == pytest.approx(0.002, rel=0.15)
+    assert np.all(variances[-1] >= 0.75 * 0.002 ** 2)
+    status = statuses(processor, 13.0, {'accel': 13.0, 'gyro': 13.0, 'mag': None})[
+        'calib3d: gyro']
+    assert status.level == DiagnosticStatus.WARN
+    assert '1200 input covariances with a negative variance: the measured noise used in ' \
+        'their place' in status.message
+    values = values_of(status)
+    assert values['invalid_covariances'] == '1200'
+    assert values['input_covariance'].startswith('invalid (a negative variance): the '
+                                                 'measured noise, 1-sigma 0.00')
+    # Reported once: the next status says nothing new.
+    again = statuses(processor, 14.0, {'accel': 14.0, 'gyro': 14.0, 'mag': None})[
+        'calib3d: gyro']
+    assert 'negative variance' not in again.message

@@ -74,7 +74,8 @@ class ReplayResult:
     # {sensor: the message of its last /diagnostics status}: why the state is what it is.
     status_messages: dict = dataclass_field(default_factory=dict)
     # {sensor: the white noise (SI, per axis) the node measured and published in place of an
-    # input covariance of all zeros, or None}: sensors whose last input gave none.
+    # input covariance of all zeros or with a negative variance, or None}: sensors whose
+    # last input gave none that could be used.
     published_noise: dict = dataclass_field(default_factory=dict)
     counts: dict = dataclass_field(default_factory=dict)
     topics: dict = dataclass_field(default_factory=dict)
@@ -413,7 +414,7 @@ def _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, varian
                               if channel.status is not None}
     result.published_noise = {sensor: channel.measured_noise()
                               for sensor, channel in processor.channels.items()
-                              if channel.input_covariance == 'unknown'}
+                              if channel.input_covariance in ('unknown', 'invalid')}
     counts['skipped'] = {sensor: {k: v for k, v in channel.skipped.items() if v}
                          for sensor, channel in processor.channels.items()}
     result.counts = counts

@@ -246,6 +246,9 @@ class _SensorChannel:
         # None before the first message, then what its covariance was: 'given', 'unknown'
         # (all zeros) or 'not provided' (-1 first: no data, passed through).
         self.input_covariance = None
+        self.invalid_covariances = self.invalid_reported = 0
+        self._checked_key = None
+        self._checked_invalid = False
         self.noise_floor = WhiteNoiseFloor(MAG_BLOCK_SIZE if sensor == 'mag' else IMU_BLOCK_SIZE)
         self._noise_version = None
         self._field_scale = None
@@ -286,16 +289,24 @@ class _SensorChannel:
         calibrator = self.calibrator
         estimate = calibrator.estimate
         unknown = cov_key == _UNKNOWN_COVARIANCE
-        if unknown:
-            # Only a driver without covariances needs the noise measured (and pays for it).
+        if cov_key != self._checked_key:
+            # Once per distinct covariance: a driver repeats its own.
+            self._checked_key = cov_key
+            self._checked_invalid = not unknown and _has_negative_variance(cov)
+        invalid = self._checked_invalid
+        if invalid:
+            self.invalid_covariances += 1
+        measured = unknown or invalid
+        if measured:
+            # Only a driver without (usable) covariances needs the noise measured, and pays.
             self.noise_floor.update(values.tolist() if hasattr(values, 'tolist') else values)
         if estimate is not self._cov_estimate or cov_key != self._cov_key or (
-                unknown and self.noise_floor.version != self._noise_version):
-            self.input_covariance = 'unknown' if unknown else 'given'
-            noise = self.measured_noise() if unknown else None
+                measured and self.noise_floor.version != self._noise_version):
+            self.input_covariance = 'unknown' if unknown else 'invalid' if invalid else 'given'
+            noise = self.measured_noise() if measured else None
             self._noise_version = self.noise_floor.version
             self._cov_out = calibrator.calibrated_covariance(
-                cov if noise is None else _noise_covariance(noise, estimate.dim))
+                cov if not measured else _noise_covariance(noise or 0.0, estimate.dim))
             if estimate.model == 'identity':
                 self._add_uncalibrated_variance(self._cov_out, values)
             self._cov_out_sum = _array_sum(self._cov_out)
@@ -1175,6 +1186,12 @@ class CalibrationProcessor:
         if saturated_now and level != 'STALE':
             level = _worse(level, 'WARN')
             message += f'; {saturated_now} saturated samples not used for learning'
+        invalid_now = channel.invalid_covariances - channel.invalid_reported
+        channel.invalid_reported = channel.invalid_covariances
+        if invalid_now and level != 'STALE':
+            level = _worse(level, 'WARN')
+            message += (f'; {invalid_now} input covariances with a negative variance: the '
+                        'measured noise used in their place')
         dropped_now = self.learning_dropped[channel.sensor] - channel.dropped_reported
         channel.dropped_reported = self.learning_dropped[channel.sensor]
         if dropped_now and level != 'STALE':
@@ -1204,6 +1221,7 @@ class CalibrationProcessor:
         values['state'] = state
         values['input_covariance'] = _input_covariance_text(channel)
         values['samples_saturated'] = str(channel.saturated)
+        values['invalid_covariances'] = str(channel.invalid_covariances)
         values['learning_dropped'] = str(self.learning_dropped[channel.sensor])
         if self.learning_errors:
             values['learning_errors'] = f'{self.learning_errors} ({self.last_learning_error})'
@@ -1336,15 +1354,21 @@ def _input_covariance_text(channel):
         return channel.input_covariance or 'none received yet'
     if channel.input_covariance == 'not provided':
         return 'not provided (covariance[0] = -1): values passed through as they came'
+    why = ('unknown (all zeros)' if channel.input_covariance == 'unknown'
+           else 'invalid (a negative variance)')
     if not channel.settings.enabled:
-        return 'unknown (all zeros): passed through as it came (disabled)'
+        return f'{why}: passed through as it came (disabled)'
     noise = channel.measured_noise()
     if noise is None:
-        return ('unknown (all zeros): no noise measured yet, the output covariance holds '
-                "the calibration's part only")
+        return (f'{why}: no noise measured yet, the output covariance holds the '
+                "calibration's part only")
     config = channel.calibrator.config
-    return (f'unknown (all zeros): the measured noise, 1-sigma '
+    return (f'{why}: the measured noise, 1-sigma '
             f'{format_values(noise * config.display_scale)} {config.display_unit} per axis')
+
+
+def _has_negative_variance(cov):
+    return float(np.min(np.diagonal(np.reshape(cov, (3, 3))))) < 0.0
 
 
 def _noise_covariance(stddev, dim):
