@@ -22,6 +22,7 @@ The scale about that axis still shows, in how far the magnetometer says each tur
 """
 from collections import deque
 import math
+import statistics
 from typing import NamedTuple
 
 from calib3d_ros.estimation.calibration_model import (
@@ -1050,12 +1051,9 @@ class GyroCalibrator:
         (a swaying stand leaves it alone, see ``_start_rest_segment``); without a rest in
         the window, the applied estimate's (an earlier solve's, or the loaded file's).
         """
-        noises = sorted(segment.noise for segment in self._rest
-                        if math.isfinite(segment.noise))
+        noises = [segment.noise for segment in self._rest if math.isfinite(segment.noise)]
         if noises:
-            middle = len(noises) // 2
-            return float(noises[middle] if len(noises) % 2
-                         else 0.5 * (noises[middle - 1] + noises[middle]))
+            return float(statistics.median(noises))
         return measured_noise_stddev(self._estimate)
 
     def _turn_axis_scale(self, scale, scaled_bias):
