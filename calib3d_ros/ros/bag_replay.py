@@ -16,7 +16,8 @@ import difflib
 import time
 
 from calib3d_ros.ros.calibration_processor import (
-    CalibrationProcessor, default_parameters, inapplicable_setting_names, PROCESSOR_KEYS)
+    CalibrationProcessor, default_parameters, inapplicable_setting_names, MEASURED_NOISE_KINDS,
+    PROCESSOR_KEYS)
 from calib3d_ros.ros.cdr_messages import (
     calibrate_imu_cdr, calibrate_mag_cdr, deterministic_cdr, diagnostics_cdr,
     DIAGNOSTICS_TYPE, IMU_TYPE, MAG_TYPE, ODOMETRY_TYPE)
@@ -414,7 +415,7 @@ def _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, varian
                               if channel.status is not None}
     result.published_noise = {sensor: channel.measured_noise()
                               for sensor, channel in processor.channels.items()
-                              if channel.input_covariance in ('unknown', 'invalid')}
+                              if channel.input_covariance in MEASURED_NOISE_KINDS}
     counts['skipped'] = {sensor: {k: v for k, v in channel.skipped.items() if v}
                          for sensor, channel in processor.channels.items()}
     result.counts = counts

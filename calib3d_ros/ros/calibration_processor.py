@@ -87,6 +87,8 @@ _F8 = np.dtype('<f8')
 # says the element itself is not provided (a gyro-only Imu's linear_acceleration).
 _UNKNOWN_COVARIANCE = np.zeros((3, 3)).tobytes()
 _NOT_PROVIDED = np.array([-1.0], dtype=np.float64).tobytes()
+# The kinds of input covariance whose noise the node measures and publishes in their place.
+MEASURED_NOISE_KINDS = ('unknown', 'invalid')
 _NINE_F8 = struct.Struct('<9d')
 
 
@@ -243,12 +245,10 @@ class _SensorChannel:
         self._cov_out_floats = None
         self._rate_variances_of = None
         self._in_cov_key = self._in_cov_sum = None
-        # None before the first message, then what its covariance was: 'given', 'unknown'
-        # (all zeros) or 'not provided' (-1 first: no data, passed through).
+        # None before the first message, then what its covariance was (covariance_kind).
         self.input_covariance = None
         self.invalid_covariances = self.invalid_reported = 0
-        self._checked_key = None
-        self._checked_invalid = False
+        self._kind_key = self._kind = None
         self.noise_floor = WhiteNoiseFloor(MAG_BLOCK_SIZE if sensor == 'mag' else IMU_BLOCK_SIZE)
         self._noise_version = None
         self._field_scale = None
@@ -270,17 +270,33 @@ class _SensorChannel:
         out, cov_out, cov_sum = self.calibrate_shared(values, cov, cov.tobytes())
         return out, cov_out.copy(), cov_sum
 
-    def calibrate_shared(self, values, cov, cov_key):
+    def covariance_kind(self, cov, cov_key):
+        """
+        Return an input covariance's kind: 'given', 'unknown', 'invalid' or 'not provided'.
+
+        'unknown' is all zeros, 'invalid' a negative variance, 'not provided' -1 first (the
+        element has no data). Worked out once per distinct covariance (``cov_key`` is
+        ``cov.tobytes()``): a driver repeats its own.
+        """
+        if cov_key != self._kind_key:
+            self._kind_key = cov_key
+            self._kind = ('not provided' if cov_key[:8] == _NOT_PROVIDED
+                          else 'unknown' if cov_key == _UNKNOWN_COVARIANCE
+                          else 'invalid' if _has_negative_variance(cov) else 'given')
+        return self._kind
+
+    def calibrate_shared(self, values, cov, cov_key, kind=None):
         """
         Return ``calibrate``'s values with the covariance shared, not copied (do not change it).
 
         ``cov_key`` is ``cov.tobytes()``; ``cov_out_bytes`` then holds the covariance's
-        float64 bytes (what the CDR path writes).
+        float64 bytes (what the CDR path writes). ``kind``: ``covariance_kind``'s, when
+        the caller has it already.
         """
-        not_provided = cov_key[:8] == _NOT_PROVIDED
-        if not self.settings.enabled or not_provided:
-            self.input_covariance = 'not provided' if not_provided else (
-                'unknown' if cov_key == _UNKNOWN_COVARIANCE else 'given')
+        kind = kind or self.covariance_kind(cov, cov_key)
+        if not self.settings.enabled or kind == 'not provided':
+            # (A disabled sensor checks nothing: a negative variance passes as given.)
+            self.input_covariance = 'given' if kind == 'invalid' else kind
             cov_out = np.array(cov, dtype=float)
             self._cov_out_bytes = cov_out.astype(_F8, copy=False).tobytes()
             return np.array(values, dtype=float), cov_out, self.cov_sum(cov, cov_key)
@@ -288,21 +304,15 @@ class _SensorChannel:
         # most once per refit, so the propagated covariance is nearly always the last one.
         calibrator = self.calibrator
         estimate = calibrator.estimate
-        unknown = cov_key == _UNKNOWN_COVARIANCE
-        if cov_key != self._checked_key:
-            # Once per distinct covariance: a driver repeats its own.
-            self._checked_key = cov_key
-            self._checked_invalid = not unknown and _has_negative_variance(cov)
-        invalid = self._checked_invalid
-        if invalid:
+        if kind == 'invalid':
             self.invalid_covariances += 1
-        measured = unknown or invalid
+        measured = kind in MEASURED_NOISE_KINDS
         if measured:
             # Only a driver without (usable) covariances needs the noise measured, and pays.
             self.noise_floor.update(values.tolist() if hasattr(values, 'tolist') else values)
         if estimate is not self._cov_estimate or cov_key != self._cov_key or (
                 measured and self.noise_floor.version != self._noise_version):
-            self.input_covariance = 'unknown' if unknown else 'invalid' if invalid else 'given'
+            self.input_covariance = kind
             noise = self.measured_noise() if measured else None
             self._noise_version = self.noise_floor.version
             self._cov_out = calibrator.calibrated_covariance(
@@ -333,7 +343,7 @@ class _SensorChannel:
         calibrator has no such figures.
         """
         calibrator = self.calibrator
-        if not self.settings.enabled or self.input_covariance == 'not provided':
+        if not self.settings.enabled or self._kind == 'not provided':
             return cov_out, cov_sum
         of = self._rate_variances_of
         if of is None or of[0] is not calibrator:
@@ -534,8 +544,9 @@ class CalibrationProcessor:
         accel_cov_key, gyro_cov_key = accel_cov.tobytes(), gyro_cov.tobytes()
         # An element the driver says it does not provide (covariance[0] = -1) is passed
         # through and learnt from by nothing; its values are not screened beyond finite.
-        accel_given = accel_cov_key[:8] != _NOT_PROVIDED
-        gyro_given = gyro_cov_key[:8] != _NOT_PROVIDED
+        accel_kind = accel_channel.covariance_kind(accel_cov, accel_cov_key)
+        gyro_kind = gyro_channel.covariance_kind(gyro_cov, gyro_cov_key)
+        accel_given, gyro_given = accel_kind != 'not provided', gyro_kind != 'not provided'
         reason = self._screen_header('imu', frame_id, t)
         if reason is None and not math.isfinite(
                 _sum(accel_values) + _sum(gyro_values)
@@ -553,9 +564,9 @@ class CalibrationProcessor:
             return None
         self._accept_header('imu', frame_id, t)
         accel_out, accel_cov_out, accel_cov_sum = accel_channel.calibrate_shared(
-            accel, accel_cov, accel_cov_key)
+            accel, accel_cov, accel_cov_key, accel_kind)
         gyro_out, gyro_cov_out, gyro_cov_sum = gyro_channel.calibrate_shared(
-            gyro, gyro_cov, gyro_cov_key)
+            gyro, gyro_cov, gyro_cov_key, gyro_kind)
         gyro_out_values, accel_out_values = gyro_out.tolist(), accel_out.tolist()
         gyro_cov_out, gyro_cov_sum = gyro_channel.with_rate_variance(
             gyro_out_values, gyro_cov_out, gyro_cov_sum, covariances)
@@ -628,7 +639,8 @@ class CalibrationProcessor:
             field_cov = field_cov.copy()
             field_cov[2, :] = field_cov[:, 2] = 0.0
         field_cov_key = field_cov.tobytes()
-        given = field_cov_key[:8] != _NOT_PROVIDED
+        kind = channel.covariance_kind(field_cov, field_cov_key)
+        given = kind != 'not provided'
         reason = self._screen_header('mag', frame_id, t)
         if reason is None and not math.isfinite(_sum(field_values)
                                                 + channel.cov_sum(field_cov, field_cov_key)):
@@ -648,7 +660,7 @@ class CalibrationProcessor:
                 self._drop_incompatible(channel, values.size)
         self._accept_header('mag', frame_id, t)
         out_field, out_cov, out_cov_sum = channel.calibrate_shared(field, field_cov,
-                                                                   field_cov_key)
+                                                                   field_cov_key, kind)
         out_values = out_field.tolist()
         if not math.isfinite(_sum(out_values[:values.size]) + out_cov_sum):
             channel.skip('nonfinite')
