@@ -305,10 +305,6 @@ def write_plots(report, plots_dir):
     return written
 
 
-# (unit, factor from SI) of the calibration plot's axes.
-_PLOT_UNITS = {'accel': ('m/s^2', 1.0), 'gyro': ('deg/s', 180.0 / math.pi), 'mag': ('uT', 1e6)}
-
-
 def _plot_calibration(report, shown, plots_dir, pyplot):
     """
     Write calibration.png: each sensor's offset against the truth, with its 1-sigma.
@@ -321,6 +317,8 @@ def _plot_calibration(report, shown, plots_dir, pyplot):
     The shading is the published +-1-sigma about the line's zero (the truth) or about the
     offset.
     """
+    # The demo report's units (its module imports this one only when it runs it).
+    from calib3d_ros.commands.demo import SENSOR_UNITS
     sensors = sorted({sensor for name in shown
                       for sensor in report.variants[name].calibration_history})
     figure, grid = pyplot.subplots(len(sensors), len(shown),
@@ -331,7 +329,7 @@ def _plot_calibration(report, shown, plots_dir, pyplot):
         history = report.variants[name].calibration_history
         for row, sensor in enumerate(sensors):
             axes = grid[row, column]
-            unit, factor = _PLOT_UNITS.get(sensor, ('SI', 1.0))
+            factor, unit = SENSOR_UNITS.get(sensor, (1.0, 'SI'))
             if sensor not in history:
                 axes.set_visible(False)
                 continue
