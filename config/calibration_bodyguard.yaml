@@ -12,6 +12,8 @@
       # default 2e-5 rad/s per s its bias error on the compass_2d_walk bag was 1.85x its
       # 1-sigma (RMS), 1.04x with this.
       bias_drift_per_s: 5.0e-5
+      # Its temperature coefficient before the rests show it: 0.15 deg/s per K as modelled.
+      bias_per_kelvin: 2.6e-3
       # Three single-axis ENC-03R parts: 4 % scale (linearity +-5 % FS) and 2 % couplings,
       # as simulated; the rate's covariance carries them until the scale is estimated.
       scale_sigma: 0.04

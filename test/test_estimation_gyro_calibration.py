@@ -419,3 +419,89 @@ def test_the_white_noise_is_measured_at_rest_and_kept_through_motion():
     assert calibrator.estimate.extra['noise_stddev'] == rested.extra['noise_stddev']
     fresh = _run(t, gyro, None, mag).estimate
     assert fresh.model == 'gyro' and 'noise_stddev' not in fresh.extra
+
+
+PER_KELVIN = np.array([2e-3, -1.5e-3, 1e-3])    # rad/s per K: 0.11, -0.09, 0.06 deg/s per K
+
+
+def _cooling_board(bias_per_kelvin, seed=3, with_temperature=True):
+    """
+    Run a board cooling 0.1 K/s from 25 C, still 4 s of every 12 for 130 s, then moving.
+
+    Its bias follows the temperature by PER_KELVIN; the last 20 s have no rest, while it
+    cools by 2 K more. Return the calibrator and the true bias at the end.
+    """
+    rng = np.random.default_rng(seed)
+    config = replace(CalibratorConfig.default('gyro'), bias_per_kelvin=bias_per_kelvin)
+    calibrator = GyroCalibrator(config)
+    for k in range(int(150.0 / DT)):
+        t = k * DT
+        temperature = 25.0 - 0.1 * t
+        if with_temperature and k % 100 == 0:
+            calibrator.add_temperature(temperature)
+        moving = t % 12.0 >= 4.0 or t >= 130.0
+        rate = (np.array([0.8 * np.sin(0.5 * t), -0.6 * np.cos(0.3 * t), 0.5]) if moving
+                else np.zeros(3))
+        bias = BIAS + PER_KELVIN * (temperature - 25.0)
+        calibrator.add_sample(t, rate + bias + rng.normal(scale=0.005, size=3))
+        calibrator.update(t)
+    return calibrator, bias
+
+
+def test_the_bias_follows_the_board_temperature_between_rests():
+    # Rests at eleven temperatures show the coefficient; 20 s after the last rest the bias
+    # has moved 2 K further, and the calibrator follows it with the temperature alone.
+    calibrator, truth = _cooling_board(1.05e-3)
+    estimate = calibrator.estimate
+    error = estimate.offset - truth
+    assert np.all(np.abs(error) < 3.0 * estimate.offset_stddev)
+    assert np.linalg.norm(error) < 1.5e-3
+    coefficient = np.array(estimate.extra['bias_per_kelvin'])
+    coefficient_stddev = estimate.extra['bias_per_kelvin_stddev']
+    assert np.all(np.abs(coefficient - PER_KELVIN) < 3.0 * coefficient_stddev)
+    assert estimate.extra['bias_per_kelvin_stddev'] < 0.2e-3
+    assert estimate.extra['temperature_c'] == pytest.approx(10.0, abs=0.2)
+    values = calibrator.status(150.0).values
+    assert values['temperature'] == '10.1 C'
+    assert values['bias_per_kelvin'].endswith('rad/s per K')
+
+
+@pytest.mark.parametrize('bias_per_kelvin, with_temperature', [(0.0, True), (1.05e-3, False)])
+def test_without_the_temperature_the_rests_age_by_time_alone(bias_per_kelvin, with_temperature):
+    # The same board with bias_per_kelvin 0, or without temperature readings: the bias is
+    # that of the last rests, 2 K and more behind (this is the calibrator before the
+    # temperature was used, and a 7 mrad/s error).
+    calibrator, truth = _cooling_board(bias_per_kelvin, with_temperature=with_temperature)
+    estimate = calibrator.estimate
+    assert np.linalg.norm(estimate.offset - truth) > 4e-3
+    assert 'bias_per_kelvin' not in estimate.extra and 'temperature_c' not in estimate.extra
+    assert 'bias_per_kelvin' not in calibrator.status(150.0).values
+
+
+@pytest.mark.parametrize('with_temperature', [True, False])
+def test_a_file_from_another_temperature_is_no_bias_step(with_temperature):
+    # The cooling board's calibration, saved at 10 C, loaded on the board at 0 C: its bias
+    # has moved by 10 K of the coefficient, 25 mrad/s, 19 of the file's 1-sigma. With the
+    # temperature the file's bias loses the datasheet coefficient times the 10 K and stays
+    # a prior; without it, the first rest takes the move for a bias step and drops it.
+    calibrator, _ = _cooling_board(1.05e-3)
+    saved = calibrator.estimate
+    assert saved.extra['temperature_c'] == pytest.approx(10.0, abs=0.2)
+    fresh = GyroCalibrator(CalibratorConfig.default('gyro'))
+    fresh.load(saved)
+    if with_temperature:
+        fresh.add_temperature(0.0)
+    bias = BIAS + PER_KELVIN * (0.0 - 25.0)
+    rng = np.random.default_rng(4)
+    for k in range(300):
+        fresh.add_sample(0.01 * k, bias + rng.normal(scale=0.005, size=3))
+        fresh.update(0.01 * k)
+    estimate = fresh.estimate
+    assert np.max(np.abs(saved.offset - bias) / saved.offset_stddev) > 15.0
+    assert np.all(np.abs(estimate.offset - bias) < 3.0 * estimate.offset_stddev)
+    assert ('the loaded calibration as a prior' in estimate.reason) == with_temperature
+
+
+def test_a_negative_temperature_coefficient_sigma_is_refused():
+    with pytest.raises(ValueError, match='bias_per_kelvin must be >= 0'):
+        replace(CalibratorConfig.default('gyro'), bias_per_kelvin=-1e-3).validate()

@@ -31,6 +31,8 @@ HELP = ('simulated iNEMO board on a walking person -> driver -> calibration -> d
 RECORDED_TOPICS = {
     '/imu/data_raw': 'sensor_msgs/msg/Imu',
     '/imu/mag': 'sensor_msgs/msg/MagneticField',
+    # The offline variants replay it as the live node took it (the gyro bias follows it).
+    '/imu/temperature': 'sensor_msgs/msg/Temperature',
     '/imu/data_calibrated': 'sensor_msgs/msg/Imu',
     '/imu/mag_calibrated': 'sensor_msgs/msg/MagneticField',
     '/odom': 'nav_msgs/msg/Odometry',

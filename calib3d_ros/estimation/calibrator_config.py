@@ -21,8 +21,10 @@ STANDARD_GRAVITY = 9.80665
 _GYRO_SETTINGS = frozenset({'window_size', 'refit_period_s', 'min_samples', 'min_new_samples',
                             'static_accel_std', 'static_gyro_std', 'static_window_s',
                             'display_unit', 'display_scale', 'bias_drift_per_s',
-                            'scale_sigma', 'coupling_sigma', 'uncalibrated_offset_sigma'})
-_GYRO_ONLY_SETTINGS = frozenset({'bias_drift_per_s', 'scale_sigma', 'coupling_sigma'})
+                            'bias_per_kelvin', 'scale_sigma', 'coupling_sigma',
+                            'uncalibrated_offset_sigma'})
+_GYRO_ONLY_SETTINGS = frozenset({'bias_drift_per_s', 'bias_per_kelvin', 'scale_sigma',
+                                 'coupling_sigma'})
 # The magnetometer's uncalibrated output has its own rule (the field's size, processor).
 _NOT_MAG_SETTINGS = frozenset({'uncalibrated_offset_sigma'})
 _PLANAR_SETTINGS = frozenset({'planar_inclination', 'planar_inclination_sigma'})
@@ -52,6 +54,10 @@ class CalibratorConfig:
     part of the sphere before it is applied (ellipsoid_fit.bias_corrected).
     ``bias_drift_per_s`` (gyro only, rad/s per second) is how fast the gyro bias may wander
     with temperature at least: the 1-sigma an old rest loses with its age.
+    ``bias_per_kelvin`` (gyro only, rad/s per K) is the 1-sigma of the bias's temperature
+    coefficient before the rests have shown it (the datasheet's zero-rate drift): with the
+    board's temperature given, a rest at another temperature is moved by the coefficient
+    the rests show and loses that 1-sigma times the difference; 0 ignores the temperature.
     ``scale_sigma`` and ``coupling_sigma`` (gyro only) are the 1-sigma of a scale factor the
     calibration has not estimated and of the axis couplings and misalignment it never
     estimates: the calibrated rate's covariance carries them times the rate.
@@ -86,6 +92,8 @@ class CalibratorConfig:
     bias_correction: bool = False
     # The iNEMO V2's gyros, modelled at 0.06 deg/s per K, on a board warming ~1 K a minute.
     bias_drift_per_s: float = 2e-5
+    # The LPR430AL / LY330ALH zero-rate drift, 0.05-0.08 deg/s per K (SENSORS.md, unverified).
+    bias_per_kelvin: float = 1.05e-3
     # The iNEMO V2's gyros as simulated (SENSORS.md: scale 2 %, cross-axis 1 %, unverified).
     scale_sigma: float = 0.02
     coupling_sigma: float = 0.01
@@ -188,6 +196,8 @@ class CalibratorConfig:
                f'relearn_after_s must be >= 0, not {self.relearn_after_s}')
         _check(self.bias_drift_per_s >= 0.0,
                f'bias_drift_per_s must be >= 0, not {self.bias_drift_per_s}')
+        _check(self.bias_per_kelvin >= 0.0,
+               f'bias_per_kelvin must be >= 0, not {self.bias_per_kelvin}')
         _check(self.uncalibrated_offset_sigma >= 0.0,
                f'uncalibrated_offset_sigma must be >= 0, not {self.uncalibrated_offset_sigma}')
         for name in ('scale_sigma', 'coupling_sigma'):

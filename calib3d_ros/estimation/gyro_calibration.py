@@ -122,6 +122,7 @@ class _RestSegment(NamedTuple):
     end_t: float
     turn: float           # the field's turn rate over it, 0 within noise (_rest_mag_turn)
     noise: float          # white noise per axis from the sample-to-sample steps (or inf)
+    temperature: float = math.nan  # the board's, deg C, when it is given (add_temperature)
 
 
 class GyroCalibrator:
@@ -158,8 +159,13 @@ class GyroCalibrator:
         self._frozen = False
         self._loaded = False
         # A loaded calibration is a prior on the bias: [bias, its covariance, the time it was
-        # first used (its age counts the drift from then)], until a rest contradicts it.
+        # first used (its age counts the drift from then), the board temperature its bias was
+        # at (None: not known)], until a rest contradicts it.
         self._prior = None
+        # The board's latest temperature (deg C), and the bias's temperature model of the
+        # current solve (_temperature_model), None without one.
+        self._temperature = None
+        self._thermal = None
         self._rows = deque()
         # Normal equations of the motion rows in the window, kept as running sums so a
         # refit costs O(1) in the window length (a row leaving the window is subtracted).
@@ -219,9 +225,16 @@ class GyroCalibrator:
             if not np.all(np.linalg.eigvalsh(covariance) > 0.0):
                 # A file's covariance that is not positive definite: its 1-sigmas only.
                 covariance = np.diag(np.diag(covariance))
-            self._prior = [np.array(estimate.offset, dtype=float), covariance, None]
+            temperature = (estimate.extra or {}).get('temperature_c')
+            self._prior = [np.array(estimate.offset, dtype=float), covariance, None,
+                           float(temperature) if isinstance(temperature, (int, float))
+                           and math.isfinite(temperature) else None]
 
     # ----------------------------------------------------------------- samples
+
+    def add_temperature(self, celsius):
+        """Take the board's temperature (deg C, finite): the rests' bias is tied to it."""
+        self._temperature = float(celsius)
 
     def add_sample(self, t, gyro_raw, accel_calibrated=None, mag_calibrated=None):
         """
@@ -298,6 +311,7 @@ class GyroCalibrator:
             return False
         self._last_fit_t = t
         self._new_rows = 0
+        self._thermal = self._temperature_model()
         self._forget_before_bias_step(t)
         candidate = self._solve()
         self._candidate = candidate
@@ -438,6 +452,13 @@ class GyroCalibrator:
             'time_since_accept': ('never' if self._last_accept_t is None
                                   else f'{t - self._last_accept_t:.1f}'),
         }
+        if self._temperature is not None:
+            values['temperature'] = f'{self._temperature:.1f} C'
+        extra = estimate.extra or {}
+        if 'bias_per_kelvin' in extra:
+            values['bias_per_kelvin'] = (
+                format_values(np.asarray(extra['bias_per_kelvin']) * scale) + ' +- '
+                + f"{extra['bias_per_kelvin_stddev'] * scale:.3g} {unit} per K")
         return CalibratorStatus(level=level, message=message, values=values)
 
     # ----------------------------------------------------------------- rest
@@ -536,8 +557,9 @@ class GyroCalibrator:
             # Per axis: a step between two samples has twice the noise's variance.
             noise = (math.sqrt(self._rest_step_sq / (6.0 * self._rest_steps))
                      if self._rest_steps >= 10 else math.inf)
-            self._rest.append(_RestSegment(mean, spread, self._rest_count, duration,
-                                           self._last_t, turn, noise))
+            self._rest.append(_RestSegment(
+                mean, spread, self._rest_count, duration, self._last_t, turn, noise,
+                math.nan if self._temperature is None else self._temperature))
             if self._quietest_spread is None or spread < self._quietest_spread:
                 self._quietest_spread = spread
             self._new_rows += 1
@@ -571,9 +593,51 @@ class GyroCalibrator:
         rates = []
         for segment in self._rest:
             age = max(t - segment.end_t, 0.0)
-            sigma = math.sqrt(self._rest_mean_variance(segment) + (drift * age) ** 2)
-            rates.append((segment.mean, sigma, segment.count, segment.duration))
+            mean, thermal_variance = self._at_temperature_now(segment)
+            sigma = math.sqrt(self._rest_mean_variance(segment) + (drift * age) ** 2
+                              + thermal_variance)
+            rates.append((mean, sigma, segment.count, segment.duration))
         return rates
+
+    def _temperature_model(self):
+        """
+        Return (temperature now, coefficient (3,), its variance) of the bias, or None.
+
+        A straight line per axis through the rests' means against their temperature, its
+        slope with the prior 0 +- ``config.bias_per_kelvin`` (the datasheet's drift), each
+        rest weighted by its noise and by the wander its age allows besides the
+        temperature's. None without a temperature or with ``bias_per_kelvin`` 0: the rests
+        then age by time alone.
+        """
+        sigma = self.config.bias_per_kelvin
+        now = self._temperature
+        if not sigma > 0.0 or now is None:
+            return None
+        information = 1.0 / (sigma * sigma)
+        segments = [segment for segment in self._rest if math.isfinite(segment.temperature)]
+        if len(segments) < 2:
+            return now, np.zeros(3), 1.0 / information
+        drift = self.config.bias_drift_per_s
+        weights = np.array([
+            1.0 / (self._rest_mean_variance(segment)
+                   + (drift * max(self._last_t - segment.end_t, 0.0)) ** 2)
+            for segment in segments])
+        temperatures = np.array([segment.temperature for segment in segments])
+        means = np.array([segment.mean for segment in segments])
+        total = float(weights.sum())
+        spread = temperatures - float(weights @ temperatures) / total
+        information += float(weights @ (spread * spread))
+        coefficient = (weights * spread) @ (means - weights @ means / total) / information
+        return now, coefficient, 1.0 / information
+
+    def _at_temperature_now(self, segment):
+        """Return a rest's mean moved to the temperature now, and the variance that adds."""
+        thermal = self._thermal
+        if thermal is None or not math.isfinite(segment.temperature):
+            return segment.mean, 0.0
+        now, coefficient, variance = thermal
+        difference = segment.temperature - now
+        return segment.mean - coefficient * difference, variance * difference * difference
 
     def _common_rest_error(self, weights):
         """
@@ -591,8 +655,16 @@ class GyroCalibrator:
         ages = np.array([max(self._last_t - segment.end_t, 0.0) for segment in self._rest])
         turns = np.array([segment.turn for segment in self._rest])
         total = weights.sum()
-        return math.hypot(self._observed_drift_rate() * float(weights @ ages / total),
-                          float(weights @ turns / total))
+        common = math.hypot(self._observed_drift_rate() * float(weights @ ages / total),
+                            float(weights @ turns / total))
+        if self._thermal is None:
+            return common
+        # One coefficient moves every rest: its error is shared, by the mean difference.
+        now, _, variance = self._thermal
+        differences = np.array([segment.temperature - now
+                                if math.isfinite(segment.temperature) else 0.0
+                                for segment in self._rest])
+        return math.hypot(common, math.sqrt(variance) * float(weights @ differences / total))
 
     def _common_error_covariance(self, d_covariance, rest_info, common_error, scale):
         """Return the bias covariance of the rest's common error, through the solve."""
@@ -632,9 +704,12 @@ class GyroCalibrator:
         if not earlier:
             return floor
         older = earlier[-1]
+        (newest_mean, newest_thermal), (older_mean, older_thermal) = (
+            self._at_temperature_now(newest), self._at_temperature_now(older))
         noise = 2.0 * math.sqrt(self._rest_mean_variance(older)
-                                + self._rest_mean_variance(newest))
-        excess = max(float(np.max(np.abs(newest.mean - older.mean))) - noise, 0.0)
+                                + self._rest_mean_variance(newest)
+                                + newest_thermal + older_thermal)
+        excess = max(float(np.max(np.abs(newest_mean - older_mean))) - noise, 0.0)
         return max(floor, excess / (newest.end_t - older.end_t))
 
     def _prior_bias(self):
@@ -650,7 +725,13 @@ class GyroCalibrator:
         if prior[2] is None or self._last_t < prior[2]:
             prior[2] = self._last_t
         drift = self._observed_drift_rate() * (self._last_t - prior[2])
-        return prior[0], prior[1] + drift * drift * _EYE3
+        bias, covariance = prior[0], prior[1] + drift * drift * _EYE3
+        if self._thermal is not None and prior[3] is not None:
+            now, coefficient, variance = self._thermal
+            difference = prior[3] - now
+            bias = bias - coefficient * difference
+            covariance = covariance + variance * difference * difference * _EYE3
+        return bias, covariance
 
     def _prior_information(self, scale):
         """Return (information, information @ d) of the prior on d = scale * bias, or None."""
@@ -1037,6 +1118,12 @@ class GyroCalibrator:
         noise = self._white_noise_stddev()
         if noise is not None:
             estimate.extra['noise_stddev'] = noise
+        if self._thermal is not None:
+            # The temperature the bias is at: a file loaded at another one is moved.
+            now, coefficient, variance = self._thermal
+            estimate.extra['temperature_c'] = now
+            estimate.extra['bias_per_kelvin'] = [float(v) for v in coefficient]
+            estimate.extra['bias_per_kelvin_stddev'] = math.sqrt(variance)
         if not (np.all(scale > _SCALE_BOUNDS[0]) and np.all(scale < _SCALE_BOUNDS[1])):
             estimate.status = 'rejected'
             estimate.reason = (f'scale {format_values(scale)} outside {_SCALE_BOUNDS[0]}..'

@@ -13,6 +13,7 @@ pins that this gives the bytes of the message path.
 """
 from dataclasses import dataclass, field as dataclass_field
 import difflib
+import math
 import time
 
 from calib3d_ros.ros.calibration_processor import (
@@ -28,12 +29,15 @@ from calib3d_ros.storage.bags import (
     TYPESTORE)
 from nav_msgs.msg import Odometry
 from rclpy.serialization import deserialize_message
-from sensor_msgs.msg import Imu, MagneticField
+from sensor_msgs.msg import Imu, MagneticField, Temperature
 import yaml
 
 VARIANTS = ('continuous', 'one-off', 'raw')
 RAW_IMU_SUFFIX = 'imu/data_raw'
 RAW_MAG_SUFFIX = 'imu/mag'
+# The board temperature beside the IMU topic (the drivers publish it), for the gyro's bias.
+TEMPERATURE_SUFFIX = 'imu/temperature'
+TEMPERATURE_TYPE = 'sensor_msgs/msg/Temperature'
 DIAGNOSTICS_PERIOD_NS = 1_000_000_000
 # Top-level node parameters the replay's processor takes (the rest belongs to other nodes):
 # the processor's own, less the learner process's scheduling (a replay learns inline) and
@@ -277,7 +281,8 @@ def _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, varian
                    one_off_duration_s, keep_messages, dead_reckoning_params,
                    initial_calibration, keep_diagnostics):
     """Do ``replay_bag`` on the bag's open AnyReader ``reader``."""
-    imu_topic, mag_topic = _raw_topics(reader_topics(reader))
+    topics = reader_topics(reader)
+    imu_topic, mag_topic = _raw_topics(topics)
     if imu_topic is None and mag_topic is None:
         raise ReplayError(f'{input_bag}: no {RAW_IMU_SUFFIX} (Imu) or {RAW_MAG_SUFFIX} '
                           '(MagneticField) topic')
@@ -379,7 +384,19 @@ def _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, varian
         if navigator is not None:
             navigator.on_mag_cdr(out)
 
+    def handle_temperature(data, log_ns):
+        try:
+            message = deserialize_message(data, Temperature)
+        except Exception:  # noqa: B902 - a damaged message is counted and left out
+            processor.add_temperature(math.nan, math.nan)
+            return
+        stamp = message.header.stamp
+        processor.add_temperature(stamp.sec + 1e-9 * stamp.nanosec, message.temperature)
+
     handlers = {imu_topic: handle_imu, mag_topic: handle_mag}
+    temperature_topic = _namespace(imu_topic, RAW_IMU_SUFFIX) + TEMPERATURE_SUFFIX
+    if imu_topic is not None and topics.get(temperature_topic, (None,))[0] == TEMPERATURE_TYPE:
+        handlers[temperature_topic] = handle_temperature
     try:
         for topic, log_ns, data in _reader_records(reader, input_bag,
                                                    [t for t in handlers if t]):

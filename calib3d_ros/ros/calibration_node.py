@@ -27,7 +27,7 @@ from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValu
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from sensor_msgs.msg import Imu, MagneticField
+from sensor_msgs.msg import Imu, MagneticField, Temperature
 from std_srvs.srv import SetBool, Trigger
 from visualization_msgs.msg import MarkerArray
 
@@ -70,6 +70,11 @@ SENSOR_PARAMETERS = {
     'bias_drift_per_s': ('least rate (rad/s per second) at which the bias may wander '
                          'with temperature: the 1-sigma an old rest loses with its age',
                          (0.0, 1.0)),
+    'bias_per_kelvin': ("1-sigma (rad/s per K) of the bias's temperature coefficient "
+                        "before the rests show it (the datasheet's zero-rate drift); with "
+                        'imu/temperature, a rest at another temperature is moved by the '
+                        'coefficient the rests show; 0.0 = ignore the temperature',
+                        (0.0, 1.0)),
     'scale_sigma': ("1-sigma of a scale factor not estimated yet (the sensor's tolerance); "
                     "the calibrated rate's covariance carries it times the rate",
                     (0.0, 0.999)),
@@ -146,6 +151,9 @@ class CalibrationNode(Node):
             MagneticField, 'imu/mag', self._on_mag, sensor_qos, raw=True)
         self._imu_subscription = self.create_subscription(
             Imu, 'imu/data_raw', self._on_imu, sensor_qos, raw=True)
+        # The board's temperature, which the gyro bias follows (gyro.bias_per_kelvin).
+        self.create_subscription(Temperature, 'imu/temperature', self._on_temperature,
+                                 sensor_qos)
         self.create_service(Trigger, '~/save', self._on_save)
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.create_service(SetBool, '~/freeze', self._on_freeze)
@@ -215,6 +223,10 @@ class CalibrationNode(Node):
         self._drain_input(self._mag_subscription, calibrate_mag_cdr, self._mag_publisher,
                           'mag')
         self._exchange_with_learner_when_due()
+
+    def _on_temperature(self, msg):
+        stamp = msg.header.stamp
+        self.processor.add_temperature(stamp.sec + 1e-9 * stamp.nanosec, msg.temperature)
 
     def _exchange_with_learner_when_due(self):
         # Right after a message went out, a millisecond before the next one comes at 1 kHz:

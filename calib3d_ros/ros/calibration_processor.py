@@ -63,6 +63,11 @@ MAG_REFERENCE_MAX_AGE_S = 0.2
 MAX_QUEUED_SAMPLES = 10000
 # How often (s of sample time) the turn-axis levelling is offered to the accelerometer.
 LEVELING_PERIOD_S = 2.0
+# A board temperature outside this (deg C) is a driver's or a sensor's fault, not a reading.
+BOARD_TEMPERATURE_RANGE_C = (-60.0, 150.0)
+# The gyro needs the temperature of its rests, not every reading: the iNEMO driver publishes
+# one with every 100 Hz sample, and each would be one more item for the learner.
+TEMPERATURE_PERIOD_S = 1.0
 SKIP_REASONS = ('nonfinite', 'zero', 'absurd', 'stamp_backwards', 'stamp_repeated',
                 'frame_changed', 'dimension_changed')
 # The offset of a magnetometer not calibrated yet is unknown to within the field itself
@@ -451,6 +456,11 @@ class CalibrationProcessor:
         self._save_lock = threading.Lock()
         self._queue = deque()
         self.learning_dropped = dict.fromkeys(SENSORS, 0)
+        # imu/temperature readings: used (queued for the gyro) and left out as implausible.
+        self.temperatures_used = 0
+        self.temperatures_skipped = 0
+        self._temperatures_skipped_reported = 0
+        self._temperature_t = None
         self.learning_errors = 0
         self.last_learning_error = ''
         self._frozen = False
@@ -725,12 +735,41 @@ class CalibrationProcessor:
                 channel.display.append(np.array(values, dtype=float))
         return True
 
+    def add_temperature(self, t, celsius):
+        """
+        Take the board temperature (deg C) of an imu/temperature message stamped ``t`` (s).
+
+        The gyro's rests are tied to it (``gyro.bias_per_kelvin``). A value that is not a
+        finite board temperature within ``BOARD_TEMPERATURE_RANGE_C`` is counted in the
+        gyro's status and left out; return True when it was used.
+        """
+        low, high = BOARD_TEMPERATURE_RANGE_C
+        if isinstance(celsius, bool) or not (isinstance(celsius, (int, float))
+                                             and low <= celsius <= high and math.isfinite(t)):
+            self.temperatures_skipped += 1
+            return False
+        channel = self.channels['gyro']
+        # (A calibrator without add_temperature, as a test's stand-in, does without.)
+        calibrator = channel.calibrator
+        if not (channel.settings.enabled and hasattr(calibrator, 'add_temperature')
+                and getattr(calibrator.config, 'bias_per_kelvin', 0.0) > 0.0) or self._frozen:
+            return False
+        last = self._temperature_t
+        if last is not None and 0.0 <= t - last < TEMPERATURE_PERIOD_S:
+            return False
+        self._temperature_t = t
+        self.temperatures_used += 1
+        self._enqueue(('temperature', float(t), float(celsius)))
+        self._after_message()
+        return True
+
     def _enqueue(self, item):
         # Under overload the background learner falls behind; learning from fewer samples
         # is fine, unbounded memory is not, so the oldest waiting samples give way.
         if len(self._queue) >= MAX_QUEUED_SAMPLES:
             dropped = self._queue.popleft()
-            self.learning_dropped[dropped[0]] += 1
+            if dropped[0] in self.learning_dropped:
+                self.learning_dropped[dropped[0]] += 1
         self._queue.append(item)
 
     def _after_message(self):
@@ -769,8 +808,11 @@ class CalibrationProcessor:
                 accel_add(t, item[2], gyro=item[3])
                 if item[4]:
                     leveler_update(t, item[2], item[3])
-            else:
+            elif sensor == 'mag':
                 mag_add(t, item[2], up=item[3])
+            else:
+                self.channels['gyro'].calibrator.add_temperature(item[2])
+                continue
             latest[sensor] = t
         if 'accel' in latest:
             self._apply_leveling(latest['accel'])
@@ -1212,6 +1254,16 @@ class CalibrationProcessor:
             why = (f'CPU busy; learner_priority is {self.learner_priority}'
                    if self._background else 'learning slower than the input')
             message += f'; learning behind: {dropped_now} samples left out ({why})'
+        if channel.sensor == 'gyro':
+            skipped_temperatures = self.temperatures_skipped - self._temperatures_skipped_reported
+            self._temperatures_skipped_reported = self.temperatures_skipped
+            if skipped_temperatures and level != 'STALE':
+                level = _worse(level, 'WARN')
+                message += (f'; {skipped_temperatures} board temperatures left out (not '
+                            f'finite or outside {BOARD_TEMPERATURE_RANGE_C[0]:g}..'
+                            f'{BOARD_TEMPERATURE_RANGE_C[1]:g} C)')
+            values['temperatures_used'] = str(self.temperatures_used)
+            values['temperatures_skipped'] = str(self.temperatures_skipped)
         applied = channel.applied
         # The calibrator's own numbers (in its display unit) win; these fill what it lacks.
         for key, value in {

@@ -1,0 +1,89 @@
+"""
+The board temperature (imu/temperature) into the gyro's bias, through the node's code.
+
+The calibration processor takes it at most once a second and refuses what no board reads;
+replay takes it from the bag beside the raw IMU topic. The estimator's own behaviour with a
+temperature is tested in test_estimation_gyro_calibration.py.
+"""
+from pathlib import Path
+import shutil
+
+from calib3d_ros.ros.bag_replay import replay_bag
+from calib3d_ros.ros.calibration_processor import CalibrationProcessor
+from calib3d_ros.storage.bags import BagWriter, read_bag
+from diagnostic_msgs.msg import DiagnosticStatus
+import pytest
+
+HIP_BAG = Path(__file__).resolve().parents[1] / 'bags' / 'hip_walk_loop'
+
+
+def _gyro_status(processor, now_s):
+    statuses = processor.diagnostic_statuses(now_s, {'imu': now_s, 'mag': now_s})
+    level, name, message, _, values = next(status for status in statuses
+                                           if status[1] == 'calib3d: gyro')
+    return level, message, dict(values)
+
+
+@pytest.mark.parametrize('reading', [float('nan'), float('inf'), -273.15, 400.0, True,
+                                     '25', None])
+def test_an_implausible_temperature_is_counted_and_left_out(reading):
+    processor = CalibrationProcessor({'calibration_file': ''}, background=False)
+    assert processor.add_temperature(10.0, reading) is False
+    level, message, values = _gyro_status(processor, 10.0)
+    assert level == DiagnosticStatus.WARN
+    assert '1 board temperatures left out (not finite or outside -60..150 C)' in message
+    assert values['temperatures_skipped'] == '1' and values['temperatures_used'] == '0'
+    # Reported once: the next status has no new ones.
+    assert 'board temperatures' not in _gyro_status(processor, 11.0)[1]
+
+
+def test_a_temperature_is_taken_once_a_second():
+    processor = CalibrationProcessor({'calibration_file': ''}, background=False)
+    used = [processor.add_temperature(100.0 + 0.01 * k, 24.5) for k in range(250)]
+    assert sum(used) == 3 and used[0] and used[100] and used[200]
+    assert _gyro_status(processor, 103.0)[2]['temperatures_used'] == '3'
+
+
+@pytest.mark.parametrize('gyro', [{'enabled': False}, {'bias_per_kelvin': 0.0}])
+def test_no_temperature_is_queued_for_a_gyro_that_does_not_use_it(gyro):
+    processor = CalibrationProcessor({'calibration_file': '', 'gyro': gyro}, background=False)
+    assert processor.add_temperature(10.0, 24.5) is False
+    assert _gyro_status(processor, 10.0)[2]['temperatures_skipped'] == '0'
+
+
+@pytest.mark.skipif(not (HIP_BAG / 'metadata.yaml').is_file(), reason='bags/ has no hip walk')
+def test_replay_takes_the_temperature_from_the_bag(tmp_path):
+    result = replay_bag(HIP_BAG, None, keep_messages=False)
+    gyro = result.estimates['gyro']
+    temperatures = [item.msg.temperature
+                    for item in read_bag(HIP_BAG, topics=['/imu/temperature'])]
+    assert gyro.extra['temperature_c'] == pytest.approx(temperatures[-1], abs=0.6)
+    assert len(gyro.extra['bias_per_kelvin']) == 3
+    # The same bag without its temperature topic: the rests age by time alone.
+    stripped = tmp_path / 'no_temperature'
+    with BagWriter(stripped) as writer:
+        for item in read_bag(HIP_BAG):
+            if item.topic != '/imu/temperature':
+                writer.write(item.topic, item.msg, item.log_time_ns)
+    without = replay_bag(stripped, None, keep_messages=False).estimates['gyro']
+    assert 'temperature_c' not in without.extra
+    assert without.offset.tolist() != gyro.offset.tolist()
+    shutil.rmtree(stripped)
+
+
+@pytest.mark.skipif(not (HIP_BAG / 'metadata.yaml').is_file(), reason='bags/ has no hip walk')
+def test_a_damaged_temperature_message_is_counted_not_fatal(tmp_path):
+    damaged = tmp_path / 'damaged'
+    with BagWriter(damaged) as writer:
+        for item in read_bag(HIP_BAG):
+            if item.topic == '/imu/temperature':
+                writer.write_serialized(item.topic, item.msgtype, b'\x00\x01\x00',
+                                        item.log_time_ns)
+            else:
+                writer.write(item.topic, item.msg, item.log_time_ns)
+    result = replay_bag(damaged, None, keep_messages=False, keep_diagnostics=True)
+    assert result.complete, result.error
+    last = {status.name: {kv.key: kv.value for kv in status.values}
+            for status in result.diagnostics[-1].status}
+    assert int(last['calib3d: gyro']['temperatures_skipped']) > 50
+    assert 'temperature_c' not in result.estimates['gyro'].extra
