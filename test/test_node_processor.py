@@ -808,3 +808,34 @@ def test_a_negative_input_variance_is_replaced_by_the_measured_noise_and_warned_
     again = statuses(processor, 14.0, {'accel': 14.0, 'gyro': 14.0, 'mag': None})[
         'calib3d: gyro']
     assert 'negative variance' not in again.message
+
+
+def test_a_held_magnetometer_reading_is_published_and_learnt_from_once():
+    # A magnetometer slower than its topic sends each reading five times (the x-io
+    # recording's does, four of every five at 100 Hz): every message is calibrated and
+    # published, the calibrator learns each reading once, and without covariances the
+    # noise is measured on the distinct readings (held ones have no noise of their own).
+    from calib3d_ros.ros.conversions import make_magnetic_field
+    from test_node_stream import header
+    stream = make_stream(default_truth(), duration_s=30.0, seed=5)
+    results = {}
+    for repeats in (1, 5):
+        processor = CalibrationProcessor({'calibration_file': ''})
+        published = 0
+        for index, t in enumerate(stream.mag_t):
+            for copy in range(repeats):
+                out = processor.on_mag(make_magnetic_field(
+                    header(t + 0.05 * copy / repeats), stream.mag_raw[index], np.zeros((3, 3))))
+                published += out is not None
+        processor.flush()
+        channel = processor.channels['mag']
+        assert published == repeats * len(stream.mag_t)
+        assert channel.calibrator.samples_seen == len(stream.mag_t)
+        assert channel.held == (repeats - 1) * len(stream.mag_t)
+        now = stream.mag_t[-1]
+        values = values_of(statuses(processor, now, {'accel': None, 'gyro': None, 'mag': now})[
+            'calib3d: mag'])
+        assert values['samples_held'] == str(channel.held)
+        results[repeats] = (channel.measured_noise(), channel.applied.offset.tolist())
+    assert results[5][0] == pytest.approx(results[1][0], rel=1e-9)
+    assert results[5][1] == results[1][1]

@@ -440,6 +440,32 @@ def test_the_calibrated_gyro_covariance_covers_its_error_on_the_hip_walk():
     assert np.all(rms < 1.5) and np.all(rms > 0.3), rms
 
 
+def test_the_x_io_magnetometer_repeats_are_no_new_samples():
+    # The recording's magnetometer repeats four of every five of its 100 Hz messages bit
+    # for bit (a sensor slower than its topic). Its noise measured over every message came
+    # out 0.09 uT, a third of its distinct readings' 0.29-0.32: the held ones have no
+    # noise of their own. A held reading is published as ever and learnt from once.
+    bag = BAGS_DIR / 'real_xio_fusion_sensor_data'
+    if not (bag / 'metadata.yaml').is_file():
+        pytest.skip('bags/real_xio_fusion_sensor_data is not there')
+    fields = np.array([_vectors(item.msg, 'magnetic_field')
+                       for item in read_bag(bag, topics=['/imu/mag'])])
+    held = np.all(fields[1:] == fields[:-1], axis=1)
+    assert held.mean() > 0.75
+    distinct = fields[np.r_[True, ~held]]
+    third = np.diff(distinct, n=3, axis=0)
+    blocks = [float(np.mean(np.var(third[start:start + 50], axis=0))) / 20.0
+              for start in range(0, len(third) - 50, 50)]
+    quiet = math.sqrt(float(np.percentile(blocks, 10)))
+    result = replay_bag(bag, None, keep_messages=False, keep_diagnostics=True)
+    assert result.counts['mag_out'] == len(fields)
+    noise = result.published_noise['mag']
+    assert 0.9 * quiet < noise < 1.3 * quiet, (noise, quiet)
+    mag_status = {item.key: item.value for status in result.diagnostics[-1].status
+                  if status.name == 'calib3d: mag' for item in status.values}
+    assert int(mag_status['samples_held']) == int(held.sum())
+
+
 def test_the_x_io_recording_publishes_its_measured_gyro_noise():
     # Its driver gave no covariance (all zeros, unknown): the published gyro covariance
     # held the calibration's part alone. Now the noise the node measured goes in, set here

@@ -234,6 +234,10 @@ class _SensorChannel:
         self.calibrator = calibrator
         self.skipped = dict.fromkeys(SKIP_REASONS, 0)
         self.saturated = 0
+        # Readings equal to the one before, bit for bit: a sensor slower than its topic
+        # (the x-io recording's magnetometer repeats 4 of every 5 of its 100 Hz messages).
+        self.held = 0
+        self._last_raw = None
         self.skipped_reported = dict(self.skipped)
         self.saturated_reported = 0
         self.dropped_reported = 0
@@ -290,13 +294,22 @@ class _SensorChannel:
                           else 'invalid' if _has_negative_variance(cov) else 'given')
         return self._kind
 
-    def calibrate_shared(self, values, cov, cov_key, kind=None):
+    def is_held(self, floats):
+        """Return True (and count it) when ``floats`` repeat the last reading exactly."""
+        if floats == self._last_raw:
+            self.held += 1
+            return True
+        self._last_raw = floats
+        return False
+
+    def calibrate_shared(self, values, cov, cov_key, kind=None, held=False):
         """
         Return ``calibrate``'s values with the covariance shared, not copied (do not change it).
 
         ``cov_key`` is ``cov.tobytes()``; ``cov_out_bytes`` then holds the covariance's
         float64 bytes (what the CDR path writes). ``kind``: ``covariance_kind``'s, when
-        the caller has it already.
+        the caller has it already. A ``held`` reading (``is_held``) is no new sample of the
+        noise.
         """
         kind = kind or self.covariance_kind(cov, cov_key)
         if not self.settings.enabled or kind == 'not provided':
@@ -312,7 +325,7 @@ class _SensorChannel:
         if kind == 'invalid':
             self.invalid_covariances += 1
         measured = kind in MEASURED_NOISE_KINDS
-        if measured:
+        if measured and not held:
             # Only a driver without (usable) covariances needs the noise measured, and pays.
             self.noise_floor.update(values.tolist() if hasattr(values, 'tolist') else values)
         if estimate is not self._cov_estimate or cov_key != self._cov_key or (
@@ -669,15 +682,17 @@ class CalibrationProcessor:
             if channel.applied.model != 'identity' and channel.applied.dim != values.size:
                 self._drop_incompatible(channel, values.size)
         self._accept_header('mag', frame_id, t)
+        # A held reading is published like any other, and learnt from once.
+        held = channel.is_held(field_values)
         out_field, out_cov, out_cov_sum = channel.calibrate_shared(field, field_cov,
-                                                                   field_cov_key, kind)
+                                                                   field_cov_key, kind, held)
         out_values = out_field.tolist()
         if not math.isfinite(_sum(out_values[:values.size]) + out_cov_sum):
             channel.skip('nonfinite')
             return None
         if planar:
             out_field[2] = math.nan
-        if given and self._learnable(channel, field_values):
+        if given and not held and self._learnable(channel, field_values):
             # The up direction the accelerometer saw lets a band fit find its tilt, and a
             # planar fit take out the leakage of the board's tilt.
             up = self._tilt.up_at(t) if planar else self._up.up_at(t)
@@ -1285,6 +1300,8 @@ class CalibrationProcessor:
         values['state'] = state
         values['input_covariance'] = _input_covariance_text(channel)
         values['samples_saturated'] = str(channel.saturated)
+        if channel.sensor == 'mag':
+            values['samples_held'] = str(channel.held)
         values['invalid_covariances'] = str(channel.invalid_covariances)
         values['learning_dropped'] = str(self.learning_dropped[channel.sensor])
         if self.learning_errors:
