@@ -48,8 +48,9 @@ def test_a_learner_process_that_falls_behind_names_the_priority_to_change(monkey
                                      load_file=False)
     try:
         for index in range(200):
-            processor.calibrate_mag(0.01 * index + 1.0, 'imu_link', np.array([5e-5, 0, 0]),
-                                    np.eye(3) * 1e-14)
+            # (Each reading its own: one repeated bit for bit is held, learnt from once.)
+            processor.calibrate_mag(0.01 * index + 1.0, 'imu_link',
+                                    np.array([5e-5 + 1e-9 * index, 0, 0]), np.eye(3) * 1e-14)
             processor.exchange_with_learner()
         status = [s for s in processor.diagnostics(5.0, {'imu': 5.0, 'mag': 5.0}).status
                   if s.name.endswith('mag')][0]

@@ -530,7 +530,9 @@ def _feed_still_board(processor, field, seconds=4.0):
     """
     Feed a still, tilted board: 100 Hz IMU with a gyro bias, 10 Hz magnetometer.
 
-    Return (its up, when the gyro got its first calibration).
+    The field moves by a part in 10^5 per reading, as a real one's noise does: a reading
+    repeated bit for bit is held, and learnt from once. Return (its up, when the gyro got
+    its first calibration).
     """
     up = np.array([0.06, -0.04, 1.0]) / np.linalg.norm([0.06, -0.04, 1.0])
     gyro_t = None
@@ -541,7 +543,8 @@ def _feed_still_board(processor, field, seconds=4.0):
         if gyro_t is None and processor.channels['gyro'].applied.model != 'identity':
             gyro_t = t
         if k % 10 == 5:
-            processor.calibrate_mag(t + 0.001, 'imu_link', np.array(field, dtype=float),
+            processor.calibrate_mag(t + 0.001, 'imu_link',
+                                    np.array(field, dtype=float) * (1.0 + 1e-5 * (k % 7)),
                                     np.eye(3) * 1e-14)
     return up, gyro_t
 
