@@ -482,3 +482,28 @@ def test_node_refuses_to_start_on_bad_parameters_with_one_line(tmp_path, overrid
     lines = [line for line in stderr.splitlines() if 'refusing to start' in line]
     assert len(lines) == 1 and reason in lines[0], stderr
     assert 'Traceback' not in stderr
+
+
+def test_the_board_temperature_reaches_the_gyro_status(harness):
+    # imu/temperature beside the raw topics, in the node's namespace; an impossible reading
+    # is left out and said so.
+    from calib3d_ros.ros.conversions import seconds_to_stamp
+    from sensor_msgs.msg import Temperature
+    from std_msgs.msg import Header
+    publisher = harness.peer.create_publisher(Temperature, 'imu/temperature', 10)
+    harness.wait_for(lambda: publisher.get_subscription_count() > 0)
+    stream = make_stream(default_truth(), duration_s=3.0, imu_rate=50.0, seed=23)
+    items = list(messages(stream))
+    harness.publish(items[:20])
+    for celsius, seconds in ((31.5, 1000.2), (float('nan'), 1001.4)):
+        publisher.publish(Temperature(header=Header(frame_id='imu_link',
+                                                    stamp=seconds_to_stamp(seconds)),
+                                      temperature=celsius, variance=0.0))
+    harness.publish(items[20:])
+    processor = harness.node.processor
+    harness.wait_for(lambda: processor.temperatures_used == 1
+                     and processor.temperatures_skipped == 1)
+    mark = len(harness.diagnostics)
+    harness.wait_for(lambda: harness.status('gyro', mark) is not None)
+    values = {v.key: v.value for v in harness.status('gyro', mark).values}
+    assert values['temperatures_used'] == '1' and values['temperatures_skipped'] == '1'
