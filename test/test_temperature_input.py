@@ -31,10 +31,21 @@ def test_an_implausible_temperature_is_counted_and_left_out(reading):
     assert processor.add_temperature(10.0, reading) is False
     level, message, values = _gyro_status(processor, 10.0)
     assert level == DiagnosticStatus.WARN
-    assert '1 board temperatures left out (not finite or outside -60..150 C)' in message
+    assert '1 board temperatures left out (not finite, outside -60..150 C, or a jump)' in message
     assert values['temperatures_skipped'] == '1' and values['temperatures_used'] == '0'
     # Reported once: the next status has no new ones.
     assert 'board temperatures' not in _gyro_status(processor, 11.0)[1]
+
+
+def test_a_temperature_glitch_is_left_out_and_a_lasting_change_taken():
+    # A reading 40 K off the one before: no board changes so fast. The next good one is
+    # taken again (it is compared with the glitch, and refused, then with itself).
+    processor = CalibrationProcessor({'calibration_file': ''}, background=False)
+    readings = [(100.0, 24.0), (101.0, 64.0), (102.0, 24.1), (103.0, 24.2), (104.0, 36.0),
+                (105.0, 36.1), (106.0, 36.2)]
+    used = [processor.add_temperature(t, celsius) for t, celsius in readings]
+    assert used == [True, False, False, True, False, True, True]
+    assert processor.temperatures_skipped == 3
 
 
 def test_a_temperature_is_taken_once_a_second():

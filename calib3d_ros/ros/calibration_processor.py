@@ -68,6 +68,10 @@ BOARD_TEMPERATURE_RANGE_C = (-60.0, 150.0)
 # The gyro needs the temperature of its rests, not every reading: the iNEMO driver publishes
 # one with every 100 Hz sample, and each would be one more item for the learner.
 TEMPERATURE_PERIOD_S = 1.0
+# No board warms or cools this fast (K, plus K per second between readings): a reading that
+# far from the one before is a glitch, which would lever the rests' temperature line.
+TEMPERATURE_JUMP_K = 5.0
+TEMPERATURE_RATE_K_PER_S = 1.0
 SKIP_REASONS = ('nonfinite', 'zero', 'absurd', 'stamp_backwards', 'stamp_repeated',
                 'frame_changed', 'dimension_changed')
 # The offset of a magnetometer not calibrated yet is unknown to within the field itself
@@ -474,6 +478,7 @@ class CalibrationProcessor:
         self.temperatures_skipped = 0
         self._temperatures_skipped_reported = 0
         self._temperature_t = None
+        self._temperature_received = None
         self.learning_errors = 0
         self.last_learning_error = ''
         self._frozen = False
@@ -755,12 +760,20 @@ class CalibrationProcessor:
         Take the board temperature (deg C) of an imu/temperature message stamped ``t`` (s).
 
         The gyro's rests are tied to it (``gyro.bias_per_kelvin``). A value that is not a
-        finite board temperature within ``BOARD_TEMPERATURE_RANGE_C`` is counted in the
-        gyro's status and left out; return True when it was used.
+        finite board temperature within ``BOARD_TEMPERATURE_RANGE_C``, or that jumps from
+        the reading before by more than a board can warm or cool, is counted in the gyro's
+        status and left out; return True when it was used.
         """
         low, high = BOARD_TEMPERATURE_RANGE_C
         if isinstance(celsius, bool) or not (isinstance(celsius, (int, float))
                                              and low <= celsius <= high and math.isfinite(t)):
+            self.temperatures_skipped += 1
+            return False
+        # Against the reading before, used or not: after a glitch the next good reading is
+        # taken again, and a lasting change is taken from its second reading.
+        before, self._temperature_received = self._temperature_received, (t, celsius)
+        if before is not None and abs(celsius - before[1]) > (
+                TEMPERATURE_JUMP_K + TEMPERATURE_RATE_K_PER_S * abs(t - before[0])):
             self.temperatures_skipped += 1
             return False
         channel = self.channels['gyro']
@@ -1275,8 +1288,8 @@ class CalibrationProcessor:
             if skipped_temperatures and level != 'STALE':
                 level = _worse(level, 'WARN')
                 message += (f'; {skipped_temperatures} board temperatures left out (not '
-                            f'finite or outside {BOARD_TEMPERATURE_RANGE_C[0]:g}..'
-                            f'{BOARD_TEMPERATURE_RANGE_C[1]:g} C)')
+                            f'finite, outside {BOARD_TEMPERATURE_RANGE_C[0]:g}..'
+                            f'{BOARD_TEMPERATURE_RANGE_C[1]:g} C, or a jump)')
             values['temperatures_used'] = str(self.temperatures_used)
             values['temperatures_skipped'] = str(self.temperatures_skipped)
         applied = channel.applied
