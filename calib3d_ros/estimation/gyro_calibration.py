@@ -69,6 +69,8 @@ _REST_TURN_SIGNIFICANCE = 11.34
 _REST_MAX_MAG_TURN = 0.05        # rad/s, relative field change per second
 # The bias wanders with temperature; an old rest segment says less about the bias now, by
 # config.bias_drift_per_s at least (rad/s per second of age; 2e-5, ~0.07 deg/s per minute).
+# Given the board temperature, each rest is also moved along a line fitted to the rests'
+# means against their temperatures (_temperature_model, config.bias_per_kelvin).
 _REST_MAX_AGE_S = 600.0
 _BIAS_STEP_SIGMA = 5.0           # newest rest this many sigma from the rest: a step, relearn
 # A rest segment whose spread exceeds the quietest one by more than this factor was not
@@ -593,7 +595,8 @@ class GyroCalibrator:
         rates = []
         for segment in self._rest:
             age = max(t - segment.end_t, 0.0)
-            mean, thermal_variance = self._at_temperature_now(segment)
+            mean, thermal_variance = self._at_temperature_now(segment.mean,
+                                                              segment.temperature)
             sigma = math.sqrt(self._rest_mean_variance(segment) + (drift * age) ** 2
                               + thermal_variance)
             rates.append((mean, sigma, segment.count, segment.duration))
@@ -630,14 +633,20 @@ class GyroCalibrator:
         coefficient = (weights * spread) @ (means - weights @ means / total) / information
         return now, coefficient, 1.0 / information
 
-    def _at_temperature_now(self, segment):
-        """Return a rest's mean moved to the temperature now, and the variance that adds."""
+    def _at_temperature_now(self, bias, temperature):
+        """
+        Return a bias seen at ``temperature`` (deg C) moved to the temperature of now.
+
+        With the variance the move adds (per axis, the coefficient's times the difference
+        squared); unmoved, 0, without a temperature model or with ``temperature`` unknown
+        (None or NaN).
+        """
         thermal = self._thermal
-        if thermal is None or not math.isfinite(segment.temperature):
-            return segment.mean, 0.0
+        if thermal is None or temperature is None or not math.isfinite(temperature):
+            return bias, 0.0
         now, coefficient, variance = thermal
-        difference = segment.temperature - now
-        return segment.mean - coefficient * difference, variance * difference * difference
+        difference = temperature - now
+        return bias - coefficient * difference, variance * difference * difference
 
     def _common_rest_error(self, weights):
         """
@@ -650,7 +659,9 @@ class GyroCalibrator:
         one slow steady turn are off alike, and the normal equations would divide either by
         their number (on a warming board the bias 1-sigma came out 2-3 times too small; on
         a turn of 0.04 rad/s taken for rest, 4 times). This is the drift rate times the
-        segments' weighted age, and their weighted turn rate, each counted once.
+        segments' weighted age, and their weighted turn rate, each counted once; with the
+        temperature, also the coefficient's 1-sigma times their weighted temperature
+        difference from now (one coefficient moves them all).
         """
         ages = np.array([max(self._last_t - segment.end_t, 0.0) for segment in self._rest])
         turns = np.array([segment.turn for segment in self._rest])
@@ -659,7 +670,6 @@ class GyroCalibrator:
                             float(weights @ turns / total))
         if self._thermal is None:
             return common
-        # One coefficient moves every rest: its error is shared, by the mean difference.
         now, _, variance = self._thermal
         differences = np.array([segment.temperature - now
                                 if math.isfinite(segment.temperature) else 0.0
@@ -705,7 +715,8 @@ class GyroCalibrator:
             return floor
         older = earlier[-1]
         (newest_mean, newest_thermal), (older_mean, older_thermal) = (
-            self._at_temperature_now(newest), self._at_temperature_now(older))
+            self._at_temperature_now(newest.mean, newest.temperature),
+            self._at_temperature_now(older.mean, older.temperature))
         noise = 2.0 * math.sqrt(self._rest_mean_variance(older)
                                 + self._rest_mean_variance(newest)
                                 + newest_thermal + older_thermal)
@@ -725,13 +736,8 @@ class GyroCalibrator:
         if prior[2] is None or self._last_t < prior[2]:
             prior[2] = self._last_t
         drift = self._observed_drift_rate() * (self._last_t - prior[2])
-        bias, covariance = prior[0], prior[1] + drift * drift * _EYE3
-        if self._thermal is not None and prior[3] is not None:
-            now, coefficient, variance = self._thermal
-            difference = prior[3] - now
-            bias = bias - coefficient * difference
-            covariance = covariance + variance * difference * difference * _EYE3
-        return bias, covariance
+        bias, thermal_variance = self._at_temperature_now(prior[0], prior[3])
+        return bias, prior[1] + (drift * drift + thermal_variance) * _EYE3
 
     def _prior_information(self, scale):
         """Return (information, information @ d) of the prior on d = scale * bias, or None."""
