@@ -503,7 +503,13 @@ def test_the_board_temperature_reaches_the_gyro_status(harness):
     processor = harness.node.processor
     harness.wait_for(lambda: processor.temperatures_used == 1
                      and processor.temperatures_skipped == 1)
-    mark = len(harness.diagnostics)
-    harness.wait_for(lambda: harness.status('gyro', mark) is not None)
-    values = {v.key: v.value for v in harness.status('gyro', mark).values}
+    # The gyro learns in the node's learner process: its status shows the temperature
+    # once the queued reading has reached it.
+
+    def gyro_values():
+        status = harness.status('gyro')
+        return {} if status is None else {v.key: v.value for v in status.values}
+
+    harness.wait_for(lambda: gyro_values().get('temperature') == '31.5 C')
+    values = gyro_values()
     assert values['temperatures_used'] == '1' and values['temperatures_skipped'] == '1'
