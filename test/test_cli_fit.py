@@ -190,3 +190,22 @@ def test_fit_corrects_a_cap_fit_for_its_bias_unless_told_not_to(tmp_path):
         extras[name] = yaml.safe_load(output.read_text()).get('extra', {})
     assert extras['default']['bias_correction']['replicates'] == 8
     assert 'bias_correction' not in extras['off']
+
+
+def test_fit_counts_a_held_reading_once(tmp_path, capsys):
+    # A magnetometer slower than its topic sends each reading three times: one measurement
+    # each, so the fit and its 1-sigma are those of the distinct readings (three copies
+    # made the 1-sigma sqrt(3) times too small), and the summary says so.
+    raw = _full_sphere(count=600).raw
+    results = {}
+    for copies in (1, 3):
+        source = _write_csv(tmp_path / f'mag{copies}.csv', np.repeat(raw, copies, axis=0))
+        output = tmp_path / f'mag{copies}.yaml'
+        assert main(['fit', '--sensor', 'mag', str(source), '--output', str(output),
+                     '--model', 'full']) == 0
+        results[copies] = (yaml.safe_load(output.read_text()), capsys.readouterr().out)
+    once, thrice = results[1][0], results[3][0]
+    assert thrice['offset'] == once['offset'] and thrice['offset_stddev'] == once['offset_stddev']
+    assert thrice['samples_used'] == once['samples_used']
+    assert '1200 of 1800 samples repeat the one before bit for bit' in results[3][1]
+    assert 'repeat' not in results[1][1]

@@ -68,9 +68,17 @@ def run(args):
         return 1
     unusable = np.flatnonzero(~np.all(np.isfinite(samples), axis=1))
     # The fit's 'only N valid samples' would not say why the others were left out.
-    left_out = (f'{unusable.size} of {len(samples)} samples left out for a missing, '
-                f'non-numeric or non-finite value (the first: sample {unusable[0] + 1})'
-                if unusable.size else '')
+    notes = [f'{unusable.size} of {len(samples)} samples left out for a missing, '
+             f'non-numeric or non-finite value (the first: sample {unusable[0] + 1})'
+             if unusable.size else '']
+    # A sensor slower than its topic repeats each reading: one measurement, counted once
+    # (five times, it would claim sqrt(5) times too small a 1-sigma).
+    held = np.r_[False, np.all(samples[1:] == samples[:-1], axis=1)] if len(samples) else []
+    if np.any(held):
+        notes.append(f'{int(np.sum(held))} of {len(samples)} samples repeat the one before '
+                     'bit for bit (a sensor slower than its topic): counted once')
+        samples = samples[~held]
+    left_out = '; '.join(note for note in notes if note)
     try:
         estimate = _fit(samples, args)
     except ValueError as error:
