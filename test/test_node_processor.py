@@ -842,3 +842,25 @@ def test_a_held_magnetometer_reading_is_published_and_learnt_from_once():
         results[repeats] = (channel.measured_noise(), channel.applied.offset.tolist())
     assert results[5][0] == pytest.approx(results[1][0], rel=1e-9)
     assert results[5][1] == results[1][1]
+
+
+def test_a_held_accelerometer_reading_is_learnt_from_once():
+    # The LSM303DLH at its firmware's 50 Hz in a 100 Hz IMU stream sends each reading
+    # twice, with a new gyro rate each time: every message is calibrated and published,
+    # the accelerometer learns each reading once, the gyro every rate.
+    stream = make_stream(default_truth(), duration_s=20.0, seed=6)
+    processor = CalibrationProcessor({'calibration_file': ''})
+    published = 0
+    for index, t in enumerate(stream.imu_t):
+        accel = stream.accel_raw[index - index % 2]
+        published += processor.on_imu(imu_message(t, accel, stream.gyro_raw[index])) is not None
+    processor.flush()
+    accel, gyro = processor.channels['accel'], processor.channels['gyro']
+    assert published == len(stream.imu_t)
+    assert accel.held == len(stream.imu_t) // 2
+    assert accel.calibrator.samples_seen == len(stream.imu_t) - accel.held
+    assert gyro.calibrator.samples_seen == len(stream.imu_t)
+    now = stream.imu_t[-1]
+    values = values_of(statuses(processor, now, {'accel': now, 'gyro': now, 'mag': None})[
+        'calib3d: accel'])
+    assert values['samples_held'] == str(accel.held)

@@ -239,7 +239,9 @@ class _SensorChannel:
         self.skipped = dict.fromkeys(SKIP_REASONS, 0)
         self.saturated = 0
         # Readings equal to the one before, bit for bit: a sensor slower than its topic
-        # (the x-io recording's magnetometer repeats 4 of every 5 of its 100 Hz messages).
+        # (the x-io recording's magnetometer repeats 4 of every 5 of its 100 Hz messages;
+        # checked for the accelerometer and magnetometer: a gyro's reading comes with each
+        # IMU message).
         self.held = 0
         self._last_raw = None
         self.skipped_reported = dict(self.skipped)
@@ -591,8 +593,11 @@ class CalibrationProcessor:
             gyro_channel.skip(reason)
             return None
         self._accept_header('imu', frame_id, t)
+        # An accelerometer slower than the IMU topic repeats its reading (the LSM303DLH at
+        # its firmware's 50 Hz in a 100 Hz stream): published as ever, learnt from once.
+        accel_held = accel_channel.is_held(accel_values)
         accel_out, accel_cov_out, accel_cov_sum = accel_channel.calibrate_shared(
-            accel, accel_cov, accel_cov_key, accel_kind)
+            accel, accel_cov, accel_cov_key, accel_kind, accel_held)
         gyro_out, gyro_cov_out, gyro_cov_sum = gyro_channel.calibrate_shared(
             gyro, gyro_cov, gyro_cov_key, gyro_kind)
         gyro_out_values, accel_out_values = gyro_out.tolist(), accel_out.tolist()
@@ -619,7 +624,7 @@ class CalibrationProcessor:
         queued_accel, queued_gyro, queued_accel_out, queued_gyro_out = (
             (accel_values, gyro_values, accel_out_values, gyro_out_values) if portable
             else (accel, gyro, accel_out, gyro_out))
-        if accel_ok:
+        if accel_ok and not accel_held:
             # The gyro tells the accelerometer's static detector when the board turns, and
             # once its bias is known, the leveler where up is.
             self._enqueue(('accel', t, queued_accel, queued_gyro_out, gyro_calibrated))
@@ -1313,7 +1318,7 @@ class CalibrationProcessor:
         values['state'] = state
         values['input_covariance'] = _input_covariance_text(channel)
         values['samples_saturated'] = str(channel.saturated)
-        if channel.sensor == 'mag':
+        if channel.sensor != 'gyro':
             values['samples_held'] = str(channel.held)
         values['invalid_covariances'] = str(channel.invalid_covariances)
         values['learning_dropped'] = str(self.learning_dropped[channel.sensor])
