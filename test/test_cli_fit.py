@@ -209,3 +209,14 @@ def test_fit_counts_a_held_reading_once(tmp_path, capsys):
     assert thrice['samples_used'] == once['samples_used']
     assert '1200 of 1800 samples repeat the one before bit for bit' in results[3][1]
     assert 'repeat' not in results[1][1]
+
+
+def test_stability_counts_a_held_reading_once(tmp_path, capsys):
+    raw = _full_sphere(count=600).raw
+    tables = {}
+    for copies in (1, 2):
+        source = _write_csv(tmp_path / f'mag{copies}.csv', np.repeat(raw, copies, axis=0))
+        assert main(['stability', '--sensor', 'mag', str(source), '--counts', '200,400']) == 0
+        tables[copies] = capsys.readouterr()
+    assert tables[2].out == tables[1].out
+    assert '600 of 1200 samples repeat the one before bit for bit' in tables[2].err

@@ -71,14 +71,8 @@ def run(args):
     notes = [f'{unusable.size} of {len(samples)} samples left out for a missing, '
              f'non-numeric or non-finite value (the first: sample {unusable[0] + 1})'
              if unusable.size else '']
-    # A sensor slower than its topic repeats each reading: one measurement, counted once
-    # (five times, it would claim sqrt(5) times too small a 1-sigma).
-    held = np.r_[False, np.all(samples[1:] == samples[:-1], axis=1)] if len(samples) else []
-    if np.any(held):
-        notes.append(f'{int(np.sum(held))} of {len(samples)} samples repeat the one before '
-                     'bit for bit (a sensor slower than its topic): counted once')
-        samples = samples[~held]
-    left_out = '; '.join(note for note in notes if note)
+    samples, held_note = without_held_readings(samples)
+    left_out = '; '.join(note for note in notes + [held_note] if note)
     try:
         estimate = _fit(samples, args)
     except ValueError as error:
@@ -99,6 +93,23 @@ def run(args):
           f'{estimate.coverage:.0%}' + (f' ({estimate.reason})' if estimate.reason else '')
           + (f'; {left_out}' if left_out else ''))
     return 0
+
+
+def without_held_readings(samples):
+    """
+    Return ``samples`` (N, dim) less each row that repeats the one before, and a note.
+
+    A sensor slower than its topic repeats each reading: one measurement, counted once
+    (counted five times, a fit would claim sqrt(5) times too small a 1-sigma). The note
+    says how many were dropped ('' when none).
+    """
+    if len(samples) < 2:
+        return samples, ''
+    held = np.r_[False, np.all(samples[1:] == samples[:-1], axis=1)]
+    if not held.any():
+        return samples, ''
+    return samples[~held], (f'{int(held.sum())} of {len(samples)} samples repeat the one '
+                            'before bit for bit (a sensor slower than its topic): counted once')
 
 
 def _fit(samples, args):

@@ -9,7 +9,7 @@ motion are marked as such. INPUT is read as by ``fit`` (CSV or bag).
 from pathlib import Path
 import sys
 
-from calib3d_ros.commands.fit import InputError, read_samples
+from calib3d_ros.commands.fit import InputError, read_samples, without_held_readings
 from calib3d_ros.estimation.stability import (
     NoFiniteSamplesError, PAPER_COUNTS, stability_table)
 
@@ -42,7 +42,10 @@ def run(args):
         print(f'stability: --counts must be integers, not {args.counts!r}', file=sys.stderr)
         return 2
     try:
-        samples = read_samples(args.input, args.sensor, topic=args.topic, planar=args.planar)
+        samples, held_note = without_held_readings(
+            read_samples(args.input, args.sensor, topic=args.topic, planar=args.planar))
+        if held_note:
+            print(f'stability: {held_note}', file=sys.stderr)
         table = stability_table(samples, args.sensor, counts=counts, model=args.model,
                                 field=args.field, method=args.method)
     except NoFiniteSamplesError as error:
