@@ -105,7 +105,9 @@ def without_held_readings(samples):
     """
     if len(samples) < 2:
         return samples, ''
-    held = np.r_[False, np.all(samples[1:] == samples[:-1], axis=1)]
+    # (Rows of NaN or Inf are no readings: they are left out for that, not as repeats.)
+    held = np.r_[False, np.all(samples[1:] == samples[:-1], axis=1)
+                 & np.all(np.isfinite(samples[1:]), axis=1)]
     if not held.any():
         return samples, ''
     return samples[~held], (f'{int(held.sum())} of {len(samples)} samples repeat the one '

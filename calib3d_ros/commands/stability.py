@@ -44,8 +44,6 @@ def run(args):
     try:
         samples, held_note = without_held_readings(
             read_samples(args.input, args.sensor, topic=args.topic, planar=args.planar))
-        if held_note:
-            print(f'stability: {held_note}', file=sys.stderr)
         table = stability_table(samples, args.sensor, counts=counts, model=args.model,
                                 field=args.field, method=args.method)
     except NoFiniteSamplesError as error:
@@ -54,6 +52,9 @@ def run(args):
     except (InputError, ValueError) as error:
         print(f'stability: {error}', file=sys.stderr)
         return 1
+    if held_note:
+        # (After the table: a failure stays one line of reason.)
+        print(f'stability: {held_note}', file=sys.stderr)
     text = table.to_markdown(args.unit) + '\n'
     if args.output:
         try:
