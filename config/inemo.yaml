@@ -16,6 +16,8 @@
     mag:
       gain_code: 1            # LSM303DLH GN: 1 = +-1.3 G (1055 / 950 LSB/G)
       odr_hz: 30.0            # iNEMO firmware default; the 100 Hz frames repeat it
+    temperature:
+      period_s: 1.0           # imu/temperature at most once a second (0 = every frame)
     poll_period_s: 0.005
     reopen:
       max_backoff_s: 5.0

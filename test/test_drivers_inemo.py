@@ -115,6 +115,11 @@ def test_clean_stream_reproduces_the_recording(rclpy_context, recording):
         assert all(np.abs(expected - value).max(axis=1).min() < 1e-12 for value in mag_values)
         temperature = harness.received['temperature'][-1].temperature
         assert temperature == pytest.approx(recording.temperature_c[rows[-1]], abs=0.26)
+        # Every frame carries it; imu/temperature.period_s (1 s) lets one a second out.
+        temperature_stamps = np.array([stamp_to_seconds(m.header.stamp)
+                                       for m in harness.received['temperature']])
+        assert len(temperature_stamps) == pytest.approx((stamps[-1] - stamps[0]) + 1, abs=1)
+        assert np.all(np.diff(temperature_stamps) >= 1.0 - 1e-9)
         pressure = harness.received['pressure'][-1].fluid_pressure
         assert pressure == pytest.approx(recording.pressure_pa[rows[-1]], abs=10.0)
         statuses = [s for array in harness.received['diagnostics'] for s in array.status]

@@ -56,6 +56,12 @@ PARAMETERS = (
     common.ParameterSpec('mag.odr_hz', 30.0,
                          'magnetometer data rate on the board (frames repeat it)',
                          low=0.75, high=75.0),
+    # Every frame carries the STLM75's reading, but a board's temperature moves by well
+    # under 0.1 K a second: at 100 Hz nearly every message would repeat the one before,
+    # and each costs its subscribers (the calibration node, a recorder) a delivery.
+    common.ParameterSpec('temperature.period_s', 1.0,
+                         'publish imu/temperature at most once per this many seconds of '
+                         'sample stamps (0 = every frame)', low=0.0, high=3600.0),
 ) + common.serial_link_parameters()
 
 
@@ -96,6 +102,8 @@ class InemoDriverNode(Node):
         self.imu_pub = self.create_publisher(Imu, 'imu/data_raw', qos)
         self.mag_pub = self.create_publisher(MagneticField, 'imu/mag', qos)
         self.temperature_pub = self.create_publisher(Temperature, 'imu/temperature', qos)
+        self._temperature_period_s = float(values['temperature.period_s'])
+        self._temperature_stamp_s = None
         self.pressure_pub = self.create_publisher(FluidPressure, 'imu/pressure', qos)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         # Port I/O runs on the host's steady clock even under use_sim_time: a /clock that
@@ -147,7 +155,7 @@ class InemoDriverNode(Node):
             self.imu_pub.publish(make_imu(header, accel, gyro, self.accel_cov, self.gyro_cov))
         if sample.mag is not None:
             self._publish_mag(header, sample.mag)
-        if sample.temperature is not None:
+        if sample.temperature is not None and self._temperature_due(stamp_s):
             self.temperature_pub.publish(Temperature(
                 header=header, temperature=sample.temperature / TEMPERATURE_COUNTS_PER_C,
                 variance=0.5 ** 2 / 12.0))
@@ -155,6 +163,13 @@ class InemoDriverNode(Node):
             self.pressure_pub.publish(FluidPressure(
                 header=header, fluid_pressure=sample.pressure / PRESSURE_COUNTS_PER_PA,
                 variance=PRESSURE_STD_PA ** 2))
+
+    def _temperature_due(self, stamp_s):
+        last = self._temperature_stamp_s
+        if last is not None and 0.0 <= stamp_s - last < self._temperature_period_s:
+            return False
+        self._temperature_stamp_s = stamp_s
+        return True
 
     def _publish_mag(self, header, counts):
         """Publish a new magnetometer sample; the 100 Hz frames repeat the 30 Hz chip value."""
