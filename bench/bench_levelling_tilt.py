@@ -44,7 +44,7 @@ def _angle_deg(a, b):
 
 def run_one(job):
     """Return (sway, scenario, seed, own-frame deg, gyro-frame deg, 1-sigma deg) or None."""
-    from calib3d_ros.commands.demo import _read_recording
+    from calib3d_ros.commands.demo import read_recording
     from calib3d_ros.ros.bag_replay import replay_bag
     from calib3d_ros.ros.simulated_bag import write_simulated_bag
     from calib3d_ros.simulation.scenarios import simulate_scenario
@@ -54,7 +54,7 @@ def run_one(job):
         bag = Path(folder) / 'walk'
         write_simulated_bag(recording, bag)
         result = replay_bag(bag, None, keep_messages=False)
-        truth, _, _, recent = _read_recording(bag)
+        truth, _, _, recent = read_recording(bag)
     accel = result.estimates['accel']
     if not accel.extra.get('turn_axis'):
         return None

@@ -276,7 +276,7 @@ def _report(args, bag_path, calibration_file, output, live, dead_reckoning_param
     lines.append(f'Live run: {live["wall_s"]:.0f} s wall; messages recorded: '
                  + ', '.join(f'{topic} {count}' for topic, count in sorted(counts.items())))
     lines += ['', "## Calibration found by calibration_node vs the simulator's truth", '']
-    truth, odom, truth_odom, recent_raw = _read_recording(bag_path)
+    truth, odom, truth_odom, recent_raw = read_recording(bag_path)
     try:
         found = load_calibration(calibration_file)
     except CalibrationFileError as error:
@@ -322,8 +322,13 @@ def _dead_reckoning_input_line(values, calibrated_recorded):
             f'{values.get("imu_longest_gap_s", "?")} s')
 
 
-def _read_recording(bag_path):
-    """Return the truth, the odometry and its truth, and the raw samples of the last part."""
+def read_recording(bag_path):
+    """
+    Return the truth, the odometry and its truth, and the raw samples of the last part.
+
+    Of a demo's recorded bag, or a simulated one (no odometry); bench_levelling_tilt reads
+    its walks with it.
+    """
     truth = {}
     odom = ([], [])
     truth_odom = ([], [])
