@@ -22,7 +22,8 @@ from calib3d_ros.ros.calibration_processor import (
 from calib3d_ros.ros.cdr_messages import (
     calibrate_imu_cdr, calibrate_mag_cdr, deterministic_cdr, diagnostics_cdr,
     DIAGNOSTICS_TYPE, IMU_TYPE, MAG_TYPE, ODOMETRY_TYPE)
-from calib3d_ros.ros.conversions import diagnostic_status_messages, nanoseconds_to_stamp
+from calib3d_ros.ros.conversions import (
+    diagnostic_status_messages, nanoseconds_to_stamp, stamp_to_seconds)
 from calib3d_ros.ros.parameter_names import nearest_name, unused_parameter_messages
 from calib3d_ros.storage.bags import (
     BagError, BagWriter, list_topics, open_bag_reader, reader_topics, type_name,
@@ -390,8 +391,8 @@ def _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, varian
         except Exception:  # noqa: B902 - a damaged message is counted and left out
             processor.add_temperature(math.nan, math.nan)
             return
-        stamp = message.header.stamp
-        processor.add_temperature(stamp.sec + 1e-9 * stamp.nanosec, message.temperature)
+        processor.add_temperature(stamp_to_seconds(message.header.stamp),
+                                  message.temperature)
 
     handlers = {imu_topic: handle_imu, mag_topic: handle_mag}
     temperature_topic = _namespace(imu_topic, RAW_IMU_SUFFIX) + TEMPERATURE_SUFFIX

@@ -17,6 +17,7 @@ from calib3d_ros.ros.calibration_processor import (
     CalibrationProcessor, default_parameters, inapplicable_setting_names, load_calibrator_api,
     processor_parameters, ProcessorConfigError, validate_parameters)
 from calib3d_ros.ros.cdr_messages import calibrate_imu_cdr, calibrate_mag_cdr, diagnostics_cdr
+from calib3d_ros.ros.conversions import stamp_to_seconds
 from calib3d_ros.ros.driver_common import sensor_data_qos, warn_of_unused_overrides
 from calib3d_ros.ros.markers import calibration_markers
 from diagnostic_msgs.msg import DiagnosticArray
@@ -225,8 +226,7 @@ class CalibrationNode(Node):
         self._exchange_with_learner_when_due()
 
     def _on_temperature(self, msg):
-        stamp = msg.header.stamp
-        self.processor.add_temperature(stamp.sec + 1e-9 * stamp.nanosec, msg.temperature)
+        self.processor.add_temperature(stamp_to_seconds(msg.header.stamp), msg.temperature)
 
     def _exchange_with_learner_when_due(self):
         # Right after a message went out, a millisecond before the next one comes at 1 kHz:
