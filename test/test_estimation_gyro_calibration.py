@@ -505,3 +505,68 @@ def test_a_file_from_another_temperature_is_no_bias_step(with_temperature):
 def test_a_negative_temperature_coefficient_sigma_is_refused():
     with pytest.raises(ValueError, match='bias_per_kelvin must be >= 0'):
         replace(CalibratorConfig.default('gyro'), bias_per_kelvin=-1e-3).validate()
+
+
+def _warming_walk(calibrator, start_c, seed=5):
+    """
+    Feed a 3 s rest at ``start_c``, then 40 s of motion while the board warms 0.2 K/s.
+
+    Return the true bias at the end (the cooling board's, PER_KELVIN about 25 C).
+    """
+    rng = np.random.default_rng(seed)
+    for k in range(int(43.0 / DT)):
+        t = 200.0 + k * DT
+        temperature = start_c + 0.2 * max(k * DT - 3.0, 0.0)
+        if k % 100 == 0:
+            calibrator.add_temperature(temperature)
+        rate = (np.array([0.8 * np.sin(0.5 * t), -0.6 * np.cos(0.3 * t), 0.5])
+                if k * DT >= 3.0 else np.zeros(3))
+        bias = BIAS + PER_KELVIN * (temperature - 25.0)
+        calibrator.add_sample(t, rate + bias + rng.normal(scale=0.005, size=3))
+        calibrator.update(t)
+    return bias
+
+
+def test_a_loaded_temperature_coefficient_is_the_next_runs_prior():
+    # The cooling board learnt its coefficient (1-sigma under 0.2 mrad/s per K) and saved it
+    # at 10 C. The next run starts at 10 C with one rest, then warms by 8 K while moving:
+    # with the file's coefficient the bias follows (error under 3 mrad/s, within 3 of its
+    # 1-sigma); with the datasheet's prior alone, one rest shows no slope, and the bias
+    # stays 8 K behind (16 mrad/s on x).
+    saved = _cooling_board(1.05e-3)[0].estimate
+    assert saved.extra['bias_per_kelvin_stddev'] < 0.2e-3
+    forgotten = replace(saved, extra={key: value for key, value in saved.extra.items()
+                                      if not key.startswith('bias_per_kelvin')})
+    errors = {}
+    for name, estimate in (('file', saved), ('datasheet', forgotten)):
+        calibrator = GyroCalibrator(CalibratorConfig.default('gyro'))
+        calibrator.load(estimate)
+        truth = _warming_walk(calibrator, 10.0)
+        result = calibrator.estimate
+        errors[name] = np.abs(result.offset - truth)
+        if name == 'file':
+            assert np.all(errors[name] < 3.0 * result.offset_stddev)
+            coefficient = np.array(result.extra['bias_per_kelvin'])
+            assert np.all(np.abs(coefficient - PER_KELVIN)
+                          < 3.0 * result.extra['bias_per_kelvin_stddev'])
+    assert np.linalg.norm(errors['file']) < 3e-3
+    assert np.linalg.norm(errors['datasheet']) > 10e-3
+
+
+@pytest.mark.parametrize('extra', [
+    {'bias_per_kelvin': [1e-3, 'x', 0.0], 'bias_per_kelvin_stddev': 1e-4},
+    {'bias_per_kelvin': [1e-3, 0.0], 'bias_per_kelvin_stddev': 1e-4},
+    {'bias_per_kelvin': [1e-3, 0.0, float('nan')], 'bias_per_kelvin_stddev': 1e-4},
+    {'bias_per_kelvin': [1e-3, 0.0, 0.0], 'bias_per_kelvin_stddev': 0.0},
+    {'bias_per_kelvin': [1e-3, 0.0, 0.0]}])
+def test_a_damaged_saved_coefficient_falls_back_to_the_datasheet(extra):
+    saved = _cooling_board(1.05e-3)[0].estimate
+    damaged = replace(saved, extra=dict(
+        {key: value for key, value in saved.extra.items()
+         if not key.startswith('bias_per_kelvin')}, **extra))
+    calibrator = GyroCalibrator(CalibratorConfig.default('gyro'))
+    calibrator.load(damaged)
+    truth = _warming_walk(calibrator, 10.0)
+    result = calibrator.estimate
+    assert np.all(np.isfinite(result.offset))
+    assert np.linalg.norm(result.offset - truth) > 10e-3

@@ -8,10 +8,12 @@ temperature is tested in test_estimation_gyro_calibration.py.
 from pathlib import Path
 import shutil
 
+from calib3d_ros.estimation.calibration_model import CalibrationEstimate
 from calib3d_ros.ros.bag_replay import replay_bag
 from calib3d_ros.ros.calibration_processor import CalibrationProcessor
 from calib3d_ros.storage.bags import BagWriter, read_bag
 from diagnostic_msgs.msg import DiagnosticStatus
+import numpy as np
 import pytest
 
 HIP_BAG = Path(__file__).resolve().parents[1] / 'bags' / 'hip_walk_loop'
@@ -98,3 +100,35 @@ def test_a_damaged_temperature_message_is_counted_not_fatal(tmp_path):
             for status in result.diagnostics[-1].status}
     assert int(last['calib3d: gyro']['temperatures_skipped']) > 50
     assert 'temperature_c' not in result.estimates['gyro'].extra
+
+
+def test_a_restarted_node_keeps_the_coefficient_its_file_saved(tmp_path):
+    # The coefficient a run learnt goes into the file with its 1-sigma; the next start loads
+    # it, and its first solve at a new temperature moves the file's bias by it (the
+    # status shows it, not the datasheet's 0 +- 0.06 deg/s per K).
+    coefficient, stddev = [2e-3, -1.5e-3, 1e-3], 1e-4
+    bias = np.array([0.01, -0.02, 0.005])
+    saved = CalibrationEstimate(
+        sensor='gyro', model='gyro', offset=bias, matrix=np.eye(3), field=0.0,
+        offset_stddev=np.full(3, 1e-3), reason='bias from rest',
+        extra={'temperature_c': 20.0, 'bias_per_kelvin': coefficient,
+               'bias_per_kelvin_stddev': stddev})
+    path = tmp_path / 'calibration.yaml'
+    first = CalibrationProcessor({'calibration_file': str(path)}, background=False)
+    first.load({'gyro': saved})
+    assert first.save()[0]
+    restarted = CalibrationProcessor({'calibration_file': str(path)}, background=False)
+    rng = np.random.default_rng(2)
+    at_30_c = bias + 10.0 * np.array(coefficient)
+    for k in range(300):
+        t = 50.0 + 0.01 * k
+        if k % 100 == 0:
+            restarted.add_temperature(t, 30.0)
+        restarted.calibrate_imu(t, 'imu', np.array([0.0, 0.0, 9.81]),
+                                at_30_c + rng.normal(scale=0.002, size=3),
+                                np.eye(3) * 1e-4, np.eye(3) * 1e-6)
+    restarted.flush()
+    values = _gyro_status(restarted, 53.0)[2]
+    assert values['bias_per_kelvin'].endswith('+- 0.0001 rad/s per K')
+    applied = restarted.estimates()['gyro']
+    assert np.linalg.norm(applied.offset - at_30_c) < 2e-3

@@ -168,6 +168,9 @@ class GyroCalibrator:
         # current solve (_temperature_model), None without one.
         self._temperature = None
         self._thermal = None
+        # A loaded calibration's coefficient (rad/s per K) and its 1-sigma: the prior of the
+        # temperature model in place of the datasheet's 0 +- config.bias_per_kelvin.
+        self._thermal_prior = None
         self._rows = deque()
         # Normal equations of the motion rows in the window, kept as running sums so a
         # refit costs O(1) in the window length (a row leaving the window is subtracted).
@@ -231,6 +234,8 @@ class GyroCalibrator:
             self._prior = [np.array(estimate.offset, dtype=float), covariance, None,
                            float(temperature) if isinstance(temperature, (int, float))
                            and math.isfinite(temperature) else None]
+        self._thermal_prior = _loaded_temperature_coefficient(estimate) \
+            if self._loaded else None
 
     # ----------------------------------------------------------------- samples
 
@@ -609,17 +614,24 @@ class GyroCalibrator:
         A straight line per axis through the rests' means against their temperature, its
         slope with the prior 0 +- ``config.bias_per_kelvin`` (the datasheet's drift), each
         rest weighted by its noise and by the wander its age allows besides the
-        temperature's. None without a temperature or with ``bias_per_kelvin`` 0: the rests
-        then age by time alone.
+        temperature's. A loaded calibration's own coefficient, when its 1-sigma is the
+        smaller, is the prior instead: what an earlier run learnt from its rests holds from
+        the first temperature on. None without a temperature or with ``bias_per_kelvin`` 0:
+        the rests then age by time alone.
         """
         sigma = self.config.bias_per_kelvin
         now = self._temperature
         if not sigma > 0.0 or now is None:
             return None
+        loaded = self._thermal_prior
+        if loaded is not None and not loaded[1] < sigma:
+            loaded = None
+        if loaded is not None:
+            sigma = loaded[1]
         information = 1.0 / (sigma * sigma)
         segments = [segment for segment in self._rest if math.isfinite(segment.temperature)]
         if len(segments) < 2:
-            return now, np.zeros(3), 1.0 / information
+            return now, (np.zeros(3) if loaded is None else loaded[0].copy()), 1.0 / information
         drift = self.config.bias_drift_per_s
         weights = np.array([
             1.0 / (self._rest_mean_variance(segment)
@@ -629,9 +641,12 @@ class GyroCalibrator:
         means = np.array([segment.mean for segment in segments])
         total = float(weights.sum())
         spread = temperatures - float(weights @ temperatures) / total
+        prior_information = information
         information += float(weights @ (spread * spread))
-        coefficient = (weights * spread) @ (means - weights @ means / total) / information
-        return now, coefficient, 1.0 / information
+        moment = (weights * spread) @ (means - weights @ means / total)
+        if loaded is not None:
+            moment = moment + prior_information * loaded[0]
+        return now, moment / information, 1.0 / information
 
     def _at_temperature_now(self, bias, temperature):
         """
@@ -1295,6 +1310,25 @@ def _skew_rows(vectors):
     x, y, z = vectors.T
     zero = np.zeros_like(x)
     return np.stack([zero, -z, y, z, zero, -x, -y, x, zero], axis=1).reshape(-1, 3, 3)
+
+
+def _loaded_temperature_coefficient(estimate):
+    """
+    Return a saved estimate's ``(bias_per_kelvin (3,), its 1-sigma)``, or None.
+
+    None when it has none, or not three finite values with a finite 1-sigma above 0 (a
+    hand-edited file).
+    """
+    extra = estimate.extra or {}
+    try:
+        coefficient = np.array(extra['bias_per_kelvin'], dtype=float)
+        stddev = float(extra['bias_per_kelvin_stddev'])
+    except (KeyError, TypeError, ValueError):
+        return None
+    if coefficient.shape != (3,) or not np.all(np.isfinite(coefficient)) \
+            or not (math.isfinite(stddev) and stddev > 0.0):
+        return None
+    return coefficient, stddev
 
 
 def _finite_or_none(vector):
