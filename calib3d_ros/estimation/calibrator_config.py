@@ -57,7 +57,9 @@ class CalibratorConfig:
     ``bias_per_kelvin`` (gyro only, rad/s per K) is the 1-sigma of the bias's temperature
     coefficient before the rests have shown it (the datasheet's zero-rate drift): with the
     board's temperature given, a rest at another temperature is moved by the coefficient
-    the rests show and loses that 1-sigma times the difference; 0 ignores the temperature.
+    the rests show and loses that 1-sigma times the difference; a loaded calibration's own
+    coefficient is the prior instead when its 1-sigma is the smaller; 0 ignores the
+    temperature.
     ``scale_sigma`` and ``coupling_sigma`` (gyro only) are the 1-sigma of a scale factor the
     calibration has not estimated and of the axis couplings and misalignment it never
     estimates: the calibrated rate's covariance carries them times the rate.

@@ -74,7 +74,9 @@ SENSOR_PARAMETERS = {
     'bias_per_kelvin': ("1-sigma (rad/s per K) of the bias's temperature coefficient "
                         "before the rests show it (the datasheet's zero-rate drift); with "
                         'imu/temperature, a rest at another temperature is moved by the '
-                        'coefficient the rests show; 0.0 = ignore the temperature',
+                        'coefficient the rests show; the one a loaded file learnt '
+                        'is the prior when its 1-sigma is smaller; 0.0 = ignore the '
+                        'temperature',
                         (0.0, 1.0)),
     'scale_sigma': ("1-sigma of a scale factor not estimated yet (the sensor's tolerance); "
                     "the calibrated rate's covariance carries it times the rate",
