@@ -541,6 +541,7 @@ def test_a_loaded_temperature_coefficient_is_the_next_runs_prior():
     for name, estimate in (('file', saved), ('datasheet', forgotten)):
         calibrator = GyroCalibrator(CalibratorConfig.default('gyro'))
         calibrator.load(estimate)
+        assert calibrator.load_note == ''
         truth = _warming_walk(calibrator, 10.0)
         result = calibrator.estimate
         errors[name] = np.abs(result.offset - truth)
@@ -566,6 +567,7 @@ def test_a_damaged_saved_coefficient_falls_back_to_the_datasheet(extra):
          if not key.startswith('bias_per_kelvin')}, **extra))
     calibrator = GyroCalibrator(CalibratorConfig.default('gyro'))
     calibrator.load(damaged)
+    assert 'the datasheet prior is used' in calibrator.load_note
     truth = _warming_walk(calibrator, 10.0)
     result = calibrator.estimate
     assert np.all(np.isfinite(result.offset))

@@ -12,6 +12,7 @@ from calib3d_ros.estimation.calibration_model import CalibrationEstimate
 from calib3d_ros.ros.bag_replay import replay_bag
 from calib3d_ros.ros.calibration_processor import CalibrationProcessor
 from calib3d_ros.storage.bags import BagWriter, read_bag
+from calib3d_ros.storage.calibration_file import save_calibration
 from diagnostic_msgs.msg import DiagnosticStatus
 import numpy as np
 import pytest
@@ -132,3 +133,27 @@ def test_a_restarted_node_keeps_the_coefficient_its_file_saved(tmp_path):
     assert values['bias_per_kelvin'].endswith('+- 0.0001 rad/s per K')
     applied = restarted.estimates()['gyro']
     assert np.linalg.norm(applied.offset - at_30_c) < 2e-3
+
+
+def test_a_damaged_saved_coefficient_is_reported_and_the_rest_loaded(tmp_path):
+    # A hand-edited file: the gyro's bias loads, its coefficient cannot; the file's status
+    # says so (WARN) until the next save writes a whole calibration.
+    path = tmp_path / 'calibration.yaml'
+    saved = CalibrationEstimate(
+        sensor='gyro', model='gyro', offset=np.array([0.01, -0.02, 0.005]),
+        matrix=np.eye(3), field=0.0, offset_stddev=np.full(3, 1e-3), reason='bias from rest',
+        extra={'temperature_c': 20.0, 'bias_per_kelvin': [2e-3, None, 1e-3],
+               'bias_per_kelvin_stddev': 1e-4})
+    save_calibration(path, {'gyro': saved}, {'frame_id': 'imu', 'hardware_id': ''})
+    restarted = CalibrationProcessor({'calibration_file': str(path)}, background=False)
+    assert restarted.estimates()['gyro'].offset.tolist() == [0.01, -0.02, 0.005]
+    statuses = restarted.diagnostic_statuses(1.0, {'imu': 1.0, 'mag': 1.0})
+    level, _, message, _, _ = next(s for s in statuses if s[1] == 'calib3d: calibration file')
+    assert level == DiagnosticStatus.WARN
+    assert 'gyro: its bias_per_kelvin is not three finite values' in message
+    assert restarted.save()[0]
+    assert restarted.file_level == 'OK' and 'bias_per_kelvin' not in restarted.file_message
+    again = CalibrationProcessor({'calibration_file': str(path)}, background=False)
+    assert again.file_level == 'OK'
+    assert 'bias_per_kelvin' not in again.estimates()['gyro'].extra
+    assert again.estimates()['gyro'].extra['temperature_c'] == 20.0

@@ -21,6 +21,7 @@ The scale about that axis still shows, in how far the magnetometer says each tur
 3.6 deg heading error after a U-turn, which the compass takes seconds to pull back.
 """
 from collections import deque
+from dataclasses import replace
 import math
 import statistics
 from typing import NamedTuple
@@ -171,6 +172,8 @@ class GyroCalibrator:
         # A loaded calibration's coefficient (rad/s per K) and its 1-sigma: the prior of the
         # temperature model in place of the datasheet's 0 +- config.bias_per_kelvin.
         self._thermal_prior = None
+        # What the last load could not use (a hand-edited file's coefficient), or ''.
+        self.load_note = ''
         self._rows = deque()
         # Normal equations of the motion rows in the window, kept as running sums so a
         # refit costs O(1) in the window length (a row leaving the window is subtracted).
@@ -236,6 +239,15 @@ class GyroCalibrator:
                            and math.isfinite(temperature) else None]
         self._thermal_prior = _loaded_temperature_coefficient(estimate) \
             if self._loaded else None
+        self.load_note = ''
+        if self._loaded and self._thermal_prior is None \
+                and 'bias_per_kelvin' in (estimate.extra or {}):
+            self.load_note = ('its bias_per_kelvin is not three finite values with a '
+                              'bias_per_kelvin_stddev above 0; the datasheet prior is used')
+            # Not kept: the next save would write the damage back.
+            self._estimate = replace(estimate, extra={
+                key: value for key, value in estimate.extra.items()
+                if key not in ('bias_per_kelvin', 'bias_per_kelvin_stddev')})
 
     # ----------------------------------------------------------------- samples
 

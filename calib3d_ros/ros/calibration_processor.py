@@ -1381,6 +1381,12 @@ class CalibrationProcessor:
             channel.warning = f'loaded calibration refused: {error}'
             self.file_level = 'WARN'
             return
+        # Part of a calibration that could not be used: the file's status says so until the
+        # next save writes a whole one.
+        note = getattr(channel.calibrator, 'load_note', '')
+        if note:
+            self.file_level = 'WARN'
+            self.file_message += f'; {channel.sensor}: {note}'
         if self._frozen:
             channel.calibrator.freeze(True)
         channel.status = None
