@@ -40,6 +40,7 @@ ACCEL_BEFORE = ('as before (noise-only 1-sigma, no gate)',
 
 def bag_truth(bag):
     """Return (the ground-truth calibration document, [(t, temperature)]), or (None, [])."""
+    from calib3d_ros.ros.conversions import stamp_to_seconds
     from calib3d_ros.storage.bags import open_bag_reader
     import yaml
     reader = open_bag_reader(bag)
@@ -52,8 +53,8 @@ def bag_truth(bag):
                 if connections else ():
             message = reader.deserialize(raw, connection.msgtype)
             if connection.topic == '/imu/temperature':
-                stamp = message.header.stamp
-                temperatures.append((stamp.sec + 1e-9 * stamp.nanosec, message.temperature))
+                temperatures.append((stamp_to_seconds(message.header.stamp),
+                                     message.temperature))
             else:
                 document = yaml.safe_load(message.data)
         return document, temperatures
@@ -84,9 +85,10 @@ def applied_offsets(result, sensor):
     ``source`` is 'levelling' while the accelerometer's turn-axis levelling is applied (a
     hip walk's accelerometer, offset only, from the gyro's turn axis), else 'fit'.
     """
+    from calib3d_ros.ros.conversions import stamp_to_seconds
     series = []
     for array in result.diagnostics:
-        t = array.header.stamp.sec + 1e-9 * array.header.stamp.nanosec
+        t = stamp_to_seconds(array.header.stamp)
         for status in array.status:
             if status.name != f'calib3d: {sensor}':
                 continue

@@ -20,6 +20,7 @@ import time
 
 from calib3d_ros.estimation.calibration_model import CalibrationEstimate
 from calib3d_ros.navigation.evaluation import evaluate_trajectory
+from calib3d_ros.ros.conversions import stamp_to_seconds
 from calib3d_ros.storage.bags import BagError, read_bag
 from calib3d_ros.storage.calibration_file import CalibrationFileError, load_calibration
 import numpy as np
@@ -340,8 +341,7 @@ def read_recording(bag_path):
         if item.topic == '/ground_truth/calibration':
             truth = truth or _parse_truth(msg.data)
             continue
-        stamp = msg.header.stamp
-        t = stamp.sec + stamp.nanosec * 1e-9
+        t = stamp_to_seconds(msg.header.stamp)
         if item.topic == '/imu/data_raw':
             for sensor, vector in (('accel', msg.linear_acceleration),
                                    ('gyro', msg.angular_velocity)):

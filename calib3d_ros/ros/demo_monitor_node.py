@@ -1,4 +1,5 @@
 """The demo's progress monitor: simulated time, distance walked and each calibrator's state."""
+from calib3d_ros.ros.conversions import stamp_to_seconds
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
 import numpy as np
@@ -36,7 +37,7 @@ class DemoMonitorNode(Node):
         if self._last_position is not None:
             self.distance_m += float(np.linalg.norm(current - self._last_position))
         self._last_position = current
-        self.sim_time_s = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        self.sim_time_s = stamp_to_seconds(msg.header.stamp)
 
     def last_status_lines(self):
         """Return 'name: LEVEL message' for every calibrator seen."""
