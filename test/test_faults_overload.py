@@ -1,6 +1,7 @@
 """An overloaded or failing learner: bounded memory, errors counted, calibration goes on."""
 import os
 import signal
+import sys
 import time
 import tracemalloc
 
@@ -146,8 +147,24 @@ SUSTAINED_IMU_MESSAGES = 60_000
 MAG_EVERY = 10
 # The second half is 33 000 messages: a leak of 8 bytes per message would pass this bound.
 # Measured: 0.1-0.4 kB (learner blocked), 31-41 kB (learner slowed: its windows are still
-# filling); the queue at its bound holds about 3.5 MB.
+# filling); the queue at its bound holds about 3.5 MB. What the queue holds at each reading
+# is taken out: with a slowed learner it is 0-8 batches of 128 short of its bound, by when
+# the learner last took one (once 261 kB of growth was that alone).
 FLAT_MEMORY_BOUND_BYTES = 256_000
+
+
+def _queued_bytes(queue):
+    """Return the bytes of the queued samples: their tuples, lists and floats, each once."""
+    seen, total, pending = set(), 0, list(queue)
+    while pending:
+        item = pending.pop()
+        if id(item) in seen:
+            continue
+        seen.add(id(item))
+        total += sys.getsizeof(item)
+        if type(item) in (tuple, list):
+            pending.extend(item)
+    return total
 
 
 def _sustained_stream(count):
@@ -187,10 +204,12 @@ def test_memory_stays_flat_under_sustained_input(learner):
         start_bytes = tracemalloc.get_traced_memory()[0]
         feed(0, half)
         first_now, first_peak = tracemalloc.get_traced_memory()
+        first_queued = _queued_bytes(processor._queue)
         dropped_first = sum(processor.learning_dropped.values())
         tracemalloc.reset_peak()
         feed(half, SUSTAINED_IMU_MESSAGES)
         second_now, second_peak = tracemalloc.get_traced_memory()
+        second_queued = _queued_bytes(processor._queue)
     finally:
         tracemalloc.stop()
     queued = len(processor._queue)
@@ -207,12 +226,13 @@ def test_memory_stays_flat_under_sustained_input(learner):
           f'{(first_peak - start_bytes) / 1e6:.2f} MB peak in the first half, '
           f'{(second_peak - start_bytes) / 1e6:.2f} MB in the second (growth '
           f'{(second_peak - first_peak) / 1e3:.1f} kB peak, {(second_now - first_now) / 1e3:.1f} '
-          f'kB held); {dropped} samples dropped, {queued} queued')
+          f'kB held, {(second_queued - first_queued) / 1e3:.1f} kB of it in the queue); '
+          f'{dropped} samples dropped, {queued} queued')
     # The learner fell behind in both halves: the queue was at its bound the whole time.
     assert queued <= calibration_processor.MAX_QUEUED_SAMPLES
     assert dropped_first > 0 and dropped > 2 * dropped_first
     assert second_peak - first_peak < FLAT_MEMORY_BOUND_BYTES
-    assert second_now - first_now < FLAT_MEMORY_BOUND_BYTES
+    assert (second_now - first_now) - (second_queued - first_queued) < FLAT_MEMORY_BOUND_BYTES
     assert errors_while_fed == 0
     if learner == 'blocked':
         # Nothing was learned: every sample offered was dropped, still queued, or sent in
