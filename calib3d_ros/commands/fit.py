@@ -68,11 +68,11 @@ def run(args):
         return 1
     unusable = np.flatnonzero(~np.all(np.isfinite(samples), axis=1))
     # The fit's 'only N valid samples' would not say why the others were left out.
-    notes = [f'{unusable.size} of {len(samples)} samples left out for a missing, '
-             f'non-numeric or non-finite value (the first: sample {unusable[0] + 1})'
-             if unusable.size else '']
+    unusable_note = (f'{unusable.size} of {len(samples)} samples left out for a missing, '
+                     f'non-numeric or non-finite value (the first: sample {unusable[0] + 1})'
+                     if unusable.size else '')
     samples, held_note = without_held_readings(samples)
-    left_out = '; '.join(note for note in notes + [held_note] if note)
+    left_out = '; '.join(note for note in (unusable_note, held_note) if note)
     try:
         estimate = _fit(samples, args)
     except ValueError as error:

@@ -636,10 +636,10 @@ class GyroCalibrator:
         if not sigma > 0.0 or now is None:
             return None
         loaded = self._thermal_prior
-        if loaded is not None and not loaded[1] < sigma:
-            loaded = None
-        if loaded is not None:
+        if loaded is not None and loaded[1] < sigma:
             sigma = loaded[1]
+        else:
+            loaded = None
         information = 1.0 / (sigma * sigma)
         segments = [segment for segment in self._rest if math.isfinite(segment.temperature)]
         if len(segments) < 2:
