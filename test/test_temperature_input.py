@@ -62,7 +62,12 @@ def test_a_temperature_is_taken_once_a_second():
 def test_no_temperature_is_queued_for_a_gyro_that_does_not_use_it(gyro):
     processor = CalibrationProcessor({'calibration_file': '', 'gyro': gyro}, background=False)
     assert processor.add_temperature(10.0, 24.5) is False
-    assert _gyro_status(processor, 10.0)[2]['temperatures_skipped'] == '0'
+    # Nor is a bad reading held against it: the gyro's status has nothing to warn about.
+    assert processor.add_temperature(11.0, float('nan')) is False
+    assert processor.add_temperature(12.0, 90.0) is False
+    level, message, values = _gyro_status(processor, 12.0)
+    assert values['temperatures_skipped'] == '0' and values['temperatures_used'] == '0'
+    assert 'board temperatures' not in message and level == DiagnosticStatus.OK
 
 
 @pytest.mark.skipif(not (HIP_BAG / 'metadata.yaml').is_file(), reason='bags/ has no hip walk')

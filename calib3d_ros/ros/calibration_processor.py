@@ -767,8 +767,17 @@ class CalibrationProcessor:
         The gyro's rests are tied to it (``gyro.bias_per_kelvin``). A value that is not a
         finite board temperature within ``BOARD_TEMPERATURE_RANGE_C``, or that jumps from
         the reading before by more than a board can warm or cool, is counted in the gyro's
-        status and left out; return True when it was used.
+        status and left out; return True when it was used. A gyro that is disabled or has
+        ``bias_per_kelvin`` 0 takes no reading, good or bad.
         """
+        channel = self.channels['gyro']
+        # (A calibrator without add_temperature, as a test's stand-in, does without.)
+        calibrator = channel.calibrator
+        if not (channel.settings.enabled and hasattr(calibrator, 'add_temperature')
+                and getattr(calibrator.config, 'bias_per_kelvin', 0.0) > 0.0):
+            # A gyro that does not follow the temperature has no use for the readings, and
+            # its status no reason to warn about a bad one.
+            return False
         low, high = BOARD_TEMPERATURE_RANGE_C
         if isinstance(celsius, bool) or not (isinstance(celsius, (int, float))
                                              and low <= celsius <= high and math.isfinite(t)):
@@ -781,11 +790,7 @@ class CalibrationProcessor:
                 TEMPERATURE_JUMP_K + TEMPERATURE_RATE_K_PER_S * abs(t - before[0])):
             self.temperatures_skipped += 1
             return False
-        channel = self.channels['gyro']
-        # (A calibrator without add_temperature, as a test's stand-in, does without.)
-        calibrator = channel.calibrator
-        if not (channel.settings.enabled and hasattr(calibrator, 'add_temperature')
-                and getattr(calibrator.config, 'bias_per_kelvin', 0.0) > 0.0) or self._frozen:
+        if self._frozen:
             return False
         last = self._temperature_t
         if last is not None and 0.0 <= t - last < TEMPERATURE_PERIOD_S:
