@@ -327,6 +327,24 @@ def test_saturated_samples_are_published_but_not_learned():
     assert 'saturated' in status.message and status.level == DiagnosticStatus.WARN
 
 
+def test_a_held_accelerometer_reading_is_counted_once():
+    # An accelerometer slower than its topic repeats its reading: saturated or shown in
+    # the markers once, as a held magnetometer reading is; the gyro takes both messages.
+    processor = make_processor(accel={'saturation': 19.6}, markers={'enabled': True})
+    for t in (1.0, 1.01):
+        assert processor.on_imu(imu_message(t, [19.6, 0.0, 9.8], [0.0, 0.0, 0.0])) is not None
+    accel = processor.channels['accel']
+    assert accel.saturated == 1 and accel.held == 1
+    for t in (1.02, 1.03):
+        processor.on_imu(imu_message(t, [0.1, 0.2, 9.8], [0.01, 0.0, 0.0]))
+    assert accel.held == 2 and accel.display_counter == 1
+    processor.flush()
+    gyro = processor.channels['gyro'].calibrator
+    assert gyro.samples_seen == 4
+    assert values_of(statuses(processor, 1.03, {'imu': 1.03, 'mag': 1.03})[
+        'calib3d: accel'])['samples_saturated'] == '1'
+
+
 @pytest.mark.parametrize('field, reason', [
     ([math.nan, 1e-5, 2e-5], 'nonfinite'), ([0.0, 0.0, 0.0], 'zero'),
     ([1.0, 0.0, 0.0], 'absurd'), ([1e-5, math.inf, 0.0], 'nonfinite')])

@@ -615,7 +615,10 @@ class CalibrationProcessor:
                 # Until the first compass message it is not known which up the mag needs.
                 self._track_tilt(t, accel_out_values, gyro_out_values,
                                  gyro_calibrated and gyro_channel.settings.enabled)
-        accel_ok = accel_given and self._learnable(accel_channel, accel_values)
+        # A held reading is no new sample: it is not counted saturated or shown again, but
+        # the gyro still takes it as the accelerometer's latest.
+        accel_ok = accel_given and self._learnable(accel_channel, accel_values,
+                                                   new=not accel_held)
         gyro_ok = gyro_given and self._learnable(gyro_channel, gyro_values)
         # The learner process is sent lists (they pickle ten times faster than small arrays
         # and queue_portable turns them back into the same bits); inline learning takes the
@@ -747,14 +750,14 @@ class CalibrationProcessor:
         self._last_stamp[topic] = t
         self._latest_t = t
 
-    def _learnable(self, channel, values):
-        # ``values`` is a list of Python floats (see calibrate_imu).
+    def _learnable(self, channel, values, new=True):
+        # ``values`` is a list of Python floats (see calibrate_imu); ``new``: not held.
         if not channel.settings.enabled:
             return False
         if max(map(abs, values)) >= channel.settings.saturation:
-            channel.saturated += 1
+            channel.saturated += new
             return False
-        if self.markers_enabled:
+        if self.markers_enabled and new:
             channel.display_counter += 1
             if channel.display_counter % _DISPLAY_DECIMATION[channel.sensor] == 0:
                 channel.display.append(np.array(values, dtype=float))
