@@ -85,3 +85,41 @@ def test_coverage_probe_gives_the_mask_of_every_direction():
                                       occupied_unit_columns(columns))
         np.testing.assert_array_equal(ellipsoid_fit._occupied_cells(columns, inliers),
                                       occupied_unit_columns(columns[:, inliers]))
+
+
+@pytest.mark.parametrize('name', ['sphere', 'axis', 'full'])
+def test_a_trial_step_forms_the_residual_of_the_full_evaluation(name):
+    # A trial step forms only r (the Jacobian of a refused step would be thrown away): the
+    # same bits as the full evaluation, so the fit takes the same path.
+    rng = np.random.default_rng(3)
+    columns = np.ascontiguousarray(synthetic.wrist_directions(500, rng, 40.0).T * 1.1 + 0.2)
+    model = ellipsoid_fit._Model(name, 3)
+    parameters = model.pack(np.array([0.1, 0.3, -0.2]), np.diag([1.05, 0.97, 0.98]))
+    residual, evaluation = model.trial_residual(columns, parameters)
+    assert evaluation is None
+    np.testing.assert_array_equal(residual,
+                                  model.residual_and_jacobian(columns, parameters)[0])
+
+
+@pytest.mark.parametrize('cap_deg', [30.0, 60.0])
+def test_a_fit_with_residual_only_trials_is_the_fit_of_full_evaluations(cap_deg, monkeypatch):
+    rng = np.random.default_rng(int(cap_deg))
+    samples = synthetic.make_samples(synthetic.wrist_directions(3000, rng, cap_deg), OFFSET,
+                                     synthetic.soft_iron_matrix(rng, 0.05), FIELD, NOISE,
+                                     rng).raw
+    fits = {}
+    for trial in ('residual only', 'full evaluation'):
+        with monkeypatch.context() as patch:
+            if trial == 'full evaluation':
+                def full(model, columns, parameters):
+                    evaluation = model.residual_and_jacobian(columns, parameters)
+                    return evaluation[0], evaluation
+                patch.setattr(ellipsoid_fit._Model, 'trial_residual', full)
+            fits[trial] = fit_calibration(samples, 'mag', model='full',
+                                          bias_correction=True)
+    fast, general = fits['residual only'], fits['full evaluation']
+    assert (fast.model, fast.status, fast.reason) == (general.model, general.status,
+                                                      general.reason)
+    for name in ('offset', 'matrix', 'offset_stddev'):
+        np.testing.assert_array_equal(getattr(fast, name), getattr(general, name))
+    assert fast.rms_residual == general.rms_residual

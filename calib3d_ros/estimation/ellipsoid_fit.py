@@ -832,6 +832,28 @@ class _Model:
                 _shape_rows(self.name, scaled, offsets, jacobian[row:])
         return residual, jacobian, directions
 
+    def trial_residual(self, columns, parameters):
+        """
+        Return ``(r, residual_and_jacobian's result or None)`` of a trial step.
+
+        A Gauss-Newton step that does not lower the cost is halved and tried again (four
+        trials in five on a cap's flat valley): its Jacobian would be thrown away, so only r
+        is formed, with the same arithmetic (the same bits). The leakage model has no
+        cheaper residual: its full evaluation comes along, for an accepted step to keep.
+        """
+        if self.leakage:
+            evaluation = self._leaky_residual_and_jacobian(columns, parameters)
+            return evaluation[0], evaluation
+        centre, matrix, radius = self.unpack(parameters)
+        directions = matrix @ (columns - centre[:, None])
+        norms = _column_norms(directions)
+        directions *= 1.0 / np.maximum(norms, 1e-300)
+        inverse_gain = 1.0 / _column_norms(matrix @ directions)
+        residual = norms
+        residual -= radius
+        residual *= inverse_gain
+        return residual, None
+
     def _leaky_residual_and_jacobian(self, columns, parameters):
         """
         Return r, J^T and directions of the tilt-leakage model (planar, rows x, y, up).
@@ -1303,8 +1325,7 @@ def _iterate(columns, model, parameters, robust, huber, first_step_tolerance=Non
                                                                            sigma)
         for _ in range(10):
             trial = parameters + step
-            trial_residual, trial_jacobian, trial_directions = model.residual_and_jacobian(
-                columns, trial)
+            trial_residual, evaluation = model.trial_residual(columns, trial)
             trial_cost = (float(trial_residual @ trial_residual) if weights is None
                           else float(weights @ (trial_residual * trial_residual))) + (
                 _prior_cost(prior, trial, sigma))
@@ -1322,7 +1343,8 @@ def _iterate(columns, model, parameters, robust, huber, first_step_tolerance=Non
                 step = -np.linalg.solve(normal + damping * np.diag(np.diag(normal)),
                                         gradient)
         parameters = trial
-        residual, jacobian, directions = trial_residual, trial_jacobian, trial_directions
+        residual, jacobian, directions = evaluation or model.residual_and_jacobian(
+            columns, trial)
         # Converged once every step is a small fraction of that parameter's 1-sigma: more
         # iterations could not change a reported figure.
         relative_step = float((np.abs(step) / np.maximum(spread, 1e-300)).max())
