@@ -755,7 +755,8 @@ class CalibrationProcessor:
         if not channel.settings.enabled:
             return False
         if max(map(abs, values)) >= channel.settings.saturation:
-            channel.saturated += new
+            if new:
+                channel.saturated += 1
             return False
         if self.markers_enabled and new:
             channel.display_counter += 1
