@@ -124,6 +124,58 @@ def test_garbage_and_unsafe_yaml_are_rejected(tmp_path, content):
         load_calibration(path)
 
 
+@pytest.mark.parametrize('field', ['offset', 'field', 'samples_used', 'coverage'])
+def test_an_integer_too_large_for_a_float_is_rejected_with_a_reason(tmp_path, field):
+    # YAML integers have no size limit; the float conversion overflows.
+    document = _valid_document()
+    document['accel'][field] = [10 ** 400, 0.0, 0.0] if field == 'offset' else 10 ** 400
+    path = tmp_path / 'calibration.yaml'
+    path.write_text(yaml.safe_dump(document), encoding='utf-8')
+    with pytest.raises(CalibrationFileError, match='accel: malformed calibration'):
+        load_calibration(path)
+
+
+def test_deeply_nested_yaml_is_rejected_with_a_reason(tmp_path):
+    # PyYAML composes nested collections recursively: a kilobyte of brackets overflowed it.
+    path = tmp_path / 'calibration.yaml'
+    path.write_text('version: 1\nmetadata: ' + '[' * 5000 + ']' * 5000 + '\n')
+    with pytest.raises(CalibrationFileError, match='nested too deeply'):
+        load_calibration(path)
+
+
+def test_a_value_shared_by_two_keys_is_saved_so_that_it_loads(tmp_path):
+    # PyYAML writes a shared list once, as an anchor and an alias, which the loader refuses:
+    # the next start would have lost the calibration.
+    path = tmp_path / 'calibration.yaml'
+    shared = ['a', 'b']
+    estimates = _estimates()
+    estimates['accel'].extra = {'poorly_observed': shared, 'also': shared}
+    save_calibration(path, estimates, {'x': shared, 'y': shared})
+    assert '&' not in path.read_text()
+    assert load_calibration(path)['accel'].extra['also'] == ['a', 'b']
+    assert read_metadata(path)['y'] == ['a', 'b']
+
+
+def test_numpy_scalars_and_paths_in_the_metadata_are_saved_as_plain_values(tmp_path):
+    path = tmp_path / 'calibration.yaml'
+    save_calibration(path, _estimates(), {'flag': np.bool_(True), 'name': np.str_('imu'),
+                                          'count': np.int64(3), 'file': tmp_path / 'x'})
+    metadata = read_metadata(path)
+    assert (metadata['flag'], metadata['name'], metadata['count']) == (True, 'imu', 3)
+    assert metadata['file'] == str(tmp_path / 'x')
+
+
+def test_saving_something_yaml_cannot_hold_is_a_clear_error(tmp_path):
+    path = tmp_path / 'calibration.yaml'
+    save_calibration(path, _estimates())
+    before = path.read_bytes()
+    with pytest.raises(CalibrationFileError, match='cannot be written as YAML'):
+        save_calibration(path, _estimates(), {'thing': object()})
+    with pytest.raises(CalibrationFileError, match='magnetometer is no sensor'):
+        save_calibration(path, {'magnetometer': _estimates()['mag']})
+    assert path.read_bytes() == before
+
+
 def test_file_cut_short_anywhere_is_rejected(tmp_path):
     path = tmp_path / 'calibration.yaml'
     save_calibration(path, _estimates())

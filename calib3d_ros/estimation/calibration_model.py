@@ -139,7 +139,8 @@ class CalibrationEstimate:
                 coverage=data.get('coverage', 0.0),
                 status=data.get('status', 'ok'), reason=data.get('reason', ''),
                 extra=dict(data.get('extra') or {}))
-        except (TypeError, ValueError) as error:
+        except (TypeError, ValueError, OverflowError) as error:
+            # (OverflowError: an integer in the file too large for a float.)
             if isinstance(error, CalibrationError):
                 raise
             raise CalibrationError(f'malformed calibration: {error}') from error

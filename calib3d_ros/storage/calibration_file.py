@@ -70,7 +70,19 @@ def load_calibration(path):
     except yaml.YAMLError as error:
         reason = ' '.join(str(error).split())
         raise CalibrationFileError(f'{path}: not valid YAML: {reason}') from None
+    except RecursionError:
+        # PyYAML composes nested collections recursively: a kilobyte of brackets is enough.
+        raise CalibrationFileError(f'{path}: not valid YAML: nested too deeply for a '
+                                   'calibration file') from None
     return parse_calibration(data, source=str(path))
+
+
+class _NoAliasSafeDumper(yaml.SafeDumper):
+    """SafeDumper that writes a value shared by two keys twice instead of as an alias."""
+
+    def ignore_aliases(self, data):
+        """Never write an anchor: the loader refuses aliases (see _NoAliasSafeLoader)."""
+        return True
 
 
 class _NoAliasSafeLoader(yaml.SafeLoader):
@@ -143,15 +155,25 @@ def save_calibration(path, estimates, metadata=None):
     not applicable or the file cannot be written; the previous file is then left untouched.
     """
     path = Path(path).expanduser()
+    unknown = sorted(str(sensor) for sensor in estimates if sensor not in SENSORS)
+    if unknown:
+        raise CalibrationFileError(f'calibration to save: {", ".join(unknown)} is no sensor '
+                                   f'(one of {", ".join(SENSORS)})')
     document = {'version': FILE_VERSION,
                 'metadata': _metadata_block(metadata)}
     for sensor, estimate in sorted(estimates.items(), key=lambda item: SENSORS.index(item[0])):
         _check_applicable(estimate, sensor, 'calibration to save')
         document[sensor] = estimate.to_dict()
     document['complete'] = True
-    text = yaml.safe_dump(document, sort_keys=False, default_flow_style=None)
-    # Parsing our own output back guarantees we never write a file we would refuse to load.
-    parse_calibration(yaml.safe_load(text), source='calibration to save')
+    try:
+        text = yaml.dump(document, Dumper=_NoAliasSafeDumper, sort_keys=False,
+                         default_flow_style=None)
+    except yaml.YAMLError as error:
+        raise CalibrationFileError(f'calibration to save: cannot be written as YAML: '
+                                   f'{error}') from None
+    # Parsing our own output back, as load_calibration will, guarantees we never write a
+    # file we would refuse to load.
+    parse_calibration(_load_yaml_without_aliases(text), source='calibration to save')
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         _remove_stale_temporaries(path)
@@ -164,8 +186,11 @@ def save_calibration(path, estimates, metadata=None):
 def _metadata_block(metadata):
     block = {'saved_at': datetime.now(timezone.utc).strftime('%Y-%m-%dT%H:%M:%S.%fZ')}
     for key, value in (metadata or {}).items():
-        if isinstance(value, (np.floating, np.integer)):
+        if isinstance(value, np.generic):
+            # A numpy scalar (float, int, bool, str) as the plain Python value it holds.
             value = value.item()
+        elif isinstance(value, os.PathLike):
+            value = os.fspath(value)
         block[str(key)] = value
     return block
 
