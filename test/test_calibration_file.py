@@ -6,6 +6,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import time
 
 from calib3d_ros.estimation.calibration_model import CalibrationEstimate
 from calib3d_ros.storage.calibration_file import (
@@ -272,3 +273,16 @@ def test_sigkill_during_saves_never_leaves_a_broken_file(tmp_path):
         assert np.all(loaded['mag'].offset == float(counter))
         last_counter = counter
     assert last_counter > 0, 'no save ever completed'
+
+
+@pytest.mark.parametrize('name', ['calibration.yaml', 'cal[1].yaml'])
+def test_a_stale_temporary_of_an_interrupted_save_is_removed(tmp_path, name):
+    # A save killed between its temporary file and the rename leaves the temporary behind;
+    # the next save removes it once it is old (a name with glob characters too).
+    path = tmp_path / name
+    stale = tmp_path / f'.{name}.abc123.tmp'
+    stale.write_text('half a file')
+    old = time.time() - 3600.0
+    os.utime(stale, (old, old))
+    save_calibration(path, _estimates())
+    assert not stale.exists() and load_calibration(path)

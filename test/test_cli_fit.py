@@ -220,3 +220,69 @@ def test_stability_counts_a_held_reading_once(tmp_path, capsys):
         tables[copies] = capsys.readouterr()
     assert tables[2].out == tables[1].out
     assert '600 of 1200 samples repeat the one before bit for bit' in tables[2].err
+
+
+def test_a_quantized_gyro_at_rest_keeps_its_repeated_readings(tmp_path, capsys):
+    # Noise below one count: a gyro at rest reads the same count again and again, and each
+    # is a measurement. Dropped as held readings, they moved the bias by about 15 of its
+    # standard errors.
+    rng = np.random.default_rng(4)
+    counts = np.round(np.array([0.3, -0.2, 0.1]) + rng.normal(scale=0.35, size=(20000, 3)))
+    rest = counts * 1e-3
+    source = _write_csv(tmp_path / 'gyro.csv', rest)
+    output = tmp_path / 'gyro.yaml'
+    assert main(['fit', '--sensor', 'gyro', str(source), '--output', str(output)]) == 0
+    data = yaml.safe_load(output.read_text())
+    assert data['samples_used'] == 20000 and 'repeat' not in capsys.readouterr().out
+    np.testing.assert_allclose(data['offset'], rest.mean(axis=0), rtol=0, atol=1e-12)
+
+
+def test_a_topic_of_another_sensor_is_refused(tmp_path, capsys):
+    from calib3d_ros.ros.conversions import make_imu, make_magnetic_field, seconds_to_stamp
+    from calib3d_ros.storage.bags import BagWriter
+    from std_msgs.msg import Header
+    bag = tmp_path / 'bag'
+    with BagWriter(bag) as writer:
+        for index in range(20):
+            header = Header(frame_id='imu_link', stamp=seconds_to_stamp(0.01 * index))
+            writer.write('/imu/mag', make_magnetic_field(header, np.array([2e-5, 0, 4e-5])),
+                         10_000_000 * index)
+            writer.write('/imu/data_raw', make_imu(header, np.array([0.0, 0.0, 9.8]),
+                                                   np.zeros(3), np.zeros((3, 3)),
+                                                   np.zeros((3, 3))), 10_000_000 * index)
+    output = tmp_path / 'out.yaml'
+    for sensor, topic, wanted in (('mag', '/imu/data_raw', 'MagneticField'),
+                                  ('gyro', '/imu/mag', 'Imu'), ('accel', '/imu/mag', 'Imu')):
+        capsys.readouterr()
+        assert main(['fit', '--sensor', sensor, str(bag), '--topic', topic,
+                     '--output', str(output)]) == 1
+        assert f'--sensor {sensor} needs {wanted}' in capsys.readouterr().err
+    assert not output.exists()
+
+
+def test_a_csv_with_a_byte_order_mark_is_read(tmp_path):
+    source = _write_csv(tmp_path / 'accel.csv', _full_sphere().raw)
+    source.write_bytes(b'\xef\xbb\xbf' + source.read_bytes())
+    output = tmp_path / 'accel.yaml'
+    assert main(['fit', '--sensor', 'accel', str(source), '--output', str(output)]) == 0
+
+
+def test_the_summary_gives_the_uncertainty_in_significant_digits(tmp_path, capsys):
+    # Two decimals printed a 1-sigma of 9e-4 as 0.
+    source = _write_csv(tmp_path / 'accel.csv', _full_sphere().raw)
+    assert main(['fit', '--sensor', 'accel', str(source), '--output',
+                 str(tmp_path / 'accel.yaml')]) == 0
+    summary = capsys.readouterr().out
+    stddev = yaml.safe_load((tmp_path / 'accel.yaml').read_text())['offset_stddev']
+    assert '+- [' + ' '.join(f'{value:.2g}' for value in stddev) + ']' in summary
+
+
+def test_values_near_the_float_limit_give_one_line(tmp_path, capsys):
+    source = _write_csv(tmp_path / 'huge.csv', _full_sphere().raw * 1e160)
+    assert main(['fit', '--sensor', 'accel', str(source), '--output',
+                 str(tmp_path / 'huge.yaml')]) == 1
+    error = capsys.readouterr().err
+    assert error.count('\n') == 1 and 'Warning' not in error
+    assert main(['fit', '--sensor', 'accel', str(source), '--method', 'paper', '--field',
+                 'nan', '--output', str(tmp_path / 'paper.yaml')]) == 1
+    assert '--field must be a finite magnitude > 0' in capsys.readouterr().err

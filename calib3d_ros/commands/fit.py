@@ -11,6 +11,7 @@ kept with the numbers.
 """
 import argparse
 import csv
+import math
 from pathlib import Path
 import sys
 
@@ -71,12 +72,20 @@ def run(args):
     unusable_note = (f'{unusable.size} of {len(samples)} samples left out for a missing, '
                      f'non-numeric or non-finite value (the first: sample {unusable[0] + 1})'
                      if unusable.size else '')
-    samples, held_note = without_held_readings(samples)
+    held_note = ''
+    if args.sensor != 'gyro':
+        # A gyro at rest whose noise is below one count repeats its reading as often as
+        # not, and every repeat is a measurement: dropping them shifts the mean (15 of its
+        # standard errors at 0.35 counts of noise). calibration_node keeps them too.
+        samples, held_note = without_held_readings(samples)
     left_out = '; '.join(note for note in (unusable_note, held_note) if note)
     try:
-        estimate = _fit(samples, args)
+        with np.errstate(all='ignore'):
+            # Values near the float limit overflow inside the fit: its reason says so, in
+            # one line, without numpy's warnings before it.
+            estimate = _fit(samples, args)
     except ValueError as error:
-        print(f'fit: {error}', file=sys.stderr)
+        print(f'fit: {error}' + (f'; {left_out}' if left_out else ''), file=sys.stderr)
         return 1
     try:
         Path(args.output).write_text(yaml.safe_dump(estimate.to_dict(), sort_keys=False))
@@ -89,10 +98,15 @@ def run(args):
         return 1
     print(f'fit: {estimate.model} fit of {estimate.samples_used} samples, offset '
           f'{np.array2string(estimate.offset, precision=5)} +- '
-          f'{np.array2string(estimate.offset_stddev, precision=2)}, coverage '
+          f'{_significant(estimate.offset_stddev)}, coverage '
           f'{estimate.coverage:.0%}' + (f' ({estimate.reason})' if estimate.reason else '')
           + (f'; {left_out}' if left_out else ''))
     return 0
+
+
+def _significant(values):
+    """Return values as ``[a b c]`` with two significant digits (a 1-sigma of 9e-4 is no 0)."""
+    return '[' + ' '.join(f'{value:.2g}' for value in np.asarray(values).reshape(-1)) + ']'
 
 
 def without_held_readings(samples):
@@ -121,6 +135,8 @@ def _fit(samples, args):
     if args.method == 'paper':
         if args.planar:
             raise ValueError("the paper's method is 3D only")
+        if args.field is not None and not (math.isfinite(args.field) and args.field > 0.0):
+            raise ValueError(f'--field must be a finite magnitude > 0, not {args.field}')
         return paper_sphere_fit(samples, args.sensor, asymmetric=args.model in ('axis', 'full'),
                                 field=args.field)
     soft_iron_sigma = args.soft_iron_sigma
@@ -174,7 +190,8 @@ def read_samples(path, sensor, topic=None, planar=False):
 def _read_csv(path, planar):
     columns = ['x', 'y'] if planar else ['x', 'y', 'z']
     try:
-        with open(path, newline='') as stream:
+        # utf-8-sig: a spreadsheet's CSV export starts with a byte order mark.
+        with open(path, newline='', encoding='utf-8-sig') as stream:
             reader = csv.reader(stream)
             header = next(reader, None)
             if header is None:
@@ -209,14 +226,21 @@ def _read_bag(path, sensor, topic, planar):
     from calib3d_ros.storage.bags import BagError, read_bag
     rows = []
     try:
+        wanted = 'MagneticField' if sensor == 'mag' else 'Imu'
         for message in read_bag(path, topics=[topic]):
-            if message.msgtype.endswith('MagneticField'):
+            kind = message.msgtype.rsplit('/', 1)[-1]
+            if kind not in ('Imu', 'MagneticField'):
+                raise InputError(f'{topic} carries {message.msgtype}, not Imu or MagneticField')
+            if kind != wanted:
+                # An accelerometer fitted as a magnetometer is a fit of the wrong sensor,
+                # with nothing in its figures to say so.
+                raise InputError(f'{topic} carries {message.msgtype}; --sensor {sensor} needs '
+                                 f'{wanted}')
+            if kind == 'MagneticField':
                 rows.append(magnetic_field_to_arrays(message.msg)[1])
-            elif message.msgtype.endswith('Imu'):
+            else:
                 _, accel, gyro, _, _ = imu_to_arrays(message.msg)
                 rows.append(gyro if sensor == 'gyro' else accel)
-            else:
-                raise InputError(f'{topic} carries {message.msgtype}, not Imu or MagneticField')
     except BagError as error:
         raise InputError(str(error)) from error
     if not rows:

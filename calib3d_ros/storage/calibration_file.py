@@ -18,6 +18,7 @@ one (atomic on POSIX) and fsyncs the directory. A reader sees the old file or th
 never a mix.
 """
 from datetime import datetime, timezone
+import glob
 import math
 import os
 from pathlib import Path
@@ -256,7 +257,8 @@ def _fsync_directory(directory):
 
 def _remove_stale_temporaries(path):
     now = time.time()
-    for leftover in path.parent.glob('.' + path.name + '.*' + _TEMP_SUFFIX):
+    # (Escaped: a name such as cal[1].yaml holds glob characters.)
+    for leftover in path.parent.glob(glob.escape('.' + path.name + '.') + '*' + _TEMP_SUFFIX):
         try:
             if now - leftover.stat().st_mtime > _STALE_TEMP_AGE_S:
                 leftover.unlink()
