@@ -62,6 +62,17 @@ def broken(tmp_path_factory):
     (root / 'typo_dead_reckoning_key.yaml').write_text(
         '/**:\n  ros__parameters:\n    filter:\n      gyro_nois: 0.003\n')
     (root / 'binary.yaml').write_bytes(b'\xff\xfe\x00\x81 not text')
+    # Values of the wrong type (YAML decides the type; a running node's declared
+    # parameters would refuse them): each named in the reason.
+    for name, line in (('empty_value', 'gyro:\n      saturation:'),
+                       ('list_value', 'accel:\n      saturation: [1, 2]'),
+                       ('quoted_bool', 'accel:\n      enabled: "false"'),
+                       ('text_count', 'mag:\n      window_size: big'),
+                       ('null_timeout', 'stale_timeout_s: null')):
+        (root / f'{name}.yaml').write_text(f'/**:\n  ros__parameters:\n    {line}\n')
+    empty_recording = root / 'recordings' / 'xio_fusion_sensor_data'
+    empty_recording.mkdir(parents=True)
+    (empty_recording / 'sensor_data.csv').write_text('')
     return root
 
 
@@ -125,6 +136,28 @@ CASES = [
      'unknown scenario'),
     ('simulate-negative-duration', ['simulate', 'hip_walk_loop', '--duration', '-5',
                                     '--output', '{d}/s2'], 'duration must be'),
+    ('replay-empty-value-params', ['replay', '{bag}', '--output', '{d}/t1', '--params',
+                                   '{d}/empty_value.yaml'],
+     'gyro.saturation must be a number, not None'),
+    ('replay-list-value-params', ['replay', '{bag}', '--output', '{d}/t2', '--params',
+                                  '{d}/list_value.yaml'],
+     'accel.saturation must be a number, not [1, 2]'),
+    ('replay-quoted-bool-params', ['replay', '{bag}', '--output', '{d}/t3', '--params',
+                                   '{d}/quoted_bool.yaml'],
+     "accel.enabled must be true or false, not 'false'"),
+    ('replay-text-count-params', ['replay', '{bag}', '--output', '{d}/t4', '--params',
+                                  '{d}/text_count.yaml'],
+     "mag.window_size must be a whole number, not 'big'"),
+    ('replay-null-timeout-params', ['replay', '{bag}', '--output', '{d}/t5', '--params',
+                                    '{d}/null_timeout.yaml'],
+     'stale_timeout_s must be a number, not None'),
+    ('evaluate-unwritable-json', ['evaluate', '{bag}', '--json', '{d}/absent/report.json'],
+     'no such directory'),
+    ('simulate-unwritable-output', ['simulate', 'hip_walk_loop', '--duration', '2',
+                                    '--output', '{d}/plain.txt/bag'], 'cannot write'),
+    ('simulate-empty-recording', ['simulate', '--from-recording', 'xio_fusion_sensor_data',
+                                  '--data-dir', '{d}/recordings', '--output', '{d}/s3'],
+     '0 rows of time, gyro, accel and mag'),
 ]
 # Usage errors: exit 2, like a misspelt option. A misspelt parameter silently ignored would
 # leave its default in force; the reason names the key and the nearest valid name.
@@ -155,6 +188,33 @@ EXIT_2_CASES = [
     ('stability-inf-rows', ['stability', '{d}/inf_rows.csv', '--sensor', 'mag', '--counts',
                             '50,100'], 'no finite samples'),
 ]
+# Refused by the option itself, as argparse refuses any bad option: a usage line, then the
+# reason (a NaN duration had left a half-written output bag behind).
+USAGE_CASES = [
+    ('replay-nan-one-off-duration', ['replay', '{bag}', '--output', '{d}/v1', '--variant',
+                                     'one-off', '--one-off-duration', 'nan'],
+     'must be finite and >= 0, not nan'),
+    ('evaluate-infinite-one-off-duration', ['evaluate', '{bag}', '--one-off-duration',
+                                            'inf'], 'must be finite and >= 0, not inf'),
+    ('replay-negative-one-off-duration', ['replay', '{bag}', '--output', '{d}/v2',
+                                          '--variant', 'one-off', '--one-off-duration',
+                                          '-5'], 'must be finite and >= 0, not -5'),
+    ('evaluate-no-jobs', ['evaluate', '{bag}', '--jobs', '0'], 'must be at least 1, not 0'),
+    ('simulate-negative-seed', ['simulate', 'hip_walk_loop', '--seed', '-1', '--output',
+                                '{d}/s4'], 'must be at least 0, not -1'),
+]
+
+
+@pytest.mark.parametrize('case, argv, reason', USAGE_CASES, ids=[c[0] for c in USAGE_CASES])
+def test_a_bad_option_value_is_a_usage_error(broken, capsys, case, argv, reason):
+    with pytest.raises(SystemExit) as stopped:
+        main(_fill(argv, broken))
+    assert stopped.value.code == 2, case
+    err = capsys.readouterr().err
+    assert 'Traceback' not in err and err.splitlines()[-1].endswith(reason), err
+    output = argv[argv.index('--output') + 1] if '--output' in argv else None
+    if output is not None:
+        assert not Path(_fill([output], broken)[0]).exists()
 
 
 def _fill(argv, broken):

@@ -229,6 +229,12 @@ def test_replay_refuses_what_it_cannot_start(tmp_path, synthetic_bag):
         replay_bag(path, params={'gyro.bias_drift_per_s': 5e-5})
     with pytest.raises(ReplayError, match="'no_such' is not a calibration_node parameter$"):
         replay_bag(path, params={'no_such': 1})
+    # A NaN freeze time raised out of the replay and left a half-written output bag.
+    for duration in (math.nan, math.inf, -1.0, '60'):
+        with pytest.raises(ReplayError, match='one_off_duration_s must be finite and >= 0'):
+            replay_bag(path, tmp_path / 'frozen', variant='one-off',
+                       one_off_duration_s=duration)
+        assert not (tmp_path / 'frozen').exists()
 
 
 def test_parameters_file_both_forms(tmp_path):

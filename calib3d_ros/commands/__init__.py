@@ -4,6 +4,34 @@ Subcommands of `python -m calib3d_ros` (one module per command).
 Each module defines ``NAME``, ``HELP``, ``add_arguments(parser)`` and ``run(args) -> int``.
 """
 
+import argparse
+import math
+
+
+def seconds(text):
+    """Parse a finite number of seconds, at least 0: an argparse ``type``."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'not a number of seconds: {text!r}') from None
+    if not (math.isfinite(value) and value >= 0.0):
+        raise argparse.ArgumentTypeError(f'must be finite and >= 0, not {text}')
+    return value
+
+
+def count_at_least(minimum):
+    """Return an argparse ``type``: a whole number of at least ``minimum``."""
+    def parse(text):
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f'not a whole number: {text!r}') from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f'must be at least {minimum}, not {value}')
+        return value
+    return parse
+
+
 COMMAND_MODULES = (
     'fit',
     'stability',

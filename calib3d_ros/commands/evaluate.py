@@ -16,6 +16,7 @@ import os
 from pathlib import Path
 import sys
 
+from calib3d_ros.commands import count_at_least, seconds
 from calib3d_ros.estimation.calibration_model import CalibrationEstimate
 from calib3d_ros.navigation.dead_reckoning import MODES
 from calib3d_ros.navigation.evaluation import (
@@ -431,14 +432,14 @@ def add_arguments(parser):
                         '/ground_truth/odom (or a closed-loop walk)')
     parser.add_argument('--mode', choices=MODES, default='pdr',
                         help='pdr (hip, trunk, wrist) or zupt (foot-mounted)')
-    parser.add_argument('--one-off-duration', type=float, default=60.0, metavar='S',
+    parser.add_argument('--one-off-duration', type=seconds, default=60.0, metavar='S',
                         help='seconds of calibration before the one-off variant freezes')
     parser.add_argument('--closed-loop', action='store_true',
                         help='no ground truth: the walk ends where it started')
     parser.add_argument('--params', metavar='YAML',
                         help='dead_reckoning_node parameters file (/**: ros__parameters:); '
                         'default: the package config/dead_reckoning.yaml')
-    parser.add_argument('--jobs', type=int, default=None, metavar='N',
+    parser.add_argument('--jobs', type=count_at_least(1), default=None, metavar='N',
                         help='variants replayed at once, each in its own process (default: '
                              'one per CPU; 1: one after the other)')
     parser.add_argument('--plots', metavar='DIR', help='write PNG plots into DIR')
@@ -453,6 +454,10 @@ def run(args):
     params, code = checked_dead_reckoning_params('evaluate', args.params)
     if code:
         return code
+    if args.json and not Path(args.json).resolve().parent.is_dir():
+        # Found out before the replays, not after them.
+        print(f'evaluate: cannot write {args.json}: no such directory', file=sys.stderr)
+        return 1
     try:
         report = evaluate_bag(args.bag, mode=args.mode, plots_dir=args.plots,
                               one_off_duration_s=args.one_off_duration,
@@ -465,7 +470,11 @@ def run(args):
     for path in report.plots:
         print(f'plot: {path}')
     if args.json:
-        Path(args.json).write_text(json.dumps(report.to_dict(), indent=2))
+        try:
+            Path(args.json).write_text(json.dumps(report.to_dict(), indent=2))
+        except OSError as error:
+            print(f'evaluate: cannot write {args.json}: {error}', file=sys.stderr)
+            return 1
         print(f'report: {args.json}')
     return 0
 

@@ -7,6 +7,8 @@ prints the final calibration of each sensor, its state and the speed versus real
 """
 import sys
 
+from calib3d_ros.commands import seconds
+
 import numpy as np
 
 NAME = 'replay'
@@ -27,7 +29,7 @@ def add_arguments(parser):
                         default='continuous',
                         help='continuous calibration (default), one-off (adapt, then freeze) '
                              'or raw (no calibration applied)')
-    parser.add_argument('--one-off-duration', type=float, default=60.0, metavar='S',
+    parser.add_argument('--one-off-duration', type=seconds, default=60.0, metavar='S',
                         help='seconds of bag time to adapt before freezing (one-off)')
 
 

@@ -12,6 +12,7 @@ from pathlib import Path
 import shutil
 import sys
 
+from calib3d_ros.commands import count_at_least
 from calib3d_ros.simulation.scenarios import ScenarioError, SCENARIOS, simulate_scenario
 import numpy as np
 
@@ -35,7 +36,8 @@ STANDARD_GRAVITY = 9.80665
 def add_arguments(parser):
     """Add the command's options to ``parser``."""
     parser.add_argument('scenario', nargs='?', help='scenario name (see --list)')
-    parser.add_argument('--seed', type=int, default=1, help='random seed (default 1)')
+    parser.add_argument('--seed', type=count_at_least(0), default=1,
+                        help='random seed, a whole number >= 0 (default 1)')
     parser.add_argument('--output', help='output bag directory (must not exist)')
     parser.add_argument('--board', choices=('inemo', 'bodyguard'),
                         help="board to simulate (default: the scenario's own)")
@@ -58,6 +60,7 @@ def add_arguments(parser):
 def run(args):
     """Run the command; return the exit code."""
     from calib3d_ros.ros.simulated_bag import write_simulated_bag
+    from calib3d_ros.storage.bags import BagError
     if args.list:
         for name, spec in SCENARIOS.items():
             print(f'{name:22s} {spec.board:9s} {spec.placement:6s} {spec.description}')
@@ -79,7 +82,10 @@ def run(args):
         return _fail(str(error))
     if Path(args.output).exists():
         return _fail(f'{args.output} exists already; choose a new output path')
-    counts = write_simulated_bag(recording, args.output, odom_every=args.odom_every)
+    try:
+        counts = write_simulated_bag(recording, args.output, odom_every=args.odom_every)
+    except (BagError, OSError) as error:
+        return _fail(f'{args.output}: cannot write: {error}')
     print(f'{args.output}: {recording.name} seed {recording.seed} on {recording.board}, '
           f'{recording.duration_s:.1f} s, {recording.path_length_m:.1f} m; '
           + ', '.join(f'{topic} {count}' for topic, count in counts.items()))
@@ -93,7 +99,10 @@ def _fail(reason):
 
 def _all_bags(output_dir, data_dir):
     from calib3d_ros.ros.simulated_bag import write_simulated_bag
-    output_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        output_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        return _fail(f'{output_dir}: cannot write: {error}')
     for directory, (scenario, seed, board, duration) in COMMITTED_BAGS.items():
         path = output_dir / directory
         if path.exists():
@@ -134,6 +143,8 @@ def load_xio_fusion(csv_path):
             except ValueError:
                 continue
     data = np.array(rows, dtype=float).reshape(-1, 10)
+    if len(data) < 2:
+        raise ValueError(f'{csv_path}: {len(data)} rows of time, gyro, accel and mag (need 2)')
     t = data[:, 0] - data[0, 0]
     gyro = np.radians(data[:, 1:4])
     accel = data[:, 4:7] * STANDARD_GRAVITY
@@ -143,19 +154,25 @@ def load_xio_fusion(csv_path):
 
 def _convert(name, path, data_dir):
     from calib3d_ros.ros.simulated_bag import real_recording_messages
-    from calib3d_ros.storage.bags import BagWriter
+    from calib3d_ros.storage.bags import BagError, BagWriter
     folder = _data_root(data_dir) / name
     source = folder / 'sensor_data.csv'
     if not source.is_file():
         return _fail(f'{source}: not found (give --data-dir)')
     if path.exists():
         return _fail(f'{path} exists already; choose a new output path')
-    t, accel, gyro, mag = load_xio_fusion(source)
+    try:
+        t, accel, gyro, mag = load_xio_fusion(source)
+    except (OSError, UnicodeDecodeError, csv.Error, ValueError) as error:
+        return _fail(f'cannot read {source}: {error}')
     count = 0
-    with BagWriter(path) as writer:
-        for topic, msg, stamp_ns in real_recording_messages(t, accel, gyro, mag):
-            writer.write(topic, msg, stamp_ns)
-            count += 1
+    try:
+        with BagWriter(path) as writer:
+            for topic, msg, stamp_ns in real_recording_messages(t, accel, gyro, mag):
+                writer.write(topic, msg, stamp_ns)
+                count += 1
+    except (BagError, OSError) as error:
+        return _fail(f'{path}: cannot write: {error}')
     # The upstream licence and source travel with the data, beside the bag directory.
     licences = path.parent / 'licenses' / name
     licences.mkdir(parents=True, exist_ok=True)

@@ -262,6 +262,10 @@ def replay_bag(input_bag, output_bag=None, params=None, dead_reckoning=False,
     """
     if variant not in VARIANTS:
         raise ReplayError(f'variant must be one of {VARIANTS}, not {variant!r}')
+    if not (isinstance(one_off_duration_s, (int, float)) and math.isfinite(one_off_duration_s)
+            and one_off_duration_s >= 0.0):
+        raise ReplayError(f'one_off_duration_s must be finite and >= 0, not '
+                          f'{one_off_duration_s!r}')
     _check_top_level_names(params)
     try:
         # Opened once for the topics and the messages (an open parses the metadata and

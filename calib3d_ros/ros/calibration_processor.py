@@ -185,9 +185,10 @@ def build_sensor_config(sensor, block, api=None):
     """
     config_class, _, _ = api or load_calibrator_api()
     block = dict(block or {})
-    settings = SensorSettings(enabled=bool(block.pop('enabled', True)),
-                              saturation=float(block.pop('saturation',
-                                                         DEFAULT_SATURATION[sensor])))
+    settings = SensorSettings(
+        enabled=_typed(f'{sensor}.enabled', block.pop('enabled', True), True),
+        saturation=_typed(f'{sensor}.saturation',
+                          block.pop('saturation', DEFAULT_SATURATION[sensor]), 0.0))
     if not settings.saturation > 0.0 or not math.isfinite(settings.saturation):
         raise ProcessorConfigError(f'{sensor}.saturation must be finite and > 0')
     default = config_class.default(sensor)
@@ -197,12 +198,37 @@ def build_sensor_config(sensor, block, api=None):
         raise ProcessorConfigError(
             f'{sensor}.{unknown[0]} is not a parameter (known: '
             + ', '.join(sorted(known | set(_PROCESSOR_KEYS))) + ')')
+    block = {name: _typed(f'{sensor}.{name}', value, getattr(default, name, None))
+             for name, value in block.items()}
     try:
         config = replace(default, **block)
         config.validate()
     except (TypeError, ValueError) as error:
         raise ProcessorConfigError(f'{sensor}: {error}') from None
     return settings, config
+
+
+def _typed(name, value, default):
+    """
+    Return ``value`` as a parameter of ``default``'s type; raise ProcessorConfigError.
+
+    The node's declared parameters arrive typed; a replay's YAML or the Python API may
+    not: ``enabled: "false"`` would be true, and an empty value a TypeError with no name.
+    As ROS does, a whole number is taken where a real one is expected, not the reverse.
+    """
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ProcessorConfigError(f'{name} must be true or false, not {value!r}')
+    elif isinstance(default, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ProcessorConfigError(f'{name} must be a whole number, not {value!r}')
+    elif isinstance(default, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ProcessorConfigError(f'{name} must be a number, not {value!r}')
+        return float(value)
+    elif isinstance(default, str) and not isinstance(value, str):
+        raise ProcessorConfigError(f'{name} must be a string, not {value!r}')
+    return value
 
 
 def validate_parameters(params, api=None):
@@ -213,8 +239,9 @@ def validate_parameters(params, api=None):
     unusable value.
     """
     api = api or load_calibrator_api()
-    stale_timeout_s = float(params.get('stale_timeout_s', 2.0))
-    save_min_interval_s = float(params.get('save_min_interval_s', 60.0))
+    stale_timeout_s = _typed('stale_timeout_s', params.get('stale_timeout_s', 2.0), 0.0)
+    save_min_interval_s = _typed('save_min_interval_s',
+                                 params.get('save_min_interval_s', 60.0), 0.0)
     if not stale_timeout_s > 0.0 or not math.isfinite(stale_timeout_s):
         raise ProcessorConfigError(f'stale_timeout_s must be > 0, not {stale_timeout_s}')
     if not save_min_interval_s >= 0.0:
