@@ -136,6 +136,8 @@ CASES = [
      'unknown scenario'),
     ('simulate-negative-duration', ['simulate', 'hip_walk_loop', '--duration', '-5',
                                     '--output', '{d}/s2'], 'duration must be'),
+    ('simulate-huge-duration', ['simulate', 'hip_walk_loop', '--duration', '1e9',
+                                '--output', '{d}/s5'], 'duration must be at most 21600 s'),
     ('replay-empty-value-params', ['replay', '{bag}', '--output', '{d}/t1', '--params',
                                    '{d}/empty_value.yaml'],
      'gyro.saturation must be a number, not None'),

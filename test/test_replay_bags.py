@@ -503,3 +503,40 @@ def test_the_x_io_recording_publishes_its_measured_gyro_noise():
                    if status.name == 'calib3d: gyro'][0]
     text = {item.key: item.value for item in gyro_status.values}['input_covariance']
     assert text.startswith('unknown (all zeros): the measured noise, 1-sigma 0.00')
+
+
+def test_messages_the_bag_lists_but_cannot_give_are_reported(tmp_path):
+    # A damaged chunk in the middle of an mcap file is skipped by the reader without an
+    # error; the bag's own counts still list its messages. Here the counts are raised.
+    _, items = _stream_items(duration_s=5.0)
+    path = write_mcap(tmp_path / 'bag', items)
+    metadata = path / 'metadata.yaml'
+    text = metadata.read_text()
+    listed = sum(1 for topic, _ in items if topic == '/imu/data_raw')
+    assert f'message_count: {listed}' in text
+    metadata.write_text(text.replace(f'message_count: {listed}',
+                                     f'message_count: {listed + 7}'))
+    result = replay_bag(path, tmp_path / 'out', keep_messages=False)
+    assert not result.complete
+    assert f'read only {listed} of the {listed + 7} on /imu/data_raw' in result.error
+    # The command says so and exits 1; what could be read is in the output bag.
+    assert cli_main(['replay', str(path), '--output', str(tmp_path / 'out2')]) == 1
+    assert next(read_bag(tmp_path / 'out2', topics=['/imu/data_calibrated']), None) is not None
+
+
+def test_a_raw_topic_of_another_type_is_named_not_replayed(tmp_path, capsys):
+    from std_msgs.msg import String
+    _, items = _stream_items(duration_s=3.0)
+    path = tmp_path / 'bag'
+    with BagWriter(path) as writer:
+        for topic, msg in items:
+            stamp = stamp_to_nanoseconds(msg.header.stamp)
+            if topic == '/imu/data_raw':
+                writer.write(topic, String(data='not an Imu'), stamp)
+            else:
+                writer.write(topic, msg, stamp)
+    result = replay_bag(path, None, keep_messages=False)
+    warning = '/imu/data_raw is std_msgs/msg/String, not sensor_msgs/msg/Imu: not replayed'
+    assert result.warnings == [warning] and result.counts['imu_in'] == 0
+    assert cli_main(['replay', str(path), '--output', str(tmp_path / 'out')]) == 0
+    assert f'replay: warning: {warning}' in capsys.readouterr().err

@@ -61,8 +61,10 @@ def run(args):
         print(f'replay: {error}', file=sys.stderr)
         return 1
     print(format_summary(result))
+    for warning in result.warnings:
+        print(f'replay: warning: {warning}', file=sys.stderr)
     if result.error:
-        print(f'replay: stopped early: {result.error}', file=sys.stderr)
+        print(f'replay: incomplete: {result.error}', file=sys.stderr)
         return 1
     return 0
 

@@ -88,6 +88,8 @@ class ReplayResult:
     bag_duration_s: float = 0.0
     wall_time_s: float = 0.0
     error: str = ''
+    # What the replay left out and why, one line each (a raw topic of another type).
+    warnings: list = dataclass_field(default_factory=list)
 
     @property
     def speed_factor(self):
@@ -307,7 +309,8 @@ def _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, varian
     result = ReplayResult(input_bag=str(input_bag),
                           output_bag=str(output_bag) if output_bag else None,
                           variant=variant,
-                          topics={'imu': imu_topic, 'mag': mag_topic})
+                          topics={'imu': imu_topic, 'mag': mag_topic},
+                          warnings=_raw_topics_of_another_type(topics, imu_topic, mag_topic))
     counts = dict.fromkeys(('imu_in', 'mag_in', 'imu_out', 'mag_out', 'odom_out',
                             'diagnostics_out'), 0)
     prefix = {'imu': _namespace(imu_topic, RAW_IMU_SUFFIX),
@@ -420,6 +423,9 @@ def _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, varian
             handlers[topic](data, log_ns)
     except BagError as error:
         result.error = str(error)
+    else:
+        read = {imu_topic: counts['imu_in'], mag_topic: counts['mag_in']}
+        result.error = _unread_messages(input_bag, topics, read)
     finally:
         processor.close()
         if last_ns is not None:
@@ -442,6 +448,32 @@ def _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, varian
                          for sensor, channel in processor.channels.items()}
     result.counts = counts
     return result
+
+
+def _unread_messages(input_bag, topics, read):
+    """
+    Return why fewer messages were read than the bag lists ('' when none are missing).
+
+    A damaged chunk in the middle of an mcap file is skipped by the reader without an
+    error: only the bag's own counts show that messages are missing.
+    """
+    short = [f'{count} of the {topics[topic][1]} on {topic}' for topic, count in read.items()
+             if topic is not None and count < topics[topic][1]]
+    if not short:
+        return ''
+    return (f'{input_bag}: damaged: read only ' + ', '.join(short)
+            + ' that the bag lists; the rest could not be read')
+
+
+def _raw_topics_of_another_type(topics, imu_topic, mag_topic):
+    """Return a line for each raw-looking topic that is not replayed for its type."""
+    lines = []
+    for suffix, msgtype, taken in ((RAW_IMU_SUFFIX, IMU_TYPE, imu_topic),
+                                   (RAW_MAG_SUFFIX, MAG_TYPE, mag_topic)):
+        for topic, (kind, _) in sorted(topics.items()):
+            if topic.endswith(suffix) and kind != msgtype and topic != taken:
+                lines.append(f'{topic} is {kind}, not {msgtype}: not replayed')
+    return lines
 
 
 def _raw_records(path, topics):

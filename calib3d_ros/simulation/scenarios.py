@@ -14,6 +14,8 @@ from calib3d_ros.simulation import sensor_errors as errors
 import numpy as np
 
 IMU_RATE_HZ = 100.0
+# Six hours: a simulated second holds about 70 kB while its bag is written.
+MAX_DURATION_S = 21600.0
 BOARDS = ('inemo', 'bodyguard')
 SEA_LEVEL_PRESSURE_PA = 101325.0
 PRESSURE_PA_PER_M = 12.0  # near sea level
@@ -220,6 +222,10 @@ def _motion(name, spec, rng, duration_s, leg_length, gesture=None, standing_sway
 def _time_axis(duration_s):
     if not np.isfinite(duration_s) or duration_s < 1.0:
         raise ScenarioError(f'duration must be at least 1 s, not {duration_s}')
+    if duration_s > MAX_DURATION_S:
+        # (30 simulated minutes peaked at 280 MB.)
+        raise ScenarioError(f'duration must be at most {MAX_DURATION_S:g} s (6 h), not '
+                            f'{duration_s:g}; simulate a longer run as several bags')
     return np.arange(int(round(duration_s * IMU_RATE_HZ))) / IMU_RATE_HZ
 
 
