@@ -8,6 +8,8 @@ import math
 from pathlib import Path
 
 from calib3d_ros.__main__ import main as cli_main
+from calib3d_ros.commands.evaluate import evaluate_bag
+from calib3d_ros.navigation.evaluation import EvaluationError
 from calib3d_ros.ros.bag_replay import (
     parse_parameters_file, replay_bag, ReplayError, VARIANTS)
 from calib3d_ros.ros.conversions import stamp_to_nanoseconds
@@ -519,6 +521,8 @@ def test_messages_the_bag_lists_but_cannot_give_are_reported(tmp_path):
     result = replay_bag(path, tmp_path / 'out', keep_messages=False)
     assert not result.complete
     assert f'read only {listed} of the {listed + 7} on /imu/data_raw' in result.error
+    with pytest.raises(EvaluationError, match='damaged: read only .* no position error'):
+        evaluate_bag(path, closed_loop=True, jobs=1)
     # The command says so and exits 1; what could be read is in the output bag.
     assert cli_main(['replay', str(path), '--output', str(tmp_path / 'out2')]) == 1
     assert next(read_bag(tmp_path / 'out2', topics=['/imu/data_calibrated']), None) is not None
@@ -540,3 +544,13 @@ def test_a_raw_topic_of_another_type_is_named_not_replayed(tmp_path, capsys):
     assert result.warnings == [warning] and result.counts['imu_in'] == 0
     assert cli_main(['replay', str(path), '--output', str(tmp_path / 'out')]) == 0
     assert f'replay: warning: {warning}' in capsys.readouterr().err
+
+
+def test_a_bag_without_messages_says_so(tmp_path):
+    path = tmp_path / 'empty'
+    writer = Ros2Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
+    writer.open()
+    writer.add_connection('/imu/data_raw', 'sensor_msgs/msg/Imu', typestore=TYPESTORE)
+    writer.close()
+    result = replay_bag(path, None, keep_messages=False)
+    assert result.complete and result.warnings == ['no messages on /imu/data_raw']

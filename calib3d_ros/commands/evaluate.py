@@ -162,6 +162,10 @@ def evaluate_bag(bag_path, mode='pdr', plots_dir=None, one_off_duration_s=60.0,
         # adapting.
         session = replay_bag(bag_path, params=calibration_params, variant='one-off',
                              one_off_duration_s=one_off_duration_s, keep_messages=False)
+        if session.error:
+            # Dead reckoning across missing messages is no measure of the calibration.
+            raise EvaluationError(f'{session.error}: no position error of a walk with '
+                                  'messages missing')
         prior = {sensor: estimate for sensor, estimate in session.estimates.items()
                  if estimate.accepted and estimate.model != 'identity'}
         for variant, run in (('one-off', {'variant': 'one-off', 'one_off_duration_s': 0.0,

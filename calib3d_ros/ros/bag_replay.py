@@ -426,6 +426,8 @@ def _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, varian
     else:
         read = {imu_topic: counts['imu_in'], mag_topic: counts['mag_in']}
         result.error = _unread_messages(input_bag, topics, read)
+        if not any(read.values()):
+            result.warnings.append('no messages on ' + ' or '.join(t for t in read if t))
     finally:
         processor.close()
         if last_ns is not None:
