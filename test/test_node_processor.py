@@ -354,6 +354,39 @@ def test_bad_mag_input_is_skipped(field, reason):
     assert processor.channels['mag'].skipped[reason] == 1
 
 
+def test_a_glitched_first_reading_or_a_reset_keeps_the_uncalibrated_variance(tmp_path):
+    # The scale of an uncalibrated magnetometer's variance came from its first reading: a
+    # one-count reading at power-up made it 60,000x too small for the whole session, reset
+    # or not. A 3D reading now stands for at least the weakest earth field.
+    field = np.array([20e-6, -5e-6, -40e-6])
+    processor = make_processor()
+    processor.on_mag(mag_message(0.9, [1.5e-7, 0.0, 0.0]))
+    glitched = processor.on_mag(mag_message(1.0, field)).magnetic_field_covariance
+    assert np.asarray(glitched)[0] >= 22e-6 ** 2
+    processor.reset()
+    cov = np.asarray(processor.on_mag(mag_message(2.0, field)).magnetic_field_covariance)
+    assert np.allclose(np.diag(cov.reshape(3, 3)), 1e-14 + field @ field)
+
+
+def test_a_warning_about_a_loaded_calibration_clears_once_it_is_relearnt(tmp_path):
+    # A file's 3D magnetometer fit on a 2D compass is dropped with a warning; once the
+    # compass has its own fit (or after a reset) the warning is old news.
+    save_calibration(tmp_path / 'calibration.yaml', {'mag': default_truth().mag})
+    processor = make_processor(tmp_path)
+    stream = make_stream(default_truth(planar=True), duration_s=20.0, seed=6, planar=True)
+    processor.on_mag(mag_message(0.5, stream.mag_raw[0]))
+    assert 'does not fit the planar input' in processor.channels['mag'].warning
+    feed(processor, stream)
+    assert processor.estimates()['mag'].planar
+    end = stream.imu_t[-1]
+    status = statuses(processor, end, {'imu': end, 'mag': end})['calib3d: mag']
+    assert 'does not fit' not in status.message
+    processor = make_processor(tmp_path)
+    processor.on_mag(mag_message(0.5, stream.mag_raw[0]))
+    processor.reset()
+    assert processor.channels['mag'].warning == ''
+
+
 def test_planar_compass_keeps_nan_z_and_finite_xy():
     truth = default_truth(planar=True)
     stream = make_stream(truth, duration_s=20.0, seed=6, planar=True)
@@ -517,6 +550,18 @@ def test_reconfigure_keeps_the_calibration_and_refuses_bad_values():
         processor.reconfigure({'mag': {'window_size': 1}, 'stale_timeout_s': 9.0})
     assert processor.stale_timeout_s == 5.0
     assert processor.channels['mag'].config.window_size == 500
+
+
+def test_a_partial_reconfigure_keeps_the_sensors_other_settings():
+    # Built from the partial block alone, the other settings went back to their defaults:
+    # a disabled accelerometer came back on, the magnetometer lost its known field.
+    processor = make_processor(mag={'known_field': 5e-5, 'saturation': 4.9e-3},
+                               accel={'enabled': False})
+    processor.reconfigure({'mag': {'window_size': 400}, 'accel': {'window_size': 400}})
+    mag, accel = processor.channels['mag'], processor.channels['accel']
+    assert (mag.config.window_size, mag.config.known_field) == (400, 5e-5)
+    assert mag.settings.saturation == 4.9e-3
+    assert accel.config.window_size == 400 and not accel.settings.enabled
 
 
 def test_gap_in_stamps_is_accepted():

@@ -78,6 +78,10 @@ SKIP_REASONS = ('nonfinite', 'zero', 'absurd', 'stamp_backwards', 'stamp_repeate
 # (hard iron of a board is often as large as the earth field): its output covariance says
 # so, in multiples of the field, and a heading filter downstream knows not to use it.
 UNCALIBRATED_MAG_OFFSET_STDDEV_FIELDS = 1.0
+# The weakest geomagnetic field at the surface (about 22 uT, South Atlantic), in tesla: the
+# least field an uncalibrated 3D magnetometer's reading can stand for, whatever a first
+# reading glitched to (a one-count reading at power-up made its variance 60,000x too small).
+WEAKEST_EARTH_FIELD_T = 22e-6
 _PROCESSOR_KEYS = ('enabled', 'saturation')
 _DISPLAY_SAMPLES = 300
 _DISPLAY_DECIMATION = {'accel': 5, 'gyro': 5, 'mag': 1}
@@ -446,9 +450,16 @@ class _SensorChannel:
         dim = 2 if math.isnan(float(values[2])) else 3
         if self._field_scale is None:
             known = float(self.config.known_field)
-            self._field_scale = known if known > 0.0 else float(np.linalg.norm(values[:dim]))
+            # (A 2D compass sees the horizontal part only, which near a pole is a few uT.)
+            self._field_scale = known if known > 0.0 else max(
+                float(np.linalg.norm(values[:dim])), WEAKEST_EARTH_FIELD_T if dim == 3 else 0.0)
         variance = (UNCALIBRATED_MAG_OFFSET_STDDEV_FIELDS * self._field_scale) ** 2
         cov[np.arange(dim), np.arange(dim)] += variance
+
+    def forget_field_scale(self):
+        """Take the uncalibrated field's scale afresh (after a reset or a new known_field)."""
+        self._field_scale = None
+        self._cov_estimate = None
 
     def cov_sum(self, cov, key=None):
         """Return the sum of an input covariance, cached while it repeats (finite check)."""
@@ -919,6 +930,8 @@ class CalibrationProcessor:
         if estimate.accepted and estimate.model != 'identity':
             channel.last_accept_t = t
             self._save_pending = True
+            # A loaded calibration refused or dropped: learnt afresh now, nothing to warn of.
+            channel.warning = ''
 
     def drain_guarded(self):
         """Learn from every queued sample; an estimator bug is counted, never raised."""
@@ -1131,10 +1144,15 @@ class CalibrationProcessor:
         _refuse_unknown_keys(params)
         stale_timeout_s = float(params.get('stale_timeout_s', self.stale_timeout_s))
         save_min_interval_s = float(params.get('save_min_interval_s', self.save_min_interval_s))
-        rebuilt = validate_parameters(dict(params, stale_timeout_s=stale_timeout_s,
-                                           save_min_interval_s=save_min_interval_s),
-                                      self._api)
-        self._learner_params = merged_parameters(self._learner_params, params)
+        # A partial sensor block changes what it names; the sensor's other settings stay as
+        # they are (built from the block alone, they went back to their defaults).
+        merged = merged_parameters(self._learner_params, params)
+        rebuilt = validate_parameters(
+            {sensor: merged.get(sensor) for sensor in SENSORS if sensor in params}
+            | {'stale_timeout_s': stale_timeout_s, 'save_min_interval_s': save_min_interval_s,
+               'learner_priority': merged.get('learner_priority', DEFAULT_LEARNER_PRIORITY)},
+            self._api)
+        self._learner_params = merged
         self._tell_learner('reconfigure', params)
         self.stale_timeout_s = stale_timeout_s
         self.save_min_interval_s = save_min_interval_s
@@ -1148,6 +1166,7 @@ class CalibrationProcessor:
             self._drain()
             kept = channel.applied if channel.applied.model != 'identity' else None
             channel.settings, channel.config = settings, config
+            channel.forget_field_scale()
             channel.calibrator = self._new_calibrator(sensor, config, kept)
             if self._frozen:
                 channel.calibrator.freeze(True)
@@ -1164,6 +1183,8 @@ class CalibrationProcessor:
                 channel.calibrator.freeze(True)
             channel.last_accept_t = None
             channel.status = None
+            channel.warning = ''
+            channel.forget_field_scale()
             # The learner's figures of before the reset would show until its next status.
             channel.learner_counts = None
             channel.display.clear()
@@ -1411,6 +1432,7 @@ class CalibrationProcessor:
         return estimates
 
     def _load_into(self, channel, estimate):
+        channel.warning = ''
         try:
             channel.calibrator.load(estimate)
         except ValueError as error:
