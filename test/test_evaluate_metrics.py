@@ -75,6 +75,10 @@ def test_closed_loop_error_and_path_length():
     loop[-1] += [0.2, 0.0, 0.1]
     assert closed_loop_error(loop, horizontal=True).final_error_m == pytest.approx(0.2)
     assert closed_loop_error(loop).final_error_m == pytest.approx(math.hypot(0.2, 0.1))
+    # The rows before an estimator is ready are NaN (run_dead_reckoning): left out, as
+    # evaluate_trajectory leaves them out.
+    waiting = np.vstack([np.full((5, 3), np.nan), loop])
+    assert closed_loop_error(waiting).final_error_m == pytest.approx(math.hypot(0.2, 0.1))
 
 
 def test_error_against_distance_is_monotonic_in_distance():

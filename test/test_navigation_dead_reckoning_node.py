@@ -34,7 +34,8 @@ def test_processor_outputs_enu_odometry_and_skips_bad_input():
             # Board level with its x axis to the north: north is body +x.
             processor.on_mag(mag_message(t, field=(18.66e-6, 0.0, -45.79e-6)))
         outputs.append(processor.on_imu(imu_message(t)))
-    assert processor.on_imu(imu_message(10.5)) is None
+    # Back by less than a second: skipped (further back is a new time base, see below).
+    assert processor.on_imu(imu_message(12.5)) is None
     assert processor.on_imu(imu_message(13.1, accel=(math.nan, 0.0, 9.8))) is None
     assert processor.counts['imu_skipped_time'] == 1
     assert processor.counts['imu_skipped_bad_value'] == 1
@@ -67,7 +68,7 @@ def test_processor_status_says_stale_initialising_and_skipped_input():
         if k % 3 == 0:
             processor.on_mag(mag_message(1.0 + 0.01 * k))
         processor.on_imu(imu_message(1.0 + 0.01 * k))
-    processor.on_imu(imu_message(2.0))                                  # time went back
+    processor.on_imu(imu_message(3.5))                      # time went back, by 0.49 s
     processor.on_imu(imu_message(5.0, accel=(math.nan, 0.0, 9.8)))
     level, message, values = processor.diagnostic_status(0.1)
     assert level == DiagnosticStatus.WARN and message.startswith('tracking: 0 steps')
@@ -291,3 +292,55 @@ def test_an_unknown_parameter_is_named_in_a_warning(rclpy_context):
             "mean 'step_length'?"]
     finally:
         node.destroy_node()
+
+
+def test_stamps_that_go_back_start_the_walk_again():
+    # A bag played again or a simulator's clock reset: skipped until the clock passed the
+    # old stamp, nothing came out again. As in the calibration node, more than a second
+    # back is a new time base: the dead reckoning restarts at the origin and says so.
+    processor = DeadReckoningProcessor()
+    for k in range(300):
+        if k % 3 == 0:
+            processor.on_mag(mag_message(100.0 + k * 0.01))
+        processor.on_imu(imu_message(100.0 + k * 0.01))
+    processor.diagnostic_status(0.01)
+    outputs = []
+    for k in range(300):
+        if k % 3 == 0:
+            processor.on_mag(mag_message(10.0 + k * 0.01))
+        outputs.append(processor.on_imu(imu_message(10.0 + k * 0.01)))
+    assert sum(o is not None for o in outputs) >= 290
+    assert processor.counts['imu_time_restarts'] == 1
+    assert processor.counts['imu_skipped_time'] == 0
+    level, message, values = processor.diagnostic_status(0.01)
+    assert level == DiagnosticStatus.WARN and 'restarted at the origin' in message
+    assert dict(values)['imu_time_restarts'] == '1'
+
+
+@pytest.mark.parametrize('mode', ['pdr', 'zupt'])
+def test_a_gyro_covariance_not_provided_gives_no_negative_variance(mode):
+    # REP-145: -1 first means not provided; it went into the twist covariance as a variance.
+    processor = DeadReckoningProcessor({'mode': mode})
+    not_provided = np.diag([-1.0, 0.0, 0.0])
+    header = Header(frame_id='imu_link')
+    last = None
+    for k in range(400):
+        t = 1.0 + k / 200.0
+        if k % 3 == 0:
+            processor.on_mag(mag_message(t, field=(18.66e-6, 0.0, -45.79e-6)))
+        header.stamp = seconds_to_stamp(t)
+        out = processor.on_imu(make_imu(header, GRAVITY, np.zeros(3), np.zeros((3, 3)),
+                                        not_provided))
+        last = out or last
+    assert last is not None and min(last.twist.covariance) >= 0.0
+
+
+def test_zupt_mode_says_it_takes_no_heading_from_a_2d_compass():
+    processor = DeadReckoningProcessor({'mode': 'zupt'})
+    for k in range(400):
+        t = 1.0 + k / 200.0
+        if k % 3 == 0:
+            processor.on_mag(mag_message(t, field=(18.66e-6, 0.0, math.nan)))
+        processor.on_imu(imu_message(t))
+    level, message, _ = processor.diagnostic_status(0.01)
+    assert 'a 2D compass gives none in zupt mode' in message

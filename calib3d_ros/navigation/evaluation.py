@@ -157,8 +157,10 @@ def closed_loop_error(positions, horizontal=False):
     travelled is the estimate's own path length (horizontal). ATE and heading are unknown.
     """
     positions = _as_positions(positions)
+    # (run_dead_reckoning gives NaN rows until its estimator is ready.)
+    positions = positions[np.all(np.isfinite(positions), axis=1)]
     if positions.shape[0] < 2:
-        raise EvaluationError('a closed loop needs at least two positions')
+        raise EvaluationError('a closed loop needs at least two finite positions')
     gap = positions[-1] - positions[0]
     if horizontal:
         gap = gap[:2]

@@ -308,9 +308,11 @@ class ZuptIns:
 
     def update_mag(self, t, field, covariance=None):
         """
-        Use a magnetometer reading (any unit; z may be NaN) for the heading, once.
+        Use a 3D magnetometer reading (any unit) for the heading, once.
 
-        A reading too uncertain for a heading (``covariance``, see orientation_filter) is not used.
+        A reading too uncertain for a heading (``covariance``, see orientation_filter) is not used,
+        nor is a 2D compass's (z NaN): at stance the foot's tilt of a few degrees would turn
+        its heading by ten or more.
         """
         field = np.asarray(field, dtype=float).reshape(3)
         if self._heading_from_mag or not np.all(np.isfinite(field)):

@@ -44,6 +44,9 @@ DIAGNOSTIC_NAME = 'calib3d: dead reckoning'
 # sample or a stamp that jitters by a period costs the integration next to nothing.
 GAP_WARN_S = 0.1
 _INPUT_SKIPS = ('imu_skipped_bad_value', 'imu_skipped_time', 'mag_skipped')
+# IMU stamps that go back by more than this are a new time base (a bag played again, a
+# simulator's clock reset), as the calibration node takes them: the walk starts again.
+TIME_JUMP_BACK_S = 1.0
 
 
 class OdometryOutput(NamedTuple):
@@ -100,8 +103,9 @@ class DeadReckoningProcessor:
         self._last_path_position = None
         self._last_stamp = None
         self.counts = dict.fromkeys(('imu_in', 'odom_out', 'imu_skipped_bad_value',
-                                     'imu_skipped_time', 'imu_gaps', 'mag_in',
-                                     'mag_skipped'), 0)
+                                     'imu_skipped_time', 'imu_gaps', 'imu_time_restarts',
+                                     'mag_in', 'mag_skipped'), 0)
+        self._planar_mag_seen = False
         self._counts_reported = dict(self.counts)
         # Every IMU sample is integrated, so a hole in the stream (lost messages, a jumping
         # stamp) is a hole in the attitude and maybe a missed step: the status says so.
@@ -156,8 +160,12 @@ class DeadReckoningProcessor:
             self.counts['imu_skipped_bad_value'] += 1
             return None
         if self._last_stamp is not None and t <= self._last_stamp:
-            self.counts['imu_skipped_time'] += 1
-            return None
+            if self._last_stamp - t <= TIME_JUMP_BACK_S:
+                self.counts['imu_skipped_time'] += 1
+                return None
+            # Skipped until the clock passed the old stamp, nothing would come out again.
+            self.reset()
+            self.counts['imu_time_restarts'] += 1
         if not self.dead_reckoning.update_imu(t, accel, gyro):
             self.counts['imu_skipped_bad_value'] += 1
             return None
@@ -199,6 +207,7 @@ class DeadReckoningProcessor:
         if not np.isfinite(field[2]) and not math.isnan(field[2]):
             self.counts['mag_skipped'] += 1
             return False
+        self._planar_mag_seen = self._planar_mag_seen or math.isnan(field[2])
         if not np.all(np.isfinite(covariance)):
             self.counts['mag_skipped'] += 1
             return False
@@ -277,6 +286,10 @@ class DeadReckoningProcessor:
             if untrusted:
                 message = (f'heading relative to the start: magnetometer not calibrated yet '
                            f'({untrusted} readings left out)')
+            elif not pdr and self._planar_mag_seen:
+                # On a foot the stance tilt of a few degrees would turn a 2D compass's
+                # heading by ten or more (its z is unknown): the foot's INS does without.
+                message = 'heading relative to the start: a 2D compass gives none in zupt mode'
             else:
                 message = 'heading relative to the start: no trusted magnetometer reading'
             message += '; the track turns into ENU when one comes'
@@ -290,6 +303,12 @@ class DeadReckoningProcessor:
             level = max(level, DiagnosticStatus.WARN)
             message += '; skipped bad input: ' + ', '.join(
                 f'{count} {key.replace("_", " ")}' for key, count in sorted(skipped_now.items()))
+        restarts_now = (self.counts['imu_time_restarts']
+                        - self._counts_reported['imu_time_restarts'])
+        if restarts_now and level != DiagnosticStatus.STALE:
+            level = max(level, DiagnosticStatus.WARN)
+            message += ('; restarted at the origin: the IMU stamps went back by more than '
+                        f'{TIME_JUMP_BACK_S:g} s (a new time base)')
         gaps_now = self.counts['imu_gaps'] - self._counts_reported['imu_gaps']
         if self._longest_gap_since_status_s >= GAP_WARN_S and level != DiagnosticStatus.STALE:
             level = max(level, DiagnosticStatus.WARN)
@@ -361,7 +380,8 @@ class DeadReckoningProcessor:
             twist_cov[:3, :3] = matrix.T @ world_cov @ matrix
         else:
             twist_cov[:3, :3] = _PDR_VELOCITY_COVARIANCE
-        if math.isfinite(float(gyro_cov.sum())):
+        # (-1 first: not provided, REP-145; no variance is negative.)
+        if math.isfinite(float(gyro_cov.sum())) and np.all(np.diag(gyro_cov) >= 0.0):
             twist_cov[3:, 3:] = gyro_cov
         if not math.isfinite(float(twist_cov.sum())):
             twist_cov[~np.isfinite(twist_cov)] = 0.0
