@@ -62,13 +62,7 @@ def broken(tmp_path_factory):
     (root / 'typo_dead_reckoning_key.yaml').write_text(
         '/**:\n  ros__parameters:\n    filter:\n      gyro_nois: 0.003\n')
     (root / 'binary.yaml').write_bytes(b'\xff\xfe\x00\x81 not text')
-    # Values of the wrong type (YAML decides the type; a running node's declared
-    # parameters would refuse them): each named in the reason.
-    for name, line in (('empty_value', 'gyro:\n      saturation:'),
-                       ('list_value', 'accel:\n      saturation: [1, 2]'),
-                       ('quoted_bool', 'accel:\n      enabled: "false"'),
-                       ('text_count', 'mag:\n      window_size: big'),
-                       ('null_timeout', 'stale_timeout_s: null')):
+    for name, (line, _) in WRONG_TYPE_PARAMS.items():
         (root / f'{name}.yaml').write_text(f'/**:\n  ros__parameters:\n    {line}\n')
     empty_recording = root / 'recordings' / 'xio_fusion_sensor_data'
     empty_recording.mkdir(parents=True)
@@ -76,6 +70,18 @@ def broken(tmp_path_factory):
     return root
 
 
+# Parameter values of the wrong type (YAML decides the type; a running node's declared
+# parameters would refuse them): each named in the reason.
+WRONG_TYPE_PARAMS = {
+    'empty_value': ('gyro:\n      saturation:', 'gyro.saturation must be a number, not None'),
+    'list_value': ('accel:\n      saturation: [1, 2]',
+                   'accel.saturation must be a number, not [1, 2]'),
+    'quoted_bool': ('accel:\n      enabled: "false"',
+                    "accel.enabled must be true or false, not 'false'"),
+    'text_count': ('mag:\n      window_size: big',
+                   "mag.window_size must be a whole number, not 'big'"),
+    'null_timeout': ('stale_timeout_s: null', 'stale_timeout_s must be a number, not None'),
+}
 FIT = ['fit', '--sensor', 'mag']
 CASES = [
     # (case id, argv with {d} for the broken folder and {bag} for a good bag, reason part)
@@ -138,21 +144,6 @@ CASES = [
                                     '--output', '{d}/s2'], 'duration must be'),
     ('simulate-huge-duration', ['simulate', 'hip_walk_loop', '--duration', '1e9',
                                 '--output', '{d}/s5'], 'duration must be at most 21600 s'),
-    ('replay-empty-value-params', ['replay', '{bag}', '--output', '{d}/t1', '--params',
-                                   '{d}/empty_value.yaml'],
-     'gyro.saturation must be a number, not None'),
-    ('replay-list-value-params', ['replay', '{bag}', '--output', '{d}/t2', '--params',
-                                  '{d}/list_value.yaml'],
-     'accel.saturation must be a number, not [1, 2]'),
-    ('replay-quoted-bool-params', ['replay', '{bag}', '--output', '{d}/t3', '--params',
-                                   '{d}/quoted_bool.yaml'],
-     "accel.enabled must be true or false, not 'false'"),
-    ('replay-text-count-params', ['replay', '{bag}', '--output', '{d}/t4', '--params',
-                                  '{d}/text_count.yaml'],
-     "mag.window_size must be a whole number, not 'big'"),
-    ('replay-null-timeout-params', ['replay', '{bag}', '--output', '{d}/t5', '--params',
-                                    '{d}/null_timeout.yaml'],
-     'stale_timeout_s must be a number, not None'),
     ('evaluate-unwritable-json', ['evaluate', '{bag}', '--json', '{d}/absent/report.json'],
      'no such directory'),
     ('simulate-unwritable-output', ['simulate', 'hip_walk_loop', '--duration', '2',
@@ -161,6 +152,9 @@ CASES = [
                                   '--data-dir', '{d}/recordings', '--output', '{d}/s3'],
      '0 rows of time, gyro, accel and mag'),
 ]
+CASES += [(f'replay-{name}-params', ['replay', '{bag}', '--output', f'{{d}}/{name}_out',
+                                     '--params', f'{{d}}/{name}.yaml'], reason)
+          for name, (_, reason) in WRONG_TYPE_PARAMS.items()]
 # Usage errors: exit 2, like a misspelt option. A misspelt parameter silently ignored would
 # leave its default in force; the reason names the key and the nearest valid name.
 EXIT_2_CASES = [
