@@ -562,6 +562,8 @@ def test_a_partial_reconfigure_keeps_the_sensors_other_settings():
     assert (mag.config.window_size, mag.config.known_field) == (400, 5e-5)
     assert mag.settings.saturation == 4.9e-3
     assert accel.config.window_size == 400 and not accel.settings.enabled
+    with pytest.raises(ProcessorConfigError, match='stale_timeout_s must be a number'):
+        processor.reconfigure({'stale_timeout_s': None})
 
 
 def test_gap_in_stamps_is_accepted():

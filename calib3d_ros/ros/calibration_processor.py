@@ -1142,8 +1142,10 @@ class CalibrationProcessor:
         nothing when any value is unusable.
         """
         _refuse_unknown_keys(params)
-        stale_timeout_s = float(params.get('stale_timeout_s', self.stale_timeout_s))
-        save_min_interval_s = float(params.get('save_min_interval_s', self.save_min_interval_s))
+        stale_timeout_s = _typed('stale_timeout_s',
+                                 params.get('stale_timeout_s', self.stale_timeout_s), 0.0)
+        save_min_interval_s = _typed('save_min_interval_s', params.get(
+            'save_min_interval_s', self.save_min_interval_s), 0.0)
         # A partial sensor block changes what it names; the sensor's other settings stay as
         # they are (built from the block alone, they went back to their defaults).
         merged = merged_parameters(self._learner_params, params)
