@@ -803,17 +803,12 @@ class _Model:
         centre, matrix, radius = self.unpack(parameters)
         # Few fresh arrays, the rest in place: a fit usually starts on caches another
         # program left cold, where every new array costs its memory traffic.
-        offsets = columns - centre[:, None]
-        directions = matrix @ offsets
-        norms = _column_norms(directions)
-        directions *= 1.0 / np.maximum(norms, 1e-300)
+        offsets, directions, norms = _offsets_and_directions(columns, centre, matrix)
         jacobian = np.empty((self.size, columns.shape[1]))
         normals = jacobian[:dim]
         np.matmul(matrix, directions, out=normals)
         inverse_gain = 1.0 / _column_norms(normals)
-        residual = norms
-        residual -= radius
-        residual *= inverse_gain
+        residual = _normal_distance(norms, radius, inverse_gain)
         normals *= -inverse_gain
         row = dim
         if self.fixed_radius is None:
@@ -845,14 +840,9 @@ class _Model:
             evaluation = self._leaky_residual_and_jacobian(columns, parameters)
             return evaluation[0], evaluation
         centre, matrix, radius = self.unpack(parameters)
-        directions = matrix @ (columns - centre[:, None])
-        norms = _column_norms(directions)
-        directions *= 1.0 / np.maximum(norms, 1e-300)
+        _, directions, norms = _offsets_and_directions(columns, centre, matrix)
         inverse_gain = 1.0 / _column_norms(matrix @ directions)
-        residual = norms
-        residual -= radius
-        residual *= inverse_gain
-        return residual, None
+        return _normal_distance(norms, radius, inverse_gain), None
 
     def _leaky_residual_and_jacobian(self, columns, parameters):
         """
@@ -1109,6 +1099,22 @@ def _orthogonal_residual(columns, centre, unit_matrix):
     directions = transformed / np.maximum(norms, 1e-300)
     gains = _column_norms(unit_matrix.T @ directions)
     return (norms - 1.0) / gains
+
+
+def _offsets_and_directions(columns, centre, matrix):
+    """Return ``e = x - c``, the unit directions of ``M e`` and ``|M e|`` (dim, N) / (N,)."""
+    offsets = columns - centre[:, None]
+    directions = matrix @ offsets
+    norms = _column_norms(directions)
+    directions *= 1.0 / np.maximum(norms, 1e-300)
+    return offsets, directions, norms
+
+
+def _normal_distance(norms, radius, inverse_gain):
+    """Return ``(|M e| - R) / |M u|`` in place of ``norms`` (see residual_and_jacobian)."""
+    norms -= radius
+    norms *= inverse_gain
+    return norms
 
 
 def _column_norms(columns):
