@@ -45,7 +45,7 @@ def add_arguments(parser):
     parser.add_argument('--gesture', action=argparse.BooleanOptionalAction, default=None,
                         help='start the walk with the calibration gesture (default: as the '
                              'scenario does; the hip walks do); --no-gesture walks off at once')
-    parser.add_argument('--odom-every', type=int, default=1,
+    parser.add_argument('--odom-every', type=count_at_least(1), default=1,
                         help='ground truth on every N-th IMU sample (default 1)')
     parser.add_argument('--all-bags', action='store_true',
                         help='regenerate the committed bags into --output-dir')
@@ -73,8 +73,6 @@ def run(args):
         return _convert(args.from_recording, Path(args.output), args.data_dir)
     if not args.scenario or not args.output:
         return _fail('give a SCENARIO and --output BAG (or --all-bags / --list)')
-    if args.odom_every < 1:
-        return _fail('--odom-every must be at least 1')
     try:
         recording = simulate_scenario(args.scenario, args.seed, board=args.board,
                                       duration_s=args.duration, gesture=args.gesture)

@@ -8,6 +8,11 @@ from collections import deque
 from dataclasses import dataclass
 import statistics
 
+# A stamp more than this far behind the last one is a new time base (a driver restart, a
+# bag played again, a simulator's clock reset), not a message out of order: the calibration
+# node restarts its windows (keeping its calibration), the dead reckoning its walk.
+TIME_JUMP_BACK_S = 1.0
+
 
 @dataclass
 class SequenceCounter:

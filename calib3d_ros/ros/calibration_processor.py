@@ -35,6 +35,7 @@ from calib3d_ros.estimation.noise_floor import (
     IMU_BLOCK_SIZE, MAG_BLOCK_SIZE, WhiteNoiseFloor)
 from calib3d_ros.estimation.tilt_tracking import TiltTracker
 from calib3d_ros.estimation.turn_axis_leveling import TurnAxisLeveler
+from calib3d_ros.protocols.sequence_counter import TIME_JUMP_BACK_S
 from calib3d_ros.ros.conversions import (
     covariance_to_matrix, diagnostic_status_messages, make_imu, make_magnetic_field,
     stamp_to_seconds, vector3_to_array)
@@ -54,9 +55,6 @@ LEVELS = {'OK': DiagnosticStatus.OK, 'WARN': DiagnosticStatus.WARN,
 DEFAULT_SATURATION = {'accel': 156.9, 'gyro': 34.9, 'mag': 1.3e-3}
 # Beyond this multiple of the saturation a value cannot come from the sensor at all.
 ABSURD_FACTOR = 2.0
-# A stamp more than this far behind the last one is a new time base (driver restart, bag
-# loop, sim clock reset): windows restart, the accepted calibration stays.
-TIME_JUMP_BACK_S = 1.0
 # The gyro calibrator may use a magnetometer reading this old as the rotating reference.
 MAG_REFERENCE_MAX_AGE_S = 0.2
 # Samples waiting for the background learner: a few seconds of a 1 kHz IMU + 100 Hz mag.

@@ -14,7 +14,7 @@ from calib3d_ros.navigation.dead_reckoning import (
     DeadReckoning, DeadReckoningConfig, DeadReckoningError, PARAMETERS)
 from calib3d_ros.navigation.orientation_filter import (
     quaternion_multiply, rotation_vector_to_quaternion)
-from calib3d_ros.protocols.sequence_counter import StampGapCounter
+from calib3d_ros.protocols.sequence_counter import StampGapCounter, TIME_JUMP_BACK_S
 from calib3d_ros.ros.cdr_messages import (
     imu_arrays_cdr, magnetic_field_arrays_cdr, odometry_cdr)
 from calib3d_ros.ros.conversions import (
@@ -44,9 +44,6 @@ DIAGNOSTIC_NAME = 'calib3d: dead reckoning'
 # sample or a stamp that jitters by a period costs the integration next to nothing.
 GAP_WARN_S = 0.1
 _INPUT_SKIPS = ('imu_skipped_bad_value', 'imu_skipped_time', 'mag_skipped')
-# IMU stamps that go back by more than this are a new time base (a bag played again, a
-# simulator's clock reset), as the calibration node takes them: the walk starts again.
-TIME_JUMP_BACK_S = 1.0
 
 
 class OdometryOutput(NamedTuple):
