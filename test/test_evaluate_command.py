@@ -75,6 +75,25 @@ def test_command_line_closed_loop_and_errors(tiny_walk_bag, tmp_path, capsys):
     assert 'evaluate:' in capsys.readouterr().err
 
 
+def test_what_the_replay_found_odd_in_the_bag_is_reported(tiny_walk_bag, tmp_path, capsys):
+    # A recording whose magnetometer went out as a String: the walk still evaluates (its
+    # heading relative to the start), and the report says why there is no compass.
+    from calib3d_ros.storage.bags import BagWriter, read_bag
+    from std_msgs.msg import String
+    path, _ = tiny_walk_bag
+    odd = tmp_path / 'mag_as_string'
+    with BagWriter(odd) as writer:
+        for item in read_bag(path):
+            msg = String(data='12 34 56') if item.topic == '/imu/mag' else item.msg
+            writer.write(item.topic, msg, item.log_time_ns)
+    out = tmp_path / 'report.json'
+    assert main(['evaluate', str(odd), '--json', str(out)]) == 0
+    expected = '/imu/mag is std_msgs/msg/String, not sensor_msgs/msg/MagneticField'
+    assert f'evaluate: warning: {expected}: not replayed' in capsys.readouterr().err
+    assert json.loads(out.read_text())['warnings'] == [f'{expected}: not replayed']
+    assert evaluate_bag(path, jobs=1).warnings == []
+
+
 def test_true_calibration_row_is_the_floor(short_walk_bag):
     path, _ = short_walk_bag
     report = evaluate_bag(path, one_off_duration_s=21.0, with_truth=True,

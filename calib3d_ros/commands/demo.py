@@ -307,6 +307,7 @@ def _report(args, bag_path, calibration_file, output, live, dead_reckoning_param
                                   dead_reckoning_params=dead_reckoning_params, jobs=None)
             lines += ['```', report.format_table(), '```', '']
             lines += [f'- plot: {path}' for path in report.plots]
+            lines += [f'- warning: {warning}' for warning in report.warnings]
         except (EvaluationError, BagError) as error:
             lines.append(f'(evaluation failed: {error})')
     print('\n'.join(lines))

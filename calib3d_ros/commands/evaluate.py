@@ -70,6 +70,8 @@ class EvaluationReport:
     truth_t: np.ndarray = None
     truth_positions: np.ndarray = None
     plots: list = dataclass_field(default_factory=list)
+    # What the replay found odd in the bag (a raw topic of another type, no messages).
+    warnings: list = dataclass_field(default_factory=list)
 
     def format_table(self):
         """Return the paper-style table as text."""
@@ -99,6 +101,7 @@ class EvaluationReport:
                          for name, v in self.variants.items()},
             'true_calibration': {s: e.to_dict() for s, e in self.true_calibration.items()},
             'plots': [str(p) for p in self.plots],
+            'warnings': list(self.warnings),
         }
 
 
@@ -192,7 +195,8 @@ def evaluate_bag(bag_path, mode='pdr', plots_dir=None, one_off_duration_s=60.0,
     report = EvaluationReport(bag=str(bag_path), mode=mode, closed_loop=closed_loop,
                               variants=variants, true_calibration=true_calibration,
                               truth_t=truth_t if truth_t.size else None,
-                              truth_positions=truth_positions if truth_t.size else None)
+                              truth_positions=truth_positions if truth_t.size else None,
+                              warnings=list(session.warnings))
     if plots_dir is not None:
         report.plots = write_plots(report, plots_dir)
     return report
@@ -471,6 +475,8 @@ def run(args):
         print(f'evaluate: {error}', file=sys.stderr)
         return 1
     print(report.format_table())
+    for warning in report.warnings:
+        print(f'evaluate: warning: {warning}', file=sys.stderr)
     for path in report.plots:
         print(f'plot: {path}')
     if args.json:
