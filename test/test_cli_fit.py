@@ -283,6 +283,8 @@ def test_values_near_the_float_limit_give_one_line(tmp_path, capsys):
                  str(tmp_path / 'huge.yaml')]) == 1
     error = capsys.readouterr().err
     assert error.count('\n') == 1 and 'Warning' not in error
+    # The reason names the magnitude, not the geometry (it said "too few dimensions").
+    assert 'sample values too large to fit' in error
     assert main(['fit', '--sensor', 'accel', str(source), '--method', 'paper', '--field',
                  'nan', '--output', str(tmp_path / 'paper.yaml')]) == 1
     assert '--field must be a finite magnitude > 0' in capsys.readouterr().err

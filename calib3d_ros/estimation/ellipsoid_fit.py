@@ -302,6 +302,10 @@ def _fit_calibration(samples, sensor, model, field, noise_sigma, planar, robust,
     # a contiguous row of N values (an (N, 3) layout makes numpy loop over rows of 3, which
     # costs several times more), and a mean is a product with ones.
     normalised, centre, scale = _normalise_columns(points, column_sums)
+    if not math.isfinite(scale):
+        # Past about 1e154 the squares overflow; no sensor reads that in SI units.
+        return _rejected(sensor, dim, field, count, 'sample values too large to fit (their '
+                         'squares overflow a float: wrong units?)', 'degenerate', extra)
     # No sample lies further than sqrt(N) RMS distances from the centre, so the bound
     # decides without a pass over the samples unless the spread is at rounding level.
     bound = max(abs(value) for value in centre.tolist()) + math.sqrt(count) * scale
