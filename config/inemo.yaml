@@ -10,12 +10,12 @@
       range_g: 2              # LSM303DLH full scale, set at connect: 2, 4 or 8 (wrist 4, foot 8)
       odr_hz: 100             # set at connect: 50 (firmware default), 100, 400 or 1000
     gyro:
-      range_dps: 300.0        # LPR430AL 4x output (300) or 1x output (1200); LY330ALH stays 300
+      range_dps: 300.0        # set at connect: LPR430AL 4x output (300) or 1x (1200); LY330ALH stays 300
       adc_bits: 12            # STM32F103 ADC
       adc_reference_v: 3.3
     mag:
-      gain_code: 1            # LSM303DLH GN: 1 = +-1.3 G (1055 / 950 LSB/G)
-      odr_hz: 30.0            # iNEMO firmware default; the 100 Hz frames repeat it
+      gain_code: 1            # set at connect: LSM303DLH GN 1..7, 1 = +-1.3 G (1055 / 950 LSB/G)
+      odr_hz: 30.0            # set at connect: 0.75, 1.5, 3, 7.5, 15, 30 or 75; the 100 Hz frames repeat it
     temperature:
       period_s: 1.0           # imu/temperature at most once a second (0 = every frame)
     poll_period_s: 0.005

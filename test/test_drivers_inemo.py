@@ -160,6 +160,29 @@ def test_faults_are_survived_and_counted(rclpy_context, recording, tmp_path):
         harness.close()
 
 
+def test_the_chip_settings_reach_the_board_and_a_refusal_is_a_warning(
+        rclpy_context, recording):
+    # Found in review (session 21): the magnetometer's gain only changed the conversion.
+    # Here the board takes GN 4 and quantises at it; it refuses 75 Hz (its recording's
+    # magnetometer ran at 30), and the driver streams on and says so.
+    harness = Harness(rclpy_context, recording, mag__gain_code=4, mag__odr_hz=75.0)
+    try:
+        def warned():
+            return any('refused mag data rate 75 Hz (not executable)' in s.message
+                       for a in harness.received['diagnostics'] for s in a.status)
+        assert harness.spin_until(lambda: len(harness.received['mag']) > 20 and warned())
+        assert harness.board.mag_chip.gain_code == 4
+        rows = harness.board.start_row + np.arange(len(harness.received['imu']))
+        expected = recording.mag[recording.mag_index[rows]]
+        gauss_per_count = 1.0 / 385  # GN 4's z gain, the coarser
+        for message in harness.received['mag']:
+            value = np.array([message.magnetic_field.x, message.magnetic_field.y,
+                              message.magnetic_field.z])
+            assert np.abs(expected - value).max(axis=1).min() < 0.51 * gauss_per_count * 1e-4
+    finally:
+        harness.close()
+
+
 def test_invalid_parameters_are_refused(rclpy_context):
     with pytest.raises(Exception):
         InemoDriverNode(context=rclpy_context, parameter_overrides=[

@@ -69,6 +69,70 @@ def test_parser_resynchronises_after_garbage_and_truncation(chunk):
     assert parser.buffered == 0
 
 
+def samples(frames):
+    return [inemo_v2.decode_data_payload(f.payload, MODE) for f in frames if f.kind == 'data']
+
+
+@pytest.mark.parametrize('chunk', [1, 7, 4096])
+@pytest.mark.parametrize('damage', ['cut by 1', 'cut by 2', 'cut, then noise of its length'])
+def test_a_damaged_frame_whose_counter_continues_is_not_delivered(damage, chunk):
+    # Found in review (session 21): a frame whose counter continued the one before was taken
+    # without a look at what followed, so a cut frame went out with the next frame's first
+    # bytes as its temperature, or with noise as 244 m/s^2 and 107 rad/s.
+    damaged = {'cut by 1': data_frame(2)[:-1], 'cut by 2': data_frame(2)[:-2],
+               'cut, then noise of its length': data_frame(2)[:9] + bytes(range(0x61, 0x73))}
+    stream = data_frame(1) + damaged[damage] + data_frame(3) + data_frame(4)
+    frames = feed_in_chunks(inemo_v2.StreamParser(mode=MODE), stream, chunk)
+    assert [s.counter for s in samples(frames)] == [1, 3, 4]
+    assert all(s.temperature == 6400 and s.accel == (1, -2, 1000) for s in samples(frames))
+
+
+def test_counts_no_chip_gives_mark_a_misframed_frame():
+    parser = inemo_v2.StreamParser(mode=MODE)
+    wild = inemo_v2.encode_data_frame(MODE, 2, accel=(1, -2, 24930), gyro=(4, 5, -6),
+                                      mag=(7, -8, 9), pressure=16212, temperature=6400)
+    overflow = inemo_v2.encode_data_frame(MODE, 3, accel=(1, -2, 1000), gyro=(4, 5, -6),
+                                          mag=(-4096, -8, 9), pressure=16212, temperature=6400)
+    frames = parser.feed(data_frame(1) + wild + overflow + data_frame(4))
+    # The magnetometer's own overflow code is a real reading (the driver counts it).
+    assert [s.counter for s in samples(frames)] == [1, 3, 4]
+    assert parser.stats.implausible_frames == 1
+    # A 16-bit ADC's gyro counts reach further; calibrated (not raw) modes are not checked.
+    wide = inemo_v2.encode_data_frame(MODE, 1, accel=(1, -2, 1000), gyro=(30000, 5, -6),
+                                      mag=(7, -8, 9), pressure=16212, temperature=6400)
+    limits = dict(inemo_v2.RAW_COUNT_LIMITS, gyro=inemo_v2.gyro_count_limits(16))
+    parser = inemo_v2.StreamParser(mode=MODE, count_limits=limits)
+    assert len(parser.feed(wide + data_frame(2))) == 2
+    calibrated = inemo_v2.OutMode(inemo_v2.SELECT_ALL_SENSORS, False, 100)
+    stream = b''.join(inemo_v2.encode_data_frame(
+        calibrated, counter, accel=(1, -2, 9810), gyro=(4, 5, -6), mag=(7, -8, 9),
+        pressure=16212, temperature=6400) for counter in (1, 2))
+    assert len(inemo_v2.StreamParser(mode=calibrated).feed(stream)) == 2
+
+
+def test_noise_and_cut_frames_deliver_no_wrong_sensor_counts():
+    # The simulator's faults at ten times their rate: 8 % of frames after noise, 2 % cut.
+    import numpy as np
+    rng = np.random.default_rng(11)
+    stream = bytearray()
+    for counter in range(1, 4001):
+        if rng.random() < 0.08:
+            stream += rng.integers(0, 256, int(rng.integers(1, 25)), dtype=np.uint8).tobytes()
+        frame = data_frame(counter & 0xFFFF)
+        stream += frame[:int(rng.integers(1, len(frame)))] if rng.random() < 0.02 else frame
+    parser = inemo_v2.StreamParser(mode=MODE)
+    delivered = []
+    position = 0
+    while position < len(stream):
+        size = int(rng.integers(1, 200))
+        delivered += samples(parser.feed(bytes(stream[position:position + size])))
+        position += size
+    wrong = [s for s in delivered
+             if (s.accel, s.gyro, s.mag) != ((1, -2, 1000), (4, 5, -6), (7, -8, 9))]
+    assert not wrong
+    assert len(delivered) > 0.97 * 4000
+
+
 def test_nack_carries_the_error_code():
     parser = inemo_v2.StreamParser(mode=MODE)
     (frame,) = parser.feed(bytes.fromhex('c0025205'))
@@ -146,6 +210,10 @@ def test_session_handshake_retries_after_nack_and_timeout():
     session.handle(reply(bytes.fromhex('800120')), now + 1.0)
     assert session.poll(now + 1.0) == inemo_v2.set_sensor_parameter_command(0, 0, 1)  # 100 Hz
     session.handle(reply(bytes.fromhex('800120')), now + 1.0)
+    # The magnetometer's gain (GN 1) and rate (30 Hz: code 5), the gyro's range (300: 0x04).
+    for setting in ('200420010101', '200420010005', '200420020004'):
+        assert session.poll(now + 1.0) == bytes.fromhex(setting)
+        session.handle(reply(bytes.fromhex('800120')), now + 1.0)
     assert session.poll(now + 1.0) == inemo_v2.set_out_mode_command(100)
     session.handle(reply(bytes.fromhex('800150')), now + 1.0)
     assert session.poll(now + 1.0) == inemo_v2.start_command()
@@ -154,6 +222,47 @@ def test_session_handshake_retries_after_nack_and_timeout():
     sample = session.handle(inemo_v2.Frame(0x40, 0x52, data_frame(9)[3:]), now + 1.0)
     assert sample.counter == 9
     assert session.stop() == inemo_v2.stop_command() and session.state == 'closed'
+
+
+def handshake(session, refuse=()):
+    """Answer every command of a handshake (NACK 'out of range' for those in ``refuse``)."""
+    sent = []
+    for _ in range(20):
+        command = session.poll(0.0)
+        if not command:
+            break
+        sent.append(command)
+        answer = 'c002%02x02' if command in refuse else '8001%02x'
+        session.handle(reply(bytes.fromhex(answer % command[2])), 0.0)
+    return sent
+
+
+def test_every_chip_setting_is_sent_at_connect():
+    # Found in review (session 21): only the accelerometer's were sent, so the magnetometer
+    # stayed at the firmware's GN 2 while its counts were converted with GN 1's gains.
+    session = inemo_v2.HostSession(inemo_v2.SessionConfig(
+        accel_range_g=8, accel_odr_hz=400, mag_gain_code=7, mag_odr_hz=75.0,
+        gyro_range_dps=1200.0))
+    sent = handshake(session)
+    assert sent[2:7] == [inemo_v2.set_sensor_parameter_command(*args) for args in (
+        (0, 1, 3), (0, 0, 2), (1, 1, 7), (1, 0, 6), (2, 0, 0x08))]
+    assert session.state == 'streaming' and session.refused_settings == []
+    with pytest.raises(inemo_v2.ProtocolError, match='mag ODR'):
+        inemo_v2.HostSession(inemo_v2.SessionConfig(mag_odr_hz=20.0))
+
+
+def test_a_refused_optional_setting_is_named_and_streaming_goes_on():
+    session = inemo_v2.HostSession(inemo_v2.SessionConfig(mag_gain_code=3))
+    gain = inemo_v2.set_sensor_parameter_command(1, 1, 3)
+    handshake(session, refuse=(gain,))
+    assert session.state == 'streaming'
+    assert session.refused_settings == ['mag gain code 3 (value out of range)']
+    # An accelerometer setting is required: its refusal is retried, as before.
+    session = inemo_v2.HostSession()
+    handshake(session, refuse=(inemo_v2.set_sensor_parameter_command(0, 1, 0),))
+    assert session.state == 'configuring_range'
+    session.restart()
+    assert session.refused_settings == []
 
 
 def test_payload_helpers_reject_bad_input():

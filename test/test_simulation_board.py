@@ -71,6 +71,31 @@ def test_inemo_range_command_requantises_the_accelerometer(inemo_recording):
     assert np.array_equal(sample.accel, expected)
 
 
+def test_inemo_mag_gain_and_gyro_range_requantise_and_a_foreign_mag_rate_is_refused(
+        inemo_recording):
+    board = InemoV2Board(inemo_recording)
+    replies(board, inemo_v2.connect_command())
+    assert replies(board, inemo_v2.set_sensor_parameter_command(1, 1, 4))[0].kind == 'ack'
+    assert replies(board, inemo_v2.set_sensor_parameter_command(2, 0, 0x08))[0].kind == 'ack'
+    # The recording's magnetometer sampled at 30 Hz: that rate is taken, no other.
+    assert replies(board, inemo_v2.set_sensor_parameter_command(1, 0, 5))[0].kind == 'ack'
+    (refused,) = replies(board, inemo_v2.set_sensor_parameter_command(1, 0, 6))
+    assert refused.kind == 'nack' and refused.payload == bytes([inemo_v2.ERROR_NOT_EXECUTABLE])
+    assert replies(board, inemo_v2.set_sensor_parameter_command(1, 1, 8))[0].kind == 'nack'
+    replies(board, inemo_v2.set_out_mode_command(100))
+    replies(board, inemo_v2.start_command())
+    frames = inemo_v2.StreamParser(mode=MODE).feed(board.advance(0.5))
+    samples = [inemo_v2.decode_data_payload(f.payload, MODE) for f in frames]
+    row = board.start_row + 10
+    mag_row = int(inemo_recording.mag_index[row])
+    # GN 4 (+-4.0 G): 430 / 385 LSB per gauss; the LPR430AL's 1x output: 0.83 mV/(deg/s).
+    expected_mag = np.round(inemo_recording.mag[mag_row] * 1e4 * np.array([430, 430, 385]))
+    assert np.array_equal(samples[10].mag, expected_mag)
+    gyro_counts_per_rad_s = np.array([0.83, 0.83, 3.752]) * 1e-3 * 4096 / 3.3 * 180 / np.pi
+    expected_gyro = np.round(inemo_recording.gyro[row] * gyro_counts_per_rad_s)
+    assert np.array_equal(samples[10].gyro, expected_gyro)
+
+
 def test_injected_nacks_and_faults_are_reported(inemo_recording):
     plan = FaultPlan(nack_commands=2, garbage_rate_hz=20.0, truncate_probability=0.05,
                      drop_probability=0.05, seed=3)

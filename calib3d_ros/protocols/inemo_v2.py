@@ -61,11 +61,15 @@ SELECT_ALL_SENSORS = 0x1F
 RATE_CODES = {1: 0, 10: 1, 25: 2, 50: 3, 30: 4, 100: 5, 400: 6}
 RATE_BY_CODE = {code: rate for rate, code in RATE_CODES.items()}
 
-# Set_Sensor_Parameter sensor numbers and accel parameters.
+# Set_Sensor_Parameter sensor numbers and parameters (SENSORS.md section 6: ST's Android
+# host constants). The accelerometer and the magnetometer take the data rate as parameter 0
+# and the full scale as 1; the two-axis gyro takes its full scale as parameter 0.
 SENSOR_ACCEL = 0
 SENSOR_MAG = 1
+SENSOR_GYRO_XY = 2
 PARAM_ODR = 0
 PARAM_FULL_SCALE = 1
+PARAM_GYRO_FULL_SCALE = 0
 
 # ACK lengths (ID + reply) of the commands whose reply has a fixed size; the rest are 1.
 ACK_LENGTHS = {0x10: 2, 0x12: 13, 0x15: 13, 0x18: 2, MSG_GET_OUT_MODE: 5}
@@ -247,12 +251,26 @@ def decode_data_payload(payload, mode):
     return DataSample(counter=counter, **fields)
 
 
+# What each sensor's raw counts can be (SENSORS.md sections 1 and 6): the LSM303DLH's 12-bit
+# accelerometer and magnetometer outputs (the magnetometer flags an overflow as -4096), and
+# the analog gyros' ADC(axis) - ADC(ref) of a 12-bit ADC. The protocol has no checksum, so a
+# frame holding counts no chip can give is a misframed one.
+RAW_COUNT_LIMITS = {'accel': (-2048, 2047), 'gyro': (-4095, 4095), 'mag': (-4096, 2047)}
+
+
+def gyro_count_limits(adc_bits):
+    """Return the raw gyro counts' (min, max) for an ADC of ``adc_bits`` (axis minus reference)."""
+    top = 2 ** int(adc_bits) - 1
+    return -top, top
+
+
 @dataclass
 class ParserStats:
     """Counters of what a stream parser saw."""
 
     frames: int = 0
     data_frames: int = 0
+    implausible_frames: int = 0
     discarded_bytes: int = 0
     resyncs: int = 0
     overflows: int = 0
@@ -265,12 +283,15 @@ class StreamParser(BoundedStreamParser):
 
     ``feed(data)`` returns the complete frames found so far. ``mode`` (OutMode) fixes the
     expected data-frame length; until it is set, data frames are accepted by their
-    length bounds alone. Never raises on any input; keeps at most ``max_buffer`` bytes.
+    length bounds alone. In a raw mode a data frame must also hold counts inside
+    ``count_limits`` (``{sensor: (min, max)}``, default RAW_COUNT_LIMITS; None: no check).
+    Never raises on any input; keeps at most ``max_buffer`` bytes.
     """
 
     mode: OutMode = None
     max_buffer: int = 4096
     stats: ParserStats = dataclass_field(default_factory=ParserStats)
+    count_limits: dict = dataclass_field(default_factory=lambda: dict(RAW_COUNT_LIMITS))
 
     def __post_init__(self):
         """Start with an empty buffer."""
@@ -334,6 +355,11 @@ class StreamParser(BoundedStreamParser):
         if control == CONTROL_DATA:
             if self._holds_data_header(size):
                 return 'skip'  # a truncated frame running into the next one
+            if self._may_end_in_a_data_header(size):
+                return None  # wait for the bytes that tell
+            if not self._counts_plausible(frame.payload):
+                self.stats.implausible_frames += 1
+                return 'skip'
             if self._continues(frame):
                 return frame, size
             # An unexpected counter (first frame, a gap, or a false start in garbage):
@@ -353,11 +379,43 @@ class StreamParser(BoundedStreamParser):
         return frame, size
 
     def _holds_data_header(self, size):
-        """Return True when a data-frame header starts inside the candidate frame."""
+        """
+        Return True when a data-frame header starts inside the candidate frame.
+
+        One that starts in its last two bytes counts too, once the buffer holds the rest:
+        a frame cut by a byte or two ends with the next frame's first bytes.
+        """
         if self.mode is None:
             return False
         header = bytes([CONTROL_DATA, self.mode.data_length, MSG_START_ACQUISITION])
-        return self._buffer.find(header, 1, size) >= 0
+        return self._buffer.find(header, 1, size + len(header) - 1) >= 0
+
+    def _may_end_in_a_data_header(self, size):
+        """Return True when the candidate's last bytes begin a data header not yet complete."""
+        if self.mode is None:
+            return False
+        header = bytes([CONTROL_DATA, self.mode.data_length, MSG_START_ACQUISITION])
+        buffer = self._buffer
+        for start in (size - 2, size - 1):
+            available = len(buffer) - start
+            if available < len(header) and buffer[start:] == header[:available]:
+                return True
+        return False
+
+    def _counts_plausible(self, payload):
+        """Return False when a raw data payload holds counts outside ``count_limits``."""
+        mode, limits = self.mode, self.count_limits
+        if mode is None or not mode.raw or not limits:
+            return True
+        offset = 2
+        for bit, name in ((SELECT_ACCEL, 'accel'), (SELECT_GYRO, 'gyro'), (SELECT_MAG, 'mag')):
+            if mode.sensors & bit:
+                low, high = limits.get(name, (-32768, 32767))
+                if not all(low <= value <= high
+                           for value in struct.unpack_from('>3h', payload, offset)):
+                    return False
+                offset += 6
+        return True
 
     def _length_plausible(self, control, length, message_id):
         if control == CONTROL_DATA:
@@ -447,12 +505,15 @@ class CommandParser:
 
 @dataclass
 class SessionConfig:
-    """What the host asks the board for: output mode, accelerometer full scale and data rate."""
+    """What the host asks the board for: output mode, and each chip's full scale and rate."""
 
     rate_hz: int = 100
     sensors: int = SELECT_ALL_SENSORS
     accel_range_g: int = 2
     accel_odr_hz: int = 100
+    mag_gain_code: int = 1
+    mag_odr_hz: float = 30.0
+    gyro_range_dps: float = 300.0
     reply_timeout_s: float = 0.5
     retry_backoff_s: float = 0.5
     max_backoff_s: float = 5.0
@@ -462,6 +523,16 @@ ACCEL_FS_CODES = {2: 0, 4: 1, 8: 3}
 # Set_Sensor_Parameter accel ODR codes [V]; the firmware default is 50 Hz, which a 100 Hz
 # stream would show as every sample twice.
 ACCEL_ODR_CODES = {50: 0, 100: 1, 400: 2, 1000: 3}
+# The magnetometer's GN code is sent as it is (the firmware shifts it into CRB_REG_M): its
+# own power-up value is GN 2 (+-1.9 G) under the name of 1.3 G (SENSORS.md section 1), so
+# counts converted with the 1.3 G gains would read about 25 % low unless it is sent.
+MAG_GAIN_CODES = tuple(range(1, 8))
+MAG_ODR_CODES = {0.75: 0, 1.5: 1, 3.0: 2, 7.5: 3, 15.0: 4, 30.0: 5, 75.0: 6}
+# LPR430AL: its 4x output (300 deg/s) or its 1x output (1200 deg/s).
+GYRO_FS_CODES = {300.0: 0x04, 1200.0: 0x08}
+# Settings the firmware may not take: a refusal is reported, and streaming goes on with the
+# conversion the host assumes (the settings before them are required).
+OPTIONAL_STATES = ('configuring_mag_gain', 'configuring_mag_odr', 'configuring_gyro_range')
 
 
 @dataclass
@@ -472,8 +543,10 @@ class HostSession:
     ``poll(now)`` returns the bytes to send (a command, a retry after a timeout or NACK);
     ``handle(frame, now)`` consumes a received frame and returns a DataSample for data
     frames while streaming. States: 'idle', 'stopping', 'connecting', 'configuring_range',
-    'configuring_odr', 'configuring_mode', 'starting', 'streaming', 'closed'. Counts NACKs
-    and timeouts.
+    'configuring_odr', 'configuring_mag_gain', 'configuring_mag_odr',
+    'configuring_gyro_range', 'configuring_mode', 'starting', 'streaming', 'closed'. Counts
+    NACKs and timeouts. A NACK of one of OPTIONAL_STATES' settings (other than "not
+    connected") moves on, the setting named in ``refused_settings``.
     """
 
     config: SessionConfig = dataclass_field(default_factory=SessionConfig)
@@ -485,6 +558,7 @@ class HostSession:
         self.nacks = 0
         self.timeouts = 0
         self.last_error = ''
+        self.refused_settings = []
         self._pending = None
         self._sent_at = 0.0
         self._retry_at = 0.0
@@ -493,11 +567,18 @@ class HostSession:
             raise ProtocolError(f'accel range must be one of {sorted(ACCEL_FS_CODES)} g')
         if self.config.accel_odr_hz not in ACCEL_ODR_CODES:
             raise ProtocolError(f'accel ODR must be one of {sorted(ACCEL_ODR_CODES)} Hz')
+        if self.config.mag_gain_code not in MAG_GAIN_CODES:
+            raise ProtocolError('mag gain code must be 1..7')
+        if self.config.mag_odr_hz not in MAG_ODR_CODES:
+            raise ProtocolError(f'mag ODR must be one of {sorted(MAG_ODR_CODES)} Hz')
+        if self.config.gyro_range_dps not in GYRO_FS_CODES:
+            raise ProtocolError(f'gyro range must be one of {sorted(GYRO_FS_CODES)} deg/s')
         set_out_mode_command(self.config.rate_hz, self.config.sensors)  # validates the rate
 
     def restart(self, now=0.0):
         """Begin the handshake again (a reopened port)."""
         self.state = 'idle'
+        self.refused_settings = []
         self._pending = None
         self._retry_at = now
 
@@ -512,6 +593,15 @@ class HostSession:
         if state == 'configuring_odr':
             return MSG_SET_SENSOR_PARAMETER, set_sensor_parameter_command(
                 SENSOR_ACCEL, PARAM_ODR, ACCEL_ODR_CODES[self.config.accel_odr_hz])
+        if state == 'configuring_mag_gain':
+            return MSG_SET_SENSOR_PARAMETER, set_sensor_parameter_command(
+                SENSOR_MAG, PARAM_FULL_SCALE, self.config.mag_gain_code)
+        if state == 'configuring_mag_odr':
+            return MSG_SET_SENSOR_PARAMETER, set_sensor_parameter_command(
+                SENSOR_MAG, PARAM_ODR, MAG_ODR_CODES[self.config.mag_odr_hz])
+        if state == 'configuring_gyro_range':
+            return MSG_SET_SENSOR_PARAMETER, set_sensor_parameter_command(
+                SENSOR_GYRO_XY, PARAM_GYRO_FULL_SCALE, GYRO_FS_CODES[self.config.gyro_range_dps])
         if state == 'configuring_mode':
             return MSG_SET_OUT_MODE, set_out_mode_command(self.config.rate_hz,
                                                           self.config.sensors)
@@ -520,9 +610,15 @@ class HostSession:
         return None, b''
 
     _NEXT = {'stopping': 'connecting', 'connecting': 'configuring_range',
-             'configuring_range': 'configuring_odr', 'configuring_odr': 'configuring_mode',
+             'configuring_range': 'configuring_odr', 'configuring_odr': 'configuring_mag_gain',
+             'configuring_mag_gain': 'configuring_mag_odr',
+             'configuring_mag_odr': 'configuring_gyro_range',
+             'configuring_gyro_range': 'configuring_mode',
              'configuring_mode': 'starting',
              'starting': 'streaming'}
+    _SETTING_NAMES = {'configuring_mag_gain': 'mag gain code {c.mag_gain_code}',
+                      'configuring_mag_odr': 'mag data rate {c.mag_odr_hz:g} Hz',
+                      'configuring_gyro_range': 'gyro range {c.gyro_range_dps:g} deg/s'}
 
     def poll(self, now):
         """Return the bytes to send now (empty when nothing is due)."""
@@ -581,6 +677,12 @@ class HostSession:
                                f'{ERROR_NAMES.get(code, "unknown error")}')
             if self.state == 'stopping':
                 self._advance(now)  # "not connected": nothing was streaming
+            elif self.state in OPTIONAL_STATES and code != ERROR_NOT_CONNECTED:
+                setting = self._SETTING_NAMES[self.state].format(c=self.config)
+                refused = f'{setting} ({ERROR_NAMES.get(code, "unknown error")})'
+                if refused not in self.refused_settings:
+                    self.refused_settings.append(refused)
+                self._advance(now)
             elif code == ERROR_NOT_CONNECTED:
                 self._pending = None
                 self.state = 'connecting'

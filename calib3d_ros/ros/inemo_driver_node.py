@@ -1,8 +1,9 @@
 """
 ``inemo_driver``: the ST iNEMO V2 board (UM1017 over USB CDC) to ``imu/data_raw`` and ``imu/mag``.
 
-It connects, selects the accelerometer range, sets the raw 100 Hz output mode and starts
-acquisition; parses the stream (resynchronising after garbage), converts LSM303DLH,
+It connects, sets the accelerometer's range and rate, the magnetometer's gain and rate and
+the gyro's range (a board that refuses one of the last three streams on, with a WARN), sets
+the raw 100 Hz output mode and starts acquisition; parses the stream (resynchronising after garbage), converts LSM303DLH,
 LPR430AL and LY330ALH counts with the datasheet factors, stamps every sample from the
 frame counter anchored on the receive times, and reopens a lost port. Also publishes the
 board's STLM75 temperature and LPS001DL pressure. Stops acquisition on shutdown.
@@ -45,17 +46,18 @@ PARAMETERS = (
                          'connect (the firmware default 50 Hz repeats samples at 100 Hz)',
                          choices=(50, 100, 400, 1000)),
     common.ParameterSpec('gyro.range_dps', 300.0,
-                         'LPR430AL output used: 300 (4x) or 1200 (1x) deg/s',
-                         choices=(300.0, 1200.0)),
+                         'LPR430AL output, set at connect: 300 (4x) or 1200 (1x) deg/s',
+                         choices=tuple(inemo_v2.GYRO_FS_CODES)),
     common.ParameterSpec('gyro.adc_bits', 12, 'board ADC resolution for the analog gyros',
                          low=8, high=16),
     common.ParameterSpec('gyro.adc_reference_v', 3.3, 'board ADC full-scale voltage',
                          low=1.0, high=5.0),
-    common.ParameterSpec('mag.gain_code', 1, 'LSM303DLH magnetometer GN code (1 = 1.3 G)',
-                         low=1, high=7),
+    common.ParameterSpec('mag.gain_code', 1, 'LSM303DLH magnetometer GN code, set at '
+                         'connect (1 = 1.3 G; the firmware powers up at GN 2)',
+                         choices=inemo_v2.MAG_GAIN_CODES),
     common.ParameterSpec('mag.odr_hz', 30.0,
-                         'magnetometer data rate on the board (frames repeat it)',
-                         low=0.75, high=75.0),
+                         'magnetometer data rate, set at connect (the frames repeat it)',
+                         choices=tuple(inemo_v2.MAG_ODR_CODES)),
     # Every frame carries the STLM75's reading, but a board's temperature moves by well
     # under 0.1 K a second: at 100 Hz nearly every message would repeat the one before,
     # and each costs its subscribers (the calibration node, a recorder) a delivery.
@@ -89,8 +91,13 @@ class InemoDriverNode(Node):
                                max_backoff_s=values['reopen.max_backoff_s'])
         self.session = inemo_v2.HostSession(inemo_v2.SessionConfig(
             rate_hz=self.rate_hz, accel_range_g=values['accel.range_g'],
-            accel_odr_hz=values['accel.odr_hz']))
-        self.parser = inemo_v2.StreamParser(mode=self.session.mode)
+            accel_odr_hz=values['accel.odr_hz'], mag_gain_code=values['mag.gain_code'],
+            mag_odr_hz=float(values['mag.odr_hz']),
+            gyro_range_dps=float(values['gyro.range_dps'])))
+        self.parser = inemo_v2.StreamParser(
+            mode=self.session.mode,
+            count_limits=dict(inemo_v2.RAW_COUNT_LIMITS,
+                              gyro=inemo_v2.gyro_count_limits(values['gyro.adc_bits'])))
         self.counter = SequenceCounter()
         self.clock = SampleClock(float(self.rate_hz))
         self.frames = common.RateMeter()
@@ -194,12 +201,14 @@ class InemoDriverNode(Node):
             'frames': self.frames.total, 'lost_frames': self.counter.lost,
             'counter_restarts': self.counter.restarts,
             'discarded_bytes': stats.discarded_bytes, 'resyncs': stats.resyncs,
+            'implausible_frames': stats.implausible_frames,
             'buffer_overflows': stats.overflows, 'nacks': self.session.nacks,
             'timeouts': self.session.timeouts, 'port_opens': self.link.opens,
             'port_losses': self.link.losses, 'mag_overflows': self.mag_overflows,
             'clock_reanchors': self.clock.reanchors,
             'samples_before_clock': self.samples_before_clock,
             'last_error': self.session.last_error or self.link.last_error,
+            'refused_settings': '; '.join(self.session.refused_settings) or 'none',
         }
         if not self.link.is_open:
             level, message = common.ERROR, f'port closed: {self.link.last_error}'
@@ -208,6 +217,10 @@ class InemoDriverNode(Node):
                 f'({self.session.last_error or "waiting for the board"})'
         elif rate < 0.9 * self.rate_hz:
             level, message = common.WARN, f'frame rate {rate:.1f} Hz below {self.rate_hz} Hz'
+        elif self.session.refused_settings:
+            level, message = common.WARN, (
+                'streaming; the board refused ' + '; '.join(self.session.refused_settings)
+                + ': its counts are converted as if it had taken them')
         else:
             level, message = common.OK, 'streaming'
         array = DiagnosticArray()

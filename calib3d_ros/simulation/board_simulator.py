@@ -10,7 +10,7 @@ by hand, a pseudo-terminal in real time and a sped-up demo. ``FaultPlan`` inject
 real links do: garbage bytes, truncated frames, corrupted bytes (bad CRCs), lost frames,
 refused commands and a port that vanishes.
 """
-from dataclasses import dataclass
+from dataclasses import dataclass, replace as dataclass_replace
 
 from calib3d_ros.protocols import bodyguard
 from calib3d_ros.protocols import chip_models
@@ -118,6 +118,8 @@ class InemoV2Board:
         self.mode = inemo_v2.OutMode(inemo_v2.SELECT_ALL_SENSORS, False, 50)
         self.accel_chip = chip_models.Lsm303dlhAccel(range_g=2)
         self.accel_odr_hz = 50  # firmware default [V]
+        self.mag_chip = recording.chips['mag']
+        self.gyro_chip = recording.chips['gyro']
         self.counter = 0
         self.row = 0
         self.start_row = 0
@@ -137,6 +139,8 @@ class InemoV2Board:
         self.mode = inemo_v2.OutMode(inemo_v2.SELECT_ALL_SENSORS, False, 50)
         self.accel_chip = chip_models.Lsm303dlhAccel(range_g=2)
         self.accel_odr_hz = 50
+        self.mag_chip = self.recording.chips['mag']
+        self.gyro_chip = self.recording.chips['gyro']
 
     def receive(self, data, elapsed_s=0.0):
         """Handle host bytes; return the reply bytes."""
@@ -215,6 +219,25 @@ class InemoV2Board:
                 return _nack(message_id, inemo_v2.ERROR_OUT_OF_RANGE)
             self.accel_odr_hz = rates[value]
             return _ack(message_id)
+        if sensor == inemo_v2.SENSOR_MAG and parameter == inemo_v2.PARAM_FULL_SCALE:
+            if value not in inemo_v2.MAG_GAIN_CODES:
+                return _nack(message_id, inemo_v2.ERROR_OUT_OF_RANGE)
+            self.mag_chip = dataclass_replace(self.mag_chip, gain_code=value)
+            return _ack(message_id)
+        if sensor == inemo_v2.SENSOR_MAG and parameter == inemo_v2.PARAM_ODR:
+            rates = {code: hz for hz, code in inemo_v2.MAG_ODR_CODES.items()}
+            if value not in rates:
+                return _nack(message_id, inemo_v2.ERROR_OUT_OF_RANGE)
+            if rates[value] != self.recording.chips['mag'].odr_hz:
+                # The recording's magnetometer samples came at its own rate.
+                return _nack(message_id, inemo_v2.ERROR_NOT_EXECUTABLE)
+            return _ack(message_id)
+        if sensor == inemo_v2.SENSOR_GYRO_XY and parameter == inemo_v2.PARAM_GYRO_FULL_SCALE:
+            ranges = {code: dps for dps, code in inemo_v2.GYRO_FS_CODES.items()}
+            if value not in ranges:
+                return _nack(message_id, inemo_v2.ERROR_OUT_OF_RANGE)
+            self.gyro_chip = dataclass_replace(self.gyro_chip, range_dps=ranges[value])
+            return _ack(message_id)
         return _nack(message_id, inemo_v2.ERROR_UNSUPPORTED)
 
     def advance(self, elapsed_s):
@@ -244,12 +267,20 @@ class InemoV2Board:
             accel = recording.accel_counts[accel_row]
         else:
             accel = self.accel_chip.to_counts(recording.accel[accel_row])
+        # A range the host chose over the recording's re-quantises, as the chip would.
+        gyro = (recording.gyro_counts[row] if self.gyro_chip == recording.chips['gyro']
+                else self.gyro_chip.to_counts(recording.gyro[row]))
         mag_row = max(0, int(recording.mag_index[row]))
-        mag = recording.mag_counts[mag_row] if recording.mag_counts.size else (0, 0, 0)
+        if not recording.mag_counts.size:
+            mag = (0, 0, 0)
+        elif self.mag_chip == recording.chips['mag']:
+            mag = recording.mag_counts[mag_row]
+        else:
+            mag = self.mag_chip.to_counts(recording.mag[mag_row])
         pressure = int(round(recording.pressure_pa[row] * PRESSURE_COUNTS_PER_PA))
         temperature = int(round(recording.temperature_c[row] * 2.0)) * 128
         return inemo_v2.encode_data_frame(
-            self.mode, counter, accel=accel, gyro=recording.gyro_counts[row], mag=mag,
+            self.mode, counter, accel=accel, gyro=gyro, mag=mag,
             pressure=pressure, temperature=temperature, ahrs=(0.0,) * 7)
 
 
