@@ -46,6 +46,20 @@ def test_link_reads_writes_survives_a_vanished_port_and_reopens(tmp_path):
         os.close(slave)
 
 
+def test_why_a_port_cannot_be_opened_is_told_once_per_reason(tmp_path):
+    # Found in review (session 21): a driver on a missing port logged nothing at all; only
+    # /diagnostics said why.
+    link = SerialLink(str(tmp_path / 'missing'), initial_backoff_s=0.0)
+    assert link.open_error_to_report() == ''  # nothing tried yet
+    assert not link.poll_reopen(0.0)
+    first = link.open_error_to_report()
+    assert first.startswith(f'cannot open {tmp_path / "missing"}')
+    assert not link.poll_reopen(1.0) and link.open_error_to_report() == ''
+    (tmp_path / 'missing').mkdir()  # another reason: told again
+    assert not link.poll_reopen(2.0)
+    assert link.open_error_to_report() not in ('', first)
+
+
 def test_parameter_validation_explains_the_refusal():
     specs = (common.ParameterSpec('accel.range_g', 2, 'range', choices=(2, 4, 8)),
              common.ParameterSpec('rate', 1.0, 'rate', low=0.5, high=2.0),

@@ -5,6 +5,7 @@ Two defects the fuzzing run found (an infinite sample count that crashed the loa
 YAML alias bomb that expanded to gigabytes) and the out-of-range start parameter found by
 the bad-input matrix are fixed and stay regression tests.
 """
+import os
 from pathlib import Path
 import subprocess
 import sys
@@ -88,3 +89,31 @@ def test_a_publish_caught_by_ctrl_c_is_a_clean_shutdown_and_other_errors_are_not
     assert run_node(QuietNode, args=[], spin=publish_after_shutdown) == 0
     with pytest.raises(RuntimeError, match='a real bug'):
         run_node(QuietNode, args=[], spin=fail_while_running)
+
+
+def test_a_simulated_port_never_replaces_a_file_or_a_device_link(tmp_path):
+    # Found in review (session 21): port:=<an existing file> was replaced by the symlink and
+    # deleted at the end; a folder that does not exist raised a traceback.
+    from calib3d_ros.simulation.pty_link import PtyBoardRunner
+    precious = tmp_path / 'precious'
+    precious.write_text('keep me')
+    device_link = tmp_path / 'by-id'
+    device_link.symlink_to(precious)
+    for port in (precious, device_link, tmp_path / 'no' / 'such' / 'folder'):
+        with pytest.raises(ValueError, match='port'):
+            PtyBoardRunner(board=None, link_path=str(port)).start()
+    assert precious.read_text() == 'keep me' and device_link.is_symlink()
+    stale = tmp_path / 'stale'
+    stale.symlink_to(tmp_path / 'pty_gone_long_ago')
+    runner = PtyBoardRunner(board=None, link_path=str(stale))
+    try:
+        runner._open()
+        assert os.path.realpath(stale) == runner.slave_path
+    finally:
+        runner._close()
+    command = [sys.executable, '-m', 'calib3d_ros.ros.sim_board_node', '--ros-args',
+               '-p', 'mode:=pty', '-p', f'port:={precious}']
+    result = subprocess.run(command, capture_output=True, text=True, timeout=60, cwd=REPO_ROOT)
+    assert result.returncode == 1 and 'Traceback' not in result.stderr
+    assert 'not a link to a pseudo-terminal' in result.stderr
+    assert precious.read_text() == 'keep me'

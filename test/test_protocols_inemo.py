@@ -225,7 +225,7 @@ def test_session_handshake_retries_after_nack_and_timeout():
 
 
 def handshake(session, refuse=()):
-    """Answer every command of a handshake (NACK 'out of range' for those in ``refuse``)."""
+    """Answer every command of a handshake, refusing those in ``refuse`` as out of range."""
     sent = []
     for _ in range(20):
         command = session.poll(0.0)
@@ -263,6 +263,20 @@ def test_a_refused_optional_setting_is_named_and_streaming_goes_on():
     assert session.state == 'configuring_range'
     session.restart()
     assert session.refused_settings == []
+
+
+def test_a_board_silent_while_streaming_gets_the_handshake_again():
+    # Found in review (session 21): a board that stopped sending with its port still open
+    # (a firmware hang, another program's Stop) left the session streaming for good.
+    session = inemo_v2.HostSession()
+    handshake(session)
+    assert session.state == 'streaming'
+    frame = inemo_v2.Frame(0x40, 0x52, data_frame(1)[3:])
+    for k in range(100):  # one second of data keeps it streaming
+        assert session.handle(frame, k * 0.01) is not None and session.poll(k * 0.01) == b''
+    assert session.poll(0.99 + 2.0) == b'' and session.stalls == 0
+    assert session.poll(0.99 + 2.1) == inemo_v2.stop_command()
+    assert session.stalls == 1 and 'no data for 2.1 s' in session.last_error
 
 
 def test_payload_helpers_reject_bad_input():

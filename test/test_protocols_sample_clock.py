@@ -1,5 +1,6 @@
 """The counter-based sample clock recovers the board's sampling times from late arrivals."""
-from calib3d_ros.protocols.sample_clock import SampleClock
+from calib3d_ros.protocols.sample_clock import SampleClock, stamp_counted_frame
+from calib3d_ros.protocols.sequence_counter import SequenceCounter
 import numpy as np
 import pytest
 
@@ -50,3 +51,30 @@ def test_a_counter_that_disagrees_with_the_host_reanchors():
     assert clock.reanchors == 1 and stamp > 1.0 + 99 * 0.01 - 1e-9
     with pytest.raises(ValueError):
         SampleClock(0.0)
+
+
+def test_a_host_clock_stepped_back_starts_a_new_time_base():
+    # Found in review (session 21): stamps were kept from going back at any cost, so after
+    # a 10 s step back the next 1,100 frames came 1 ms apart instead of 10.
+    clock = SampleClock(100.0)
+    before = [clock.stamp(100.0 + k * 0.01 + 0.002) for k in range(500)]
+    after = [clock.stamp(95.0 + k * 0.01 + 0.002) for k in range(500)]
+    assert clock.time_base_restarts == 1
+    assert after[0] == pytest.approx(95.002, abs=1e-6)
+    assert np.diff(after) == pytest.approx(0.01, abs=1e-6)
+    # A step back under TIME_JUMP_BACK_S is no new time base: the stamps never go back.
+    clock.stamp(after[-1] + 0.01 - 0.5)
+    assert clock.time_base_restarts == 1 and clock.stamp(after[-1]) > after[-1]
+    assert before[-1] > after[0]
+
+
+def test_a_board_that_restarts_behind_an_open_port_takes_a_new_anchor():
+    # Found in review (session 21): a watchdog reset (0.5 s silent, the counter from 0
+    # again) left every stamp 0.5 s early for the 2 s of the envelope's window.
+    clock, counter = SampleClock(100.0), SequenceCounter()
+    for n in range(300):
+        stamp_counted_frame(clock, counter, n, 100.0 + n * 0.01 + 0.002)
+    stamps = [stamp_counted_frame(clock, counter, n, 103.5 + n * 0.01 + 0.002)
+              for n in range(400)]
+    assert counter.restarts == 1
+    assert np.abs(np.array(stamps) - (103.502 + np.arange(400) * 0.01)).max() < 1e-6

@@ -515,6 +515,8 @@ class SessionConfig:
     mag_odr_hz: float = 30.0
     gyro_range_dps: float = 300.0
     reply_timeout_s: float = 0.5
+    # A streaming board silent this long (its port still open) gets the handshake again.
+    stall_timeout_s: float = 2.0
     retry_backoff_s: float = 0.5
     max_backoff_s: float = 5.0
 
@@ -546,7 +548,8 @@ class HostSession:
     'configuring_odr', 'configuring_mag_gain', 'configuring_mag_odr',
     'configuring_gyro_range', 'configuring_mode', 'starting', 'streaming', 'closed'. Counts
     NACKs and timeouts. A NACK of one of OPTIONAL_STATES' settings (other than "not
-    connected") moves on, the setting named in ``refused_settings``.
+    connected") moves on, the setting named in ``refused_settings``. A board that sends no
+    data for ``stall_timeout_s`` while streaming gets the handshake again (``stalls``).
     """
 
     config: SessionConfig = dataclass_field(default_factory=SessionConfig)
@@ -559,6 +562,8 @@ class HostSession:
         self.timeouts = 0
         self.last_error = ''
         self.refused_settings = []
+        self.stalls = 0
+        self._last_data_at = 0.0
         self._pending = None
         self._sent_at = 0.0
         self._retry_at = 0.0
@@ -622,6 +627,11 @@ class HostSession:
 
     def poll(self, now):
         """Return the bytes to send now (empty when nothing is due)."""
+        if self.state == 'streaming' and now - self._last_data_at > self.config.stall_timeout_s:
+            self.stalls += 1
+            self.last_error = (f'no data for {now - self._last_data_at:.1f} s while streaming: '
+                               'handshake again')
+            self.restart(now)
         if self.state == 'idle':
             if now < self._retry_at:
                 return b''
@@ -650,6 +660,7 @@ class HostSession:
         self._retry_at = now
         if self.state == 'streaming':
             self._backoff = self.config.retry_backoff_s
+            self._last_data_at = now
 
     def _fail(self, now):
         self._pending = None
@@ -664,6 +675,7 @@ class HostSession:
         if frame.kind == 'data':
             if (self.state == 'streaming' and frame.control == CONTROL_DATA
                     and len(frame.payload) + 1 == self.mode.data_length):
+                self._last_data_at = now
                 return decode_data_payload(frame.payload, self.mode)
             return None
         if self._pending is None or frame.message_id != self._pending:

@@ -7,10 +7,15 @@ lost frames included), and the offset is the lower envelope of ``received - n / 
 over a sliding window: a frame can arrive late but never before it was sampled, so the
 earliest arrival is the best evidence, and the window lets the estimate follow a board
 clock that runs a little slow or fast. A frame that arrives much earlier than the
-envelope allows (the counter and the host disagree) re-anchors the clock.
+envelope allows (the counter and the host disagree) re-anchors the clock. Stamps never
+repeat or go back, except by more than TIME_JUMP_BACK_S: a host clock stepped back (NTP, a
+simulator's or a bag's /clock starting again) is a new time base, which the nodes
+downstream take as such, not a reason to squeeze the following samples together.
 """
 from collections import deque
 from dataclasses import dataclass
+
+from calib3d_ros.protocols.sequence_counter import TIME_JUMP_BACK_S
 
 
 @dataclass
@@ -32,6 +37,7 @@ class SampleClock:
         self._count = None
         self._last = None
         self.reanchors = 0
+        self.time_base_restarts = 0
 
     def reset(self):
         """Forget the anchor (a new acquisition); stamps still never go back."""
@@ -59,8 +65,27 @@ class SampleClock:
         while envelope[0][0] <= self._count - self._window_frames:
             envelope.popleft()
         stamp = self._count / self.rate_hz + envelope[0][1]
-        # An earlier-than-ever arrival lowers the envelope; never let a stamp repeat or go back.
+        # An earlier-than-ever arrival lowers the envelope; never let a stamp repeat or go back
+        # unless the host's clock did.
         if self._last is not None and stamp <= self._last:
-            stamp = self._last + 0.1 / self.rate_hz
+            if self._last - stamp > TIME_JUMP_BACK_S:
+                self.time_base_restarts += 1
+            else:
+                stamp = self._last + 0.1 / self.rate_hz
         self._last = stamp
         return stamp
+
+
+def stamp_counted_frame(clock, counter, sequence, received_s):
+    """
+    Return the stamp of a frame with counter value ``sequence``, received at ``received_s``.
+
+    ``counter`` is the stream's SequenceCounter. A counter that starts again without a lost
+    port (a watchdog or brown-out reset of the board) restarts the board's sample times
+    too, so ``clock`` takes a new anchor rather than stamping on from the old one.
+    """
+    restarts = counter.restarts
+    lost = counter.update(sequence)
+    if counter.restarts != restarts:
+        clock.reset()
+    return clock.stamp(received_s, 1 + lost)

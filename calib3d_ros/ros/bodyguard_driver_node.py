@@ -13,7 +13,7 @@ import sys
 import time
 
 from calib3d_ros.protocols import bodyguard, chip_models
-from calib3d_ros.protocols.sample_clock import SampleClock
+from calib3d_ros.protocols.sample_clock import SampleClock, stamp_counted_frame
 from calib3d_ros.protocols.sequence_counter import SequenceCounter
 from calib3d_ros.ros import driver_common as common
 from calib3d_ros.ros.conversions import make_imu, make_magnetic_field, seconds_to_stamp
@@ -113,6 +113,10 @@ class BodyguardDriverNode(Node):
             self.compass_counter.reset()
             self.clock.reset()
         if not self.link.is_open:
+            error = self.link.open_error_to_report()
+            if error:
+                self.get_logger().warning(f'{error}; trying again every '
+                                          f'{self.link.max_backoff_s:g} s at most')
             return
         now = self._now()
         for sample in self.parser.feed(self.link.read()):
@@ -129,8 +133,8 @@ class BodyguardDriverNode(Node):
             self.get_logger().warning(f'lost the board: {self.link.last_error}')
 
     def _on_imu(self, sample, received_s):
-        lost = self.imu_counter.update(sample.sequence)
-        stamp_s = self.clock.stamp(received_s, 1 + lost)
+        stamp_s = stamp_counted_frame(self.clock, self.imu_counter, sample.sequence,
+                                      received_s)
         self.recent_stamps[sample.sequence] = stamp_s
         while len(self.recent_stamps) > 256:
             self.recent_stamps.popitem(last=False)
@@ -176,6 +180,7 @@ class BodyguardDriverNode(Node):
             'discarded_bytes': stats.discarded_bytes, 'buffer_overflows': stats.overflows,
             'port_opens': self.link.opens, 'port_losses': self.link.losses,
             'clock_reanchors': self.clock.reanchors,
+            'clock_time_base_restarts': self.clock.time_base_restarts,
             'samples_before_clock': self.samples_before_clock, 'last_error': self.link.last_error,
         }
         if not self.link.is_open:

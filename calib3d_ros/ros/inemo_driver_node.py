@@ -3,9 +3,10 @@
 
 It connects, sets the accelerometer's range and rate, the magnetometer's gain and rate and
 the gyro's range (a board that refuses one of the last three streams on, with a WARN), sets
-the raw 100 Hz output mode and starts acquisition; parses the stream (resynchronising after garbage), converts LSM303DLH,
-LPR430AL and LY330ALH counts with the datasheet factors, stamps every sample from the
-frame counter anchored on the receive times, and reopens a lost port. Also publishes the
+the raw 100 Hz output mode and starts acquisition; parses the stream (resynchronising after
+garbage), converts LSM303DLH, LPR430AL and LY330ALH counts with the datasheet factors,
+stamps every sample from the frame counter anchored on the receive times, and reopens a
+lost port. Also publishes the
 board's STLM75 temperature and LPS001DL pressure. Stops acquisition on shutdown.
 """
 import math
@@ -13,7 +14,7 @@ import sys
 import time
 
 from calib3d_ros.protocols import chip_models, inemo_v2
-from calib3d_ros.protocols.sample_clock import SampleClock
+from calib3d_ros.protocols.sample_clock import SampleClock, stamp_counted_frame
 from calib3d_ros.protocols.sequence_counter import SequenceCounter
 from calib3d_ros.ros import driver_common as common
 from calib3d_ros.ros.conversions import make_imu, make_magnetic_field, seconds_to_stamp
@@ -136,6 +137,10 @@ class InemoDriverNode(Node):
             self.counter.reset()
             self.clock.reset()
         if not self.link.is_open:
+            error = self.link.open_error_to_report()
+            if error:
+                self.get_logger().warning(f'{error}; trying again every '
+                                          f'{self.link.max_backoff_s:g} s at most')
             return
         request = self.session.poll(monotonic)
         if request:
@@ -151,8 +156,7 @@ class InemoDriverNode(Node):
             self.get_logger().warning(f'lost the board: {self.link.last_error}')
 
     def _publish_sample(self, sample, received_s):
-        lost = self.counter.update(sample.counter)
-        stamp_s = self.clock.stamp(received_s, 1 + lost)
+        stamp_s = stamp_counted_frame(self.clock, self.counter, sample.counter, received_s)
         self.frames.tick()
         header = Header(stamp=seconds_to_stamp(stamp_s),
                         frame_id=self.get_parameter('frame_id').value)
@@ -203,9 +207,11 @@ class InemoDriverNode(Node):
             'discarded_bytes': stats.discarded_bytes, 'resyncs': stats.resyncs,
             'implausible_frames': stats.implausible_frames,
             'buffer_overflows': stats.overflows, 'nacks': self.session.nacks,
-            'timeouts': self.session.timeouts, 'port_opens': self.link.opens,
+            'timeouts': self.session.timeouts, 'stalls': self.session.stalls,
+            'port_opens': self.link.opens,
             'port_losses': self.link.losses, 'mag_overflows': self.mag_overflows,
             'clock_reanchors': self.clock.reanchors,
+            'clock_time_base_restarts': self.clock.time_base_restarts,
             'samples_before_clock': self.samples_before_clock,
             'last_error': self.session.last_error or self.link.last_error,
             'refused_settings': '; '.join(self.session.refused_settings) or 'none',

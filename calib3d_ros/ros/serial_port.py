@@ -26,6 +26,7 @@ class SerialLink:
         self.failed_opens = 0
         self.bytes_read = 0
         self.last_error = ''
+        self._reported_open_error = ''
 
     @property
     def is_open(self):
@@ -45,12 +46,27 @@ class SerialLink:
             self._backoff = min(self.max_backoff_s, 2.0 * self._backoff)
             return False
         self.opens += 1
+        self._reported_open_error = ''
         self._backoff = self.initial_backoff_s
         try:
             self._serial.reset_input_buffer()  # stale bytes from before we opened
         except (serial.SerialException, OSError):
             pass
         return True
+
+    def open_error_to_report(self):
+        """
+        Return why the port cannot be opened, once per reason ('' when open or told already).
+
+        A driver logs it, so a port that is missing from the start is said at once, not only
+        in ``/diagnostics``; the retries every few seconds are not repeated in the log.
+        """
+        if self._serial is not None or not self.last_error.startswith('cannot open'):
+            return ''
+        if self.last_error == self._reported_open_error:
+            return ''
+        self._reported_open_error = self.last_error
+        return self.last_error
 
     def read(self):
         """Return the bytes waiting (b'' when none or closed); a failure closes the link."""

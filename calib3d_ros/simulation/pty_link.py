@@ -82,6 +82,8 @@ class PtyBoardRunner:
         return bool(getattr(self.board, 'finished', False))
 
     def _open(self):
+        if self.link_path:
+            self._check_link_path()
         self._master, self._slave = os.openpty()
         tty.setraw(self._slave)  # no echo, no line discipline: a byte pipe like a CDC port
         os.set_blocking(self._master, False)
@@ -92,6 +94,22 @@ class PtyBoardRunner:
                 os.unlink(temporary)
             os.symlink(self.slave_path, temporary)
             os.replace(temporary, self.link_path)
+
+    def _check_link_path(self):
+        """Raise ValueError unless ``link_path`` is free to hold our symlink."""
+        folder = os.path.dirname(os.path.abspath(self.link_path))
+        if not os.path.isdir(folder):
+            raise ValueError(f'port {self.link_path}: no such directory {folder}')
+        # The symlink replaces what is there and is removed at the end: never a file, a
+        # device (a port copied from the driver's config, /dev/ttyACM0, run as root) or a
+        # link to one (/dev/serial/by-id/...); a link left by an earlier run may go.
+        if not os.path.lexists(self.link_path):
+            return
+        target = os.path.realpath(self.link_path)
+        if not os.path.islink(self.link_path) or (
+                os.path.exists(target) and not target.startswith('/dev/pts/')):
+            raise ValueError(f'port {self.link_path} exists and is not a link to a '
+                             'pseudo-terminal; name a new path for the simulated board')
 
     def _close(self):
         for fd in (self._master, self._slave):
