@@ -3,10 +3,13 @@ Start one board: its driver, the calibration node and the dead-reckoning node.
 
     ros2 launch calib3d_ros calib3d.launch.py board:=inemo port:=/dev/ttyACM0 namespace:=wrist \
         placement:=wrist
-    ros2 launch calib3d_ros calib3d.launch.py board:=sim use_sim_time:=true
+    ros2 launch calib3d_ros calib3d.launch.py board:=sim
 
 Every node runs in ``namespace`` (one namespace per board) with the config/*.yaml files
 of the package share directory; ``use_sim_time`` makes them follow /clock (bag replay).
+The simulated board is its own time source: with ``board:=sim`` it publishes /clock and
+every node follows it unless ``use_sim_time:=false`` (then the simulated stamps count
+from 10 s while the nodes' clocks run on the host's time).
 ``placement`` adds config/placement_<placement>.yaml where the body part needs other
 settings (a wrist's magnetometer coverage and step model, a foot's zero-velocity INS).
 """
@@ -28,12 +31,14 @@ BOARDS = {
 # placement: the overlay loaded after the board's files by both nodes (None: the defaults).
 PLACEMENTS = {'hip': None, 'trunk': None, 'wrist': 'placement_wrist.yaml',
               'foot': 'placement_foot.yaml'}
+SIM_CLOCK_LEAD_S = 2.0
 ARGUMENTS = {
     'board': ('inemo', 'inemo, bodyguard or sim'),
     'placement': ('hip', 'where the board is worn: hip, trunk, wrist or foot'),
     'namespace': ('', 'namespace of every node of this board, e.g. wrist'),
     'port': ('', "serial device of the board ('' = the driver config's port)"),
-    'use_sim_time': ('false', 'true: follow /clock (bag replay, simulator with clock)'),
+    'use_sim_time': ('', "true: follow /clock (bag replay); '' = true for board:=sim, "
+                     'which publishes it, false otherwise'),
     'calibration_file': ('', "calibration YAML ('' = the config's default)"),
 }
 
@@ -61,8 +66,14 @@ def _board_nodes(context):
     overlay = [os.path.join(config_dir, PLACEMENTS[placement])] if PLACEMENTS[placement] \
         else []
     namespace = argument('namespace')
-    common = {'use_sim_time': argument('use_sim_time').lower() in ('true', '1', 'yes')}
+    sim_time = argument('use_sim_time').lower()
+    common = {'use_sim_time': board == 'sim' if sim_time == ''
+              else sim_time in ('true', '1', 'yes')}
     driver_overrides = dict(common)
+    if board == 'sim' and common['use_sim_time']:
+        # Without a /clock the other nodes' timers (diagnostics, path, saves) never run;
+        # the lead gives them the clock before the first sample.
+        driver_overrides.update(publish_clock=True, clock_lead_s=SIM_CLOCK_LEAD_S)
     if argument('port'):
         driver_overrides['port'] = argument('port')
     calibration_overrides = dict(common)

@@ -168,3 +168,23 @@ def test_the_launch_file_gives_each_node_its_files_and_placement(monkeypatch):
     values['placement'] = 'knee'
     with pytest.raises(RuntimeError, match='placement must be one of'):
         nodes_of(None)
+
+
+@pytest.mark.parametrize('board, use_sim_time, follows_clock', [
+    ('sim', '', True), ('sim', 'true', True), ('sim', 'false', False),
+    ('inemo', '', False), ('inemo', 'true', True)])
+def test_a_simulated_board_drives_the_clock_its_nodes_follow(
+        monkeypatch, board, use_sim_time, follows_clock):
+    # Found in review (session 21): the documented board:=sim use_sim_time:=true ran with
+    # no /clock, so no node's timer fired: no /diagnostics, no path, saves only at the end.
+    values = {'board': board, 'placement': 'hip', 'namespace': '', 'port': '',
+              'use_sim_time': use_sim_time, 'calibration_file': ''}
+    _stand_in_launch_modules(monkeypatch, values)
+    spec = importlib.util.spec_from_file_location('calib3d_launch_clock', LAUNCH_FILE)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    nodes = module.generate_launch_description().args[0][-1].kwargs['function'](None)
+    driver, calibration, dead_reckoning = (node.kwargs['parameters'][-1] for node in nodes)
+    assert calibration['use_sim_time'] is dead_reckoning['use_sim_time'] is follows_clock
+    assert driver['use_sim_time'] is follows_clock
+    assert driver.get('publish_clock', False) is (board == 'sim' and follows_clock)
