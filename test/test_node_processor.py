@@ -309,6 +309,33 @@ def test_bad_imu_input_is_skipped_counted_and_reported(case):
     assert 'skipped' not in statuses(processor, 10.4, {'imu': 10.4})['calib3d: accel'].message
 
 
+def test_a_renamed_frame_is_taken_once_it_is_alone_and_two_mixed_frames_never_are(tmp_path):
+    # Found in review (session 21): the drivers let frame_id change at run time, and one
+    # change stopped every calibrated message for good (until ~/reset threw the
+    # calibration away).
+    truth = default_truth()
+    save_calibration(tmp_path / 'calibration.yaml', {'accel': truth.accel})
+    processor = make_processor(tmp_path)
+    accel, gyro = [0.1, 0.2, 9.8], [0.01, 0.0, 0.0]
+    assert processor.on_imu(imu_message(10.0, accel, gyro, 'imu_link')) is not None
+    # Two sensors on one topic: neither frame is ever alone for a second.
+    outputs = [processor.on_imu(imu_message(10.01 + 0.01 * k, accel, gyro,
+                                            'imu_link' if k % 3 == 0 else 'other'))
+               for k in range(300)]
+    assert sum(out is None for out in outputs) == 200 and processor.frames_adopted == 0
+    # A rename: one second of the new frame alone, then it is the topic's frame.
+    outputs = [processor.on_imu(imu_message(13.1 + 0.01 * k, accel, gyro, 'imu_wrist'))
+               for k in range(150)]
+    assert all(out is None for out in outputs[:100])
+    assert all(out is not None for out in outputs[101:])
+    assert outputs[-1].header.frame_id == 'imu_wrist' and processor.frames_adopted == 1
+    # The calibration stayed applied.
+    assert processor.channels['accel'].applied.model == truth.accel.model
+    values = values_of(statuses(processor, 14.7, {'imu': 14.7})['calib3d: accel'])
+    assert values['frame_id'] == 'imu_wrist' and values['frames_adopted'] == '1'
+    assert processor.on_imu(imu_message(14.7, accel, gyro, 'imu_link')) is None
+
+
 def test_nan_covariance_is_skipped():
     processor = make_processor()
     msg = imu_message(1.0, [0.1, 0.2, 9.8], [0.0, 0.0, 0.0])

@@ -86,6 +86,10 @@ _DISPLAY_DECIMATION = {'accel': 5, 'gyro': 5, 'mag': 1}
 _STATUS_REFRESH_S = 0.2
 # Queued samples sent to the learner process in one message at most (60 ms at 1 kHz).
 LEARNER_BATCH = 128
+# A topic's new frame_id is taken once it has been the only one this long (stamps) and for
+# this many messages; until then its messages are skipped as 'frame_changed'.
+FRAME_ADOPT_S = 1.0
+FRAME_ADOPT_MESSAGES = 10
 # The node exchanges with the learner right after it has published a message; a processor
 # driven without that does it on the message path once this many samples wait.
 LEARNER_SEND_FROM_MESSAGE_PATH = 2000
@@ -520,7 +524,9 @@ class CalibrationProcessor:
         self.learning_errors = 0
         self.last_learning_error = ''
         self._frozen = False
+        self.frames_adopted = 0
         self._frames = {'imu': None, 'mag': None}
+        self._frame_candidates = {'imu': None, 'mag': None}
         self._last_stamp = {'imu': None, 'mag': None}
         self._mag_planar = None
         self._last_mag = None
@@ -769,7 +775,10 @@ class CalibrationProcessor:
             return 'nonfinite'
         frame = self._frames[topic]
         if frame is not None and frame_id != frame:
-            return 'frame_changed'
+            if not self._adopt_frame(topic, frame_id, t):
+                return 'frame_changed'
+        elif self._frame_candidates[topic] is not None:
+            self._frame_candidates[topic] = None  # the old frame again: a stray message
         last = self._last_stamp[topic]
         if last is not None:
             if t == last:
@@ -777,6 +786,29 @@ class CalibrationProcessor:
             if last - TIME_JUMP_BACK_S <= t < last:
                 return 'stamp_backwards'
         return None
+
+    def _adopt_frame(self, topic, frame_id, t):
+        """
+        Return True when ``frame_id`` has been the topic's only frame for FRAME_ADOPT_S.
+
+        A driver's frame_id may be renamed at run time: the same sensor under a new name.
+        Two sensors mixed on one topic never give one frame alone that long, so their
+        messages stay refused. The windows restart (the calibration is kept), in case it is
+        another sensor after all: the next fits then come from its samples alone.
+        """
+        candidate = self._frame_candidates[topic]
+        if candidate is None or candidate[0] != frame_id or not t >= candidate[1]:
+            self._frame_candidates[topic] = (frame_id, t, 1)
+            return False
+        first_t, count = candidate[1], candidate[2] + 1
+        if t - first_t < FRAME_ADOPT_S or count < FRAME_ADOPT_MESSAGES:
+            self._frame_candidates[topic] = (frame_id, first_t, count)
+            return False
+        self._frames[topic] = frame_id
+        self._frame_candidates[topic] = None
+        self.frames_adopted += 1
+        self._restart_windows()
+        return True
 
     def _accept_header(self, topic, frame_id, t):
         last = self._last_stamp[topic]
@@ -1189,6 +1221,7 @@ class CalibrationProcessor:
             channel.learner_counts = None
             channel.display.clear()
         self._frames = {'imu': None, 'mag': None}
+        self._frame_candidates = {'imu': None, 'mag': None}
         self._last_stamp = {'imu': None, 'mag': None}
         self._mag_planar = None
         self._last_mag = None
@@ -1378,6 +1411,8 @@ class CalibrationProcessor:
         if channel.sensor != 'gyro':
             values['samples_held'] = str(channel.held)
         values['invalid_covariances'] = str(channel.invalid_covariances)
+        values['frame_id'] = self._frames['mag' if channel.sensor == 'mag' else 'imu'] or ''
+        values['frames_adopted'] = str(self.frames_adopted)
         values['learning_dropped'] = str(self.learning_dropped[channel.sensor])
         if self.learning_errors:
             values['learning_errors'] = f'{self.learning_errors} ({self.last_learning_error})'
