@@ -182,3 +182,47 @@ def _running(pid):
     except OSError:
         return False
     return state != 'Z'
+
+
+def test_a_starved_learner_holds_neither_a_save_nor_the_shutdown_save_back(
+        rclpy_context, tmp_path):
+    # Found in review (session 21): with the learner starved (here: stopped), ~/save held
+    # the node's only thread for 5 s (450 of 460 IMU messages lost at 100 Hz) and the
+    # shutdown save came 10 s after Ctrl-C, after ros2 launch's SIGKILL.
+    import threading
+    from calib3d_ros.ros.calibration_node import CalibrationNode, SAVE_SYNC_TIMEOUT_S
+    from calib3d_ros.storage.calibration_file import load_calibration, save_calibration
+    from rclpy.parameter import Parameter
+    from std_srvs.srv import Trigger
+    path = tmp_path / 'calibration.yaml'
+    known = default_truth().mag
+    save_calibration(path, {'mag': known})
+    node = CalibrationNode(context=rclpy_context, parameter_overrides=[
+        Parameter('calibration_file', value=str(path))])
+    learner_pid = node.processor._learner.pid
+    stream = make_stream(default_truth(), duration_s=2.0, seed=31)
+    for kind, msg in messages(stream):
+        node.processor.on_imu(msg) if kind == 'imu' else node.processor.on_mag(msg)
+    os.kill(learner_pid, signal.SIGSTOP)
+    try:
+        path.unlink()
+        started = time.monotonic()
+        response = node._on_save(Trigger.Request(), Trigger.Response())
+        assert time.monotonic() - started < SAVE_SYNC_TIMEOUT_S + 0.5
+        assert response.success and 'did not answer' in response.message
+        assert np.allclose(load_calibration(path)['mag'].offset, known.offset)
+        path.unlink()
+        stopping = threading.Thread(target=node.destroy_node)
+        started = time.monotonic()
+        stopping.start()
+        while not path.exists() and time.monotonic() - started < 5.0:
+            time.sleep(0.01)
+        assert time.monotonic() - started < 1.0, 'the shutdown save waited for the learner'
+        stopping.join(timeout=15.0)
+        assert not stopping.is_alive() and time.monotonic() - started < 10.0
+    finally:
+        try:
+            os.kill(learner_pid, signal.SIGCONT)
+            os.kill(learner_pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass

@@ -108,6 +108,9 @@ NODE_PARAMETERS = {
 }
 # History of the sensor-data subscriptions by default (input_queue_depth).
 DEFAULT_INPUT_QUEUE_DEPTH = 50
+# How long ~/save waits for the learner to learn what is queued: a healthy one answers in
+# about 30 ms; at 1 kHz the input queue (50 messages by default) holds 50 ms.
+SAVE_SYNC_TIMEOUT_S = 0.05
 # At most this many queued messages are taken in one callback (see _drain_input).
 MAX_MESSAGES_PER_CALLBACK = 64
 # How often samples go to the learner process and its accepted fits come back. A short
@@ -274,8 +277,14 @@ class CalibrationNode(Node):
     # ----------------------------------------------------------------- services
 
     def _on_save(self, request, response):
-        self.processor.flush()
+        # The node has one thread: a learner the machine starves must not hold every
+        # message back for LEARNER_SYNC_TIMEOUT_S. What it has not learned yet reaches the
+        # file with the next accepted fit's save.
+        learned_all = self.processor.flush(timeout_s=SAVE_SYNC_TIMEOUT_S)
         response.success, response.message = self.processor.save()
+        if response.success and not learned_all:
+            response.message += (f' (the learner did not answer within {SAVE_SYNC_TIMEOUT_S:g}'
+                                  ' s: samples of the last moment are not in it yet)')
         return response
 
     def _on_reset(self, request, response):
@@ -289,11 +298,17 @@ class CalibrationNode(Node):
         return response
 
     def destroy_node(self):
-        """Stop learning, save what was calibrated, then destroy the node."""
+        """Save what is calibrated, stop learning, save again if that added a fit, destroy."""
         processor = getattr(self, 'processor', None)
         if processor is not None:
-            processor.close()
+            # Saved first: stopping a learner the machine starves can outlast a launcher's
+            # patience (ros2 launch kills 10 s after Ctrl-C), and the file must not wait.
+            applied = processor.estimates()
             ok, message = processor.save()
+            processor.close()
+            if any(estimate is not applied[sensor]
+                   for sensor, estimate in processor.estimates().items()):
+                ok, message = processor.save()
             if self.context.ok():
                 (self.get_logger().info if ok else self.get_logger().warning)(
                     f'at shutdown: {message}')

@@ -97,6 +97,9 @@ LEARNER_SEND_FROM_MESSAGE_PATH = 2000
 LEARNER_RESTART_INTERVAL_S = 5.0
 # How long ``flush`` (the ~/save service) waits for the learner to catch up.
 LEARNER_SYNC_TIMEOUT_S = 5.0
+# At shutdown: with the learner's own stop (STOP_TIMEOUT_S) this stays under the 10 s after
+# which ros2 launch kills a node.
+CLOSE_SYNC_TIMEOUT_S = 2.0
 _F8 = np.dtype('<f8')
 # sensor_msgs: a covariance of all zeros is unknown (a driver that gives none); -1 first
 # says the element itself is not provided (a gyro-only Imu's linear_acceleration).
@@ -973,15 +976,15 @@ class CalibrationProcessor:
             self.learning_errors += 1
             self.last_learning_error = f'{type(error).__name__}: {error}'
 
-    def flush(self):
+    def flush(self, timeout_s=LEARNER_SYNC_TIMEOUT_S):
         """
         Learn from every queued sample now; with the learner process, wait for it.
 
         Return True when all of it was learned (False: the learner process did not answer
-        within LEARNER_SYNC_TIMEOUT_S or is being started again).
+        within ``timeout_s`` or is being started again).
         """
         if self._background:
-            return self._sync_learner()
+            return self._sync_learner(timeout_s)
         self._drain()
         return True
 
@@ -991,7 +994,7 @@ class CalibrationProcessor:
             self.drain_guarded()
             return
         if self._learner is not None:
-            self._sync_learner()
+            self._sync_learner(CLOSE_SYNC_TIMEOUT_S)
         self._background = False
         learner, self._learner = self._learner, None
         if learner is not None:
@@ -1131,13 +1134,13 @@ class CalibrationProcessor:
         self.last_learning_error = (f'learner process ended (exit code {code}); started '
                                     f'again within {LEARNER_RESTART_INTERVAL_S:.0f} s')
 
-    def _sync_learner(self):
+    def _sync_learner(self, timeout_s=LEARNER_SYNC_TIMEOUT_S):
         """Send everything queued and wait until the learner has learned it."""
         self.exchange_with_learner()
         learner = self._learner
         if learner is None:
             return False
-        deadline = time.monotonic() + LEARNER_SYNC_TIMEOUT_S
+        deadline = time.monotonic() + timeout_s
         token = None
         while time.monotonic() < deadline:
             if not self._send_queued():
@@ -1154,6 +1157,8 @@ class CalibrationProcessor:
                 self._take_learner_message(message)
             if synced:
                 return True
+            if timeout_s <= 0.0:
+                break
             if not learner.alive():
                 self._learner_died()
                 return False
