@@ -283,8 +283,9 @@ class CalibrationNode(Node):
         learned_all = self.processor.flush(timeout_s=SAVE_SYNC_TIMEOUT_S)
         response.success, response.message = self.processor.save()
         if response.success and not learned_all:
-            response.message += (f' (the learner did not answer within {SAVE_SYNC_TIMEOUT_S:g}'
-                                  ' s: samples of the last moment are not in it yet)')
+            response.message += (f' (the learner did not answer within '
+                                 f'{SAVE_SYNC_TIMEOUT_S:g} s: samples of the last moment are '
+                                 'not in it yet)')
         return response
 
     def _on_reset(self, request, response):
