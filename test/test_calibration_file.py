@@ -194,6 +194,16 @@ def test_oversized_file_is_rejected(tmp_path):
         load_calibration(path)
 
 
+def test_a_device_or_a_pipe_is_refused_without_reading_it(tmp_path):
+    # Found in review (session 21): calibration_file:=/dev/zero hung the node at start (a
+    # device has no size to check), and a FIFO nobody writes would have too.
+    fifo = tmp_path / 'fifo'
+    os.mkfifo(fifo)
+    for path in ('/dev/zero', fifo):
+        with pytest.raises(CalibrationFileError, match='not a regular file'):
+            load_calibration(path)
+
+
 def test_save_refuses_an_unusable_estimate_and_keeps_the_old_file(tmp_path):
     path = tmp_path / 'calibration.yaml'
     save_calibration(path, _estimates())

@@ -210,6 +210,43 @@ def test_node_publishes_odometry_over_dds(rclpy_context):
         node.destroy_node()
 
 
+def test_the_path_spacing_and_use_sim_time_change_without_restarting_the_walk(rclpy_context):
+    # Found in review (session 21): use_sim_time was refused as "unknown dead-reckoning
+    # parameters", and path.min_distance silently restarted the walk at the origin.
+    from calib3d_ros.ros.dead_reckoning_node import DeadReckoningNode
+    from rclpy.parameter import Parameter
+    from rclpy.serialization import serialize_message
+    node = DeadReckoningNode(context=rclpy_context)
+    try:
+        for k in range(300):
+            node._on_mag(serialize_message(mag_message(5.0 + 0.01 * k)))
+            node._on_imu(serialize_message(imu_message(5.0 + 0.01 * k)))
+        walk = node.processor
+        assert node.set_parameters([Parameter('path.min_distance', value=0.5)])[0].successful
+        assert node.processor is walk and walk.path_min_distance == 0.5
+        assert node.set_parameters([Parameter('use_sim_time', value=True)])[0].successful
+        assert node.processor is walk and node.get_clock().ros_time_is_active
+        assert not node.set_parameters([Parameter('path.min_distance', value=-1.0)])[0].successful
+        assert node.set_parameters([Parameter('step_length', value=0.7)])[0].successful
+        assert node.processor is not walk  # a setting of the estimator: a new walk
+    finally:
+        node.destroy_node()
+
+
+@pytest.mark.parametrize('override, named', [('mode:=wheel', 'mode'),
+                                             ('leg_length:=5.0', 'leg_length'),
+                                             ('frame_id:=""', 'frame_id')])
+def test_an_unusable_start_parameter_is_one_line_without_traceback(override, named):
+    # Found in review (session 21): a traceback, where the other nodes give one line.
+    import subprocess
+    import sys
+    command = [sys.executable, '-m', 'calib3d_ros.ros.dead_reckoning_node', '--ros-args',
+               '-p', override]
+    result = subprocess.run(command, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 1 and 'Traceback' not in result.stderr
+    assert 'refusing to start' in result.stderr and named in result.stderr
+
+
 def test_processor_zupt_mode_aligns_at_rest_then_reports():
     processor = DeadReckoningProcessor({'mode': 'zupt'})
     outputs = [processor.on_imu(imu_message(1.0 + k / 200.0)) for k in range(400)]

@@ -7,16 +7,17 @@ frame ``odom`` = ENU, at the IMU rate, input stamps), ``path`` (nav_msgs/Path, r
 and its status on ``/diagnostics`` at 1 Hz. The logic is DeadReckoningProcessor; this module
 only wires it to ROS.
 """
+import sys
+
 from calib3d_ros.navigation.dead_reckoning import DeadReckoningError, PARAMETERS
 from calib3d_ros.ros.dead_reckoning_processor import (
     DeadReckoningProcessor, DEFAULT_CHILD_FRAME_ID, DEFAULT_FRAME_ID)
 from calib3d_ros.ros.driver_common import sensor_data_qos, warn_of_unused_overrides
+from calib3d_ros.ros.node_runner import run_node
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry, Path
 from rcl_interfaces.msg import (
     FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, SetParametersResult)
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Imu, MagneticField
@@ -75,14 +76,21 @@ class DeadReckoningNode(Node):
         return values
 
     def _on_set_parameters(self, parameters):
-        overrides = {p.name: p.value for p in parameters}
+        own = set(self._current_parameters())
+        # Others (use_sim_time) are rclpy's own business.
+        overrides = {p.name: p.value for p in parameters if p.name in own}
+        if not overrides:
+            return SetParametersResult(successful=True)
         try:
             processor = DeadReckoningProcessor(self._current_parameters(overrides))
         except (DeadReckoningError, ValueError, TypeError) as error:
             return SetParametersResult(successful=False, reason=str(error))
         if RESTARTING & set(overrides):
             self.get_logger().info('dead-reckoning settings changed: restarting at the origin')
-        self.processor = processor
+            self.processor = processor
+        else:
+            # The path's spacing only: the walk goes on.
+            self.processor.path_min_distance = processor.path_min_distance
         return SetParametersResult(successful=True)
 
     def _now_s(self):
@@ -123,23 +131,9 @@ def _descriptor(spec):
 
 
 def main(args=None):
-    """Run the node until shutdown."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = DeadReckoningNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except RuntimeError:
-        # A publish in flight while Ctrl-C shuts the context down: that is the shutdown.
-        if rclpy.ok():
-            raise
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    """Run the node until shutdown; unusable start parameters give one line and exit 1."""
+    return run_node(DeadReckoningNode, args)
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

@@ -1,4 +1,4 @@
-"""The ``main()`` of the board nodes: init, create, spin, a one-line refusal, clean shutdown."""
+"""The ``main()`` of the board and dead-reckoning nodes: init, create, spin, a one-line refusal."""
 import sys
 
 import rclpy
@@ -12,8 +12,8 @@ def run_node(node_class, args=None, spin=rclpy.spin):
 
     Unusable start parameters (out of range for their descriptor, or refused by the node
     while it is created) give one line on stderr and exit code 1 instead of a traceback.
-    ``node.shutdown()`` (closing the port, stopping the board) runs before the node is
-    destroyed.
+    ``node.shutdown()`` (closing the port, stopping the board), where the node has one, runs
+    before the node is destroyed.
     """
     rclpy.init(args=args)
     node = None
@@ -35,7 +35,8 @@ def run_node(node_class, args=None, spin=rclpy.spin):
         return 1
     finally:
         if node is not None:
-            node.shutdown()
+            if hasattr(node, 'shutdown'):
+                node.shutdown()
             node.destroy_node()
         rclpy.try_shutdown()
     return 0

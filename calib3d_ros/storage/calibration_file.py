@@ -22,6 +22,7 @@ import glob
 import math
 import os
 from pathlib import Path
+import stat
 import tempfile
 import time
 
@@ -57,11 +58,19 @@ def load_calibration(path):
     """
     path = Path(path).expanduser()
     try:
-        size = path.stat().st_size
-        if size > MAX_FILE_BYTES:
+        info = path.stat()
+        if not stat.S_ISREG(info.st_mode) and not stat.S_ISDIR(info.st_mode):
+            # A device or a pipe has no size to check: /dev/zero never ends, and opening
+            # a FIFO nobody writes waits for ever.
+            raise CalibrationFileError(f'{path}: not a regular file')
+        if info.st_size > MAX_FILE_BYTES:
             raise CalibrationFileError(
-                f'{path}: {size} bytes is too large for a calibration file')
-        text = path.read_text(encoding='utf-8')
+                f'{path}: {info.st_size} bytes is too large for a calibration file')
+        with open(path, 'rb') as stream:
+            content = stream.read(MAX_FILE_BYTES + 1)  # a file growing as it is read
+        if len(content) > MAX_FILE_BYTES:
+            raise CalibrationFileError(f'{path}: too large for a calibration file')
+        text = content.decode('utf-8')
     except FileNotFoundError:
         raise CalibrationFileError(f'{path}: no such file') from None
     except (OSError, UnicodeDecodeError) as error:
