@@ -129,6 +129,22 @@ def test_freeze_stops_the_learner_and_close_learns_what_was_queued():
         processor.close()
 
 
+def test_fits_the_learner_accepts_after_a_reconfigure_are_applied():
+    # Both sides move a reconfigured sensor to a new epoch; they must stay in step.
+    processor = CalibrationProcessor(FAST, background=True, load_file=False)
+    try:
+        _feed(processor, make_stream(default_truth(), duration_s=3.0, seed=27))
+        assert flush_learner(processor)
+        before = processor.estimates()['mag']
+        processor.reconfigure({'mag': {'window_size': 600}})
+        _feed(processor, make_stream(default_truth(), duration_s=12.0, seed=28, start_s=100.0))
+        assert flush_learner(processor)
+        after = processor.estimates()['mag']
+        assert after.model != 'identity' and after is not before
+    finally:
+        processor.close()
+
+
 def test_a_loaded_calibration_reaches_the_learner():
     # No accelerometer refit in this short run: what the learner reports rests on the load.
     params = dict(FAST, accel={'refit_period_s': 1000.0})

@@ -579,6 +579,27 @@ def test_reconfigure_keeps_the_calibration_and_refuses_bad_values():
     assert processor.channels['mag'].config.window_size == 500
 
 
+def test_a_fit_accepted_under_the_old_settings_is_not_applied_after_a_reconfigure():
+    # Suspected in review (session 21): a fit the learner process accepted before a
+    # parameter change, still on its way back, was applied after it. Here its result
+    # message arrives after the change, as the node's exchange would take it.
+    from calib3d_ros.estimation.calibration_model import CalibrationEstimate
+    processor = make_processor()
+    epoch = processor._epochs['mag']
+    in_flight = CalibrationEstimate(sensor='mag', model='offset', offset=[1e-6, 2e-6, 3e-6],
+                                    matrix=np.eye(3), field=5e-5, samples_used=100)
+    processor.reconfigure({'mag': {'max_rms_residual': 0.005}})
+    processor._take_learner_message(('results', None, [('mag', in_flight, 1.0, epoch)], {},
+                                     (0, '')))
+    assert processor.estimates()['mag'].model == 'identity'
+    processor._take_learner_message(('results', None, [
+        ('mag', in_flight, 2.0, processor._epochs['mag'])], {}, (0, '')))
+    assert processor.estimates()['mag'] is not None
+    assert processor.estimates()['mag'].model == 'offset'
+    # Settings that did not change leave the other sensors' fits in flight alone.
+    assert processor._epochs['accel'] == 0
+
+
 def test_a_partial_reconfigure_keeps_the_sensors_other_settings():
     # Built from the partial block alone, the other settings went back to their defaults:
     # a disabled accelerometer came back on, the magnetometer lost its known field.

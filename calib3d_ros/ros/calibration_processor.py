@@ -1208,6 +1208,9 @@ class CalibrationProcessor:
             if self._frozen:
                 channel.calibrator.freeze(True)
             channel.status = None
+            # A fit the learner accepted under the old settings, still on its way back, must
+            # not be applied under the new ones (the learner runs this too: both bump).
+            self._bump_epochs([sensor])
 
     # ----------------------------------------------------------------- commands
 
