@@ -513,3 +513,35 @@ def test_the_board_temperature_reaches_the_gyro_status(harness):
     harness.wait_for(lambda: gyro_values().get('temperature') == '31.5 C')
     values = gyro_values()
     assert values['temperatures_used'] == '1' and values['temperatures_skipped'] == '1'
+
+
+def test_a_clock_that_goes_back_still_lets_a_silent_input_go_stale(rclpy_context, tmp_path):
+    # Suspected in review (session 21): under use_sim_time a bag played again sends /clock
+    # back; the last receive time then lay in the future and a silent input showed OK
+    # until the clock had caught up with it.
+    from calib3d_ros.ros.dead_reckoning_node import DeadReckoningNode
+    from rclpy.time import Time
+    node = CalibrationNode(context=rclpy_context, parameter_overrides=[
+        Parameter('calibration_file', value=str(tmp_path / 'calibration.yaml')),
+        Parameter('use_sim_time', value=True), Parameter('stale_timeout_s', value=2.0)])
+    walker = DeadReckoningNode(context=rclpy_context, parameter_overrides=[
+        Parameter('use_sim_time', value=True)])
+    try:
+        def clock_at(seconds):
+            for each in (node, walker):
+                each.get_clock().set_ros_time_override(Time(seconds=seconds))
+        clock_at(1000.0)
+        node._receive_times['imu'] = node._receive_times['mag'] = 1000.0
+        walker._last_imu_s = 1000.0
+        clock_at(100.0)  # the bag again, from its start; its input then stops
+        node._on_diagnostics_timer()
+        walker._publish_path_and_status()
+        clock_at(103.0)
+        statuses = node.processor.diagnostic_statuses(103.0, node._receive_times)
+        assert all(level == DiagnosticStatus.STALE for level, name, *_ in statuses
+                   if name != 'calib3d: calibration file')
+        since = 103.0 - walker._last_imu_s
+        assert since == pytest.approx(3.0)
+    finally:
+        walker.destroy_node()
+        node.destroy_node()

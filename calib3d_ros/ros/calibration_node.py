@@ -262,6 +262,11 @@ class CalibrationNode(Node):
     def _on_diagnostics_timer(self):
         now = self.get_clock().now()
         now_s = now.nanoseconds * 1e-9
+        for topic, received in self._receive_times.items():
+            if received is not None and received > now_s:
+                # The clock went back (a bag played again under use_sim_time): a silence
+                # counts from now, or the status would not go stale until the old time.
+                self._receive_times[topic] = now_s
         # As CDR bytes, like replay: building ~100 KeyValue messages and converting them in
         # rclpy took a millisecond of the message thread every second.
         self._diagnostics_publisher.publish(diagnostics_cdr(

@@ -110,6 +110,8 @@ class DeadReckoningNode(Node):
         if path.poses:
             self.path_publisher.publish(path)
         now = self.get_clock().now()
+        if self._last_imu_s is not None and self._last_imu_s > now.nanoseconds * 1e-9:
+            self._last_imu_s = now.nanoseconds * 1e-9  # the clock went back: count from now
         since = None if self._last_imu_s is None else now.nanoseconds * 1e-9 - self._last_imu_s
         self.diagnostics_publisher.publish(self.processor.diagnostics(since, now.to_msg()))
 
