@@ -406,3 +406,39 @@ def test_the_gain_an_offset_only_fit_leaves_out_is_in_its_reported_sigma():
         assert gated.extra['gate'] in ('max_offset_stddev', 'max_rms_residual')
     assert np.sqrt(np.mean(np.square(plain))) > 5.0
     assert 0.3 < np.sqrt(np.mean(np.square(informed))) < 1.5
+
+
+SPIKE_FIELD = 50e-6
+SPIKE_OFFSET = np.array([10e-6, -5e-6, 20e-6])
+
+
+@pytest.mark.parametrize('times_the_field', [20.0, 30.0, 1e3, 1e6])
+def test_one_spike_far_beyond_the_sphere_is_left_out(times_the_field):
+    # Found in review (session 21): one such sample among 1,500 raised out of the fit
+    # (max() of an empty sequence, 2 seeds in 10 at 30x), had the sphere refused for soft
+    # iron it cannot model (5-7 in 10 at 20-30x), or gave an accepted fit 500-500,000
+    # fields off (1,000-1,000,000x): it dominated the centre and the scale.
+    for seed in range(4):
+        rng = np.random.default_rng(seed)
+        raw = synthetic.make_samples(synthetic.full_sphere_directions(1500, rng),
+                                     SPIKE_OFFSET, np.eye(3), SPIKE_FIELD,
+                                     0.005 * SPIKE_FIELD, rng).raw
+        raw[100] = SPIKE_OFFSET + times_the_field * SPIKE_FIELD * np.array([0.6, 0.0, 0.8])
+        estimate = fit_calibration(raw, 'mag')
+        assert estimate.accepted, estimate.reason
+        assert np.linalg.norm(estimate.offset - SPIKE_OFFSET) < 2e-3 * SPIKE_FIELD
+        assert estimate.extra['dropped_outliers'] == 1
+
+
+def test_valid_geometries_lose_no_sample_to_the_outlier_screen():
+    rng = np.random.default_rng(7)
+    cap = synthetic.full_sphere_directions(6000, rng)
+    cap = cap[cap[:, 2] > np.cos(np.radians(20.0))]
+    yaw = rng.uniform(0.0, 2.0 * np.pi, 800)  # turns about the vertical, 60 deg inclination
+    ring = np.column_stack([0.5 * np.cos(yaw), 0.5 * np.sin(yaw), np.full(800, 0.866)])
+    # Two poses, one held far longer: 95 % and 5 % of the samples.
+    poses = np.repeat(np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0]]), [950, 50], axis=0)
+    for directions in (cap, ring, poses):
+        raw = synthetic.make_samples(directions, SPIKE_OFFSET, np.eye(3), SPIKE_FIELD,
+                                     0.005 * SPIKE_FIELD, rng).raw
+        assert 'dropped_outliers' not in fit_calibration(raw, 'mag').extra

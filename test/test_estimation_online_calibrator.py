@@ -416,3 +416,31 @@ def test_an_accelerometer_on_six_poses_is_applied_within_its_sigma():
     error = np.abs(estimate.offset - offset)
     assert np.all(error < 0.05)
     assert np.all(error < 3.0 * estimate.offset_stddev)
+
+
+def test_one_spike_in_the_window_does_not_hold_the_first_fit_back():
+    # Found in review (session 21): a 30-field spike at sample 150 of a board tumbling
+    # over the whole sphere held the first accepted fit back from 3.5 s to 17.5 s (until it
+    # left the window), saying "coverage 2 % < 10 %" and "the samples lie in one plane".
+    field, offset = 50e-6, np.array([20e-6, -10e-6, 30e-6])
+
+    def first_accept(spike):
+        rng = np.random.default_rng(0)
+        directions = synthetic.tumbling_directions(1500, rng)
+        raw = synthetic.make_samples(directions, offset, np.eye(3), field, 0.005 * field,
+                                     rng).raw
+        if spike:
+            raw[150] = offset + 30.0 * field * np.array([0.6, 0.0, 0.8])
+        calibrator = make_calibrator(CalibratorConfig.default('mag'))
+        for k, sample in enumerate(raw):
+            calibrator.add_sample(0.01 * k, sample)
+            if calibrator.update(0.01 * k):
+                return 0.01 * k, calibrator.estimate
+        return None, calibrator.estimate
+
+    clean_t, clean = first_accept(False)
+    spiked_t, spiked = first_accept(True)
+    assert spiked_t is not None and spiked_t <= clean_t + 1.0
+    # The first fit is an early one (a band fit, 0.07 fields off on both): the spike
+    # changes it by nothing that matters beside its 1-sigma.
+    assert np.linalg.norm(spiked.offset - clean.offset) < 0.1 * np.max(clean.offset_stddev)

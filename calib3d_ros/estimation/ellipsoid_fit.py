@@ -3,7 +3,9 @@ Sphere and ellipsoid fits of raw sensor samples: ``calibrated = matrix @ (raw - 
 
 The pipeline, chosen so that it has no local-minimum problem and stays fast:
 
-1. Drop non-finite rows, normalise (centre and scale) so the fit is unit-agnostic.
+1. Drop non-finite rows and, in a robust fit, a few samples far beyond all the others (a
+   spike of 20 or 1,000 fields would otherwise dominate the centre and scale, or fail the
+   lack-of-fit test), then normalise (centre and scale) so the fit is unit-agnostic.
 2. Closed-form algebraic start: the Kasa sphere fit and, for richer models, a linear
    quadric fit with a fixed trace (no local minima), each with a trimming pass so that a
    burst of disturbed samples does not bias the start.
@@ -98,6 +100,13 @@ AUTO_MAX_MISFIT_OFFSET_STD = 0.03
 AUTO_SHORTCUT_MIN_SPREAD = 0.45
 AUTO_SHORTCUT_MIN_COVERAGE = 0.9
 AUTO_SHORTCUT_MARGIN = 3.0
+# A robust fit leaves out samples farther than this many times the median distance from the
+# samples' coordinate-wise median, when they are at most GROSS_OUTLIER_MAX_SHARE of them:
+# on any sphere, cap or ring the valid samples lie within about twice the median distance.
+# The search runs only when one sample holds GROSS_OUTLIER_FACTOR^2 times the mean squared
+# distance from the mean, which valid samples never do (one multiply-add per coordinate).
+GROSS_OUTLIER_FACTOR = 8.0
+GROSS_OUTLIER_MAX_SHARE = 0.1
 
 _HUBER_K = 1.5
 _TRIM_K = 3.5
@@ -302,6 +311,19 @@ def _fit_calibration(samples, sensor, model, field, noise_sigma, planar, robust,
     # a contiguous row of N values (an (N, 3) layout makes numpy loop over rows of 3, which
     # costs several times more), and a mean is a product with ones.
     normalised, centre, scale = _normalise_columns(points, column_sums)
+    if robust and math.isfinite(scale) and scale > 0.0:
+        keep = _without_gross_outliers(normalised)
+        if keep is not None:
+            points = points[keep]
+            if up_columns is not None:
+                up_columns = up_columns[:, keep]
+            extra['dropped_outliers'] = count - len(points)
+            count = len(points)
+            if count < min_samples:
+                return _rejected(sensor, dim, field, count,
+                                 f'only {count} valid samples (need {min_samples})',
+                                 'min_samples', extra)
+            normalised, centre, scale = _normalise_columns(points)
     if not math.isfinite(scale):
         # Past about 1e154 the squares overflow; no sensor reads that in SI units.
         return _rejected(sensor, dim, field, count, 'sample values too large to fit (their '
@@ -490,8 +512,10 @@ def _clearly_identifiable(estimate, parameters, covariance):
     on 71 synthetic sets of 90 % coverage or more, 300 to 8,000 samples, up to 30 % of
     soft iron: ratios 0.82 to 1.21), far inside the margin.
     """
-    if (covariance is None or not estimate.accepted
-            or estimate.coverage < AUTO_SHORTCUT_MIN_COVERAGE):
+    if (covariance is None or not estimate.accepted or estimate.model != 'full'
+            or len(covariance) <= 4 or estimate.coverage < AUTO_SHORTCUT_MIN_COVERAGE):
+        # A 'full' fit that came back as a simpler model (an outlier can do that) has no
+        # gains to judge: the model choice decides.
         return False
     radius_sq = float(parameters[3]) ** 2
     offset_std = math.sqrt(max(float(_eigh(covariance[:3, :3], vectors=False)[0][-1]), 0.0)
@@ -549,6 +573,43 @@ def algebraic_sphere(samples):
         raise FitError('samples do not vary')
     unit_centre, unit_radius = _kasa(columns)
     return centre + scale * unit_centre, scale * unit_radius
+
+
+def gross_outlier_mask(samples):
+    """
+    Return the mask of (N, dim) samples that are no gross outlier, or None when none is.
+
+    What a robust fit_calibration leaves out first (GROSS_OUTLIER_FACTOR); for the callers
+    that look at a window's samples before a fit (its coverage, its geometry).
+    """
+    points = np.asarray(samples, dtype=float)
+    if points.ndim != 2 or len(points) < 3 or not np.isfinite(points).all():
+        return None
+    columns, _, scale = _normalise_columns(points)
+    if not (math.isfinite(scale) and scale > 0.0):
+        return None
+    return _without_gross_outliers(columns)
+
+
+def _without_gross_outliers(columns):
+    """
+    Return the mask of the samples to keep, or None to keep them all.
+
+    ``columns`` are the centred samples (dim, N) in RMS units (their mean squared distance
+    from the centre is 1). See GROSS_OUTLIER_FACTOR.
+    """
+    factor_sq = GROSS_OUTLIER_FACTOR ** 2
+    squared = np.einsum('ij,ij->j', columns, columns)
+    if not squared.max() > factor_sq:
+        return None
+    distance_sq = columns - np.median(columns, axis=1)[:, None]
+    distance_sq = np.einsum('ij,ij->j', distance_sq, distance_sq)
+    middle = len(distance_sq) // 2
+    keep = distance_sq <= factor_sq * np.partition(distance_sq, middle)[middle]
+    dropped = len(keep) - int(np.count_nonzero(keep))
+    if dropped == 0 or dropped > GROSS_OUTLIER_MAX_SHARE * len(keep):
+        return None
+    return keep
 
 
 def _normalise_columns(points, column_sums=None):

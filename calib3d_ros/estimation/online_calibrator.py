@@ -42,7 +42,7 @@ from calib3d_ros.estimation.calibrator_config import (
 from calib3d_ros.estimation.coverage import hint_from_cells, occupied_cells
 from calib3d_ros.estimation.ellipsoid_fit import (
     algebraic_sphere, bias_correction_applies, estimate_bias_shift, fit_calibration, FitError,
-    FitPrior, PRIOR_MAX_OFFSET_STD, shifted_by)
+    FitPrior, gross_outlier_mask, PRIOR_MAX_OFFSET_STD, shifted_by)
 from calib3d_ros.estimation.gravity_alignment import MIN_ALIGNED_SAMPLES, tilt_alignment
 from calib3d_ros.estimation.gyro_calibration import GyroCalibrator
 from calib3d_ros.estimation.ring import ring_geometry
@@ -555,6 +555,14 @@ class OnlineCalibrator:
 
     def _fit(self, samples, ups):
         gates = self._gates()
+        # A spike far beyond every other sample (a glitch, a magnet touching the board) would
+        # tilt the ring's geometry as it does the fit's centre: out of both, for as long as
+        # it stays in the window.
+        keep = gross_outlier_mask(samples)
+        if keep is not None:
+            samples = samples[keep]
+            if ups is not None and len(ups) == len(keep):
+                ups = ups[keep]
         # A planar compass with ups fits its tilt leakage too (tilt_tracking.py).
         tilt = {} if self._dim != 2 else planar_fit_arguments(ups, self.config)
 
@@ -682,6 +690,9 @@ class OnlineCalibrator:
         return result
 
     def _compute_window_coverage(self, samples, estimate):
+        keep = gross_outlier_mask(samples)
+        if keep is not None:
+            samples = samples[keep]
         if estimate is not None:
             directions = estimate.apply(samples)
         else:
