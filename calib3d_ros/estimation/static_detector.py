@@ -122,6 +122,9 @@ class StaticDetector:
         if dt < 0.0:
             self.reset()
             dt = 0.0
+        elif dt > self.window_s:
+            self._restart_average(t)
+            dt = 0.0
         self._last_t = t
         if self._first_t is None:
             self._first_t = t
@@ -185,6 +188,22 @@ class StaticDetector:
             self._still_since = t
         self.is_static = bool(still and t - self._still_since >= self.min_duration_s)
         return self.is_static
+
+    def _restart_average(self, t):
+        """
+        Start the running averages again after a gap of more than a time constant.
+
+        The average of before says nothing about now; fed through, the gap's weight of
+        nearly 1 would set the variance to about 0, and that taken for the gyro's noise
+        floor made every later sample "moving" for ``noise_memory_s`` (a 0.5 s hole in the
+        stamps: 2 % of a rest still over the next 110 s). The floor learnt before is kept.
+        """
+        self._accel_mean = self._gyro_mean = None
+        self._accel_var = self._gyro_var = 0.0
+        self._samples = 0
+        self._first_t = t
+        self._still_since = None
+        self.is_static = False
 
     def _track_noise_floor(self, t):
         """Keep the minimum windowed variance per block of a few windows, over the memory."""
