@@ -161,6 +161,17 @@ def test_simulate_command_writes_a_bag_and_reports_bad_input(tmp_path, capsys):
                          '--output', str(tmp_path / 'walk')]) == 0
 
 
+def test_simulate_writes_the_same_bytes_every_time(tmp_path):
+    # Found in review (session 21): rclpy's serializer leaves CDR padding as the fresh
+    # buffer held it, so two runs wrote bags differing in 779 bytes (the same messages).
+    for run in ('first', 'second'):
+        assert calib3d_main(['simulate', 'full_rotations', '--seed', '3', '--duration', '2',
+                             '--output', str(tmp_path / run / 'bag')]) == 0
+    first, second = ((tmp_path / run / 'bag' / 'bag.mcap').read_bytes()
+                     for run in ('first', 'second'))
+    assert first == second
+
+
 def test_real_recording_conversion_keeps_its_licence(tmp_path, shared_data):
     output = tmp_path / 'real'
     code = calib3d_main(['simulate', '--from-recording', 'xio_fusion_sensor_data',

@@ -196,6 +196,13 @@ USAGE_CASES = [
                                           '--variant', 'one-off', '--one-off-duration',
                                           '-5'], 'must be finite and >= 0, not -5'),
     ('evaluate-no-jobs', ['evaluate', '{bag}', '--jobs', '0'], 'must be at least 1, not 0'),
+    # Found in review (session 21): '' replayed into nothing and exited 0; a '.bag' folder
+    # could not be read back (readers take it for a ROS 1 file).
+    ('replay-empty-output', ['replay', '{bag}', '--output', ''], 'must name a folder to create'),
+    ('replay-ros1-named-output', ['replay', '{bag}', '--output', '{d}/out.bag'],
+     'name the rosbag2 folder otherwise'),
+    ('simulate-ros1-named-output', ['simulate', 'hip_walk_loop', '--output', '{d}/s.bag'],
+     'name the rosbag2 folder otherwise'),
     ('simulate-negative-seed', ['simulate', 'hip_walk_loop', '--seed', '-1', '--output',
                                 '{d}/s4'], 'must be at least 0, not -1'),
 ]
@@ -209,7 +216,7 @@ def test_a_bad_option_value_is_a_usage_error(broken, capsys, case, argv, reason)
     err = capsys.readouterr().err
     assert 'Traceback' not in err and err.splitlines()[-1].endswith(reason), err
     output = argv[argv.index('--output') + 1] if '--output' in argv else None
-    if output is not None:
+    if output:
         assert not Path(_fill([output], broken)[0]).exists()
 
 

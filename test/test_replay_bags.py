@@ -154,6 +154,51 @@ def test_sqlite3_and_ros1_bags_give_the_same_output_as_mcap(tmp_path, writer):
         [serialize_message(m) for m in reference.mag]
 
 
+def _with_temperatures(items):
+    """Return the items with a board temperature beside the IMU once a second."""
+    from sensor_msgs.msg import Temperature
+    out = []
+    for topic, msg in items:
+        out.append((topic, msg))
+        if topic == TOPICS['imu'] and msg.header.stamp.nanosec < 10_000_000:
+            out.append(('/imu/temperature', Temperature(
+                header=msg.header, temperature=25.0 + 0.01 * msg.header.stamp.sec)))
+    return out
+
+
+@pytest.mark.parametrize('writer', [write_sqlite3, write_ros1])
+def test_board_temperatures_reach_the_gyro_from_every_bag_format(tmp_path, writer):
+    # Found in review (session 21): a ROS 1 bag's converted records were memoryviews,
+    # which rclpy's deserializer refuses: every temperature was counted bad and left out.
+    _, items = _stream_items(seed=36, duration_s=8.0)
+    items = _with_temperatures(items)
+    reference = replay_bag(write_mcap(tmp_path / 'mcap', items), params=FAST_PARAMS)
+    name = 'input.bag' if writer is write_ros1 else 'sqlite'
+    other = replay_bag(writer(tmp_path / name, items), params=FAST_PARAMS)
+
+    def temperatures_used(result):
+        gyro = [s for array in result.diagnostics for s in array.status
+                if s.name == 'calib3d: gyro'][-1]
+        return {kv.key: kv.value for kv in gyro.values}['temperatures_used']
+
+    assert temperatures_used(reference) == temperatures_used(other) == '8'
+    assert [serialize_message(m) for m in other.imu] == \
+        [serialize_message(m) for m in reference.imu]
+
+
+def test_a_log_time_far_off_gives_a_few_statuses_not_one_a_second(tmp_path):
+    # Found in review (session 21): every second of a gap was filled with a status, so
+    # one message logged 1e5 s late wrote 100,005 of them (343 MB).
+    _, items = _stream_items(seed=37, duration_s=3.0)
+    path = tmp_path / 'far'
+    with BagWriter(path) as writer:
+        for index, (topic, msg) in enumerate(items):
+            late = 100_000 * 10 ** 9 if index == len(items) - 1 else 0
+            writer.write(topic, msg, stamp_to_nanoseconds(msg.header.stamp) + late)
+    result = replay_bag(path, tmp_path / 'out', keep_messages=False)
+    assert result.counts['diagnostics_out'] <= 3 + 10 + 2
+
+
 def test_namespaced_topics_keep_their_namespace(tmp_path):
     _, items = _stream_items(seed=33, duration_s=3.0, namespace='/wrist')
     result = replay_bag(write_mcap(tmp_path / 'in', items), tmp_path / 'out')

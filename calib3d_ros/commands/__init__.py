@@ -19,6 +19,18 @@ def seconds(text):
     return value
 
 
+def new_bag_path(text):
+    """Parse the path of an mcap bag folder to create: an argparse ``type``."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError('must name a folder to create')
+    if text.rstrip('/').endswith('.bag'):
+        # Readers (rosbags' AnyReader among them) take a '.bag' for a ROS 1 file: a rosbag2
+        # folder of that name could not be read back.
+        raise argparse.ArgumentTypeError(f'{text!r}: a .bag name is a ROS 1 bag file; name '
+                                         'the rosbag2 folder otherwise')
+    return text
+
+
 def count_at_least(minimum):
     """Return an argparse ``type``: a whole number of at least ``minimum``."""
     def parse(text):

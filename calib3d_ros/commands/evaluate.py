@@ -22,9 +22,10 @@ from calib3d_ros.navigation.dead_reckoning import MODES
 from calib3d_ros.navigation.evaluation import (
     closed_loop_error, error_against_distance, evaluate_trajectory, EvaluationError)
 from calib3d_ros.ros.bag_replay import replay_bag, ReplayError, UnknownParameterError
+from calib3d_ros.ros.cdr_messages import DeterministicBagWriter
 from calib3d_ros.ros.conversions import (
     make_imu, make_magnetic_field, seconds_to_stamp, stamp_to_seconds)
-from calib3d_ros.storage.bags import BagError, BagWriter, read_bag
+from calib3d_ros.storage.bags import BagError, read_bag
 import numpy as np
 import yaml
 
@@ -409,7 +410,7 @@ def write_recording_bag(recording, path):
     events += [(float(t), 1, k) for k, t in enumerate(recording.mag_t)]
     events.sort()
     offset_ns = 1_000_000_000
-    with BagWriter(path) as writer:
+    with DeterministicBagWriter(path) as writer:
         calibration = {s: e.to_dict() for s, e in recording.true_calibration.items()}
         writer.write(TRUTH_CALIBRATION_TOPIC, String(data=yaml.safe_dump(calibration)),
                      offset_ns)

@@ -7,7 +7,7 @@ prints the final calibration of each sensor, its state and the speed versus real
 """
 import sys
 
-from calib3d_ros.commands import seconds
+from calib3d_ros.commands import new_bag_path, seconds
 
 import numpy as np
 
@@ -19,7 +19,7 @@ HELP = ('run the calibration node over a rosbag2 (sqlite3 / mcap) or ROS 1 bag a
 def add_arguments(parser):
     """Add the replay options to ``parser``."""
     parser.add_argument('input_bag', metavar='INPUT_BAG', help='bag to read')
-    parser.add_argument('--output', required=True, metavar='OUTPUT_BAG',
+    parser.add_argument('--output', required=True, metavar='OUTPUT_BAG', type=new_bag_path,
                         help='mcap bag directory to create (must not exist)')
     parser.add_argument('--params', metavar='PARAMS.yaml',
                         help='calibration node parameters (/**: ros__parameters: ...)')

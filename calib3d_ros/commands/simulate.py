@@ -12,7 +12,7 @@ from pathlib import Path
 import shutil
 import sys
 
-from calib3d_ros.commands import count_at_least
+from calib3d_ros.commands import count_at_least, new_bag_path
 from calib3d_ros.simulation.scenarios import ScenarioError, SCENARIOS, simulate_scenario
 import numpy as np
 
@@ -38,7 +38,8 @@ def add_arguments(parser):
     parser.add_argument('scenario', nargs='?', help='scenario name (see --list)')
     parser.add_argument('--seed', type=count_at_least(0), default=1,
                         help='random seed, a whole number >= 0 (default 1)')
-    parser.add_argument('--output', help='output bag directory (must not exist)')
+    parser.add_argument('--output', type=new_bag_path,
+                        help='output bag directory (must not exist)')
     parser.add_argument('--board', choices=('inemo', 'bodyguard'),
                         help="board to simulate (default: the scenario's own)")
     parser.add_argument('--duration', type=float, help='seconds (default: the whole scenario)')
@@ -152,7 +153,8 @@ def load_xio_fusion(csv_path):
 
 def _convert(name, path, data_dir):
     from calib3d_ros.ros.simulated_bag import real_recording_messages
-    from calib3d_ros.storage.bags import BagError, BagWriter
+    from calib3d_ros.ros.cdr_messages import DeterministicBagWriter
+    from calib3d_ros.storage.bags import BagError
     folder = _data_root(data_dir) / name
     source = folder / 'sensor_data.csv'
     if not source.is_file():
@@ -165,7 +167,7 @@ def _convert(name, path, data_dir):
         return _fail(f'cannot read {source}: {error}')
     count = 0
     try:
-        with BagWriter(path) as writer:
+        with DeterministicBagWriter(path) as writer:
             for topic, msg, stamp_ns in real_recording_messages(t, accel, gyro, mag):
                 writer.write(topic, msg, stamp_ns)
                 count += 1

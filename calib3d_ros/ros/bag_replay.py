@@ -20,14 +20,13 @@ from calib3d_ros.ros.calibration_processor import (
     CalibrationProcessor, default_parameters, inapplicable_setting_names, MEASURED_NOISE_KINDS,
     PROCESSOR_KEYS)
 from calib3d_ros.ros.cdr_messages import (
-    calibrate_imu_cdr, calibrate_mag_cdr, deterministic_cdr, diagnostics_cdr,
+    calibrate_imu_cdr, calibrate_mag_cdr, DeterministicBagWriter, diagnostics_cdr,
     DIAGNOSTICS_TYPE, IMU_TYPE, MAG_TYPE, ODOMETRY_TYPE)
 from calib3d_ros.ros.conversions import (
     diagnostic_status_messages, nanoseconds_to_stamp, stamp_to_seconds)
 from calib3d_ros.ros.parameter_names import nearest_name, unused_parameter_messages
 from calib3d_ros.storage.bags import (
-    BagError, BagWriter, list_topics, open_bag_reader, reader_topics, type_name,
-    TYPESTORE)
+    BagError, list_topics, open_bag_reader, reader_topics, TYPESTORE)
 from nav_msgs.msg import Odometry
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import Imu, MagneticField, Temperature
@@ -40,6 +39,8 @@ RAW_MAG_SUFFIX = 'imu/mag'
 TEMPERATURE_SUFFIX = 'imu/temperature'
 TEMPERATURE_TYPE = 'sensor_msgs/msg/Temperature'
 DIAGNOSTICS_PERIOD_NS = 1_000_000_000
+# At most this many statuses fill one gap in the log times (more would show nothing new).
+MAX_DIAGNOSTICS_PER_GAP = 10
 # Top-level node parameters the replay's processor takes (the rest belongs to other nodes):
 # the processor's own, less the learner process's scheduling (a replay learns inline) and
 # the namespace the node fills in.
@@ -319,7 +320,7 @@ def _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, varian
                   'mag': prefix['mag'] + 'imu/mag_calibrated',
                   'odom': (prefix['imu'] or '/') + 'odom'}
     try:
-        writer = _DeterministicBagWriter(output_bag).__enter__() if output_bag else None
+        writer = DeterministicBagWriter(output_bag).__enter__() if output_bag else None
     except BagError as error:
         raise ReplayError(str(error)) from None
     except OSError as error:
@@ -414,9 +415,17 @@ def _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, varian
                 if variant == 'one-off':
                     frozen_at_ns = first_ns + int(one_off_duration_s * 1e9)
             last_ns = log_ns if last_ns is None else max(last_ns, log_ns)
+            backfilled = 0
             while log_ns >= next_diagnostics_ns:
                 emit_diagnostics(next_diagnostics_ns)
                 next_diagnostics_ns += DIAGNOSTICS_PERIOD_NS
+                backfilled += 1
+                if backfilled == MAX_DIAGNOSTICS_PER_GAP and log_ns >= next_diagnostics_ns:
+                    # A silence of hours, or one message with a log time far off, is no
+                    # status a second: after these (STALE by then) the next comes with
+                    # the data again (one far-off message made 1.7e9 of them).
+                    next_diagnostics_ns += DIAGNOSTICS_PERIOD_NS * (
+                        (log_ns - next_diagnostics_ns) // DIAGNOSTICS_PERIOD_NS)
             if frozen_at_ns is not None and log_ns >= frozen_at_ns and not processor.frozen:
                 processor.flush()
                 processor.freeze(True)
@@ -494,18 +503,12 @@ def _reader_records(reader, path, topics):
     try:
         for connection, log_time_ns, rawdata in reader.messages(connections=connections):
             if is_ros1:
-                rawdata = TYPESTORE.ros1_to_cdr(rawdata, connection.msgtype)
+                # bytes, as the rosbag2 readers give: rclpy's deserializer takes no
+                # memoryview (every board temperature of a ROS 1 bag was left out).
+                rawdata = bytes(TYPESTORE.ros1_to_cdr(rawdata, connection.msgtype))
             yield connection.topic, int(log_time_ns), rawdata
     except Exception as error:  # noqa: B902 - any decoder failure means a damaged bag
         raise BagError(f'{path}: cannot read further: {error}') from None
-
-
-class _DeterministicBagWriter(BagWriter):
-    """BagWriter whose records are byte-for-byte reproducible (zeroed CDR padding)."""
-
-    def write(self, topic, msg, log_time_ns):
-        """Append ``msg`` on ``topic`` at receive time ``log_time_ns``."""
-        self.write_serialized(topic, type_name(msg), deterministic_cdr(msg), log_time_ns)
 
 
 def _namespace(topic, suffix):

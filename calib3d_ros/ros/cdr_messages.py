@@ -14,7 +14,7 @@ import struct
 from calib3d_ros.ros.calibration_processor import orientation_passed_through
 from calib3d_ros.ros.conversions import (
     imu_to_arrays, magnetic_field_to_arrays, nanoseconds_to_stamp)
-from calib3d_ros.storage.bags import type_name, TYPESTORE
+from calib3d_ros.storage.bags import BagWriter, type_name, TYPESTORE
 import numpy as np
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import Imu, MagneticField
@@ -249,3 +249,11 @@ def _zero_to_alignment(data, position, alignment):
     aligned = 4 + -(-(position - 4) // alignment) * alignment
     data[position:aligned] = bytes(aligned - position)
     return aligned
+
+
+class DeterministicBagWriter(BagWriter):
+    """BagWriter whose records are byte-for-byte reproducible (zeroed CDR padding)."""
+
+    def write(self, topic, msg, log_time_ns):
+        """Append ``msg`` on ``topic`` at receive time ``log_time_ns``."""
+        self.write_serialized(topic, type_name(msg), deterministic_cdr(msg), log_time_ns)

@@ -7,8 +7,8 @@ a bag and a live run carry identical messages. Stamps are simulated time plus
 """
 import math
 
+from calib3d_ros.ros.cdr_messages import DeterministicBagWriter
 from calib3d_ros.ros.conversions import make_imu, make_magnetic_field, seconds_to_stamp
-from calib3d_ros.storage.bags import BagWriter
 from geometry_msgs.msg import Point, Quaternion, Vector3
 from nav_msgs.msg import Odometry
 import numpy as np
@@ -123,7 +123,7 @@ def _ns(seconds):
 def write_simulated_bag(recording, path, odom_every=1):
     """Write ``recording`` into a new mcap bag at ``path``; return ``{topic: count}``."""
     counts = {}
-    with BagWriter(path) as writer:
+    with DeterministicBagWriter(path) as writer:
         for topic, msg, stamp_ns in recording_messages(recording, odom_every=odom_every):
             writer.write(topic, msg, stamp_ns)
             counts[topic] = counts.get(topic, 0) + 1
