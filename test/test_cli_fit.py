@@ -222,6 +222,18 @@ def test_stability_counts_a_held_reading_once(tmp_path, capsys):
     assert '600 of 1200 samples repeat the one before bit for bit' in tables[2].err
 
 
+@pytest.mark.parametrize('bag', ['full_rotations', 'hip_walk_loop'])
+def test_a_gyro_recording_in_motion_is_refused(tmp_path, capsys, bag):
+    # Found in review (session 21): every ordinary motion passed the rest check, and a bag
+    # of turns gave a bias six times the true one, marked ok.
+    bags = Path(__file__).resolve().parents[1] / 'bags'
+    assert main(['fit', '--sensor', 'gyro', str(bags / bag), '--topic', '/imu/data_raw',
+                 '--output', str(tmp_path / 'gyro.yaml')]) == 1
+    assert 'not at rest' in capsys.readouterr().err
+    # Written as every refused fit is, marked so: no node would load it.
+    assert yaml.safe_load((tmp_path / 'gyro.yaml').read_text())['status'] == 'rejected'
+
+
 def test_a_quantized_gyro_at_rest_keeps_its_repeated_readings(tmp_path, capsys):
     # Noise below one count: a gyro at rest reads the same count again and again, and each
     # is a measurement. Dropped as held readings, they moved the bias by about 15 of its

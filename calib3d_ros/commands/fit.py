@@ -24,6 +24,9 @@ import yaml
 
 NAME = 'fit'
 HELP = 'fit a calibration (offset, matrix, uncertainty) to a CSV or bag of raw samples'
+# The largest per-axis standard deviation (rad/s) of a gyro recording taken for one at rest:
+# 3 deg/s, several times the noise of the boards' gyros and of a standing wearer's sway.
+REST_GYRO_SPREAD = 0.05
 
 
 class InputError(ValueError):
@@ -47,10 +50,13 @@ def add_arguments(parser):
     parser.add_argument('--noise', type=float,
                         help='per-axis noise sigma of the samples, input units '
                         '(default: estimated from the residuals)')
+    from calib3d_ros.estimation.calibrator_config import CalibratorConfig
+    node_defaults = ', '.join(f'{sensor} {CalibratorConfig.default(sensor).soft_iron_sigma:g}'
+                              for sensor in ('mag', 'accel'))
     parser.add_argument('--soft-iron-sigma', type=float, metavar='S',
                         help='soft iron a sphere or axis fit leaves out (a fraction, per gain '
                         'ratio or coupling), taken into the reported 1-sigma; default: what '
-                        'calibration_node uses for the sensor (mag 0.03, accel 0)')
+                        f'calibration_node uses for the sensor ({node_defaults})')
     parser.add_argument('--bias-correction', action=argparse.BooleanOptionalAction,
                         default=True,
                         help='take the noise-induced bias out of an axis or full ellipsoid '
@@ -163,10 +169,15 @@ def _gyro_rest_bias(samples):
         sensor='gyro', model='gyro', offset=finite.mean(axis=0), matrix=np.eye(3), field=0.0,
         samples_used=len(finite), offset_stddev=spread / np.sqrt(len(finite)),
         reason='bias = mean of a recording at rest')
-    peak = float(np.max(np.abs(finite - estimate.offset)))
-    if peak > 10.0 * max(float(np.max(spread)), 1e-12) and float(np.max(spread)) > 0.05:
+    largest_spread = float(np.max(spread))
+    if largest_spread > REST_GYRO_SPREAD:
+        # A peak test let every ordinary motion through (its peak is 2-5 spreads): a
+        # recording of turns gave a 9 deg/s "bias" marked ok.
         estimate.status = 'rejected'
-        estimate.reason = 'the gyro recording is not at rest (use the calibration node)'
+        estimate.reason = (f'the gyro recording is not at rest: its rates spread by '
+                           f'{largest_spread:.2g} rad/s (at rest, by its noise: under '
+                           f'{REST_GYRO_SPREAD:g}); replay it through the calibration node, '
+                           'which finds the rests in a moving recording')
     return estimate
 
 
