@@ -196,3 +196,22 @@ def test_an_unknown_parameter_is_named_in_a_warning(rclpy_context):
             "'scenario'?"]
     finally:
         sim.destroy_node()
+
+
+def test_regenerating_the_bags_without_the_real_data_keeps_the_real_bag(
+        tmp_path, monkeypatch, capsys):
+    # Found in review (session 21): --all-bags deleted the converted real bag before it
+    # found that the recording to convert it from was not there.
+    from calib3d_ros.commands import simulate
+    monkeypatch.setattr(simulate, 'COMMITTED_BAGS',
+                        {'short_rotations': ('full_rotations', 3, None, 2.0)})
+    real = tmp_path / ('real_' + simulate.REAL_RECORDINGS[0])
+    real.mkdir()
+    (real / 'metadata.yaml').write_text('kept')
+    assert calib3d_main(['simulate', '--all-bags', '--output-dir', str(tmp_path),
+                         '--data-dir', str(tmp_path / 'no_data')]) == 0
+    assert (real / 'metadata.yaml').read_text() == 'kept'
+    assert 'left as it is' in capsys.readouterr().err
+    assert list_topics(tmp_path / 'short_rotations')['/imu/data_raw'][1] == 200
+    assert sorted(p.name for p in tmp_path.iterdir()) == ['real_' + simulate.REAL_RECORDINGS[0],
+                                                           'short_rotations']

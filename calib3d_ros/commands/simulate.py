@@ -102,22 +102,49 @@ def _all_bags(output_dir, data_dir):
         output_dir.mkdir(parents=True, exist_ok=True)
     except OSError as error:
         return _fail(f'{output_dir}: cannot write: {error}')
+    # Each bag is written beside the old one and takes its place only once whole: a bag
+    # that cannot be made (its recording not here, a full disk) leaves the old one alone.
     for directory, (scenario, seed, board, duration) in COMMITTED_BAGS.items():
         path = output_dir / directory
-        if path.exists():
-            shutil.rmtree(path)
+        fresh = _fresh_path(path)
         recording = simulate_scenario(scenario, seed, board=board, duration_s=duration)
-        counts = write_simulated_bag(recording, path, odom_every=COMMITTED_ODOM_EVERY)
+        counts = write_simulated_bag(recording, fresh, odom_every=COMMITTED_ODOM_EVERY)
+        _replace(path, fresh)
         print(f'{path}: {recording.duration_s:.1f} s, {recording.path_length_m:.1f} m, '
               f'{sum(counts.values())} messages')
     for name in REAL_RECORDINGS:
         path = output_dir / ('real_' + name)
-        if path.exists():
-            shutil.rmtree(path)
-        code = _convert(name, path, data_dir)
+        source = _data_root(data_dir) / name / 'sensor_data.csv'
+        if not source.is_file():
+            print(f'{path}: left as it is: {source} not found (give --data-dir)',
+                  file=sys.stderr)
+            continue
+        fresh = _fresh_path(path)
+        code = _convert(name, fresh, data_dir, licences_root=output_dir)
         if code:
             return code
+        _replace(path, fresh)
     return 0
+
+
+def _fresh_path(path):
+    # The same folder name in a scratch folder: the name is written inside the bag.
+    fresh = path.parent / '.new_bags' / path.name
+    if fresh.exists():
+        shutil.rmtree(fresh)  # left by an interrupted run
+    fresh.parent.mkdir(exist_ok=True)
+    return fresh
+
+
+def _replace(path, fresh):
+    """Put the bag folder ``fresh`` in the place of ``path``."""
+    if path.exists():
+        shutil.rmtree(path)
+    fresh.rename(path)
+    try:
+        fresh.parent.rmdir()
+    except OSError:
+        pass  # other bags still on their way
 
 
 def _data_root(data_dir):
@@ -151,7 +178,7 @@ def load_xio_fusion(csv_path):
     return t, accel, gyro, mag
 
 
-def _convert(name, path, data_dir):
+def _convert(name, path, data_dir, licences_root=None):
     from calib3d_ros.ros.simulated_bag import real_recording_messages
     from calib3d_ros.ros.cdr_messages import DeterministicBagWriter
     from calib3d_ros.storage.bags import BagError
@@ -174,7 +201,7 @@ def _convert(name, path, data_dir):
     except (BagError, OSError) as error:
         return _fail(f'{path}: cannot write: {error}')
     # The upstream licence and source travel with the data, beside the bag directory.
-    licences = path.parent / 'licenses' / name
+    licences = (licences_root or path.parent) / 'licenses' / name
     licences.mkdir(parents=True, exist_ok=True)
     for licence in sorted(folder.glob('LICENSE*')) + [folder / 'SOURCE.txt']:
         if licence.is_file():
