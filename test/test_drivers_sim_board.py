@@ -213,5 +213,4 @@ def test_regenerating_the_bags_without_the_real_data_keeps_the_real_bag(
     assert (real / 'metadata.yaml').read_text() == 'kept'
     assert 'left as it is' in capsys.readouterr().err
     assert list_topics(tmp_path / 'short_rotations')['/imu/data_raw'][1] == 200
-    assert sorted(p.name for p in tmp_path.iterdir()) == ['real_' + simulate.REAL_RECORDINGS[0],
-                                                           'short_rotations']
+    assert sorted(p.name for p in tmp_path.iterdir()) == [real.name, 'short_rotations']
