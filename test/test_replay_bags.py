@@ -199,6 +199,31 @@ def test_a_log_time_far_off_gives_a_few_statuses_not_one_a_second(tmp_path):
     assert result.counts['diagnostics_out'] <= 3 + 10 + 2
 
 
+def test_two_boards_in_one_bag_are_not_mixed(tmp_path):
+    # Found in review (session 21): the IMU came from /a and the magnetometer from /b,
+    # alphabetically, and nothing was said.
+    _, b_items = _stream_items(seed=38, duration_s=3.0, namespace='/b')
+    _, a_items = _stream_items(seed=39, duration_s=3.0, namespace='/a')
+    items = b_items + [(topic, msg) for topic, msg in a_items if topic.endswith('data_raw')]
+    path = write_mcap(tmp_path / 'two', sorted(
+        items, key=lambda item: stamp_to_nanoseconds(item[1].header.stamp)))
+    result = replay_bag(path, keep_messages=False)
+    # /b has both: the board; /a's IMU alone is named, not mixed in.
+    assert result.topics == {'imu': '/b/imu/data_raw', 'mag': '/b/imu/mag'}
+    assert any('/a/imu/data_raw' in w and '--namespace' in w for w in result.warnings)
+    chosen = replay_bag(path, keep_messages=False, namespace='/a')
+    assert chosen.topics == {'imu': '/a/imu/data_raw', 'mag': None}
+    with pytest.raises(ReplayError, match='no imu/data_raw or imu/mag in namespace /c/'):
+        replay_bag(path, keep_messages=False, namespace='c')
+    # One board whose magnetometer sits at the root is still one board.
+    _, items = _stream_items(seed=40, duration_s=2.0)
+    split = [('/robot' + topic if topic.endswith('data_raw') else topic, msg)
+             for topic, msg in items]
+    result = replay_bag(write_mcap(tmp_path / 'split', split), keep_messages=False)
+    assert result.topics == {'imu': '/robot/imu/data_raw', 'mag': '/imu/mag'}
+    assert not result.warnings
+
+
 def test_namespaced_topics_keep_their_namespace(tmp_path):
     _, items = _stream_items(seed=33, duration_s=3.0, namespace='/wrist')
     result = replay_bag(write_mcap(tmp_path / 'in', items), tmp_path / 'out')

@@ -1,5 +1,5 @@
 """
-``replay INPUT_BAG --output OUTPUT_BAG [--params PARAMS.yaml] [--dead-reckoning]``.
+``replay INPUT_BAG --output OUTPUT_BAG [--params P.yaml] [--dead-reckoning] [--namespace NS]``.
 
 Runs the calibration node's code over a bag as fast as the CPU allows and writes the
 calibrated topics, ``/diagnostics`` and (optionally) ``/odom`` into a new mcap bag, then
@@ -31,6 +31,10 @@ def add_arguments(parser):
                              'or raw (no calibration applied)')
     parser.add_argument('--one-off-duration', type=seconds, default=60.0, metavar='S',
                         help='seconds of bag time to adapt before freezing (one-off)')
+    parser.add_argument('--namespace', metavar='NS',
+                        help='the board to replay in a bag of several (/wrist for '
+                             '/wrist/imu/data_raw and /wrist/imu/mag; default: the root, '
+                             'else the first with both)')
 
 
 def run(args):
@@ -56,7 +60,8 @@ def run(args):
     try:
         result = replay_bag(args.input_bag, args.output, params=params,
                             dead_reckoning=args.dead_reckoning, variant=args.variant,
-                            one_off_duration_s=args.one_off_duration, keep_messages=False)
+                            one_off_duration_s=args.one_off_duration, keep_messages=False,
+                            namespace=args.namespace)
     except ReplayError as error:
         print(f'replay: {error}', file=sys.stderr)
         return 1

@@ -212,22 +212,50 @@ def _flatten(mapping, prefix=''):
     return flat
 
 
-def find_raw_topics(path):
+def find_raw_topics(path, namespace=None):
     """Return ``(imu_topic, mag_topic)`` of a bag (either may be None if absent)."""
-    return _raw_topics(list_topics(path))
+    return _raw_topics(list_topics(path), namespace)[:2]
 
 
-def _raw_topics(topics):
-    return (_pick(topics, RAW_IMU_SUFFIX, IMU_TYPE), _pick(topics, RAW_MAG_SUFFIX, MAG_TYPE))
+def _raw_topics(topics, namespace=None):
+    """
+    Return ``(imu_topic, mag_topic, warnings)``: one board's raw topics of ``topics``.
+
+    A bag of one board may have its IMU and its magnetometer in different namespaces; with
+    more candidates both come from one namespace: ``namespace`` ('/wrist'), else the root,
+    else the first (alphabetically) with both. The raw topics left out are named.
+    """
+    candidates = {kind: _candidates(topics, suffix, msgtype) for kind, suffix, msgtype in (
+        ('imu', RAW_IMU_SUFFIX, IMU_TYPE), ('mag', RAW_MAG_SUFFIX, MAG_TYPE))}
+    if namespace is not None:
+        wanted = '/' + namespace.strip('/') + '/' if namespace.strip('/') else '/'
+        if not any(wanted in found for found in candidates.values()):
+            spaces = sorted({ns for found in candidates.values() for ns in found})
+            raise ReplayError(f'no {RAW_IMU_SUFFIX} or {RAW_MAG_SUFFIX} in namespace '
+                              f'{wanted}; the bag has them in ' + (', '.join(spaces) or
+                                                                   'no namespace'))
+        chosen = {kind: found.get(wanted) for kind, found in candidates.items()}
+    elif all(len(found) <= 1 for found in candidates.values()):
+        chosen = {kind: next(iter(found.values()), None) for kind, found in candidates.items()}
+    else:
+        both = sorted(set(candidates['imu']) & set(candidates['mag']))
+        spaces = sorted(set(candidates['imu']) | set(candidates['mag']))
+        wanted = '/' if '/' in spaces else (both or spaces)[0]
+        chosen = {kind: found.get(wanted) for kind, found in candidates.items()}
+    left_out = sorted(topic for found in candidates.values() for topic in found.values()
+                      if topic not in chosen.values())
+    warnings = [f'raw topics of another board not replayed: {", ".join(left_out)} '
+                '(choose one with --namespace)'] if left_out else []
+    return chosen['imu'], chosen['mag'], warnings
 
 
-def _pick(topics, suffix, msgtype):
-    exact = '/' + suffix
-    if exact in topics and topics[exact][0] == msgtype:
-        return exact
-    candidates = sorted(t for t, (kind, _) in topics.items()
-                        if kind == msgtype and t.endswith(suffix))
-    return candidates[0] if candidates else None
+def _candidates(topics, suffix, msgtype):
+    """Return ``{namespace: topic}`` of the topics named ``<namespace>suffix`` of ``msgtype``."""
+    found = {}
+    for topic, (kind, _) in topics.items():
+        if kind == msgtype and (topic == '/' + suffix or topic.endswith('/' + suffix)):
+            found[topic[:-len(suffix)]] = topic
+    return found
 
 
 def _check_top_level_names(params):
@@ -248,7 +276,8 @@ def _check_top_level_names(params):
 
 def replay_bag(input_bag, output_bag=None, params=None, dead_reckoning=False,
                variant='continuous', one_off_duration_s=60.0, keep_messages=True,
-               dead_reckoning_params=None, initial_calibration=None, keep_diagnostics=None):
+               dead_reckoning_params=None, initial_calibration=None, keep_diagnostics=None,
+               namespace=None):
     """
     Run the calibration over a bag and return a ReplayResult.
 
@@ -261,6 +290,7 @@ def replay_bag(input_bag, output_bag=None, params=None, dead_reckoning=False,
     ``keep_diagnostics`` (default: as ``keep_messages``) keeps only the DiagnosticArrays.
     ``result.track`` holds every odometry's stamp, position and orientation either way.
     A bag that breaks part-way is processed up to the break: ``result.error`` says why.
+    ``namespace`` ('/wrist') picks one board of a bag that has several (see _raw_topics).
     Raise ReplayError when the replay cannot start.
     """
     if variant not in VARIANTS:
@@ -280,17 +310,18 @@ def replay_bag(input_bag, output_bag=None, params=None, dead_reckoning=False,
         return _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, variant,
                               one_off_duration_s, keep_messages, dead_reckoning_params,
                               initial_calibration,
-                              keep_messages if keep_diagnostics is None else keep_diagnostics)
+                              keep_messages if keep_diagnostics is None else keep_diagnostics,
+                              namespace)
     finally:
         reader.close()
 
 
 def _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, variant,
                    one_off_duration_s, keep_messages, dead_reckoning_params,
-                   initial_calibration, keep_diagnostics):
+                   initial_calibration, keep_diagnostics, namespace=None):
     """Do ``replay_bag`` on the bag's open AnyReader ``reader``."""
     topics = reader_topics(reader)
-    imu_topic, mag_topic = _raw_topics(topics)
+    imu_topic, mag_topic, topic_warnings = _raw_topics(topics, namespace)
     if imu_topic is None and mag_topic is None:
         raise ReplayError(f'{input_bag}: no {RAW_IMU_SUFFIX} (Imu) or {RAW_MAG_SUFFIX} '
                           '(MagneticField) topic')
@@ -311,7 +342,8 @@ def _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, varian
                           output_bag=str(output_bag) if output_bag else None,
                           variant=variant,
                           topics={'imu': imu_topic, 'mag': mag_topic},
-                          warnings=_raw_topics_of_another_type(topics, imu_topic, mag_topic))
+                          warnings=topic_warnings + _raw_topics_of_another_type(
+                              topics, imu_topic, mag_topic))
     counts = dict.fromkeys(('imu_in', 'mag_in', 'imu_out', 'mag_out', 'odom_out',
                             'diagnostics_out'), 0)
     prefix = {'imu': _namespace(imu_topic, RAW_IMU_SUFFIX),
