@@ -224,6 +224,29 @@ def test_two_boards_in_one_bag_are_not_mixed(tmp_path):
     assert not result.warnings
 
 
+def test_params_files_layer_and_a_section_of_another_namespace_is_left_out(
+        tmp_path, capsys):
+    # Found in review (session 21): a second --params replaced the first (the launch file
+    # layers calibration.yaml, the board's file and the placement's), and a section for
+    # /hip/calibration_node applied to a /wrist board.
+    from calib3d_ros.__main__ import main
+    _, items = _stream_items(seed=41, duration_s=2.0, namespace='/wrist')
+    bag = write_mcap(tmp_path / 'wrist', items)
+    base, board = tmp_path / 'base.yaml', tmp_path / 'board.yaml'
+    base.write_text('/**:\n  ros__parameters:\n    mag: {min_samples: 60, window_size: 800}\n')
+    board.write_text('/wrist/calibration_node:\n  ros__parameters:\n    mag:\n'
+                     '      min_samples: 70\n/hip/calibration_node:\n  ros__parameters:\n'
+                     '    mag:\n      min_samples: 90\n')
+    assert main(['replay', str(bag), '--output', str(tmp_path / 'out'), '--params', str(base),
+                 '--params', str(board)]) == 0
+    captured = capsys.readouterr()
+    assert '/70 samples' in captured.out and '/90 samples' not in captured.out
+    assert "/hip/calibration_node: not the namespace of the replayed board (/wrist/)" \
+        in captured.err
+    params = parse_parameters_file(board, namespace='/wrist/')
+    assert params == {'mag': {'min_samples': 70}}
+
+
 def test_namespaced_topics_keep_their_namespace(tmp_path):
     _, items = _stream_items(seed=33, duration_s=3.0, namespace='/wrist')
     result = replay_bag(write_mcap(tmp_path / 'in', items), tmp_path / 'out')

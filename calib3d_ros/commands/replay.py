@@ -21,8 +21,9 @@ def add_arguments(parser):
     parser.add_argument('input_bag', metavar='INPUT_BAG', help='bag to read')
     parser.add_argument('--output', required=True, metavar='OUTPUT_BAG', type=new_bag_path,
                         help='mcap bag directory to create (must not exist)')
-    parser.add_argument('--params', metavar='PARAMS.yaml',
-                        help='calibration node parameters (/**: ros__parameters: ...)')
+    parser.add_argument('--params', metavar='PARAMS.yaml', action='append',
+                        help='calibration node parameters (/**: ros__parameters: ...); '
+                             'again for more files, each over the ones before')
     parser.add_argument('--dead-reckoning', action='store_true',
                         help='also run dead reckoning on the calibrated data and write /odom')
     parser.add_argument('--variant', choices=('continuous', 'one-off', 'raw'),
@@ -45,10 +46,18 @@ def run(args):
     like a misspelt option); 1: anything else that stops the replay.
     """
     from calib3d_ros.ros.bag_replay import (
-        parse_parameters_file, replay_bag, ReplayError, UnknownParameterError)
+        board_namespace, parse_parameters_file, replay_bag, ReplayError,
+        UnknownParameterError)
+    from calib3d_ros.ros.parameter_names import merged_parameters
     warnings = []
     try:
-        params = parse_parameters_file(args.params, warnings) if args.params else None
+        params = None
+        namespace = board_namespace(args.input_bag, args.namespace) if args.params else None
+        # In order, each over the ones before: as the launch file loads calibration.yaml,
+        # then the board's file, then the placement's.
+        for path in args.params or ():
+            params = merged_parameters(params or {}, parse_parameters_file(
+                path, warnings, namespace=namespace))
     except UnknownParameterError as error:
         print(f'replay: {error}', file=sys.stderr)
         return 2

@@ -103,12 +103,16 @@ class ReplayResult:
         return not self.error
 
 
-def parse_parameters_file(path, warnings=None):
+def parse_parameters_file(path, warnings=None, namespace=None):
     """
     Return the calibration node's parameters of a ROS parameter YAML as a nested dict.
 
     Sections ``/**`` and any node name ending in ``calibration_node`` are merged (in file
-    order); ``a.b: 1`` and nested ``a: {b: 1}`` forms are both accepted. Raise ReplayError
+    order); ``a.b: 1`` and nested ``a: {b: 1}`` forms are both accepted. With ``namespace``
+    (the replayed board's, '/wrist/') a section of another namespace
+    (``/hip/calibration_node``) is left out, as the node in ``namespace`` would leave it,
+    with a line in ``warnings``; ``/**``, ``/**/calibration_node`` and a name without a
+    namespace apply everywhere. Raise ReplayError
     with the reason on a file that cannot be used, UnknownParameterError (naming the nearest
     valid name) on a parameter calibration_node does not have, on a section name that looks
     like a misspelt calibration_node, or when no section applies to calibration_node.
@@ -129,6 +133,13 @@ def parse_parameters_file(path, warnings=None):
         if not isinstance(section, dict) or not isinstance(section.get('ros__parameters'),
                                                            dict):
             raise ReplayError(f'{path}: {name} has no ros__parameters mapping')
+        section_namespace = name.rstrip('/')[:-len(CALIBRATION_NODE)] if name != '/**' else ''
+        if (namespace is not None and section_namespace not in ('', '/')
+                and '**' not in section_namespace and section_namespace != namespace):
+            if warnings is not None:
+                warnings.append(f'{path}: {name}: not the namespace of the replayed board '
+                                f'({namespace}); not applied')
+            continue
         section_flat = _flatten(section['ros__parameters'])
         for ignored in [key for key in section_flat if key in inapplicable]:
             del section_flat[ignored]
@@ -210,6 +221,21 @@ def _flatten(mapping, prefix=''):
         else:
             flat[name] = value
     return flat
+
+
+def board_namespace(path, namespace=None):
+    """
+    Return the namespace ('/', '/wrist/') of the board a replay of ``path`` would take.
+
+    None when the bag cannot be read: the replay itself then says why.
+    """
+    try:
+        imu_topic, mag_topic = find_raw_topics(path, namespace)
+    except (BagError, ReplayError):
+        return None
+    if imu_topic is not None:
+        return _namespace(imu_topic, RAW_IMU_SUFFIX)
+    return None if mag_topic is None else _namespace(mag_topic, RAW_MAG_SUFFIX)
 
 
 def find_raw_topics(path, namespace=None):
