@@ -166,3 +166,6 @@ def test_status_of_a_levelled_accelerometer_says_so():
     assert status.level == 'OK'
     assert status.message.startswith('levelled from the gyro turn axis (offset only)')
     assert status.values['model'] == 'offset'
+    # Found in review (session 21): the state said 'rejected' beside that OK message (the
+    # replay summary printed "accel: rejected ... levelled from the gyro turn axis").
+    assert status.values['state'] == calibrator.state == 'levelled'

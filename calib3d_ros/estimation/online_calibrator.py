@@ -333,13 +333,20 @@ class OnlineCalibrator:
 
     @property
     def state(self):
-        """Return one of 'collecting', 'converged', 'disturbed', 'rejected', 'frozen'."""
+        """
+        Return 'collecting', 'converged', 'levelled', 'disturbed', 'rejected' or 'frozen'.
+
+        'levelled': a hip accelerometer whose offset came from the gyro's turn axis, its own
+        fits refused for want of other orientations (expected, not an error).
+        """
         if self._frozen:
             return 'frozen'
         if self._disturbed_level > _DISTURBED_ABOVE:
             return 'disturbed'
         candidate = self._candidate
         if candidate is not None and not candidate.accepted:
+            if self._estimate.extra.get('turn_axis'):
+                return 'levelled'
             if candidate.extra.get('gate') in _COLLECTING_GATES and not self._calibrated():
                 return 'collecting'
             return 'rejected'
@@ -460,7 +467,7 @@ class OnlineCalibrator:
                 message += f'; {coverage:.0%} coverage'
             elif hint and coverage < 0.5:
                 message += f' ({coverage:.0%} coverage, {hint} to improve)'
-        if estimate.extra.get('turn_axis') and state in ('rejected', 'collecting', 'converged'):
+        if estimate.extra.get('turn_axis') and state in ('levelled', 'converged'):
             # A levelled hip accelerometer: its own fits are refused for want of other
             # orientations, which is expected, not an error.
             level = 'OK'
