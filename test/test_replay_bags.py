@@ -241,7 +241,7 @@ def test_params_files_layer_and_a_section_of_another_namespace_is_left_out(
                  '--params', str(board)]) == 0
     captured = capsys.readouterr()
     assert '/70 samples' in captured.out and '/90 samples' not in captured.out
-    assert "/hip/calibration_node: not the namespace of the replayed board (/wrist/)" \
+    assert '/hip/calibration_node: not the namespace of the replayed board (/wrist/)' \
         in captured.err
     params = parse_parameters_file(board, namespace='/wrist/')
     assert params == {'mag': {'min_samples': 70}}
