@@ -99,3 +99,12 @@ def test_the_gyro_rate_error_is_set_against_its_published_1_sigma():
     assert unit == 'deg/s' and abs(float(error) - 1.15) < 0.06  # (two digits)
     sigma, unit = cells[8].split()
     assert unit == 'deg/s' and abs(float(sigma) - 1.40) < 0.06
+
+
+def test_a_walk_cut_short_keeps_a_third_of_it_for_the_one_off_session():
+    # Found in review (session 21): demo --duration 30 froze its one-off after 60 s, that
+    # is never: its one-off row was the continuous calibration under another name.
+    from calib3d_ros.commands.demo import one_off_seconds
+    assert one_off_seconds(0.0) == one_off_seconds(None) == 60.0
+    assert one_off_seconds(400.0) == 60.0
+    assert one_off_seconds(30.0) == 10.0

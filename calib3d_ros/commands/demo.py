@@ -51,6 +51,21 @@ OUTPUT_ERROR_SPAN_S = 30.0
 # describes completely.
 DIRECTION_BY_OFFSET_MODELS = ('offset', 'sphere', 'circle')
 
+# Seconds of the walk the one-off calibration learns in (evaluate's default).
+DEFAULT_ONE_OFF_S = 60.0
+
+
+def one_off_seconds(duration_s):
+    """
+    Return the one-off calibration's session for a walk cut to ``duration_s`` (0: whole).
+
+    The walk's first minute; a walk cut short keeps a third of it for one (60 s of a 30 s
+    walk froze nothing: its one-off was the continuous calibration under another name).
+    """
+    if not duration_s:
+        return DEFAULT_ONE_OFF_S
+    return min(DEFAULT_ONE_OFF_S, float(duration_s) / 3.0)
+
 
 def add_arguments(parser):
     """Add the demo's options."""
@@ -302,10 +317,14 @@ def _report(args, bag_path, calibration_file, output, live, dead_reckoning_param
 
         lines += ['', "## Position error: raw / one-off / continuous (the paper's test)", '']
         print('\nreplaying the recording for the three variants ...', flush=True)
+        one_off_s = one_off_seconds(args.duration)
         try:
             report = evaluate_bag(bag_path, mode='pdr', plots_dir=output / 'plots',
-                                  dead_reckoning_params=dead_reckoning_params, jobs=None)
-            lines += ['```', report.format_table(), '```', '']
+                                  dead_reckoning_params=dead_reckoning_params, jobs=None,
+                                  one_off_duration_s=one_off_s)
+            lines += ['```', report.format_table(), '```', '',
+                      f'- one-off: what the node learned in the first {one_off_s:g} s, '
+                      'frozen for the whole walk; continuous starts from it and adapts']
             lines += [f'- plot: {path}' for path in report.plots]
             lines += [f'- warning: {warning}' for warning in report.warnings]
         except (EvaluationError, BagError) as error:
