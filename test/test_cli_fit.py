@@ -300,3 +300,15 @@ def test_values_near_the_float_limit_give_one_line(tmp_path, capsys):
     assert main(['fit', '--sensor', 'accel', str(source), '--method', 'paper', '--field',
                  'nan', '--output', str(tmp_path / 'paper.yaml')]) == 1
     assert '--field must be a finite magnitude > 0' in capsys.readouterr().err
+
+
+def test_stability_takes_the_soft_iron_a_sphere_leaves_out(tmp_path, capsys):
+    # Found in review (session 21): on the wrist bag's 4-9 % caps the table called its fits
+    # ok with a noise-only 1-sigma (0.09 uT) while N = 1400 was 4 uT off; fit and the node
+    # add the soft iron a sphere leaves out.
+    bag = Path(__file__).resolve().parents[1] / 'bags' / 'wrist_small_motion'
+    assert main(['stability', str(bag), '--sensor', 'mag', '--topic', '/imu/mag']) == 0
+    assert '(0 of 4 confident)' in capsys.readouterr().out
+    assert main(['stability', str(bag), '--sensor', 'mag', '--topic', '/imu/mag',
+                 '--soft-iron-sigma', '0']) == 0
+    assert '(0 of 4 confident)' not in capsys.readouterr().out

@@ -30,6 +30,10 @@ def add_arguments(parser):
                         help="model (default sphere, the paper's symmetric model)")
     parser.add_argument('--field', type=float, help='known field magnitude (input units)')
     parser.add_argument('--method', default='ours', choices=('ours', 'paper'))
+    parser.add_argument('--soft-iron-sigma', type=float, metavar='S',
+                        help='soft iron a sphere fit leaves out, taken into the 1-sigma that '
+                             'marks an estimate confident (ours); default: what '
+                             'calibration_node and fit use for the sensor')
     parser.add_argument('--unit', default='', help='unit label for the table')
     parser.add_argument('--output', help='write the Markdown table here (default: stdout)')
 
@@ -44,8 +48,14 @@ def run(args):
     try:
         samples, held_note = without_held_readings(
             read_samples(args.input, args.sensor, topic=args.topic, planar=args.planar))
+        soft_iron_sigma = args.soft_iron_sigma
+        if soft_iron_sigma is None:
+            # As fit and the node: a cap's noise-only 1-sigma called a fit 4 uT off sure.
+            from calib3d_ros.estimation.calibrator_config import CalibratorConfig
+            soft_iron_sigma = CalibratorConfig.default(args.sensor).soft_iron_sigma
         table = stability_table(samples, args.sensor, counts=counts, model=args.model,
-                                field=args.field, method=args.method)
+                                field=args.field, method=args.method,
+                                soft_iron_sigma=soft_iron_sigma or None)
     except NoFiniteSamplesError as error:
         print(f'stability: {args.input}: {error}', file=sys.stderr)
         return 2

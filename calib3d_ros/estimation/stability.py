@@ -68,11 +68,14 @@ def _percent(value):
 
 
 def stability_table(samples, sensor, counts=PAPER_COUNTS, model='sphere', field=None,
-                    method='ours', max_relative_stddev=MAX_RELATIVE_STDDEV):
+                    method='ours', max_relative_stddev=MAX_RELATIVE_STDDEV,
+                    soft_iron_sigma=None):
     """
     Return the StabilityTable of fits to the first N samples for each N in ``counts``.
 
     ``method`` is 'ours' (fit_calibration) or 'paper' (the paper's iterative sphere fit).
+    ``soft_iron_sigma`` is fit_calibration's (ours only): the soft iron a sphere leaves out,
+    in the 1-sigma that decides whether an estimate is confident.
     Counts beyond the number of samples are skipped. Raise NoFiniteSamplesError when no
     sample is finite (a table of N rejected fits would look like a result).
     """
@@ -98,7 +101,8 @@ def stability_table(samples, sensor, counts=PAPER_COUNTS, model='sphere', field=
                 rows.append(_failed_row(count, sensor, str(error), samples.shape[1]))
                 continue
         else:
-            estimate = fit_calibration(head, sensor, model=model, field=field)
+            estimate = fit_calibration(head, sensor, model=model, field=field,
+                                       soft_iron_sigma=soft_iron_sigma)
         rows.append(_judge(count, estimate, max_relative_stddev))
     confident = [row for row in rows if row.confident]
     radius_spread = offset_spread = float('nan')
