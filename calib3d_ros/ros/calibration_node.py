@@ -87,6 +87,29 @@ SENSOR_PARAMETERS = {
     'coupling_sigma': ('1-sigma of the axis couplings and misalignment, which the gyro model '
                        "does not estimate; in the rate's covariance times the other axes' "
                        'rates', (0.0, 0.999)),
+    'max_offset_ratio': ('largest offset / field of an accepted fit (a hard-iron or bias '
+                         'bound); 0.0 = no gate', None),
+    'min_separation': ('least distance between two samples kept in the window, as a '
+                       'fraction of the field: a closer one replaces the stored one only '
+                       'when that is older than refresh_age_s (the window keeps diverse '
+                       'directions, not the last seconds)', None),
+    'refresh_age_s': ('age after which a stored sample gives way to a new one close to it '
+                      '(see min_separation)', None),
+    'relearn_after_s': ('a disturbance that stays consistent this long is taken for a new '
+                        'calibration (a hard-iron or bias step): the samples since it began '
+                        'are refitted', None),
+    'min_new_samples': ('samples new to the window since the last refit needed for the next',
+                        None),
+    'static_accel_std': ('RMS accelerometer deviation (m/s^2, over static_window_s) below '
+                         'which the board counts as still', None),
+    'static_gyro_std': ('RMS gyro deviation (rad/s, over static_window_s) below which the '
+                        'board counts as still (the gyro follows its own noise floor, '
+                        'this a cap)', None),
+    'static_window_s': ('time constant (s) of the still detection, and the least time '
+                        'still before a sample counts', None),
+    'display_unit': ('unit the status shows offsets and fields in', None),
+    'display_scale': ('factor from the topic unit to display_unit (mag: 1e6, tesla to uT)',
+                      None),
 }
 NODE_PARAMETERS = {
     'calibration_file': ('calibration YAML loaded at start and saved atomically; empty: '
