@@ -216,6 +216,12 @@ def speed(repeats):
                                   FIELD, NOISE, rng).raw
     cap = synthetic.make_samples(synthetic.wrist_directions(COUNT, rng, 15.0), OFFSET,
                                  np.eye(3), FIELD, NOISE, rng).raw
+    # A 45 deg cap with soft iron: 'auto' fits the full ellipsoid there, and Gauss-Newton
+    # walks its flat valley (session 21's review: 5-8 ms, above the 5 ms of the goal).
+    wide = synthetic.full_sphere_directions(12 * COUNT, rng)
+    wide = wide[wide[:, 2] > np.cos(np.radians(45.0))][:COUNT]
+    wide_cap = synthetic.make_samples(wide, OFFSET, synthetic.soft_iron_matrix(rng, 0.05),
+                                      FIELD, NOISE, rng).raw
     candidates = [
         ('ours auto', 'full', lambda: fit_calibration(data, 'mag')),
         ('ours full', 'full', lambda: fit_calibration(data, 'mag', model='full')),
@@ -226,6 +232,10 @@ def speed(repeats):
         ('ours auto', 'cap', lambda: fit_calibration(cap, 'mag')),
         ('paper (sphere)', 'cap', lambda: paper_sphere_fit(cap, 'mag')),
         ('plain scipy ellipsoid', 'cap', lambda: plain_scipy_ellipsoid(cap)),
+        ('ours auto', 'wide cap', lambda: fit_calibration(wide_cap, 'mag')),
+        ('ours auto, soft_iron_sigma 0.03 (the node)', 'wide cap',
+         lambda: fit_calibration(wide_cap, 'mag', soft_iron_sigma=0.03)),
+        ('plain scipy ellipsoid', 'wide cap', lambda: plain_scipy_ellipsoid(wide_cap)),
     ]
     try:
         magcal = magcal_calibrator()
@@ -254,7 +264,8 @@ def speed(repeats):
         reference = np.array(times[('plain scipy ellipsoid', case)])
         median, best = float(np.median(values)), float(np.min(values))
         summary[(label, case)] = (median, best)
-        data_name = 'full coverage, soft iron' if case == 'full' else 'wrist +-15 cap'
+        data_name = {'full': 'full coverage, soft iron', 'cap': 'wrist +-15 cap',
+                     'wide cap': '45 deg cap, 5 % soft iron'}[case]
         lines.append(f'| {data_name} | {label} | {median:.2f} | {best:.2f} | '
                      f'{np.median(reference) / median:.1f}x / {np.min(reference) / best:.1f}x |')
     return lines, summary
