@@ -96,3 +96,15 @@ def test_bad_inputs_raise():
         evaluate_trajectory(t, truth[:, :1], t, truth)
     with pytest.raises(EvaluationError):
         closed_loop_error(truth[:1])
+
+
+def test_headings_too_few_to_compare_leave_the_position_figures():
+    # Found in review (session 21): estimated headings all NaN (or one finite) raised, and
+    # the final error, % of distance and ATE went with them.
+    t, truth = square_walk()
+    headings = np.zeros(len(t))
+    for estimated in (np.full(len(t), np.nan), np.where(np.arange(len(t)) == 7, 0.0, np.nan)):
+        metrics = evaluate_trajectory(t, truth, t, truth, estimated, headings)
+        assert metrics.final_error_m == pytest.approx(0.0, abs=1e-12)
+        assert math.isnan(metrics.heading_rmse_deg)
+        assert math.isnan(metrics.heading_rmse_walked_deg)

@@ -134,9 +134,14 @@ def evaluate_trajectory(est_t, est_positions, true_t, true_positions, est_headin
         path_length(truth, horizontal)
     heading = heading_walked = float('nan')
     if est_headings is not None and true_headings is not None:
-        heading = heading_rmse_deg(est_t, est_headings, true_t, true_headings)
-        heading_walked = heading_rmse_walked_deg(est_t, est_headings, true_t, true_positions,
-                                                 true_headings)
+        try:
+            heading = heading_rmse_deg(est_t, est_headings, true_t, true_headings)
+            heading_walked = heading_rmse_walked_deg(est_t, est_headings, true_t,
+                                                     true_positions, true_headings)
+        except EvaluationError:
+            # Headings too few to compare (NaN while the filter was not ready): unknown, and
+            # the position figures stand on their own.
+            heading = heading_walked = float('nan')
     final = float(errors[-1])
     return TrajectoryMetrics(
         final_error_m=final,

@@ -15,7 +15,8 @@ Magnitudes (1-sigma of the random draws) and their provenance, see SENSORS.md:
   level varies by several deg/s [U]), scale 2 % [U], cross-axis 1 % [U], offset drift
   0.06 deg/s/K [U], sensitivity drift 0.05 %/K [U].
 - LSM303DLH mag: hard iron 20 uT per axis (tens of uT, cf. the Pololu unit's -31 uT [D]),
-  soft iron scale 4 % and symmetric cross-coupling 2 % [U].
+  soft iron scale 4 % and symmetric cross-coupling drawn at 2 % and symmetrised (the mean of
+  the matrix and its transpose), so 1.4 % 1-sigma [U].
 - MMA7260QT: offset 40 mg (the +-165 mV zero-g tolerance is far wider [U]), scale 3 % [U],
   cross-axis 2 % [U], offset drift 2 mg/K [U].
 - ENC-03R: null offset 3 deg/s after the amplifier [U], scale 4 % (linearity +-5 % FS [V]),
