@@ -442,3 +442,24 @@ def test_valid_geometries_lose_no_sample_to_the_outlier_screen():
         raw = synthetic.make_samples(directions, SPIKE_OFFSET, np.eye(3), SPIKE_FIELD,
                                      0.005 * SPIKE_FIELD, rng).raw
         assert 'dropped_outliers' not in fit_calibration(raw, 'mag').extra
+
+
+def test_an_explicit_model_on_samples_in_one_plane_is_refused():
+    # Found in review (session 21): model='sphere' on a yaw-only ring was accepted 1 field
+    # off with a 1-sigma of 0.013 field (the noise's curvature across the unobserved
+    # normal); 'auto' refused it. A cap is flat too, but filled: it stays a fit.
+    rng = np.random.default_rng(11)
+    yaw = rng.uniform(0.0, 2.0 * np.pi, 1500)
+    ring = np.column_stack([0.5 * np.cos(yaw), 0.5 * np.sin(yaw), np.full(1500, -0.866)])
+    clusters = np.repeat(np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0]]), 700, axis=0)
+    for directions in (ring, clusters):
+        raw = synthetic.make_samples(directions, SPIKE_OFFSET, np.eye(3), SPIKE_FIELD,
+                                     0.005 * SPIKE_FIELD, rng).raw
+        for model in ('sphere', 'axis', 'full'):
+            estimate = fit_calibration(raw, 'mag', model=model)
+            assert not estimate.accepted and 'lie in one plane' in estimate.reason
+    cap = synthetic.full_sphere_directions(8000, rng)
+    cap = cap[cap[:, 2] > np.cos(np.radians(20.0))]
+    raw = synthetic.make_samples(cap, SPIKE_OFFSET, np.eye(3), SPIKE_FIELD,
+                                 0.005 * SPIKE_FIELD, rng).raw
+    assert 'lie in one plane' not in fit_calibration(raw, 'mag', model='sphere').reason

@@ -53,6 +53,7 @@ import math
 from calib3d_ros.estimation.calibration_model import CalibrationEstimate, SENSORS
 from calib3d_ros.estimation.coverage import (
     hint_from_cells, occupied_columns, occupied_unit_columns)
+from calib3d_ros.estimation.ring import MAX_RADIAL_SPREAD, ring_geometry
 import numpy as np
 from scipy.linalg import lapack as _lapack
 from scipy.linalg.blas import dgemm as _dgemm
@@ -334,6 +335,19 @@ def _fit_calibration(samples, sensor, model, field, noise_sigma, planar, robust,
     if not (scale > 1e-12 * max(1.0, bound)
             or scale > 1e-12 * max(1.0, float(np.max(np.abs(points))))):
         return _rejected(sensor, dim, field, count, 'samples do not vary', 'degenerate', extra)
+
+    if model in ('sphere', 'axis', 'full') and dim == 3 and prior is None:
+        # 'auto' finds this out by its model choice; an explicit model must be told: its
+        # 1-sigma comes from the noise's curvature across a direction the samples do not
+        # observe (a yaw-only ring: 1 field off, with a 1-sigma of 0.013 field).
+        ring = ring_geometry(points)
+        # Flat and round: a cap is flat too, but filled, and its curvature gives the normal.
+        if ring is not None and ring.planar() and ring.radial_spread <= MAX_RADIAL_SPREAD:
+            thickness = ring.thickness / ring.radius
+            return _rejected(sensor, dim, field, count, (
+                f'the samples lie in one plane (a ring or clusters, {thickness:.1%} thick): a '
+                f'{model} through them slides along the normal, whose offset they do not '
+                'observe; turn the board about another axis'), 'degenerate', extra)
 
     starts = fitted_full = None
     if model == 'auto' and dim == 3 and up_columns is None:
