@@ -252,8 +252,15 @@ def fit_calibration(samples, sensor, model='auto', field=None, noise_sigma=None,
 
 
 def _fit_calibration(samples, sensor, model, field, noise_sigma, planar, robust, gates,
-                     refine, prior, ups, inclination_prior, soft_iron_sigma, up_sigma=None):
-    """Do ``fit_calibration`` without its bias correction."""
+                     refine, prior, ups, inclination_prior, soft_iron_sigma, up_sigma=None,
+                     check_flat=True):
+    """
+    Do ``fit_calibration`` without its bias correction.
+
+    ``check_flat``: refuse an explicit model on samples in one plane (a ring geometry costs
+    about 0.5 ms on 3,000 samples); a bootstrap replicate of an accepted fit has its
+    samples' geometry and skips it.
+    """
     if ups is None:
         if inclination_prior is not None:
             raise ValueError('an inclination_prior needs ups')
@@ -336,7 +343,7 @@ def _fit_calibration(samples, sensor, model, field, noise_sigma, planar, robust,
             or scale > 1e-12 * max(1.0, float(np.max(np.abs(points))))):
         return _rejected(sensor, dim, field, count, 'samples do not vary', 'degenerate', extra)
 
-    if model in ('sphere', 'axis', 'full') and dim == 3 and prior is None:
+    if check_flat and model in ('sphere', 'axis', 'full') and dim == 3 and prior is None:
         # 'auto' finds this out by its model choice; an explicit model must be told: its
         # 1-sigma comes from the noise's curvature across a direction the samples do not
         # observe (a yaw-only ring: 1 field off, with a 1-sigma of 0.013 field).
@@ -483,7 +490,8 @@ def _replicate_means(estimate, points, field, noise, robust, gates, refine):
     for _ in range(BIAS_CORRECTION_REPLICATES):
         replicate = _fit_calibration(
             on_surface + rng.normal(scale=noise, size=on_surface.shape), estimate.sensor,
-            estimate.model, field, noise, False, robust, gates, refine, None, None, None, None)
+            estimate.model, field, noise, False, robust, gates, refine, None, None, None, None,
+            check_flat=False)
         if not replicate.accepted:
             return None
         offsets.append(replicate.offset)
