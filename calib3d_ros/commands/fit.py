@@ -50,8 +50,7 @@ def add_arguments(parser):
     parser.add_argument('--noise', type=float,
                         help='per-axis noise sigma of the samples, input units '
                         '(default: estimated from the residuals)')
-    from calib3d_ros.estimation.calibrator_config import CalibratorConfig
-    node_defaults = ', '.join(f'{sensor} {CalibratorConfig.default(sensor).soft_iron_sigma:g}'
+    node_defaults = ', '.join(f'{sensor} {soft_iron_sigma_or_node_default(None, sensor):g}'
                               for sensor in ('mag', 'accel'))
     parser.add_argument('--soft-iron-sigma', type=float, metavar='S',
                         help='soft iron a sphere or axis fit leaves out (a fraction, per gain '
@@ -145,16 +144,24 @@ def _fit(samples, args):
             raise ValueError(f'--field must be a finite magnitude > 0, not {args.field}')
         return paper_sphere_fit(samples, args.sensor, asymmetric=args.model in ('axis', 'full'),
                                 field=args.field)
-    soft_iron_sigma = args.soft_iron_sigma
-    if soft_iron_sigma is None:
-        # The node's default: the same samples then get the same 1-sigma offline and online.
-        # Without it a sphere fitted to part of the sphere reports the noise's 1-sigma alone
-        # (0.03 uT on the x-io recording, whose sphere fits leave a 2.6 % residual).
-        soft_iron_sigma = CalibratorConfig.default(args.sensor).soft_iron_sigma
     return fit_calibration(samples, args.sensor, model=args.model, field=args.field,
                            noise_sigma=args.noise, planar=args.planar,
-                           soft_iron_sigma=soft_iron_sigma,
+                           soft_iron_sigma=soft_iron_sigma_or_node_default(
+                               args.soft_iron_sigma, args.sensor),
                            bias_correction=args.bias_correction)
+
+
+def soft_iron_sigma_or_node_default(given, sensor):
+    """
+    Return ``given``, or when it is None the ``soft_iron_sigma`` calibration_node uses.
+
+    The same samples then get the same 1-sigma offline and online. Without it a sphere
+    fitted to part of the sphere reports the noise's 1-sigma alone (0.03 uT on the x-io
+    recording, whose sphere fits leave a 2.6 % residual).
+    """
+    if given is not None:
+        return given
+    return CalibratorConfig.default(sensor).soft_iron_sigma
 
 
 def _gyro_rest_bias(samples):

@@ -9,7 +9,8 @@ motion are marked as such. INPUT is read as by ``fit`` (CSV or bag).
 from pathlib import Path
 import sys
 
-from calib3d_ros.commands.fit import InputError, read_samples, without_held_readings
+from calib3d_ros.commands.fit import (
+    InputError, read_samples, soft_iron_sigma_or_node_default, without_held_readings)
 from calib3d_ros.estimation.stability import (
     NoFiniteSamplesError, PAPER_COUNTS, stability_table)
 
@@ -48,11 +49,8 @@ def run(args):
     try:
         samples, held_note = without_held_readings(
             read_samples(args.input, args.sensor, topic=args.topic, planar=args.planar))
-        soft_iron_sigma = args.soft_iron_sigma
-        if soft_iron_sigma is None:
-            # As fit and the node: a cap's noise-only 1-sigma called a fit 4 uT off sure.
-            from calib3d_ros.estimation.calibrator_config import CalibratorConfig
-            soft_iron_sigma = CalibratorConfig.default(args.sensor).soft_iron_sigma
+        # As fit and the node: a cap's noise-only 1-sigma called a fit 4 uT off sure.
+        soft_iron_sigma = soft_iron_sigma_or_node_default(args.soft_iron_sigma, args.sensor)
         table = stability_table(samples, args.sensor, counts=counts, model=args.model,
                                 field=args.field, method=args.method,
                                 soft_iron_sigma=soft_iron_sigma or None)

@@ -280,7 +280,7 @@ def _candidates(topics, suffix, msgtype):
     found = {}
     for topic, (kind, _) in topics.items():
         if kind == msgtype and (topic == '/' + suffix or topic.endswith('/' + suffix)):
-            found[topic[:-len(suffix)]] = topic
+            found[_namespace(topic, suffix)] = topic
     return found
 
 

@@ -28,7 +28,10 @@ PATH_PERIOD_S = 1.0
 # live pipeline on a busy machine).
 DEFAULT_INPUT_QUEUE_DEPTH = 200
 # Settings that rebuild the estimator: changing them restarts the walk at the origin.
-RESTARTING = {spec.name for spec in PARAMETERS} | {'child_frame_id', 'frame_id'}
+# The node's parameters the DeadReckoningProcessor takes.
+PROCESSOR_PARAMETER_NAMES = (*(spec.name for spec in PARAMETERS), 'frame_id',
+                             'child_frame_id', 'path.min_distance')
+RESTARTING = set(PROCESSOR_PARAMETER_NAMES) - {'path.min_distance'}
 
 
 class DeadReckoningNode(Node):
@@ -69,16 +72,14 @@ class DeadReckoningNode(Node):
         self.create_timer(PATH_PERIOD_S, self._publish_path_and_status)
 
     def _current_parameters(self, overrides=None):
-        names = [spec.name for spec in PARAMETERS] + ['frame_id', 'child_frame_id',
-                                                      'path.min_distance']
-        values = {name: self.get_parameter(name).value for name in names}
+        values = {name: self.get_parameter(name).value for name in PROCESSOR_PARAMETER_NAMES}
         values.update(overrides or {})
         return values
 
     def _on_set_parameters(self, parameters):
-        own = set(self._current_parameters())
         # Others (use_sim_time) are rclpy's own business.
-        overrides = {p.name: p.value for p in parameters if p.name in own}
+        overrides = {p.name: p.value for p in parameters
+                     if p.name in PROCESSOR_PARAMETER_NAMES}
         if not overrides:
             return SetParametersResult(successful=True)
         try:
