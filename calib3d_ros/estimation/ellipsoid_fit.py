@@ -53,7 +53,8 @@ import math
 from calib3d_ros.estimation.calibration_model import CalibrationEstimate, SENSORS
 from calib3d_ros.estimation.coverage import (
     hint_from_cells, occupied_columns, occupied_unit_columns)
-from calib3d_ros.estimation.ring import MAX_RADIAL_SPREAD, ring_geometry
+from calib3d_ros.estimation.ring import (
+    MAX_RADIAL_SPREAD, PLANAR_THICKNESS_RATIO, ring_geometry)
 import numpy as np
 from scipy.linalg import lapack as _lapack
 from scipy.linalg.blas import dgemm as _dgemm
@@ -343,7 +344,8 @@ def _fit_calibration(samples, sensor, model, field, noise_sigma, planar, robust,
             or scale > 1e-12 * max(1.0, float(np.max(np.abs(points))))):
         return _rejected(sensor, dim, field, count, 'samples do not vary', 'degenerate', extra)
 
-    if check_flat and model in ('sphere', 'axis', 'full') and dim == 3 and prior is None:
+    if (check_flat and model in ('sphere', 'axis', 'full') and dim == 3 and prior is None
+            and _maybe_flat(normalised)):
         # 'auto' finds this out by its model choice; an explicit model must be told: its
         # 1-sigma comes from the noise's curvature across a direction the samples do not
         # observe (a yaw-only ring: 1 field off, with a 1-sigma of 0.013 field).
@@ -595,6 +597,21 @@ def algebraic_sphere(samples):
         raise FitError('samples do not vary')
     unit_centre, unit_radius = _kasa(columns)
     return centre + scale * unit_centre, scale * unit_radius
+
+
+def _maybe_flat(columns):
+    """
+    Return False when centred ``columns`` (3, N) are too thick for Ring.planar.
+
+    A cheap look (their 3x3 scatter, some 20 us) before ring_geometry (0.5 ms on 3,000
+    samples), so that a fit of samples all around the sphere pays nothing for the check:
+    the spread across the flattest direction against the spread in the plane. A ring's
+    radius is at most 3.4 times that spread on an arc of 60 deg or more (1.0 on a whole
+    ring); a shorter flat arc, whose ring radius is larger still, goes unchecked.
+    """
+    spreads = np.linalg.eigvalsh(columns @ columns.T)
+    return float(spreads[0]) <= (4.0 * PLANAR_THICKNESS_RATIO) ** 2 * float(
+        spreads[1] + spreads[2])
 
 
 def gross_outlier_mask(samples):
