@@ -290,6 +290,47 @@ def test_auto_refuses_a_sphere_that_soft_iron_bends():
     assert np.sqrt(np.mean(np.square(ratios))) < 2.0
 
 
+def _planar_arc(arc_deg, soft_iron, rng, count=1500, radius=20.0, noise=0.3):
+    angles = np.radians(rng.uniform(0.0, arc_deg, count))
+    matrix = np.array([[1.0 + soft_iron, 0.3 * soft_iron], [0.3 * soft_iron, 1.0 - soft_iron]])
+    offset = np.array([12.0, -7.0])
+    circle = radius * np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    raw = circle @ np.linalg.inv(matrix).T + offset + rng.normal(0.0, noise, (count, 2))
+    return raw, offset
+
+
+@pytest.mark.parametrize('soft_iron', [0.05, 0.10])
+def test_auto_refuses_a_circle_that_soft_iron_bends(soft_iron):
+    # Half a turn of a compass with soft iron: the ellipse is not identifiable by the
+    # information alone, and the circle took the soft iron into its offset (2.2 and 4.3 of
+    # a 20 field off, 4 of its 1-sigma even with the soft-iron term).
+    for seed in range(4):
+        raw, offset = _planar_arc(180.0, soft_iron, np.random.default_rng(seed))
+        estimate = fit_calibration(raw, 'mag', soft_iron_sigma=0.03)
+        assert estimate.model == 'ellipse' and estimate.accepted
+        assert 'the circle leaves' in estimate.reason and 'an ellipse' in estimate.reason
+        error = np.linalg.norm(estimate.offset[:2] - offset)
+        assert error < 0.5
+        assert error < 4.0 * np.max(estimate.offset_stddev[:2])
+    # A third of a turn identifies no ellipse: refused, and says why (at 10 % the circle
+    # is 3 of a 20 field off, twice its 1-sigma).
+    if soft_iron < 0.1:
+        return
+    raw, _ = _planar_arc(120.0, soft_iron, np.random.default_rng(0))
+    estimate = fit_calibration(raw, 'mag', soft_iron_sigma=0.03)
+    assert estimate.model == 'circle' and not estimate.accepted
+    assert estimate.extra['gate'] == 'misfit'
+    assert 'an ellipse is not identifiable yet' in estimate.reason
+
+
+def test_auto_keeps_a_circle_on_circle_data():
+    for arc_deg in (360.0, 180.0, 120.0, 60.0):
+        for seed in range(6):
+            raw, _ = _planar_arc(arc_deg, 0.0, np.random.default_rng(seed))
+            estimate = fit_calibration(raw, 'mag', soft_iron_sigma=0.03)
+            assert estimate.accepted and estimate.extra.get('gate') != 'misfit'
+
+
 def test_a_misfitting_sphere_without_an_identifiable_ellipsoid_is_rejected():
     from calib3d_ros.estimation.ellipsoid_fit import _replace_misfit, FitError
     rng = np.random.default_rng(3)

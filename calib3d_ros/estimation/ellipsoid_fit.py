@@ -89,7 +89,9 @@ AUTO_MIN_COVERAGE = {'full': 0.2, 'ellipse': 0.5}
 # A simpler model is refused by a lack-of-fit F-test against the full ellipsoid's start
 # (false-alarm probability below) when it also leaves a residual this much larger: soft
 # iron that a sphere absorbs into its offset (5 % of soft iron on a sixth of the sphere put
-# a sphere's offset 5.8 uT off, 45 of its own 1-sigma). The full ellipsoid is then taken
+# a sphere's offset 5.8 uT off, 45 of its own 1-sigma; a planar fit without ups is tested
+# against the ellipse: 10 % on half a circle put a circle's offset a fifth of the field off,
+# 4 of its 1-sigma with the soft-iron term). The full ellipsoid is then taken
 # if its predicted offset 1-sigma stays under AUTO_MAX_MISFIT_OFFSET_STD of the field;
 # otherwise the fit is rejected: no model the samples support fits them.
 AUTO_MISFIT_FALSE_ALARM = 1e-3
@@ -397,7 +399,8 @@ def _fit_calibration(samples, sensor, model, field, noise_sigma, planar, robust,
     # and arguments (soft_iron_sigma leaves the richest model alone).
     return _replace_misfit(estimate, misfit, lambda: _finish(
         fitted_full if fitted_full is not None else _fit_normalised(
-            normalised, dim, 'full', field, scale, noise_sigma, robust, refine),
+            normalised, dim, _richest_model_name(dim), field, scale, noise_sigma, robust,
+            refine),
         sensor, dim, field, centre, scale, count, gate_values, dict(extra)))
 
 
@@ -552,29 +555,32 @@ def _clearly_identifiable(estimate, parameters, covariance):
 
 def _replace_misfit(simple, misfit, fit_full):
     """
-    Return the full ellipsoid for a simpler model that misfits, or the simpler one rejected.
+    Return the richest model for a simpler one that misfits, or the simpler one rejected.
 
-    ``misfit`` is ``(residual ratio, F statistic)`` of the simpler model against the full
-    ellipsoid's start; ``fit_full()`` fits the full model.
+    ``misfit`` is ``(residual ratio, F statistic)`` of the simpler model against the start
+    of the richest (the full ellipsoid, or the ellipse of a planar fit); ``fit_full()`` fits
+    the richest model.
     """
     ratio, statistic = misfit
-    found = (f'the {simple.model} leaves {ratio:.2f}x the residual of a full ellipsoid '
+    richest, the_richest = (('an ellipse', 'the ellipse') if simple.dim == 2
+                            else ('a full ellipsoid', 'the full ellipsoid'))
+    found = (f'the {simple.model} leaves {ratio:.2f}x the residual of {richest} '
              f'(F = {statistic:.0f}): soft iron it cannot model')
     try:
         full = fit_full()
     except FitError:
         full = None
     if full is not None and full.accepted:
-        relative_std = float(np.max(full.offset_stddev)) / full.field
+        relative_std = float(np.max(full.offset_stddev[:full.dim])) / full.field
         if relative_std < AUTO_MAX_MISFIT_OFFSET_STD:
             full.extra['model_note'] = found
-            note = f'full chosen: {found}'
+            note = f'{full.model} chosen: {found}'
             full.reason = note if not full.reason else f'{note}; {full.reason}'
             return full
-        found += (f', and a full ellipsoid is not identifiable yet (offset 1-sigma '
+        found += (f', and {richest} is not identifiable yet (offset 1-sigma '
                   f'{relative_std:.1%} of the field)')
     elif full is not None:
-        found += f', and the full ellipsoid is rejected too ({full.reason})'
+        found += f', and {the_richest} is rejected too ({full.reason})'
     simple.status = 'rejected'
     simple.extra['gate'] = 'misfit'
     simple.reason = found + (f'; {simple.extra["hint"]}' if simple.extra.get('hint') else '')
@@ -1769,6 +1775,10 @@ def _sphere_start_jacobian(model, columns, centre, radius):
     return jacobian, directions
 
 
+def _richest_model_name(dim):
+    return 'full' if dim == 3 else 'ellipse'
+
+
 def _richer_models(dim, known_radius):
     chain = ['full', 'axis', 'sphere'] if dim == 3 else ['ellipse', 'circle']
     if known_radius is not None:
@@ -1892,7 +1902,7 @@ def _fit_normalised(points, dim, model_name, field, scale, noise_sigma, robust, 
         known_radius = field / scale
     note = ''
     normalised_sigma = None if noise_sigma is None else noise_sigma / scale
-    check_misfit = (model_name == 'auto' and dim == 3 and not leaky and prior is None
+    check_misfit = (model_name == 'auto' and not leaky and prior is None
                     and known_radius is None)
     if model_name == 'auto':
         model_name, note = _choose_model(starts, known_radius, normalised_sigma, up_columns,
@@ -1945,7 +1955,7 @@ def _fit_normalised(points, dim, model_name, field, scale, noise_sigma, robust, 
             note = '; '.join([note] + failures if note else failures)
         _, residual, weights, jacobian, directions, steps, normal = solution
         misfit = None
-        if check_misfit and name in ('axis', 'sphere'):
+        if check_misfit and name in ('axis', 'sphere', 'circle'):
             # The full ellipsoid fitted first (spans_the_sphere) is the fit the check needs
             # when the starts hold every sample, it is a full one (not what the chain fell
             # back to) and its radius is free: the same model, start, samples, iterations.
@@ -2041,16 +2051,17 @@ def _lack_of_fit(starts, model, parameters, full_parameters=None):
     Return ``(residual ratio, F)`` when the fitted simpler ``model`` misfits, else None.
 
     On the starts' subsample, the fitted model's orthogonal residual against that of the
-    full ellipsoid fitted there (Gauss-Newton from its closed-form start, which on part of
-    the sphere fits worse than a sphere), over the full fit's inliers: nested least-squares
+    full ellipsoid (the ellipse of a planar fit) fitted there (Gauss-Newton from its
+    closed-form start, which on part of the sphere fits worse than a sphere), over the full
+    fit's inliers: nested least-squares
     models, so the extra residual of the simpler one per extra parameter, over the full
     one's residual per degree of freedom, is F-distributed when the simpler model is right.
     ``full_parameters``: that full fit when already made on the same samples.
     """
-    full = _Model('full', 3)
+    full = _Model(_richest_model_name(model.dim), model.dim)
     if full_parameters is None:
         try:
-            centre, unit_matrix = starts.get('full')
+            centre, unit_matrix = starts.get(full.name)
             full_parameters, _ = _iterate(starts.columns, full,
                                           full.pack(centre, unit_matrix), starts.robust,
                                           starts.robust, start_only=True)
