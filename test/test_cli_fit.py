@@ -249,6 +249,31 @@ def test_a_quantized_gyro_at_rest_keeps_its_repeated_readings(tmp_path, capsys):
     np.testing.assert_allclose(data['offset'], rest.mean(axis=0), rtol=0, atol=1e-12)
 
 
+def test_a_gyro_that_never_moves_a_count_has_the_count_in_its_sigma(tmp_path, capsys):
+    # Noise far below one count on z: every reading the same. Its 1-sigma was 0; the true
+    # mean may lie anywhere within half a count (x's step tells the count).
+    rng = np.random.default_rng(5)
+    count = 1e-3
+    rest = np.column_stack([np.round(0.3 + rng.normal(scale=0.35, size=2000)),
+                            np.round(rng.normal(scale=0.05, size=2000)) - 2.0,
+                            np.round(rng.normal(scale=0.6, size=2000))]) * count
+    source = _write_csv(tmp_path / 'gyro.csv', rest)
+    output = tmp_path / 'gyro.yaml'
+    assert main(['fit', '--sensor', 'gyro', str(source), '--output', str(output)]) == 0
+    sigma = np.array(yaml.safe_load(output.read_text())['offset_stddev']) / count
+    assert 0.28 < sigma[1] < 0.33
+    # Noise of a third of a count leaves a quantisation error of 0.03 count, half a count 0.
+    assert 0.02 < sigma[0] < 0.045 and sigma[2] < 0.02
+
+
+def test_a_gyro_that_reads_one_value_throughout_is_refused(tmp_path, capsys):
+    source = _write_csv(tmp_path / 'gyro.csv', np.tile([0.01, -0.02, 0.005], (200, 1)))
+    output = tmp_path / 'gyro.yaml'
+    assert main(['fit', '--sensor', 'gyro', str(source), '--output', str(output)]) == 1
+    assert 'one value on every axis' in capsys.readouterr().err
+    assert yaml.safe_load(output.read_text())['status'] == 'rejected'
+
+
 def test_a_topic_of_another_sensor_is_refused(tmp_path, capsys):
     from calib3d_ros.ros.conversions import make_imu, make_magnetic_field, seconds_to_stamp
     from calib3d_ros.storage.bags import BagWriter

@@ -172,9 +172,23 @@ def _gyro_rest_bias(samples):
     if len(finite) < 10:
         raise ValueError(f'only {len(finite)} valid gyro samples (need 10)')
     spread = finite.std(axis=0)
+    resolutions = [_resolution(finite[:, axis]) for axis in range(3)]
+    known = [step for step in resolutions if step is not None]
+    if not known:
+        return CalibrationEstimate(
+            sensor='gyro', model='gyro', offset=finite.mean(axis=0), matrix=np.eye(3),
+            field=0.0, samples_used=len(finite), offset_stddev=np.full(3, np.nan),
+            status='rejected',
+            reason=(f'the gyro reads one value on every axis in all {len(finite)} samples: '
+                    'a stuck sensor or a driver repeating one reading (at rest its noise '
+                    'moves the reading by a count now and then)'))
+    # An axis that never changes has the others' count (one chip, or its twin on the board).
+    steps = np.array([max(known) if step is None else step for step in resolutions])
     estimate = CalibrationEstimate(
         sensor='gyro', model='gyro', offset=finite.mean(axis=0), matrix=np.eye(3), field=0.0,
-        samples_used=len(finite), offset_stddev=spread / np.sqrt(len(finite)),
+        samples_used=len(finite),
+        offset_stddev=np.hypot(spread / np.sqrt(len(finite)),
+                               _quantisation_bias_bound(steps, spread)),
         reason='bias = mean of a recording at rest')
     largest_spread = float(np.max(spread))
     if largest_spread > REST_GYRO_SPREAD:
@@ -186,6 +200,28 @@ def _gyro_rest_bias(samples):
                            f'{REST_GYRO_SPREAD:g}); replay it through the calibration node, '
                            'which finds the rests in a moving recording')
     return estimate
+
+
+def _resolution(values):
+    """Return the smallest step between the distinct ``values`` (None: one value only)."""
+    distinct = np.unique(values)
+    return float(np.min(np.diff(distinct))) if distinct.size > 1 else None
+
+
+def _quantisation_bias_bound(step, spread):
+    """
+    Return how far a mean of readings in counts of ``step`` may sit from the true mean.
+
+    ``spread`` is the readings' 1-sigma, their counts' own step / sqrt(12) included. The
+    noise under it dithers the counts: the mean's error is the first harmonic of the
+    staircase, ``step / pi * exp(-2 pi^2 noise^2 / step^2)``, a third of a count for a
+    reading that never moves, 0.002 of one with noise of half a count (the largest error
+    of such a mean over the count's phase: 0.5 and 0.0035). Without it a gyro at rest
+    that reads one count throughout had a 1-sigma of 0.
+    """
+    # The readings' spread holds the counts' own step / sqrt(12) (Sheppard's correction).
+    noise_sq = np.maximum(spread * spread - step * step / 12.0, 0.0)
+    return step / math.pi * np.exp(-2.0 * math.pi ** 2 * noise_sq / (step * step))
 
 
 def read_samples(path, sensor, topic=None, planar=False):
