@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 
-def make_bag(tmp_path_factory, duration_s):
-    recording = simulate_scenario('hip_walk_loop', 3, duration_s=duration_s)
+def make_bag(tmp_path_factory, duration_s, seed=3):
+    recording = simulate_scenario('hip_walk_loop', seed, duration_s=duration_s)
     path = tmp_path_factory.mktemp('evaluate') / 'walk'
     write_recording_bag(recording, path)
     return path, recording
@@ -129,3 +129,30 @@ def test_a_failing_replay_in_the_pool_is_raised_as_itself(short_walk_bag):
             runner.result('raw')
     with pytest.raises(ReplayError, match='window_size'):
         evaluate_bag(path, calibration_params={'mag': {'window_size': 1}}, jobs=2)
+
+
+def test_one_board_of_a_bag_of_several_is_evaluated_with_its_own_truth(
+        tiny_walk_bag, tmp_path_factory, tmp_path, capsys):
+    # Two walkers' boards in one bag, /a with the root's ground truth, /b with its own.
+    from calib3d_ros.storage.bags import BagWriter, read_bag
+    first, _ = tiny_walk_bag
+    second, _ = make_bag(tmp_path_factory, 8.0, seed=4)
+    both = tmp_path / 'both'
+    items = [(item.topic if item.topic.startswith('/ground_truth') else '/a' + item.topic,
+              item.msg, item.log_time_ns) for item in read_bag(first)]
+    items += [('/b' + item.topic, item.msg, item.log_time_ns) for item in read_bag(second)]
+    with BagWriter(both) as writer:
+        for topic, msg, log_time_ns in sorted(items, key=lambda item: item[2]):
+            writer.write(topic, msg, log_time_ns)
+
+    def variants(path, namespace=None):
+        report = evaluate_bag(path, jobs=1, one_off_duration_s=4.0, namespace=namespace)
+        return json.dumps(report.to_dict()['variants'], sort_keys=True)
+
+    assert variants(both, '/a') == variants(first)
+    assert variants(both, 'b') == variants(second)
+    assert main(['evaluate', str(both), '--namespace', '/b', '--jobs', '1',
+                 '--one-off-duration', '4']) == 0
+    assert 'continuous' in capsys.readouterr().out
+    assert main(['evaluate', str(both), '--namespace', '/c', '--jobs', '1']) == 1
+    assert 'namespace /c/' in capsys.readouterr().err

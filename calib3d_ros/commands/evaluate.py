@@ -25,7 +25,7 @@ from calib3d_ros.ros.bag_replay import replay_bag, ReplayError, UnknownParameter
 from calib3d_ros.ros.cdr_messages import DeterministicBagWriter
 from calib3d_ros.ros.conversions import (
     make_imu, make_magnetic_field, seconds_to_stamp, stamp_to_seconds)
-from calib3d_ros.storage.bags import BagError, read_bag
+from calib3d_ros.storage.bags import BagError, list_topics, read_bag
 import numpy as np
 import yaml
 
@@ -106,11 +106,17 @@ class EvaluationReport:
         }
 
 
-def read_ground_truth(bag_path):
-    """Return ``(t, positions (N,3), headings (N,), {sensor: CalibrationEstimate})`` of a bag."""
+def read_ground_truth(bag_path, namespace=None):
+    """
+    Return ``(t, positions (N,3), headings (N,), {sensor: CalibrationEstimate})`` of a bag.
+
+    ``namespace`` ('/wrist'): that board's ``/wrist/ground_truth/...`` topics when the bag
+    has them, else the root's (one walker, several boards).
+    """
+    odom_topic, calibration_topic = _truth_topics(bag_path, namespace)
     t, positions, headings, calibration = [], [], [], {}
-    for item in read_bag(bag_path, topics=[TRUTH_ODOM_TOPIC, TRUTH_CALIBRATION_TOPIC]):
-        if item.topic == TRUTH_ODOM_TOPIC:
+    for item in read_bag(bag_path, topics=[odom_topic, calibration_topic]):
+        if item.topic == odom_topic:
             pose = item.msg.pose.pose
             t.append(stamp_to_seconds(item.msg.header.stamp))
             positions.append((pose.position.x, pose.position.y, pose.position.z))
@@ -121,9 +127,19 @@ def read_ground_truth(bag_path):
     return np.array(t), np.array(positions).reshape(-1, 3), np.array(headings), calibration
 
 
+def _truth_topics(bag_path, namespace):
+    """Return the (odometry, calibration) truth topics of the board in ``namespace``."""
+    prefix = '/' + namespace.strip('/') if namespace and namespace.strip('/') else ''
+    if not prefix:
+        return TRUTH_ODOM_TOPIC, TRUTH_CALIBRATION_TOPIC
+    names = set(list_topics(bag_path))
+    return tuple(prefix + topic if prefix + topic in names else topic
+                 for topic in (TRUTH_ODOM_TOPIC, TRUTH_CALIBRATION_TOPIC))
+
+
 def evaluate_bag(bag_path, mode='pdr', plots_dir=None, one_off_duration_s=60.0,
                  closed_loop=False, dead_reckoning_params=None, calibration_params=None,
-                 with_truth=False, jobs=1):
+                 with_truth=False, jobs=1, namespace=None):
     """
     Run the variants on ``bag_path`` and return an EvaluationReport.
 
@@ -140,12 +156,14 @@ def evaluate_bag(bag_path, mode='pdr', plots_dir=None, one_off_duration_s=60.0,
     this process); each replay is deterministic, so the report is the same either way.
     A pool's workers import the caller's ``__main__`` (multiprocessing's forkserver), so a
     script that passes ``jobs`` other than 1 needs an ``if __name__ == '__main__':`` guard.
+    ``namespace`` ('/wrist') evaluates that board of a bag of several (replay_bag's).
     Raise EvaluationError when the bag has no ground truth (and ``closed_loop`` is False)
     or gives no odometry.
     """
     if mode not in MODES:
         raise EvaluationError(f'mode must be one of {MODES}, not {mode!r}')
-    truth_t, truth_positions, truth_headings, true_calibration = read_ground_truth(bag_path)
+    truth_t, truth_positions, truth_headings, true_calibration = read_ground_truth(
+        bag_path, namespace)
     if not closed_loop and truth_t.size < 2:
         raise EvaluationError(f'{bag_path}: no {TRUTH_ODOM_TOPIC}; use --closed-loop for a '
                               'walk that returns to its start')
@@ -157,7 +175,7 @@ def evaluate_bag(bag_path, mode='pdr', plots_dir=None, one_off_duration_s=60.0,
     if with_truth and true_calibration:
         runs[TRUTH_VARIANT] = {'variant': 'one-off', 'one_off_duration_s': 0.0,
                                'initial_calibration': true_calibration}
-    with _VariantRunner(bag_path, calibration_params, params, jobs) as runner:
+    with _VariantRunner(bag_path, calibration_params, params, jobs, namespace) as runner:
         # These need no calibration session: they replay while it runs.
         pending = {variant: runner.submit(variant, run) for variant, run in runs.items()}
         # The calibration session: what the node learns in the first one_off_duration_s. A
@@ -165,7 +183,8 @@ def evaluate_bag(bag_path, mode='pdr', plots_dir=None, one_off_duration_s=60.0,
         # continuous calibrator starts from it (the file it saved last time) and keeps
         # adapting.
         session = replay_bag(bag_path, params=calibration_params, variant='one-off',
-                             one_off_duration_s=one_off_duration_s, keep_messages=False)
+                             one_off_duration_s=one_off_duration_s, keep_messages=False,
+                             namespace=namespace)
         if session.error:
             # Dead reckoning across missing messages is no measure of the calibration.
             raise EvaluationError(f'{session.error}: no position error of a walk with '
@@ -203,7 +222,7 @@ def evaluate_bag(bag_path, mode='pdr', plots_dir=None, one_off_duration_s=60.0,
     return report
 
 
-def replay_variant(bag_path, calibration_params, dead_reckoning_params, run):
+def replay_variant(bag_path, calibration_params, dead_reckoning_params, namespace, run):
     """
     Replay one variant with dead reckoning; return ``(track, estimates, history)``.
 
@@ -212,7 +231,7 @@ def replay_variant(bag_path, calibration_params, dead_reckoning_params, run):
     """
     result = replay_bag(bag_path, params=calibration_params, dead_reckoning=True,
                         dead_reckoning_params=dead_reckoning_params, keep_messages=False,
-                        keep_diagnostics=True, **run)
+                        keep_diagnostics=True, namespace=namespace, **run)
     return (np.array(result.track).reshape(-1, 8), dict(result.estimates),
             _calibration_history(result.diagnostics))
 
@@ -220,8 +239,10 @@ def replay_variant(bag_path, calibration_params, dead_reckoning_params, run):
 class _VariantRunner:
     """Run ``replay_variant`` calls in a process pool, or here when that is not possible."""
 
-    def __init__(self, bag_path, calibration_params, dead_reckoning_params, jobs):
-        self._arguments = (str(bag_path), calibration_params, dead_reckoning_params)
+    def __init__(self, bag_path, calibration_params, dead_reckoning_params, jobs,
+                 namespace=None):
+        self._arguments = (str(bag_path), calibration_params, dead_reckoning_params,
+                           namespace)
         if jobs is None:
             jobs = len(os.sched_getaffinity(0)) if hasattr(os, 'sched_getaffinity') \
                 else (os.cpu_count() or 1)
@@ -453,6 +474,9 @@ def add_arguments(parser):
                              'one per CPU; 1: one after the other)')
     parser.add_argument('--plots', metavar='DIR', help='write PNG plots into DIR')
     parser.add_argument('--json', metavar='OUT', help='write the report as JSON')
+    parser.add_argument('--namespace', metavar='NS',
+                        help='the board to evaluate in a bag of several (as replay '
+                             '--namespace; its NS/ground_truth/odom when the bag has one)')
     parser.add_argument('--with-truth', action='store_true',
                         help="add a 'true calibration' row from the bag's "
                              '/ground_truth/calibration (simulated bags): the floor')
@@ -471,7 +495,8 @@ def run(args):
         report = evaluate_bag(args.bag, mode=args.mode, plots_dir=args.plots,
                               one_off_duration_s=args.one_off_duration,
                               closed_loop=args.closed_loop, dead_reckoning_params=params,
-                              with_truth=args.with_truth, jobs=args.jobs)
+                              with_truth=args.with_truth, jobs=args.jobs,
+                              namespace=args.namespace)
     except (EvaluationError, ReplayError, BagError, OSError, ValueError) as error:
         print(f'evaluate: {error}', file=sys.stderr)
         return 1
