@@ -368,6 +368,16 @@ def test_an_update_after_time_went_backwards_is_no_crash():
     assert np.all(np.abs(calibrator.estimate.offset - BIAS) < 0.002)
 
 
+def test_time_since_accept_counts_on_across_a_jump_back():
+    # The stamps went 100 s back: the fit is as old as before, not -94 s old.
+    rng = np.random.default_rng(7)
+    calibrator, t = _still_for_six_seconds(rng)
+    age = float(calibrator.status(t).values['time_since_accept'])
+    calibrator.add_sample(t - 100.0, BIAS)
+    assert float(calibrator.status(t - 99.0).values['time_since_accept']) == \
+        pytest.approx(age + 1.0)
+
+
 def test_a_loaded_covariance_that_is_not_positive_definite_is_no_crash():
     # The prior's covariance is inverted in every solve; a file may hold a singular one.
     singular = np.full((3, 3), 1e-6)

@@ -59,6 +59,15 @@ def test_converges_from_a_stream_in_tesla():
     assert calibrator.samples_seen == 3000
 
 
+def test_time_since_accept_counts_on_across_a_jump_back():
+    # The stamps went 1000 s back: the fit is as old as before, not -990 s old.
+    calibrator, _, t, rng = _converged_mag()
+    age = float(calibrator.status(t).values['time_since_accept'])
+    calibrator.add_sample(t - 1000.0, _stream(rng, 1)[0])
+    status = calibrator.status(t - 1000.0 + 1.0)
+    assert float(status.values['time_since_accept']) == pytest.approx(age + 1.0, abs=0.05)
+
+
 def test_collecting_says_how_far_and_where_to_turn():
     rng = np.random.default_rng(1)
     calibrator = OnlineCalibrator(CalibratorConfig.default('mag'))

@@ -523,6 +523,33 @@ def test_time_jump_back_keeps_calibration_and_restarts_windows():
     assert len(processor.channels['accel'].calibrator.window) == 1
 
 
+def test_time_since_accept_counts_on_across_a_jump_back():
+    # Found in review (session 21): 500 s back, the magnetometer's status read -494.0.
+    processor = make_processor()
+    feed(processor, make_stream(default_truth(), duration_s=8.0, seed=12, start_s=500.0))
+    before = statuses(processor, 508.0, {'imu': 508.0, 'mag': 508.0})
+    mag_age = float(values_of(before['calib3d: mag'])['time_since_accept'])
+    feed(processor, make_stream(default_truth(), duration_s=3.0, seed=13, start_s=10.0))
+    after = statuses(processor, 13.0, {'imu': 13.0, 'mag': 13.0})
+    for name in ('calib3d: accel', 'calib3d: gyro', 'calib3d: mag'):
+        assert float(values_of(after[name])['time_since_accept']) >= 0.0
+    # No new magnetometer fit in these 3 s: the old one is 3 s older.
+    assert float(values_of(after['calib3d: mag'])['time_since_accept']) == pytest.approx(
+        mag_age + 3.0, abs=0.2)
+
+
+def test_time_since_accept_survives_the_real_calibrators_restart_after_a_jump():
+    # The calibrators restart on a jump back and forget when they accepted: the status
+    # read 'never' for a fit of a second before.
+    processor = CalibrationProcessor({'calibration_file': ''}, background=False)
+    feed(processor, make_stream(default_truth(), duration_s=20.0, seed=12, start_s=500.0))
+    before = statuses(processor, 520.0, {'imu': 520.0, 'mag': 520.0})['calib3d: mag']
+    age = float(values_of(before)['time_since_accept'])
+    feed(processor, make_stream(default_truth(), duration_s=3.0, seed=13, start_s=10.0))
+    after = statuses(processor, 13.0, {'imu': 13.0, 'mag': 13.0})['calib3d: mag']
+    assert float(values_of(after)['time_since_accept']) == pytest.approx(age + 3.0, abs=0.2)
+
+
 def test_unusable_parameters_are_refused_with_the_name():
     with pytest.raises(ProcessorConfigError, match='mag.window_sise'):
         make_processor(mag={'window_sise': 10})

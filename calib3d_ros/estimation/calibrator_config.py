@@ -248,3 +248,22 @@ def _format_floats(value):
     if isinstance(value, float):
         return f'{value:.6g}'
     return '[' + ', '.join(_format_floats(v) for v in value) + ']'
+
+
+def time_since_text(accept_t, now_t):
+    """Return a status's ``time_since_accept``: seconds since ``accept_t``, or 'never'."""
+    if accept_t is None:
+        return 'never'
+    # Never negative: an accept stamped ahead of a message of the other topic still in
+    # the old time base after the stamps went back.
+    return f'{max(now_t - accept_t, 0.0):.1f}'
+
+
+def accept_time_moved_back(accept_t, jump_s):
+    """
+    Return the time of an accept after the stamps jumped by ``jump_s`` (< 0), or None.
+
+    The fit is as old as it was: its time moves with the stamps (before, the status read
+    ``time_since_accept`` -494.0 after a jump of 500 s back).
+    """
+    return None if accept_t is None else accept_t + jump_s

@@ -28,7 +28,8 @@ from typing import NamedTuple
 
 from calib3d_ros.estimation.calibration_model import (
     CalibrationEstimate, measured_noise_stddev)
-from calib3d_ros.estimation.calibrator_config import CalibratorStatus, format_values
+from calib3d_ros.estimation.calibrator_config import (
+    accept_time_moved_back, CalibratorStatus, format_values, time_since_text)
 from calib3d_ros.estimation.coverage import coverage_fraction
 from calib3d_ros.estimation.static_detector import StaticDetector
 import numpy as np
@@ -281,6 +282,9 @@ class GyroCalibrator:
                 if type(mag_calibrated) is np.ndarray and mag is not None else None
         if self._last_t is not None and t <= self._last_t:
             if t < self._last_t:
+                # The stamps went back (a bag looped, a clock reset): the accepted fit is as
+                # old as it was, in the new time base.
+                self._last_accept_t = accept_time_moved_back(self._last_accept_t, t - self._last_t)
                 self._restart_segments()
             return False
         dt = 0.0 if self._last_t is None else t - self._last_t
@@ -344,6 +348,16 @@ class GyroCalibrator:
         return False
 
     # ----------------------------------------------------------------- outputs
+
+    @property
+    def last_accept_t(self):
+        """Return the time of the last accepted fit (None: none since the last reset)."""
+        return self._last_accept_t
+
+    @last_accept_t.setter
+    def last_accept_t(self, t):
+        # The processor restarts a calibrator after a jump of the stamps and keeps its age.
+        self._last_accept_t = t
 
     @property
     def estimate(self):
@@ -468,8 +482,7 @@ class GyroCalibrator:
             'samples_rejected_nonfinite': str(self.samples_rejected_nonfinite),
             'fits_accepted': str(self.fits_accepted),
             'fits_rejected': str(self.fits_rejected),
-            'time_since_accept': ('never' if self._last_accept_t is None
-                                  else f'{t - self._last_accept_t:.1f}'),
+            'time_since_accept': time_since_text(self._last_accept_t, t),
         }
         if self._temperature is not None:
             values['temperature'] = f'{self._temperature:.1f} C'

@@ -38,7 +38,8 @@ import math
 
 from calib3d_ros.estimation.calibration_model import CalibrationEstimate
 from calib3d_ros.estimation.calibrator_config import (
-    CalibratorConfig, CalibratorStatus, format_values, STATES)
+    accept_time_moved_back, CalibratorConfig, CalibratorStatus, format_values, STATES,
+    time_since_text)
 from calib3d_ros.estimation.coverage import hint_from_cells, occupied_cells
 from calib3d_ros.estimation.ellipsoid_fit import (
     algebraic_sphere, bias_correction_applies, estimate_bias_shift, fit_calibration, FitError,
@@ -212,6 +213,7 @@ class OnlineCalibrator:
             self._set_dim(size)
         if self._last_t is not None and t < self._last_t:
             self._static.reset()
+            self._last_accept_t = accept_time_moved_back(self._last_accept_t, t - self._last_t)
         if self.config.sensor == 'accel':
             gyro_values = None
             if gyro is not None:
@@ -327,6 +329,16 @@ class OnlineCalibrator:
         return self._window.samples
 
     @property
+    def last_accept_t(self):
+        """Return the time of the last accepted fit (None: none since the last reset)."""
+        return self._last_accept_t
+
+    @last_accept_t.setter
+    def last_accept_t(self, t):
+        # The processor restarts a calibrator after a jump of the stamps and keeps its age.
+        self._last_accept_t = t
+
+    @property
     def disturbed_now(self):
         """Return True while calibrated magnitudes are off the field (a disturbance)."""
         return self._episode_start_t is not None or self._disturbed_level > _DISTURBED_ABOVE
@@ -418,7 +430,8 @@ class OnlineCalibrator:
         estimate = self._estimate
         calibrated = self._calibrated()
         unit, scale = self.config.display_unit, self.config.display_scale
-        since = '' if self._last_accept_t is None else f'{t - self._last_accept_t:.0f} s ago'
+        since = '' if self._last_accept_t is None else \
+            f'{max(t - self._last_accept_t, 0.0):.0f} s ago'
         coverage, hint = self._window_coverage()
         if state == 'frozen':
             level, message = 'OK', 'frozen: adaptation stopped, calibration kept'
@@ -490,8 +503,7 @@ class OnlineCalibrator:
             'samples_disturbed': str(self.samples_disturbed),
             'fits_accepted': str(self.fits_accepted),
             'fits_rejected': str(self.fits_rejected),
-            'time_since_accept': ('never' if self._last_accept_t is None
-                                  else f'{t - self._last_accept_t:.1f}'),
+            'time_since_accept': time_since_text(self._last_accept_t, t),
         }
         if estimate.extra.get('poorly_observed'):
             values['poorly_observed'] = ', '.join(estimate.extra['poorly_observed'])

@@ -29,7 +29,8 @@ import threading
 import time
 
 from calib3d_ros.estimation.calibration_model import measured_noise_stddev, SENSORS
-from calib3d_ros.estimation.calibrator_config import CalibratorConfig, format_values
+from calib3d_ros.estimation.calibrator_config import (
+    accept_time_moved_back, CalibratorConfig, format_values, time_since_text)
 from calib3d_ros.estimation.gravity_alignment import UpTracker
 from calib3d_ros.estimation.noise_floor import (
     IMU_BLOCK_SIZE, MAG_BLOCK_SIZE, WhiteNoiseFloor)
@@ -81,6 +82,7 @@ UNCALIBRATED_MAG_OFFSET_STDDEV_FIELDS = 1.0
 # reading glitched to (a one-count reading at power-up made its variance 60,000x too small).
 WEAKEST_EARTH_FIELD_T = 22e-6
 _PROCESSOR_KEYS = ('enabled', 'saturation')
+_SENSORS_OF_TOPIC = {'imu': ('accel', 'gyro'), 'mag': ('mag',)}
 _DISPLAY_SAMPLES = 300
 _DISPLAY_DECIMATION = {'accel': 5, 'gyro': 5, 'mag': 1}
 _STATUS_REFRESH_S = 0.2
@@ -816,7 +818,7 @@ class CalibrationProcessor:
     def _accept_header(self, topic, frame_id, t):
         last = self._last_stamp[topic]
         if last is not None and t < last:
-            self._restart_windows()
+            self._restart_windows(topic, t - last)
         self._frames[topic] = frame_id
         self._last_stamp[topic] = t
         self._latest_t = t
@@ -1407,8 +1409,8 @@ class CalibrationProcessor:
             'coverage': format_values(applied.coverage),
             'offset_stddev': format_values(applied.offset_stddev),
             'samples': str(counts['samples_seen']),
-            'time_since_accept': 'never' if channel.last_accept_t is None or
-            self._latest_t is None else f'{self._latest_t - channel.last_accept_t:.1f}',
+            'time_since_accept': 'never' if self._latest_t is None else time_since_text(
+                channel.last_accept_t, self._latest_t),
             'fits_accepted': str(counts['fits_accepted']),
             'fits_rejected': str(counts['fits_rejected']),
         }.items():
@@ -1503,21 +1505,30 @@ class CalibrationProcessor:
         self._bump_epochs([channel.sensor])
         self._tell_learner('drop_incompatible', dim)
 
-    def _restart_windows(self):
+    def _restart_windows(self, topic=None, jump_s=0.0):
+        """Restart the calibrators' windows, keeping what they apply (``topic`` jumped)."""
         # Samples of the old time base would make the new refit schedule meaningless.
         self._queue.clear()
         for channel in self.channels.values():
             kept = channel.applied
+            # The accepted fit is as old as it was, in the new time base of its topic (a
+            # restarted calibrator said 'never' for a fit of a second before).
+            shift = jump_s if channel.sensor in _SENSORS_OF_TOPIC.get(topic, ()) else 0.0
+            channel.last_accept_t = accept_time_moved_back(channel.last_accept_t, shift)
+            accepted_t = accept_time_moved_back(
+                getattr(channel.calibrator, 'last_accept_t', None), shift)
             channel.calibrator.reset()
             if kept.model != 'identity':
                 channel.calibrator.load(kept)
+                if accepted_t is not None:
+                    channel.calibrator.last_accept_t = accepted_t
             if self._frozen:
                 channel.calibrator.freeze(True)
             channel.status = None
         self._last_mag = None
         self._forget_gravity()
         # Not an epoch: both sides keep the accepted calibrations, the learner's latest too.
-        self._tell_learner('restart_windows')
+        self._tell_learner('restart_windows', topic, jump_s)
 
     def _forget_gravity(self):
         # The up trackers and the levelling average samples of one time base and session.
