@@ -110,15 +110,19 @@ def test_a_sphere_on_a_cap_reports_the_soft_iron_it_leaves_out(tmp_path):
     ratios = {}
     for name, extra in (('default', []), ('none', ['--soft-iron-sigma', '0'])):
         output = tmp_path / f'{name}.yaml'
-        assert main(['fit', '--sensor', 'mag', str(source), '--output', str(output)]
-                    + extra) == 0
+        code = main(['fit', '--sensor', 'mag', str(source), '--output', str(output)] + extra)
         data = yaml.safe_load(output.read_text())
         assert data['model'] == 'sphere'
+        assert 'the sphere leaves' in data['reason']
         ratios[name] = np.abs((np.array(data['offset']) - offset)
                               / np.array(data['offset_stddev'])).max()
-    # The node's 0.03 by default: the error within its 1-sigma; without it, tens of sigma.
+        assert code == (0 if name == 'default' else 1)
+    # The node's 0.03 by default: the error within its 1-sigma, and the sphere kept.
+    # Without it, tens of sigma: the lack-of-fit test refuses it (since session 22, when
+    # the full ellipsoid it is tested against is fitted to its optimum).
     assert ratios['default'] < 2.0
     assert ratios['none'] > 20.0
+    assert data['status'] == 'rejected'
 
 
 def test_fit_reads_a_bag(tmp_path):
@@ -176,19 +180,21 @@ def test_fit_runs_as_a_module(tmp_path):
     assert yaml.safe_load(output.read_text())['status'] == 'ok'
 
 
-def test_fit_corrects_a_cap_fit_for_its_bias_unless_told_not_to(tmp_path):
+def test_fit_corrects_a_cap_fit_for_its_bias_only_when_told_to(tmp_path):
     rng = np.random.default_rng(1)
     soft_iron = synthetic.soft_iron_matrix(rng, 0.03)
     cap = synthetic.make_samples(synthetic.wrist_directions(1500, rng, angle_deg=45.0),
                                  [5.0, -3.0, 4.0], soft_iron, 50.0, 0.25, rng).raw
     source = _write_csv(tmp_path / 'cap.csv', cap)
     extras = {}
-    for name, extra in (('default', []), ('off', ['--no-bias-correction'])):
+    for name, extra in (('default', []), ('on', ['--bias-correction']),
+                        ('off', ['--no-bias-correction'])):
         output = tmp_path / f'{name}.yaml'
         assert main(['fit', '--sensor', 'mag', str(source), '--output', str(output), '--model',
                      'full'] + extra) == 0
         extras[name] = yaml.safe_load(output.read_text()).get('extra', {})
-    assert extras['default']['bias_correction']['replicates'] == 8
+    assert extras['on']['bias_correction']['replicates'] == 8
+    assert 'bias_correction' not in extras['default']
     assert 'bias_correction' not in extras['off']
 
 

@@ -122,4 +122,7 @@ def test_a_loaded_band_calibration_keeps_what_the_ring_cannot_see():
     fields = np.array([estimate.field for estimate in accepted])
     offsets = np.array([estimate.offset for estimate in accepted])
     assert np.max(np.abs(fields / loaded.field - 1.0)) < 0.04
-    assert np.max(np.abs(offsets - loaded.offset)) < 1e-6
+    # Within 1.2 uT of the loaded offset (its 1-sigma along the ring axis: 27 uT). Since the
+    # fit's exact Jacobian (session 22) the refits move up to 1.1 uT along that axis, all
+    # toward the truth (4.4 -> 3.3 uT off), where they moved 0.1 uT before.
+    assert np.max(np.abs(offsets - loaded.offset)) < 1.2e-6

@@ -274,7 +274,7 @@ def test_auto_refuses_a_sphere_that_soft_iron_bends():
     # A quarter of the sphere with 10 % soft iron (the magnetic-disturbance bag had 5 % on a
     # sixth and its sphere sat 5.8 uT off, 45 of its own 1-sigma): the sphere leaves a
     # residual the full ellipsoid does not, so auto fits the full ellipsoid, honestly.
-    ratios = []
+    ratios, errors, sphere_errors = [], [], []
     for seed in range(6):
         rng = np.random.default_rng(seed)
         matrix = synthetic.soft_iron_matrix(rng, 0.1)
@@ -284,9 +284,11 @@ def test_auto_refuses_a_sphere_that_soft_iron_bends():
         estimate = fit_calibration(samples.raw, 'mag')
         assert estimate.model == 'full' and estimate.accepted
         assert 'soft iron' in estimate.reason
-        sphere_error = np.linalg.norm(sphere.offset - OFFSET)
-        assert np.linalg.norm(estimate.offset - OFFSET) < sphere_error / 2.0
+        sphere_errors.append(np.linalg.norm(sphere.offset - OFFSET))
+        errors.append(np.linalg.norm(estimate.offset - OFFSET))
         ratios.append(np.abs(estimate.offset - OFFSET) / estimate.offset_stddev)
+    # Measured: 1.8 against the sphere's 7.0 (mean of the six).
+    assert np.mean(errors) < np.mean(sphere_errors) / 3.0
     assert np.sqrt(np.mean(np.square(ratios))) < 2.0
 
 
@@ -312,12 +314,16 @@ def test_auto_refuses_a_circle_that_soft_iron_bends(soft_iron):
         error = np.linalg.norm(estimate.offset[:2] - offset)
         assert error < 0.5
         assert error < 4.0 * np.max(estimate.offset_stddev[:2])
-    # A third of a turn identifies no ellipse: refused, and says why (at 10 % the circle
-    # is 3 of a 20 field off, twice its 1-sigma).
+    # A third of a turn identifies no ellipse. The circle is kept when its 1-sigma holds
+    # the soft iron it leaves out (soft_iron_sigma; at 10 % it is 3 of a 20 field off, twice
+    # that 1-sigma), and refused, saying why, when it would claim the noise's alone.
     if soft_iron < 0.1:
         return
-    raw, _ = _planar_arc(120.0, soft_iron, np.random.default_rng(0))
-    estimate = fit_calibration(raw, 'mag', soft_iron_sigma=0.03)
+    raw, offset = _planar_arc(120.0, soft_iron, np.random.default_rng(0))
+    kept = fit_calibration(raw, 'mag', soft_iron_sigma=0.03)
+    assert kept.model == 'circle' and kept.accepted and 'circle kept' in kept.reason
+    assert np.linalg.norm(kept.offset[:2] - offset) < 2.5 * np.max(kept.offset_stddev[:2])
+    estimate = fit_calibration(raw, 'mag')
     assert estimate.model == 'circle' and not estimate.accepted
     assert estimate.extra['gate'] == 'misfit'
     assert 'an ellipse is not identifiable yet' in estimate.reason
@@ -376,15 +382,14 @@ def test_soft_iron_a_sphere_leaves_out_is_in_its_reported_sigma(angle_deg):
 
 
 @pytest.mark.parametrize('count', [1500, 3000])
-def test_the_bias_correction_takes_the_cap_bias_out(count):
-    # A full ellipsoid on +-45 deg caps lies about 2 of its 1-sigma off along the cap's axis
-    # (README, bench_cap_bias.py); the bootstrap's correction takes it out. With more
-    # samples the bias is larger, and a correction by the bias at the fit itself would
-    # overshoot (3,000 samples: about +0.6 after -2.4): it is the bias at the once-corrected
-    # point that is taken out.
+def test_a_full_ellipsoid_on_a_cap_has_no_bias_beyond_its_sigma(count):
+    # A full ellipsoid on +-45 deg caps: Gauss-Newton with the gain held fixed in its
+    # Jacobian stepped against the cost it line-searched and stopped 1.4-2.4 of a 50 field
+    # off along the cap's axis, 2-4 of its 1-sigma (a bias a bootstrap then took out).
+    # With the exact Jacobian it reaches the optimum, where the error is the noise's.
     offset = np.array([5.0, -3.0, 4.0])
     axis = synthetic.EARTH_FIELD_DIRECTION
-    plain, corrected = [], []
+    plain, corrected, in_sigma = [], [], []
     for seed in range(12):
         rng = np.random.default_rng(seed)
         soft_iron = synthetic.soft_iron_matrix(rng, 0.03)
@@ -397,12 +402,15 @@ def test_the_bias_correction_takes_the_cap_bias_out(count):
         assert np.all(fixed.offset_stddev > estimate.offset_stddev)
         plain.append(float((estimate.offset - offset) @ axis))
         corrected.append(float((fixed.offset - offset) @ axis))
-    plain, corrected = np.array(plain), np.array(corrected)
-    # Along the axis, in the field's units (of 50): -1.44 mean before, +0.04 after (1,500
-    # samples); -2.39 and -0.14 (3,000).
-    assert plain.mean() < -1.0
-    assert abs(corrected.mean()) < 0.1 * abs(plain.mean())
-    assert np.sqrt(np.mean(corrected ** 2)) < 0.5 * np.sqrt(np.mean(plain ** 2))
+        in_sigma.append((estimate.offset - offset) / estimate.offset_stddev)
+    plain, corrected, in_sigma = np.array(plain), np.array(corrected), np.array(in_sigma)
+    # Along the axis, in the field's units: measured -0.00 mean, 0.39 RMS (1,500 samples);
+    # 0.03 and 0.25 (3,000). The old fit: -1.44 / -2.39 mean.
+    assert abs(plain.mean()) < 0.3
+    assert np.sqrt(np.mean(in_sigma ** 2)) < 1.5
+    # The bootstrap finds nothing to take out: it moves the fit by its own noise.
+    assert abs(corrected.mean()) < 0.3
+    assert np.sqrt(np.mean(corrected ** 2)) < 1.3 * np.sqrt(np.mean(plain ** 2))
     # Deterministic: the same samples, the same correction.
     again = fit_calibration(samples, 'mag', model='full', bias_correction=True)
     assert np.array_equal(again.offset, fixed.offset)

@@ -347,7 +347,9 @@ def test_config_defaults_and_validation():
         OnlineCalibrator(CalibratorConfig.default('gyro'))
 
 
-def test_a_fit_to_a_cap_is_bias_corrected_before_it_is_applied():
+def test_a_fit_to_a_cap_is_bias_corrected_only_when_asked():
+    # Fitted to its optimum an ellipsoid on a cap has no bias to correct (session 22), so
+    # the node does not pay for the bootstrap by default; asked to, it still applies it.
     rng = np.random.default_rng(5)
     matrix = synthetic.soft_iron_matrix(rng, 0.03)
     samples = _stream(rng, 3000, directions=synthetic.wrist_directions(3000, rng, 45.0),
@@ -358,14 +360,12 @@ def test_a_fit_to_a_cap_is_bias_corrected_before_it_is_applied():
         calibrator = OnlineCalibrator(config)
         _feed(calibrator, samples, 0.0)
         applied[correct] = calibrator.estimate
-    assert CalibratorConfig.default('mag').bias_correction
+    assert not CalibratorConfig.default('mag').bias_correction
     assert applied[True].model == applied[False].model == 'full'
     assert 'bias_correction' in applied[True].extra
     assert 'bias_correction' not in applied[False].extra
-    axis = synthetic.EARTH_FIELD_DIRECTION
-    along = {correct: abs(float((estimate.offset - OFFSET) @ axis))
-             for correct, estimate in applied.items()}
-    assert along[True] < 0.5 * along[False]
+    for estimate in applied.values():
+        assert np.all(np.abs(estimate.offset - OFFSET) < 3.0 * estimate.offset_stddev)
 
 
 def _accelerometer_on_poses(poses, seed, gain_sigma=0.015):

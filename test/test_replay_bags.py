@@ -527,6 +527,7 @@ def test_the_calibrated_gyro_covariance_covers_its_error_on_the_hip_walk():
             np.diag(np.reshape(item.msg.angular_velocity_covariance, (3, 3))))
     end = stamp_to_nanoseconds(result.imu[-1].header.stamp)
     offset = np.asarray(truth.extra['offset_end'])
+    scale_squared = np.diag(result.estimates['gyro'].matrix) ** 2
     scores = []
     for msg in result.imu:
         stamp = stamp_to_nanoseconds(msg.header.stamp)
@@ -534,7 +535,10 @@ def test_the_calibrated_gyro_covariance_covers_its_error_on_the_hip_walk():
             continue
         rate, raw_variance = raw[stamp]
         error = _vectors(msg, 'angular_velocity') - truth.matrix @ (rate - offset)
-        variance = np.diag(np.reshape(msg.angular_velocity_covariance, (3, 3))) - raw_variance
+        # The input's noise comes out through the applied scale (0.976 on z since session
+        # 22, against the truth's 0.975; 1.0 before): what is left is the calibration's.
+        variance = np.diag(np.reshape(msg.angular_velocity_covariance, (3, 3))) \
+            - scale_squared * raw_variance
         scores.append(error / np.sqrt(variance))
     rms = np.sqrt(np.mean(np.square(scores), axis=0))
     assert len(scores) > 2000

@@ -2,7 +2,7 @@
 ``fit``: one calibration from a recording, written as YAML (the calibration-file schema).
 
 ``fit --sensor {accel,gyro,mag} INPUT --output OUT.yaml [--model ...] [--field F]
-[--planar] [--soft-iron-sigma S] [--no-bias-correction]``. INPUT is a CSV with a header
+[--planar] [--soft-iron-sigma S] [--bias-correction]``. INPUT is a CSV with a header
 ``t,x,y,z`` (``t,x,y`` with ``--planar``) in any consistent unit, or a rosbag2 bag with
 ``--topic`` (Imu: linear acceleration for accel, angular velocity for gyro; MagneticField
 for mag). Exit 0 on an accepted fit; on bad input or a rejected fit, exit 1 (2 for usage
@@ -57,10 +57,11 @@ def add_arguments(parser):
                         'ratio or coupling), taken into the reported 1-sigma; default: what '
                         f'calibration_node uses for the sensor ({node_defaults})')
     parser.add_argument('--bias-correction', action=argparse.BooleanOptionalAction,
-                        default=True,
-                        help='take the noise-induced bias out of an axis or full ellipsoid '
-                        'fitted to part of the sphere (coverage under 45 %%, about a +-50 '
-                        'deg cap; default on)')
+                        default=False,
+                        help='take an estimated bias out of an axis or full ellipsoid fitted '
+                        'to part of the sphere (coverage under 45 %%, about a +-50 deg cap; '
+                        'a parametric bootstrap; default off: the fit has no bias to take '
+                        'out beyond its own noise)')
     parser.add_argument('--method', default='ours', choices=('ours', 'paper'),
                         help="'paper': the source paper's iterative sphere fit (baseline)")
 

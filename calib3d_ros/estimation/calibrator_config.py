@@ -144,9 +144,11 @@ class CalibratorConfig:
             # band (a ring of ~2 pi x the horizontal field) then fills within a lap.
             # Soft iron of a few % (SENSORS.md: LSM303DLH, HMC6352 boards): what a sphere
             # fitted to part of the sphere cannot see, in its reported 1-sigma.
-            # An ellipsoid fitted to a +-45 deg cap lies 2.2 of its 1-sigma off (README).
+            # No bias correction: fitted to its least-squares optimum, an ellipsoid on a
+            # +-45 deg cap is off by 0.3 of its 1-sigma at most, and the bootstrap's own
+            # noise raised the error by 3-10 % (bench_cap_bias.py, session 22).
             return cls(sensor='mag', min_separation=0.01, min_samples=50,
-                       soft_iron_sigma=0.03, bias_correction=True)
+                       soft_iron_sigma=0.03)
         if sensor == 'gyro':
             return cls(sensor='gyro', model='gyro', window_size=3000, refit_period_s=1.0,
                        min_samples=200, min_coverage=0.0, max_rms_residual=0.0,

@@ -581,6 +581,12 @@ def _replace_misfit(simple, misfit, fit_full):
                   f'{relative_std:.1%} of the field)')
     elif full is not None:
         found += f', and {the_richest} is rejected too ({full.reason})'
+    if simple.extra.get('soft_iron_sigma'):
+        # Its 1-sigma holds the soft iron it leaves out (soft_iron_sigma): usable as it is.
+        note = f'{simple.model} kept: {found}; its 1-sigma holds the soft iron it leaves out'
+        simple.extra['model_note'] = found
+        simple.reason = note if not simple.reason else f'{note}; {simple.reason}'
+        return simple
     simple.status = 'rejected'
     simple.extra['gate'] = 'misfit'
     simple.reason = found + (f'; {simple.extra["hint"]}' if simple.extra.get('hint') else '')
@@ -915,26 +921,32 @@ class _Model:
         # program left cold, where every new array costs its memory traffic.
         offsets, directions, norms = _offsets_and_directions(columns, centre, matrix)
         jacobian = np.empty((self.size, columns.shape[1]))
-        normals = jacobian[:dim]
-        np.matmul(matrix, directions, out=normals)
+        normals = matrix @ directions
         inverse_gain = 1.0 / _column_norms(normals)
+        lengths = norms.copy()
         residual = _normal_distance(norms, radius, inverse_gain)
-        normals *= -inverse_gain
+        # r = (a - R) a / |w|, a = |M e|, w = M M e: its exact derivative. The gain's part
+        # is proportional to r; it matters where the shape trades with the offset (a cap):
+        # held fixed there, Gauss-Newton stepped against the cost it line-searched and
+        # stopped 8-10 of a 50 field off along a 45 deg cap's axis.
+        inverse_length = 1.0 / np.maximum(lengths, 1e-300)
+        lead = inverse_gain * (2.0 - radius * inverse_length)
+        curvature = residual * inverse_gain * inverse_gain
+        twice = matrix @ normals
+        np.multiply(normals, -lead, out=jacobian[:dim])
+        jacobian[:dim] += (matrix @ twice) * (curvature * inverse_length)
         row = dim
         if self.fixed_radius is None:
             np.negative(inverse_gain, out=jacobian[dim])
             row += 1
         if self.basis.shape[1]:
-            # d|M e|/dp_k = u^T B_k e (times the inverse gain, folded into u).
-            scaled = directions * inverse_gain
-            if columns.shape[1] <= _SMALL_SET:
-                # The basis (transposed) times all outer products u_j e_k at once.
-                products = (scaled[:, None, :] * offsets[None, :, :]).reshape(dim * dim, -1)
-                np.matmul(self._basis_t, products, out=jacobian[row:])
-            else:
-                # Row by row: for many samples a (dim^2, N) temporary costs more memory
-                # traffic than the few extra operations (measured 30 % slower at 3,000).
-                _shape_rows(self.name, scaled, offsets, jacobian[row:])
+            # d|M e|/dp_k = u^T B_k e; d|w|/dp_k adds v^T B_k n + (M v)^T B_k e.
+            shape_rows = jacobian[row:]
+            _shape_rows(self.name, directions * lead - twice * (curvature * inverse_length),
+                        offsets, shape_rows)
+            gain_rows = np.empty_like(shape_rows)
+            _shape_rows(self.name, normals * curvature, directions, gain_rows)
+            shape_rows -= gain_rows
         return residual, jacobian, directions
 
     def trial_residual(self, columns, parameters):
@@ -1461,9 +1473,10 @@ def _iterate(columns, model, parameters, robust, huber, first_step_tolerance=Non
         parameters = trial
         residual, jacobian, directions = evaluation or model.residual_and_jacobian(
             columns, trial)
-        # Converged once every step is a small fraction of that parameter's 1-sigma: more
-        # iterations could not change a reported figure.
-        relative_step = float((np.abs(step) / np.maximum(spread, 1e-300)).max())
+        # Converged once the Gauss-Newton step is a small fraction of every parameter's
+        # 1-sigma: more iterations could not change a reported figure. (Not the step as
+        # taken: one the line search shortened is small because the valley curves, not
+        # because its bottom is near.)
         if trimming and relative_step < tolerance:
             break
         if steps == 1 and first_step_tolerance and relative_step < first_step_tolerance:
