@@ -202,3 +202,20 @@ def test_a_heading_found_after_the_alignment_turns_the_walk_into_enu():
     before = np.searchsorted(recording.imu_t, recording.mag_t[0] + 19.0)
     assert errors[before] > 5.0
     assert errors[recording.imu_t.size // 2:].max() < 0.5
+
+
+def test_the_magnetometer_uncertainty_bound_is_the_dead_reckonings_in_zupt_too():
+    # Found in review (session 22): zupt used the class default 0.25 whatever the node's
+    # filter.mag_max_relative_stddev said, so a setting that admits these readings in pdr
+    # never gave the foot a heading.
+    from calib3d_ros.navigation.dead_reckoning import DeadReckoning, DeadReckoningConfig
+    gravity, field = np.array([0.0, 0.0, 9.80665]), np.array([0.0, 18.5e-6, -45.9e-6])
+    covariance = np.eye(3) * (0.4 * np.linalg.norm(field)) ** 2
+    for bound, expected in ((1.0, True), (0.25, False)):
+        for mode in ('pdr', 'zupt'):
+            dead_reckoning = DeadReckoning(DeadReckoningConfig(
+                mode=mode, mag_max_relative_stddev=bound))
+            for k in range(300):
+                dead_reckoning.update_mag(k / 100, field, covariance)
+                dead_reckoning.update_imu(k / 100, gravity, np.zeros(3))
+            assert dead_reckoning.heading_absolute is expected, (mode, bound)

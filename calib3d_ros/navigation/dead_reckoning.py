@@ -203,7 +203,8 @@ class DeadReckoningConfig:
                           zupt_noise=self.zupt_noise, zaru=bool(self.zupt_zaru),
                           impact_accel_threshold=self.zupt_impact_accel_threshold,
                           impact_holdoff=self.zupt_impact_holdoff,
-                          declination=self.declination_rad)
+                          declination=self.declination_rad,
+                          mag_max_relative_stddev=self.mag_max_relative_stddev)
 
 
 class DeadReckoning:

@@ -107,7 +107,9 @@ class ZuptConfig:
     ``impact_accel_threshold`` (m/s^2) and ``impact_holdoff`` (s, 0 = off): no stance until
     the hold-off has passed since the linear acceleration last exceeded the threshold (heel
     strike). ``height_from_horizontal_zupt`` lets a ZUPT's horizontal residual correct the
-    height (off: see the module docstring).
+    height (off: see the module docstring). ``mag_max_relative_stddev``: a magnetometer
+    reading whose covariance puts its horizontal 1-sigma above this fraction of the field
+    gives no heading (the dead reckoning's ``filter.mag_max_relative_stddev``, as in PDR).
     """
 
     accel_noise_density: float = 0.05
@@ -134,11 +136,12 @@ class ZuptConfig:
     impact_accel_threshold: float = 3.0
     impact_holdoff: float = 0.1
     height_from_horizontal_zupt: bool = False
+    mag_max_relative_stddev: float = OrientationFilterConfig.mag_max_relative_stddev
 
     def validate(self):
         """Raise ZuptError when a value is out of range."""
         for name in ('accel_bias_stddev', 'accel_bias_walk', 'gyro_bias_stddev',
-                     'gyro_bias_walk', 'impact_holdoff'):
+                     'gyro_bias_walk', 'impact_holdoff', 'mag_max_relative_stddev'):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ZuptError(f'{name} must be finite and >= 0, not {value}')
@@ -318,7 +321,7 @@ class ZuptIns:
         if self._heading_from_mag or not np.all(np.isfinite(field)):
             return False
         if covariance is not None and relative_stddev(
-                field, covariance) > OrientationFilterConfig.mag_max_relative_stddev:
+                field, covariance) > self.config.mag_max_relative_stddev:
             return False
         if not self._aligned:
             self._pending_mag.append(field)
