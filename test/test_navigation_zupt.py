@@ -8,6 +8,8 @@ licence: Measurement_100521_2 and _30 (MicroStrain 3DM-GX2 in the sole, 250 Hz, 
 loops of about 80 m that end within 1 cm of the start). Every walk starts and ends at rest at
 the same spot, so the final position is the error.
 """
+import math
+
 from calib3d_ros.navigation.evaluation import closed_loop_error
 from calib3d_ros.navigation.zupt_ins import shoe_statistic, ZuptConfig, ZuptError, ZuptIns
 from conftest import calibrated_with_late_compass
@@ -219,3 +221,24 @@ def test_the_magnetometer_uncertainty_bound_is_the_dead_reckonings_in_zupt_too()
                 dead_reckoning.update_mag(k / 100, field, covariance)
                 dead_reckoning.update_imu(k / 100, gravity, np.zeros(3))
             assert dead_reckoning.heading_absolute is expected, (mode, bound)
+
+
+def test_a_tilt_error_does_not_lock_every_stance_out():
+    # Found in review (session 22): the impact hold-off judged the acceleration the INS's
+    # attitude made of the specific force. 16 deg of tilt error leaked 3 m/s^2 of gravity
+    # into it at rest, every sample became a heel strike, and no stance came to level the
+    # INS: started in mid-stride (18.7 deg off at the alignment), the 64 m loop ended
+    # 4.7 km off with no stance; with the gyro clipped at 250 deg/s, 19 km and 2 stances.
+    from calib3d_ros.simulation import person_motion
+    plan = person_motion.rectangle_loop(18.0, 9.0)
+    t = np.arange(int(person_motion.foot_plan_duration(plan) * 100)) / 100.0
+    motion = person_motion.foot_motion(t, plan)
+    clipped = np.clip(motion.angular_velocity_body, -math.radians(250), math.radians(250))
+    for start, gyro, max_error in ((630, motion.angular_velocity_body, 10.0),
+                                   (0, clipped, 30.0)):
+        ins = ZuptIns(ZuptConfig())
+        for k in range(start, t.size):
+            ins.update_imu(t[k], motion.specific_force_body[k], gyro[k])
+        error = np.linalg.norm(ins.position - (motion.position[-1] - motion.position[start]))
+        # Measured: 4.4 m and 47 stances of 50; 12.8 m and 51.
+        assert error < max_error and ins.step_count >= 40

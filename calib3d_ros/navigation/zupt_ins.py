@@ -19,7 +19,9 @@ IMU still descends at 0.005-0.02 m/s; the filter took that real motion for drift
 height by its position-velocity gain (about 0.4 s): about +1.3 cm a stride. No stance is
 declared until ``impact_holdoff`` after the last sample whose linear acceleration (world
 frame, gravity removed) exceeds ``impact_accel_threshold``: the x-io authors' own motion
-criterion (3 m/s^2, 0.1 s margin). (2) The first ZUPT of a stance also meets a horizontal
+criterion (3 m/s^2, 0.1 s margin), and whose specific force's size is off gravity's by
+``IMPACT_FORCE_DEVIATION`` (so that a tilt error, which leaks gravity into the former, does
+not hold every stance off). (2) The first ZUPT of a stance also meets a horizontal
 velocity residual of 0.03-0.11 m/s (mostly lateral, the same sign on all four walks: the foot
 rolls and settles at contact), and the gain from it to the height, which the filter builds
 from pitch and roll error times the forward motion of the swing, moved the height by +0.10 m
@@ -76,6 +78,11 @@ LATE_HEADING_SPREAD = math.radians(3.0)
 
 class ZuptError(ValueError):
     """A configuration the zero-velocity INS cannot use."""
+
+
+# (m/s^2) How far the size of the specific force must be from gravity for a sample to count
+# as an impact (see _propagate); a foot at rest reads gravity to the accelerometer's noise.
+IMPACT_FORCE_DEVIATION = 0.5
 
 
 @dataclass
@@ -209,6 +216,7 @@ class ZuptIns:
         self._gyro_bias = np.zeros(3)
         self._accel_bias = np.zeros(3)
         self._previous_force_world = None
+        self._previous_accel = None
         self._previous_gyro = None
         self._dim = 15 if self.config.estimate_biases else 9
         self._q = np.array([0.0, 0.0, 0.0, 1.0])
@@ -463,8 +471,22 @@ class ZuptIns:
             self._previous_force_world = force_world
         mean_force = 0.5 * (force_world + self._previous_force_world)
         self._previous_force_world = force_world
+        # The readings themselves, over the same interval: the bias states take up a tilt
+        # error too (see the impact test below).
+        if self._previous_accel is None:
+            self._previous_accel = accel
+        mean_reading = 0.5 * (accel + self._previous_accel)
+        self._previous_accel = accel
         acceleration = mean_force - np.array([0.0, 0.0, self._gravity])
-        if float(acceleration @ acceleration) > cfg.impact_accel_threshold ** 2:
+        # An impact also needs the specific force's size off gravity's: a tilt error of 16
+        # deg or more leaks 3 m/s^2 of gravity into the acceleration of a foot at rest, and
+        # every sample then counted as a heel strike: no stance ever came to level the INS
+        # again (a start in mid-stride went 4.7 km off on a 64 m loop, a gyro clipped at
+        # 250 deg/s 19 km). The real walks' errors stay within 0.01 % of the distance.
+        hit = (float(acceleration @ acceleration) > cfg.impact_accel_threshold ** 2
+               and abs(math.sqrt(float(mean_reading @ mean_reading)) - self._gravity)
+               > IMPACT_FORCE_DEVIATION)
+        if hit:
             self._last_impact = self._t
         previous = self._p.copy()
         self._p = self._p + self._v * dt + 0.5 * acceleration * dt * dt
