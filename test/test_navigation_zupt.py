@@ -242,3 +242,25 @@ def test_a_tilt_error_does_not_lock_every_stance_out():
         error = np.linalg.norm(ins.position - (motion.position[-1] - motion.position[start]))
         # Measured: 4.4 m and 47 stances of 50; 12.8 m and 51.
         assert error < max_error and ins.step_count >= 40
+
+
+def test_the_yaw_uncertainty_after_a_magnetometer_heading_is_the_readings():
+    # Found in review (session 22): the alignment's 1e-6 rad^2 stayed the yaw's variance
+    # whatever the readings' covariance said: 0.11 deg published for a heading whose
+    # readings were good to 1.5 deg or to 30 deg.
+    from calib3d_ros.navigation.dead_reckoning import DeadReckoning, DeadReckoningConfig
+    gravity, field = np.array([0.0, 0.0, 9.80665]), np.array([0.0, 18.5e-6, -45.9e-6])
+    horizontal = np.hypot(field[0], field[1])
+    for heading_sigma_deg in (1.5, 10.0):
+        relative = math.radians(heading_sigma_deg) * horizontal / np.linalg.norm(field)
+        covariance = np.eye(3) * (relative * np.linalg.norm(field)) ** 2
+        for late in (False, True):
+            dead_reckoning = DeadReckoning(DeadReckoningConfig(
+                mode='zupt', mag_max_relative_stddev=1.0))
+            for k in range(500):
+                if not late or k > 200:
+                    dead_reckoning.update_mag(k / 100, field, covariance)
+                dead_reckoning.update_imu(k / 100, gravity, np.zeros(3))
+            assert dead_reckoning.heading_absolute
+            yaw_sigma = math.degrees(math.sqrt(dead_reckoning.orientation_covariance[2, 2]))
+            assert yaw_sigma == pytest.approx(heading_sigma_deg, rel=0.1), late

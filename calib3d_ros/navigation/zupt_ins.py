@@ -85,6 +85,27 @@ class ZuptError(ValueError):
 IMPACT_FORCE_DEVIATION = 0.5
 
 
+def _heading_variance(field_world, relative):
+    """Return the variance (rad^2) of one reading's heading from its ``relative_stddev``."""
+    horizontal = math.hypot(float(field_world[0]), float(field_world[1]))
+    if not horizontal > 0.0:
+        return math.inf
+    return (relative * math.sqrt(float(field_world @ field_world)) / horizontal) ** 2
+
+
+def _mean_heading_variance(deviations, variances):
+    """
+    Return the variance of the mean heading of readings (deviations from it, rad).
+
+    A calibration's error is the same in every reading of one stance: the readings' own
+    variance does not average down, only their scatter does. At least the alignment's
+    1e-6 rad^2 (a trusted reading, no covariance).
+    """
+    deviations = np.asarray(deviations, dtype=float)
+    scatter = float(np.mean(deviations ** 2)) / max(deviations.size, 1)
+    return max(float(np.mean(variances)) + scatter, 1e-6)
+
+
 @dataclass
 class ZuptConfig:
     """
@@ -328,31 +349,49 @@ class ZuptIns:
         field = np.asarray(field, dtype=float).reshape(3)
         if self._heading_from_mag or not np.all(np.isfinite(field)):
             return False
-        if covariance is not None and relative_stddev(
-                field, covariance) > self.config.mag_max_relative_stddev:
+        relative = 0.0 if covariance is None else relative_stddev(field, covariance)
+        if relative > self.config.mag_max_relative_stddev:
             return False
         if not self._aligned:
-            self._pending_mag.append(field)
+            self._pending_mag.append((field, relative))
             return True
         if not self._stance:
             return False
         field_world = self._matrix @ field
-        self._stance_mag_headings.append(math.atan2(field_world[1], field_world[0]))
+        self._stance_mag_headings.append((math.atan2(field_world[1], field_world[0]),
+                                          _heading_variance(field_world, relative)))
         if len(self._stance_mag_headings) < LATE_HEADING_READINGS:
             return True
-        headings = np.array(self._stance_mag_headings)
+        headings = np.array([heading for heading, _ in self._stance_mag_headings])
         mean = math.atan2(float(np.sin(headings).mean()), float(np.cos(headings).mean()))
         if float(np.max(np.abs(wrap_angle(headings - mean)))) > LATE_HEADING_SPREAD:
             self._stance_mag_headings = []
             return False
-        self._take_heading(mean)
+        self._take_heading(mean, _mean_heading_variance(
+            wrap_angle(headings - mean), [variance for _, variance in self._stance_mag_headings]))
         return True
 
-    def _take_heading(self, field_angle):
-        """Turn the state so the horizontal field at ``field_angle`` (ENU) is magnetic north."""
+    def _take_heading(self, field_angle, variance=None):
+        """
+        Turn the state so the horizontal field at ``field_angle`` (ENU) is magnetic north.
+
+        ``variance`` (rad^2), the heading's, becomes the yaw error's: the magnetometer alone
+        sets it now (before, the alignment's 1e-6 rad^2 stayed, whatever the readings'
+        covariance said: 0.11 deg published for a heading 3 deg off).
+        """
         self._turn_about_vertical(wrap_angle(magnetic_north_angle(self.config.declination)
                                              - field_angle))
         self._heading_from_mag = True
+        if variance is not None:
+            # The track so far turns with the heading: its position and velocity errors take
+            # the heading's, along up x p and up x v.
+            lever = np.zeros(self._dim)
+            lever[0:3] = (-self._p[1], self._p[0], 0.0)
+            lever[3:6] = (-self._v[1], self._v[0], 0.0)
+            lever[8] = 1.0
+            self._P[8, :] = 0.0
+            self._P[:, 8] = 0.0
+            self._P += variance * np.outer(lever, lever)
 
     def _turn_about_vertical(self, angle):
         """Turn the navigation state about the start's vertical by ``angle`` (rad)."""
@@ -434,10 +473,18 @@ class ZuptIns:
             self._gyro_bias = gyro.mean(axis=0)
         self._q = tilt_quaternion_from_accel(mean_accel)
         self._matrix = quaternion_to_matrix(self._q)
+        yaw_variance = 1e-6
         if self._pending_mag:
-            field_world = self._matrix @ np.mean(self._pending_mag, axis=0)
-            self._take_heading(math.atan2(field_world[1], field_world[0]))
-        variances = [1e-8] * 3 + [1e-6] * 3 + [1e-4, 1e-4, 1e-6]
+            fields = np.array([field for field, _ in self._pending_mag])
+            field_world = self._matrix @ fields.mean(axis=0)
+            heading = math.atan2(field_world[1], field_world[0])
+            worlds = fields @ self._matrix.T
+            yaw_variance = _mean_heading_variance(
+                wrap_angle(np.arctan2(worlds[:, 1], worlds[:, 0]) - heading),
+                [_heading_variance(world, relative) for world, (_, relative)
+                 in zip(worlds, self._pending_mag)])
+            self._take_heading(heading)
+        variances = [1e-8] * 3 + [1e-6] * 3 + [1e-4, 1e-4, yaw_variance]
         if self._dim == 15:
             gyro_bias_var = cfg.gyro_bias_stddev ** 2
             if at_rest:
