@@ -511,7 +511,7 @@ def test_the_calibrated_gyro_covariance_covers_its_error_on_the_hip_walk():
     # the error of the calibrated rate from the true body rate (the simulator's calibration,
     # misalignment included, at the end temperature), over the last 30 s of the walk. Bias
     # and noise alone gave 5.4 / 3.5 / 7.5 times the 1-sigma (RMS): a turning hip's rate
-    # times the scale and couplings nobody estimated. Now 0.72 / 0.59 / 1.08.
+    # times the scale and couplings nobody estimated. Now 0.74 / 0.57 / 0.80.
     from calib3d_ros.commands.demo import _parse_truth
     bag = BAGS_DIR / 'hip_walk_loop'
     if not (bag / 'metadata.yaml').is_file():
