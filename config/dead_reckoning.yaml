@@ -29,6 +29,7 @@
     step:
       peak_threshold: 1.0           # m/s^2
       valley_threshold: 0.0         # m/s^2
+      weak_peak_threshold: 0.5      # m/s^2: a slow walk's peaks, once three keep a rhythm
     zupt:
       detector_threshold: 30000.0
       noise: 0.01                   # m/s

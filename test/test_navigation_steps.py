@@ -164,3 +164,33 @@ def test_bad_input_and_configuration():
     assert weinberg_step_length(-1.0, 0.5) == 0.0
     with pytest.raises(StepDetectionError):
         StepDetectorConfig(peak_threshold=0.0, valley_threshold=0.5).validate()
+
+
+@pytest.mark.parametrize('frequency, length', [(1.2, 0.5), (1.6, 0.5), (1.8, 0.45)])
+def test_a_slow_walk_whose_bounce_stays_under_the_peak_threshold_is_walked(frequency, length):
+    # Found in review (session 22): at 0.6-0.8 m/s the simulator's pendulum gait peaks
+    # under peak_threshold, and not one step was counted (40 m walked, 0 m travelled). Weak
+    # peaks in a walking rhythm now count; measured 77 / 77 / 86 steps of 80 / 80 / 88 and
+    # 1.3-1.6 % of the distance off, the faster walks unchanged to the bit.
+    from calib3d_ros.navigation.dead_reckoning import DeadReckoningConfig, run_dead_reckoning
+    speed = frequency * length
+    plan = [person_motion.Segment('walk', 40.0)]
+    t = np.arange(int(person_motion.resolve_plan(plan, speed=speed).duration * 100)) / 100.0
+    motion = person_motion.walking_motion(t, plan, speed=speed, step_frequency=frequency,
+                                          initial_heading_deg=30.0)
+    field = person_motion.earth_field(declination_deg=0.0)
+    _, _, dead_reckoning = run_dead_reckoning(
+        t, motion.specific_force_body, motion.angular_velocity_body, t,
+        motion.rotation.inv().apply(field), DeadReckoningConfig())
+    assert abs(dead_reckoning.step_count - motion.step_times.size) <= 0.06 * motion.step_times.size
+    walked = motion.extra['walked_distance_m']
+    assert abs(dead_reckoning.distance_travelled - walked) < 0.03 * walked
+    # Standing, swaying by up to 6 deg with the accelerometer's noise: no rhythm, no step.
+    for sway_deg in (1.0, 6.0):
+        still = [person_motion.Segment('stop', 60.0)]
+        t = np.arange(int(person_motion.resolve_plan(still).duration * 100)) / 100.0
+        standing = person_motion.walking_motion(t, still, standing_sway_deg=sway_deg,
+                                                rng=np.random.default_rng(1))
+        accel = standing.specific_force_body + np.random.default_rng(2).normal(
+            scale=0.05, size=standing.specific_force_body.shape)
+        assert count_steps(t, accel) == []

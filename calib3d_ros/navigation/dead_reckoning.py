@@ -94,6 +94,9 @@ PARAMETERS = (
                   'step peak of the filtered |a| above its mean (m/s^2)', 0.05, 20.0),
     ParameterSpec('step.valley_threshold', 'step_valley_threshold', 0.0,
                   'the filtered |a| must fall below this (m/s^2) to end a step', -20.0, 20.0),
+    ParameterSpec('step.weak_peak_threshold', 'step_weak_peak_threshold', 0.5,
+                  'a walk too slow to peak over step.peak_threshold: peaks above this (m/s^2) '
+                  'count once three keep a walking rhythm', 0.05, 20.0),
     ParameterSpec('zupt.detector_threshold', 'zupt_detector_threshold', 3.0e4,
                   'SHOE stance detector threshold (smaller = stricter)', 1.0, 1e9),
     ParameterSpec('zupt.noise', 'zupt_noise', 0.01,
@@ -134,6 +137,7 @@ class DeadReckoningConfig:
     planar_mag_inclination: float = 1.183
     step_peak_threshold: float = 1.0
     step_valley_threshold: float = 0.0
+    step_weak_peak_threshold: float = 0.5
     zupt_detector_threshold: float = 3.0e4
     zupt_noise: float = 0.01
     zupt_impact_accel_threshold: float = 3.0
@@ -192,7 +196,7 @@ class DeadReckoningConfig:
         """Return the pedestrian dead-reckoning settings."""
         steps = StepDetectorConfig(
             peak_threshold=self.step_peak_threshold, valley_threshold=self.step_valley_threshold,
-            step_length=self.step_length, step_length_model=self.step_length_model,
+            weak_peak_threshold=self.step_weak_peak_threshold, step_length=self.step_length, step_length_model=self.step_length_model,
             leg_length=self.leg_length, step_length_constant=self.step_length_constant)
         return PdrConfig(orientation=self.orientation_config(), steps=steps,
                          heading_offset=self.heading_offset)

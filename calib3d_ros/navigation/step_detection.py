@@ -50,6 +50,10 @@ PENDULUM_STEP_FACTOR = 1.25
 # the walk shows its own.
 TYPICAL_STEP_INTERVAL_S = 1.0 / 1.9
 CADENCE_STEPS = 4
+# A slow walk's weak peaks count once this many keep a rhythm: their intervals agree within
+# this ratio (see StepDetector._weak_peak).
+WEAK_RHYTHM_PEAKS = 3
+WEAK_RHYTHM_AGREEMENT = 1.25
 
 
 class StepDetectionError(ValueError):
@@ -74,6 +78,7 @@ class StepDetectorConfig:
     trailing_threshold: float = 0.3
     trailing_window: tuple = (0.6, 1.4)
     trailing_step_fraction: float = 0.5
+    weak_peak_threshold: float = 0.5
 
     def validate(self):
         """Raise StepDetectionError when a value is out of range."""
@@ -98,6 +103,9 @@ class StepDetectorConfig:
         if not (math.isfinite(self.trailing_step_fraction)
                 and 0.0 < self.trailing_step_fraction <= 1.0):
             raise StepDetectionError('trailing_step_fraction must be within (0, 1]')
+        if not (math.isfinite(self.weak_peak_threshold)
+                and self.weak_peak_threshold > self.valley_threshold):
+            raise StepDetectionError('weak_peak_threshold must be above valley_threshold')
         low, high = self.trailing_window
         if not (math.isfinite(low) and math.isfinite(high) and 0.0 < low < high):
             raise StepDetectionError('trailing_window must be two finite step intervals, '
@@ -159,6 +167,16 @@ class StepDetector:
         self._last_interval = None
         # Peak times fall on samples: one interval at 100 Hz is 2 % off, four average it out.
         self._recent_intervals = deque(maxlen=CADENCE_STEPS)
+        # Peaks above weak_peak_threshold only, since the last step (see _weak_peak).
+        self._weak_in_peak = False
+        self._weak_peak_time = None
+        self._weak_peak_value = -math.inf
+        self._weak_low = math.inf
+        self._weak_high = -math.inf
+        self._weak_times = deque(maxlen=WEAK_RHYTHM_PEAKS)
+        # Counting a slow walker's weak steps in their own rhythm (full steps, not the
+        # trailing ones of a walk that slows to a stop).
+        self._weak_rhythm = False
         self.step_count = 0
         self.rejected_inputs = 0
 
@@ -207,6 +225,9 @@ class StepDetector:
 
     def _detect(self, t, value, rise):
         cfg = self.config
+        weak_step = None if self._in_peak else self._weak_peak(t, value, rise)
+        if weak_step is not None:
+            return weak_step
         if not self._in_peak:
             self._valley_value = min(self._valley_value, value)
             self._vertical_low = min(self._vertical_low, rise)
@@ -235,6 +256,9 @@ class StepDetector:
         self._last_interval = interval if interval <= cfg.max_step_interval else None
         self._last_step_time = peak_time
         self.step_count += 1
+        self._weak_times.clear()
+        if peak_value > cfg.peak_threshold:
+            self._weak_rhythm = False
         acceleration_range = peak_value - valley_value
         if self._last_interval is not None:
             self._recent_intervals.append(self._last_interval)
@@ -246,9 +270,65 @@ class StepDetector:
                                           cfg.leg_length, cfg.cutoff_hz)
         else:
             length = weinberg_step_length(acceleration_range, cfg.step_length_constant)
-        if peak_value <= cfg.peak_threshold:
+        if peak_value <= cfg.peak_threshold and not self._weak_rhythm:
             length *= cfg.trailing_step_fraction
         return Step(t=peak_time, length=length, acceleration_range=acceleration_range)
+
+    def _weak_peak(self, t, value, rise):
+        """
+        Return the Step of a slow walk's weak peaks once they keep a rhythm, else None.
+
+        A slow walker (0.6-0.8 m/s on the simulator's pendulum gait) bounces less than
+        ``peak_threshold``, and every step of such a walk was lost. Peaks above
+        ``weak_peak_threshold`` whose last WEAK_RHYTHM_PEAKS intervals are walking intervals
+        that agree within WEAK_RHYTHM_AGREEMENT count: the step that completes the rhythm
+        stands for the rhythm's peaks (its length times their number), and the trailing
+        threshold then carries the walk on. Standing sway and a lone bump keep no rhythm.
+        """
+        cfg = self.config
+        self._weak_low = min(self._weak_low, rise)
+        if not self._weak_in_peak:
+            if value > min(cfg.weak_peak_threshold, cfg.peak_threshold):
+                self._weak_in_peak = True
+                self._weak_peak_time, self._weak_peak_value = t, value
+                self._weak_high = rise
+            return None
+        self._weak_high = max(self._weak_high, rise)
+        if value > self._weak_peak_value:
+            self._weak_peak_time, self._weak_peak_value = t, value
+        if value >= cfg.valley_threshold:
+            return None
+        self._weak_in_peak = False
+        vertical_range = self._weak_high - self._weak_low
+        self._weak_low = rise
+        times = self._weak_times
+        if times and self._weak_peak_time - times[-1] < cfg.min_step_interval:
+            return None
+        times.append(self._weak_peak_time)
+        if len(times) < WEAK_RHYTHM_PEAKS:
+            return None
+        intervals = np.diff(np.asarray(times))
+        if not (intervals.min() >= cfg.min_step_interval
+                and intervals.max() <= cfg.max_step_interval
+                and intervals.max() <= WEAK_RHYTHM_AGREEMENT * intervals.min()):
+            return None
+        peaks = len(times)
+        times.clear()
+        self._weak_rhythm = True
+        self._last_step_time = self._weak_peak_time
+        self._last_interval = float(intervals[-1])
+        self._recent_intervals.extend(intervals.tolist())
+        self.step_count += peaks
+        if cfg.step_length > 0.0:
+            length = cfg.step_length
+        elif cfg.step_length_model == 'pendulum':
+            length = pendulum_step_length(vertical_range, self.cadence_interval,
+                                          cfg.leg_length, cfg.cutoff_hz)
+        else:
+            length = weinberg_step_length(self._weak_peak_value - cfg.valley_threshold,
+                                          cfg.step_length_constant)
+        return Step(t=self._weak_peak_time, length=peaks * length,
+                    acceleration_range=self._weak_peak_value)
 
     def _peak_threshold(self, t):
         # Lowered only where the next step of a rhythm is due (see the module docstring).
