@@ -119,3 +119,28 @@ def test_steps_before_the_first_trusted_heading_are_turned_into_enu(walk):
     # horizontal 1-sigma for the 1.5 m final error (16 m when each step kept the pi^2).
     sigma = np.sqrt(np.trace(dr.position_covariance[:2, :2]))
     assert metrics.final_error_m < 2.0 * sigma < 20.0
+
+
+def test_a_walk_picked_up_in_mid_stride_gets_its_heading_within_seconds():
+    # Found in review (session 22): started in mid-gait, the tilt from one accelerometer
+    # sample was 4-9 deg off, the magnetometer's reference field was taken through it, and
+    # every good reading after the tilt had settled failed the inclination gate until the
+    # 10 s recovery: the heading kept 10 deg of error for 12 s, 6.2 / 7.0 % of a 60 m walk.
+    # The reference now waits for the tilt to settle once: 4.2 / 3.6 %.
+    from calib3d_ros.simulation import person_motion
+    field = person_motion.earth_field(declination_deg=0.0)
+    plan = [person_motion.Segment('walk', 60.0)]
+    t = np.arange(int(person_motion.resolve_plan(plan).duration * 100)) / 100
+    motion = person_motion.walking_motion(t, plan, initial_heading_deg=20.0)
+    mag = motion.rotation.inv().apply(field)
+    matrices = motion.rotation.as_matrix()
+    headings = np.arctan2(matrices[:, 1, 0], matrices[:, 0, 0])
+    for start in (1000, 1013):
+        part = slice(start, None)
+        positions, estimated, _ = run_dead_reckoning(
+            t[part], motion.specific_force_body[part], motion.angular_velocity_body[part],
+            t[part], mag[part], DeadReckoningConfig(step_length=1.35 / 1.9))
+        metrics = evaluate_trajectory(t[part], positions, t[part], motion.position[part],
+                                      estimated, headings[part])
+        assert metrics.final_error_percent < 5.0
+        assert metrics.heading_rmse_deg < 5.2

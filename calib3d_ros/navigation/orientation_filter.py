@@ -53,6 +53,9 @@ STANDARD_GRAVITY = 9.80665
 UP = np.array([0.0, 0.0, 1.0])
 # Averaged accelerometer magnitudes within this fraction of g may become the gravity reference.
 GRAVITY_ADOPT_FRACTION = 0.1
+# (rad^2) The tilt's variance (both axes summed) below which the magnetometer's reference
+# field is judged through it; above, each reading is the reference (_mag_is_undisturbed).
+TILT_SETTLED_VARIANCE = math.radians(1.0) ** 2
 
 
 class OrientationFilterError(ValueError):
@@ -428,6 +431,7 @@ class OrientationFilter:
         norm = math.sqrt(float(accel @ accel))
         if abs(norm - self.config.gravity) < GRAVITY_ADOPT_FRACTION * self.config.gravity:
             self._gravity_reference = norm
+        self._tilt_settled = False
         tilt_var = 0.05 ** 2
         self._P = np.zeros((self._dim, self._dim))
         self._P[:3, :3] = np.diag([tilt_var, tilt_var, math.pi ** 2])
@@ -600,7 +604,10 @@ class OrientationFilter:
 
     def _mag_is_undisturbed(self, magnitude, inclination, planar, dt):
         cfg = self.config
-        if self._mag_reference is None:
+        if self._mag_reference is None or not self._tilt_settled_since_start():
+            # A reference taken through the start's tilt, still off by degrees (a start in
+            # mid-gait: 4-9 deg), held every later reading out as disturbed for
+            # mag_recovery_s, and the heading kept the start's 10 deg error for 12 s.
             self._mag_reference = np.array([magnitude, inclination])
             return True
         ref_magnitude, ref_inclination = self._mag_reference
@@ -633,6 +640,13 @@ class OrientationFilter:
             self.mag_recoveries += 1
             return True
         return False
+
+    def _tilt_settled_since_start(self):
+        # Once: later the tilt's variance grows in every long turn (its corrections wait),
+        # and the disturbance gate must hold through those.
+        if not self._tilt_settled:
+            self._tilt_settled = float(self._P[0, 0] + self._P[1, 1]) <= TILT_SETTLED_VARIANCE
+        return self._tilt_settled
 
     def _close_to(self, reading, reference, planar):
         cfg = self.config
