@@ -8,6 +8,7 @@
     step_length_constant: 0.48      # Weinberg K: L = K * (a_max - a_min)^0.25, a in m/s^2
     declination: 0.0524             # rad, + east; 3 deg E as in Berlin and the simulator
     heading_offset: 0.0             # rad, walking direction minus the board's x heading
+    forward_axis: x                 # the board axis the wearer walks along (-z: x vertical)
     frame_id: odom
     child_frame_id: base_link
     input_queue_depth: 200          # queued inputs a descheduled node can catch up on

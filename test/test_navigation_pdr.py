@@ -144,3 +144,25 @@ def test_a_walk_picked_up_in_mid_stride_gets_its_heading_within_seconds():
                                       estimated, headings[part])
         assert metrics.final_error_percent < 5.0
         assert metrics.heading_rmse_deg < 5.2
+
+
+def test_a_board_mounted_with_x_vertical_walks_along_its_forward_axis():
+    # Found in review (session 22): the walking direction was the heading of body x, and a
+    # board pitched -90 deg (x up) has none: 39 m off on a 51 m walk, 2.2 m at -85 deg.
+    from calib3d_ros.simulation import person_motion
+    field = person_motion.earth_field(declination_deg=0.0)
+    plan = [person_motion.Segment('walk', 30.0), person_motion.Segment('turn', 90.0),
+            person_motion.Segment('walk', 20.0)]
+    t = np.arange(int(person_motion.resolve_plan(plan).duration * 100)) / 100
+    for mount, axis in (((0.0, -90.0, 0.0), '-z'), ((0.0, -85.0, 0.0), '-z'),
+                        ((0.0, 3.0, -2.0), 'x')):
+        motion = person_motion.walking_motion(t, plan, initial_heading_deg=20.0,
+                                              mount_euler_deg=mount)
+        positions, _, _ = run_dead_reckoning(
+            t, motion.specific_force_body, motion.angular_velocity_body, t,
+            motion.rotation.inv().apply(field),
+            DeadReckoningConfig(step_length=1.35 / 1.9, forward_axis=axis))
+        metrics = evaluate_trajectory(t, positions, motion.t, motion.position)
+        assert metrics.final_error_percent < 1.5, mount
+    with pytest.raises(DeadReckoningError, match='forward_axis'):
+        DeadReckoningConfig(forward_axis='up').validate()

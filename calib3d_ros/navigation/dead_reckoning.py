@@ -9,7 +9,8 @@ from dataclasses import dataclass, fields
 import math
 
 from calib3d_ros.navigation.orientation_filter import OrientationFilterConfig
-from calib3d_ros.navigation.pedestrian_dead_reckoning import PdrConfig, PedestrianDeadReckoning
+from calib3d_ros.navigation.pedestrian_dead_reckoning import (
+    FORWARD_AXES, PdrConfig, PedestrianDeadReckoning)
 from calib3d_ros.navigation.step_detection import StepDetectorConfig
 from calib3d_ros.navigation.zupt_ins import ZuptConfig, ZuptIns
 import numpy as np
@@ -55,8 +56,11 @@ PARAMETERS = (
                   'magnetic declination in rad, positive when magnetic north is east of true',
                   -math.pi, math.pi),
     ParameterSpec('heading_offset', 'heading_offset', 0.0,
-                  'walking direction minus the board x-axis heading (rad), for PDR', -math.pi,
-                  math.pi),
+                  'walking direction minus the heading of the board axis forward_axis (rad), '
+                  'for PDR', -math.pi, math.pi),
+    ParameterSpec('forward_axis', 'forward_axis', 'x',
+                  'PDR: the board axis that points where the wearer walks (x, -x, y, -y, z, '
+                  '-z; z or -z for a board mounted with x vertical), before heading_offset'),
     ParameterSpec('filter.estimate_gyro_bias', 'estimate_gyro_bias', False,
                   'let the attitude filter estimate a residual gyro bias'),
     ParameterSpec('filter.startup_gyro_bias', 'startup_gyro_bias', False,
@@ -123,6 +127,7 @@ class DeadReckoningConfig:
     step_length_constant: float = 0.48
     declination_rad: float = 0.0
     heading_offset: float = 0.0
+    forward_axis: str = 'x'
     estimate_gyro_bias: bool = False
     startup_gyro_bias: bool = False
     gyro_noise: float = 0.003
@@ -148,6 +153,9 @@ class DeadReckoningConfig:
         """Raise DeadReckoningError for a bad mode or an out-of-range value."""
         if self.mode not in MODES:
             raise DeadReckoningError(f'mode must be one of {MODES}, not {self.mode!r}')
+        if self.forward_axis not in FORWARD_AXES:
+            raise DeadReckoningError(f'forward_axis must be one of {tuple(FORWARD_AXES)}, not '
+                                     f'{self.forward_axis!r}')
         for spec in PARAMETERS:
             value = getattr(self, spec.field)
             if spec.minimum is None:
@@ -196,10 +204,11 @@ class DeadReckoningConfig:
         """Return the pedestrian dead-reckoning settings."""
         steps = StepDetectorConfig(
             peak_threshold=self.step_peak_threshold, valley_threshold=self.step_valley_threshold,
-            weak_peak_threshold=self.step_weak_peak_threshold, step_length=self.step_length, step_length_model=self.step_length_model,
-            leg_length=self.leg_length, step_length_constant=self.step_length_constant)
+            weak_peak_threshold=self.step_weak_peak_threshold, step_length=self.step_length,
+            step_length_model=self.step_length_model, leg_length=self.leg_length,
+            step_length_constant=self.step_length_constant)
         return PdrConfig(orientation=self.orientation_config(), steps=steps,
-                         heading_offset=self.heading_offset)
+                         heading_offset=self.heading_offset, forward_axis=self.forward_axis)
 
     def zupt_config(self):
         """Return the foot-mounted INS settings."""

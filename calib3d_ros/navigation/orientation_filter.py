@@ -303,6 +303,11 @@ class OrientationFilter:
         """Return the ENU heading of the body x axis (rad, counter-clockwise from east)."""
         return heading_of(self._matrix)
 
+    def heading_of_body_axis(self, axis):
+        """Return the ENU heading (rad) of the body vector ``axis`` projected horizontal."""
+        world = self._matrix @ np.asarray(axis, dtype=float)
+        return math.atan2(float(world[1]), float(world[0]))
+
     @property
     def gyro_bias(self):
         """Return the residual gyro bias the filter has estimated (rad/s; zeros if disabled)."""

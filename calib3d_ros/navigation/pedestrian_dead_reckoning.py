@@ -28,6 +28,11 @@ from calib3d_ros.navigation.step_detection import StepDetector, StepDetectorConf
 import numpy as np
 
 
+# The body axis that points where the wearer walks (``forward_axis``), as a body vector.
+FORWARD_AXES = {'x': (1.0, 0.0, 0.0), '-x': (-1.0, 0.0, 0.0), 'y': (0.0, 1.0, 0.0),
+                '-y': (0.0, -1.0, 0.0), 'z': (0.0, 0.0, 1.0), '-z': (0.0, 0.0, -1.0)}
+
+
 @dataclass
 class PdrConfig:
     """Orientation filter, step detector and the uncertainty model of a step."""
@@ -38,6 +43,7 @@ class PdrConfig:
     heading_offset: float = 0.0
     step_length_stddev: float = 0.05
     heading_window: float = 0.8
+    forward_axis: str = 'x'
 
     def validate(self):
         """Raise ValueError when a value is out of range."""
@@ -45,6 +51,9 @@ class PdrConfig:
         self.steps.validate()
         if not math.isfinite(self.heading_offset):
             raise ValueError('heading_offset must be finite')
+        if self.forward_axis not in FORWARD_AXES:
+            raise ValueError(f'forward_axis must be one of {FORWARD_AXES}, not '
+                             f'{self.forward_axis!r}')
         if not (math.isfinite(self.heading_window) and self.heading_window > 0.0):
             raise ValueError('heading_window must be finite and > 0 (s)')
         if not (math.isfinite(self.step_length_stddev) and self.step_length_stddev >= 0.0):
@@ -107,8 +116,14 @@ class PedestrianDeadReckoning:
 
     @property
     def walking_heading(self):
-        """Return the ENU heading of travel (rad): the board's x axis plus the offset."""
-        return wrap_angle(self.orientation_filter.heading + self.config.heading_offset)
+        """Return the ENU heading of travel (rad): the board's forward axis plus the offset."""
+        axis = self.config.forward_axis
+        if axis == 'x':
+            return wrap_angle(self.orientation_filter.heading + self.config.heading_offset)
+        # A board mounted with x vertical (on a belt clip's edge, in a chest pocket) has no
+        # heading of x to walk along: 39 m off on a 51 m walk.
+        return wrap_angle(self.orientation_filter.heading_of_body_axis(FORWARD_AXES[axis])
+                          + self.config.heading_offset)
 
     def update_mag(self, t, field, covariance=None):
         """
