@@ -207,7 +207,9 @@ class GyroCalibrator:
         self._last_t = None
         self._last_gyro = None
         self._last_fit_t = None
-        self._last_accept_t = None
+        # When the last fit was accepted (None: none since the reset); the processor sets it
+        # again after it restarts a calibrator on a jump of the stamps.
+        self.last_accept_t = None
         self._new_rows = 0
         self._accel_norm = None
         self._mag_of = None
@@ -284,7 +286,7 @@ class GyroCalibrator:
             if t < self._last_t:
                 # The stamps went back (a bag looped, a clock reset): the accepted fit is as
                 # old as it was, in the new time base.
-                self._last_accept_t = accept_time_moved_back(self._last_accept_t, t - self._last_t)
+                self.last_accept_t = accept_time_moved_back(self.last_accept_t, t - self._last_t)
                 self._restart_segments()
             return False
         dt = 0.0 if self._last_t is None else t - self._last_t
@@ -341,23 +343,13 @@ class GyroCalibrator:
         if candidate.accepted:
             self._estimate = candidate
             self._loaded = False
-            self._last_accept_t = t
+            self.last_accept_t = t
             self.fits_accepted += 1
             return True
         self.fits_rejected += 1
         return False
 
     # ----------------------------------------------------------------- outputs
-
-    @property
-    def last_accept_t(self):
-        """Return the time of the last accepted fit (None: none since the last reset)."""
-        return self._last_accept_t
-
-    @last_accept_t.setter
-    def last_accept_t(self, t):
-        # The processor restarts a calibrator after a jump of the stamps and keeps its age.
-        self._last_accept_t = t
 
     @property
     def estimate(self):
@@ -482,7 +474,7 @@ class GyroCalibrator:
             'samples_rejected_nonfinite': str(self.samples_rejected_nonfinite),
             'fits_accepted': str(self.fits_accepted),
             'fits_rejected': str(self.fits_rejected),
-            'time_since_accept': time_since_text(self._last_accept_t, t),
+            'time_since_accept': time_since_text(self.last_accept_t, t),
         }
         if self._temperature is not None:
             values['temperature'] = f'{self._temperature:.1f} C'

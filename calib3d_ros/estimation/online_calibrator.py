@@ -138,7 +138,9 @@ class OnlineCalibrator:
         self._loaded = False
         self._frozen = False
         self._last_fit_t = None
-        self._last_accept_t = None
+        # When the last fit was accepted (None: none since the reset); the processor sets it
+        # again after it restarts a calibrator on a jump of the stamps.
+        self.last_accept_t = None
         self._new_since_fit = 0
         self._last_t = None
         self._disturbed_level = 0.0
@@ -213,7 +215,7 @@ class OnlineCalibrator:
             self._set_dim(size)
         if self._last_t is not None and t < self._last_t:
             self._static.reset()
-            self._last_accept_t = accept_time_moved_back(self._last_accept_t, t - self._last_t)
+            self.last_accept_t = accept_time_moved_back(self.last_accept_t, t - self._last_t)
         if self.config.sensor == 'accel':
             gyro_values = None
             if gyro is not None:
@@ -329,16 +331,6 @@ class OnlineCalibrator:
         return self._window.samples
 
     @property
-    def last_accept_t(self):
-        """Return the time of the last accepted fit (None: none since the last reset)."""
-        return self._last_accept_t
-
-    @last_accept_t.setter
-    def last_accept_t(self, t):
-        # The processor restarts a calibrator after a jump of the stamps and keeps its age.
-        self._last_accept_t = t
-
-    @property
     def disturbed_now(self):
         """Return True while calibrated magnitudes are off the field (a disturbance)."""
         return self._episode_start_t is not None or self._disturbed_level > _DISTURBED_ABOVE
@@ -430,8 +422,8 @@ class OnlineCalibrator:
         estimate = self._estimate
         calibrated = self._calibrated()
         unit, scale = self.config.display_unit, self.config.display_scale
-        since = '' if self._last_accept_t is None else \
-            f'{max(t - self._last_accept_t, 0.0):.0f} s ago'
+        since = '' if self.last_accept_t is None else \
+            f'{max(t - self.last_accept_t, 0.0):.0f} s ago'
         coverage, hint = self._window_coverage()
         if state == 'frozen':
             level, message = 'OK', 'frozen: adaptation stopped, calibration kept'
@@ -503,7 +495,7 @@ class OnlineCalibrator:
             'samples_disturbed': str(self.samples_disturbed),
             'fits_accepted': str(self.fits_accepted),
             'fits_rejected': str(self.fits_rejected),
-            'time_since_accept': time_since_text(self._last_accept_t, t),
+            'time_since_accept': time_since_text(self.last_accept_t, t),
         }
         if estimate.extra.get('poorly_observed'):
             values['poorly_observed'] = ', '.join(estimate.extra['poorly_observed'])
@@ -664,7 +656,7 @@ class OnlineCalibrator:
         self._candidate = candidate
         self._estimate = candidate
         self._loaded = False
-        self._last_accept_t = t
+        self.last_accept_t = t
         self.fits_accepted += 1
         return True
 
