@@ -132,9 +132,6 @@ _HUBER_STEPS = 4
 # of its 1-sigma of the subsample path's result, the axis-aligned one's up to 4 sigma off
 # when the soft iron has cross terms it cannot model (the planar ellipse is not measured).
 _QUADRIC_STARTS = ('full',)
-# Up to this many samples the Jacobian builds its shape rows from a (9, N) temporary of
-# outer products (one product, one matrix product); beyond, row by row without it.
-_SMALL_SET = 1000
 
 
 # Coverage is first counted on a regular subsample of at least this many directions: on a
@@ -768,7 +765,7 @@ def _shape_basis(model, dim):
     Return T (dim*dim, P): ``M = I + reshape(T @ p)``, traceless symmetric directions.
 
     The overall scale of M is carried by the radius, so the shape has no gauge freedom.
-    Cached (read-only) with its pseudo-inverse and transpose, see ``_basis_parts``.
+    Cached (read-only) with its pseudo-inverse, see ``_basis_parts``.
     """
     basis = _build_shape_basis(model, dim)
     basis.setflags(write=False)
@@ -777,10 +774,9 @@ def _shape_basis(model, dim):
 
 @lru_cache(maxsize=None)
 def _basis_parts(model, dim):
-    """Return (T, pinv(T), T^T contiguous) of ``_shape_basis``, built once per model."""
+    """Return (T, pinv(T)) of ``_shape_basis``, built once per model."""
     basis = _shape_basis(model, dim)
-    parts = (basis, np.linalg.pinv(basis) if basis.shape[1] else np.zeros((0, dim * dim)),
-             np.ascontiguousarray(basis.T))
+    parts = (basis, np.linalg.pinv(basis) if basis.shape[1] else np.zeros((0, dim * dim)))
     for part in parts:
         part.setflags(write=False)
     return parts
@@ -853,7 +849,7 @@ class _Model:
     def __init__(self, name, dim, known_radius=None, leakage=False):
         self.name = name
         self.dim = dim
-        self.basis, self._basis_pinv, self._basis_t = _basis_parts(name, dim)
+        self.basis, self._basis_pinv = _basis_parts(name, dim)
         self.fixed_radius = known_radius if name == 'offset' else None
         self.shape_from = dim + (0 if self.fixed_radius else 1)
         self.leakage = bool(leakage)
