@@ -105,6 +105,10 @@ def test_true_calibration_row_is_the_floor(short_walk_bag):
     assert truth.metrics.heading_rmse_deg < 3.0 < raw.metrics.heading_rmse_deg
     assert truth.estimates['mag'].reason == 'simulation ground truth'
     assert TRUTH_VARIANT in report.format_table() and 'floor' in report.format_table()
+    # One column layout for every row: 'true calibration' is longer than the others, and
+    # its row's columns sat to the right of the header's (found in review, session 22).
+    rows = report.format_table().splitlines()[1:2 + len(report.variants)]
+    assert len({len(row) for row in rows}) == 1
 
 
 def test_variants_in_parallel_processes_give_the_same_report(short_walk_bag):

@@ -77,12 +77,14 @@ class EvaluationReport:
     def format_table(self):
         """Return the paper-style table as text."""
         reference = 'closed loop' if self.closed_loop else 'ground truth'
+        # As wide as the longest name ('true calibration' pushed its row's columns right).
+        width = max([12] + [len(name) + 1 for name in self.variants])
         lines = [f'Position error, {self.mode.upper()}, {Path(self.bag).name} ({reference})',
-                 f'{"variant":<12}{"distance m":>11}{"final m":>9}{"% dist":>8}{"ATE m":>8}'
-                 f'{"heading RMSE deg":>18}{"walked":>8}{"paper":>10}']
+                 f'{"variant":<{width}}{"distance m":>11}{"final m":>9}{"% dist":>8}'
+                 f'{"ATE m":>8}{"heading RMSE deg":>18}{"walked":>8}{"paper":>10}']
         for name in self.variants:
             m = self.variants[name].metrics
-            lines.append(f'{name:<12}{m.distance_m:>11.1f}{m.final_error_m:>9.2f}'
+            lines.append(f'{name:<{width}}{m.distance_m:>11.1f}{m.final_error_m:>9.2f}'
                          f'{m.final_error_percent:>8.2f}{_fmt(m.ate_m):>8}'
                          f'{_fmt(m.heading_rmse_deg):>18}{_fmt(m.heading_rmse_walked_deg):>8}'
                          f'{PAPER_FIGURES[name]:>10}')
