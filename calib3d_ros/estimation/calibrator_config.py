@@ -50,8 +50,9 @@ class CalibratorConfig:
     sway gets wrong, even its sign). ``soft_iron_sigma`` is the soft iron a sphere or axis
     fit leaves out (ellipsoid_fit.fit_calibration), taken into its reported uncertainty;
     for an accelerometer, the scale and cross-axis error an offset-only fit leaves out.
-    ``bias_correction`` takes the noise-induced bias out of an axis or full ellipsoid fit to
-    part of the sphere before it is applied (ellipsoid_fit.bias_corrected).
+    ``bias_correction`` takes a bias estimated by a parametric bootstrap out of an axis or
+    full ellipsoid fit to part of the sphere before it is applied (ellipsoid_fit.
+    bias_corrected; off by default: at its optimum the fit has none beyond its noise).
     ``bias_drift_per_s`` (gyro only, rad/s per second) is how fast the gyro bias may wander
     with temperature at least: the 1-sigma an old rest loses with its age.
     ``bias_per_kelvin`` (gyro only, rad/s per K) is the 1-sigma of the bias's temperature

@@ -236,9 +236,10 @@ def fit_calibration(samples, sensor, model='auto', field=None, noise_sigma=None,
     ``up_sigma`` (rad, with ``ups``; None = exact ups): the ups' own error (a tilt tracker's),
     which times the vertical field joins the offset's covariance.
     ``bias_correction``: an accepted axis or full ellipsoid fitted to part of the sphere
-    (coverage below BIAS_CORRECTION_MAX_COVERAGE, no prior, 3D) has the noise-induced bias
-    of a geometric fit on part of a surface taken out, estimated by a parametric bootstrap
-    (``bias_corrected``): on +-45 deg caps it was 2.2 of the offset's 1-sigma.
+    (coverage below BIAS_CORRECTION_MAX_COVERAGE, no prior, 3D) has a bias estimated by a
+    parametric bootstrap (``bias_corrected``) taken out. Made for a bias of 2.2 of the
+    offset's 1-sigma on +-45 deg caps that was the fit stopping short of its optimum
+    (session 22); at the optimum there is none beyond the noise, and the option is off.
 
     Returns a CalibrationEstimate; a fit that fails a gate has ``status='rejected'`` and a
     human ``reason``. Raises ValueError on malformed arguments (shape, model, field).

@@ -61,9 +61,9 @@ SENSOR_PARAMETERS = {
                            'parameter filter.planar_mag_inclination', (-1.57, 1.57)),
     'planar_inclination_sigma': ('2D compass only: 1-sigma (rad) of that prior; 0.0 = the '
                                  'leakage from the data alone', (0.0, 1.0)),
-    'bias_correction': ('take the noise-induced bias out of an axis or full ellipsoid fitted '
-                        'to part of the sphere before applying it (a parametric bootstrap '
-                        'of two levels of 8 refits)', None),
+    'bias_correction': ('take a bias estimated by a parametric bootstrap (two levels of 8 '
+                        'refits) out of an axis or full ellipsoid fitted to part of the sphere '
+                        'before applying it; off: the fit has none beyond its noise', None),
     'soft_iron_sigma': ('shape error (per gain ratio or coupling; mag: soft iron, accel: '
                         'scale and cross-axis, and the gain of an offset-only fit) a simpler '
                         'fit leaves out, taken into its reported uncertainty; 0.0 = none',
