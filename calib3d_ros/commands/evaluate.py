@@ -21,7 +21,8 @@ from calib3d_ros.estimation.calibration_model import CalibrationEstimate
 from calib3d_ros.navigation.dead_reckoning import MODES
 from calib3d_ros.navigation.evaluation import (
     closed_loop_error, error_against_distance, evaluate_trajectory, EvaluationError)
-from calib3d_ros.ros.bag_replay import replay_bag, ReplayError, UnknownParameterError
+from calib3d_ros.ros.bag_replay import (
+    namespace_prefix, replay_bag, ReplayError, UnknownParameterError)
 from calib3d_ros.ros.cdr_messages import DeterministicBagWriter
 from calib3d_ros.ros.conversions import (
     make_imu, make_magnetic_field, seconds_to_stamp, stamp_to_seconds)
@@ -131,7 +132,7 @@ def read_ground_truth(bag_path, namespace=None):
 
 def _truth_topics(bag_path, namespace):
     """Return the (odometry, calibration) truth topics of the board in ``namespace``."""
-    prefix = '/' + namespace.strip('/') if namespace and namespace.strip('/') else ''
+    prefix = namespace_prefix(namespace or '').rstrip('/')
     if not prefix:
         return TRUTH_ODOM_TOPIC, TRUTH_CALIBRATION_TOPIC
     names = set(list_topics(bag_path))

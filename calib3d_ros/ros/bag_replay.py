@@ -254,7 +254,7 @@ def _raw_topics(topics, namespace=None):
     candidates = {kind: _candidates(topics, suffix, msgtype) for kind, suffix, msgtype in (
         ('imu', RAW_IMU_SUFFIX, IMU_TYPE), ('mag', RAW_MAG_SUFFIX, MAG_TYPE))}
     if namespace is not None:
-        wanted = '/' + namespace.strip('/') + '/' if namespace.strip('/') else '/'
+        wanted = namespace_prefix(namespace)
         if not any(wanted in found for found in candidates.values()):
             spaces = sorted({ns for found in candidates.values() for ns in found})
             raise ReplayError(f'no {RAW_IMU_SUFFIX} or {RAW_MAG_SUFFIX} in namespace '
@@ -273,6 +273,12 @@ def _raw_topics(topics, namespace=None):
     warnings = [f'raw topics of another board not replayed: {", ".join(left_out)} '
                 '(choose one with --namespace)'] if left_out else []
     return chosen['imu'], chosen['mag'], warnings
+
+
+def namespace_prefix(namespace):
+    """Return a namespace as its topics' prefix: 'wrist' and '/wrist/' give '/wrist/', '' '/'."""
+    inner = namespace.strip('/')
+    return '/' + inner + '/' if inner else '/'
 
 
 def _candidates(topics, suffix, msgtype):
