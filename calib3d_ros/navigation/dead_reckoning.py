@@ -9,8 +9,7 @@ from dataclasses import dataclass, fields
 import math
 
 from calib3d_ros.navigation.orientation_filter import OrientationFilterConfig
-from calib3d_ros.navigation.pedestrian_dead_reckoning import (
-    FORWARD_AXES, PdrConfig, PedestrianDeadReckoning)
+from calib3d_ros.navigation.pedestrian_dead_reckoning import PdrConfig, PedestrianDeadReckoning
 from calib3d_ros.navigation.step_detection import StepDetectorConfig
 from calib3d_ros.navigation.zupt_ins import ZuptConfig, ZuptIns
 import numpy as np
@@ -153,9 +152,6 @@ class DeadReckoningConfig:
         """Raise DeadReckoningError for a bad mode or an out-of-range value."""
         if self.mode not in MODES:
             raise DeadReckoningError(f'mode must be one of {MODES}, not {self.mode!r}')
-        if self.forward_axis not in FORWARD_AXES:
-            raise DeadReckoningError(f'forward_axis must be one of {tuple(FORWARD_AXES)}, not '
-                                     f'{self.forward_axis!r}')
         for spec in PARAMETERS:
             value = getattr(self, spec.field)
             if spec.minimum is None:

@@ -52,7 +52,7 @@ class PdrConfig:
         if not math.isfinite(self.heading_offset):
             raise ValueError('heading_offset must be finite')
         if self.forward_axis not in FORWARD_AXES:
-            raise ValueError(f'forward_axis must be one of {FORWARD_AXES}, not '
+            raise ValueError(f'forward_axis must be one of {tuple(FORWARD_AXES)}, not '
                              f'{self.forward_axis!r}')
         if not (math.isfinite(self.heading_window) and self.heading_window > 0.0):
             raise ValueError('heading_window must be finite and > 0 (s)')
