@@ -175,24 +175,23 @@ def _gyro_rest_bias(samples):
     spread = finite.std(axis=0)
     resolutions = [_resolution(finite[:, axis]) for axis in range(3)]
     known = [step for step in resolutions if step is not None]
-    if not known:
-        return CalibrationEstimate(
-            sensor='gyro', model='gyro', offset=finite.mean(axis=0), matrix=np.eye(3),
-            field=0.0, samples_used=len(finite), offset_stddev=np.full(3, np.nan),
-            status='rejected',
-            reason=(f'the gyro reads one value on every axis in all {len(finite)} samples: '
-                    'a stuck sensor or a driver repeating one reading (at rest its noise '
-                    'moves the reading by a count now and then)'))
-    # An axis that never changes has the others' count (one chip, or its twin on the board).
-    steps = np.array([max(known) if step is None else step for step in resolutions])
+    offset_stddev = np.full(3, np.nan)
+    if known:
+        # An axis that never changes has the others' count (one chip, or its twin).
+        steps = np.array([max(known) if step is None else step for step in resolutions])
+        offset_stddev = np.hypot(spread / np.sqrt(len(finite)),
+                                 _quantisation_bias_bound(steps, spread))
     estimate = CalibrationEstimate(
         sensor='gyro', model='gyro', offset=finite.mean(axis=0), matrix=np.eye(3), field=0.0,
-        samples_used=len(finite),
-        offset_stddev=np.hypot(spread / np.sqrt(len(finite)),
-                               _quantisation_bias_bound(steps, spread)),
+        samples_used=len(finite), offset_stddev=offset_stddev,
         reason='bias = mean of a recording at rest')
     largest_spread = float(np.max(spread))
-    if largest_spread > REST_GYRO_SPREAD:
+    if not known:
+        estimate.status = 'rejected'
+        estimate.reason = (f'the gyro reads one value on every axis in all {len(finite)} '
+                           'samples: a stuck sensor or a driver repeating one reading (at '
+                           'rest its noise moves the reading by a count now and then)')
+    elif largest_spread > REST_GYRO_SPREAD:
         # A peak test let every ordinary motion through (its peak is 2-5 spreads): a
         # recording of turns gave a 9 deg/s "bias" marked ok.
         estimate.status = 'rejected'
