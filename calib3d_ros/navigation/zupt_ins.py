@@ -518,11 +518,7 @@ class ZuptIns:
             self._previous_force_world = force_world
         mean_force = 0.5 * (force_world + self._previous_force_world)
         self._previous_force_world = force_world
-        # The readings themselves, over the same interval: the bias states take up a tilt
-        # error too (see the impact test below).
-        if self._previous_accel is None:
-            self._previous_accel = accel
-        mean_reading = 0.5 * (accel + self._previous_accel)
+        previous_accel = accel if self._previous_accel is None else self._previous_accel
         self._previous_accel = accel
         acceleration = mean_force - np.array([0.0, 0.0, self._gravity])
         # An impact also needs the specific force's size off gravity's: a tilt error of 16
@@ -530,11 +526,12 @@ class ZuptIns:
         # every sample then counted as a heel strike: no stance ever came to level the INS
         # again (a start in mid-stride went 4.7 km off on a 64 m loop, a gyro clipped at
         # 250 deg/s 19 km). The real walks' errors stay within 0.01 % of the distance.
-        hit = (float(acceleration @ acceleration) > cfg.impact_accel_threshold ** 2
-               and abs(math.sqrt(float(mean_reading @ mean_reading)) - self._gravity)
-               > IMPACT_FORCE_DEVIATION)
-        if hit:
-            self._last_impact = self._t
+        if float(acceleration @ acceleration) > cfg.impact_accel_threshold ** 2:
+            # The readings' own size over the same interval (the bias states take up a tilt
+            # error too), formed only where the first test passes.
+            reading = 0.5 * (accel + previous_accel)
+            if abs(math.sqrt(float(reading @ reading)) - self._gravity) > IMPACT_FORCE_DEVIATION:
+                self._last_impact = self._t
         previous = self._p.copy()
         self._p = self._p + self._v * dt + 0.5 * acceleration * dt * dt
         self._v = self._v + acceleration * dt
