@@ -253,13 +253,19 @@ def _format_floats(value):
     return '[' + ', '.join(_format_floats(v) for v in value) + ']'
 
 
-def time_since_text(accept_t, now_t):
-    """Return a status's ``time_since_accept``: seconds since ``accept_t``, or 'never'."""
+def seconds_since(accept_t, now_t):
+    """Return the seconds from ``accept_t`` to ``now_t``, None without an accept."""
     if accept_t is None:
-        return 'never'
+        return None
     # Never negative: an accept stamped ahead of a message of the other topic still in
     # the old time base after the stamps went back.
-    return f'{max(now_t - accept_t, 0.0):.1f}'
+    return max(now_t - accept_t, 0.0)
+
+
+def time_since_text(accept_t, now_t):
+    """Return a status's ``time_since_accept``: seconds since ``accept_t``, or 'never'."""
+    seconds = seconds_since(accept_t, now_t)
+    return 'never' if seconds is None else f'{seconds:.1f}'
 
 
 def accept_time_moved_back(accept_t, jump_s):
