@@ -262,14 +262,7 @@ class StepDetector:
         acceleration_range = peak_value - valley_value
         if self._last_interval is not None:
             self._recent_intervals.append(self._last_interval)
-        if cfg.step_length > 0.0:
-            length = cfg.step_length
-        elif cfg.step_length_model == 'pendulum':
-            length = pendulum_step_length(vertical_range if math.isfinite(vertical_range)
-                                          else acceleration_range, self.cadence_interval,
-                                          cfg.leg_length, cfg.cutoff_hz)
-        else:
-            length = weinberg_step_length(acceleration_range, cfg.step_length_constant)
+        length = self._step_length(vertical_range, acceleration_range)
         if peak_value <= cfg.peak_threshold and not self._weak_rhythm:
             length *= cfg.trailing_step_fraction
         return Step(t=peak_time, length=length, acceleration_range=acceleration_range)
@@ -319,16 +312,21 @@ class StepDetector:
         self._last_interval = float(intervals[-1])
         self._recent_intervals.extend(intervals.tolist())
         self.step_count += peaks
-        if cfg.step_length > 0.0:
-            length = cfg.step_length
-        elif cfg.step_length_model == 'pendulum':
-            length = pendulum_step_length(vertical_range, self.cadence_interval,
-                                          cfg.leg_length, cfg.cutoff_hz)
-        else:
-            length = weinberg_step_length(self._weak_peak_value - cfg.valley_threshold,
-                                          cfg.step_length_constant)
+        length = self._step_length(vertical_range,
+                                   self._weak_peak_value - cfg.valley_threshold)
         return Step(t=self._weak_peak_time, length=peaks * length,
                     acceleration_range=self._weak_peak_value)
+
+    def _step_length(self, vertical_range, acceleration_range):
+        """Return a step's length: the fixed one, else the configured model's (m)."""
+        cfg = self.config
+        if cfg.step_length > 0.0:
+            return cfg.step_length
+        if cfg.step_length_model == 'pendulum':
+            return pendulum_step_length(vertical_range if math.isfinite(vertical_range)
+                                        else acceleration_range, self.cadence_interval,
+                                        cfg.leg_length, cfg.cutoff_hz)
+        return weinberg_step_length(acceleration_range, cfg.step_length_constant)
 
     def _peak_threshold(self, t):
         # Lowered only where the next step of a rhythm is due (see the module docstring).
