@@ -82,6 +82,31 @@ def test_processor_status_says_stale_initialising_and_skipped_input():
     assert [s.name for s in array.status] == ['calib3d: dead reckoning']
 
 
+@pytest.mark.parametrize('yaw_deg, says', [
+    (270.0, 'where a reading fits two headings; a turn tells them apart'),
+    (240.0, 'at this tilt the 2D compass gives no heading'),
+])
+def test_processor_status_says_why_a_tilted_2d_compass_gives_no_heading_yet(yaw_deg, says):
+    # Tilted 30 deg, past 90 deg less the default 67.8 deg inclination: facing 270 deg a
+    # reading fits two z, facing 240 deg a tilt error would turn its heading 6 times over.
+    from scipy.spatial.transform import Rotation
+    board = Rotation.from_euler('z', yaw_deg, degrees=True) * Rotation.from_euler(
+        'y', 30.0, degrees=True)
+    accel, field = board.inv().apply(GRAVITY), board.inv().apply(FIELD)
+    field[2] = math.nan
+    processor = DeadReckoningProcessor()
+    for k in range(300):
+        t = 1.0 + 0.01 * k
+        if k % 3 == 0:
+            processor.on_mag(mag_message(t, field=field))
+        processor.on_imu(imu_message(t, accel=accel))
+    level, message, values = processor.diagnostic_status(0.1)
+    assert level == DiagnosticStatus.WARN and message.startswith('heading relative to the start')
+    assert says in message
+    assert dict(values)['heading_reference'] == 'start'
+    assert (dict(values)['mag_ill_conditioned'] == '0') == (yaw_deg == 270.0)
+
+
 def test_processor_status_reports_a_hole_in_the_imu_stamps_once():
     # Every sample is integrated: a run of lost messages is a hole in the attitude and maybe
     # a missed step, so the status says so (once), and its key-values keep the totals.

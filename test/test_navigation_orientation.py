@@ -182,6 +182,69 @@ def test_planar_compass_heading_with_tilt():
     assert errors[int(5 * RATE_HZ):].max() < 1.0
 
 
+def tilted_compass_walk(tilt_deg, start_yaw_deg, duration_s, axis='y', sway_deg=0.0,
+                        noise=0.0, seed=0, turn_rate=0.5, turn_from_s=5.0):
+    """Return t, truth, accel, rates and 2D compass readings of a tilted board that turns."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(int(duration_s * RATE_HZ)) / RATE_HZ
+    yaw = math.radians(start_yaw_deg) + turn_rate * np.clip(t - turn_from_s, 0.0, None)
+    # A hip's gait sways the tilt at the step rate.
+    tilt = math.radians(tilt_deg) + math.radians(sway_deg) * np.sin(2 * math.pi * 1.8 * t)
+    truth = Rotation.from_euler('z', yaw[:, None]) * Rotation.from_euler(axis, tilt[:, None])
+    rates = np.vstack([(truth[:-1].inv() * truth[1:]).as_rotvec() * RATE_HZ, np.zeros((1, 3))])
+    accel = truth.inv().apply(GRAVITY) + rng.normal(0, 0.02 if noise else 0.0, (t.size, 3))
+    mag = truth.inv().apply(FIELD) + rng.normal(0, noise, (t.size, 3))
+    mag[:, 2] = np.nan
+    return t, truth, accel, rates, mag
+
+
+def run_planar(t, accel, rates, mag, covariance=None, until_s=math.inf):
+    orientation_filter = OrientationFilter(
+        OrientationFilterConfig(planar_mag_inclination=math.radians(67.8)))
+    for k in range(t.size):
+        if t[k] > until_s:
+            break
+        orientation_filter.update_imu(t[k], accel[k], rates[k])
+        if k % 2 == 0:
+            orientation_filter.update_mag(t[k], mag[k], covariance)
+    return orientation_filter
+
+
+def test_a_2d_compass_tilted_past_the_root_boundary_takes_its_heading_from_a_turn():
+    # Tilted 30 deg, more than 90 deg less the 67.8 deg inclination, a reading fits two z.
+    # Until session 23 the smaller was taken: facing 230-310 deg the heading went ~180 off.
+    for start_yaw in (0.0, 90.0, 240.0, 270.0, 300.0):
+        t, truth, accel, rates, mag = tilted_compass_walk(30.0, start_yaw, 30.0)
+        standing = run_planar(t, accel, rates, mag, until_s=4.9)
+        assert not standing.heading_initialized
+        # Facing 240 or 300 deg a tilt error would turn each reading's heading by more than
+        # six times as much: none is used.
+        assert standing.planar_heading_ambiguous or standing.mag_ill_conditioned > 0
+        turned = run_planar(t, accel, rates, mag)
+        assert turned.heading_initialized and not turned.planar_heading_ambiguous
+        error = math.degrees((turned.orientation * truth[-1].inv()).magnitude())
+        assert error < 1.0, (start_yaw, error)
+
+
+def test_a_2d_compass_swaying_through_the_root_boundary_keeps_its_heading():
+    # Swaying 8 deg about a 25 deg tilt crosses the boundary (22.2 deg) at every step. With
+    # the driver's covariance, the readings of the little the compass sees there were taken
+    # as an uncalibrated magnetometer and the heading started afresh from the next one; 40
+    # of 72 start headings ended more than 10 deg off (none after session 23).
+    covariance = np.eye(3) * (0.3e-6) ** 2
+    errors = []
+    for start_yaw in range(0, 360, 30):
+        t, truth, accel, rates, mag = tilted_compass_walk(
+            25.0, start_yaw, 30.0, axis='x', sway_deg=8.0, noise=0.3e-6, seed=start_yaw)
+        orientation_filter = run_planar(t, accel, rates, mag, covariance)
+        errors.append(math.degrees((orientation_filter.orientation * truth[-1].inv()).magnitude()))
+        # Only before the first reference field, which a small reading is judged against,
+        # is one still taken as untrusted.
+        assert orientation_filter.mag_untrusted <= 5
+        assert orientation_filter.mag_ill_conditioned > 100
+    assert max(errors) < 5.0, errors
+
+
 def test_bad_input_is_skipped_and_counted():
     orientation_filter = OrientationFilter()
     assert orientation_filter.update_imu(0.0, GRAVITY, np.zeros(3))

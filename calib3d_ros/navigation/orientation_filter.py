@@ -56,6 +56,31 @@ GRAVITY_ADOPT_FRACTION = 0.1
 # (rad^2) The tilt's variance (both axes summed) below which the magnetometer's reference
 # field is judged through it; above, each reading is the reference (_mag_is_undisturbed).
 TILT_SETTLED_VARIANCE = math.radians(1.0) ** 2
+# A 2D compass tilted more than 90 deg less the inclination has two z that give the assumed
+# inclination. Two roots whose headings lie closer than this are taken as one heading.
+PLANAR_ROOTS_APART = math.radians(5.0)
+# Before the heading is known, each root is a hypothesis of it: the true root's heading stays
+# put in the filter's frame as the body turns, the other's moves. A hypothesis whose heading
+# no root matches within the gate for PLANAR_ROOT_MISS_S is dropped; it follows the gyro's
+# drift with PLANAR_ROOT_TIME_CONSTANT_S.
+PLANAR_ROOT_GATE = math.radians(15.0)
+PLANAR_ROOT_MISS_S = 1.0
+PLANAR_ROOT_TIME_CONSTANT_S = 10.0
+# A completed 2D reading whose heading a tilt error moves by more than this many times as
+# much is not used (at least twice tan(inclination), what a level board has): near a tilt of
+# 90 deg less the inclination the board's z axis can lie along the field and the compass
+# sees noise only, or the two roots meet (one such reading turned the heading by 56 deg).
+PLANAR_MAX_TILT_GAIN = 6.0
+# (rad) The tilt error the gain is measured with.
+PLANAR_GAIN_STEP = 1e-3
+# (rad) Nor is one while the tilt lies this close to 90 deg less the inclination: there one
+# root runs off to infinity, and a reading of the little the compass sees there completes to
+# a field of a hundredth of the earth's at the inclination asked (a sway of 8 deg about a
+# tilt of 20-25 deg put 3 of 72 start headings 19-48 deg off; with this band none is 10 off).
+PLANAR_BOUNDARY_BAND = math.radians(3.0)
+_PLANAR_GAIN_ROTATIONS = tuple(
+    Rotation.from_rotvec(axis * PLANAR_GAIN_STEP).as_matrix()
+    for axis in (np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])))
 
 
 class OrientationFilterError(ValueError):
@@ -219,6 +244,11 @@ def magnetic_north_angle(declination):
     return math.atan2(math.cos(declination), math.sin(declination))
 
 
+def heading_of_field(field_world):
+    """Return the ENU angle (rad, counter-clockwise from east) of a world vector's horizontal."""
+    return math.atan2(field_world[1], field_world[0])
+
+
 def heading_of(rotation_matrix):
     """Return the ENU heading (rad, counter-clockwise from east) of the body x axis."""
     return math.atan2(rotation_matrix[1, 0], rotation_matrix[0, 0])
@@ -267,6 +297,7 @@ class OrientationFilter:
         self.mag_rejections = 0
         self.mag_recoveries = 0
         self.mag_untrusted = 0
+        self.mag_ill_conditioned = 0
         self.rejected_inputs = 0
 
     @property
@@ -385,8 +416,14 @@ class OrientationFilter:
             return False
         planar = not math.isfinite(field[2])
         if covariance is not None:
-            if relative_stddev(field, covariance, self._matrix) \
-                    > self.config.mag_max_relative_stddev:
+            relative = relative_stddev(field, covariance, self._matrix)
+            if relative > self.config.mag_max_relative_stddev:
+                if planar and self._planar_reading_small(field, relative):
+                    # A 2D compass turned so that the field runs along its z sees little
+                    # of it: that reading is too noisy, not the calibration untrusted (the
+                    # heading forgotten at each gait swing through it came back wrong).
+                    self.mag_ill_conditioned += 1
+                    return False
                 self.mag_untrusted += 1
                 self._mag_untrusted_seen = True
                 return False
@@ -394,15 +431,19 @@ class OrientationFilter:
                 # The first trusted reading after untrusted ones: what the heading and the
                 # field reference were built from is not the field calibrated readings show.
                 self._forget_heading()
-        field_body = self._complete_planar_field(field) if planar else field
-        if field_body is None or not np.all(np.isfinite(field_body)):
+        field_bodies = self._complete_planar_field(field) if planar else [field]
+        if not field_bodies or not all(np.all(np.isfinite(body)) for body in field_bodies):
             self.rejected_inputs += 1
             return False
         # The reading is stamped a little before or after the attitude; turn it by the body's
         # rotation over that gap, or a fast turn shows up as a heading error.
         gap = max(-0.1, min(0.1, t - self._t))
-        field_body = rotation_vector_to_quaternion_matrix(self._last_rate * gap) @ field_body
-        field_world = self._matrix @ field_body
+        gap_rotation = rotation_vector_to_quaternion_matrix(self._last_rate * gap)
+        field_worlds = [self._matrix @ (gap_rotation @ body) for body in field_bodies]
+        field_world = self._planar_root(t, field_bodies, field_worlds) if planar \
+            else field_worlds[0]
+        if field_world is None:
+            return False
         dt = 0.0 if self._mag_t is None else max(0.0, t - self._mag_t)
         self._mag_t = t
         if self._mag_average is None or dt > 1.0:
@@ -426,6 +467,8 @@ class OrientationFilter:
         self._mag_reference = None
         self._mag_candidate = None
         self._mag_rejected_for = 0.0
+        self._planar_hypotheses = None
+        self._planar_t = None
 
     def _initialize(self, t, accel):
         self._t = t
@@ -659,11 +702,18 @@ class OrientationFilter:
         return magnitude_ok and (planar or abs(reading[1] - reference[1])
                                  <= cfg.mag_inclination_gate)
 
-    def _complete_planar_field(self, field):
-        """Return the body field of a 2D compass with z chosen to match the inclination."""
+    def _complete_planar_field(self, field, matrix=None):
+        """
+        Return the body fields of a 2D compass with z chosen to match the inclination.
+
+        One or two (smallest z first); none when no z gives that inclination. ``matrix``:
+        the attitude to complete it with (the filter's by default).
+        """
+        if matrix is None:
+            matrix = self._matrix
         mx, my = field[0], field[1]
-        c = self._matrix[2, 0] * mx + self._matrix[2, 1] * my
-        s = self._matrix[2, 2]
+        c = matrix[2, 0] * mx + matrix[2, 1] * my
+        s = matrix[2, 2]
         tan_sq = math.tan(self.config.planar_mag_inclination) ** 2
         horizontal_sq = mx * mx + my * my
         # World vertical component (c + s*z) must equal -tan(I) * horizontal magnitude:
@@ -676,15 +726,116 @@ class OrientationFilter:
         else:
             disc = b * b - 4.0 * a * k
             if disc < 0.0:
-                return None
+                return []
             root = math.sqrt(disc)
             roots = [(-b + root) / (2.0 * a), (-b - root) / (2.0 * a)]
         sign = -1.0 if self.config.planar_mag_inclination >= 0.0 else 1.0
-        candidates = [z for z in roots if sign * (c + s * z) >= -1e-12]
-        if not candidates:
+        candidates = sorted((z for z in roots if sign * (c + s * z) >= -1e-12), key=abs)
+        return [np.array([mx, my, z]) for z in candidates]
+
+    def _planar_reading_small(self, field, relative):
+        """Return True if a 2D reading's 1-sigma would be trusted on the reference field."""
+        if self._mag_reference is None:
+            return False
+        stddev = relative * math.hypot(field[0], field[1])
+        return stddev <= self.config.mag_max_relative_stddev * self._mag_reference[0]
+
+    def _planar_tilt_gain(self, field_body):
+        """Return how many times a tilt error moves the heading of a completed 2D reading."""
+        heading = heading_of_field(self._matrix @ field_body)
+        gain = 0.0
+        for rotation in _PLANAR_GAIN_ROTATIONS:
+            tilted = rotation @ self._matrix
+            candidates = self._complete_planar_field(field_body, tilted)
+            if not candidates:
+                return math.inf
+            nearest = min(candidates, key=lambda candidate: abs(candidate[2] - field_body[2]))
+            gain = max(gain, abs(wrap_angle(heading_of_field(tilted @ nearest) - heading)))
+        return gain / PLANAR_GAIN_STEP
+
+    def _planar_well_conditioned(self, field_bodies):
+        limit = max(PLANAR_MAX_TILT_GAIN,
+                    2.0 * abs(math.tan(self.config.planar_mag_inclination)))
+        boundary = math.pi / 2 - abs(self.config.planar_mag_inclination)
+        tilt = math.acos(max(-1.0, min(1.0, float(self._matrix[2, 2]))))
+        # Short of the band the gain stays below the limit (at most 4.7 against 6 for 67.8
+        # deg of inclination, 5.2 against 7.5 for 75): not worth its two extra solves there.
+        if tilt < boundary - PLANAR_BOUNDARY_BAND or (
+                tilt > boundary + PLANAR_BOUNDARY_BAND
+                and all(self._planar_tilt_gain(body) <= limit for body in field_bodies)):
+            return True
+        self.mag_ill_conditioned += 1
+        return False
+
+    @property
+    def planar_heading_ambiguous(self):
+        """Return True while a tilted 2D compass leaves two headings and none is set yet."""
+        return self._planar_hypotheses is not None and not self._heading_initialized
+
+    def _planar_root(self, t, field_bodies, field_worlds):
+        """
+        Return the world field of the 2D compass's true z root, or None while undecided.
+
+        With the heading known, the root that agrees with it. Before, two roots that give
+        headings far apart wait until the body's turns leave one of them standing: one
+        reading cannot tell them apart (a static sweep at 30 deg of tilt took 17 of 72 start
+        headings about 180 deg off). An ill-conditioned root is not used.
+        """
+        if len(field_worlds) == 1:
+            if not self._planar_well_conditioned(field_bodies):
+                return None
+            self._planar_hypotheses = None
+            return field_worlds[0]
+        corrections = [wrap_angle(self._expected_north_angle() - heading_of_field(world))
+                       for world in field_worlds]
+        if self._heading_initialized:
+            chosen = 0 if abs(corrections[0]) <= abs(corrections[1]) else 1
+            return field_worlds[chosen] \
+                if self._planar_well_conditioned(field_bodies[chosen:chosen + 1]) else None
+        if not self._planar_well_conditioned(field_bodies):
             return None
-        z = min(candidates, key=abs)
-        return np.array([mx, my, z])
+        if abs(wrap_angle(corrections[0] - corrections[1])) < PLANAR_ROOTS_APART:
+            self._planar_hypotheses = None
+            return field_worlds[0]
+        chosen = self._surviving_root(t, corrections)
+        return None if chosen is None else field_worlds[chosen]
+
+    def _surviving_root(self, t, corrections):
+        """Follow each root's heading hypothesis; return the index of the one left, or None."""
+        hypotheses = self._planar_hypotheses
+        if hypotheses is None:
+            self._planar_hypotheses = [[correction, 0.0] for correction in corrections]
+            self._planar_t = t
+            return None
+        dt = min(max(t - self._planar_t, 0.0), PLANAR_ROOT_MISS_S)
+        self._planar_t = t
+        alpha = min(1.0, dt / PLANAR_ROOT_TIME_CONSTANT_S)
+        matched = {}
+        for index, hypothesis in enumerate(hypotheses):
+            misses = [abs(wrap_angle(correction - hypothesis[0])) for correction in corrections]
+            nearest = 0 if misses[0] <= misses[1] else 1
+            if misses[nearest] <= PLANAR_ROOT_GATE:
+                hypothesis[0] = wrap_angle(
+                    hypothesis[0] + alpha * wrap_angle(corrections[nearest] - hypothesis[0]))
+                hypothesis[1] = 0.0
+                matched[index] = nearest
+            else:
+                hypothesis[1] += dt
+        survivors = [index for index, hypothesis in enumerate(hypotheses)
+                     if hypothesis[1] < PLANAR_ROOT_MISS_S]
+        if len(matched) == 2 and matched[0] == matched[1]:
+            # Both follow the same root (they began within the gate of each other): one.
+            root = corrections[matched[0]]
+            survivors = [0 if abs(wrap_angle(root - hypotheses[0][0]))
+                         <= abs(wrap_angle(root - hypotheses[1][0])) else 1]
+        if not survivors:
+            # Neither stayed (a disturbance, a jolt): start again from this reading.
+            self._planar_hypotheses = [[correction, 0.0] for correction in corrections]
+            return None
+        self._planar_hypotheses = [hypotheses[index] for index in survivors]
+        if len(survivors) == 1 and survivors[0] in matched:
+            return matched[survivors[0]]
+        return None
 
     def _inject(self, error):
         rotation = rotation_vector_to_quaternion(error[:3])

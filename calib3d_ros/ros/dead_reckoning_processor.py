@@ -283,6 +283,14 @@ class DeadReckoningProcessor:
             if untrusted:
                 message = (f'heading relative to the start: magnetometer not calibrated yet '
                            f'({untrusted} readings left out)')
+            elif pdr and dr.engine.orientation_filter.planar_heading_ambiguous:
+                message = ('heading relative to the start: the 2D compass is tilted past 90 deg '
+                           'less the inclination, where a reading fits two headings; a turn '
+                           'tells them apart')
+            elif pdr and dr.engine.orientation_filter.mag_ill_conditioned:
+                message = (f'heading relative to the start: at this tilt the 2D compass gives '
+                           f'no heading ({dr.engine.orientation_filter.mag_ill_conditioned} '
+                           f'readings left out)')
             elif not pdr and self._planar_mag_seen:
                 # On a foot the stance tilt of a few degrees would turn a 2D compass's
                 # heading by ten or more (its z is unknown): the foot's INS does without.
@@ -337,6 +345,7 @@ class DeadReckoningProcessor:
             values += [('mag_updates', str(attitude.mag_updates)),
                        ('mag_rejected_disturbed', str(attitude.mag_rejections)),
                        ('mag_untrusted', str(untrusted)),
+                       ('mag_ill_conditioned', str(attitude.mag_ill_conditioned)),
                        ('tilt_updates', str(attitude.accel_updates)),
                        ('tilt_rejected', str(attitude.accel_rejections))]
         return level, message, values
