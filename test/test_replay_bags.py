@@ -634,6 +634,8 @@ def test_a_raw_topic_of_another_type_is_named_not_replayed(tmp_path, capsys):
             stamp = stamp_to_nanoseconds(msg.header.stamp)
             if topic == '/imu/data_raw':
                 writer.write(topic, String(data='not an Imu'), stamp)
+                # Only a name's last two parts make a raw topic: this one is no board's.
+                writer.write('/status/myimu/data_raw', String(data='a log line'), stamp)
             else:
                 writer.write(topic, msg, stamp)
     result = replay_bag(path, None, keep_messages=False)

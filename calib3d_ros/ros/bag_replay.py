@@ -281,11 +281,16 @@ def namespace_prefix(namespace):
     return '/' + inner + '/' if inner else '/'
 
 
+def _named_raw(topic, suffix):
+    """Return True for ``<namespace>suffix`` ('/imu/mag', '/hip/imu/mag'; not '/myimu/mag')."""
+    return topic == '/' + suffix or topic.endswith('/' + suffix)
+
+
 def _candidates(topics, suffix, msgtype):
     """Return ``{namespace: topic}`` of the topics named ``<namespace>suffix`` of ``msgtype``."""
     found = {}
     for topic, (kind, _) in topics.items():
-        if kind == msgtype and (topic == '/' + suffix or topic.endswith('/' + suffix)):
+        if kind == msgtype and _named_raw(topic, suffix):
             found[_namespace(topic, suffix)] = topic
     return found
 
@@ -546,7 +551,7 @@ def _raw_topics_of_another_type(topics, imu_topic, mag_topic):
     for suffix, msgtype, taken in ((RAW_IMU_SUFFIX, IMU_TYPE, imu_topic),
                                    (RAW_MAG_SUFFIX, MAG_TYPE, mag_topic)):
         for topic, (kind, _) in sorted(topics.items()):
-            if topic.endswith(suffix) and kind != msgtype and topic != taken:
+            if _named_raw(topic, suffix) and kind != msgtype and topic != taken:
                 lines.append(f'{topic} is {kind}, not {msgtype}: not replayed')
     return lines
 
