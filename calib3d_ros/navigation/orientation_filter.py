@@ -62,14 +62,18 @@ PLANAR_ROOTS_APART = math.radians(5.0)
 # Before the heading is known, each root is a hypothesis of it: the true root's heading stays
 # put in the filter's frame as the body turns, the other's moves. A hypothesis whose heading
 # no root matches within the gate for PLANAR_ROOT_MISS_S is dropped; it follows the gyro's
-# drift with PLANAR_ROOT_TIME_CONSTANT_S.
+# drift with PLANAR_ROOT_TIME_CONSTANT_S. A reading after a gap (readings left out) counts
+# for at most PLANAR_ROOT_STEP_S, so that one miss cannot drop a hypothesis.
 PLANAR_ROOT_GATE = math.radians(15.0)
 PLANAR_ROOT_MISS_S = 1.0
 PLANAR_ROOT_TIME_CONSTANT_S = 10.0
+PLANAR_ROOT_STEP_S = 0.1
 # A completed 2D reading whose heading a tilt error moves by more than this many times as
-# much is not used (at least twice tan(inclination), what a level board has): near a tilt of
+# much is not used (at least twice tan(inclination), what a level board has): past a tilt of
 # 90 deg less the inclination the board's z axis can lie along the field and the compass
-# sees noise only, or the two roots meet (one such reading turned the heading by 56 deg).
+# see little but noise, or the two roots meet. Without it, swaying 8 deg about 35 deg, 2 of
+# 72 start headings ended 13 deg off, and the medians of bench_planar_tilt's swaying cases
+# were 0.31-0.35 deg, against 0.22-0.29.
 PLANAR_MAX_TILT_GAIN = 6.0
 # (rad) The tilt error the gain is measured with.
 PLANAR_GAIN_STEP = 1e-3
@@ -807,7 +811,7 @@ class OrientationFilter:
             self._planar_hypotheses = [[correction, 0.0] for correction in corrections]
             self._planar_t = t
             return None
-        dt = min(max(t - self._planar_t, 0.0), PLANAR_ROOT_MISS_S)
+        dt = min(max(t - self._planar_t, 0.0), PLANAR_ROOT_STEP_S)
         self._planar_t = t
         alpha = min(1.0, dt / PLANAR_ROOT_TIME_CONSTANT_S)
         matched = {}
@@ -832,9 +836,10 @@ class OrientationFilter:
             # Neither stayed (a disturbance, a jolt): start again from this reading.
             self._planar_hypotheses = [[correction, 0.0] for correction in corrections]
             return None
-        self._planar_hypotheses = [hypotheses[index] for index in survivors]
         if len(survivors) == 1 and survivors[0] in matched:
+            self._planar_hypotheses = None
             return matched[survivors[0]]
+        self._planar_hypotheses = [hypotheses[index] for index in survivors]
         return None
 
     def _inject(self, error):
