@@ -380,10 +380,12 @@ def test_stamps_that_go_back_start_the_walk_again():
 
 
 @pytest.mark.parametrize('mode', ['pdr', 'zupt'])
-def test_a_gyro_covariance_not_provided_gives_no_negative_variance(mode):
+@pytest.mark.parametrize('gyro_cov', [np.diag([-1.0, 0.0, 0.0]), np.zeros((3, 3))])
+def test_a_gyro_covariance_not_provided_gives_the_filters_noise(mode, gyro_cov):
     # REP-145: -1 first means not provided; it went into the twist covariance as a variance.
-    processor = DeadReckoningProcessor({'mode': mode})
-    not_provided = np.diag([-1.0, 0.0, 0.0])
+    # All zeros (unknown) went in as a perfect gyro, until session 23.
+    processor = DeadReckoningProcessor({'mode': mode, 'filter': {'gyro_noise': 0.004}})
+    not_provided = gyro_cov
     header = Header(frame_id='imu_link')
     last = None
     for k in range(400):
@@ -395,6 +397,9 @@ def test_a_gyro_covariance_not_provided_gives_no_negative_variance(mode):
                                         not_provided))
         last = out or last
     assert last is not None and min(last.twist.covariance) >= 0.0
+    angular = np.array(last.twist.covariance).reshape(6, 6)[3:, 3:]
+    # The noise density over the 5 ms sample period.
+    np.testing.assert_allclose(angular, np.eye(3) * 0.004 ** 2 * 200.0, rtol=1e-6)
 
 
 def test_zupt_mode_says_it_takes_no_heading_from_a_2d_compass():

@@ -387,8 +387,14 @@ class DeadReckoningProcessor:
         else:
             twist_cov[:3, :3] = _PDR_VELOCITY_COVARIANCE
         # (-1 first: not provided, REP-145; no variance is negative.)
-        if math.isfinite(float(gyro_cov.sum())) and np.all(np.diag(gyro_cov) >= 0.0):
+        if math.isfinite(float(gyro_cov.sum())) and np.all(np.diag(gyro_cov) >= 0.0) \
+                and gyro_cov.any():
             twist_cov[3:, 3:] = gyro_cov
+        elif self._imu_gaps.period:
+            # Not provided, or all zeros (unknown): a rate of zero variance would claim a
+            # perfect gyro. The filter's own noise model over one sample period stands in.
+            twist_cov[3:, 3:] = np.eye(3) * (self.config.gyro_noise ** 2
+                                             / self._imu_gaps.period)
         if not math.isfinite(float(twist_cov.sum())):
             twist_cov[~np.isfinite(twist_cov)] = 0.0
         return floats
