@@ -53,6 +53,8 @@ def test_processor_outputs_enu_odometry_and_skips_bad_input():
     q = last.pose.pose.orientation
     yaw = math.atan2(2 * (q.x * q.y + q.z * q.w), 1 - 2 * (q.y ** 2 + q.z ** 2))
     assert yaw == pytest.approx(math.pi / 2, abs=0.01)
+    # PDR estimates no height: its z is marked not measured (it had a variance of 0).
+    assert last.pose.covariance[14] == 1e6
     assert processor.path().header.frame_id == 'odom'
     assert len(processor.path().poses) >= 1
 

@@ -36,6 +36,10 @@ PARAMETER_NAMES = frozenset({spec.name for spec in PARAMETERS} | set(OUTPUT_KEYS
 # walking speed, 1-sigma.
 PDR_VELOCITY_VARIANCE = 0.15 ** 2
 _PDR_VELOCITY_COVARIANCE = np.eye(3) * PDR_VELOCITY_VARIANCE
+# (m^2) PDR steps in the horizontal plane and estimates no height: its z (0) is marked not
+# measured, as diff_drive_controller marks the axes it does not measure. A variance of 0
+# told a consumer (robot_localization) that the walker never left the start's floor.
+PDR_HEIGHT_VARIANCE = 1e6
 # Without IMU input for this long (s) the status is STALE, as the calibration node's.
 STALE_TIMEOUT_S = 2.0
 DIAGNOSTIC_NAME = 'calib3d: dead reckoning'
@@ -420,6 +424,8 @@ class DeadReckoningProcessor:
         dr = self.dead_reckoning
         position_cov = dr.position_covariance
         attitude_cov = dr.orientation_covariance
+        if self.config.mode == 'pdr':
+            position_cov[2, 2] = PDR_HEIGHT_VARIANCE
         if not dr.heading_absolute:
             # The frame is ENU only once a heading is known: until then the yaw could be
             # anything, and so could the direction of the position from the start.
