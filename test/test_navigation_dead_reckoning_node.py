@@ -400,8 +400,10 @@ def test_a_gyro_covariance_not_provided_gives_the_filters_noise(mode, gyro_cov):
         last = out or last
     assert last is not None and min(last.twist.covariance) >= 0.0
     angular = np.array(last.twist.covariance).reshape(6, 6)[3:, 3:]
-    # The noise density over the 5 ms sample period.
-    np.testing.assert_allclose(angular, np.eye(3) * 0.004 ** 2 * 200.0, rtol=1e-6)
+    # The noise density of the mode's filter (the foot INS has its own, 4.4e-4) over the
+    # 5 ms sample period.
+    density = 0.004 if mode == 'pdr' else 4.4e-4
+    np.testing.assert_allclose(angular, np.eye(3) * density ** 2 * 200.0, rtol=1e-6)
 
 
 def test_zupt_mode_says_it_takes_no_heading_from_a_2d_compass():

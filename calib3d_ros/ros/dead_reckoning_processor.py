@@ -397,11 +397,17 @@ class DeadReckoningProcessor:
         elif self._imu_gaps.period:
             # Not provided, or all zeros (unknown): a rate of zero variance would claim a
             # perfect gyro. The filter's own noise model over one sample period stands in.
-            twist_cov[3:, 3:] = np.eye(3) * (self.config.gyro_noise ** 2
+            twist_cov[3:, 3:] = np.eye(3) * (self._gyro_noise_density() ** 2
                                              / self._imu_gaps.period)
         if not math.isfinite(float(twist_cov.sum())):
             twist_cov[~np.isfinite(twist_cov)] = 0.0
         return floats
+
+    def _gyro_noise_density(self):
+        """Return the gyro noise density (rad/s/sqrt(Hz)) the mode's filter assumes."""
+        if self.config.mode == 'zupt':
+            return self.dead_reckoning.engine.config.gyro_noise_density
+        return self.config.gyro_noise
 
     def _odometry_message(self, stamp, floats):
         odom = Odometry()
