@@ -245,6 +245,44 @@ def test_a_2d_compass_swaying_through_the_root_boundary_keeps_its_heading():
     assert max(errors) < 5.0, errors
 
 
+def test_an_uncalibrated_2d_compass_is_untrusted_not_ill_conditioned():
+    # Its 1-sigma is judged against what a level 2D compass sees (the reference field's
+    # horizontal part): against the whole field, a reading good to only half its size
+    # passed as merely small, and the heading was not started afresh when the calibration
+    # came (the review of session 23).
+    board = Rotation.from_euler('z', 40.0, degrees=True)
+    accel, reading = board.inv().apply(GRAVITY), board.inv().apply(FIELD)
+    reading[2] = np.nan
+    measured = math.hypot(reading[0], reading[1])
+    good, bad = (np.eye(3) * (share * measured) ** 2 for share in (0.01, 0.5))
+    orientation_filter = OrientationFilter(
+        OrientationFilterConfig(planar_mag_inclination=math.radians(67.8)))
+    for k in range(1000):
+        orientation_filter.update_imu(k / RATE_HZ, accel, np.zeros(3))
+        if k % 2 == 0:
+            orientation_filter.update_mag(k / RATE_HZ, reading, good if k < 500 else bad)
+    assert orientation_filter.mag_untrusted == 250
+    assert orientation_filter.mag_ill_conditioned == 0
+    assert orientation_filter._mag_untrusted_seen
+
+
+def test_a_2d_compass_leaving_the_two_root_tilt_is_no_longer_called_ambiguous():
+    # Tilted 30 deg facing 270 (two roots), then 21 deg, within 3 deg of the boundary where
+    # no reading is used, and turning: the status said "a turn tells them apart" for good.
+    t = np.arange(3000) / RATE_HZ
+    tilt = np.radians(np.where(t < 3, 30.0, np.where(t < 5, 30.0 - 4.5 * (t - 3), 21.0)))
+    yaw = math.radians(270.0) + 0.5 * np.clip(t - 5.0, 0.0, None)
+    truth = Rotation.from_euler('z', yaw[:, None]) * Rotation.from_euler('y', tilt[:, None])
+    rates = np.vstack([(truth[:-1].inv() * truth[1:]).as_rotvec() * RATE_HZ, np.zeros((1, 3))])
+    mag = truth.inv().apply(FIELD)
+    mag[:, 2] = np.nan
+    standing = run_planar(t, truth.inv().apply(GRAVITY), rates, mag, until_s=2.9)
+    assert standing.planar_heading_ambiguous
+    moved = run_planar(t, truth.inv().apply(GRAVITY), rates, mag)
+    assert not moved.planar_heading_ambiguous and not moved.heading_initialized
+    assert moved.mag_ill_conditioned > 1000
+
+
 def test_bad_input_is_skipped_and_counted():
     orientation_filter = OrientationFilter()
     assert orientation_filter.update_imu(0.0, GRAVITY, np.zeros(3))

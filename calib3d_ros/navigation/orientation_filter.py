@@ -63,7 +63,8 @@ PLANAR_ROOTS_APART = math.radians(5.0)
 # put in the filter's frame as the body turns, the other's moves. A hypothesis whose heading
 # no root matches within the gate for PLANAR_ROOT_MISS_S is dropped; it follows the gyro's
 # drift with PLANAR_ROOT_TIME_CONSTANT_S. A reading after a gap (readings left out) counts
-# for at most PLANAR_ROOT_STEP_S, so that one miss cannot drop a hypothesis.
+# for at most PLANAR_ROOT_STEP_S, so that one miss cannot drop a hypothesis: a compass
+# slower than 10 Hz needs ten misses, whatever their time.
 PLANAR_ROOT_GATE = math.radians(15.0)
 PLANAR_ROOT_MISS_S = 1.0
 PLANAR_ROOT_TIME_CONSTANT_S = 10.0
@@ -81,6 +82,10 @@ PLANAR_GAIN_STEP = 1e-3
 # root runs off to infinity, and a reading of the little the compass sees there completes to
 # a field of a hundredth of the earth's at the inclination asked (a sway of 8 deg about a
 # tilt of 20-25 deg put 3 of 72 start headings 19-48 deg off; with this band none is 10 off).
+# A board held within the band gets no heading from its 2D compass: taking the readings
+# there whose horizontal part is 20 times its 1-sigma gave such boards a heading, and a
+# board swaying through the band one 19 deg off (2 of 72), from a reading of the band taken
+# before any outside it.
 PLANAR_BOUNDARY_BAND = math.radians(3.0)
 _PLANAR_GAIN_ROTATIONS = tuple(
     Rotation.from_rotvec(axis * PLANAR_GAIN_STEP).as_matrix()
@@ -436,7 +441,11 @@ class OrientationFilter:
                 # field reference were built from is not the field calibrated readings show.
                 self._forget_heading()
         field_bodies = self._complete_planar_field(field) if planar else [field]
-        if not field_bodies or not all(np.all(np.isfinite(body)) for body in field_bodies):
+        if not field_bodies:
+            # No z gives the inclination (noise at a degenerate tilt): no bad input.
+            self.mag_ill_conditioned += 1
+            return False
+        if not all(np.all(np.isfinite(body)) for body in field_bodies):
             self.rejected_inputs += 1
             return False
         # The reading is stamped a little before or after the attitude; turn it by the body's
@@ -738,11 +747,13 @@ class OrientationFilter:
         return [np.array([mx, my, z]) for z in candidates]
 
     def _planar_reading_small(self, field, relative):
-        """Return True if a 2D reading's 1-sigma would be trusted on the reference field."""
+        """Return True if a 2D reading's 1-sigma would be trusted on a level board."""
         if self._mag_reference is None:
             return False
         stddev = relative * math.hypot(field[0], field[1])
-        return stddev <= self.config.mag_max_relative_stddev * self._mag_reference[0]
+        # What a level 2D compass sees is the horizontal part of the reference field.
+        level = self._mag_reference[0] * math.cos(self.config.planar_mag_inclination)
+        return stddev <= self.config.mag_max_relative_stddev * level
 
     def _planar_tilt_gain(self, field_body):
         """Return how many times a tilt error moves the heading of a completed 2D reading."""
@@ -786,10 +797,9 @@ class OrientationFilter:
         headings about 180 deg off). An ill-conditioned root is not used.
         """
         if len(field_worlds) == 1:
-            if not self._planar_well_conditioned(field_bodies):
-                return None
+            # One root: nothing is ambiguous at this tilt (any more).
             self._planar_hypotheses = None
-            return field_worlds[0]
+            return field_worlds[0] if self._planar_well_conditioned(field_bodies) else None
         corrections = [wrap_angle(self._expected_north_angle() - heading_of_field(world))
                        for world in field_worlds]
         if self._heading_initialized:
