@@ -267,8 +267,9 @@ def test_an_uncalibrated_2d_compass_is_untrusted_not_ill_conditioned():
 
 
 def test_a_2d_compass_leaving_the_two_root_tilt_is_no_longer_called_ambiguous():
-    # Tilted 30 deg facing 270 (two roots), then 21 deg, within 3 deg of the boundary where
-    # no reading is used, and turning: the status said "a turn tells them apart" for good.
+    # Tilted 30 deg facing 270 (two roots), then 21 deg, within 3 deg of the boundary, where
+    # a reading is used only once the board has stayed there 2 s, and turning: the status
+    # said "a turn tells them apart" for good (the review of session 23).
     t = np.arange(3000) / RATE_HZ
     tilt = np.radians(np.where(t < 3, 30.0, np.where(t < 5, 30.0 - 4.5 * (t - 3), 21.0)))
     yaw = math.radians(270.0) + 0.5 * np.clip(t - 5.0, 0.0, None)
@@ -278,9 +279,13 @@ def test_a_2d_compass_leaving_the_two_root_tilt_is_no_longer_called_ambiguous():
     mag[:, 2] = np.nan
     standing = run_planar(t, truth.inv().apply(GRAVITY), rates, mag, until_s=2.9)
     assert standing.planar_heading_ambiguous
-    moved = run_planar(t, truth.inv().apply(GRAVITY), rates, mag)
-    assert not moved.planar_heading_ambiguous and not moved.heading_initialized
-    assert moved.mag_ill_conditioned > 1000
+    entering = run_planar(t, truth.inv().apply(GRAVITY), rates, mag, until_s=5.5)
+    assert not entering.planar_heading_ambiguous and not entering.heading_initialized
+    assert entering.mag_ill_conditioned > 0
+    held = run_planar(t, truth.inv().apply(GRAVITY), rates, mag)
+    assert held.heading_initialized
+    error = math.degrees((held.orientation * truth[-1].inv()).magnitude())
+    assert error < 1.0, error
 
 
 def test_bad_input_is_skipped_and_counted():

@@ -82,11 +82,13 @@ PLANAR_GAIN_STEP = 1e-3
 # root runs off to infinity, and a reading of the little the compass sees there completes to
 # a field of a hundredth of the earth's at the inclination asked (a sway of 8 deg about a
 # tilt of 20-25 deg put 3 of 72 start headings 19-48 deg off; with this band none is 10 off).
-# A board held within the band gets no heading from its 2D compass: taking the readings
-# there whose horizontal part is 20 times its 1-sigma gave such boards a heading, and a
-# board swaying through the band one 19 deg off (2 of 72), from a reading of the band taken
-# before any outside it.
+# A board held in the band for PLANAR_BAND_HOLD_S takes the readings there whose horizontal
+# part is PLANAR_BAND_MIN_SNR times its 1-sigma (held at 21-23.5 deg: 72 of 72 within 0.5
+# deg; refused, none had a heading). Without the hold, a board swaying 8 deg about 20 deg
+# took its heading from a reading of the band before any outside it: 2 of 72 19 deg off.
 PLANAR_BOUNDARY_BAND = math.radians(3.0)
+PLANAR_BAND_HOLD_S = 2.0
+PLANAR_BAND_MIN_SNR = 20.0
 _PLANAR_GAIN_ROTATIONS = tuple(
     Rotation.from_rotvec(axis * PLANAR_GAIN_STEP).as_matrix()
     for axis in (np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])))
@@ -424,8 +426,11 @@ class OrientationFilter:
             self.rejected_inputs += 1
             return False
         planar = not math.isfinite(field[2])
+        self._planar_stddev = 0.0
         if covariance is not None:
             relative = relative_stddev(field, covariance, self._matrix)
+            if planar:
+                self._planar_stddev = relative * math.hypot(field[0], field[1])
             if relative > self.config.mag_max_relative_stddev:
                 if planar and self._planar_reading_small(field, relative):
                     # A 2D compass turned so that the field runs along its z sees little
@@ -482,6 +487,8 @@ class OrientationFilter:
         self._mag_rejected_for = 0.0
         self._planar_hypotheses = None
         self._planar_t = None
+        self._planar_band_entered_t = None
+        self._planar_stddev = 0.0
 
     def _initialize(self, t, accel):
         self._t = t
@@ -768,19 +775,32 @@ class OrientationFilter:
             gain = max(gain, abs(wrap_angle(heading_of_field(tilted @ nearest) - heading)))
         return gain / PLANAR_GAIN_STEP
 
-    def _planar_well_conditioned(self, field_bodies):
+    def _planar_well_conditioned(self, t, field_bodies):
         limit = max(PLANAR_MAX_TILT_GAIN,
                     2.0 * abs(math.tan(self.config.planar_mag_inclination)))
         boundary = math.pi / 2 - abs(self.config.planar_mag_inclination)
         tilt = math.acos(max(-1.0, min(1.0, float(self._matrix[2, 2]))))
         # Short of the band the gain stays below the limit (at most 4.7 against 6 for 67.8
         # deg of inclination, 5.2 against 7.5 for 75): not worth its two extra solves there.
-        if tilt < boundary - PLANAR_BOUNDARY_BAND or (
-                tilt > boundary + PLANAR_BOUNDARY_BAND
-                and all(self._planar_tilt_gain(body) <= limit for body in field_bodies)):
+        in_band = abs(tilt - boundary) <= PLANAR_BOUNDARY_BAND
+        if not in_band:
+            self._planar_band_entered_t = None
+        elif self._planar_band_entered_t is None or t < self._planar_band_entered_t:
+            self._planar_band_entered_t = t
+        if tilt < boundary - PLANAR_BOUNDARY_BAND:
+            return True
+        if (not in_band or self._planar_band_usable(t, field_bodies[0])) and all(
+                self._planar_tilt_gain(body) <= limit for body in field_bodies):
             return True
         self.mag_ill_conditioned += 1
         return False
+
+    def _planar_band_usable(self, t, field_body):
+        # A board held in the band, not one swaying through it, and a reading well above
+        # its noise: (readings outside the band set the heading of a swaying board.)
+        return (t - self._planar_band_entered_t >= PLANAR_BAND_HOLD_S
+                and math.hypot(field_body[0], field_body[1])
+                >= PLANAR_BAND_MIN_SNR * self._planar_stddev)
 
     @property
     def planar_heading_ambiguous(self):
@@ -799,14 +819,14 @@ class OrientationFilter:
         if len(field_worlds) == 1:
             # One root: nothing is ambiguous at this tilt (any more).
             self._planar_hypotheses = None
-            return field_worlds[0] if self._planar_well_conditioned(field_bodies) else None
+            return field_worlds[0] if self._planar_well_conditioned(t, field_bodies) else None
         corrections = [wrap_angle(self._expected_north_angle() - heading_of_field(world))
                        for world in field_worlds]
         if self._heading_initialized:
             chosen = 0 if abs(corrections[0]) <= abs(corrections[1]) else 1
             return field_worlds[chosen] \
-                if self._planar_well_conditioned(field_bodies[chosen:chosen + 1]) else None
-        if not self._planar_well_conditioned(field_bodies):
+                if self._planar_well_conditioned(t, field_bodies[chosen:chosen + 1]) else None
+        if not self._planar_well_conditioned(t, field_bodies):
             return None
         if abs(wrap_angle(corrections[0] - corrections[1])) < PLANAR_ROOTS_APART:
             self._planar_hypotheses = None
