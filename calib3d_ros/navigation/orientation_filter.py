@@ -780,14 +780,14 @@ class OrientationFilter:
                     2.0 * abs(math.tan(self.config.planar_mag_inclination)))
         boundary = math.pi / 2 - abs(self.config.planar_mag_inclination)
         tilt = math.acos(max(-1.0, min(1.0, float(self._matrix[2, 2]))))
-        # Short of the band the gain stays below the limit (at most 4.7 against 6 for 67.8
-        # deg of inclination, 5.2 against 7.5 for 75): not worth its two extra solves there.
         in_band = abs(tilt - boundary) <= PLANAR_BOUNDARY_BAND
         if not in_band:
             self._planar_band_entered_t = None
         elif self._planar_band_entered_t is None or t < self._planar_band_entered_t:
             self._planar_band_entered_t = t
         if tilt < boundary - PLANAR_BOUNDARY_BAND:
+            # Short of the band the gain stays below the limit (at most 4.7 against 6 for
+            # 67.8 deg of inclination, 5.2 against 7.5 for 75): not worth its two solves.
             return True
         if (not in_band or self._planar_band_usable(t, field_bodies[0])) and all(
                 self._planar_tilt_gain(body) <= limit for body in field_bodies):
@@ -796,8 +796,8 @@ class OrientationFilter:
         return False
 
     def _planar_band_usable(self, t, field_body):
-        # A board held in the band, not one swaying through it, and a reading well above
-        # its noise: (readings outside the band set the heading of a swaying board.)
+        # Only for a board held in the band, not one swaying through it (the readings
+        # outside set that one's heading), and a reading well above its noise.
         return (t - self._planar_band_entered_t >= PLANAR_BAND_HOLD_S
                 and math.hypot(field_body[0], field_body[1])
                 >= PLANAR_BAND_MIN_SNR * self._planar_stddev)
