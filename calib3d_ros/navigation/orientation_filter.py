@@ -22,10 +22,13 @@ the attitude as a unit quaternion (body to ENU) and, optionally, a residual gyro
   is used, so a magnetic disturbance can only pull the heading, never the tilt. The update
   is gated when the field magnitude or its inclination deviates from the learned reference
   (disturbance rejection). A 2D compass (z = NaN) is completed from the filter's tilt and the
-  expected inclination. A reading whose covariance gives its horizontal part a 1-sigma
-  above ``mag_max_relative_stddev`` of its magnitude is not used at all: the calibration
-  node says so of a magnetometer it has not calibrated yet, whose raw heading can be off by
-  tens of degrees.
+  expected inclination; tilted past 90 deg less it, a reading fits two z, and a turn tells
+  them apart (``_planar_root``); near that tilt, readings too ill-conditioned to give a
+  heading are left out (``mag_ill_conditioned``). A reading whose covariance gives its
+  horizontal part a 1-sigma above ``mag_max_relative_stddev`` of its magnitude (for a 2D
+  one, unless it is only small against what a level compass sees) is not used at all: the
+  calibration node says so of a magnetometer it has not calibrated yet, whose raw heading
+  can be off by tens of degrees.
   When trusted readings arrive after such ones (a calibration was accepted upstream), the
   heading and the field reference start again from them.
 
