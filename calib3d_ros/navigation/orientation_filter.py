@@ -644,7 +644,7 @@ class OrientationFilter:
         return magnetic_north_angle(self.config.declination)
 
     def _initialize_heading(self, field_world, planar):
-        angle = math.atan2(field_world[1], field_world[0])
+        angle = heading_of_field(field_world)
         self._inject(np.array([0.0, 0.0, wrap_angle(self._expected_north_angle() - angle)]))
         self._P[:, 2] = 0.0
         self._P[2, :] = 0.0
@@ -664,7 +664,7 @@ class OrientationFilter:
             self.mag_rejections += 1
             return False
         residual = wrap_angle(self._expected_north_angle()
-                              - math.atan2(field_world[1], field_world[0]))
+                              - heading_of_field(field_world))
         H = np.zeros((1, self._dim))
         H[0, 2] = 1.0
         R = np.array([[cfg.mag_heading_noise ** 2]])

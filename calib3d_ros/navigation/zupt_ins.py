@@ -62,9 +62,9 @@ from dataclasses import dataclass
 import math
 
 from calib3d_ros.navigation.orientation_filter import (
-    magnetic_north_angle, OrientationFilterConfig, quaternion_multiply, quaternion_to_matrix,
-    relative_stddev, rotation_vector_to_quaternion, skew, STANDARD_GRAVITY,
-    tilt_quaternion_from_accel, wrap_angle)
+    heading_of_field, magnetic_north_angle, OrientationFilterConfig, quaternion_multiply,
+    quaternion_to_matrix, relative_stddev, rotation_vector_to_quaternion, skew,
+    STANDARD_GRAVITY, tilt_quaternion_from_accel, wrap_angle)
 from filterpy.kalman import predict as kalman_predict, update as kalman_update
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -358,7 +358,7 @@ class ZuptIns:
         if not self._stance:
             return False
         field_world = self._matrix @ field
-        self._stance_mag_headings.append((math.atan2(field_world[1], field_world[0]),
+        self._stance_mag_headings.append((heading_of_field(field_world),
                                           _heading_variance(field_world, relative)))
         if len(self._stance_mag_headings) < LATE_HEADING_READINGS:
             return True
@@ -477,7 +477,7 @@ class ZuptIns:
         if self._pending_mag:
             fields = np.array([field for field, _ in self._pending_mag])
             field_world = self._matrix @ fields.mean(axis=0)
-            heading = math.atan2(field_world[1], field_world[0])
+            heading = heading_of_field(field_world)
             worlds = fields @ self._matrix.T
             yaw_variance = _mean_heading_variance(
                 wrap_angle(np.arctan2(worlds[:, 1], worlds[:, 0]) - heading),
