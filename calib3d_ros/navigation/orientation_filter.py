@@ -435,7 +435,7 @@ class OrientationFilter:
             if planar:
                 self._planar_stddev = relative * math.hypot(field[0], field[1])
             if relative > self.config.mag_max_relative_stddev:
-                if planar and self._planar_reading_small(field, relative):
+                if planar and self._planar_reading_small(self._planar_stddev):
                     # A 2D compass turned so that the field runs along its z sees little
                     # of it: that reading is too noisy, not the calibration untrusted (the
                     # heading forgotten at each gait swing through it came back wrong).
@@ -756,11 +756,10 @@ class OrientationFilter:
         candidates = sorted((z for z in roots if sign * (c + s * z) >= -1e-12), key=abs)
         return [np.array([mx, my, z]) for z in candidates]
 
-    def _planar_reading_small(self, field, relative):
-        """Return True if a 2D reading's 1-sigma would be trusted on a level board."""
+    def _planar_reading_small(self, stddev):
+        """Return True if a 2D reading's 1-sigma ``stddev`` would be trusted on a level board."""
         if self._mag_reference is None:
             return False
-        stddev = relative * math.hypot(field[0], field[1])
         # What a level 2D compass sees is the horizontal part of the reference field.
         level = self._mag_reference[0] * math.cos(self.config.planar_mag_inclination)
         return stddev <= self.config.mag_max_relative_stddev * level
