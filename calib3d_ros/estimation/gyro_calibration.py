@@ -219,10 +219,6 @@ class GyroCalibrator:
         """Stop (True) or resume (False) adapting; the calibration stays applied."""
         self._frozen = bool(frozen)
 
-    def adopt(self, estimate):
-        """Apply ``estimate`` as a copy of this calibrator does (OnlineCalibrator.adopt)."""
-        self._estimate = estimate
-
     def load(self, estimate):
         """Apply an accepted gyro calibration."""
         if not isinstance(estimate, CalibrationEstimate) or estimate.sensor != 'gyro':

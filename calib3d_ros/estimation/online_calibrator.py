@@ -158,15 +158,6 @@ class OnlineCalibrator:
         """Stop (True) or resume (False) adapting; the calibration stays applied."""
         self._frozen = bool(frozen)
 
-    def adopt(self, estimate):
-        """
-        Apply ``estimate`` as another copy of this calibrator applies it, without load's checks.
-
-        For a calibrator that only applies while its copy in another process learns (a
-        replay's learner): whatever that copy has, identity or a fit, is applied alike.
-        """
-        self._estimate = estimate
-
     def load(self, estimate):
         """Apply an accepted calibration of this sensor (e.g. from the calibration file)."""
         if not isinstance(estimate, CalibrationEstimate):

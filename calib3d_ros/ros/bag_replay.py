@@ -11,12 +11,9 @@ log times, never the wall clock, so the same bag always gives the same bytes.
 For speed the Imu and MagneticField messages stay CDR bytes (``cdr_messages``); a test
 pins that this gives the bytes of the message path.
 """
-from collections import deque
 from dataclasses import dataclass, field as dataclass_field
 import difflib
 import math
-import os
-import shutil
 import time
 
 from calib3d_ros.ros.calibration_processor import (
@@ -24,15 +21,12 @@ from calib3d_ros.ros.calibration_processor import (
     PROCESSOR_KEYS)
 from calib3d_ros.ros.cdr_messages import (
     calibrate_imu_cdr, calibrate_mag_cdr, DeterministicBagWriter, diagnostics_cdr,
-    DIAGNOSTICS_TYPE, finish_imu_cdr, finish_mag_cdr, IMU_TYPE, MAG_TYPE, NOT_PLAIN_CDR,
-    ODOMETRY_TYPE, screen_imu_cdr, screen_mag_cdr)
+    DIAGNOSTICS_TYPE, IMU_TYPE, MAG_TYPE, ODOMETRY_TYPE)
 from calib3d_ros.ros.conversions import (
     diagnostic_status_messages, nanoseconds_to_stamp, stamp_to_seconds)
 from calib3d_ros.ros.parameter_names import nearest_name, unused_parameter_messages
-from calib3d_ros.ros.replay_learner import can_fork, ForkedLearner, LearnerFailed
 from calib3d_ros.storage.bags import (
     BagError, list_topics, open_bag_reader, reader_topics, TYPESTORE)
-from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import Imu, MagneticField, Temperature
@@ -59,10 +53,6 @@ _SECTION_TYPO_RATIO = 0.8
 # In a replay the queued samples are learned in batches of this many messages: the
 # calibration applied lags by at most this many samples, and the replay runs faster.
 REPLAY_LEARN_BATCH = 16
-# With the learning copy (replay_learner): messages forwarded at once, and outputs that may
-# wait for it before this side stops screening ahead (bounds what is in flight).
-GROUPS_PER_SEND = 32
-MAX_OUTPUTS_WAITING = 256
 
 
 class ReplayError(Exception):
@@ -324,7 +314,7 @@ def _check_top_level_names(params):
 def replay_bag(input_bag, output_bag=None, params=None, dead_reckoning=False,
                variant='continuous', one_off_duration_s=60.0, keep_messages=True,
                dead_reckoning_params=None, initial_calibration=None, keep_diagnostics=None,
-               namespace=None, learner_process=None):
+               namespace=None):
     """
     Run the calibration over a bag and return a ReplayResult.
 
@@ -338,9 +328,6 @@ def replay_bag(input_bag, output_bag=None, params=None, dead_reckoning=False,
     ``result.track`` holds every odometry's stamp, position and orientation either way.
     A bag that breaks part-way is processed up to the break: ``result.error`` says why.
     ``namespace`` ('/wrist') picks one board of a bag that has several (see _raw_topics).
-    ``learner_process``: learn in a forked copy on another core (replay_learner), which
-    gives the same outputs; None: when there is a core to spare and this process may
-    fork, False: here, between the messages (a caller that keeps every core busy).
     Raise ReplayError when the replay cannot start.
     """
     if variant not in VARIANTS:
@@ -350,33 +337,6 @@ def replay_bag(input_bag, output_bag=None, params=None, dead_reckoning=False,
         raise ReplayError(f'one_off_duration_s must be finite and >= 0, not '
                           f'{one_off_duration_s!r}')
     _check_top_level_names(params)
-    if learner_process is None:
-        learner_process = _spare_core() and can_fork()
-    # Raw applies no calibration: nothing to learn.
-    forked = bool(learner_process) and variant != 'raw'
-    arguments = (input_bag, output_bag, params, dead_reckoning, variant, one_off_duration_s,
-                 keep_messages, dead_reckoning_params, initial_calibration,
-                 keep_messages if keep_diagnostics is None else keep_diagnostics, namespace)
-    try:
-        return _replay_opened(*arguments, forked=forked)
-    except LearnerFailed as error:
-        # Inline gives the same outputs; a copy that failed on an estimator bug makes the
-        # same bug raise here, where the caller sees it.
-        if output_bag is not None:
-            shutil.rmtree(output_bag, ignore_errors=True)
-        result = _replay_opened(*arguments, forked=False)
-        result.warnings.append(f'{error}; replayed again learning inline')
-        return result
-
-
-def _spare_core():
-    """Return True when this process may use more than one core."""
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, 'sched_getaffinity') \
-        else (os.cpu_count() or 1)
-    return cores > 1
-
-
-def _replay_opened(input_bag, *arguments, forked):
     try:
         # Opened once for the topics and the messages (an open parses the metadata and
         # the message definitions: 20-40 ms, a twentieth of a short bag's replay).
@@ -384,20 +344,19 @@ def _replay_opened(input_bag, *arguments, forked):
     except BagError as error:
         raise ReplayError(str(error)) from None
     try:
-        return _replay_reader(reader, input_bag, *arguments, forked=forked)
+        return _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, variant,
+                              one_off_duration_s, keep_messages, dead_reckoning_params,
+                              initial_calibration,
+                              keep_messages if keep_diagnostics is None else keep_diagnostics,
+                              namespace)
     finally:
         reader.close()
 
 
 def _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, variant,
                    one_off_duration_s, keep_messages, dead_reckoning_params,
-                   initial_calibration, keep_diagnostics, namespace=None, forked=False):
-    """
-    Do ``replay_bag`` on the bag's open AnyReader ``reader``.
-
-    ``forked``: learn in a forked copy of the processor (replay_learner); this side screens
-    each message, forwards it and applies it once the copy has learnt from those before.
-    """
+                   initial_calibration, keep_diagnostics, namespace=None):
+    """Do ``replay_bag`` on the bag's open AnyReader ``reader``."""
     topics = reader_topics(reader)
     imu_topic, mag_topic, topic_warnings = _raw_topics(topics, namespace)
     if imu_topic is None and mag_topic is None:
@@ -415,11 +374,6 @@ def _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, varian
         raise ReplayError(f'parameters: {error}') from None
     if initial_calibration:
         processor.load(initial_calibration)
-    learner = None
-    if forked:
-        # Forked before the writer exists, and before this side follows.
-        learner = ForkedLearner(processor, _learning_outcome)
-        processor.follow()
     navigator = _make_dead_reckoning(dead_reckoning_params) if dead_reckoning else None
     result = ReplayResult(input_bag=str(input_bag),
                           output_bag=str(output_bag) if output_bag else None,
@@ -444,104 +398,40 @@ def _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, varian
     receive_times = {'imu': None, 'mag': None}
     first_ns = last_ns = next_diagnostics_ns = None
     frozen_at_ns = None
-    # Messages handled so far: where what the learning copy applies is tagged.
-    handled = 0
-    # With the copy: what is forwarded, cut into (tag, items) groups not yet sent, and the
-    # outputs (index of their message, function) that wait for it to learn.
-    groups = []
-    outputs = deque()
-
-    def forward(tag):
-        items = processor.take_forwarded()
-        if items:
-            groups.append((tag, items))
-
-    def send_groups():
-        if groups:
-            learner.send(list(groups))
-            groups.clear()
-
-    def run_outputs(block):
-        learner.poll()
-        while outputs:
-            index, output = outputs[0]
-            if learner.passed < index:
-                if not block:
-                    return
-                send_groups()
-                learner.wait_passed(index)
-            learner.adopt_until(index)
-            outputs.popleft()
-            output()
-
-    def deliver(output):
-        # The output of the message ``handled`` (or of what comes before it).
-        if learner is None:
-            output()
-        else:
-            outputs.append((handled, output))
-
-    def catch_up():
-        # Everything before message ``handled`` written, and what applies at it adopted.
-        if learner is not None:
-            send_groups()
-            learner.wait_passed(handled)
-            run_outputs(True)
-            learner.adopt_until(handled)
 
     def emit(topic, msg, log_time_ns):
         if writer is not None:
             writer.write(topic, msg, log_time_ns)
 
-    def navigation_statuses(log_time_ns, received):
+    def navigation_statuses(log_time_ns):
         if navigator is None:
             return []
+        received = receive_times['imu']
         return navigator.diagnostic_statuses(
             None if received is None else log_time_ns * 1e-9 - received)
 
     def emit_diagnostics(log_time_ns):
         counts['diagnostics_out'] += 1
-        # (As received now: with the copy the statuses are written later.)
-        received = receive_times['imu']
-        if learner is not None:
-            processor.forwarded.append(('statuses', processor.screening_state(),
-                                        log_time_ns * 1e-9, dict(receive_times)))
-            deliver(lambda: write_diagnostics(log_time_ns, learner.statuses(), received))
-        else:
-            # (Taken even without a writer: reporting resets the counts of skipped samples
-            # the next status reports.)
-            write_diagnostics(log_time_ns, processor.diagnostic_statuses(
-                log_time_ns * 1e-9, receive_times), received)
-
-    def write_diagnostics(log_time_ns, statuses, received):
-        statuses = statuses + navigation_statuses(log_time_ns, received)
         if keep_diagnostics:
-            array = DiagnosticArray()
-            array.header.stamp = nanoseconds_to_stamp(log_time_ns)
-            array.status = diagnostic_status_messages(statuses)
+            array = processor.diagnostics(log_time_ns * 1e-9, receive_times,
+                                          stamp=nanoseconds_to_stamp(log_time_ns))
+            array.status += diagnostic_status_messages(navigation_statuses(log_time_ns))
             result.diagnostics.append(array)
             emit('/diagnostics', array, log_time_ns)
-        elif writer is not None:
+        else:
             # Straight to CDR: a DiagnosticArray of ~100 KeyValue objects costs more to
-            # build than to encode.
-            writer.write_serialized('/diagnostics', DIAGNOSTICS_TYPE,
-                                    diagnostics_cdr(log_time_ns, statuses), log_time_ns)
+            # build than to encode. (Built even without a writer: reporting resets the
+            # counts of skipped samples the next status reports.)
+            statuses = processor.diagnostic_statuses(log_time_ns * 1e-9, receive_times)
+            statuses += navigation_statuses(log_time_ns)
+            if writer is not None:
+                writer.write_serialized('/diagnostics', DIAGNOSTICS_TYPE,
+                                        diagnostics_cdr(log_time_ns, statuses), log_time_ns)
 
     def handle_imu(data, log_ns):
         counts['imu_in'] += 1
         receive_times['imu'] = log_ns * 1e-9
-        pending = screen_imu_cdr(processor, data)
-        if pending is None:
-            return
-        if pending is NOT_PLAIN_CDR:
-            # The message path screens and applies at once: it needs all before it learnt.
-            catch_up()
-            out = calibrate_imu_cdr(processor, data)
-            deliver(lambda: write_imu(out, log_ns))
-        else:
-            deliver(lambda: write_imu(finish_imu_cdr(processor, pending), log_ns))
-
-    def write_imu(out, log_ns):
+        out = calibrate_imu_cdr(processor, data)
         if out is None:
             return
         counts['imu_out'] += 1
@@ -561,17 +451,7 @@ def _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, varian
     def handle_mag(data, log_ns):
         counts['mag_in'] += 1
         receive_times['mag'] = log_ns * 1e-9
-        pending = screen_mag_cdr(processor, data)
-        if pending is None:
-            return
-        if pending is NOT_PLAIN_CDR:
-            catch_up()
-            out = calibrate_mag_cdr(processor, data)
-            deliver(lambda: write_mag(out, log_ns))
-        else:
-            deliver(lambda: write_mag(finish_mag_cdr(processor, pending), log_ns))
-
-    def write_mag(out, log_ns):
+        out = calibrate_mag_cdr(processor, data)
         if out is None:
             return
         counts['mag_out'] += 1
@@ -618,18 +498,7 @@ def _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, varian
             if frozen_at_ns is not None and log_ns >= frozen_at_ns and not processor.frozen:
                 processor.flush()
                 processor.freeze(True)
-            if learner is None:
-                handlers[topic](data, log_ns)
-                handled += 1
-                continue
-            # The message before this one, and what came since (statuses asked for, a
-            # freeze): what applies from this message on, once learnt.
-            forward(handled)
             handlers[topic](data, log_ns)
-            handled += 1
-            if len(groups) >= GROUPS_PER_SEND:
-                send_groups()
-            run_outputs(len(outputs) > MAX_OUTPUTS_WAITING)
     except BagError as error:
         result.error = str(error)
     else:
@@ -638,51 +507,27 @@ def _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, varian
         if not any(read.values()):
             result.warnings.append('no messages on ' + ' or '.join(t for t in read if t))
     finally:
-        try:
-            processor.close()
-            if last_ns is not None:
-                emit_diagnostics(last_ns)
-            if learner is None:
-                outcome = _learning_outcome(processor)
-            else:
-                # What the result reports of the learning is the copy's.
-                processor.forwarded.append(('finish', processor.screening_state()))
-                forward(handled)
-                send_groups()
-                run_outputs(True)
-                outcome = learner.finish()
-        finally:
-            if learner is not None:
-                learner.close()
-            if writer is not None:
-                writer.__exit__(None, None, None)
+        processor.close()
+        if last_ns is not None:
+            emit_diagnostics(last_ns)
+        if writer is not None:
+            writer.__exit__(None, None, None)
     result.wall_time_s = time.perf_counter() - started
     result.bag_duration_s = (last_ns - first_ns) * 1e-9 if first_ns is not None else 0.0
-    result.estimates = outcome['estimates']
-    result.states = outcome['states']
-    result.status_messages = outcome['status_messages']
-    result.published_noise = outcome['published_noise']
-    counts['skipped'] = outcome['skipped']
+    result.estimates = processor.estimates()
+    result.states = {sensor: channel.calibrator.state
+                     for sensor, channel in processor.channels.items()}
+    # (The last diagnostics, emitted above, left each channel its status.)
+    result.status_messages = {sensor: channel.status.message
+                              for sensor, channel in processor.channels.items()
+                              if channel.status is not None}
+    result.published_noise = {sensor: channel.measured_noise()
+                              for sensor, channel in processor.channels.items()
+                              if channel.input_covariance in MEASURED_NOISE_KINDS}
+    counts['skipped'] = {sensor: {k: v for k, v in channel.skipped.items() if v}
+                         for sensor, channel in processor.channels.items()}
     result.counts = counts
     return result
-
-
-def _learning_outcome(processor):
-    """Return what a replay's result reports of its processor after the last diagnostics."""
-    channels = processor.channels
-    return {
-        'estimates': processor.estimates(),
-        'states': {sensor: channel.calibrator.state for sensor, channel in channels.items()},
-        # (The last diagnostics left each channel its status.)
-        'status_messages': {sensor: channel.status.message
-                            for sensor, channel in channels.items()
-                            if channel.status is not None},
-        'published_noise': {sensor: channel.measured_noise()
-                            for sensor, channel in channels.items()
-                            if channel.input_covariance in MEASURED_NOISE_KINDS},
-        'skipped': {sensor: {k: v for k, v in channel.skipped.items() if v}
-                    for sensor, channel in channels.items()},
-    }
 
 
 def _unread_messages(input_bag, topics, read):

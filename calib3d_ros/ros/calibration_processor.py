@@ -21,7 +21,6 @@ the gyro calibrator has a bias, and the accelerometer as calibrated at that mome
 planar fit can take out what the hip's sway and mounting tilt leak into the reading.
 """
 from collections import deque
-from contextlib import contextmanager
 from dataclasses import dataclass, fields, replace
 import math
 from pathlib import Path
@@ -545,11 +544,6 @@ class CalibrationProcessor:
         # change), on both sides alike: what the learner accepted before is then ignored.
         self._epochs = dict.fromkeys(SENSORS, 0)
         self._learner_side = bool(learner_side)
-        # A replay's follower applies what a forked copy of it learns (follow()); what it
-        # screened and the commands that change learning wait here for that copy.
-        self._following = False
-        self.forwarded = []
-        self._forwarded_covariances = {}
         self._accepted_report = []
         self._reported_status_t = {}
         self._learner_errors_seen = 0
@@ -617,16 +611,6 @@ class CalibrationProcessor:
         passes ``covariances=False`` and gets None for the gyro's: it changes with the rate,
         and forming the array would cost a microsecond per message for nothing).
         """
-        accepted = self.screen_imu(t, frame_id, accel, gyro, accel_cov, gyro_cov)
-        return None if accepted is None else self.apply_imu(accepted, covariances)
-
-    def screen_imu(self, t, frame_id, accel, gyro, accel_cov, gyro_cov):
-        """
-        Screen one IMU sample (arrays); return what ``apply_imu`` takes, or None if skipped.
-
-        The screening looks at the input alone, never at the calibration, so a follower
-        (``follow``) screens ahead of what it applies.
-        """
         accel_channel, gyro_channel = self.channels['accel'], self.channels['gyro']
         # The screening runs on Python floats: numpy costs about a microsecond per call on
         # a 3-vector, and this runs for every message (the calibration itself stays numpy).
@@ -656,18 +640,6 @@ class CalibrationProcessor:
             gyro_channel.skip(reason)
             return None
         self._accept_header('imu', frame_id, t)
-        if self._following:
-            self.forwarded.append(('imu', t, accel_values, gyro_values, accel_cov_key,
-                                   gyro_cov_key))
-        return (t, accel, gyro, accel_cov, gyro_cov, accel_values, gyro_values, accel_cov_key,
-                gyro_cov_key, accel_kind, gyro_kind)
-
-    def apply_imu(self, accepted, covariances=True):
-        """Calibrate (and learn from) an IMU sample ``screen_imu`` accepted."""
-        (t, accel, gyro, accel_cov, gyro_cov, accel_values, gyro_values, accel_cov_key,
-         gyro_cov_key, accel_kind, gyro_kind) = accepted
-        accel_channel, gyro_channel = self.channels['accel'], self.channels['gyro']
-        accel_given, gyro_given = accel_kind != 'not provided', gyro_kind != 'not provided'
         # An accelerometer slower than the IMU topic repeats its reading (the LSM303DLH at
         # its firmware's 50 Hz in a 100 Hz stream): published as ever, learnt from once.
         accel_held = accel_channel.is_held(accel_values)
@@ -680,13 +652,9 @@ class CalibrationProcessor:
             gyro_out_values, gyro_cov_out, gyro_cov_sum, covariances)
         if not math.isfinite(_sum(accel_out_values) + _sum(gyro_out_values) + accel_cov_sum
                              + gyro_cov_sum):
-            if not self._following:
-                # (A follower's learning copy counts it, with the rest of the statuses.)
-                accel_channel.skip('nonfinite')
-                gyro_channel.skip('nonfinite')
+            accel_channel.skip('nonfinite')
+            gyro_channel.skip('nonfinite')
             return None
-        if self._following:
-            return accel_out, gyro_out, accel_cov_out, gyro_cov_out
         gyro_calibrated = gyro_channel.applied.model != 'identity'
         if accel_given and gyro_given:
             self._up.update(t, accel_values, gyro_out_values)
@@ -744,11 +712,6 @@ class CalibrationProcessor:
 
     def calibrate_mag_shared(self, t, frame_id, field, field_cov):
         """Return ``calibrate_mag``'s result with the covariance shared: do not change it."""
-        accepted = self.screen_mag(t, frame_id, field, field_cov)
-        return None if accepted is None else self.apply_mag(accepted)
-
-    def screen_mag(self, t, frame_id, field, field_cov):
-        """Screen one magnetometer sample; return what ``apply_mag`` takes, or None."""
         channel = self.channels['mag']
         field_values = field.tolist()
         planar = math.isnan(field_values[2])
@@ -774,38 +737,21 @@ class CalibrationProcessor:
         if reason is not None:
             channel.skip(reason)
             return None
-        self._take_mag_dimension(planar, values.size)
-        self._accept_header('mag', frame_id, t)
-        if self._following:
-            self.forwarded.append(('mag', t, field.tolist(), field_cov_key))
-        return t, field, field_cov, field_values, planar, values, field_cov_key, kind
-
-    def _take_mag_dimension(self, planar, size):
-        """Fix the magnetometer's dimension at its first sample (drops a loaded misfit)."""
         if self._mag_planar is None:
             self._mag_planar = planar
-            channel = self.channels['mag']
-            if channel.applied.model != 'identity' and channel.applied.dim != size:
-                self._drop_incompatible(channel, size)
-
-    def apply_mag(self, accepted):
-        """Calibrate (and learn from) a magnetometer sample ``screen_mag`` accepted."""
-        t, field, field_cov, field_values, planar, values, field_cov_key, kind = accepted
-        channel = self.channels['mag']
-        given = kind != 'not provided'
+            if channel.applied.model != 'identity' and channel.applied.dim != values.size:
+                self._drop_incompatible(channel, values.size)
+        self._accept_header('mag', frame_id, t)
         # A held reading is published like any other, and learnt from once.
         held = channel.is_held(field_values)
         out_field, out_cov, out_cov_sum = channel.calibrate_shared(field, field_cov,
                                                                    field_cov_key, kind, held)
         out_values = out_field.tolist()
         if not math.isfinite(_sum(out_values[:values.size]) + out_cov_sum):
-            if not self._following:
-                channel.skip('nonfinite')
+            channel.skip('nonfinite')
             return None
         if planar:
             out_field[2] = math.nan
-        if self._following:
-            return out_field, out_cov
         if given and not held and self._learnable(channel, field_values):
             # The up direction the accelerometer saw lets a band fit find its tilt, and a
             # planar fit take out the leakage of the board's tilt.
@@ -901,9 +847,6 @@ class CalibrationProcessor:
         status and left out; return True when it was used. A gyro that is disabled or has
         ``bias_per_kelvin`` 0 takes no reading, good or bad.
         """
-        if self._following:
-            self.forwarded.append(('temperature', t, celsius))
-            return False
         channel = self.channels['gyro']
         # (A calibrator without add_temperature, as a test's stand-in, does without.)
         calibrator = channel.calibrator
@@ -952,113 +895,6 @@ class CalibrationProcessor:
             self.exchange_with_learner()
 
     # ----------------------------------------------------------------- learning
-
-    def follow(self):
-        """
-        Only screen and apply from now on: a forked copy of this processor learns.
-
-        What the copy needs goes to ``forwarded``, in order: each accepted sample (the
-        screening looks at the input only, so it may run ahead of the applying), the
-        board temperatures and the commands that change learning (a flush, a freeze,
-        restarted windows). The copy takes them with ``learn_forwarded``; what it applies
-        comes back through ``adopt``, its diagnostics statuses with them
-        (``screened_as``). The same samples through the same code: both apply the
-        same. Used by replay (replay_learner).
-        """
-        self._following = True
-        self._queue.clear()
-
-    def take_forwarded(self):
-        """Return what was forwarded since the last call (``follow``)."""
-        forwarded, self.forwarded = self.forwarded, []
-        return forwarded
-
-    def screening_state(self):
-        """Return what the statuses need of the screening: skips per sensor and the frames."""
-        return ({sensor: dict(channel.skipped) for sensor, channel in self.channels.items()},
-                dict(self._frames), self.frames_adopted)
-
-    def learn_forwarded(self, item):
-        """Learn from one item a follower forwarded (this is its copy; see ``follow``)."""
-        kind = item[0]
-        if kind == 'imu':
-            _, t, accel_values, gyro_values, accel_key, gyro_key = item
-            accel_cov, gyro_cov = self._forwarded_covariance(accel_key), \
-                self._forwarded_covariance(gyro_key)
-            # What _accept_header set on the follower's side, the statuses read here.
-            self._latest_t = t
-            self.apply_imu((t, np.array(accel_values), np.array(gyro_values), accel_cov,
-                            gyro_cov, accel_values, gyro_values, accel_key, gyro_key,
-                            self.channels['accel'].covariance_kind(accel_cov, accel_key),
-                            self.channels['gyro'].covariance_kind(gyro_cov, gyro_key)),
-                           covariances=False)
-        elif kind == 'mag':
-            _, t, field_values, key = item
-            field = np.array(field_values)
-            planar = math.isnan(field_values[2])
-            values = field[:2] if planar else field
-            field_cov = self._forwarded_covariance(key)
-            self._take_mag_dimension(planar, values.size)
-            self._latest_t = t
-            self.apply_mag((t, field, field_cov, field_values[:2] if planar else field_values,
-                            planar, values, key,
-                            self.channels['mag'].covariance_kind(field_cov, key)))
-        elif kind == 'temperature':
-            self.add_temperature(item[1], item[2])
-        elif kind == 'restart_windows':
-            self._restart_windows(item[1], item[2])
-        elif kind == 'flush':
-            self.flush()
-        elif kind == 'freeze':
-            self.freeze(item[1])
-        elif kind == 'close':
-            self.close()
-        else:
-            raise ValueError(f'not a forwarded item: {kind!r}')
-
-    @contextmanager
-    def screened_as(self, screening):
-        """
-        Within the block, hold the follower's ``screening_state`` (its copy's side).
-
-        The follower counts what its screening skipped, this copy what failed to calibrate:
-        the statuses and the outcome of a replay are made of both, as inline.
-        """
-        skipped, frames, frames_adopted = screening
-        learnt = {sensor: channel.skipped for sensor, channel in self.channels.items()}
-        for sensor, channel in self.channels.items():
-            channel.skipped = {reason: count + learnt[sensor][reason]
-                               for reason, count in skipped[sensor].items()}
-        self._frames, self.frames_adopted = frames, frames_adopted
-        try:
-            yield
-        finally:
-            for sensor, channel in self.channels.items():
-                channel.skipped = learnt[sensor]
-
-    def _forwarded_covariance(self, key):
-        # A driver repeats its covariance: one array per distinct one.
-        cov = self._forwarded_covariances.get(key)
-        if cov is None:
-            cov = np.frombuffer(key, dtype=np.float64).reshape(3, 3).copy()
-            self._forwarded_covariances[key] = cov
-        return cov
-
-    def applied_state(self):
-        """
-        Return per sensor what the calibration applied now is made of (compared by identity).
-
-        The calibrator, its estimate and the estimate's offset and matrix: a change of any
-        is a change of what is applied (the message path rebinds on the same ones).
-        """
-        return {sensor: (channel.calibrator, channel.calibrator.estimate,
-                         channel.calibrator.estimate.offset, channel.calibrator.estimate.matrix)
-                for sensor, channel in self.channels.items()}
-
-    def adopt(self, estimates):
-        """Apply ``{sensor: estimate}`` that the learning copy applies (``follow``)."""
-        for sensor, estimate in estimates.items():
-            self.channels[sensor].calibrator.adopt(estimate)
 
     def _drain(self):
         if self._background:
@@ -1151,17 +987,11 @@ class CalibrationProcessor:
         """
         if self._background:
             return self._sync_learner(timeout_s)
-        if self._following:
-            self.forwarded.append(('flush',))
-            return True
         self._drain()
         return True
 
     def close(self):
         """Stop the learner process (if any) after it has learned what is queued."""
-        if self._following:
-            self.forwarded.append(('close',))
-            return
         if not self._background:
             self.drain_guarded()
             return
@@ -1229,9 +1059,6 @@ class CalibrationProcessor:
                                  else value for value in item) for item in items)
 
     def _tell_learner(self, kind, *args):
-        if self._following:
-            self.forwarded.append((kind,) + args)
-            return
         # Samples queued before a command are learned before it, as inline, as far as the
         # in-flight bound lets them go now (a learner far behind learns the rest after it).
         if self._learner is None or not self._send_queued():
@@ -1668,9 +1495,6 @@ class CalibrationProcessor:
         channel.status = None
 
     def _drop_incompatible(self, channel, dim):
-        if self._following:
-            # The copy that learns drops it at the same sample, and this side adopts that.
-            return
         if channel.applied.model != 'identity':
             kind = 'planar' if dim == 2 else '3D'
             channel.warning = (f'loaded {channel.applied.dim}D calibration does not fit '
@@ -1683,10 +1507,6 @@ class CalibrationProcessor:
 
     def _restart_windows(self, topic=None, jump_s=0.0):
         """Restart the calibrators' windows, keeping what they apply (``topic`` jumped)."""
-        if self._following:
-            # (Here the calibrators only apply what the copy that learns applies.)
-            self.forwarded.append(('restart_windows', topic, jump_s))
-            return
         # Samples of the old time base would make the new refit schedule meaningless.
         self._queue.clear()
         for channel in self.channels.values():

@@ -38,11 +38,6 @@ _STAMP = struct.Struct('<iI')
 _ZEROS = tuple(bytes(count) for count in range(8))
 
 
-# screen_imu_cdr / screen_mag_cdr for bytes that are no little-endian plain CDR: those go
-# through the message path whole (calibrate_imu_cdr / calibrate_mag_cdr).
-NOT_PLAIN_CDR = 'not plain CDR'
-
-
 def calibrate_imu_cdr(processor, data):
     """
     Return the calibrated Imu as CDR bytes for raw Imu CDR ``data``, or None if skipped.
@@ -50,35 +45,15 @@ def calibrate_imu_cdr(processor, data):
     Byte for byte what ``deterministic_cdr(processor.on_imu(msg))`` gives, without building
     message objects (the hot path of the node and the replay).
     """
-    pending = screen_imu_cdr(processor, data)
-    if pending is NOT_PLAIN_CDR:
-        return _calibrate_via_message(processor.on_imu, data, Imu)
-    return None if pending is None else finish_imu_cdr(processor, pending)
-
-
-def screen_imu_cdr(processor, data):
-    """
-    Screen raw Imu CDR ``data``: None if skipped, else what ``finish_imu_cdr`` calibrates.
-
-    NOT_PLAIN_CDR when the bytes need the message path. (Split so that a replay may screen
-    ahead of what it applies: processor.follow.)
-    """
     layout = _float_layout(data, _IMU_FLOATS)
     if layout is None:
-        return NOT_PLAIN_CDR
+        return _calibrate_via_message(processor.on_imu, data, Imu)
     t, frame_id, frame_end, offset = layout
     # One private copy of the float block: the processor queues views of it for learning.
     floats = np.frombuffer(data, dtype=_F8, count=_IMU_FLOATS, offset=offset).copy()
-    accepted = processor.screen_imu(
+    result = processor.calibrate_imu_shared(
         t, frame_id, floats[25:28], floats[13:16], floats[28:37].reshape(3, 3),
-        floats[16:25].reshape(3, 3))
-    return None if accepted is None else (accepted, data, floats, frame_end, offset)
-
-
-def finish_imu_cdr(processor, pending):
-    """Return the calibrated Imu CDR of what ``screen_imu_cdr`` accepted, or None."""
-    accepted, data, floats, frame_end, offset = pending
-    result = processor.apply_imu(accepted, covariances=False)
+        floats[16:25].reshape(3, 3), covariances=False)
     if result is None:
         return None
     accel, gyro = result[0], result[1]
@@ -95,27 +70,13 @@ def finish_imu_cdr(processor, pending):
 
 def calibrate_mag_cdr(processor, data):
     """Return the calibrated MagneticField as CDR bytes for raw CDR ``data``, or None."""
-    pending = screen_mag_cdr(processor, data)
-    if pending is NOT_PLAIN_CDR:
-        return _calibrate_via_message(processor.on_mag, data, MagneticField)
-    return None if pending is None else finish_mag_cdr(processor, pending)
-
-
-def screen_mag_cdr(processor, data):
-    """Screen raw MagneticField CDR ``data`` (see screen_imu_cdr)."""
     layout = _float_layout(data, _MAG_FLOATS)
     if layout is None:
-        return NOT_PLAIN_CDR
+        return _calibrate_via_message(processor.on_mag, data, MagneticField)
     t, frame_id, frame_end, offset = layout
     floats = np.frombuffer(data, dtype=_F8, count=_MAG_FLOATS, offset=offset).copy()
-    accepted = processor.screen_mag(t, frame_id, floats[0:3], floats[3:12].reshape(3, 3))
-    return None if accepted is None else (accepted, data, frame_end, offset)
-
-
-def finish_mag_cdr(processor, pending):
-    """Return the calibrated MagneticField CDR of what ``screen_mag_cdr`` accepted, or None."""
-    accepted, data, frame_end, offset = pending
-    result = processor.apply_mag(accepted)
+    result = processor.calibrate_mag_shared(t, frame_id, floats[0:3],
+                                            floats[3:12].reshape(3, 3))
     if result is None:
         return None
     return b''.join((data[:frame_end], _ZEROS[offset - frame_end], _f8_bytes(result[0]),
