@@ -9,8 +9,9 @@
       saturation: 5.236           # ENC-03R +-300 deg/s
       # The ENC-03R's bias is modelled to drift with temperature 2.5x the iNEMO gyros' (0.15
       # against 0.06 deg/s per K, unverified figures: simulation/sensor_errors.py): with the
-      # default 2e-5 rad/s per s its bias error on the compass_2d_walk bag was 1.85x its
-      # 1-sigma (RMS), 1.04x with this.
+      # default 2e-5 rad/s per s its bias error on the compass_2d_walk bag outgrows its
+      # 1-sigma, with this it matches it (the README's gyro.bias_drift_per_s row has the
+      # figures).
       bias_drift_per_s: 5.0e-5
       # Its temperature coefficient before the rests show it: 0.15 deg/s per K as modelled.
       bias_per_kelvin: 2.6e-3

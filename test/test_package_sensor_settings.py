@@ -6,6 +6,7 @@ a configuration class that records every attribute read tells what they use.
 """
 from dataclasses import replace
 
+from calib3d_ros.estimation.calibration_model import SENSORS
 from calib3d_ros.estimation.calibrator_config import CalibratorConfig
 from calib3d_ros.estimation.online_calibrator import GyroCalibrator, OnlineCalibrator
 from calib3d_ros.estimation.tilt_tracking import planar_fit_arguments
@@ -113,3 +114,27 @@ def test_a_setting_the_sensor_does_not_read_is_refused_by_the_processor_and_skip
     assert "'gyro.known_field' is ignored: the gyro calibrator has no such setting" \
         in warnings[0]
     assert 'accel.planar_inclination' in warnings[1]
+
+
+def test_every_numeric_setting_declares_a_range_that_validation_accepts_throughout():
+    # ``ros2 param describe`` shows the declared range: every value in it must be usable
+    # (min_samples was declared from 0 and disturbance_tolerance up to 1e300, both refused).
+    from calib3d_ros.ros.calibration_node import SENSOR_PARAMETERS
+    for sensor in SENSORS:
+        config = CalibratorConfig.default(sensor)
+        for name in CalibratorConfig.setting_names(sensor):
+            value = getattr(config, name)
+            if isinstance(value, (bool, str)):
+                continue
+            limits = SENSOR_PARAMETERS[name][1]
+            assert limits is not None, (sensor, name)
+            low, high = limits
+            assert low <= value <= high, (sensor, name, value)
+            for end in (low, high):
+                inside = end if isinstance(value, int) else end + (
+                    1e-9 * max(1.0, abs(end)) * (1.0 if end == low else -1.0))
+                # (min_samples is bounded by the window too: the two are tried together.)
+                extra = {'window_size': inside} if name == 'min_samples' else {
+                    'min_samples': min(config.min_samples, inside)} \
+                    if name == 'window_size' else {}
+                replace(config, **{name: inside}, **extra).validate()

@@ -43,7 +43,8 @@ SENSOR_PARAMETERS = {
     'known_field': ('magnitude of the calibrated vectors (accel: local gravity in m/s^2, '
                     'mag: local earth field in tesla, 0.0 = unknown, use the fitted radius)',
                     (0.0, FLOAT_MAX)),
-    'min_samples': ('samples needed in the window before a fit is tried', (0, 1_000_000)),
+    'min_samples': ('samples needed in the window before a fit is tried (at most '
+                    'window_size)', (10, 1_000_000)),
     'min_coverage': ('fraction 0..1 of directions that must be covered to accept a fit',
                      (0.0, 1.0)),
     'max_rms_residual': ('largest RMS residual / field of an accepted fit', (0.0, FLOAT_MAX)),
@@ -52,7 +53,7 @@ SENSOR_PARAMETERS = {
                           'not applied and the sensor keeps collecting; 0.0 = no gate',
                           (0.0, FLOAT_MAX)),
     'disturbance_tolerance': ('relative field deviation flagged as a disturbance '
-                              '(magnet, steel, motion)', (0.0, FLOAT_MAX)),
+                              '(magnet, steel, motion), within 0..1', (0.0, 1.0)),
     'saturation': ('per-axis reading at which the chip clips (same unit as the topic); '
                    'such samples are published but not learned from, and beyond twice '
                    'this a message is dropped as absurd', (1e-12, FLOAT_MAX)),
@@ -88,28 +89,28 @@ SENSOR_PARAMETERS = {
                        "does not estimate; in the rate's covariance times the other axes' "
                        'rates', (0.0, 0.999)),
     'max_offset_ratio': ('largest offset / field of an accepted fit (a hard-iron or bias '
-                         'bound); 0.0 = no gate', None),
+                         'bound); 0.0 = no gate', (0.0, FLOAT_MAX)),
     'min_separation': ('least distance between two samples kept in the window, as a '
                        'fraction of the field: a closer one replaces the stored one only '
                        'when that is older than refresh_age_s (the window keeps diverse '
-                       'directions, not the last seconds)', None),
+                       'directions, not the last seconds)', (0.0, 1.0)),
     'refresh_age_s': ('age after which a stored sample gives way to a new one close to it '
-                      '(see min_separation)', None),
+                      '(see min_separation)', (1e-12, FLOAT_MAX)),
     'relearn_after_s': ('a disturbance that stays consistent this long is taken for a new '
                         'calibration (a hard-iron or bias step): the samples since it began '
-                        'are refitted', None),
+                        'are refitted', (0.0, FLOAT_MAX)),
     'min_new_samples': ('samples new to the window since the last refit needed for the next',
-                        None),
+                        (1, 1_000_000)),
     'static_accel_std': ('RMS accelerometer deviation (m/s^2, over static_window_s) below '
-                         'which the board counts as still', None),
+                         'which the board counts as still', (1e-12, FLOAT_MAX)),
     'static_gyro_std': ('RMS gyro deviation (rad/s, over static_window_s) below which the '
                         'board counts as still (the gyro follows its own noise floor, '
-                        'this a cap)', None),
+                        'this a cap)', (1e-12, FLOAT_MAX)),
     'static_window_s': ('time constant (s) of the still detection, and the least time '
-                        'still before a sample counts', None),
+                        'still before a sample counts', (1e-12, FLOAT_MAX)),
     'display_unit': ('unit the status shows offsets and fields in', None),
     'display_scale': ('factor from the topic unit to display_unit (mag: 1e6, tesla to uT)',
-                      None),
+                      (1e-12, FLOAT_MAX)),
 }
 NODE_PARAMETERS = {
     'calibration_file': ('calibration YAML loaded at start and saved atomically; empty: '
