@@ -18,7 +18,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import Imu, MagneticField
+from sensor_msgs.msg import Imu, MagneticField, Temperature
 from std_msgs.msg import String
 import yaml
 
@@ -34,13 +34,16 @@ def spin(executor, condition, timeout_s=30.0):
 
 
 def subscribe(node):
-    received = {'imu': [], 'mag': [], 'odom': [], 'calibration': [], 'clock': []}
+    received = {'imu': [], 'mag': [], 'odom': [], 'calibration': [], 'clock': [],
+                'temperature': []}
     node.create_subscription(Imu, 'imu/data_raw', received['imu'].append, 5000)
     node.create_subscription(MagneticField, 'imu/mag', received['mag'].append, 5000)
     node.create_subscription(Odometry, 'ground_truth/odom', received['odom'].append, 5000)
     node.create_subscription(String, 'ground_truth/calibration',
                              received['calibration'].append, LATCHED)
     node.create_subscription(Clock, '/clock', received['clock'].append, 100)
+    node.create_subscription(Temperature, 'imu/temperature', received['temperature'].append,
+                             100)
     return received
 
 
@@ -69,6 +72,17 @@ def test_direct_mode_publishes_raw_topics_truth_and_clock_sped_up(rclpy_context)
         assert stamps[0] == pytest.approx(STAMP_OFFSET_S)
         clock = [stamp_to_seconds(m.clock) for m in received['clock']]
         assert np.all(np.diff(clock) >= 0) and clock[-1] == pytest.approx(stamps[-1], abs=0.02)
+        # The board temperature once a simulated second, as a driver gives it (it was
+        # missing, and with it the gyro's temperature model in this mode).
+        spin(executor, lambda: len(received['temperature']) >= 6, timeout_s=2.0)
+        temperature_stamps = [stamp_to_seconds(m.header.stamp)
+                              for m in received['temperature']]
+        assert len(temperature_stamps) == 6
+        assert np.diff(temperature_stamps) == pytest.approx(1.0, abs=0.011)
+        rows = np.searchsorted(sim.recording.imu_t + STAMP_OFFSET_S,
+                               np.array(temperature_stamps) - 1e-6)
+        assert [m.temperature for m in received['temperature']] == pytest.approx(
+            sim.recording.temperature_c[rows].tolist())
     finally:
         executor.shutdown()
         sim.destroy_node()

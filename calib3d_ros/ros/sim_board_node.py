@@ -4,7 +4,8 @@
 Runs a named scenario (simulation/scenarios.py). In ``mode: pty`` it serves the board's
 byte stream on a pseudo-terminal for ``inemo_driver`` / ``bodyguard_driver`` (the path is
 logged and latched on ``~/port``; ``port`` names a symlink to create); in ``mode: direct``
-it publishes ``imu/data_raw`` and ``imu/mag`` itself. Either way it publishes
+it publishes ``imu/data_raw``, ``imu/mag`` and, once a second of simulated time as the
+drivers do, the board's ``imu/temperature`` itself. Either way it publishes
 ``ground_truth/odom`` and, latched, ``ground_truth/calibration``. With ``publish_clock``
 it drives ``/clock`` (simulated time + 10 s) so that nodes under ``use_sim_time`` run as
 fast as ``speed`` allows. Its own pacing always uses the host's steady clock.
@@ -25,7 +26,7 @@ from rclpy.clock import Clock as RosClock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import Imu, MagneticField
+from sensor_msgs.msg import Imu, MagneticField, Temperature
 from std_msgs.msg import String
 
 PARAMETERS = (
@@ -70,6 +71,8 @@ PARAMETERS = (
                          low=0.0, high=600.0),
 )
 
+# Simulated seconds between two imu/temperature messages (the drivers' temperature.period_s).
+TEMPERATURE_PERIOD_S = 1.0
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
@@ -100,7 +103,7 @@ class SimBoardNode(Node):
         self._published_s = 0.0
         self._started = time.monotonic()
         self.clock_lead_s = float(values['clock_lead_s'])
-        self.imu_pub = self.mag_pub = None
+        self.imu_pub = self.mag_pub = self.temperature_pub = None
         if values['mode'] == 'pty':
             faults = FaultPlan(
                 garbage_rate_hz=values['fault.garbage_rate_hz'],
@@ -129,6 +132,10 @@ class SimBoardNode(Node):
         else:
             self.imu_pub = self.create_publisher(Imu, 'imu/data_raw', qos)
             self.mag_pub = self.create_publisher(MagneticField, 'imu/mag', qos)
+            # The gyro's bias follows the board temperature (calibration_node's
+            # gyro.bias_per_kelvin): the drivers publish it, so this mode does too.
+            self.temperature_pub = self.create_publisher(Temperature, 'imu/temperature', qos)
+        self._next_temperature_s = None
         self.finished = False
         self._row = 0
         self._mag_row = 0
@@ -164,6 +171,11 @@ class SimBoardNode(Node):
                     self._mag_row += 1
                 self.imu_pub.publish(simulated_bag.imu_message(recording, row,
                                                                self.covariances, frame_id))
+                t = recording.imu_t[row]
+                if self._next_temperature_s is None or t >= self._next_temperature_s:
+                    self._next_temperature_s = t + TEMPERATURE_PERIOD_S
+                    self.temperature_pub.publish(simulated_bag.temperature_message(
+                        recording, row, frame_id))
             self.odom_pub.publish(simulated_bag.odometry_message(recording, row))
             self._row += 1
         if self._row >= recording.imu_t.size and not self.finished:
