@@ -186,6 +186,14 @@ def test_processor_refuses_bad_parameters():
         DeadReckoningProcessor({'mode': 'flying'})
     with pytest.raises(DeadReckoningError):
         DeadReckoningProcessor({'no_such': 1.0})
+    # A parameter file's .inf or list raised OverflowError / TypeError out of evaluate.
+    for bad in ({'max_poses': math.inf}, {'max_poses': [1]}, {'max_poses': 2.5},
+                {'max_poses': True}, {'max_poses': 1}, {'min_distance': [1]},
+                {'min_distance': math.nan}, {'min_distance': -0.1}, {'min_distance': 'a'}):
+        with pytest.raises(DeadReckoningError, match='path.m'):
+            DeadReckoningProcessor({'path': bad})
+    assert DeadReckoningProcessor({'path': {'max_poses': 2, 'min_distance': 0}}) \
+        .path_max_poses == 2
 
 
 def test_node_publishes_odometry_over_dds(rclpy_context):

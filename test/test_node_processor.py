@@ -1004,3 +1004,19 @@ def test_a_held_accelerometer_reading_is_learnt_from_once():
     values = values_of(statuses(processor, now, {'accel': now, 'gyro': now, 'mag': None})[
         'calib3d: accel'])
     assert values['samples_held'] == str(accel.held)
+
+
+@pytest.mark.parametrize('data', [b'', b'\x00\x01\x00\x00garbage', bytes(range(256)) * 3])
+def test_bytes_that_are_no_message_are_counted_and_shown_not_dropped_silently(data):
+    # The node and replay take serialized bytes; undecodable ones used to vanish: no count,
+    # no status, a replay of a bag of them said nothing.
+    from calib3d_ros.ros.cdr_messages import calibrate_imu_cdr, calibrate_mag_cdr
+    processor = CalibrationProcessor({'calibration_file': ''})
+    assert calibrate_imu_cdr(processor, data) is None
+    assert calibrate_mag_cdr(processor, data) is None
+    assert [processor.channels[s].skipped['undecodable'] for s in ('accel', 'gyro', 'mag')] \
+        == [1, 1, 1]
+    statuses = processor.diagnostic_statuses(10.0, {'imu': 10.0, 'mag': 10.0})
+    for level, _, message, _, values in statuses[:3]:
+        assert level == DiagnosticStatus.WARN and '1 undecodable' in message
+        assert dict(values)['skipped_undecodable'] == '1'

@@ -303,6 +303,13 @@ def test_variants_raw_and_one_off(synthetic_bag):
     with pytest.raises(ReplayError, match='variant'):
         replay_bag(path, variant='sometimes')
     assert set(VARIANTS) == {'continuous', 'one-off', 'raw'}
+    assert not one_off.warnings
+    # Longer than the bag: never frozen, and said so (a 1e300 s one raised OverflowError).
+    for duration in (1e300, 1e4):
+        never = replay_bag(path, params=FAST_PARAMS, variant='one-off',
+                           one_off_duration_s=duration, keep_messages=False)
+        assert never.states['mag'] != 'frozen'
+        assert any('never frozen' in warning for warning in never.warnings), never.warnings
 
 
 def test_replay_refuses_what_it_cannot_start(tmp_path, synthetic_bag):
@@ -317,6 +324,10 @@ def test_replay_refuses_what_it_cannot_start(tmp_path, synthetic_bag):
         replay_bag(path, output_bag=path)
     with pytest.raises(ReplayError, match='window_size'):
         replay_bag(path, params={'mag': {'window_size': 1}})
+    # A window of 1e11 samples asked numpy for 2 TiB mid-replay.
+    with pytest.raises(ReplayError, match=r'window_size must be within 10\.\.1000000'):
+        replay_bag(path, tmp_path / 'huge', params={'mag': {'window_size': 10 ** 11}})
+    assert not (tmp_path / 'huge').exists()
     # A dotted name at the top of the nested dict was dropped without a word, its default
     # left in force.
     with pytest.raises(ReplayError, match=r"'gyro.bias_drift_per_s' is not a calibration_node "

@@ -14,6 +14,8 @@ import numpy as np
 MODEL_CHOICES = ('auto', 'offset', 'sphere', 'axis', 'full', 'gyro')
 STATES = ('collecting', 'converged', 'disturbed', 'rejected', 'frozen')
 STANDARD_GRAVITY = 9.80665
+# The largest sample window (calibration_node declares the same range).
+MAX_WINDOW_SIZE = 1_000_000
 
 
 # GyroCalibrator fits bias and scale from rest and motion: no ellipsoid, so no field, gates,
@@ -175,7 +177,9 @@ class CalibratorConfig:
             value = getattr(self, item.name)
             if isinstance(value, float) and not math.isfinite(value):
                 raise ValueError(f'{item.name} must be finite, not {value}')
-        _check(self.window_size >= 10, f'window_size must be >= 10, not {self.window_size}')
+        # (The window is allocated whole: 1e11 samples asked for terabytes mid-replay.)
+        _check(10 <= self.window_size <= MAX_WINDOW_SIZE,
+               f'window_size must be within 10..{MAX_WINDOW_SIZE}, not {self.window_size}')
         _check(self.refit_period_s > 0.0,
                f'refit_period_s must be > 0, not {self.refit_period_s}')
         _check(self.known_field >= 0.0,

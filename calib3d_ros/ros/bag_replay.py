@@ -53,6 +53,8 @@ _SECTION_TYPO_RATIO = 0.8
 # In a replay the queued samples are learned in batches of this many messages: the
 # calibration applied lags by at most this many samples, and the replay runs faster.
 REPLAY_LEARN_BATCH = 16
+# A one-off learning time past any bag (a thousand years).
+ONE_OFF_NEVER_S = 3.2e10
 
 
 class ReplayError(Exception):
@@ -482,7 +484,9 @@ def _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, varian
                 first_ns = log_ns
                 next_diagnostics_ns = log_ns + DIAGNOSTICS_PERIOD_NS
                 if variant == 'one-off':
-                    frozen_at_ns = first_ns + int(one_off_duration_s * 1e9)
+                    # (Longer than any bag is never: 1e300 s overflowed the nanoseconds.)
+                    frozen_at_ns = first_ns + int(min(one_off_duration_s, ONE_OFF_NEVER_S)
+                                                  * 1e9)
             last_ns = log_ns if last_ns is None else max(last_ns, log_ns)
             backfilled = 0
             while log_ns >= next_diagnostics_ns:
@@ -506,6 +510,11 @@ def _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, varian
         result.error = _unread_messages(input_bag, topics, read)
         if not any(read.values()):
             result.warnings.append('no messages on ' + ' or '.join(t for t in read if t))
+        elif frozen_at_ns is not None and not processor.frozen:
+            result.warnings.append(
+                f'one-off: the bag ends {(last_ns - first_ns) * 1e-9:.1f} s in, before the '
+                f'{one_off_duration_s:g} s of learning: never frozen, so this one-off is the '
+                'continuous calibration')
     finally:
         processor.close()
         if last_ns is not None:

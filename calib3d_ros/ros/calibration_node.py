@@ -13,6 +13,7 @@ import sys
 import time
 
 from calib3d_ros.estimation.calibration_model import SENSORS
+from calib3d_ros.estimation.calibrator_config import MAX_WINDOW_SIZE
 from calib3d_ros.ros.calibration_processor import (
     CalibrationProcessor, default_parameters, inapplicable_setting_names, load_calibrator_api,
     processor_parameters, ProcessorConfigError, validate_parameters)
@@ -38,7 +39,8 @@ SENSOR_PARAMETERS = {
     'enabled': ('calibrate this sensor (false: raw values passed through)', None),
     'model': ('model of the fit: auto, offset, sphere, axis or full (a planar compass gets '
               'the 2D counterpart); gyro for the gyroscope', None),
-    'window_size': ('samples kept in the sliding window that is fitted', (10, 1_000_000)),
+    'window_size': ('samples kept in the sliding window that is fitted',
+                    (10, MAX_WINDOW_SIZE)),
     'refit_period_s': ('seconds of data between two refits', (1e-3, 3600.0)),
     'known_field': ('magnitude of the calibrated vectors (accel: local gravity in m/s^2, '
                     'mag: local earth field in tesla, 0.0 = unknown, use the fitted radius)',

@@ -72,7 +72,7 @@ TEMPERATURE_PERIOD_S = 1.0
 TEMPERATURE_JUMP_K = 5.0
 TEMPERATURE_RATE_K_PER_S = 1.0
 SKIP_REASONS = ('nonfinite', 'zero', 'absurd', 'stamp_backwards', 'stamp_repeated',
-                'frame_changed', 'dimension_changed')
+                'frame_changed', 'dimension_changed', 'undecodable')
 # The offset of a magnetometer not calibrated yet is unknown to within the field itself
 # (hard iron of a board is often as large as the earth field): its output covariance says
 # so, in multiples of the field, and a heading filter downstream knows not to use it.
@@ -765,6 +765,11 @@ class CalibrationProcessor:
             self._last_mag = (t, out_field, out_values)
         self._after_message()
         return out_field, out_cov
+
+    def skip_undecodable(self, topic):
+        """Count a message of ``topic`` ('imu' or 'mag') whose bytes are no such message."""
+        for sensor in _SENSORS_OF_TOPIC[topic]:
+            self.channels[sensor].skip('undecodable')
 
     def _track_tilt(self, t, accel, gyro, gyro_calibrated):
         """Feed the tilt tracker (2D compass), only with a bias-corrected gyro."""

@@ -47,7 +47,7 @@ def calibrate_imu_cdr(processor, data):
     """
     layout = _float_layout(data, _IMU_FLOATS)
     if layout is None:
-        return _calibrate_via_message(processor.on_imu, data, Imu)
+        return _calibrate_via_message(processor, 'imu', processor.on_imu, data, Imu)
     t, frame_id, frame_end, offset = layout
     # One private copy of the float block: the processor queues views of it for learning.
     floats = np.frombuffer(data, dtype=_F8, count=_IMU_FLOATS, offset=offset).copy()
@@ -72,7 +72,7 @@ def calibrate_mag_cdr(processor, data):
     """Return the calibrated MagneticField as CDR bytes for raw CDR ``data``, or None."""
     layout = _float_layout(data, _MAG_FLOATS)
     if layout is None:
-        return _calibrate_via_message(processor.on_mag, data, MagneticField)
+        return _calibrate_via_message(processor, 'mag', processor.on_mag, data, MagneticField)
     t, frame_id, frame_end, offset = layout
     floats = np.frombuffer(data, dtype=_F8, count=_MAG_FLOATS, offset=offset).copy()
     result = processor.calibrate_mag_shared(t, frame_id, floats[0:3],
@@ -151,9 +151,13 @@ def _float_layout(data, float_count):
     return float(sec) + float(nanosec) * 1e-9, frame_id, frame_end, offset
 
 
-def _calibrate_via_message(handler, data, message_type):
+def _calibrate_via_message(processor, topic, handler, data, message_type):
     msg = _deserialized(data, message_type)
-    out = None if msg is None else handler(msg)
+    if msg is None:
+        # Counted and shown like any other bad input (it used to vanish without a word).
+        processor.skip_undecodable(topic)
+        return None
+    out = handler(msg)
     return None if out is None else deterministic_cdr(out)
 
 

@@ -90,14 +90,19 @@ class DeadReckoningProcessor:
             flat.pop(name, None)
         self.frame_id = str(flat.pop('frame_id', DEFAULT_FRAME_ID))
         self.child_frame_id = str(flat.pop('child_frame_id', DEFAULT_CHILD_FRAME_ID))
-        self.path_min_distance = float(flat.pop('path.min_distance', 0.2))
-        self.path_max_poses = int(flat.pop('path.max_poses', 20000))
+        min_distance = flat.pop('path.min_distance', 0.2)
+        max_poses = flat.pop('path.max_poses', 20000)
         if not self.frame_id or not self.child_frame_id:
             raise DeadReckoningError('frame_id and child_frame_id must not be empty')
-        if not (math.isfinite(self.path_min_distance) and self.path_min_distance >= 0.0):
-            raise DeadReckoningError('path.min_distance must be finite and >= 0')
-        if self.path_max_poses < 2:
-            raise DeadReckoningError('path.max_poses must be at least 2')
+        # (A list, or .inf for the poses, raised TypeError / OverflowError out of evaluate.)
+        if isinstance(min_distance, bool) or not isinstance(min_distance, (int, float)) \
+                or not (math.isfinite(min_distance) and min_distance >= 0.0):
+            raise DeadReckoningError(
+                f'path.min_distance must be a finite number >= 0, not {min_distance!r}')
+        if isinstance(max_poses, bool) or not isinstance(max_poses, int) or max_poses < 2:
+            raise DeadReckoningError(
+                f'path.max_poses must be a whole number >= 2, not {max_poses!r}')
+        self.path_min_distance, self.path_max_poses = float(min_distance), max_poses
         self.config = DeadReckoningConfig.from_parameters(flat)
         self.dead_reckoning = DeadReckoning(self.config)
         self._path_poses = []
