@@ -47,6 +47,16 @@ def broken(tmp_path_factory):
     mcap = next(truncated.glob('*.mcap'))
     data = mcap.read_bytes()
     mcap.write_bytes(data[:len(data) // 2])
+    # metadata.yaml damaged: cut short (a YAML error of several lines), or with a count
+    # that is no count (a TypeError after the whole replay).
+    for name, edit in (('cut_metadata', lambda text: text[:500]),
+                       ('text_count_metadata', lambda text: text.replace(
+                           'message_count: 1654', 'message_count: abc')),
+                       ('negative_count_metadata', lambda text: text.replace(
+                           'message_count: 1654', 'message_count: -1654'))):
+        shutil.copytree(SMALL_BAG, root / name)
+        metadata = root / name / 'metadata.yaml'
+        metadata.write_text(edit(metadata.read_text()))
     (root / 'bad_yaml.yaml').write_text('{{{ not yaml\n')
     (root / 'out_of_range.yaml').write_text(
         '/**:\n  ros__parameters:\n    mag.window_size: 1\n')
@@ -106,6 +116,13 @@ CASES = [
                                   '--output', '{d}/o.yaml'], 'field must be'),
     ('fit-unwritable-output', FIT + ['{bag}', '--topic', '/imu/mag', '--output',
                                      '/proc/absent/o.yaml'], 'cannot write'),
+    # Writing the output over the input destroyed the data (the CSV became the YAML).
+    ('fit-output-is-input', FIT + ['{d}/header_only.csv', '--output', '{d}/header_only.csv'],
+     'is the input itself'),
+    ('fit-output-in-the-bag', FIT + ['{bag}', '--topic', '/imu/mag', '--output',
+                                     '{bag}/calibration.yaml'], 'lies inside the input bag'),
+    ('stability-output-is-input', ['stability', '--sensor', 'mag', '{d}/header_only.csv',
+                                   '--output', '{d}/header_only.csv'], 'is the input itself'),
     ('replay-missing-bag', ['replay', '{d}/absent', '--output', '{d}/r1'], 'no such bag'),
     ('replay-plain-file', ['replay', '{d}/plain.txt', '--output', '{d}/r2'],
      'not a readable bag'),
@@ -115,6 +132,14 @@ CASES = [
      'not a readable bag'),
     ('replay-truncated-bag', ['replay', '{d}/truncated_bag', '--output', '{d}/r5'], 'bag'),
     ('replay-output-exists', ['replay', '{bag}', '--output', '{bag}'], 'exists already'),
+    ('replay-cut-metadata', ['replay', '{d}/cut_metadata', '--output', '{d}/r10'],
+     'not a readable bag: Could not load YAML'),
+    ('replay-text-count-metadata', ['replay', '{d}/text_count_metadata', '--output',
+                                    '{d}/r11'], "not a readable bag: the metadata gives "),
+    ('evaluate-negative-count-metadata', ['evaluate', '{d}/negative_count_metadata'],
+     'not a count'),
+    ('fit-text-count-metadata', FIT + ['{d}/text_count_metadata', '--topic', '/imu/mag',
+                                       '--output', '{d}/o.yaml'], 'not a count'),
     ('replay-missing-params', ['replay', '{bag}', '--output', '{d}/r6', '--params',
                                '{d}/absent.yaml'], 'cannot read'),
     ('replay-bad-yaml-params', ['replay', '{bag}', '--output', '{d}/r7', '--params',
@@ -236,7 +261,10 @@ def _one_line_reason(err, out):
 @pytest.mark.parametrize('case, argv, reason', CASES + EXIT_2_CASES,
                          ids=[c[0] for c in CASES + EXIT_2_CASES])
 def test_bad_input_gives_one_line_and_a_non_zero_exit(broken, capsys, case, argv, reason):
+    before = (broken / 'header_only.csv').read_bytes()
     code = main(_fill(argv, broken))
+    assert (broken / 'header_only.csv').read_bytes() == before
+    assert not (SMALL_BAG / 'calibration.yaml').exists()
     captured = capsys.readouterr()
     assert code != 0, f'{case}: exit 0 on bad input'
     line = _one_line_reason(captured.err, captured.out)

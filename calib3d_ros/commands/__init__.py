@@ -6,6 +6,8 @@ Each module defines ``NAME``, ``HELP``, ``add_arguments(parser)`` and ``run(args
 
 import argparse
 import math
+import os
+from pathlib import Path
 
 
 def seconds(text):
@@ -42,6 +44,24 @@ def count_at_least(minimum):
             raise argparse.ArgumentTypeError(f'must be at least {minimum}, not {value}')
         return value
     return parse
+
+
+def overwrites_input(output, input_path):
+    """
+    Return why writing ``output`` would destroy ``input_path``, or '' when it would not.
+
+    The same file (by any name), or a file inside the input bag's folder: ``fit --output``
+    naming its own CSV replaced the data with the YAML.
+    """
+    output, source = Path(output).expanduser(), Path(input_path).expanduser()
+    try:
+        if output.exists() and source.exists() and os.path.samefile(output, source):
+            return f'{output} is the input itself'
+        if source.is_dir() and source.resolve() in output.resolve().parents:
+            return f'{output} lies inside the input bag {source}'
+    except OSError:
+        return ''
+    return ''
 
 
 COMMAND_MODULES = (

@@ -15,6 +15,7 @@ import math
 from pathlib import Path
 import sys
 
+from calib3d_ros.commands import overwrites_input
 from calib3d_ros.estimation.calibration_model import SENSORS
 from calib3d_ros.estimation.calibrator_config import CalibratorConfig
 from calib3d_ros.estimation.ellipsoid_fit import fit_calibration
@@ -68,6 +69,10 @@ def add_arguments(parser):
 
 def run(args):
     """Run the command; return the exit code."""
+    clash = overwrites_input(args.output, args.input)
+    if clash:
+        print(f'fit: --output {clash}: refusing to write there', file=sys.stderr)
+        return 1
     try:
         samples = read_samples(args.input, args.sensor, topic=args.topic, planar=args.planar)
     except InputError as error:

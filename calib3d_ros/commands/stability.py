@@ -9,6 +9,7 @@ motion are marked as such. INPUT is read as by ``fit`` (CSV or bag).
 from pathlib import Path
 import sys
 
+from calib3d_ros.commands import overwrites_input
 from calib3d_ros.commands.fit import (
     InputError, read_samples, soft_iron_sigma_or_node_default, without_held_readings)
 from calib3d_ros.estimation.stability import (
@@ -46,6 +47,10 @@ def run(args):
     except ValueError:
         print(f'stability: --counts must be integers, not {args.counts!r}', file=sys.stderr)
         return 2
+    clash = args.output and overwrites_input(args.output, args.input)
+    if clash:
+        print(f'stability: --output {clash}: refusing to write there', file=sys.stderr)
+        return 1
     try:
         samples, held_note = without_held_readings(
             read_samples(args.input, args.sensor, topic=args.topic, planar=args.planar))

@@ -144,7 +144,17 @@ def _open_reader(path):
         reader = AnyReader([path], default_typestore=TYPESTORE)
         reader.open()
     except Exception as error:  # noqa: B902 - rosbags raises several unrelated types
-        raise BagError(f'{path}: not a readable bag: {error}') from error
+        # One line: a YAML parser's message spans several, with a caret under the column.
+        reason = ' '.join(str(error).split())
+        raise BagError(f'{path}: not a readable bag: {reason}') from error
+    for connection in reader.connections:
+        count = connection.msgcount
+        if isinstance(count, bool) or not isinstance(count, int) or count < 0:
+            # rosbags takes the metadata's counts as they are: 'abc' raised a TypeError
+            # only after a whole replay, when the counts were compared with what was read.
+            reader.close()
+            raise BagError(f'{path}: not a readable bag: the metadata gives {count!r} '
+                           f'messages on {connection.topic}, not a count')
     return _ClosingReader(reader)
 
 
