@@ -135,7 +135,7 @@ CASES = [
     ('replay-cut-metadata', ['replay', '{d}/cut_metadata', '--output', '{d}/r10'],
      'not a readable bag: Could not load YAML'),
     ('replay-text-count-metadata', ['replay', '{d}/text_count_metadata', '--output',
-                                    '{d}/r11'], "not a readable bag: the metadata gives "),
+                                    '{d}/r11'], 'not a readable bag: the metadata gives '),
     ('evaluate-negative-count-metadata', ['evaluate', '{d}/negative_count_metadata'],
      'not a count'),
     ('fit-text-count-metadata', FIT + ['{d}/text_count_metadata', '--topic', '/imu/mag',
