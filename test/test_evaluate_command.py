@@ -1,5 +1,6 @@
 """The evaluate command on a short simulated bag: three variants via replay, table, plots."""
 import json
+import math
 
 from calib3d_ros.__main__ import main
 from calib3d_ros.commands.evaluate import (
@@ -70,9 +71,20 @@ def test_command_line_closed_loop_and_errors(tiny_walk_bag, tmp_path, capsys):
     assert main(['evaluate', str(path), '--closed-loop', '--json', str(out)]) == 0
     printed = capsys.readouterr().out
     assert 'closed loop' in printed and 'continuous' in printed
-    assert json.loads(out.read_text())['closed_loop'] is True
+    # Strict JSON: unknown 1-sigmas went out as Infinity, which JSON parsers refuse.
+    text = out.read_text()
+
+    def refuse(constant):
+        raise AssertionError(f'{constant} in the JSON report')
+    assert json.loads(text, parse_constant=refuse)['closed_loop'] is True
+    assert 'null' in text
     assert main(['evaluate', str(tmp_path / 'missing_bag')]) == 1
     assert 'evaluate:' in capsys.readouterr().err
+    # Refused before the replays (they failed only after all of them).
+    assert main(['evaluate', str(path), '--closed-loop', '--json', str(tmp_path)]) == 1
+    assert 'is a directory' in capsys.readouterr().err
+    assert main(['evaluate', str(path), '--closed-loop', '--plots', str(out)]) == 1
+    assert 'is a file' in capsys.readouterr().err
 
 
 def test_what_the_replay_found_odd_in_the_bag_is_reported(tiny_walk_bag, tmp_path, capsys):
@@ -160,3 +172,17 @@ def test_one_board_of_a_bag_of_several_is_evaluated_with_its_own_truth(
     assert 'continuous' in capsys.readouterr().out
     assert main(['evaluate', str(both), '--namespace', '/c', '--jobs', '1']) == 1
     assert 'namespace /c/' in capsys.readouterr().err
+
+
+def test_a_walk_of_no_distance_shows_no_nan_in_the_table():
+    # A board that never moved: % of distance is unknown, shown as '-' (it printed nan).
+    from calib3d_ros.commands.evaluate import EvaluationReport, VariantResult
+    from calib3d_ros.navigation.evaluation import TrajectoryMetrics
+    still = TrajectoryMetrics(final_error_m=0.01, final_error_percent=math.nan, ate_m=0.01,
+                              max_error_m=0.01, distance_m=0.0)
+    report = EvaluationReport(bag='still', mode='pdr', closed_loop=False, variants={
+        name: VariantResult(name, np.zeros(2), np.zeros((2, 3)), np.zeros(2), still)
+        for name in VARIANTS})
+    table = report.format_table()
+    assert 'nan' not in table.lower()
+    assert all(line.split()[3] == '-' for line in table.splitlines()[2:5])

@@ -86,7 +86,7 @@ class EvaluationReport:
         for name in self.variants:
             m = self.variants[name].metrics
             lines.append(f'{name:<{width}}{m.distance_m:>11.1f}{m.final_error_m:>9.2f}'
-                         f'{m.final_error_percent:>8.2f}{_fmt(m.ate_m):>8}'
+                         f'{_fmt(m.final_error_percent):>8}{_fmt(m.ate_m):>8}'
                          f'{_fmt(m.heading_rmse_deg):>18}{_fmt(m.heading_rmse_walked_deg):>8}'
                          f'{PAPER_FIGURES[name]:>10}')
         lines.append('paper: % of distance travelled on its walks; ATE without rotation '
@@ -490,9 +490,17 @@ def run(args):
     params, code = checked_dead_reckoning_params('evaluate', args.params)
     if code:
         return code
+    # Found out before the replays, not after them.
     if args.json and not Path(args.json).resolve().parent.is_dir():
-        # Found out before the replays, not after them.
         print(f'evaluate: cannot write {args.json}: no such directory', file=sys.stderr)
+        return 1
+    if args.json and Path(args.json).is_dir():
+        print(f'evaluate: --json {args.json} is a directory; name the file to write',
+              file=sys.stderr)
+        return 1
+    if args.plots and Path(args.plots).exists() and not Path(args.plots).is_dir():
+        print(f'evaluate: --plots {args.plots} is a file; name the directory to write the '
+              'plots into', file=sys.stderr)
         return 1
     try:
         report = evaluate_bag(args.bag, mode=args.mode, plots_dir=args.plots,
@@ -510,7 +518,9 @@ def run(args):
         print(f'plot: {path}')
     if args.json:
         try:
-            Path(args.json).write_text(json.dumps(report.to_dict(), indent=2))
+            # Strict JSON: an unknown 1-sigma went out as Infinity, which parsers refuse.
+            Path(args.json).write_text(json.dumps(_strict_json(report.to_dict()), indent=2,
+                                                  allow_nan=False))
         except OSError as error:
             print(f'evaluate: cannot write {args.json}: {error}', file=sys.stderr)
             return 1
@@ -657,6 +667,17 @@ def _save(figure, path, pyplot):
     figure.savefig(path, dpi=100)
     pyplot.close(figure)
     return path
+
+
+def _strict_json(value):
+    """Return plain data with every non-finite float as None (JSON has no NaN or inf)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {key: _strict_json(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_strict_json(item) for item in value]
+    return value
 
 
 def _fmt(value):
