@@ -3,6 +3,7 @@ import os
 from pathlib import Path
 import subprocess
 import sys
+import warnings
 
 from calib3d_ros.__main__ import main
 from calib3d_ros.estimation import synthetic_samples as synthetic
@@ -166,6 +167,20 @@ def test_stability_command(tmp_path):
     text = table.read_text()
     assert '| 200 |' in text and 'Spread of the confident estimates' in text
     assert main(['stability', '--sensor', 'mag', str(source), '--counts', 'x']) == 2
+
+
+def test_stability_near_the_float_limit_says_so_without_numpy_warnings(tmp_path, capfd):
+    # Values near 1e301 overflow inside the fits: numpy's RuntimeWarnings went to stderr
+    # around the table (fit already kept them out).
+    rng = np.random.default_rng(4)
+    raw = synthetic.make_samples(synthetic.wrist_path_directions(600, rng, 15.0),
+                                 [10.0, -5.0, 20.0], np.eye(3), 50.0, 0.25, rng).raw
+    source = _write_csv(tmp_path / 'huge.csv', raw * 1e300)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter('always')
+        assert main(['stability', '--sensor', 'mag', str(source), '--counts', '200,400']) == 0
+    assert not [w for w in caught if issubclass(w.category, RuntimeWarning)], caught
+    assert '(0 of 2 confident)' in capfd.readouterr().out
 
 
 def test_fit_runs_as_a_module(tmp_path):

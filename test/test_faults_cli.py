@@ -53,7 +53,10 @@ def broken(tmp_path_factory):
                        ('text_count_metadata', lambda text: text.replace(
                            'message_count: 1654', 'message_count: abc')),
                        ('negative_count_metadata', lambda text: text.replace(
-                           'message_count: 1654', 'message_count: -1654'))):
+                           'message_count: 1654', 'message_count: -1654')),
+                       # More than the file holds: what a damaged chunk mid-file looks like.
+                       ('raised_count_metadata', lambda text: text.replace(
+                           'message_count: 1654', 'message_count: 5000'))):
         shutil.copytree(SMALL_BAG, root / name)
         metadata = root / name / 'metadata.yaml'
         metadata.write_text(edit(metadata.read_text()))
@@ -140,6 +143,15 @@ CASES = [
      'not a count'),
     ('fit-text-count-metadata', FIT + ['{d}/text_count_metadata', '--topic', '/imu/mag',
                                        '--output', '{d}/o.yaml'], 'not a count'),
+    # fit took what the reader gave of a damaged bag as all of it (replay said so).
+    ('fit-damaged-bag', FIT + ['{d}/raised_count_metadata', '--topic', '/imu/mag',
+                               '--output', '{d}/o.yaml'], 'damaged: read only 1654 of the 5000'),
+    ('stability-damaged-bag', ['stability', '--sensor', 'mag', '{d}/raised_count_metadata',
+                               '--topic', 'imu/mag'], 'damaged: read only'),
+    # A 2D compass fitted in 3D: 'N of N samples left out for a non-finite value'.
+    ('fit-planar-without-planar', FIT + [str(REPO_ROOT / 'bags' / 'compass_2d_walk'),
+                                         '--topic', '/imu/mag', '--output', '{d}/o.yaml'],
+     'a 2D compass; fit it with --planar'),
     ('replay-missing-params', ['replay', '{bag}', '--output', '{d}/r6', '--params',
                                '{d}/absent.yaml'], 'cannot read'),
     ('replay-bad-yaml-params', ['replay', '{bag}', '--output', '{d}/r7', '--params',

@@ -282,7 +282,7 @@ def _number(row, index):
 
 def _read_bag(path, sensor, topic, planar):
     from calib3d_ros.ros.conversions import imu_to_arrays, magnetic_field_to_arrays
-    from calib3d_ros.storage.bags import BagError, read_bag
+    from calib3d_ros.storage.bags import BagError, list_topics, read_bag
     rows = []
     try:
         wanted = 'MagneticField' if sensor == 'mag' else 'Imu'
@@ -304,5 +304,17 @@ def _read_bag(path, sensor, topic, planar):
         raise InputError(str(error)) from error
     if not rows:
         raise InputError(f'no messages on {topic} in {path}')
+    # A damaged chunk mid-file is skipped by the reader without an error: only the bag's
+    # own count shows it (replay says so too).
+    listed = next((count for name, (_, count) in list_topics(path).items()
+                   if name.lstrip('/') == topic.lstrip('/')), len(rows))
+    if len(rows) < listed:
+        raise InputError(f'{path}: damaged: read only {len(rows)} of the {listed} messages '
+                         f'on {topic} that the bag lists')
     samples = np.array(rows, dtype=float)
+    if not planar and samples.shape[1] == 3 and np.isnan(samples[:, 2]).all() \
+            and np.isfinite(samples[:, :2]).all():
+        # Said before the fit's 'N of N samples left out for a non-finite value'.
+        raise InputError(f'{topic}: every reading has z NaN: a 2D compass; fit it with '
+                         '--planar')
     return samples[:, :2] if planar else samples

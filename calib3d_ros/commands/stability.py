@@ -14,6 +14,7 @@ from calib3d_ros.commands.fit import (
     InputError, read_samples, soft_iron_sigma_or_node_default, without_held_readings)
 from calib3d_ros.estimation.stability import (
     NoFiniteSamplesError, PAPER_COUNTS, stability_table)
+import numpy as np
 
 NAME = 'stability'
 HELP = "the paper's Table I: fits from the first N samples for growing N, and their spread"
@@ -56,9 +57,12 @@ def run(args):
             read_samples(args.input, args.sensor, topic=args.topic, planar=args.planar))
         # As fit and the node: a cap's noise-only 1-sigma called a fit 4 uT off sure.
         soft_iron_sigma = soft_iron_sigma_or_node_default(args.soft_iron_sigma, args.sensor)
-        table = stability_table(samples, args.sensor, counts=counts, model=args.model,
-                                field=args.field, method=args.method,
-                                soft_iron_sigma=soft_iron_sigma or None)
+        with np.errstate(all='ignore'):
+            # As fit: values near the float limit overflow inside the fits, whose reasons
+            # say so, without numpy's warnings around the table.
+            table = stability_table(samples, args.sensor, counts=counts, model=args.model,
+                                    field=args.field, method=args.method,
+                                    soft_iron_sigma=soft_iron_sigma or None)
     except NoFiniteSamplesError as error:
         print(f'stability: {args.input}: {error}', file=sys.stderr)
         return 2
