@@ -99,11 +99,14 @@ def test_what_the_replay_found_odd_in_the_bag_is_reported(tiny_walk_bag, tmp_pat
             msg = String(data='12 34 56') if item.topic == '/imu/mag' else item.msg
             writer.write(item.topic, msg, item.log_time_ns)
     out = tmp_path / 'report.json'
-    assert main(['evaluate', str(odd), '--json', str(out)]) == 0
+    # (An 8 s walk: a one-off of 4 s, so that it freezes.)
+    assert main(['evaluate', str(odd), '--json', str(out), '--one-off-duration', '4']) == 0
     expected = '/imu/mag is std_msgs/msg/String, not sensor_msgs/msg/MagneticField'
     assert f'evaluate: warning: {expected}: not replayed' in capsys.readouterr().err
     assert json.loads(out.read_text())['warnings'] == [f'{expected}: not replayed']
-    assert evaluate_bag(path, jobs=1).warnings == []
+    assert evaluate_bag(path, jobs=1, one_off_duration_s=4.0).warnings == []
+    # A one-off longer than the walk never freezes: the report says its row is continuous.
+    assert [w for w in evaluate_bag(path, jobs=1).warnings if 'never frozen' in w]
 
 
 def test_true_calibration_row_is_the_floor(short_walk_bag):
