@@ -80,6 +80,18 @@ def test_command_line_closed_loop_and_errors(tiny_walk_bag, tmp_path, capsys):
     assert 'null' in text
     assert main(['evaluate', str(tmp_path / 'missing_bag')]) == 1
     assert 'evaluate:' in capsys.readouterr().err
+    # One truth pose is no trajectory, and the reason says that, not 'no ground truth'.
+    from calib3d_ros.storage.bags import BagWriter, read_bag
+    one_pose = tmp_path / 'one_pose'
+    with BagWriter(one_pose) as writer:
+        poses = 0
+        for item in read_bag(path):
+            poses += item.topic == '/ground_truth/odom'
+            if item.topic != '/ground_truth/odom' or poses == 1:
+                writer.write(item.topic, item.msg, item.log_time_ns)
+    assert main(['evaluate', str(one_pose)]) == 1
+    assert 'only 1 message on /ground_truth/odom (a trajectory needs 2)' in \
+        capsys.readouterr().err
     # Refused before the replays (they failed only after all of them).
     assert main(['evaluate', str(path), '--closed-loop', '--json', str(tmp_path)]) == 1
     assert 'is a directory' in capsys.readouterr().err

@@ -195,6 +195,15 @@ CASES += [(f'replay-{name}-params', ['replay', '{bag}', '--output', f'{{d}}/{nam
 # Usage errors: exit 2, like a misspelt option. A misspelt parameter silently ignored would
 # leave its default in force; the reason names the key and the nearest valid name.
 EXIT_2_CASES = [
+    # Options the fit would have ignored without a word (session 24).
+    ('fit-gyro-with-a-model', ['fit', '--sensor', 'gyro', '{d}/header_only.csv', '--output',
+                               '{d}/options1.yaml', '--model', 'full', '--field', '5'],
+     '--model, --field does not apply to a gyro rest fit'),
+    ('fit-paper-with-noise', FIT + ['{d}/header_only.csv', '--output', '{d}/options2.yaml',
+                                    '--method', 'paper', '--noise', '-1'],
+     "--noise does not apply to the paper's method"),
+    ('fit-topic-on-a-csv', FIT + ['{d}/header_only.csv', '--output', '{d}/options3.yaml',
+                                  '--topic', '/imu/mag'], 'is for a bag'),
     ('replay-typo-sensor-key', ['replay', '{bag}', '--output', '{d}/u1', '--params',
                                 '{d}/typo_sensor_key.yaml'],
      "'mag.min_coverag' is not a calibration_node parameter; did you mean "

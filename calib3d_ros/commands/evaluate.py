@@ -168,8 +168,12 @@ def evaluate_bag(bag_path, mode='pdr', plots_dir=None, one_off_duration_s=60.0,
     truth_t, truth_positions, truth_headings, true_calibration = read_ground_truth(
         bag_path, namespace)
     if not closed_loop and truth_t.size < 2:
-        raise EvaluationError(f'{bag_path}: no {TRUTH_ODOM_TOPIC}; use --closed-loop for a '
-                              'walk that returns to its start')
+        # (One pose is no trajectory: 'no ground truth' would send the user looking for a
+        # topic that is there.)
+        found = (f'only {truth_t.size} message on {TRUTH_ODOM_TOPIC} (a trajectory needs 2)'
+                 if truth_t.size else f'no {TRUTH_ODOM_TOPIC}')
+        raise EvaluationError(f'{bag_path}: {found}; use --closed-loop for a walk that '
+                              'returns to its start')
     if dead_reckoning_params is None:
         dead_reckoning_params = default_dead_reckoning_params()
     params = dict(dead_reckoning_params)

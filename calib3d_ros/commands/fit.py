@@ -74,6 +74,11 @@ def run(args):
         print(f'fit: --output {clash}: refusing to write there', file=sys.stderr)
         return 1
     try:
+        _checked_options(args)
+    except ValueError as error:
+        print(f'fit: {error}', file=sys.stderr)
+        return 2
+    try:
         samples = read_samples(args.input, args.sensor, topic=args.topic, planar=args.planar)
     except InputError as error:
         print(f'fit: {error}', file=sys.stderr)
@@ -137,6 +142,29 @@ def without_held_readings(samples):
         return samples, ''
     return samples[~held], (f'{int(held.sum())} of {len(samples)} samples repeat the one '
                             'before bit for bit (a sensor slower than its topic): counted once')
+
+
+def _checked_options(args):
+    """Refuse options this fit would silently ignore, or take without the checks it makes."""
+    ignored = []
+    if args.sensor == 'gyro':
+        # A gyro fit is the mean of a rest: no model, field or method of its own.
+        ignored = [name for name, given in (('--model', args.model != 'auto'),
+                                            ('--field', args.field is not None),
+                                            ('--method', args.method != 'ours'),
+                                            ('--planar', args.planar)) if given]
+    elif args.method == 'paper':
+        ignored = [name for name, given in (('--noise', args.noise is not None),
+                                            ('--soft-iron-sigma',
+                                             args.soft_iron_sigma is not None),
+                                            ('--bias-correction', args.bias_correction))
+                   if given]
+    if ignored:
+        what = 'a gyro rest fit' if args.sensor == 'gyro' else "the paper's method"
+        raise ValueError(f'{", ".join(ignored)} does not apply to {what}')
+    if args.topic and not (Path(args.input).is_dir()
+                           or Path(args.input).suffix in ('.mcap', '.db3', '.bag')):
+        raise ValueError(f'--topic {args.topic} is for a bag; {args.input} is read as a CSV')
 
 
 def _fit(samples, args):
