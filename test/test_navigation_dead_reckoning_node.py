@@ -194,6 +194,11 @@ def test_processor_refuses_bad_parameters():
             DeadReckoningProcessor({'path': bad})
     assert DeadReckoningProcessor({'path': {'max_poses': 2, 'min_distance': 0}}) \
         .path_max_poses == 2
+    # A whole number written as a float, or numpy's, is a whole number (20000.0 was refused).
+    for whole in (20000.0, np.int64(500)):
+        assert DeadReckoningProcessor({'path': {'max_poses': whole,
+                                                'min_distance': np.float32(0.5)}}) \
+            .path_max_poses == int(whole)
 
 
 def test_node_publishes_odometry_over_dds(rclpy_context):

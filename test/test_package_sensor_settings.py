@@ -131,10 +131,8 @@ def test_every_numeric_setting_declares_a_range_that_validation_accepts_througho
             low, high = limits
             assert low <= value <= high, (sensor, name, value)
             for end in (low, high):
-                inside = end if isinstance(value, int) else end + (
-                    1e-9 * max(1.0, abs(end)) * (1.0 if end == low else -1.0))
                 # (min_samples is bounded by the window too: the two are tried together.)
-                extra = {'window_size': inside} if name == 'min_samples' else {
-                    'min_samples': min(config.min_samples, inside)} \
+                extra = {'window_size': end} if name == 'min_samples' else {
+                    'min_samples': min(config.min_samples, end)} \
                     if name == 'window_size' else {}
-                replace(config, **{name: inside}, **extra).validate()
+                replace(config, **{name: type(value)(end)}, **extra).validate()

@@ -170,8 +170,9 @@ def evaluate_bag(bag_path, mode='pdr', plots_dir=None, one_off_duration_s=60.0,
     if not closed_loop and truth_t.size < 2:
         # (One pose is no trajectory: 'no ground truth' would send the user looking for a
         # topic that is there.)
-        found = (f'only {truth_t.size} message on {TRUTH_ODOM_TOPIC} (a trajectory needs 2)'
-                 if truth_t.size else f'no {TRUTH_ODOM_TOPIC}')
+        odom_topic = _truth_topics(bag_path, namespace)[0]
+        found = (f'only {truth_t.size} message on {odom_topic} (a trajectory needs 2)'
+                 if truth_t.size else f'no {odom_topic}')
         raise EvaluationError(f'{bag_path}: {found}; use --closed-loop for a walk that '
                               'returns to its start')
     if dead_reckoning_params is None:

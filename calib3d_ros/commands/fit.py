@@ -146,25 +146,26 @@ def without_held_readings(samples):
 
 def _checked_options(args):
     """Refuse options this fit would silently ignore, or take without the checks it makes."""
+    # What the ellipsoid fit takes beyond the samples.
+    fit_options = (('--noise', args.noise is not None),
+                   ('--soft-iron-sigma', args.soft_iron_sigma is not None),
+                   ('--bias-correction', args.bias_correction))
     ignored = []
     if args.sensor == 'gyro':
-        # A gyro fit is the mean of a rest: no model, field or method of its own.
+        # A gyro fit is the mean of a rest: no model, field, method or fit options.
         ignored = [name for name, given in (('--model', args.model != 'auto'),
                                             ('--field', args.field is not None),
                                             ('--method', args.method != 'ours'),
-                                            ('--planar', args.planar)) if given]
-    elif args.method == 'paper':
-        ignored = [name for name, given in (('--noise', args.noise is not None),
-                                            ('--soft-iron-sigma',
-                                             args.soft_iron_sigma is not None),
-                                            ('--bias-correction', args.bias_correction))
+                                            ('--planar', args.planar), *fit_options)
                    if given]
+    elif args.method == 'paper':
+        # (Its sphere or ellipsoid only: an 'offset' model became a sphere fit.)
+        ignored = [name for name, given in (('--model offset', args.model == 'offset'),
+                                            *fit_options) if given]
     if ignored:
         what = 'a gyro rest fit' if args.sensor == 'gyro' else "the paper's method"
-        raise ValueError(f'{", ".join(ignored)} does not apply to {what}')
-    if args.topic and not (Path(args.input).is_dir()
-                           or Path(args.input).suffix in ('.mcap', '.db3', '.bag')):
-        raise ValueError(f'--topic {args.topic} is for a bag; {args.input} is read as a CSV')
+        verb = 'does' if len(ignored) == 1 else 'do'
+        raise ValueError(f'{", ".join(ignored)} {verb} not apply to {what}')
 
 
 def _fit(samples, args):
@@ -271,6 +272,9 @@ def read_samples(path, sensor, topic=None, planar=False):
         if not topic:
             raise InputError('reading a bag needs --topic')
         return _read_bag(path, sensor, topic, planar)
+    if topic:
+        # (It was dropped without a word.)
+        raise InputError(f'--topic {topic} is for a bag; {path} is read as a CSV')
     return _read_csv(path, planar)
 
 
@@ -341,7 +345,7 @@ def _read_bag(path, sensor, topic, planar):
                          f'on {topic} that the bag lists')
     samples = np.array(rows, dtype=float)
     if not planar and samples.shape[1] == 3 and np.isnan(samples[:, 2]).all() \
-            and np.isfinite(samples[:, :2]).all():
+            and np.isfinite(samples[:, :2]).all(axis=1).any():
         # Said before the fit's 'N of N samples left out for a non-finite value'.
         raise InputError(f'{topic}: every reading has z NaN: a 2D compass; fit it with '
                          '--planar')

@@ -55,7 +55,7 @@ SENSOR_PARAMETERS = {
                           'not applied and the sensor keeps collecting; 0.0 = no gate',
                           (0.0, FLOAT_MAX)),
     'disturbance_tolerance': ('relative field deviation flagged as a disturbance '
-                              '(magnet, steel, motion), within 0..1', (0.0, 1.0)),
+                              '(magnet, steel, motion), within 0..1', (1e-6, 0.999)),
     'saturation': ('per-axis reading at which the chip clips (same unit as the topic); '
                    'such samples are published but not learned from, and beyond twice '
                    'this a message is dropped as absurd', (1e-12, FLOAT_MAX)),
@@ -95,7 +95,7 @@ SENSOR_PARAMETERS = {
     'min_separation': ('least distance between two samples kept in the window, as a '
                        'fraction of the field: a closer one replaces the stored one only '
                        'when that is older than refresh_age_s (the window keeps diverse '
-                       'directions, not the last seconds)', (0.0, 1.0)),
+                       'directions, not the last seconds)', (0.0, 0.999)),
     'refresh_age_s': ('age after which a stored sample gives way to a new one close to it '
                       '(see min_separation)', (1e-12, FLOAT_MAX)),
     'relearn_after_s': ('a disturbance that stays consistent this long is taken for a new '

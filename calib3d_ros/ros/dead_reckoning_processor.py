@@ -7,6 +7,7 @@ at the start), the orientation is body to ENU, the twist is in the child (body) 
 nav_msgs/Odometry defines it. Every output is stamped with its input's stamp.
 """
 import math
+import numbers
 from typing import NamedTuple
 
 from builtin_interfaces.msg import Time
@@ -95,14 +96,17 @@ class DeadReckoningProcessor:
         if not self.frame_id or not self.child_frame_id:
             raise DeadReckoningError('frame_id and child_frame_id must not be empty')
         # (A list, or .inf for the poses, raised TypeError / OverflowError out of evaluate.)
-        if isinstance(min_distance, bool) or not isinstance(min_distance, (int, float)) \
+        if isinstance(min_distance, bool) or not isinstance(min_distance, numbers.Real) \
                 or not (math.isfinite(min_distance) and min_distance >= 0.0):
             raise DeadReckoningError(
                 f'path.min_distance must be a finite number >= 0, not {min_distance!r}')
-        if isinstance(max_poses, bool) or not isinstance(max_poses, int) or max_poses < 2:
+        whole = isinstance(max_poses, numbers.Integral) or (
+            isinstance(max_poses, numbers.Real) and math.isfinite(max_poses)
+            and float(max_poses).is_integer())
+        if isinstance(max_poses, bool) or not whole or max_poses < 2:
             raise DeadReckoningError(
                 f'path.max_poses must be a whole number >= 2, not {max_poses!r}')
-        self.path_min_distance, self.path_max_poses = float(min_distance), max_poses
+        self.path_min_distance, self.path_max_poses = float(min_distance), int(max_poses)
         self.config = DeadReckoningConfig.from_parameters(flat)
         self.dead_reckoning = DeadReckoning(self.config)
         self._path_poses = []
