@@ -664,3 +664,23 @@ def test_a_bag_without_messages_says_so(tmp_path):
     writer.close()
     result = replay_bag(path, None, keep_messages=False)
     assert result.complete and result.warnings == ['no messages on /imu/data_raw']
+
+
+def test_a_topic_of_two_publishers_counts_both(tmp_path):
+    # A ROS 1 bag keeps a connection per publisher: the topic's count was one of them, so a
+    # count compared with what was read could not find messages missing.
+    from calib3d_ros.storage.bags import list_topics
+    stream = make_stream(default_truth(), duration_s=2.0, seed=5)
+    mags = [msg for kind, msg in messages(stream) if kind == 'mag']
+    writer = Ros1Writer(tmp_path / 'two.bag')
+    writer.open()
+    publishers = [writer.add_connection('/imu/mag', 'sensor_msgs/msg/MagneticField',
+                                        typestore=TYPESTORE, callerid=name)
+                  for name in ('/first', '/second')]
+    for index, msg in enumerate(mags):
+        writer.write(publishers[index % 2], stamp_to_nanoseconds(msg.header.stamp),
+                     TYPESTORE.cdr_to_ros1(serialize_message(msg),
+                                           'sensor_msgs/msg/MagneticField'))
+    writer.close()
+    assert list_topics(tmp_path / 'two.bag')['/imu/mag'] == (
+        'sensor_msgs/msg/MagneticField', len(mags))

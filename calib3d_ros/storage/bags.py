@@ -52,8 +52,17 @@ def list_topics(path):
 
 
 def reader_topics(reader):
-    """Return ``{topic: (msgtype, count)}`` of an open rosbags AnyReader."""
-    return {c.topic: (c.msgtype, c.msgcount) for c in reader.connections}
+    """
+    Return ``{topic: (msgtype, count)}`` of an open rosbags AnyReader.
+
+    A topic with several connections (a ROS 1 bag of two publishers) counts them all, so
+    that a count compared with what was read finds the missing ones; its type is the first.
+    """
+    topics = {}
+    for connection in reader.connections:
+        msgtype, count = topics.get(connection.topic, (connection.msgtype, 0))
+        topics[connection.topic] = (msgtype, count + connection.msgcount)
+    return topics
 
 
 def open_bag_reader(path):
