@@ -94,6 +94,17 @@ WRONG_TYPE_PARAMS = {
     'text_count': ('mag:\n      window_size: big',
                    "mag.window_size must be a whole number, not 'big'"),
     'null_timeout': ('stale_timeout_s: null', 'stale_timeout_s must be a number, not None'),
+    # Settings the replay does not use, refused as the node refuses them (they passed).
+    'negative_period': ('diagnostics_period_s: -1.0',
+                        'diagnostics_period_s must be within 0.001..3600, not -1.0'),
+    'text_period': ('diagnostics_period_s: often',
+                    "diagnostics_period_s must be a number, not 'often'"),
+    'negative_queue': ('input_queue_depth: -3',
+                       'input_queue_depth must be within 1..100000, not -3'),
+    'quoted_markers': ('markers:\n      enabled: "x"',
+                       "markers.enabled must be true or false, not 'x'"),
+    'quoted_sim_time': ('use_sim_time: "maybe"',
+                        "use_sim_time must be true or false, not 'maybe'"),
 }
 FIT = ['fit', '--sensor', 'mag']
 CASES = [

@@ -156,6 +156,7 @@ def parse_parameters_file(path, warnings=None, namespace=None):
         raise UnknownParameterError(
             f"{path}: no '/**' or '{CALIBRATION_NODE}' section (sections: {sections}); "
             'nothing in it applies to the calibration node')
+    _check_node_level_values(flat, str(path))
     nested = {}
     for name, value in flat.items():
         parts = name.split('.')
@@ -305,12 +306,30 @@ def _check_top_level_names(params):
     known = {name.split('.')[0] for name in calibration_parameter_names()}
     unknown = sorted(str(key) for key in params if key not in known)
     if not unknown:
+        _check_node_level_values(_flatten(params))
         return
     name = unknown[0]
     head, _, rest = name.partition('.')
     hint = (f"; nest it: {{'{head}': {{'{rest}': ...}}}}" if rest and head in known
             else '')
     raise ReplayError(f'parameters: {name!r} is not a calibration_node parameter{hint}')
+
+
+def _check_node_level_values(flat, source='parameters'):
+    """
+    Refuse what calibration_node would refuse of the settings the replay does not use.
+
+    ``flat``: dotted names. The replay has no diagnostics period or input queue of its own,
+    but a file it accepts should start the node: ``diagnostics_period_s: -1`` passed here
+    and failed there.
+    """
+    from calib3d_ros.ros.calibration_node import node_level_problem
+    for name in ('diagnostics_period_s', 'input_queue_depth', 'markers.enabled',
+                 'use_sim_time'):
+        if name in flat:
+            problem = node_level_problem(name, flat[name])
+            if problem:
+                raise ReplayError(f'{source}: {problem}')
 
 
 def replay_bag(input_bag, output_bag=None, params=None, dead_reckoning=False,

@@ -207,14 +207,7 @@ class CalibrationNode(Node):
                     name, (f'{name} of the {sensor} calibrator', None))
                 self.declare_parameter(f'{sensor}.{name}', value,
                                        _descriptor(f'{sensor}: {description}', value, limits))
-        flat = {'calibration_file': defaults['calibration_file'],
-                'save_min_interval_s': defaults['save_min_interval_s'],
-                'stale_timeout_s': defaults['stale_timeout_s'],
-                'diagnostics_period_s': 1.0,
-                'markers.enabled': False,
-                'learner_priority': defaults['learner_priority'],
-                'input_queue_depth': DEFAULT_INPUT_QUEUE_DEPTH}
-        for name, value in flat.items():
+        for name, value in node_level_defaults(defaults).items():
             description, limits, read_only = NODE_PARAMETERS[name]
             self.declare_parameter(name, value,
                                    _descriptor(description, value, limits, read_only))
@@ -362,6 +355,44 @@ def nest_parameters(flat):
             node = node.setdefault(part, {})
         node[parts[-1]] = value
     return nested
+
+
+def node_level_defaults(defaults=None):
+    """Return ``{name: default}`` of the node's own parameters (NODE_PARAMETERS)."""
+    defaults = defaults or default_parameters()
+    return {'calibration_file': defaults['calibration_file'],
+            'save_min_interval_s': defaults['save_min_interval_s'],
+            'stale_timeout_s': defaults['stale_timeout_s'],
+            'diagnostics_period_s': 1.0,
+            'markers.enabled': False,
+            'learner_priority': defaults['learner_priority'],
+            'input_queue_depth': DEFAULT_INPUT_QUEUE_DEPTH}
+
+
+def node_level_problem(name, value):
+    """
+    Return why the node would refuse ``value`` for its own parameter ``name``, or ''.
+
+    The type of its default (a whole number where a real one is expected, as ROS takes it)
+    and its declared range: what `replay --params` checks of the settings it does not use.
+    """
+    defaults = dict(node_level_defaults(), use_sim_time=False)
+    default = defaults[name]
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            return f'{name} must be true or false, not {value!r}'
+    elif isinstance(default, (int, float)):
+        wanted = int if isinstance(default, int) else (int, float)
+        if isinstance(value, bool) or not isinstance(value, wanted):
+            kind = 'a whole number' if isinstance(default, int) else 'a number'
+            return f'{name} must be {kind}, not {value!r}'
+    elif not isinstance(value, str):
+        return f'{name} must be a string, not {value!r}'
+    limits = NODE_PARAMETERS.get(name, (None, None))[1]
+    if limits is not None and not (isinstance(value, (int, float))
+                                   and limits[0] <= value <= limits[1]):
+        return f'{name} must be within {limits[0]:g}..{limits[1]:g}, not {value!r}'
+    return ''
 
 
 def _descriptor(description, value, limits, read_only=False):
