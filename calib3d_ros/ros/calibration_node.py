@@ -16,7 +16,7 @@ from calib3d_ros.estimation.calibration_model import SENSORS
 from calib3d_ros.estimation.calibrator_config import MAX_WINDOW_SIZE
 from calib3d_ros.ros.calibration_processor import (
     CalibrationProcessor, default_parameters, inapplicable_setting_names, load_calibrator_api,
-    processor_parameters, ProcessorConfigError, validate_parameters)
+    processor_parameters, ProcessorConfigError, typed_parameter, validate_parameters)
 from calib3d_ros.ros.cdr_messages import calibrate_imu_cdr, calibrate_mag_cdr, diagnostics_cdr
 from calib3d_ros.ros.conversions import stamp_to_seconds
 from calib3d_ros.ros.driver_common import sensor_data_qos, warn_of_unused_overrides
@@ -377,17 +377,10 @@ def node_level_problem(name, value):
     and its declared range: what `replay --params` checks of the settings it does not use.
     """
     defaults = dict(node_level_defaults(), use_sim_time=False)
-    default = defaults[name]
-    if isinstance(default, bool):
-        if not isinstance(value, bool):
-            return f'{name} must be true or false, not {value!r}'
-    elif isinstance(default, (int, float)):
-        wanted = int if isinstance(default, int) else (int, float)
-        if isinstance(value, bool) or not isinstance(value, wanted):
-            kind = 'a whole number' if isinstance(default, int) else 'a number'
-            return f'{name} must be {kind}, not {value!r}'
-    elif not isinstance(value, str):
-        return f'{name} must be a string, not {value!r}'
+    try:
+        value = typed_parameter(name, value, defaults[name])
+    except ProcessorConfigError as error:
+        return str(error)
     limits = NODE_PARAMETERS.get(name, (None, None))[1]
     if limits is not None and not (isinstance(value, (int, float))
                                    and limits[0] <= value <= limits[1]):

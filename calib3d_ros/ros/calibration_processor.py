@@ -197,9 +197,9 @@ def build_sensor_config(sensor, block, api=None):
     config_class, _, _ = api or load_calibrator_api()
     block = dict(block or {})
     settings = SensorSettings(
-        enabled=_typed(f'{sensor}.enabled', block.pop('enabled', True), True),
-        saturation=_typed(f'{sensor}.saturation',
-                          block.pop('saturation', DEFAULT_SATURATION[sensor]), 0.0))
+        enabled=typed_parameter(f'{sensor}.enabled', block.pop('enabled', True), True),
+        saturation=typed_parameter(f'{sensor}.saturation',
+                                   block.pop('saturation', DEFAULT_SATURATION[sensor]), 0.0))
     if not settings.saturation > 0.0 or not math.isfinite(settings.saturation):
         raise ProcessorConfigError(f'{sensor}.saturation must be finite and > 0')
     default = config_class.default(sensor)
@@ -209,7 +209,7 @@ def build_sensor_config(sensor, block, api=None):
         raise ProcessorConfigError(
             f'{sensor}.{unknown[0]} is not a parameter (known: '
             + ', '.join(sorted(known | set(_PROCESSOR_KEYS))) + ')')
-    block = {name: _typed(f'{sensor}.{name}', value, getattr(default, name, None))
+    block = {name: typed_parameter(f'{sensor}.{name}', value, getattr(default, name, None))
              for name, value in block.items()}
     try:
         config = replace(default, **block)
@@ -219,7 +219,7 @@ def build_sensor_config(sensor, block, api=None):
     return settings, config
 
 
-def _typed(name, value, default):
+def typed_parameter(name, value, default):
     """
     Return ``value`` as a parameter of ``default``'s type; raise ProcessorConfigError.
 
@@ -250,9 +250,10 @@ def validate_parameters(params, api=None):
     unusable value.
     """
     api = api or load_calibrator_api()
-    stale_timeout_s = _typed('stale_timeout_s', params.get('stale_timeout_s', 2.0), 0.0)
-    save_min_interval_s = _typed('save_min_interval_s',
-                                 params.get('save_min_interval_s', 60.0), 0.0)
+    stale_timeout_s = typed_parameter('stale_timeout_s', params.get('stale_timeout_s', 2.0),
+                                      0.0)
+    save_min_interval_s = typed_parameter('save_min_interval_s',
+                                          params.get('save_min_interval_s', 60.0), 0.0)
     if not stale_timeout_s > 0.0 or not math.isfinite(stale_timeout_s):
         raise ProcessorConfigError(f'stale_timeout_s must be > 0, not {stale_timeout_s}')
     if not save_min_interval_s >= 0.0:
@@ -1184,9 +1185,10 @@ class CalibrationProcessor:
         nothing when any value is unusable.
         """
         _refuse_unknown_keys(params)
-        stale_timeout_s = _typed('stale_timeout_s',
-                                 params.get('stale_timeout_s', self.stale_timeout_s), 0.0)
-        save_min_interval_s = _typed('save_min_interval_s', params.get(
+        stale_timeout_s = typed_parameter('stale_timeout_s',
+                                          params.get('stale_timeout_s', self.stale_timeout_s),
+                                          0.0)
+        save_min_interval_s = typed_parameter('save_min_interval_s', params.get(
             'save_min_interval_s', self.save_min_interval_s), 0.0)
         # A partial sensor block changes what it names; the sensor's other settings stay as
         # they are (built from the block alone, they went back to their defaults).
