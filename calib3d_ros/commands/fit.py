@@ -314,7 +314,7 @@ def _number(row, index):
 
 def _read_bag(path, sensor, topic, planar):
     from calib3d_ros.ros.conversions import imu_to_arrays, magnetic_field_to_arrays
-    from calib3d_ros.storage.bags import BagError, list_topics, read_bag
+    from calib3d_ros.storage.bags import BagError, list_topics, read_bag, unread_messages
     rows = []
     try:
         wanted = 'MagneticField' if sensor == 'mag' else 'Imu'
@@ -336,13 +336,12 @@ def _read_bag(path, sensor, topic, planar):
         raise InputError(str(error)) from error
     if not rows:
         raise InputError(f'no messages on {topic} in {path}')
-    # A damaged chunk mid-file is skipped by the reader without an error: only the bag's
-    # own count shows it (replay says so too).
-    listed = next((count for name, (_, count) in list_topics(path).items()
-                   if name.lstrip('/') == topic.lstrip('/')), len(rows))
-    if len(rows) < listed:
-        raise InputError(f'{path}: damaged: read only {len(rows)} of the {listed} messages '
-                         f'on {topic} that the bag lists')
+    # A damaged bag reads as far as it can without an error, as in replay.
+    topics = list_topics(path)
+    listed = next((name for name in topics if name.lstrip('/') == topic.lstrip('/')), None)
+    damaged = unread_messages(path, topics, {listed: len(rows)})
+    if damaged:
+        raise InputError(damaged)
     samples = np.array(rows, dtype=float)
     if not planar and samples.shape[1] == 3 and np.isnan(samples[:, 2]).all() \
             and np.isfinite(samples[:, :2]).all(axis=1).any():

@@ -26,7 +26,7 @@ from calib3d_ros.ros.conversions import (
     diagnostic_status_messages, nanoseconds_to_stamp, stamp_to_seconds)
 from calib3d_ros.ros.parameter_names import nearest_name, unused_parameter_messages
 from calib3d_ros.storage.bags import (
-    BagError, list_topics, open_bag_reader, reader_topics, TYPESTORE)
+    BagError, list_topics, open_bag_reader, reader_topics, TYPESTORE, unread_messages)
 from nav_msgs.msg import Odometry
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import Imu, MagneticField, Temperature
@@ -526,7 +526,7 @@ def _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, varian
         result.error = str(error)
     else:
         read = {imu_topic: counts['imu_in'], mag_topic: counts['mag_in']}
-        result.error = _unread_messages(input_bag, topics, read)
+        result.error = unread_messages(input_bag, topics, read)
         if not any(read.values()):
             result.warnings.append('no messages on ' + ' or '.join(t for t in read if t))
         elif frozen_at_ns is not None and not processor.frozen:
@@ -556,21 +556,6 @@ def _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, varian
                          for sensor, channel in processor.channels.items()}
     result.counts = counts
     return result
-
-
-def _unread_messages(input_bag, topics, read):
-    """
-    Return why fewer messages were read than the bag lists ('' when none are missing).
-
-    A damaged chunk in the middle of an mcap file is skipped by the reader without an
-    error: only the bag's own counts show that messages are missing.
-    """
-    short = [f'{count} of the {topics[topic][1]} on {topic}' for topic, count in read.items()
-             if topic is not None and count < topics[topic][1]]
-    if not short:
-        return ''
-    return (f'{input_bag}: damaged: read only ' + ', '.join(short)
-            + ' that the bag lists; the rest could not be read')
 
 
 def _raw_topics_of_another_type(topics, imu_topic, mag_topic):

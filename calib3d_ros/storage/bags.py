@@ -65,6 +65,22 @@ def reader_topics(reader):
     return topics
 
 
+def unread_messages(path, topics, read):
+    """
+    Return why fewer messages were read than the bag lists ('' when none are missing).
+
+    ``topics`` is ``list_topics``' answer, ``read`` ``{topic: messages read}``. A damaged
+    chunk in the middle of an mcap file is skipped by the reader without an error: only
+    the bag's own counts show that messages are missing (replay, fit).
+    """
+    short = [f'{count} of the {topics[topic][1]} on {topic}' for topic, count in read.items()
+             if topic is not None and count < topics[topic][1]]
+    if not short:
+        return ''
+    return (f'{path}: damaged: read only ' + ', '.join(short)
+            + ' that the bag lists; the rest could not be read')
+
+
 def open_bag_reader(path):
     """
     Return an open rosbags AnyReader of the bag at ``path``; the caller closes it.
