@@ -1,4 +1,5 @@
 """The ``fit`` and ``stability`` commands: CSV and bag input, YAML schema, exit codes."""
+import math
 import os
 from pathlib import Path
 import subprocess
@@ -292,6 +293,9 @@ def test_a_gyro_that_reads_one_value_throughout_is_refused(tmp_path, capsys):
     output = tmp_path / 'gyro.yaml'
     assert main(['fit', '--sensor', 'gyro', str(source), '--output', str(output)]) == 1
     assert 'one value on every axis' in capsys.readouterr().err
+    # Its 1-sigma is unknown: written unbounded (.inf) like every refused fit's, never NaN.
+    data = yaml.safe_load(output.read_text())
+    assert data['status'] == 'rejected' and data['offset_stddev'] == [math.inf] * 3
     assert yaml.safe_load(output.read_text())['status'] == 'rejected'
 
 

@@ -209,7 +209,8 @@ def _gyro_rest_bias(samples):
     spread = finite.std(axis=0)
     resolutions = [_resolution(finite[:, axis]) for axis in range(3)]
     known = [step for step in resolutions if step is not None]
-    offset_stddev = np.full(3, np.nan)
+    # A count never seen bounds nothing: unbounded, as every refused fit writes it.
+    offset_stddev = np.full(3, np.inf)
     if known:
         # An axis that never changes has the others' count (one chip, or its twin).
         steps = np.array([max(known) if step is None else step for step in resolutions])
