@@ -99,6 +99,39 @@ def test_command_line_closed_loop_and_errors(tiny_walk_bag, tmp_path, capsys):
     assert 'is a file' in capsys.readouterr().err
 
 
+def test_reports_never_write_over_the_bag_or_the_params(tiny_walk_bag, tmp_path, capsys):
+    # --json naming the bag's metadata.yaml replaced it with the report: the bag was lost.
+    import shutil
+    path, _ = tiny_walk_bag
+    bag = tmp_path / 'walk'
+    shutil.copytree(path, bag)
+    metadata = (bag / 'metadata.yaml').read_bytes()
+    params = tmp_path / 'dr.yaml'
+    params.write_text('/**:\n  ros__parameters:\n    mode: pdr\n')
+    for option, output, expected in (
+            ('--json', bag / 'metadata.yaml', 'is the input itself'),
+            ('--json', bag / 'report.json', 'lies inside the input bag'),
+            ('--json', params, 'is the input itself'),
+            ('--plots', bag, 'is the input itself')):
+        assert main(['evaluate', str(bag), '--closed-loop', '--params', str(params), option,
+                     str(output)]) == 1
+        assert f'evaluate: {option}: ' in capsys.readouterr().err
+    assert (bag / 'metadata.yaml').read_bytes() == metadata
+    assert params.read_text().endswith('mode: pdr\n')
+    assert sorted(p.name for p in bag.iterdir()) == sorted(p.name for p in path.iterdir())
+
+
+def test_the_params_files_mode_is_used_unless_mode_is_given(tiny_walk_bag, tmp_path):
+    # evaluate --params config/placement_foot.yaml ran PDR: the option's default replaced
+    # the file's mode: zupt without a word.
+    path, _ = tiny_walk_bag
+    foot = {'mode': 'zupt'}
+    kwargs = {'closed_loop': True, 'jobs': 1, 'one_off_duration_s': 4.0}
+    assert evaluate_bag(path, dead_reckoning_params=foot, **kwargs).mode == 'zupt'
+    assert evaluate_bag(path, mode='pdr', dead_reckoning_params=foot, **kwargs).mode == 'pdr'
+    assert evaluate_bag(path, dead_reckoning_params={}, **kwargs).mode == 'pdr'
+
+
 def test_what_the_replay_found_odd_in_the_bag_is_reported(tiny_walk_bag, tmp_path, capsys):
     # A recording whose magnetometer went out as a String: the walk still evaluates (its
     # heading relative to the start), and the report says why there is no compass.

@@ -319,7 +319,7 @@ def _report(args, bag_path, calibration_file, output, live, dead_reckoning_param
         print('\nreplaying the recording for the three variants ...', flush=True)
         one_off_s = one_off_seconds(args.duration)
         try:
-            report = evaluate_bag(bag_path, mode='pdr', plots_dir=output / 'plots',
+            report = evaluate_bag(bag_path, plots_dir=output / 'plots',
                                   dead_reckoning_params=dead_reckoning_params, jobs=None,
                                   one_off_duration_s=one_off_s)
             lines += ['```', report.format_table(), '```', '',

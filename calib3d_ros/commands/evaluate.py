@@ -16,7 +16,7 @@ import os
 from pathlib import Path
 import sys
 
-from calib3d_ros.commands import count_at_least, seconds
+from calib3d_ros.commands import count_at_least, overwrites_input, seconds
 from calib3d_ros.estimation.calibration_model import CalibrationEstimate
 from calib3d_ros.navigation.dead_reckoning import MODES
 from calib3d_ros.navigation.evaluation import (
@@ -140,7 +140,7 @@ def _truth_topics(bag_path, namespace):
                  for topic in (TRUTH_ODOM_TOPIC, TRUTH_CALIBRATION_TOPIC))
 
 
-def evaluate_bag(bag_path, mode='pdr', plots_dir=None, one_off_duration_s=60.0,
+def evaluate_bag(bag_path, mode=None, plots_dir=None, one_off_duration_s=60.0,
                  closed_loop=False, dead_reckoning_params=None, calibration_params=None,
                  with_truth=False, jobs=1, namespace=None):
     """
@@ -152,8 +152,9 @@ def evaluate_bag(bag_path, mode='pdr', plots_dir=None, one_off_duration_s=60.0,
     adapting. cold-start: continuous from nothing, learning while it walks. ``with_truth``
     adds the 'true calibration' row when the bag carries ``/ground_truth/calibration``.
 
-    ``dead_reckoning_params`` are dead_reckoning_node parameters (``mode`` is set from
-    ``mode``; None = the package's config/dead_reckoning.yaml, e.g. its declination);
+    ``dead_reckoning_params`` are dead_reckoning_node parameters (None = the package's
+    config/dead_reckoning.yaml, e.g. its declination); ``mode`` ('pdr' or 'zupt') overrides
+    theirs, and None takes theirs ('pdr' when they set none);
     ``calibration_params`` the calibration node's. The variants replay in ``jobs``
     processes at once (None: one per CPU this process may use; 1: one after the other, in
     this process); each replay is deterministic, so the report is the same either way.
@@ -163,8 +164,16 @@ def evaluate_bag(bag_path, mode='pdr', plots_dir=None, one_off_duration_s=60.0,
     Raise EvaluationError when the bag has no ground truth (and ``closed_loop`` is False)
     or gives no odometry.
     """
+    if dead_reckoning_params is None:
+        dead_reckoning_params = default_dead_reckoning_params()
+    params = dict(dead_reckoning_params)
+    if mode is None:
+        # A placement file's mode (config/placement_foot.yaml: zupt) was overridden by the
+        # option's default 'pdr' without a word.
+        mode = params.get('mode', 'pdr')
     if mode not in MODES:
         raise EvaluationError(f'mode must be one of {MODES}, not {mode!r}')
+    params['mode'] = mode
     truth_t, truth_positions, truth_headings, true_calibration = read_ground_truth(
         bag_path, namespace)
     if not closed_loop and truth_t.size < 2:
@@ -175,10 +184,6 @@ def evaluate_bag(bag_path, mode='pdr', plots_dir=None, one_off_duration_s=60.0,
                  if truth_t.size else f'no {odom_topic}')
         raise EvaluationError(f'{bag_path}: {found}; use --closed-loop for a walk that '
                               'returns to its start')
-    if dead_reckoning_params is None:
-        dead_reckoning_params = default_dead_reckoning_params()
-    params = dict(dead_reckoning_params)
-    params['mode'] = mode
     runs = {'raw': {'variant': 'raw'}, 'cold-start': {'variant': 'continuous'}}
     if with_truth and true_calibration:
         runs[TRUTH_VARIANT] = {'variant': 'one-off', 'one_off_duration_s': 0.0,
@@ -468,8 +473,9 @@ def add_arguments(parser):
     """Add the command's arguments."""
     parser.add_argument('bag', help='rosbag2 bag with /imu/data_raw, /imu/mag and '
                         '/ground_truth/odom (or a closed-loop walk)')
-    parser.add_argument('--mode', choices=MODES, default='pdr',
-                        help='pdr (hip, trunk, wrist) or zupt (foot-mounted)')
+    parser.add_argument('--mode', choices=MODES, default=None,
+                        help='pdr (hip, trunk, wrist) or zupt (foot-mounted); default: the '
+                             'mode of the --params file, else pdr')
     parser.add_argument('--one-off-duration', type=seconds, default=60.0, metavar='S',
                         help='seconds of calibration before the one-off variant freezes')
     parser.add_argument('--closed-loop', action='store_true',
@@ -496,6 +502,14 @@ def run(args):
     if code:
         return code
     # Found out before the replays, not after them.
+    inputs = [args.bag] + ([args.params] if args.params else [])
+    for option, output in (('--json', args.json), ('--plots', args.plots)):
+        for source in inputs if output else ():
+            problem = overwrites_input(output, source)
+            if problem:
+                # --json naming the bag's metadata.yaml replaced it with the report.
+                print(f'evaluate: {option}: {problem}', file=sys.stderr)
+                return 1
     if args.json and not Path(args.json).resolve().parent.is_dir():
         print(f'evaluate: cannot write {args.json}: no such directory', file=sys.stderr)
         return 1
