@@ -136,3 +136,52 @@ def test_every_numeric_setting_declares_a_range_that_validation_accepts_througho
                     'min_samples': min(config.min_samples, end)} \
                     if name == 'window_size' else {}
                 replace(config, **{name: type(value)(end)}, **extra).validate()
+
+
+def test_every_numeric_setting_at_its_range_ends_runs_a_stream_to_finite_output():
+    # A static_gyro_std of 1e300 (in its declared range then) stopped the node inside its
+    # parameter callback, a mag.known_field of 1e200 at the next message (OverflowError),
+    # and an uncalibrated_offset_sigma of 1e155 published no IMU message at all.
+    from calib3d_ros.ros.calibration_node import SENSOR_PARAMETERS
+    stream = make_stream(default_truth(), duration_s=4.0, imu_rate=50.0, seed=3)
+    tried = 0
+    for sensor in SENSORS:
+        for name in CalibratorConfig.setting_names(sensor):
+            value = getattr(CalibratorConfig.default(sensor), name)
+            if isinstance(value, (bool, str)) or name == 'saturation':
+                continue  # (a saturation of 1e-12 drops every message as absurd: its job)
+            default_min_samples = CalibratorConfig.default(sensor).min_samples
+            for end in SENSOR_PARAMETERS[name][1]:
+                block = {name: type(value)(end)}
+                if name in ('window_size', 'min_samples'):
+                    # (min_samples is bounded by the window: the two go together.)
+                    block = {'window_size': max(10, int(end)),
+                             'min_samples': min(default_min_samples, int(end))}
+                processor = CalibrationProcessor({'calibration_file': '', sensor: block},
+                                                 load_file=False)
+                mag_index = published = 0
+                for i, t in enumerate(stream.imu_t):
+                    while mag_index < len(stream.mag_t) and stream.mag_t[mag_index] <= t:
+                        out = processor.calibrate_mag(stream.mag_t[mag_index], 'imu_link',
+                                                      stream.mag_raw[mag_index],
+                                                      np.eye(3) * 1e-14)
+                        assert out is not None and all(np.isfinite(o).all() for o in out)
+                        mag_index += 1
+                        published += 1
+                    out = processor.calibrate_imu(t, 'imu_link', stream.accel_raw[i],
+                                                  stream.gyro_raw[i], np.eye(3) * 1e-4,
+                                                  np.eye(3) * 4e-6)
+                    assert out is not None and all(np.isfinite(o).all() for o in out), (
+                        sensor, name, end)
+                    published += 1
+                processor.flush()
+                statuses = processor.diagnostic_statuses(stream.imu_t[-1], {
+                    'imu': stream.imu_t[-1], 'mag': stream.imu_t[-1]})
+                assert not any('nan' in text for status in statuses
+                               for text in [status[2]] + [v for _, v in status[4]]), (
+                    sensor, name, end)
+                assert published == len(stream.imu_t) + len(stream.mag_t)
+                tried += 1
+    assert tried > 60
+    with pytest.raises(ValueError, match='static_gyro_std must be at most 1e[+]50, not 1e[+]300'):
+        replace(CalibratorConfig.default('gyro'), static_gyro_std=1e300).validate()

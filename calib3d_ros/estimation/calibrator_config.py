@@ -16,6 +16,10 @@ STATES = ('collecting', 'converged', 'disturbed', 'rejected', 'frozen')
 STANDARD_GRAVITY = 9.80665
 # The largest sample window (calibration_node declares the same range).
 MAX_WINDOW_SIZE = 1_000_000
+# No setting is larger (calibration_node declares the same bound): the 1-sigmas and
+# thresholds are squared, and squared again in variances, on Python floats that overflow;
+# a static_gyro_std of 1e300 stopped the node inside its parameter callback.
+MAX_SETTING = 1e50
 
 
 # GyroCalibrator fits bias and scale from rest and motion: no ellipsoid, so no field, gates,
@@ -177,6 +181,8 @@ class CalibratorConfig:
             value = getattr(self, item.name)
             if isinstance(value, float) and not math.isfinite(value):
                 raise ValueError(f'{item.name} must be finite, not {value}')
+            if isinstance(value, float) and not abs(value) <= MAX_SETTING:
+                raise ValueError(f'{item.name} must be at most {MAX_SETTING:g}, not {value:g}')
         # (The window is allocated whole: 1e11 samples asked for terabytes mid-replay.)
         _check(10 <= self.window_size <= MAX_WINDOW_SIZE,
                f'window_size must be within 10..{MAX_WINDOW_SIZE}, not {self.window_size}')

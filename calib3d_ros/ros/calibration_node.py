@@ -13,7 +13,7 @@ import sys
 import time
 
 from calib3d_ros.estimation.calibration_model import SENSORS
-from calib3d_ros.estimation.calibrator_config import MAX_WINDOW_SIZE
+from calib3d_ros.estimation.calibrator_config import MAX_SETTING, MAX_WINDOW_SIZE
 from calib3d_ros.ros.calibration_processor import (
     CalibrationProcessor, default_parameters, inapplicable_setting_names, load_calibrator_api,
     processor_parameters, ProcessorConfigError, typed_parameter, validate_parameters)
@@ -33,7 +33,7 @@ from sensor_msgs.msg import Imu, MagneticField, Temperature
 from std_srvs.srv import SetBool, Trigger
 from visualization_msgs.msg import MarkerArray
 
-FLOAT_MAX = 1e300
+FLOAT_MAX = MAX_SETTING
 # What each per-sensor parameter means, with its allowed range (None: no range).
 SENSOR_PARAMETERS = {
     'enabled': ('calibrate this sensor (false: raw values passed through)', None),
