@@ -303,6 +303,29 @@ def test_processor_zupt_mode_aligns_at_rest_then_reports():
     assert float(dict(values)['heading_stddev_deg']) >= 180.0
 
 
+@pytest.mark.parametrize('mode', ['pdr', 'zupt'])
+@pytest.mark.parametrize('accel_x, gyro_x', [(0.0, 1e200), (1e200, 0.0), (1e100, 0.0),
+                                             (0.0, 2e3)])
+def test_one_absurd_imu_reading_is_skipped_and_the_walk_goes_on(mode, accel_x, gyro_x):
+    # 1e200 rad/s raised in the attitude's sine and stopped the node; in zupt an accel of
+    # 1e200 turned the state NaN for good (no odometry after it, NaN in /diagnostics).
+    processor = DeadReckoningProcessor({'mode': mode})
+    for k in range(400):
+        t = 1.0 + k / 200.0
+        if k % 20 == 0:
+            processor.on_mag(mag_message(t))
+        processor.on_imu(imu_message(t))
+    glitch = imu_message(3.0025, accel=GRAVITY + (accel_x, 0.0, 0.0), gyro=(gyro_x, 0.0, 0.0))
+    assert processor.on_imu(glitch) is None
+    assert processor.counts['imu_skipped_bad_value'] == 1
+    after = [processor.on_imu(imu_message(3.005 + k / 200.0)) for k in range(100)]
+    assert all(o is not None for o in after)
+    last = after[-1]
+    assert all(math.isfinite(v) for v in (last.pose.pose.position.x, *last.pose.covariance))
+    _, _, values = processor.diagnostic_status(3.5)
+    assert not any(word in value for _, value in values for word in ('nan', 'inf'))
+
+
 def test_processor_turns_the_path_into_enu_when_the_heading_becomes_known():
     from calib3d_ros.simulation.scenarios import simulate_scenario
 

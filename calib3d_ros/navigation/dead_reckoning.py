@@ -15,6 +15,11 @@ from calib3d_ros.navigation.zupt_ins import ZuptConfig, ZuptIns
 import numpy as np
 
 MODES = ('pdr', 'zupt')
+# Per axis, more than an IMU reading can be as motion: no MEMS part measures more than
+# about 70 rad/s (4,000 deg/s) or 4,000 m/s^2 (400 g). Beyond them a reading is a glitch,
+# and integrated it overflowed the attitude (1e200 rad/s raised in the quaternion's sine).
+MAX_RATE = 1e3
+MAX_SPECIFIC_FORCE = 1e4
 # How long PDR waits for a first magnetometer reading before it reports a pose with an
 # arbitrary heading (a board without a magnetometer).
 MAG_WAIT_S = 1.0
@@ -245,6 +250,8 @@ class DeadReckoning:
 
     def update_imu(self, t, accel, gyro):
         """Process one IMU sample (t s, accel m/s^2 specific force, gyro rad/s); True if used."""
+        if not _within(gyro, MAX_RATE) or not _within(accel, MAX_SPECIFIC_FORCE):
+            return False
         if self.config.mode == 'pdr':
             before = self._engine.orientation_filter.rejected_inputs
             self._engine.update_imu(t, accel, gyro)
@@ -409,3 +416,10 @@ def run_dead_reckoning(t, accel, gyro, mag_t=None, mag=None, config=None,
             positions[k] = dr.position
             headings[k] = dr.heading
     return positions, headings, dr
+
+
+def _within(vector, bound):
+    # On Python floats: numpy costs microseconds per call on a 3-vector, and overflow
+    # warnings on a glitch's square.
+    x, y, z = vector.tolist()
+    return -bound <= x <= bound and -bound <= y <= bound and -bound <= z <= bound
