@@ -401,7 +401,10 @@ def test_a_warning_about_a_loaded_calibration_clears_once_it_is_relearnt(tmp_pat
     save_calibration(tmp_path / 'calibration.yaml', {'mag': default_truth().mag})
     processor = make_processor(tmp_path)
     stream = make_stream(default_truth(planar=True), duration_s=20.0, seed=6, planar=True)
-    processor.on_mag(mag_message(0.5, stream.mag_raw[0]))
+    # Taken once the compass has been planar alone for a second and ten readings.
+    for k in range(21):
+        processor.on_mag(mag_message(0.5 + k * 0.05, stream.mag_raw[k]))
+    assert processor.channels['mag'].skipped['dimension_changed'] == 20
     assert 'does not fit the planar input' in processor.channels['mag'].warning
     feed(processor, stream)
     assert processor.estimates()['mag'].planar
@@ -409,9 +412,41 @@ def test_a_warning_about_a_loaded_calibration_clears_once_it_is_relearnt(tmp_pat
     status = statuses(processor, end, {'imu': end, 'mag': end})['calib3d: mag']
     assert 'does not fit' not in status.message
     processor = make_processor(tmp_path)
-    processor.on_mag(mag_message(0.5, stream.mag_raw[0]))
+    for k in range(21):
+        processor.on_mag(mag_message(0.5 + k * 0.05, stream.mag_raw[k]))
+    assert processor.channels['mag'].warning
     processor.reset()
     assert processor.channels['mag'].warning == ''
+
+
+def test_one_planar_glitch_first_neither_locks_out_a_3d_compass_nor_loses_its_file(tmp_path):
+    # One z = NaN as the first reading set the compass planar for good: the next 600 3D
+    # readings were refused as 'dimension_changed', the loaded 3D calibration was dropped,
+    # and the next save wrote the file without its mag block.
+    truth = default_truth()
+    save_calibration(tmp_path / 'calibration.yaml', {'accel': truth.accel, 'mag': truth.mag})
+    stream = make_stream(truth, duration_s=5.0, seed=6)
+    for loaded in (True, False):
+        processor = make_processor(tmp_path if loaded else None)
+        assert processor.on_mag(mag_message(stream.mag_t[0] - 0.05, [2e-5, 1e-5, math.nan])) \
+            is None or not loaded
+        _, mag_out = feed(processor, stream)
+        channel = processor.channels['mag']
+        if loaded:
+            # Refused against the loaded calibration's dimension, which stays applied.
+            assert all(m is not None for m in mag_out)
+            assert channel.skipped['dimension_changed'] == 1 and channel.warning == ''
+            assert processor.estimates()['mag'].dim == 3
+            assert processor.save()[0]
+            assert set(load_calibration(tmp_path / 'calibration.yaml')) >= {'accel', 'mag'}
+        else:
+            # Nothing to go by: the glitch was first, and the 3D readings are taken once
+            # they have come alone for a second and ten readings.
+            late = int(np.argmax(stream.mag_t >= stream.mag_t[0] + 1.0))
+            assert all(m is None for m in mag_out[:late - 1])
+            assert all(m is not None for m in mag_out[late + 1:])
+            assert not math.isnan(mag_out[-1].magnetic_field.z)
+            assert channel.skipped['dimension_changed'] in (late, late + 1)
 
 
 def test_planar_compass_keeps_nan_z_and_finite_xy():

@@ -535,6 +535,7 @@ class CalibrationProcessor:
         self._frame_candidates = {'imu': None, 'mag': None}
         self._last_stamp = {'imu': None, 'mag': None}
         self._mag_planar = None
+        self._dimension_candidate = None
         self._last_mag = None
         self._up = UpTracker()
         self._tilt = TiltTracker()
@@ -729,8 +730,21 @@ class CalibrationProcessor:
         if reason is None and not math.isfinite(_sum(field_values)
                                                 + channel.cov_sum(field_cov, field_cov_key)):
             reason = 'nonfinite'
-        if reason is None and self._mag_planar is not None and planar != self._mag_planar:
-            reason = 'dimension_changed'
+        # The dimension in use, or before the first message the loaded calibration's: one
+        # glitch of z = NaN first used to set a 3D compass planar for good, dropping its
+        # loaded calibration (and its block from the next save).
+        expected = self._mag_planar
+        if expected is None and channel.applied.model != 'identity':
+            expected = channel.applied.dim == 2
+        if reason is None and expected is not None:
+            if planar == expected:
+                self._dimension_candidate = None  # the other dimension was a stray message
+            elif self._adopt_dimension(planar, t):
+                # Whatever the calibrator holds or learnt is of the other dimension.
+                self._drop_incompatible(channel, values.size)
+                self._mag_planar = planar
+            else:
+                reason = 'dimension_changed'
         if reason is None and given and not any(field_values):
             reason = 'zero'
         if reason is None and given and _absurd(field_values, channel):
@@ -740,8 +754,6 @@ class CalibrationProcessor:
             return None
         if self._mag_planar is None:
             self._mag_planar = planar
-            if channel.applied.model != 'identity' and channel.applied.dim != values.size:
-                self._drop_incompatible(channel, values.size)
         self._accept_header('mag', frame_id, t)
         # A held reading is published like any other, and learnt from once.
         held = channel.is_held(field_values)
@@ -819,6 +831,24 @@ class CalibrationProcessor:
         self._frame_candidates[topic] = None
         self.frames_adopted += 1
         self._restart_windows()
+        return True
+
+    def _adopt_dimension(self, planar, t):
+        """
+        Return True when readings of the other dimension (``planar``) came alone long enough.
+
+        As a new frame_id (FRAME_ADOPT_S and FRAME_ADOPT_MESSAGES): a board whose compass
+        really is another (a 2D compass in place of the 3D one) is taken, a glitch is not.
+        """
+        candidate = self._dimension_candidate
+        if candidate is None or candidate[0] != planar or not t >= candidate[1]:
+            self._dimension_candidate = (planar, t, 1)
+            return False
+        first_t, count = candidate[1], candidate[2] + 1
+        if t - first_t < FRAME_ADOPT_S or count < FRAME_ADOPT_MESSAGES:
+            self._dimension_candidate = (planar, first_t, count)
+            return False
+        self._dimension_candidate = None
         return True
 
     def _accept_header(self, topic, frame_id, t):
@@ -1241,6 +1271,7 @@ class CalibrationProcessor:
         self._frame_candidates = {'imu': None, 'mag': None}
         self._last_stamp = {'imu': None, 'mag': None}
         self._mag_planar = None
+        self._dimension_candidate = None
         self._last_mag = None
         self._forget_gravity()
         self._save_pending = False
