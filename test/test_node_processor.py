@@ -1055,3 +1055,25 @@ def test_bytes_that_are_no_message_are_counted_and_shown_not_dropped_silently(da
     for level, _, message, _, values in statuses[:3]:
         assert level == DiagnosticStatus.WARN and '1 undecodable' in message
         assert dict(values)['skipped_undecodable'] == '1'
+
+
+def test_reset_while_frozen_says_that_raw_values_pass_through(tmp_path):
+    # Frozen, then reset: raw values went out and nothing was learnt, under a level OK
+    # "frozen: adaptation stopped, calibration kept" (the real calibrators, not the fakes).
+    truth = default_truth()
+    save_calibration(tmp_path / 'calibration.yaml', {'accel': truth.accel, 'gyro': truth.gyro,
+                                                     'mag': truth.mag})
+    processor = CalibrationProcessor({'calibration_file': str(tmp_path / 'calibration.yaml')})
+    stream = make_stream(truth, duration_s=4.0, seed=6)
+    processor.freeze(True)
+    assert 'still frozen' in processor.reset()
+    feed(processor, stream)
+    processor.flush()
+    end = stream.imu_t[-1]
+    found = statuses(processor, end, {'imu': end, 'mag': end})
+    for sensor in ('accel', 'gyro', 'mag'):
+        status = found[f'calib3d: {sensor}']
+        assert status.level == DiagnosticStatus.WARN, sensor
+        assert status.message.startswith('frozen with no calibration'), status.message
+    processor.freeze(False)
+    assert 'still frozen' not in processor.reset()

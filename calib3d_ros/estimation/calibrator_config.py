@@ -250,6 +250,14 @@ class CalibratorStatus:
     values: dict
 
 
+def frozen_status(calibrated):
+    """Return the (level, message) of a frozen calibrator; ``calibrated``: it applies one."""
+    if calibrated:
+        return 'OK', 'frozen: adaptation stopped, calibration kept'
+    # (Frozen, then reset: raw values went out under an OK "calibration kept".)
+    return 'WARN', 'frozen with no calibration: raw values pass through; unfreeze to learn'
+
+
 def format_values(value):
     """Return a number or a (nested) array as status text: ``.6g`` per value, in brackets."""
     # As Python floats first: the same text as formatting each numpy element, without an

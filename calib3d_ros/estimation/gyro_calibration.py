@@ -29,7 +29,7 @@ from typing import NamedTuple
 from calib3d_ros.estimation.calibration_model import (
     CalibrationEstimate, measured_noise_stddev)
 from calib3d_ros.estimation.calibrator_config import (
-    accept_time_moved_back, CalibratorStatus, format_values, time_since_text)
+    accept_time_moved_back, CalibratorStatus, format_values, frozen_status, time_since_text)
 from calib3d_ros.estimation.coverage import coverage_fraction
 from calib3d_ros.estimation.static_detector import StaticDetector
 import numpy as np
@@ -445,7 +445,7 @@ class GyroCalibrator:
         rest_s = sum(segment.duration for segment in self._rest)
 
         if state == 'frozen':
-            level, message = 'OK', 'frozen: adaptation stopped, calibration kept'
+            level, message = frozen_status(estimate.model != 'identity')
         elif state == 'rejected':
             level = 'WARN' if estimate.model != 'identity' else 'ERROR'
             message = 'rejected: ' + self._candidate.reason

@@ -38,8 +38,8 @@ import math
 
 from calib3d_ros.estimation.calibration_model import CalibrationEstimate
 from calib3d_ros.estimation.calibrator_config import (
-    accept_time_moved_back, CalibratorConfig, CalibratorStatus, format_values, seconds_since,
-    STATES, time_since_text)
+    accept_time_moved_back, CalibratorConfig, CalibratorStatus, format_values, frozen_status,
+    seconds_since, STATES, time_since_text)
 from calib3d_ros.estimation.coverage import hint_from_cells, occupied_cells
 from calib3d_ros.estimation.ellipsoid_fit import (
     algebraic_sphere, bias_correction_applies, estimate_bias_shift, fit_calibration, FitError,
@@ -426,7 +426,7 @@ class OnlineCalibrator:
         since = '' if seconds is None else f'{seconds:.0f} s ago'
         coverage, hint = self._window_coverage()
         if state == 'frozen':
-            level, message = 'OK', 'frozen: adaptation stopped, calibration kept'
+            level, message = frozen_status(calibrated)
         elif state == 'disturbed':
             magnitude = self._disturbed_magnitude or 0.0
             level = 'WARN'

@@ -1277,8 +1277,10 @@ class CalibrationProcessor:
         self._save_pending = False
         self._bump_epochs(SENSORS)
         self._tell_learner('reset')
-        return 'calibration reset to identity; the file keeps the last saved one until a ' \
-               'new fit is saved'
+        frozen = ('; still frozen: raw values pass through and nothing is learnt until '
+                  '~/freeze false') if self._frozen else ''
+        return ('calibration reset to identity; the file keeps the last saved one until a '
+                f'new fit is saved{frozen}')
 
     def freeze(self, frozen):
         """Stop (True) or resume (False) adapting; the accepted calibration stays applied."""
