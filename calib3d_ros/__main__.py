@@ -39,6 +39,9 @@ def main(argv=None):
     try:
         return int(args.handler(args) or 0)
     except KeyboardInterrupt:
+        # (Said, so that a script's log shows why nothing came out; replay removes its
+        # partial output bag.)
+        print(f'{argv[0]}: interrupted', file=sys.stderr)
         return 130
 
 

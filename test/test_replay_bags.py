@@ -312,6 +312,29 @@ def test_variants_raw_and_one_off(synthetic_bag):
         assert any('never frozen' in warning for warning in never.warnings), never.warnings
 
 
+def test_an_interrupted_replay_leaves_no_output_bag(tmp_path, synthetic_bag, monkeypatch,
+                                                    capsys):
+    # Ctrl-C part-way left a complete-looking bag of part of the input (its metadata, a
+    # last /diagnostics), which a rerun then refused as existing; exit 130 said nothing.
+    from calib3d_ros.ros import bag_replay
+    _, path = synthetic_bag
+    calibrate, calls = bag_replay.calibrate_imu_cdr, []
+
+    def interrupted_after_500(processor, data):
+        calls.append(None)
+        if len(calls) == 500:
+            raise KeyboardInterrupt
+        return calibrate(processor, data)
+    monkeypatch.setattr(bag_replay, 'calibrate_imu_cdr', interrupted_after_500)
+    output = tmp_path / 'out'
+    assert cli_main(['replay', str(path), '--output', str(output)]) == 130
+    assert capsys.readouterr().err.strip() == 'replay: interrupted'
+    assert not output.exists()
+    monkeypatch.setattr(bag_replay, 'calibrate_imu_cdr', calibrate)
+    assert cli_main(['replay', str(path), '--output', str(output)]) == 0
+    assert (output / 'metadata.yaml').is_file()
+
+
 def test_replay_refuses_what_it_cannot_start(tmp_path, synthetic_bag):
     with pytest.raises(ReplayError, match='no such bag'):
         replay_bag(tmp_path / 'absent')

@@ -14,6 +14,7 @@ pins that this gives the bytes of the message path.
 from dataclasses import dataclass, field as dataclass_field
 import difflib
 import math
+import shutil
 import time
 
 from calib3d_ros.ros.calibration_processor import (
@@ -419,6 +420,7 @@ def _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, varian
     receive_times = {'imu': None, 'mag': None}
     first_ns = last_ns = next_diagnostics_ns = None
     frozen_at_ns = None
+    interrupted = False
 
     def emit(topic, msg, log_time_ns):
         if writer is not None:
@@ -524,6 +526,11 @@ def _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, varian
             handlers[topic](data, log_ns)
     except BagError as error:
         result.error = str(error)
+    except BaseException:
+        # Interrupted (Ctrl-C) or failed: closed as usual, it would be a complete-looking
+        # bag of part of the input, its last diagnostics and all.
+        interrupted = True
+        raise
     else:
         read = {imu_topic: counts['imu_in'], mag_topic: counts['mag_in']}
         result.error = unread_messages(input_bag, topics, read)
@@ -536,10 +543,12 @@ def _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, varian
                 'continuous calibration')
     finally:
         processor.close()
-        if last_ns is not None:
+        if not interrupted and last_ns is not None:
             emit_diagnostics(last_ns)
         if writer is not None:
             writer.__exit__(None, None, None)
+            if interrupted:
+                shutil.rmtree(output_bag, ignore_errors=True)
     result.wall_time_s = time.perf_counter() - started
     result.bag_duration_s = (last_ns - first_ns) * 1e-9 if first_ns is not None else 0.0
     result.estimates = processor.estimates()
