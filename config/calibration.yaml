@@ -3,7 +3,7 @@
 # Every parameter is described by `ros2 param describe /calibration_node <name>`.
 /**:
   ros__parameters:
-    calibration_file: ~/.ros/calib3d_ros/calibration.yaml   # '' = neither load nor save
+    calibration_file: '~/.ros/calib3d_ros{namespace}/calibration.yaml'  # {namespace}: one per board; '' = none
     save_min_interval_s: 60.0     # least time between two saves after accepted fits
     stale_timeout_s: 2.0          # a sensor silent this long is STALE on /diagnostics
     diagnostics_period_s: 1.0     # /diagnostics (and ~/markers) period, read-only

@@ -1077,3 +1077,30 @@ def test_reset_while_frozen_says_that_raw_values_pass_through(tmp_path):
         assert status.message.startswith('frozen with no calibration'), status.message
     processor.freeze(False)
     assert 'still frozen' not in processor.reset()
+
+
+def test_each_board_gets_its_own_file_and_another_boards_file_is_warned_about(tmp_path):
+    # By default two boards (/hip, /wrist) shared one file: the second loaded the first's
+    # calibration without a word, and the last to save overwrote the other's.
+    from calib3d_ros.ros.calibration_processor import DEFAULT_CALIBRATION_FILE
+    from calib3d_ros.storage.calibration_file import calibration_file_path
+    assert calibration_file_path(DEFAULT_CALIBRATION_FILE, '/wrist') == \
+        '~/.ros/calib3d_ros/wrist/calibration.yaml'
+    for root in ('/', ''):
+        assert calibration_file_path(DEFAULT_CALIBRATION_FILE, root) == \
+            '~/.ros/calib3d_ros/calibration.yaml'
+    template = str(tmp_path) + '{namespace}/calibration.yaml'
+    hip = make_processor(calibration_file=template, hardware_id='/hip')
+    hip.load({'mag': default_truth().mag})
+    assert hip.save()[0] and (tmp_path / 'hip' / 'calibration.yaml').is_file()
+    wrist = make_processor(calibration_file=template, hardware_id='/wrist')
+    assert wrist.calibration_file == str(tmp_path / 'wrist' / 'calibration.yaml')
+    assert wrist.estimates()['mag'].model == 'identity' and wrist.file_level == 'OK'
+    # Pointed at the hip's file on purpose: loaded, and the file's status says whose it is.
+    shared = make_processor(calibration_file=str(tmp_path / 'hip' / 'calibration.yaml'),
+                            hardware_id='/wrist')
+    assert shared.estimates()['mag'].model != 'identity'
+    assert shared.file_level == 'WARN' and 'saved by the board in /hip' in shared.file_message
+    same = make_processor(calibration_file=str(tmp_path / 'hip' / 'calibration.yaml'),
+                          hardware_id='/hip')
+    assert same.file_level == 'OK'

@@ -115,8 +115,9 @@ SENSOR_PARAMETERS = {
                       (1e-12, FLOAT_MAX)),
 }
 NODE_PARAMETERS = {
-    'calibration_file': ('calibration YAML loaded at start and saved atomically; empty: '
-                         'no file', None, False),
+    'calibration_file': ('calibration YAML loaded at start and saved atomically; '
+                         '{namespace} stands for the namespace of the node (one file per '
+                         'board); empty: no file', None, False),
     'save_min_interval_s': ('least time between two saves triggered by accepted fits',
                             (0.0, 1e9), False),
     'stale_timeout_s': ('a sensor silent this long is reported STALE', (1e-3, 1e6), False),

@@ -44,11 +44,12 @@ from calib3d_ros.ros.learner_process import (
     DEFAULT_LEARNER_PRIORITY, LEARNER_PRIORITIES, LearnerProcess)
 from calib3d_ros.ros.parameter_names import merged_parameters, nearest_name
 from calib3d_ros.storage.calibration_file import (
-    CalibrationFileError, load_calibration, save_calibration)
+    calibration_file_path, CalibrationFileError, load_calibration, read_metadata,
+    save_calibration)
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import numpy as np
 
-DEFAULT_CALIBRATION_FILE = '~/.ros/calib3d_ros/calibration.yaml'
+DEFAULT_CALIBRATION_FILE = '~/.ros/calib3d_ros{namespace}/calibration.yaml'
 LEVELS = {'OK': DiagnosticStatus.OK, 'WARN': DiagnosticStatus.WARN,
           'ERROR': DiagnosticStatus.ERROR, 'STALE': DiagnosticStatus.STALE}
 # Per-axis readings at or beyond these are clipped by the chip (16 g, 2000 deg/s, 13 gauss
@@ -507,12 +508,13 @@ class CalibrationProcessor:
         _refuse_unknown_keys(params)
         configs = validate_parameters({sensor: params.get(sensor) for sensor in SENSORS}
                                       | params, self._api)
-        self.calibration_file = str(params.get('calibration_file', DEFAULT_CALIBRATION_FILE))
+        self.hardware_id = str(params.get('hardware_id', ''))
+        self.calibration_file = calibration_file_path(
+            params.get('calibration_file', DEFAULT_CALIBRATION_FILE), self.hardware_id)
         self.save_min_interval_s = float(params.get('save_min_interval_s', 60.0))
         self.stale_timeout_s = float(params.get('stale_timeout_s', 2.0))
         self.markers_enabled = bool((params.get('markers') or {}).get('enabled', False))
         self.learner_priority = params.get('learner_priority', DEFAULT_LEARNER_PRIORITY)
-        self.hardware_id = str(params.get('hardware_id', ''))
         self.file_level = 'OK'
         self.file_message = 'no calibration file configured'
         self.last_save_s = None
@@ -1232,7 +1234,9 @@ class CalibrationProcessor:
         self._tell_learner('reconfigure', params)
         self.stale_timeout_s = stale_timeout_s
         self.save_min_interval_s = save_min_interval_s
-        self.calibration_file = str(params.get('calibration_file', self.calibration_file))
+        if 'calibration_file' in params:
+            self.calibration_file = calibration_file_path(params['calibration_file'],
+                                                          self.hardware_id)
         if 'markers' in params:
             self.markers_enabled = bool((params['markers'] or {}).get('enabled', False))
         for sensor, (settings, config) in rebuilt.items():
@@ -1514,6 +1518,16 @@ class CalibrationProcessor:
                                  if missing else f'{error}; starting fresh')
             return {}
         self.file_message = f'loaded {", ".join(sorted(estimates)) or "nothing"} from {path}'
+        try:
+            saved_by = str(read_metadata(path).get('hardware_id', ''))
+        except CalibrationFileError:
+            saved_by = ''
+        if saved_by and self.hardware_id and saved_by != self.hardware_id:
+            # Another board's calibration, loaded without a word, was overwritten by the
+            # last of the two to save.
+            self.file_level = 'WARN'
+            self.file_message += (f', saved by the board in {saved_by} (this node: '
+                                  f'{self.hardware_id}): give each board its own file')
         return estimates
 
     def _load_into(self, channel, estimate):

@@ -48,6 +48,20 @@ class CalibrationFileError(ValueError):
     """A calibration file that is missing, unreadable or malformed; the message says why."""
 
 
+NAMESPACE_PLACEHOLDER = '{namespace}'
+
+
+def calibration_file_path(template, namespace):
+    """
+    Return ``template`` with ``{namespace}`` put in: the node's namespace, '' at the root.
+
+    ``~/.ros/calib3d_ros{namespace}/calibration.yaml`` gives each board its own file
+    (``.../calib3d_ros/wrist/calibration.yaml``): two boards on one file loaded each
+    other's calibration and overwrote it.
+    """
+    return str(template).replace(NAMESPACE_PLACEHOLDER, str(namespace or '').rstrip('/'))
+
+
 def load_calibration(path):
     """
     Read a calibration file and return ``{sensor: CalibrationEstimate}``.
