@@ -209,8 +209,8 @@ def test_node_publishes_odometry_over_dds(rclpy_context):
     from rclpy.qos import qos_profile_sensor_data
     from sensor_msgs.msg import Imu, MagneticField
 
-    node = DeadReckoningNode(context=rclpy_context)
-    peer = Node('dead_reckoning_test_peer', context=rclpy_context)
+    node = DeadReckoningNode(context=rclpy_context, namespace='/hip')
+    peer = Node('dead_reckoning_test_peer', context=rclpy_context, namespace='/hip')
     imu_publisher = peer.create_publisher(Imu, 'imu/data_calibrated', qos_profile_sensor_data)
     mag_publisher = peer.create_publisher(MagneticField, 'imu/mag_calibrated',
                                           qos_profile_sensor_data)
@@ -227,7 +227,7 @@ def test_node_publishes_odometry_over_dds(rclpy_context):
         assert node.set_parameters([Parameter('step_length', value=0.7)])[0].successful
         # A shallow best-effort queue lost messages whenever the node was descheduled.
         depths = {sub.topic_name: sub.qos_profile.depth for sub in node.subscriptions}
-        assert depths == {'/imu/data_calibrated': 200, '/imu/mag_calibrated': 200}
+        assert depths == {'/hip/imu/data_calibrated': 200, '/hip/imu/mag_calibrated': 200}
         assert not node.set_parameters([Parameter('input_queue_depth', value=5)])[0].successful
         deadline = time.monotonic() + 10.0
         k = 0
@@ -239,6 +239,9 @@ def test_node_publishes_odometry_over_dds(rclpy_context):
             executor.spin_once(timeout_sec=0.02)
         assert len(received) >= 20, 'no odometry within 10 s'
         assert statuses and statuses[-1].name == 'calib3d: dead reckoning'
+        # The board's namespace tells the boards' statuses apart (it was '' for all), also
+        # after a setting that restarts the walk (step_length above).
+        assert statuses[-1].hardware_id == '/hip'
         odom = received[-1]
         assert odom.header.frame_id == 'odom' and odom.child_frame_id == 'base_link'
         assert isinstance(odom.header.stamp, Time) and odom.header.stamp.sec >= 5

@@ -57,6 +57,7 @@ class DeadReckoningNode(Node):
             integer_range=[IntegerRange(from_value=1, to_value=100_000, step=1)]))
         self.unused_parameters = warn_of_unused_overrides(self)
         self.processor = DeadReckoningProcessor(self._current_parameters())
+        self.processor.hardware_id = self.get_namespace()
         self.add_on_set_parameters_callback(self._on_set_parameters)
         reliable = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
         self.odom_publisher = self.create_publisher(Odometry, 'odom', reliable)
@@ -86,6 +87,7 @@ class DeadReckoningNode(Node):
             processor = DeadReckoningProcessor(self._current_parameters(overrides))
         except (DeadReckoningError, ValueError, TypeError) as error:
             return SetParametersResult(successful=False, reason=str(error))
+        processor.hardware_id = self.processor.hardware_id
         if RESTARTING & set(overrides):
             self.get_logger().info('dead-reckoning settings changed: restarting at the origin')
             self.processor = processor

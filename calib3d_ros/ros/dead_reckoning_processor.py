@@ -107,6 +107,8 @@ class DeadReckoningProcessor:
             raise DeadReckoningError(
                 f'path.max_poses must be a whole number >= 2, not {max_poses!r}')
         self.path_min_distance, self.path_max_poses = float(min_distance), int(max_poses)
+        # The node's namespace: with several boards in a domain it tells their statuses apart.
+        self.hardware_id = ''
         self.config = DeadReckoningConfig.from_parameters(flat)
         self.dead_reckoning = DeadReckoning(self.config)
         self._path_poses = []
@@ -267,7 +269,7 @@ class DeadReckoningProcessor:
     def diagnostic_statuses(self, seconds_since_imu):
         """Return ``diagnostics``' statuses as CalibrationProcessor.diagnostic_statuses does."""
         level, message, values = self.diagnostic_status(seconds_since_imu)
-        return [(level, DIAGNOSTIC_NAME, message, '', values)]
+        return [(level, DIAGNOSTIC_NAME, message, self.hardware_id, values)]
 
     def diagnostic_status(self, seconds_since_imu):
         """
