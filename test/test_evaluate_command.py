@@ -234,3 +234,5 @@ def test_a_walk_of_no_distance_shows_no_nan_in_the_table():
     table = report.format_table()
     assert 'nan' not in table.lower()
     assert all(line.split()[3] == '-' for line in table.splitlines()[2:5])
+    from calib3d_ros.commands.evaluate import trajectory_label
+    assert trajectory_label('raw', still) == 'raw (- %)'

@@ -100,7 +100,13 @@ def run(args):
     dead_reckoning_params, code = checked_dead_reckoning_params('demo', dead_reckoning_file)
     if code:
         return code
-    output.mkdir(parents=True, exist_ok=True)
+    try:
+        output.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        # (--output-dir naming a file gave a FileExistsError traceback.)
+        print(f'demo: --output-dir {output}: cannot create it: {error.strerror or error}',
+              file=sys.stderr)
+        return 1
     bag_path = output / 'recorded'
     if bag_path.exists():
         shutil.rmtree(bag_path)

@@ -302,6 +302,12 @@ class _VariantRunner:
         return False
 
 
+def trajectory_label(name, metrics):
+    """Return a variant's legend entry: its name and final error ('-' when unknown)."""
+    # (A walk of no distance labelled every variant 'nan %'.)
+    return f'{name} ({_fmt(metrics.final_error_percent)} %)'
+
+
 def write_plots(report, plots_dir):
     """Write trajectories.png, error_vs_distance.png and calibration.png; return the paths."""
     import matplotlib
@@ -320,7 +326,7 @@ def write_plots(report, plots_dir):
         axes.plot(truth[:, 0], truth[:, 1], 'k-', linewidth=2, label='ground truth')
     for name, variant in report.variants.items():
         axes.plot(variant.positions[:, 0], variant.positions[:, 1], color=colors[name],
-                  label=f'{name} ({variant.metrics.final_error_percent:.2f} %)')
+                  label=trajectory_label(name, variant.metrics))
     axes.plot([0.0], [0.0], 'ko', label='start')
     axes.set_xlabel('east (m)')
     axes.set_ylabel('north (m)')

@@ -49,6 +49,12 @@ def run(args):
         board_namespace, parse_parameters_file, replay_bag, ReplayError,
         UnknownParameterError)
     from calib3d_ros.ros.parameter_names import merged_parameters
+    from calib3d_ros.commands import overwrites_input
+    problem = overwrites_input(args.output, args.input_bag)
+    if problem:
+        # (A bag written into the input's folder: fit and evaluate already refused this.)
+        print(f'replay: --output: {problem}', file=sys.stderr)
+        return 1
     warnings = []
     try:
         params = None
