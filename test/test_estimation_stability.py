@@ -30,6 +30,11 @@ def test_spread_below_the_papers_and_little_motion_flagged(wrist_samples):
 def test_paper_method_and_known_field(wrist_samples):
     paper = stability_table(wrist_samples, 'mag', method='paper', counts=(1000, 3000, 5800))
     assert all(row.estimate.model == 'sphere' for row in paper.rows)
+    # 'full' is the paper's asymmetric fit, as in fit --method paper (it gave a sphere).
+    for model in ('axis', 'full'):
+        asymmetric = stability_table(wrist_samples, 'mag', method='paper', model=model,
+                                     counts=(3000,))
+        assert asymmetric.rows[0].estimate.model != 'sphere'
     known = stability_table(wrist_samples, 'mag', model='offset', field=50.0,
                             counts=(1000, 3000, 5800))
     assert all(row.confident for row in known.rows)

@@ -201,6 +201,9 @@ CASES = [
      'cannot create it'),
     ('replay-output-inside-the-input', ['replay', '{bag}', '--output', '{bag}/calibrated'],
      'lies inside the input bag'),
+    # A table of rows all 'rejected: ... must be finite', exit 0, until session 25.
+    ('stability-nan-field', ['stability', '--sensor', 'mag', '{d}/header_only.csv', '--field',
+                             'nan'], '--field must be a finite magnitude > 0, not nan'),
     ('stability-wrong-columns', ['stability', '{d}/wrong_columns.csv', '--sensor', 'mag'],
      'header lacks'),
     ('simulate-unknown-scenario', ['simulate', 'nosuch', '--output', '{d}/s1'],
@@ -223,6 +226,13 @@ CASES += [(f'replay-{name}-params', ['replay', '{bag}', '--output', f'{{d}}/{nam
 # Usage errors: exit 2, like a misspelt option. A misspelt parameter silently ignored would
 # leave its default in force; the reason names the key and the nearest valid name.
 EXIT_2_CASES = [
+    # Ignored without a word by stability's paper method until session 25 (fit refused them).
+    ('stability-paper-model-offset', ['stability', '--sensor', 'mag', '{d}/header_only.csv',
+                                      '--method', 'paper', '--model', 'offset'],
+     "--model offset does not apply to the paper's method"),
+    ('stability-paper-soft-iron', ['stability', '--sensor', 'mag', '{d}/header_only.csv',
+                                   '--method', 'paper', '--soft-iron-sigma', '0.03'],
+     "--soft-iron-sigma does not apply to the paper's method"),
     # Options the fit would have ignored without a word (session 24).
     ('fit-gyro-with-a-model', ['fit', '--sensor', 'gyro', '{d}/header_only.csv', '--output',
                                '{d}/options1.yaml', '--model', 'full', '--field', '5'],

@@ -6,6 +6,7 @@
 estimates for each N and the spread of the confident ones; estimates from too little
 motion are marked as such. INPUT is read as by ``fit`` (CSV or bag).
 """
+import math
 from pathlib import Path
 import sys
 
@@ -48,6 +49,15 @@ def run(args):
     except ValueError:
         print(f'stability: --counts must be integers, not {args.counts!r}', file=sys.stderr)
         return 2
+    problem = _paper_option_problem(args)
+    if problem:
+        print(f'stability: {problem}', file=sys.stderr)
+        return 2
+    if args.field is not None and not (math.isfinite(args.field) and args.field > 0.0):
+        # (A table of rows all 'rejected: field must be finite', exit 0.)
+        print(f'stability: --field must be a finite magnitude > 0, not {args.field}',
+              file=sys.stderr)
+        return 1
     clash = args.output and overwrites_input(args.output, args.input)
     if clash:
         print(f'stability: --output {clash}: refusing to write there', file=sys.stderr)
@@ -82,3 +92,20 @@ def run(args):
     else:
         sys.stdout.write(text)
     return 0
+
+
+def _paper_option_problem(args):
+    """Return why an option does not apply to the paper's method ('' when all do)."""
+    if args.method != 'paper':
+        return ''
+    if args.planar:
+        return "the paper's method is 3D only"
+    # As fit refuses them: the paper's sphere or axis fit has no offset-only model and no
+    # soft-iron term (both were ignored without a word).
+    ignored = [name for name, given in (('--model offset', args.model == 'offset'),
+                                        ('--soft-iron-sigma', args.soft_iron_sigma
+                                         is not None)) if given]
+    if not ignored:
+        return ''
+    return f'{", ".join(ignored)} {"does" if len(ignored) == 1 else "do"} not apply to the ' \
+        "paper's method"

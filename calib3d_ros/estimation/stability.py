@@ -95,7 +95,8 @@ def stability_table(samples, sensor, counts=PAPER_COUNTS, model='sphere', field=
         head = samples[:count]
         if method == 'paper':
             try:
-                estimate = paper_sphere_fit(head, sensor, asymmetric=model == 'axis',
+                # (As fit: 'full' is the paper's asymmetric fit too; it gave a sphere.)
+                estimate = paper_sphere_fit(head, sensor, asymmetric=model in ('axis', 'full'),
                                             field=field)
             except ValueError as error:
                 rows.append(_failed_row(count, sensor, str(error), samples.shape[1]))
