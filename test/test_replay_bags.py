@@ -689,6 +689,25 @@ def test_a_bag_without_messages_says_so(tmp_path):
     assert result.complete and result.warnings == ['no messages on /imu/data_raw']
 
 
+def test_a_bag_whose_magnetometer_topic_is_empty_or_missing_says_so(tmp_path):
+    # It said only 'mag: collecting: 0% coverage, 0/50 samples, move the sensor', and
+    # evaluate gave a heading relative to the start without a word.
+    items = [item for item in _stream_items(duration_s=6.0)[1] if item[0] == '/imu/data_raw']
+    missing = tmp_path / 'imu_only'
+    write_mcap(missing, items)
+    expected = 'no messages on /imu/mag: the magnetometer is neither calibrated nor used'
+    assert replay_bag(missing, None, keep_messages=False).warnings == [expected]
+    empty = tmp_path / 'empty_mag'
+    writer = Ros2Writer(empty, version=9, storage_plugin=StoragePlugin.MCAP)
+    writer.open()
+    imu = writer.add_connection('/imu/data_raw', 'sensor_msgs/msg/Imu', typestore=TYPESTORE)
+    writer.add_connection('/imu/mag', 'sensor_msgs/msg/MagneticField', typestore=TYPESTORE)
+    for _, msg in items:
+        writer.write(imu, stamp_to_nanoseconds(msg.header.stamp), serialize_message(msg))
+    writer.close()
+    assert replay_bag(empty, None, keep_messages=False).warnings == [expected]
+
+
 def test_a_topic_of_two_publishers_counts_both(tmp_path):
     # A ROS 1 bag keeps a connection per publisher: the topic's count was one of them, so a
     # count compared with what was read could not find messages missing.

@@ -536,7 +536,20 @@ def _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, varian
         result.error = unread_messages(input_bag, topics, read)
         if not any(read.values()):
             result.warnings.append('no messages on ' + ' or '.join(t for t in read if t))
-        elif frozen_at_ns is not None and not processor.frozen:
+        else:
+            # One sensor's topic empty or missing (it said 'collecting: 0% coverage, 0/50
+            # samples, move the sensor', and evaluate gave a heading relative to the start,
+            # without a word).
+            board = (_namespace(imu_topic, RAW_IMU_SUFFIX) if imu_topic
+                     else _namespace(mag_topic, RAW_MAG_SUFFIX))
+            for topic, suffix, what in ((imu_topic, RAW_IMU_SUFFIX, 'IMU'),
+                                        (mag_topic, RAW_MAG_SUFFIX, 'magnetometer')):
+                name = topic or board + suffix
+                said = any(warning.startswith(name + ' ') for warning in result.warnings)
+                if not (topic and read[topic]) and not said:
+                    result.warnings.append(f'no messages on {name}: the {what} is neither '
+                                           'calibrated nor used')
+        if frozen_at_ns is not None and not processor.frozen and any(read.values()):
             result.warnings.append(
                 f'one-off: the bag ends {(last_ns - first_ns) * 1e-9:.1f} s in, before the '
                 f'{one_off_duration_s:g} s of learning: never frozen, so this one-off is the '
