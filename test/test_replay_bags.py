@@ -335,6 +335,29 @@ def test_an_interrupted_replay_leaves_no_output_bag(tmp_path, synthetic_bag, mon
     assert (output / 'metadata.yaml').is_file()
 
 
+def test_replay_dead_reckons_with_the_packages_dead_reckoning_settings(tmp_path,
+                                                                        synthetic_bag, capsys):
+    # replay --dead-reckoning used the built-in defaults (a declination of 0) where
+    # evaluate, the node and the launch file take config/dead_reckoning.yaml (3 deg).
+    from calib3d_ros.commands.evaluate import default_dead_reckoning_params
+    _, path = synthetic_bag
+    settings = default_dead_reckoning_params()
+    assert settings['declination'] != 0.0
+    expected = replay_bag(path, None, dead_reckoning=True, keep_messages=False,
+                          dead_reckoning_params=settings).track
+    assert cli_main(['replay', str(path), '--output', str(tmp_path / 'odom'),
+                     '--dead-reckoning']) == 0
+    poses = [item.msg.pose.pose for item in read_bag(tmp_path / 'odom')
+             if item.topic == '/odom']
+    assert len(poses) == len(expected) > 0
+    last = poses[-1].orientation
+    # (t, x, y, z, qx, qy, qz, qw): the same heading, declination included.
+    assert [last.x, last.y, last.z, last.w] == list(expected[-1][4:8])
+    assert cli_main(['replay', str(path), '--output', str(tmp_path / 'no'),
+                     '--dead-reckoning-params', 'x.yaml']) == 2
+    assert 'applies only with --dead-reckoning' in capsys.readouterr().err
+
+
 def test_replay_refuses_what_it_cannot_start(tmp_path, synthetic_bag):
     with pytest.raises(ReplayError, match='no such bag'):
         replay_bag(tmp_path / 'absent')

@@ -1,5 +1,7 @@
 """
-``replay INPUT_BAG --output OUTPUT_BAG [--params P.yaml] [--dead-reckoning] [--namespace NS]``.
+``replay INPUT_BAG --output OUTPUT_BAG [--params P.yaml] [--dead-reckoning]``.
+
+(and ``[--dead-reckoning-params DR.yaml] [--namespace NS]``)
 
 Runs the calibration node's code over a bag as fast as the CPU allows and writes the
 calibrated topics, ``/diagnostics`` and (optionally) ``/odom`` into a new mcap bag, then
@@ -26,6 +28,10 @@ def add_arguments(parser):
                              'again for more files, each over the ones before')
     parser.add_argument('--dead-reckoning', action='store_true',
                         help='also run dead reckoning on the calibrated data and write /odom')
+    parser.add_argument('--dead-reckoning-params', metavar='DR.yaml',
+                        help='dead_reckoning_node parameters for --dead-reckoning (default: '
+                             'the package config/dead_reckoning.yaml, as evaluate and the '
+                             'node take)')
     parser.add_argument('--variant', choices=('continuous', 'one-off', 'raw'),
                         default='continuous',
                         help='continuous calibration (default), one-off (adapt, then freeze) '
@@ -55,6 +61,20 @@ def run(args):
         # (A bag written into the input's folder: fit and evaluate already refused this.)
         print(f'replay: --output: {problem}', file=sys.stderr)
         return 1
+    if args.dead_reckoning_params and not args.dead_reckoning:
+        print('replay: --dead-reckoning-params applies only with --dead-reckoning',
+              file=sys.stderr)
+        return 2
+    dead_reckoning_params = None
+    if args.dead_reckoning:
+        from calib3d_ros.commands.evaluate import (
+            checked_dead_reckoning_params, default_dead_reckoning_params_path)
+        # (The built-in defaults were used: a declination of 0, where evaluate, the node and
+        # the launch file take config/dead_reckoning.yaml's 3 deg.)
+        dead_reckoning_params, code = checked_dead_reckoning_params(
+            'replay', args.dead_reckoning_params or default_dead_reckoning_params_path())
+        if code:
+            return code
     warnings = []
     try:
         params = None
@@ -74,7 +94,8 @@ def run(args):
         print(f'replay: warning: {warning}', file=sys.stderr)
     try:
         result = replay_bag(args.input_bag, args.output, params=params,
-                            dead_reckoning=args.dead_reckoning, variant=args.variant,
+                            dead_reckoning=args.dead_reckoning,
+                            dead_reckoning_params=dead_reckoning_params, variant=args.variant,
                             one_off_duration_s=args.one_off_duration, keep_messages=False,
                             namespace=args.namespace)
     except ReplayError as error:
