@@ -335,8 +335,8 @@ def test_an_interrupted_replay_leaves_no_output_bag(tmp_path, synthetic_bag, mon
     assert (output / 'metadata.yaml').is_file()
 
 
-def test_replay_dead_reckons_with_the_packages_dead_reckoning_settings(tmp_path,
-                                                                        synthetic_bag, capsys):
+def test_replay_dead_reckons_with_the_packages_dead_reckoning_settings(
+        tmp_path, synthetic_bag, capsys):
     # replay --dead-reckoning used the built-in defaults (a declination of 0) where
     # evaluate, the node and the launch file take config/dead_reckoning.yaml (3 deg).
     from calib3d_ros.commands.evaluate import default_dead_reckoning_params
