@@ -1,5 +1,6 @@
 """Gyro calibration: bias at rest, bias and scale from world-fixed vectors in motion."""
 from dataclasses import replace
+import math
 
 from calib3d_ros.estimation.calibration_model import CalibrationEstimate
 from calib3d_ros.estimation.online_calibrator import CalibratorConfig, GyroCalibrator
@@ -582,3 +583,13 @@ def test_a_damaged_saved_coefficient_falls_back_to_the_datasheet(extra):
     result = calibrator.estimate
     assert np.all(np.isfinite(result.offset))
     assert np.linalg.norm(result.offset - truth) > 10e-3
+
+
+def test_a_motion_scale_not_determined_yet_is_said_so_not_given_in_percent():
+    # The first seconds of a walk read 'converged: bias from rest, scale kept (motion scale
+    # 1-sigma 10610.6%)'.
+    from calib3d_ros.estimation.gyro_calibration import _motion_scale_note
+    assert _motion_scale_note(None) == ''
+    assert _motion_scale_note(106.106) == ' (motion does not determine the scale yet)'
+    assert _motion_scale_note(math.inf) == ' (motion does not determine the scale yet)'
+    assert _motion_scale_note(0.0123) == ' (motion scale 1-sigma 1.2%)'

@@ -1136,8 +1136,8 @@ class GyroCalibrator:
                 reason = (f'bias from {source}, scale about {"xyz"[axis]} from '
                           f'{degrees:.0f} deg of turns seen by the magnetometer')
             else:
-                reason = f'bias from {source}, scale kept' + (
-                    f' (motion scale 1-sigma {np.max(scale_std):.1%})' if self._rows else '')
+                reason = f'bias from {source}, scale kept' + _motion_scale_note(
+                    np.max(scale_std) if self._rows else None)
         if prior is not None:
             reason += ', the loaded calibration as a prior'
         if not (np.isfinite(bias).all() and np.isfinite(scale).all()):
@@ -1346,6 +1346,16 @@ def _loaded_temperature_coefficient(estimate):
             or not (math.isfinite(stddev) and stddev > 0.0):
         return None
     return coefficient, stddev
+
+
+def _motion_scale_note(scale_std):
+    """Return what the motion says of the scale: its 1-sigma, once it says anything."""
+    if scale_std is None:
+        return ''
+    if not scale_std < 1.0:
+        # (The first seconds' 1-sigma read 10610.6 % beside 'converged'.)
+        return ' (motion does not determine the scale yet)'
+    return f' (motion scale 1-sigma {scale_std:.1%})'
 
 
 def _finite_or_none(vector):
