@@ -219,6 +219,13 @@ def test_rejected_fit_is_never_applied():
     assert status.level == 'WARN'
     assert status.message.startswith('rejected: residual')
     assert 'keeping' in status.message
+    # With nothing applied yet it is a sensor not calibrated yet, as one collecting is: a
+    # WARN, where an ERROR showed for 10-20 s of a healthy start.
+    fresh = OnlineCalibrator(replace(calibrator.config, disturbance_tolerance=0.9))
+    _feed(fresh, noisy, t)
+    assert fresh.state == 'rejected' and fresh.estimate.model == 'identity'
+    status = fresh.status(t + 30.0)
+    assert status.level == 'WARN' and status.message.endswith('no calibration applied')
 
 
 def test_non_finite_samples_are_counted_and_refused():

@@ -447,7 +447,7 @@ class GyroCalibrator:
         if state == 'frozen':
             level, message = frozen_status(estimate.model != 'identity')
         elif state == 'rejected':
-            level = 'WARN' if estimate.model != 'identity' else 'ERROR'
+            level = 'WARN'  # (as the online calibrators' rejected fit)
             message = 'rejected: ' + self._candidate.reason
         elif state == 'collecting':
             level = 'WARN'

@@ -433,7 +433,9 @@ class OnlineCalibrator:
             message = (f'disturbed: field {magnitude * scale:.3g} {unit} vs '
                        f'{estimate.field * scale:.3g} expected; calibration kept')
         elif state == 'rejected':
-            level = 'WARN' if calibrated else 'ERROR'
+            # Nothing applied is a sensor not calibrated yet, as 'collecting' is: an ERROR
+            # (a failure, to an aggregator) showed for 10-20 s of a healthy start.
+            level = 'WARN'
             message = 'rejected: ' + (self._candidate.reason if self._candidate else '?')
             message += (f'; keeping calibration from {since}' if since else
                         '; keeping the loaded calibration' if calibrated else
