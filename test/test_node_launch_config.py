@@ -42,7 +42,11 @@ def test_launch_file_compiles_and_names_existing_executables_and_configs():
         assert (REPO_ROOT / 'config' / calibration_config).is_file()
     assert {'calibration_node', 'dead_reckoning_node'} <= scripts
     assert set(_launch_constant('ARGUMENTS')) == {
-        'board', 'placement', 'namespace', 'port', 'use_sim_time', 'calibration_file'}
+        'board', 'placement', 'namespace', 'port', 'use_sim_time', 'calibration_file',
+        'driver', 'clock'}
+    from calib3d_ros.simulation.scenarios import SCENARIOS
+    assert {name for name in _launch_constant('SIM_SCENARIOS').values() if name} <= \
+        set(SCENARIOS)
 
 
 @pytest.mark.skipif(importlib.util.find_spec('launch_ros') is None,
@@ -145,7 +149,8 @@ def _stand_in_launch_modules(monkeypatch, values):
 def test_the_launch_file_gives_each_node_its_files_and_placement(monkeypatch):
     # launch_ros is not installable here (the skip above): its logic runs on stand-ins.
     values = {'board': 'sim', 'placement': 'wrist', 'namespace': 'left', 'port': '',
-              'use_sim_time': 'true', 'calibration_file': ''}
+              'use_sim_time': 'true', 'calibration_file': '', 'driver': 'true',
+              'clock': '/clock'}
     _stand_in_launch_modules(monkeypatch, values)
     spec = importlib.util.spec_from_file_location('calib3d_launch_logic', LAUNCH_FILE)
     module = importlib.util.module_from_spec(spec)
@@ -178,7 +183,8 @@ def test_a_simulated_board_drives_the_clock_its_nodes_follow(
     # Found in review (session 21): the documented board:=sim use_sim_time:=true ran with
     # no /clock, so no node's timer fired: no /diagnostics, no path, saves only at the end.
     values = {'board': board, 'placement': 'hip', 'namespace': '', 'port': '',
-              'use_sim_time': use_sim_time, 'calibration_file': ''}
+              'use_sim_time': use_sim_time, 'calibration_file': '', 'driver': 'true',
+              'clock': '/clock'}
     _stand_in_launch_modules(monkeypatch, values)
     spec = importlib.util.spec_from_file_location('calib3d_launch_clock', LAUNCH_FILE)
     module = importlib.util.module_from_spec(spec)
@@ -188,3 +194,37 @@ def test_a_simulated_board_drives_the_clock_its_nodes_follow(
     assert calibration['use_sim_time'] is dead_reckoning['use_sim_time'] is follows_clock
     assert driver['use_sim_time'] is follows_clock
     assert driver.get('publish_clock', False) is (board == 'sim' and follows_clock)
+
+
+def _board_nodes_with_stubs(monkeypatch, **arguments):
+    """Return the launch file's nodes (their Node keyword arguments) for ``arguments``."""
+    values = {name: default for name, (default, _) in _launch_constant('ARGUMENTS').items()}
+    values.update(arguments)
+    _stand_in_launch_modules(monkeypatch, values)
+    spec = importlib.util.spec_from_file_location('calib3d_launch_arguments', LAUNCH_FILE)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    nodes_of = module.generate_launch_description().args[0][-1].kwargs['function']
+    return [node.kwargs for node in nodes_of(None)]
+
+
+def test_launch_starts_the_board_or_only_the_nodes_on_their_clock(monkeypatch):
+    nodes = _board_nodes_with_stubs(monkeypatch, board='sim')
+    assert [node['executable'] for node in nodes] == [
+        'sim_board', 'calibration_node', 'dead_reckoning_node']
+    sim = nodes[0]['parameters'][-1]
+    assert sim['publish_clock'] and all(node['remappings'] == [] for node in nodes)
+    assert 'scenario' not in sim and all(n['parameters'][-1]['use_sim_time'] for n in nodes)
+    # A second simulated board in the domain: on one /clock the boards' times flapped.
+    second = _board_nodes_with_stubs(monkeypatch, board='sim', namespace='wrist',
+                                     placement='wrist', clock='clock')
+    assert all(node['remappings'] == [('/clock', 'clock')] for node in second)
+    # The placement picks the simulated motion (a wrist board simulated a hip walk).
+    assert second[0]['parameters'][-1]['scenario'] == 'wrist_small_motion'
+    # A played bag: no driver, the nodes follow /clock.
+    played = _board_nodes_with_stubs(monkeypatch, board='inemo', driver='false')
+    assert [node['executable'] for node in played] == ['calibration_node',
+                                                       'dead_reckoning_node']
+    assert all(node['parameters'][-1]['use_sim_time'] for node in played)
+    live = _board_nodes_with_stubs(monkeypatch, board='inemo')
+    assert not any(node['parameters'][-1]['use_sim_time'] for node in live)
