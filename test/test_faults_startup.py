@@ -117,3 +117,16 @@ def test_a_simulated_port_never_replaces_a_file_or_a_device_link(tmp_path):
     assert result.returncode == 1 and 'Traceback' not in result.stderr
     assert 'not a link to a pseudo-terminal' in result.stderr
     assert precious.read_text() == 'keep me'
+
+
+@pytest.mark.parametrize('module', ['calibration_node', 'dead_reckoning_node', 'sim_board_node',
+                                    'inemo_driver_node', 'bodyguard_driver_node'])
+def test_a_node_asked_for_help_prints_it_and_does_not_start(module, capsys):
+    # calibration_node --help started the node (and loaded and saved its file).
+    import importlib
+    main = importlib.import_module(f'calib3d_ros.ros.{module}').main
+    assert main([module, '--help']) == 0
+    out = capsys.readouterr().out
+    assert 'usage:' in out and 'docs/parameters.md' in out
+    from calib3d_ros.ros.node_runner import printed_help
+    assert not printed_help(object, [module, '--ros-args', '-p', 'frame_id:=--help'])

@@ -21,6 +21,7 @@ from calib3d_ros.ros.cdr_messages import calibrate_imu_cdr, calibrate_mag_cdr, d
 from calib3d_ros.ros.conversions import stamp_to_seconds
 from calib3d_ros.ros.driver_common import sensor_data_qos, warn_of_unused_overrides
 from calib3d_ros.ros.markers import calibration_markers
+from calib3d_ros.ros.node_runner import printed_help
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import (
     FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult)
@@ -404,6 +405,8 @@ def _descriptor(description, value, limits, read_only=False):
 
 def main(args=None):
     """Run the calibration node until shutdown."""
+    if printed_help(CalibrationNode, args):
+        return 0
     rclpy.init(args=args)
     node = None
     try:

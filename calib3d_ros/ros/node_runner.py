@@ -1,9 +1,31 @@
 """The ``main()`` of the board and dead-reckoning nodes: init, create, spin, a one-line refusal."""
+from pathlib import Path
 import sys
 
 import rclpy
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
+
+
+def printed_help(node_class, args=None):
+    """
+    Print the node's help and return True when its arguments ask for it (-h, --help).
+
+    The arguments before ``--ros-args`` only: without this ``calibration_node --help``
+    started the node.
+    """
+    argv = list(sys.argv[1:] if args is None else args[1:])
+    own = argv[:argv.index('--ros-args')] if '--ros-args' in argv else argv
+    if not {'-h', '--help'} & set(own):
+        return False
+    module = sys.modules.get(node_class.__module__)
+    summary = ((module.__doc__ or '').strip().splitlines() or [''])[0] if module else ''
+    print(f'{summary.replace("``", "")}\n\nusage: {Path(sys.argv[0]).name} [--ros-args '
+          '-r __ns:=/NAMESPACE '
+          '-p NAME:=VALUE --params-file FILE.yaml ...]\n\nIts parameters, with defaults, '
+          'ranges and descriptions: docs/parameters.md, or `ros2 param describe` on the '
+          'running node.')
+    return True
 
 
 def run_node(node_class, args=None, spin=rclpy.spin):
@@ -15,6 +37,8 @@ def run_node(node_class, args=None, spin=rclpy.spin):
     ``node.shutdown()`` (closing the port, stopping the board), where the node has one, runs
     before the node is destroyed.
     """
+    if printed_help(node_class, args):
+        return 0
     rclpy.init(args=args)
     node = None
     try:
