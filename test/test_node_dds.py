@@ -542,6 +542,17 @@ def test_a_clock_that_goes_back_still_lets_a_silent_input_go_stale(rclpy_context
                    if name != 'calib3d: calibration file')
         since = 103.0 - walker._last_imu_s
         assert since == pytest.approx(3.0)
+        # Data before the first /clock is received at time zero: at the first tick of a
+        # simulated board's clock it read 'stale: no data for 11.9 s' (and the dead
+        # reckoning 'no IMU data for 10.1 s'), with data flowing.
+        node._receive_times['imu'] = node._receive_times['mag'] = 0.0
+        walker._last_imu_s = 0.0
+        clock_at(11.9)
+        node._on_diagnostics_timer()
+        walker._publish_path_and_status()
+        statuses = node.processor.diagnostic_statuses(11.9, node._receive_times)
+        assert not any(level == DiagnosticStatus.STALE for level, *_ in statuses)
+        assert walker._last_imu_s == pytest.approx(11.9)
     finally:
         walker.destroy_node()
         node.destroy_node()

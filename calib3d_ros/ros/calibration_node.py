@@ -284,9 +284,11 @@ class CalibrationNode(Node):
         now = self.get_clock().now()
         now_s = now.nanoseconds * 1e-9
         for topic, received in self._receive_times.items():
-            if received is not None and received > now_s:
-                # The clock went back (a bag played again under use_sim_time): a silence
-                # counts from now, or the status would not go stale until the old time.
+            if received is not None and (received > now_s or received == 0.0):
+                # The clock went back (a bag played again under use_sim_time), or the data
+                # came before the first /clock (time zero): a silence counts from now. (Else
+                # no stale status until the old time, or 'stale: no data for 11.9 s' at the
+                # first tick of a simulated board's clock.)
                 self._receive_times[topic] = now_s
         # As CDR bytes, like replay: building ~100 KeyValue messages and converting them in
         # rclpy took a millisecond of the message thread every second.

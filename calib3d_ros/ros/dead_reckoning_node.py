@@ -113,8 +113,11 @@ class DeadReckoningNode(Node):
         if path.poses:
             self.path_publisher.publish(path)
         now = self.get_clock().now()
-        if self._last_imu_s is not None and self._last_imu_s > now.nanoseconds * 1e-9:
-            self._last_imu_s = now.nanoseconds * 1e-9  # the clock went back: count from now
+        if self._last_imu_s is not None and (self._last_imu_s > now.nanoseconds * 1e-9
+                                             or self._last_imu_s == 0.0):
+            # The clock went back, or the IMU came before the first /clock (time zero, under
+            # use_sim_time): count from now, as the calibration node does.
+            self._last_imu_s = now.nanoseconds * 1e-9
         since = None if self._last_imu_s is None else now.nanoseconds * 1e-9 - self._last_imu_s
         self.diagnostics_publisher.publish(self.processor.diagnostics(since, now.to_msg()))
 
