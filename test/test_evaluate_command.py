@@ -154,6 +154,20 @@ def test_what_the_replay_found_odd_in_the_bag_is_reported(tiny_walk_bag, tmp_pat
     assert [w for w in evaluate_bag(path, jobs=1).warnings if 'never frozen' in w]
 
 
+def test_with_truth_on_a_bag_without_a_true_calibration_says_so(tiny_walk_bag, tmp_path):
+    # The row asked for was left out without a word.
+    from calib3d_ros.storage.bags import BagWriter, read_bag
+    path, _ = tiny_walk_bag
+    plain = tmp_path / 'no_truth_calibration'
+    with BagWriter(plain) as writer:
+        for item in read_bag(path):
+            if item.topic != '/ground_truth/calibration':
+                writer.write(item.topic, item.msg, item.log_time_ns)
+    report = evaluate_bag(plain, with_truth=True, jobs=1, one_off_duration_s=4.0)
+    assert TRUTH_VARIANT not in report.variants
+    assert [w for w in report.warnings if w.startswith('--with-truth: ')]
+
+
 def test_true_calibration_row_is_the_floor(short_walk_bag):
     path, _ = short_walk_bag
     report = evaluate_bag(path, one_off_duration_s=21.0, with_truth=True,

@@ -226,6 +226,10 @@ CASES += [(f'replay-{name}-params', ['replay', '{bag}', '--output', f'{{d}}/{nam
 # Usage errors: exit 2, like a misspelt option. A misspelt parameter silently ignored would
 # leave its default in force; the reason names the key and the nearest valid name.
 EXIT_2_CASES = [
+    # The committed bags are fixed: these were dropped without a word (session 25).
+    ('simulate-all-bags-with-a-seed', ['simulate', '--all-bags', '--seed', '5',
+                                       '--output-dir', '{d}/all_bags'],
+     '--seed does not apply to --all-bags (the committed bags are fixed)'),
     # Ignored without a word by stability's paper method until session 25 (fit refused them).
     ('stability-paper-model-offset', ['stability', '--sensor', 'mag', '{d}/header_only.csv',
                                       '--method', 'paper', '--model', 'offset'],

@@ -230,6 +230,11 @@ def evaluate_bag(bag_path, mode=None, plots_dir=None, one_off_duration_s=60.0,
                               truth_t=truth_t if truth_t.size else None,
                               truth_positions=truth_positions if truth_t.size else None,
                               warnings=list(session.warnings))
+    if with_truth and not true_calibration:
+        # (Dropped without a word: the table simply lacked the row asked for.)
+        report.warnings.append(f'--with-truth: {bag_path} has no ground-truth calibration '
+                               '(/ground_truth/calibration, which simulated bags carry): no '
+                               f'{TRUTH_VARIANT} row')
     if plots_dir is not None:
         report.plots = write_plots(report, plots_dir)
     return report

@@ -67,6 +67,17 @@ def run(args):
             print(f'{name:22s} {spec.board:9s} {spec.placement:6s} {spec.description}')
         return 0
     if args.all_bags:
+        # The committed bags have fixed scenarios, seeds and lengths: these options were
+        # dropped without a word.
+        ignored = [option for option, given in (
+            ('SCENARIO', args.scenario), ('--seed', args.seed != 1), ('--output', args.output),
+            ('--board', args.board), ('--duration', args.duration is not None),
+            ('--gesture', args.gesture is not None), ('--odom-every', args.odom_every != 1),
+            ('--from-recording', args.from_recording)) if given]
+        if ignored:
+            verb = 'does' if len(ignored) == 1 else 'do'
+            return _fail(f'{", ".join(ignored)} {verb} not apply to --all-bags (the '
+                         'committed bags are fixed)')
         return _all_bags(Path(args.output_dir), args.data_dir)
     if args.from_recording:
         if not args.output:
