@@ -358,6 +358,28 @@ def test_replay_dead_reckons_with_the_packages_dead_reckoning_settings(
     assert 'applies only with --dead-reckoning' in capsys.readouterr().err
 
 
+def test_a_jump_back_of_the_stamps_that_restarts_the_dead_reckoning_is_warned_of(tmp_path):
+    # evaluate gave 43 % for a walk of 1.7 % without a word: a 5 s jump back of the header
+    # stamps started the dead reckoning again at the origin.
+    from calib3d_ros.ros.conversions import seconds_to_stamp, stamp_to_seconds
+    _, items = _stream_items(duration_s=12.0)
+    middle = len(items) // 2
+    for _, msg in items[middle:]:
+        msg.header.stamp = seconds_to_stamp(stamp_to_seconds(msg.header.stamp) - 5.0)
+    path = tmp_path / 'jump'
+    with BagWriter(path) as writer:
+        for k, (topic, msg) in enumerate(items):
+            writer.write(topic, msg, 1_000_000_000 + k * 1_000_000)
+    result = replay_bag(path, None, dead_reckoning=True, keep_messages=False)
+    assert [w for w in result.warnings if w.startswith('dead reckoning: the IMU stamps went '
+                                                       'back by more than 1 s 1 time: ')]
+    assert not [w for w in replay_bag(path, None, keep_messages=False).warnings
+                if w.startswith('dead reckoning')]
+    # evaluate passes it on, once for its four variants.
+    report = evaluate_bag(path, closed_loop=True, jobs=1, one_off_duration_s=4.0)
+    assert len([w for w in report.warnings if w.startswith('dead reckoning: ')]) == 1
+
+
 def test_replay_refuses_what_it_cannot_start(tmp_path, synthetic_bag):
     with pytest.raises(ReplayError, match='no such bag'):
         replay_bag(tmp_path / 'absent')

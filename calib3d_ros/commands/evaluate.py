@@ -22,7 +22,7 @@ from calib3d_ros.navigation.dead_reckoning import MODES
 from calib3d_ros.navigation.evaluation import (
     closed_loop_error, error_against_distance, evaluate_trajectory, EvaluationError)
 from calib3d_ros.ros.bag_replay import (
-    namespace_prefix, replay_bag, ReplayError, UnknownParameterError)
+    DEAD_RECKONING_WARNING, namespace_prefix, replay_bag, ReplayError, UnknownParameterError)
 from calib3d_ros.ros.cdr_messages import DeterministicBagWriter
 from calib3d_ros.ros.conversions import (
     make_imu, make_magnetic_field, seconds_to_stamp, stamp_to_seconds)
@@ -212,7 +212,10 @@ def evaluate_bag(bag_path, mode=None, plots_dir=None, one_off_duration_s=60.0,
         outcomes = {variant: runner.result(variant)
                     for variant in (*VARIANTS, TRUTH_VARIANT) if variant in pending}
     variants = {}
-    for variant, (track, estimates, history) in outcomes.items():
+    dead_reckoning_warnings = []
+    for variant, (track, estimates, history, warnings) in outcomes.items():
+        # (The same stamps in every variant: each warning once.)
+        dead_reckoning_warnings += [w for w in warnings if w not in dead_reckoning_warnings]
         if not len(track):
             raise EvaluationError(f'{bag_path}: the {variant} replay gave no odometry')
         t, positions = track[:, 0], track[:, 1:4]
@@ -229,7 +232,7 @@ def evaluate_bag(bag_path, mode=None, plots_dir=None, one_off_duration_s=60.0,
                               variants=variants, true_calibration=true_calibration,
                               truth_t=truth_t if truth_t.size else None,
                               truth_positions=truth_positions if truth_t.size else None,
-                              warnings=list(session.warnings))
+                              warnings=list(session.warnings) + dead_reckoning_warnings)
     if with_truth and not true_calibration:
         # (Dropped without a word: the table simply lacked the row asked for.)
         report.warnings.append(f'--with-truth: {bag_path} has no ground-truth calibration '
@@ -242,16 +245,18 @@ def evaluate_bag(bag_path, mode=None, plots_dir=None, one_off_duration_s=60.0,
 
 def replay_variant(bag_path, calibration_params, dead_reckoning_params, namespace, run):
     """
-    Replay one variant with dead reckoning; return ``(track, estimates, history)``.
+    Replay one variant with dead reckoning; return ``(track, estimates, history, warnings)``.
 
     ``track`` is the (N, 8) array of ``ReplayResult.track``, ``history`` the calibration's
-    offsets over time from its diagnostics (``_calibration_history``).
+    offsets over time from its diagnostics (``_calibration_history``), ``warnings`` the
+    replay's about the dead reckoning.
     """
     result = replay_bag(bag_path, params=calibration_params, dead_reckoning=True,
                         dead_reckoning_params=dead_reckoning_params, keep_messages=False,
                         keep_diagnostics=True, namespace=namespace, **run)
     return (np.array(result.track).reshape(-1, 8), dict(result.estimates),
-            _calibration_history(result.diagnostics))
+            _calibration_history(result.diagnostics),
+            [w for w in result.warnings if w.startswith(DEAD_RECKONING_WARNING)])
 
 
 class _VariantRunner:

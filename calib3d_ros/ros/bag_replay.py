@@ -17,6 +17,7 @@ import math
 import shutil
 import time
 
+from calib3d_ros.protocols.sequence_counter import TIME_JUMP_BACK_S
 from calib3d_ros.ros.calibration_processor import (
     CalibrationProcessor, default_parameters, inapplicable_setting_names, MEASURED_NOISE_KINDS,
     PROCESSOR_KEYS)
@@ -34,6 +35,8 @@ from sensor_msgs.msg import Imu, MagneticField, Temperature
 import yaml
 
 VARIANTS = ('continuous', 'one-off', 'raw')
+# The start of a replay warning about the dead reckoning (evaluate passes these on).
+DEAD_RECKONING_WARNING = 'dead reckoning: '
 RAW_IMU_SUFFIX = 'imu/data_raw'
 RAW_MAG_SUFFIX = 'imu/mag'
 # The board temperature beside the IMU topic (the drivers publish it), for the gyro's bias.
@@ -549,6 +552,15 @@ def _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, varian
                 if not (topic and read[topic]) and not said:
                     result.warnings.append(f'no messages on {name}: the {what} is neither '
                                            'calibrated nor used')
+        restarts = navigator.counts['imu_time_restarts'] if navigator is not None else 0
+        if restarts:
+            # (evaluate reported 43 % for a walk of 1.7 %: its track began again at the
+            # origin after a 5 s jump back of the stamps.)
+            result.warnings.append(
+                f'{DEAD_RECKONING_WARNING}the IMU stamps went back by more than '
+                f'{TIME_JUMP_BACK_S:g} s {restarts} time{"s" if restarts > 1 else ""}: it '
+                'started again at the origin each time, so its track holds only the part '
+                'after the last')
         if frozen_at_ns is not None and not processor.frozen and any(read.values()):
             result.warnings.append(
                 f'one-off: the bag ends {(last_ns - first_ns) * 1e-9:.1f} s in, before the '
