@@ -1,7 +1,8 @@
 """
-``replay INPUT_BAG --output OUTPUT_BAG [--params P.yaml] [--dead-reckoning]``.
+The ``replay`` command: the calibration node's code path over a bag, offline.
 
-(and ``[--dead-reckoning-params DR.yaml] [--namespace NS]``)
+``replay INPUT_BAG --output OUTPUT_BAG [--params P.yaml] [--dead-reckoning
+[--dead-reckoning-params DR.yaml]] [--namespace NS]``
 
 Runs the calibration node's code over a bag as fast as the CPU allows and writes the
 calibrated topics, ``/diagnostics`` and (optionally) ``/odom`` into a new mcap bag, then
@@ -9,7 +10,7 @@ prints the final calibration of each sensor, its state and the speed versus real
 """
 import sys
 
-from calib3d_ros.commands import new_bag_path, seconds
+from calib3d_ros.commands import new_bag_path, overwrites_input, seconds
 
 import numpy as np
 
@@ -55,7 +56,6 @@ def run(args):
         board_namespace, parse_parameters_file, replay_bag, ReplayError,
         UnknownParameterError)
     from calib3d_ros.ros.parameter_names import merged_parameters
-    from calib3d_ros.commands import overwrites_input
     problem = overwrites_input(args.output, args.input_bag)
     if problem:
         # (A bag written into the input's folder: fit and evaluate already refused this.)
