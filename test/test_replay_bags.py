@@ -574,6 +574,9 @@ def test_command_line_refuses_bad_parameters_and_existing_output(synthetic_bag, 
     assert error.startswith('replay: parameters:') and 'window_size' in error
     assert '\n' not in error
     assert cli_main(['replay', str(path), '--output', str(path)]) == 1
+    assert 'is the input itself' in capsys.readouterr().err
+    (tmp_path / 'taken').mkdir()
+    assert cli_main(['replay', str(path), '--output', str(tmp_path / 'taken')]) == 1
     assert 'exists already' in capsys.readouterr().err
     assert cli_main(['replay', str(path), '--output', str(tmp_path / 'o2'),
                      '--params', str(tmp_path / 'absent.yaml')]) == 1
