@@ -1057,6 +1057,25 @@ def test_bytes_that_are_no_message_are_counted_and_shown_not_dropped_silently(da
         assert dict(values)['skipped_undecodable'] == '1'
 
 
+def test_a_compass_replaced_by_a_planar_one_is_learnt_afresh_in_its_dimension():
+    # Found in review (session 25): adopted, the planar compass went to a new calibrator
+    # together with the 3D readings still queued; the first of them set its dimension, and
+    # every planar reading after it was refused (the real calibrators, replay's batch).
+    solid = make_stream(default_truth(), duration_s=10.0, seed=6)
+    flat = make_stream(default_truth(planar=True), duration_s=60.0, seed=7, planar=True)
+    processor = CalibrationProcessor({'calibration_file': ''}, learn_batch=16)
+    for k in range(37):
+        processor.on_mag(mag_message(solid.mag_t[k], solid.mag_raw[k]))
+    start = solid.mag_t[36] + 0.05 - flat.mag_t[0]
+    outputs = [processor.on_mag(mag_message(start + t, field))
+               for t, field in zip(flat.mag_t, flat.mag_raw)]
+    processor.flush()
+    channel = processor.channels['mag']
+    assert channel.skipped['dimension_changed'] == 20
+    assert all(out is not None for out in outputs[20:])
+    assert channel.applied.planar and channel.calibrator.state == 'converged'
+
+
 def test_reset_while_frozen_says_that_raw_values_pass_through(tmp_path):
     # Frozen, then reset: raw values went out and nothing was learnt, under a level OK
     # "frozen: adaptation stopped, calibration kept" (the real calibrators, not the fakes).

@@ -742,7 +742,12 @@ class CalibrationProcessor:
             if planar == expected:
                 self._dimension_candidate = None  # the other dimension was a stray message
             elif self._adopt_dimension(planar, t):
-                # Whatever the calibrator holds or learnt is of the other dimension.
+                # Whatever the calibrator holds or learnt is of the other dimension, and so
+                # are the readings still queued for it: the first of them set the new
+                # calibrator's dimension, which then refused every reading after it.
+                kept = [item for item in self._queue if item[0] != 'mag']
+                self._queue.clear()
+                self._queue.extend(kept)
                 self._drop_incompatible(channel, values.size)
                 self._mag_planar = planar
             else:
