@@ -380,6 +380,28 @@ def test_a_jump_back_of_the_stamps_that_restarts_the_dead_reckoning_is_warned_of
     assert len([w for w in report.warnings if w.startswith('dead reckoning: ')]) == 1
 
 
+def test_a_replay_whose_disk_fills_up_says_so_in_one_line_and_leaves_no_bag(
+        tmp_path, synthetic_bag, monkeypatch, capsys):
+    # Found in review (session 25): a full disk (or a file size limit) gave two tracebacks
+    # and left the partial bag, which a rerun refused as existing.
+    from rosbags.rosbag2 import Writer
+    _, path = synthetic_bag
+    write, calls = Writer.write, []
+
+    def full_after_300(self, *args):
+        calls.append(None)
+        if len(calls) > 300:
+            raise OSError(28, 'No space left on device')
+        return write(self, *args)
+    monkeypatch.setattr(Writer, 'write', full_after_300)
+    output = tmp_path / 'out'
+    assert cli_main(['replay', str(path), '--output', str(output)]) == 1
+    err = capsys.readouterr().err
+    assert 'Traceback' not in err and err.strip().splitlines() == [
+        f'replay: {output}: cannot write: [Errno 28] No space left on device']
+    assert not output.exists()
+
+
 def test_replay_refuses_what_it_cannot_start(tmp_path, synthetic_bag):
     with pytest.raises(ReplayError, match='no such bag'):
         replay_bag(tmp_path / 'absent')

@@ -28,7 +28,8 @@ from calib3d_ros.ros.conversions import (
     diagnostic_status_messages, nanoseconds_to_stamp, stamp_to_seconds)
 from calib3d_ros.ros.parameter_names import nearest_name, unused_parameter_messages
 from calib3d_ros.storage.bags import (
-    BagError, list_topics, open_bag_reader, reader_topics, TYPESTORE, unread_messages)
+    BagError, BagWriteError, list_topics, open_bag_reader, reader_topics, TYPESTORE,
+    unread_messages)
 from nav_msgs.msg import Odometry
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import Imu, MagneticField, Temperature
@@ -529,6 +530,9 @@ def _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, varian
             handlers[topic](data, log_ns)
     except BagError as error:
         result.error = str(error)
+    except BagWriteError as error:
+        interrupted = True
+        raise ReplayError(str(error)) from None
     except BaseException:
         # Interrupted (Ctrl-C) or failed: closed as usual, it would be a complete-looking
         # bag of part of the input, its last diagnostics and all.
@@ -570,10 +574,18 @@ def _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, varian
         processor.close()
         if not interrupted and last_ns is not None:
             emit_diagnostics(last_ns)
-        if writer is not None:
-            writer.__exit__(None, None, None)
-            if interrupted:
+        if writer is not None and interrupted:
+            try:
+                writer.__exit__(None, None, None)
+            except OSError:
+                pass  # (the disk that failed the write fails the close too)
+            shutil.rmtree(output_bag, ignore_errors=True)
+        elif writer is not None:
+            try:
+                writer.__exit__(None, None, None)
+            except BagWriteError as error:
                 shutil.rmtree(output_bag, ignore_errors=True)
+                raise ReplayError(str(error)) from None
     result.wall_time_s = time.perf_counter() - started
     result.bag_duration_s = (last_ns - first_ns) * 1e-9 if first_ns is not None else 0.0
     result.estimates = processor.estimates()

@@ -124,6 +124,10 @@ def read_bag(path, topics=None):
             raise BagError(f'{path}: cannot read further: {error}') from error
 
 
+class BagWriteError(OSError):
+    """The output bag could not be written (a full disk, a file size limit)."""
+
+
 class BagWriter:
     """Write rclpy messages into a new mcap rosbag2 bag; topics are added on first use."""
 
@@ -142,7 +146,10 @@ class BagWriter:
 
     def __exit__(self, *exc_info):
         """Close the bag, writing its metadata."""
-        self._writer.close()
+        try:
+            self._writer.close()
+        except OSError as error:
+            raise BagWriteError(f'{self.path}: cannot write: {error}') from None
 
     def write(self, topic, msg, log_time_ns):
         """Append ``msg`` on ``topic`` at receive time ``log_time_ns``."""
@@ -154,7 +161,11 @@ class BagWriter:
         if connection is None:
             connection = self._writer.add_connection(topic, msgtype, typestore=TYPESTORE)
             self._connections[topic] = connection
-        self._writer.write(connection, int(log_time_ns), bytes(data))
+        try:
+            self._writer.write(connection, int(log_time_ns), bytes(data))
+        except OSError as error:
+            # (A full disk gave two tracebacks and left the partial bag.)
+            raise BagWriteError(f'{self.path}: cannot write: {error}') from None
 
 
 def _open_reader(path):
