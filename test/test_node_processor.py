@@ -1108,6 +1108,10 @@ def test_each_board_gets_its_own_file_and_another_boards_file_is_warned_about(tm
     for root in ('/', ''):
         assert calibration_file_path(DEFAULT_CALIBRATION_FILE, root) == \
             '~/.ros/calib3d_ros/calibration.yaml'
+    # However the namespace is written (found in review: 'wrist' gave calib3d_roswrist).
+    for wrist in ('wrist', '/wrist/', 'wrist/'):
+        assert calibration_file_path(DEFAULT_CALIBRATION_FILE, wrist) == \
+            '~/.ros/calib3d_ros/wrist/calibration.yaml'
     template = str(tmp_path) + '{namespace}/calibration.yaml'
     hip = make_processor(calibration_file=template, hardware_id='/hip')
     hip.load({'mag': default_truth().mag})
@@ -1120,6 +1124,7 @@ def test_each_board_gets_its_own_file_and_another_boards_file_is_warned_about(tm
                             hardware_id='/wrist')
     assert shared.estimates()['mag'].model != 'identity'
     assert shared.file_level == 'WARN' and 'saved by the board in /hip' in shared.file_message
-    same = make_processor(calibration_file=str(tmp_path / 'hip' / 'calibration.yaml'),
-                          hardware_id='/hip')
-    assert same.file_level == 'OK'
+    for same_board in ('/hip', 'hip', '/hip/'):
+        same = make_processor(calibration_file=str(tmp_path / 'hip' / 'calibration.yaml'),
+                              hardware_id=same_board)
+        assert same.file_level == 'OK', same_board

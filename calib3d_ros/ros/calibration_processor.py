@@ -44,8 +44,8 @@ from calib3d_ros.ros.learner_process import (
     DEFAULT_LEARNER_PRIORITY, LEARNER_PRIORITIES, LearnerProcess)
 from calib3d_ros.ros.parameter_names import merged_parameters, nearest_name
 from calib3d_ros.storage.calibration_file import (
-    calibration_file_path, CalibrationFileError, load_calibration, read_metadata,
-    save_calibration)
+    calibration_file_path, CalibrationFileError, load_calibration, normal_namespace,
+    read_metadata, save_calibration)
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import numpy as np
 
@@ -1527,7 +1527,8 @@ class CalibrationProcessor:
             saved_by = str(read_metadata(path).get('hardware_id', ''))
         except CalibrationFileError:
             saved_by = ''
-        if saved_by and self.hardware_id and saved_by != self.hardware_id:
+        if saved_by and self.hardware_id and (normal_namespace(saved_by)
+                                              != normal_namespace(self.hardware_id)):
             # Another board's calibration, loaded without a word, was overwritten by the
             # last of the two to save.
             self.file_level = 'WARN'

@@ -59,7 +59,15 @@ def calibration_file_path(template, namespace):
     (``.../calib3d_ros/wrist/calibration.yaml``): two boards on one file loaded each
     other's calibration and overwrote it.
     """
-    return str(template).replace(NAMESPACE_PLACEHOLDER, str(namespace or '').rstrip('/'))
+    return str(template).replace(NAMESPACE_PLACEHOLDER, normal_namespace(namespace))
+
+
+def normal_namespace(namespace):
+    """Return ``namespace`` as ``/a/b`` ('' at the root), however it is written."""
+    # (A 'wrist' from the Python API made '.../calib3d_roswrist/...', a '/wrist/' warned that
+    # the file of '/wrist' was another board's.)
+    parts = str(namespace or '').strip('/')
+    return '/' + parts if parts else ''
 
 
 def load_calibration(path):
