@@ -121,6 +121,24 @@ def test_reports_never_write_over_the_bag_or_the_params(tiny_walk_bag, tmp_path,
     assert sorted(p.name for p in bag.iterdir()) == sorted(p.name for p in path.iterdir())
 
 
+def test_a_params_file_lies_over_the_packages_dead_reckoning_settings():
+    # Found in review (session 25): --params config/placement_foot.yaml replaced the
+    # package's file, so the declination (and every other setting) was lost; the launch
+    # file layers the placement over it.
+    from pathlib import Path
+    from calib3d_ros.commands.evaluate import (
+        checked_dead_reckoning_params, dead_reckoning_param_files,
+        default_dead_reckoning_params, default_dead_reckoning_params_path)
+    foot = Path(__file__).resolve().parents[1] / 'config' / 'placement_foot.yaml'
+    params, code = checked_dead_reckoning_params('evaluate', foot)
+    assert code == 0 and params['mode'] == 'zupt'
+    assert params['declination'] == default_dead_reckoning_params()['declination'] != 0.0
+    default = default_dead_reckoning_params_path()
+    assert dead_reckoning_param_files(foot) == [default, foot]
+    assert dead_reckoning_param_files(default) == [default]
+    assert dead_reckoning_param_files(None) == [default]
+
+
 def test_the_params_files_mode_is_used_unless_mode_is_given(tiny_walk_bag, tmp_path):
     # evaluate --params config/placement_foot.yaml ran PDR: the option's default replaced
     # the file's mode: zupt without a word.

@@ -144,9 +144,9 @@ def _isolated_environment():
     return environment
 
 
-def _node_command(module, parameters, params_file=None):
+def _node_command(module, parameters, params_files=()):
     command = [sys.executable, '-m', f'calib3d_ros.ros.{module}', '--ros-args']
-    if params_file:
+    for params_file in params_files:
         command += ['--params-file', str(params_file)]
     for name, value in parameters.items():
         command += ['-p', f'{name}:={_parameter_text(value)}']
@@ -164,6 +164,7 @@ def _run_live_pipeline(args, output, bag_path, calibration_file, environment,
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
+    from calib3d_ros.commands.evaluate import dead_reckoning_param_files
     from calib3d_ros.ros.bag_recorder_node import BagRecorderNode
     from calib3d_ros.ros.dead_reckoning_processor import DIAGNOSTIC_NAME
     from calib3d_ros.ros.demo_monitor_node import DemoMonitorNode
@@ -189,7 +190,7 @@ def _run_live_pipeline(args, output, bag_path, calibration_file, environment,
             sim_time, calibration_file=str(calibration_file))),
         # The file the offline variants use too, so live and offline differ only in timing.
         'dead_reckoning_node': _node_command('dead_reckoning_node', sim_time,
-                                             dead_reckoning_file),
+                                             dead_reckoning_param_files(dead_reckoning_file)),
     }
     rclpy.init(args=['--ros-args', '-p', 'use_sim_time:=true'])
     recorder = BagRecorderNode(bag_path, RECORDED_TOPICS, latched_topics=LATCHED_TOPICS)

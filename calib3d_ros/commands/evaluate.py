@@ -567,19 +567,44 @@ def checked_dead_reckoning_params(command, path):
     """
     Return ``(parameters, 0)`` of a dead_reckoning_node file (None without ``path``).
 
+    The file's settings lie over those of the package's config/dead_reckoning.yaml.
+
     On a file that cannot be used, print ``command: reason`` and return ``(None, code)``:
     2 for a misspelt name (a usage error), 1 otherwise.
     """
     if not path:
         return None, 0
     try:
-        return load_dead_reckoning_params(path), 0
+        params = load_dead_reckoning_params(path)
+        default = default_dead_reckoning_params_path()
+        if default is not None and not _same_file(default, path):
+            from calib3d_ros.ros.parameter_names import merged_parameters
+            # Over the package's file, as the launch file layers a placement's: alone,
+            # config/placement_foot.yaml lost the declination and every other setting.
+            params = merged_parameters(load_dead_reckoning_params(default), params)
+        return params, 0
     except UnknownParameterError as error:
         reason, code = error, 2
     except (ReplayError, OSError, ValueError) as error:
         reason, code = error, 1
     print(f'{command}: {reason}', file=sys.stderr)
     return None, code
+
+
+def dead_reckoning_param_files(path):
+    """Return the files a dead_reckoning_node loads: the package's, then ``path`` over it."""
+    default = default_dead_reckoning_params_path()
+    files = [default] if default is not None else []
+    if path and (default is None or not _same_file(default, path)):
+        files.append(Path(path))
+    return files
+
+
+def _same_file(first, second):
+    try:
+        return os.path.samefile(first, second)
+    except OSError:
+        return False
 
 
 def default_dead_reckoning_params_path():
