@@ -1098,11 +1098,13 @@ def test_reset_while_frozen_says_that_raw_values_pass_through(tmp_path):
     assert 'still frozen' not in processor.reset()
 
 
-def test_each_board_gets_its_own_file_and_another_boards_file_is_warned_about(tmp_path):
+def test_each_board_gets_its_own_file_and_another_boards_file_is_warned_about(
+        tmp_path, monkeypatch):
     # By default two boards (/hip, /wrist) shared one file: the second loaded the first's
     # calibration without a word, and the last to save overwrote the other's.
     from calib3d_ros.ros.calibration_processor import DEFAULT_CALIBRATION_FILE
     from calib3d_ros.storage.calibration_file import calibration_file_path
+    monkeypatch.delenv('ROS_HOME', raising=False)
     assert calibration_file_path(DEFAULT_CALIBRATION_FILE, '/wrist') == \
         '~/.ros/calib3d_ros/wrist/calibration.yaml'
     for root in ('/', ''):
@@ -1112,6 +1114,12 @@ def test_each_board_gets_its_own_file_and_another_boards_file_is_warned_about(tm
     for wrist in ('wrist', '/wrist/', 'wrist/'):
         assert calibration_file_path(DEFAULT_CALIBRATION_FILE, wrist) == \
             '~/.ros/calib3d_ros/wrist/calibration.yaml'
+    # ~/.ros is the ROS home's default: ROS_HOME moves the file as it moves the logs.
+    monkeypatch.setenv('ROS_HOME', '/var/robot/ros/')
+    assert calibration_file_path(DEFAULT_CALIBRATION_FILE, '/wrist') == \
+        '/var/robot/ros/calib3d_ros/wrist/calibration.yaml'
+    assert calibration_file_path('~/.rosy/c.yaml', '') == '~/.rosy/c.yaml'
+    monkeypatch.delenv('ROS_HOME')
     template = str(tmp_path) + '{namespace}/calibration.yaml'
     hip = make_processor(calibration_file=template, hardware_id='/hip')
     hip.load({'mag': default_truth().mag})

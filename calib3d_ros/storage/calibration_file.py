@@ -57,9 +57,15 @@ def calibration_file_path(template, namespace):
 
     ``~/.ros/calib3d_ros{namespace}/calibration.yaml`` gives each board its own file
     (``.../calib3d_ros/wrist/calibration.yaml``): two boards on one file loaded each
-    other's calibration and overwrote it.
+    other's calibration and overwrote it. A leading ``~/.ros`` stands for ``$ROS_HOME``
+    when that is set.
     """
-    return str(template).replace(NAMESPACE_PLACEHOLDER, normal_namespace(namespace))
+    path = str(template).replace(NAMESPACE_PLACEHOLDER, normal_namespace(namespace))
+    ros_home = os.environ.get('ROS_HOME')
+    if ros_home and (path == '~/.ros' or path.startswith('~/.ros/')):
+        # ~/.ros is the ROS home's default: where ROS_HOME moves the logs, the file goes too.
+        path = ros_home.rstrip('/') + path[len('~/.ros'):]
+    return path
 
 
 def normal_namespace(namespace):
