@@ -44,8 +44,8 @@ from calib3d_ros.ros.learner_process import (
     DEFAULT_LEARNER_PRIORITY, LEARNER_PRIORITIES, LearnerProcess)
 from calib3d_ros.ros.parameter_names import merged_parameters, nearest_name
 from calib3d_ros.storage.calibration_file import (
-    calibration_file_path, CalibrationFileError, load_calibration, normal_namespace,
-    read_metadata, save_calibration)
+    calibration_file_path, CalibrationFileError, load_calibration_and_metadata,
+    normal_namespace, save_calibration)
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import numpy as np
 
@@ -1515,7 +1515,7 @@ class CalibrationProcessor:
             return {}
         path = Path(self.calibration_file).expanduser()
         try:
-            estimates = load_calibration(path)
+            estimates, metadata = load_calibration_and_metadata(path)
         except CalibrationFileError as error:
             missing = not path.exists()
             self.file_level = 'OK' if missing else 'WARN'
@@ -1523,10 +1523,7 @@ class CalibrationProcessor:
                                  if missing else f'{error}; starting fresh')
             return {}
         self.file_message = f'loaded {", ".join(sorted(estimates)) or "nothing"} from {path}'
-        try:
-            saved_by = str(read_metadata(path).get('hardware_id', ''))
-        except CalibrationFileError:
-            saved_by = ''
+        saved_by = str(metadata.get('hardware_id', ''))
         if saved_by and self.hardware_id and (normal_namespace(saved_by)
                                               != normal_namespace(self.hardware_id)):
             # Another board's calibration, loaded without a word, was overwritten by the

@@ -84,7 +84,19 @@ def load_calibration(path):
     not YAML, of another version, has an unknown key, or holds a block that could not be
     applied (non-finite numbers, singular matrix, rejected status, sensor name mismatch).
     """
+    return load_calibration_and_metadata(path)[0]
+
+
+def load_calibration_and_metadata(path):
+    """Return ``load_calibration``'s estimates and the file's ``metadata``, read once."""
     path = Path(path).expanduser()
+    data = _read_document(path)
+    estimates = parse_calibration(data, source=str(path))
+    return estimates, dict(data.get('metadata') or {})
+
+
+def _read_document(path):
+    """Return the parsed YAML of the calibration file ``path``; raise CalibrationFileError."""
     try:
         info = path.stat()
         if not stat.S_ISREG(info.st_mode) and not stat.S_ISDIR(info.st_mode):
@@ -112,7 +124,7 @@ def load_calibration(path):
         # PyYAML composes nested collections recursively: a kilobyte of brackets is enough.
         raise CalibrationFileError(f'{path}: not valid YAML: nested too deeply for a '
                                    'calibration file') from None
-    return parse_calibration(data, source=str(path))
+    return data
 
 
 class _NoAliasSafeDumper(yaml.SafeDumper):
@@ -178,10 +190,7 @@ def parse_calibration(data, source='calibration'):
 
 def read_metadata(path):
     """Return the ``metadata`` mapping of a valid calibration file (empty if it has none)."""
-    path = Path(path).expanduser()
-    load_calibration(path)
-    data = _load_yaml_without_aliases(path.read_text(encoding='utf-8'))
-    return dict(data.get('metadata') or {})
+    return load_calibration_and_metadata(path)[1]
 
 
 def save_calibration(path, estimates, metadata=None):
