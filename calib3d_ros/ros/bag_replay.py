@@ -574,18 +574,16 @@ def _replay_reader(reader, input_bag, output_bag, params, dead_reckoning, varian
         processor.close()
         if not interrupted and last_ns is not None:
             emit_diagnostics(last_ns)
-        if writer is not None and interrupted:
-            try:
-                writer.__exit__(None, None, None)
-            except OSError:
-                pass  # (the disk that failed the write fails the close too)
-            shutil.rmtree(output_bag, ignore_errors=True)
-        elif writer is not None:
+        if writer is not None:
+            close_error = None
             try:
                 writer.__exit__(None, None, None)
             except BagWriteError as error:
+                close_error = error  # (after a failed write the close fails too)
+            if interrupted or close_error is not None:
                 shutil.rmtree(output_bag, ignore_errors=True)
-                raise ReplayError(str(error)) from None
+            if close_error is not None and not interrupted:
+                raise ReplayError(str(close_error)) from None
     result.wall_time_s = time.perf_counter() - started
     result.bag_duration_s = (last_ns - first_ns) * 1e-9 if first_ns is not None else 0.0
     result.estimates = processor.estimates()
