@@ -19,7 +19,8 @@ from calib3d_ros.ros.calibration_processor import (
     processor_parameters, ProcessorConfigError, typed_parameter, validate_parameters)
 from calib3d_ros.ros.cdr_messages import calibrate_imu_cdr, calibrate_mag_cdr, diagnostics_cdr
 from calib3d_ros.ros.conversions import stamp_to_seconds
-from calib3d_ros.ros.driver_common import sensor_data_qos, warn_of_unused_overrides
+from calib3d_ros.ros.driver_common import (
+    sensor_data_qos, silence_start, warn_of_unused_overrides)
 from calib3d_ros.ros.markers import calibration_markers
 from calib3d_ros.ros.node_runner import printed_help
 from diagnostic_msgs.msg import DiagnosticArray
@@ -284,12 +285,7 @@ class CalibrationNode(Node):
         now = self.get_clock().now()
         now_s = now.nanoseconds * 1e-9
         for topic, received in self._receive_times.items():
-            if received is not None and (received > now_s or received == 0.0):
-                # The clock went back (a bag played again under use_sim_time), or the data
-                # came before the first /clock (time zero): a silence counts from now. (Else
-                # no stale status until the old time, or 'stale: no data for 11.9 s' at the
-                # first tick of a simulated board's clock.)
-                self._receive_times[topic] = now_s
+            self._receive_times[topic] = silence_start(received, now_s)
         # As CDR bytes, like replay: building ~100 KeyValue messages and converting them in
         # rclpy took a millisecond of the message thread every second.
         self._diagnostics_publisher.publish(diagnostics_cdr(

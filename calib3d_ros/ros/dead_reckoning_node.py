@@ -12,7 +12,8 @@ import sys
 from calib3d_ros.navigation.dead_reckoning import DeadReckoningError, PARAMETERS
 from calib3d_ros.ros.dead_reckoning_processor import (
     DeadReckoningProcessor, DEFAULT_CHILD_FRAME_ID, DEFAULT_FRAME_ID)
-from calib3d_ros.ros.driver_common import sensor_data_qos, warn_of_unused_overrides
+from calib3d_ros.ros.driver_common import (
+    sensor_data_qos, silence_start, warn_of_unused_overrides)
 from calib3d_ros.ros.node_runner import run_node
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry, Path
@@ -113,12 +114,9 @@ class DeadReckoningNode(Node):
         if path.poses:
             self.path_publisher.publish(path)
         now = self.get_clock().now()
-        if self._last_imu_s is not None and (self._last_imu_s > now.nanoseconds * 1e-9
-                                             or self._last_imu_s == 0.0):
-            # The clock went back, or the IMU came before the first /clock (time zero, under
-            # use_sim_time): count from now, as the calibration node does.
-            self._last_imu_s = now.nanoseconds * 1e-9
-        since = None if self._last_imu_s is None else now.nanoseconds * 1e-9 - self._last_imu_s
+        now_s = now.nanoseconds * 1e-9
+        self._last_imu_s = silence_start(self._last_imu_s, now_s)
+        since = None if self._last_imu_s is None else now_s - self._last_imu_s
         self.diagnostics_publisher.publish(self.processor.diagnostics(since, now.to_msg()))
 
 

@@ -169,6 +169,20 @@ ERROR = DiagnosticStatus.ERROR
 STALE = DiagnosticStatus.STALE
 
 
+def silence_start(received_s, now_s):
+    """
+    Return when the silence after a message received at ``received_s`` counts from.
+
+    From ``now_s`` when the clock went back past it (a bag played again under use_sim_time:
+    else no STALE until the old time), or when it came at time zero, before the first
+    /clock ('stale: no data for 11.9 s' at the first tick of a simulated board's clock).
+    None: nothing received yet.
+    """
+    if received_s is not None and (received_s > now_s or received_s == 0.0):
+        return now_s
+    return received_s
+
+
 def sensor_data_qos(depth):
     """Return rclpy's sensor-data profile (best effort, keep last) with ``depth`` history."""
     profile = copy.copy(qos_profile_sensor_data)
