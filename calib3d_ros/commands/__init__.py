@@ -64,6 +64,13 @@ def overwrites_input(output, input_path):
     return ''
 
 
+def not_applying(ignored, what):
+    """Return 'A, B do not apply to ``what``' for the options named in ``ignored``, or ''."""
+    if not ignored:
+        return ''
+    return f'{", ".join(ignored)} {"does" if len(ignored) == 1 else "do"} not apply to {what}'
+
+
 COMMAND_MODULES = (
     'fit',
     'stability',

@@ -15,7 +15,7 @@ import math
 from pathlib import Path
 import sys
 
-from calib3d_ros.commands import overwrites_input
+from calib3d_ros.commands import not_applying, overwrites_input
 from calib3d_ros.estimation.calibration_model import SENSORS
 from calib3d_ros.estimation.calibrator_config import CalibratorConfig
 from calib3d_ros.estimation.ellipsoid_fit import fit_calibration
@@ -162,10 +162,10 @@ def _checked_options(args):
         # (Its sphere or ellipsoid only: an 'offset' model became a sphere fit.)
         ignored = [name for name, given in (('--model offset', args.model == 'offset'),
                                             *fit_options) if given]
-    if ignored:
-        what = 'a gyro rest fit' if args.sensor == 'gyro' else "the paper's method"
-        verb = 'does' if len(ignored) == 1 else 'do'
-        raise ValueError(f'{", ".join(ignored)} {verb} not apply to {what}')
+    problem = not_applying(ignored, 'a gyro rest fit' if args.sensor == 'gyro'
+                           else "the paper's method")
+    if problem:
+        raise ValueError(problem)
 
 
 def _fit(samples, args):

@@ -12,7 +12,7 @@ from pathlib import Path
 import shutil
 import sys
 
-from calib3d_ros.commands import count_at_least, new_bag_path
+from calib3d_ros.commands import count_at_least, new_bag_path, not_applying
 from calib3d_ros.simulation.scenarios import ScenarioError, SCENARIOS, simulate_scenario
 import numpy as np
 
@@ -74,10 +74,9 @@ def run(args):
             ('--board', args.board), ('--duration', args.duration is not None),
             ('--gesture', args.gesture is not None), ('--odom-every', args.odom_every != 1),
             ('--from-recording', args.from_recording)) if given]
-        if ignored:
-            verb = 'does' if len(ignored) == 1 else 'do'
-            return _fail(f'{", ".join(ignored)} {verb} not apply to --all-bags (the '
-                         'committed bags are fixed)')
+        problem = not_applying(ignored, '--all-bags (the committed bags are fixed)')
+        if problem:
+            return _fail(problem)
         return _all_bags(Path(args.output_dir), args.data_dir)
     if args.from_recording:
         if not args.output:

@@ -10,7 +10,7 @@ import math
 from pathlib import Path
 import sys
 
-from calib3d_ros.commands import overwrites_input
+from calib3d_ros.commands import not_applying, overwrites_input
 from calib3d_ros.commands.fit import (
     InputError, read_samples, soft_iron_sigma_or_node_default, without_held_readings)
 from calib3d_ros.estimation.stability import (
@@ -105,7 +105,4 @@ def _paper_option_problem(args):
     ignored = [name for name, given in (('--model offset', args.model == 'offset'),
                                         ('--soft-iron-sigma', args.soft_iron_sigma
                                          is not None)) if given]
-    if not ignored:
-        return ''
-    return f'{", ".join(ignored)} {"does" if len(ignored) == 1 else "do"} not apply to the ' \
-        "paper's method"
+    return not_applying(ignored, "the paper's method")
