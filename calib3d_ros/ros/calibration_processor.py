@@ -738,10 +738,14 @@ class CalibrationProcessor:
         expected = self._mag_planar
         if expected is None and channel.applied.model != 'identity':
             expected = channel.applied.dim == 2
-        if reason is None and expected is not None:
-            if planar == expected:
-                self._dimension_candidate = None  # the other dimension was a stray message
-            elif self._adopt_dimension(planar, t):
+        if reason is None and expected is not None and planar == expected:
+            self._dimension_candidate = None  # the other dimension was a stray message
+        elif reason is None and expected is not None:
+            # As a new frame_id: a compass really replaced by another is taken once its
+            # readings come alone, a glitch is not.
+            self._dimension_candidate, taken = _candidate_after(
+                self._dimension_candidate, planar, t)
+            if taken:
                 # Whatever the calibrator holds or learnt is of the other dimension, and so
                 # are the readings still queued for it: the first of them set the new
                 # calibrator's dimension, which then refused every reading after it.
@@ -826,36 +830,13 @@ class CalibrationProcessor:
         messages stay refused. The windows restart (the calibration is kept), in case it is
         another sensor after all: the next fits then come from its samples alone.
         """
-        candidate = self._frame_candidates[topic]
-        if candidate is None or candidate[0] != frame_id or not t >= candidate[1]:
-            self._frame_candidates[topic] = (frame_id, t, 1)
-            return False
-        first_t, count = candidate[1], candidate[2] + 1
-        if t - first_t < FRAME_ADOPT_S or count < FRAME_ADOPT_MESSAGES:
-            self._frame_candidates[topic] = (frame_id, first_t, count)
+        self._frame_candidates[topic], taken = _candidate_after(
+            self._frame_candidates[topic], frame_id, t)
+        if not taken:
             return False
         self._frames[topic] = frame_id
-        self._frame_candidates[topic] = None
         self.frames_adopted += 1
         self._restart_windows()
-        return True
-
-    def _adopt_dimension(self, planar, t):
-        """
-        Return True when readings of the other dimension (``planar``) came alone long enough.
-
-        As a new frame_id (FRAME_ADOPT_S and FRAME_ADOPT_MESSAGES): a board whose compass
-        really is another (a 2D compass in place of the 3D one) is taken, a glitch is not.
-        """
-        candidate = self._dimension_candidate
-        if candidate is None or candidate[0] != planar or not t >= candidate[1]:
-            self._dimension_candidate = (planar, t, 1)
-            return False
-        first_t, count = candidate[1], candidate[2] + 1
-        if t - first_t < FRAME_ADOPT_S or count < FRAME_ADOPT_MESSAGES:
-            self._dimension_candidate = (planar, first_t, count)
-            return False
-        self._dimension_candidate = None
         return True
 
     def _accept_header(self, topic, frame_id, t):
@@ -1663,6 +1644,23 @@ def _sum(values):
     for value in values:
         total += value
     return total
+
+
+def _candidate_after(candidate, value, t):
+    """
+    Return ``(candidate, taken)`` after a reading of ``value`` other than the one in use.
+
+    ``candidate`` is ``(value, first_t, count)`` of the readings of another value so far, or
+    None. The value is taken once it has come alone for FRAME_ADOPT_S and
+    FRAME_ADOPT_MESSAGES readings (a frame_id renamed, a compass replaced); another value,
+    or a stamp before the first, starts the count again.
+    """
+    if candidate is None or candidate[0] != value or not t >= candidate[1]:
+        return (value, t, 1), False
+    first_t, count = candidate[1], candidate[2] + 1
+    if t - first_t < FRAME_ADOPT_S or count < FRAME_ADOPT_MESSAGES:
+        return (value, first_t, count), False
+    return None, True
 
 
 def _absurd(values, channel):
