@@ -574,14 +574,13 @@ def checked_dead_reckoning_params(command, path):
     """
     if not path:
         return None, 0
+    from calib3d_ros.ros.parameter_names import merged_parameters
     try:
-        params = load_dead_reckoning_params(path)
-        default = default_dead_reckoning_params_path()
-        if default is not None and not _same_file(default, path):
-            from calib3d_ros.ros.parameter_names import merged_parameters
-            # Over the package's file, as the launch file layers a placement's: alone,
-            # config/placement_foot.yaml lost the declination and every other setting.
-            params = merged_parameters(load_dead_reckoning_params(default), params)
+        # Over the package's file, as the launch file layers a placement's: alone,
+        # config/placement_foot.yaml lost the declination and every other setting.
+        params = {}
+        for each in dead_reckoning_param_files(path):
+            params = merged_parameters(params, load_dead_reckoning_params(each))
         return params, 0
     except UnknownParameterError as error:
         reason, code = error, 2
